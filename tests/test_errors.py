@@ -1,0 +1,70 @@
+"""Bad input stops with a clear error that says what is wrong."""
+
+import numpy as np
+import pytest
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.scenes import bar_scene
+
+
+def small_scene(**cfg):
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0)
+    return grid, [body], mpm.SolverConfig(device="cpu", **cfg)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: mpm.SolverConfig(scheme="XYZ"), "unknown scheme"),
+        (lambda: mpm.SolverConfig(precision="float16"), "unknown precision"),
+        (lambda: mpm.SolverConfig(dt=-1.0), "dt must be a positive"),
+        (lambda: mpm.SolverConfig(cfl=2.0), "cfl must lie"),
+        (lambda: mpm.Grid(cell_size=0.0, cells=(1, 1, 1)), "cell_size"),
+        (lambda: mpm.Grid(cell_size=1.0, cells=(0, 1, 1)), "cells"),
+        (lambda: mpm.Grid(cell_size=1.0, cells=(1, 1, 1), boundaries={"w+": "fixed"}), "unknown grid face"),
+        (lambda: mpm.Grid(cell_size=1.0, cells=(1, 1, 1), boundaries={"x+": "sticky"}), "unknown boundary kind"),
+        (lambda: Hypoelastic(E=-1.0), "E must be > 0"),
+        (lambda: Hypoelastic(E=1.0, nu=0.5), "nu must lie"),
+        (lambda: mpm.Box((0, 0, 0), (0, 1, 1)), "Box.hi must exceed"),
+        (lambda: mpm.Sphere((0, 0, 0), -1.0), "radius"),
+        (lambda: mpm.Body(mpm.Box((0, 0, 0), (1, 1, 1)), Hypoelastic(E=1.0), density=0.0), "density"),
+    ],
+)
+def test_bad_parameters_raise(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_time_step_above_limit_raises():
+    grid, bodies, _ = small_scene()
+    with pytest.raises(ValueError, match="exceeds the stable limit"):
+        mpm.Simulation(grid, bodies, mpm.SolverConfig(dt=10.0, device="cpu"))
+
+
+def test_body_outside_grid_raises():
+    grid = mpm.Grid(cell_size=1.0, cells=(2, 2, 2))
+    body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0), density=1.0)
+    with pytest.raises(ValueError, match="outside the grid"):
+        mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu"))
+
+
+def test_particles_leaving_grid_stop_the_run():
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((2, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0), density=1.0, velocity=(0.5, 0, 0))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", cfl=0.9))
+    with pytest.raises(mpm.SimulationError, match="left the grid"):
+        sim.run(100)
+
+
+def test_ledger_off_allocates_and_launches_nothing_for_it():
+    sc = bar_scene(mode=1, device="cpu", energy=False)
+    off = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    sc_on = bar_scene(mode=1, device="cpu", energy=True)
+    on = mpm.Simulation(sc_on.grid, sc_on.bodies, sc_on.config)
+    assert off.ledger is None and off._ledger_rows is None and off._ledger_totals is None
+    assert on.device_bytes() > off.device_bytes()
+    assert len(off._programs[0]) == len(on._programs[0]) - 1  # only ledger_advance is extra
+    with pytest.raises(RuntimeError, match="ledger is off"):
+        off.ledger_totals()

@@ -1,0 +1,150 @@
+"""Solid shapes that bodies are filled from, and the particle generator.
+
+Every shape answers ``contains(points) -> bool mask`` and ``bounds() -> (lo, hi)``.
+:func:`fill` places k×k×k particles per grid cell at the centres of the cell's k³
+sub-cells and keeps those inside the shape; each gets the sub-cell's volume (Δx/k)³.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill"]
+
+
+def _vec3(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be three finite numbers, got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box [lo, hi) (length)."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+    def __post_init__(self):
+        lo, hi = _vec3(self.lo, "Box.lo"), _vec3(self.hi, "Box.hi")
+        if np.any(hi <= lo):
+            raise ValueError(f"Box.hi must exceed Box.lo on every axis, got lo={self.lo}, hi={self.hi}")
+
+    def bounds(self):
+        return np.asarray(self.lo, float), np.asarray(self.hi, float)
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        lo, hi = self.bounds()
+        return np.all((x >= lo) & (x < hi), axis=1)
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """Ball of ``radius`` about ``center`` (length)."""
+
+    center: tuple[float, float, float]
+    radius: float
+
+    def __post_init__(self):
+        _vec3(self.center, "Sphere.center")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"Sphere.radius must be > 0, got {self.radius!r}")
+
+    def bounds(self):
+        c = np.asarray(self.center, float)
+        return c - self.radius, c + self.radius
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        return np.sum((x - np.asarray(self.center, float)) ** 2, axis=1) < self.radius**2
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Circular cylinder: base centre ``base``, unit ``axis`` direction, ``radius``, ``length``."""
+
+    base: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    radius: float
+    length: float
+
+    def __post_init__(self):
+        _vec3(self.base, "Cylinder.base")
+        a = _vec3(self.axis, "Cylinder.axis")
+        if np.linalg.norm(a) == 0:
+            raise ValueError("Cylinder.axis must be a non-zero vector")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"Cylinder.radius must be > 0, got {self.radius!r}")
+        if not (np.isfinite(self.length) and self.length > 0):
+            raise ValueError(f"Cylinder.length must be > 0, got {self.length!r}")
+
+    def _axis(self):
+        a = np.asarray(self.axis, float)
+        return a / np.linalg.norm(a)
+
+    def bounds(self):
+        b, a = np.asarray(self.base, float), self._axis()
+        top = b + self.length * a
+        # extent of the end discs along each axis: r * sqrt(1 - a_i^2)
+        r = self.radius * np.sqrt(np.clip(1.0 - a**2, 0.0, 1.0))
+        return np.minimum(b, top) - r, np.maximum(b, top) + r
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        d = x - np.asarray(self.base, float)
+        a = self._axis()
+        s = d @ a
+        radial = d - np.outer(s, a)
+        return (s >= 0) & (s < self.length) & (np.sum(radial**2, axis=1) < self.radius**2)
+
+
+@dataclass(frozen=True, eq=False)
+class Points:
+    """Explicit particles: ``positions`` (n, 3) and ``volumes`` (n,) or one volume for all."""
+
+    positions: np.ndarray
+    volumes: np.ndarray | float
+
+    def __post_init__(self):
+        x = np.asarray(self.positions, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
+            raise ValueError(f"Points.positions must have shape (n, 3) with n >= 1, got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("Points.positions contain NaN or Inf")
+        vol = np.broadcast_to(np.asarray(self.volumes, dtype=float), (len(x),))
+        if not np.all(vol > 0):
+            raise ValueError("Points.volumes must be > 0")
+        object.__setattr__(self, "positions", x)
+        object.__setattr__(self, "volumes", np.array(vol))
+
+
+def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Particle positions (n, 3) and volumes (n,) filling ``shape``.
+
+    Args:
+        shape: a :class:`Box`, :class:`Sphere`, :class:`Cylinder` or :class:`Points`.
+        cell_size: grid cell size Δx (length).
+        ppc: particles per cell per axis, k (an int, or three ints for kx, ky, kz).
+        origin: grid origin, so that particles sit at the same places in every cell.
+    """
+    if isinstance(shape, Points):
+        return shape.positions.copy(), shape.volumes.copy()
+    k = np.broadcast_to(np.asarray(ppc), (3,)).astype(int)
+    if np.any(k < 1) or np.any(np.asarray(ppc) != np.broadcast_to(np.asarray(ppc), (3,)).astype(int)):
+        raise ValueError(f"particles per cell must be integers >= 1, got {ppc!r}")
+    origin = np.asarray(origin, float)
+    lo, hi = shape.bounds()
+    c_lo = np.floor((lo - origin) / cell_size).astype(int)
+    c_hi = np.ceil((hi - origin) / cell_size).astype(int)
+    axes = []
+    for d in range(3):
+        cells = np.arange(c_lo[d], c_hi[d])
+        sub = (np.arange(k[d]) + 0.5) / k[d]
+        axes.append(origin[d] + cell_size * (cells[:, None] + sub[None, :]).ravel())
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    x = grid[shape.contains(grid)]
+    if len(x) == 0:
+        raise ValueError(f"{shape!r} holds no particle at cell size {cell_size} and {ppc} particles per cell")
+    vol = np.full(len(x), cell_size**3 / np.prod(k))
+    return x, vol

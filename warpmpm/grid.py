@@ -1,0 +1,138 @@
+"""The uniform background grid and its boundary conditions on nodes.
+
+Units: lengths in the scene's length unit (e.g. m), velocities in length/time.
+Node (i, j, k) sits at ``origin + cell_size * (i, j, k)``; a grid of ``cells = (nx, ny, nz)``
+has ``(nx + 1, ny + 1, nz + 1)`` nodes and covers ``[origin, origin + cell_size * cells]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Mapping
+
+import numpy as np
+
+__all__ = ["Grid", "BoundaryCondition", "FACES", "node_constraints"]
+
+FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
+BoundaryKind = Literal["fixed", "roller", "free"]
+
+
+@dataclass(frozen=True)
+class BoundaryCondition:
+    """A condition on all grid nodes of one domain face.
+
+    Attributes:
+        kind: ``"fixed"`` — every velocity component prescribed (default zero) and every
+            acceleration component zero; ``"roller"`` (symmetry) — the velocity component
+            normal to the face prescribed (default zero) and its acceleration zero, the
+            tangential components free; ``"free"`` — nothing imposed.
+        velocity: prescribed velocity (length/time). For ``"fixed"`` a 3-vector (or a scalar
+            applied to every component); for ``"roller"`` the normal component (a scalar).
+            Non-zero values do work on the system, booked as boundary work in the ledger.
+    """
+
+    kind: BoundaryKind = "fixed"
+    velocity: float | tuple[float, float, float] = 0.0
+
+    def __post_init__(self):
+        if self.kind not in ("fixed", "roller", "free"):
+            raise ValueError(
+                f"unknown boundary kind {self.kind!r}: choose 'fixed', 'roller' or 'free'"
+            )
+        vel = np.asarray(self.velocity, dtype=float)
+        if self.kind == "roller" and vel.ndim != 0:
+            raise ValueError("a roller prescribes only the normal velocity: give a scalar")
+        if vel.ndim not in (0, 1) or (vel.ndim == 1 and vel.shape != (3,)):
+            raise ValueError(f"boundary velocity must be a scalar or a 3-vector, got {self.velocity!r}")
+        if not np.all(np.isfinite(vel)):
+            raise ValueError(f"boundary velocity must be finite, got {self.velocity!r}")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A uniform 3D grid of cubic cells.
+
+    Attributes:
+        cell_size: edge length of a cell, Δx (length); must be > 0.
+        cells: number of cells along x, y and z (each >= 1).
+        origin: position of node (0, 0, 0) (length).
+        boundaries: condition per domain face (``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``,
+            ``"z-"``, ``"z+"``), either a :class:`BoundaryCondition` or its kind as a string.
+            Faces not named are free.
+    """
+
+    cell_size: float
+    cells: tuple[int, int, int]
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    boundaries: Mapping[str, BoundaryCondition | str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not (np.isfinite(self.cell_size) and self.cell_size > 0):
+            raise ValueError(f"Grid.cell_size must be a positive length, got {self.cell_size!r}")
+        cells = tuple(int(c) for c in self.cells)
+        if len(cells) != 3 or any(c < 1 for c in cells) or any(c != c0 for c, c0 in zip(cells, self.cells)):
+            raise ValueError(f"Grid.cells must be three integers >= 1, got {self.cells!r}")
+        object.__setattr__(self, "cells", cells)
+        origin = tuple(float(o) for o in self.origin)
+        if len(origin) != 3 or not np.all(np.isfinite(origin)):
+            raise ValueError(f"Grid.origin must be three finite numbers, got {self.origin!r}")
+        object.__setattr__(self, "origin", origin)
+        bcs = {}
+        for face, bc in dict(self.boundaries).items():
+            if face not in FACES:
+                raise ValueError(f"unknown grid face {face!r}: faces are {', '.join(FACES)}")
+            bcs[face] = BoundaryCondition(bc) if isinstance(bc, str) else bc
+            if not isinstance(bcs[face], BoundaryCondition):
+                raise TypeError(f"boundary for face {face!r} must be a BoundaryCondition or a kind string")
+        object.__setattr__(self, "boundaries", bcs)
+
+    @property
+    def nodes(self) -> tuple[int, int, int]:
+        """Node counts along x, y, z: ``cells + 1``."""
+        return tuple(c + 1 for c in self.cells)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower corner of the domain (length), shape (3,)."""
+        return np.asarray(self.origin)
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper corner of the domain (length), shape (3,)."""
+        return self.lower + self.cell_size * np.asarray(self.cells)
+
+    @property
+    def has_constraints(self) -> bool:
+        """Whether any face carries a fixed or roller condition."""
+        return any(bc.kind != "free" for bc in self.boundaries.values())
+
+
+def node_constraints(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Per-node constraint masks and prescribed velocities from the face conditions.
+
+    Returns:
+        mask: int32 array, shape ``grid.nodes``; bit d (1, 2, 4) set when velocity component
+            d is prescribed at that node (and its acceleration is zero).
+        velocity: float64 array, shape ``grid.nodes + (3,)``: the prescribed components.
+    Where faces meet (edges, corners) each face's components are imposed; a component named
+    by two faces takes the later face's value in the order of :data:`FACES`.
+    """
+    mask = np.zeros(grid.nodes, dtype=np.int32)
+    vel = np.zeros(grid.nodes + (3,), dtype=np.float64)
+    for face in FACES:
+        bc = grid.boundaries.get(face)
+        if bc is None or bc.kind == "free":
+            continue
+        axis = "xyz".index(face[0])
+        index = 0 if face[1] == "-" else grid.nodes[axis] - 1
+        sl = [slice(None)] * 3
+        sl[axis] = index
+        sl = tuple(sl)
+        if bc.kind == "fixed":
+            mask[sl] |= 7
+            vel[sl] = np.broadcast_to(np.asarray(bc.velocity, dtype=float), (3,))
+        else:
+            mask[sl] |= 1 << axis
+            vel[sl + (axis,)] = float(bc.velocity)
+    return mask, vel

@@ -1,0 +1,131 @@
+"""Bodies (a shape filled with one material) and the particle state as arrays.
+
+The particle state is a structure of arrays on one device. Bodies are stored one after
+another, so each body's particles form a contiguous range; internal variables exist only
+for bodies whose material declares some.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Union
+
+import numpy as np
+import warp as wp
+
+from .geometry import Box, Cylinder, Points, Sphere, fill
+from .material import Material
+from .precision import Precision
+
+__all__ = ["Body", "ParticleState", "VelocityField"]
+
+VelocityField = Union[tuple, Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A body: a shape filled with particles of one material.
+
+    Attributes:
+        shape: a :class:`~warpmpm.geometry.Box`, ``Sphere``, ``Cylinder`` or ``Points``.
+        material: a :class:`~warpmpm.material.Material`.
+        density: mass density ρ (mass/length³), > 0; particle mass m_p = ρ V_p.
+        ppc: particles per cell per axis (int or three ints); ignored for ``Points``.
+        velocity: initial velocity (length/time): a 3-vector, or a function mapping
+            positions (n, 3) to velocities (n, 3).
+        stress: initial Cauchy stress (stress units): None (zero), a 3x3 symmetric matrix,
+            or a function mapping positions (n, 3) to stresses (n, 3, 3).
+        name: label used in messages and outputs.
+    """
+
+    shape: object
+    material: Material
+    density: float
+    ppc: int | tuple[int, int, int] = 2
+    velocity: VelocityField = (0.0, 0.0, 0.0)
+    stress: object = None
+    name: str = "body"
+
+    def __post_init__(self):
+        if not isinstance(self.shape, (Box, Sphere, Cylinder, Points)):
+            raise TypeError(f"Body {self.name!r}: shape must be a Box, Sphere, Cylinder or Points, got {self.shape!r}")
+        if not isinstance(self.material, Material):
+            raise TypeError(f"Body {self.name!r}: material must be a warpmpm.Material, got {self.material!r}")
+        if not (math.isfinite(self.density) and self.density > 0):
+            raise ValueError(f"Body {self.name!r}: density must be > 0, got {self.density!r}")
+
+    def sample(self, cell_size: float, origin) -> dict[str, np.ndarray]:
+        """Particles of this body: positions, volumes, masses, velocities, stresses (float64)."""
+        x, vol = fill(self.shape, cell_size, self.ppc, origin)
+        n = len(x)
+        v = self.velocity(x) if callable(self.velocity) else np.broadcast_to(np.asarray(self.velocity, float), (n, 3))
+        v = np.asarray(v, dtype=float)
+        if v.shape != (n, 3) or not np.all(np.isfinite(v)):
+            raise ValueError(f"Body {self.name!r}: velocity must give finite values of shape ({n}, 3), got {v.shape}")
+        if self.stress is None:
+            s = np.zeros((n, 3, 3))
+        elif callable(self.stress):
+            s = np.asarray(self.stress(x), dtype=float)
+        else:
+            s = np.broadcast_to(np.asarray(self.stress, dtype=float), (n, 3, 3))
+        if s.shape != (n, 3, 3) or not np.all(np.isfinite(s)):
+            raise ValueError(f"Body {self.name!r}: stress must give finite values of shape ({n}, 3, 3)")
+        if not np.allclose(s, np.swapaxes(s, 1, 2)):
+            raise ValueError(f"Body {self.name!r}: the initial stress must be symmetric")
+        return {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
+
+
+class ParticleState:
+    """Particle arrays on one device (structure of arrays).
+
+    Attributes (n = number of particles):
+        x: two position buffers, shape (n,) of vec3 (length): a step reads x⁰ from one and
+            writes x¹ to the other, so stages after the gather still evaluate S_vp at x⁰.
+        parity: which buffer of ``x`` holds the current positions.
+        v: velocities, (n,) vec3 (length/time).
+        mass: (n,) (mass); constant.
+        volume: (n,) (length³).
+        stress: Cauchy stress, (n,) mat33 (stress).
+        internal: per body, its internal variables, shape (n_body, n_internal); an empty
+            array for bodies without any.
+        ranges: per body, its (start, count) in the particle arrays.
+    """
+
+    def __init__(self, bodies, samples, precision: Precision, device):
+        self.precision = precision
+        self.device = device
+        cat = {k: np.concatenate([s[k] for s in samples]) for k in samples[0]}
+        P = precision
+        self.n = len(cat["x"])
+        self.x = [wp.array(cat["x"], dtype=P.vec3, device=device), wp.array(cat["x"], dtype=P.vec3, device=device)]
+        self.parity = 0
+        self.v = wp.array(cat["v"], dtype=P.vec3, device=device)
+        self.mass = wp.array(cat["mass"], dtype=P.scalar, device=device)
+        self.volume = wp.array(cat["volume"], dtype=P.scalar, device=device)
+        self.stress = wp.array(cat["stress"], dtype=P.mat33, device=device)
+        self.ranges = []
+        self.internal = []
+        start = 0
+        for body, s in zip(bodies, samples):
+            count = len(s["x"])
+            self.ranges.append((start, count))
+            nq = int(body.material.n_internal)
+            if nq > 0:
+                q0 = np.asarray(body.material.initial_internal(count), dtype=float)
+                if q0.shape != (count, nq):
+                    raise ValueError(f"{type(body.material).__name__}.initial_internal must return shape ({count}, {nq})")
+                self.internal.append(wp.array(q0, dtype=P.scalar, device=device))
+            else:
+                self.internal.append(wp.zeros((0, 0), dtype=P.scalar, device=device))
+            start += count
+
+    @property
+    def positions(self) -> wp.array:
+        """The buffer holding the current positions."""
+        return self.x[self.parity]
+
+    def bytes(self) -> int:
+        """Device memory held by the particle arrays (bytes)."""
+        arrays = [*self.x, self.v, self.mass, self.volume, self.stress, *self.internal]
+        return sum(a.capacity for a in arrays)

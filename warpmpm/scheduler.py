@@ -1,0 +1,112 @@
+"""Update schemes as explicit sequences of stages that share the same kernels.
+
+A :class:`Scheme` is a name and a tuple of :class:`Stage`; the solver turns each stage into
+kernel launches. A new order (USAVG, say) is a new sequence registered with
+:func:`register_scheme`, not a new solver.
+
+Stages (paper Sec. 2.2):
+
+=====================  =====================================================================
+``p2g``                clear the grid; scatter mass and momentum (Eqs. 4-5)
+``grid_velocity``      v⁰ = p/m (Eq. 6) with the tiny-mass guard; boundary conditions
+``stress(v0)``         Δε⁰ from v⁰ (Eq. 7) and the material update (Eq. 8)        — USF
+``force``              scatter internal force (Eq. 9); body force enters in ``grid_update``
+``grid_update``        a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11); boundary conditions
+``g2p``                x¹, v¹_p by FLIP increments (Eqs. 12-13)
+``stress(v1)``         Δε¹ from v¹ (Eq. 14) and the material update (Eq. 15)       — USL
+``remap``              re-scatter m_p v¹_p at x⁰ and divide by m_v: ṽ (MUSL)
+``stress(vt)``         Δε from ṽ and the material update                           — MUSL
+=====================  =====================================================================
+
+Every strain increment is evaluated with ∇S_vp at x⁰ (the grid moves with the material
+during the step), which is what makes the ledger identities (Eq. 34) exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+__all__ = ["Stage", "Scheme", "SCHEMES", "register_scheme", "get_scheme"]
+
+StageKind = Literal["p2g", "grid_velocity", "stress", "force", "grid_update", "g2p", "remap"]
+VelocityField = Literal["v0", "v1", "vt"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of a step.
+
+    Attributes:
+        kind: what the stage does (see the module table).
+        field: for ``stress``: which node velocities give the strain increment —
+            ``"v0"`` (Eq. 7), ``"v1"`` (Eq. 14) or ``"vt"`` (MUSL's re-mapped ṽ).
+        fraction: for ``stress``: the fraction of the step's increment it applies
+            (1, or ½ for schemes that split the update).
+    """
+
+    kind: StageKind
+    field: VelocityField | None = None
+    fraction: float = 1.0
+
+    def __post_init__(self):
+        if self.kind == "stress" and self.field not in ("v0", "v1", "vt"):
+            raise ValueError(f"a stress stage needs field 'v0', 'v1' or 'vt', got {self.field!r}")
+        if not 0.0 < self.fraction <= 1.0:
+            raise ValueError(f"stage fraction must lie in (0, 1], got {self.fraction}")
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """A named stage sequence. ``doc`` says what it is, for listings."""
+
+    name: str
+    stages: tuple[Stage, ...]
+    doc: str = ""
+
+    def __post_init__(self):
+        kinds = [s.kind for s in self.stages]
+        for needed in ("p2g", "grid_velocity", "force", "grid_update", "g2p"):
+            if kinds.count(needed) < 1:
+                raise ValueError(f"scheme {self.name!r} lacks a {needed!r} stage")
+        if "stress" not in kinds:
+            raise ValueError(f"scheme {self.name!r} never updates the stress")
+        for s in self.stages:
+            if s.kind == "stress" and s.field == "vt" and "remap" not in kinds[: self.stages.index(s)]:
+                raise ValueError(f"scheme {self.name!r}: stress(vt) needs a 'remap' stage before it")
+
+    @property
+    def needs_remap(self) -> bool:
+        return any(s.kind == "remap" for s in self.stages)
+
+
+_P2G = Stage("p2g")
+_GV = Stage("grid_velocity")
+_F = Stage("force")
+_GU = Stage("grid_update")
+_G2P = Stage("g2p")
+
+SCHEMES: dict[str, Scheme] = {}
+
+
+def register_scheme(scheme: Scheme) -> Scheme:
+    """Make ``scheme`` selectable by name in :class:`~warpmpm.solver.SolverConfig`."""
+    SCHEMES[scheme.name] = scheme
+    return scheme
+
+
+register_scheme(Scheme("USF", (_P2G, _GV, Stage("stress", "v0"), _F, _GU, _G2P),
+                       "update stress first: Δε⁰ from v⁰ (Eqs. 7-8)"))
+register_scheme(Scheme("USL", (_P2G, _GV, _F, _GU, _G2P, Stage("stress", "v1")),
+                       "update stress last: Δε¹ from v¹ (Eqs. 14-15)"))
+register_scheme(Scheme("MUSL", (_P2G, _GV, _F, _GU, _G2P, Stage("remap"), Stage("stress", "vt")),
+                       "modified USL: Δε from the updated particle velocities re-mapped to the grid"))
+
+
+def get_scheme(name: str) -> Scheme:
+    """The registered scheme called ``name`` (case-insensitive)."""
+    key = name.upper() if isinstance(name, str) else name
+    try:
+        return SCHEMES[key]
+    except KeyError:
+        raise ValueError(f"unknown scheme {name!r}: choose one of {', '.join(SCHEMES)}") from None
