@@ -1,0 +1,92 @@
+"""Throughput of the standard scene: particle-updates per second (particles × steps / s).
+
+Scene: a free hypoelastic block (E = 1e4, ν = 0.3, ρ = 1) in a breathing motion, 2×2×2
+particles per cell, linear hat functions; scheme USL by default. Timing is after warm-up
+and compilation, synchronised. Prints a table last and writes JSON with ``--json``.
+
+    python benchmarks/throughput.py --device cpu --sizes 15 16 17
+    python benchmarks/throughput.py --device cuda:0 --sizes 15 18 21 24 --precision float32 float64 --energy off on
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+import warp as wp
+
+import warpmpm as mpm
+from materials import Hypoelastic
+
+
+def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None):
+    """Cube of k³ cells × 8 particles ≈ 2**log2_particles, in a grid with 2 cells of margin."""
+    cells = max(2, round((2**log2_particles / 8) ** (1 / 3)))
+    margin = 2
+    n = cells + 2 * margin
+    grid = mpm.Grid(cell_size=1.0, cells=(n, n, n))
+    c = margin + cells / 2
+
+    def velocity(x):
+        return 1e-3 * (x - c)  # slow breathing: stays well inside its cells for the timing
+
+    body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), material or Hypoelastic(E=1e4, nu=0.3),
+                    density=1.0, ppc=2, velocity=velocity)
+    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=energy,
+                           ledger_chunk=256)
+    return grid, [body], cfg
+
+
+def measure(log2n, scheme, precision, device, energy, steps, material=None):
+    t0 = time.perf_counter()
+    sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material))
+    sim.run(4)  # compile, load, capture
+    wp.synchronize_device(sim.device)
+    setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim.run(steps)
+    wp.synchronize_device(sim.device)
+    wall = time.perf_counter() - t0
+    n = sim.state.n
+    return {
+        "device": str(sim.device), "device_name": sim.device.name, "particles": n, "steps": steps,
+        "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup,
+        "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[15, 16, 17], help="log2 of particle counts")
+    ap.add_argument("--precision", nargs="+", default=["float32"])
+    ap.add_argument("--energy", nargs="+", default=["off"], choices=["off", "on"])
+    ap.add_argument("--scheme", default="USL")
+    ap.add_argument("--steps", type=int, default=None, help="timed steps (default: ~2e8 / particles, 10..200)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    device = args.device or mpm.default_device()
+    rows = []
+    for prec in args.precision:
+        for en in args.energy:
+            for s in args.sizes:
+                steps = args.steps or int(min(200, max(10, 2e8 / 2**s if "cuda" in device else 4e6 / 2**s)))
+                rows.append(measure(s, args.scheme, prec, device, en == "on", steps))
+                r = rows[-1]
+                print(f"  {r['particles']:>9d} particles {prec} ledger={en}: {r['updates_per_s']:.3e} /s", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    print(f"\nthroughput, scheme {args.scheme}, device {rows[0]['device']} ({rows[0]['device_name']})")
+    print(f"{'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} {'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s}")
+    for r in rows:
+        print(f"{r['particles']:>10d} {r['precision']:>9s} {('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
+              f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()
