@@ -120,3 +120,21 @@ def test_cfl_time_step():
     v_max = np.max(np.linalg.norm(sim.particles()["v"], axis=1))
     assert math.isclose(sim.critical_dt, 1.0 / (c + v_max), rel_tol=1e-6)
     assert math.isclose(sim.dt, 0.5 * sim.critical_dt)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_fused_stages_match_separate_stages(device, scheme):
+    """Stage fusion (force into p2g, gather with the USL stress update) changes no result."""
+    out = []
+    for fuse in (True, False):
+        sc = bar_scene(mode=5, scheme=scheme, device=device, energy=True)
+        cfg = mpm.SolverConfig(**{**sc.config.__dict__, "fuse": fuse})
+        sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
+        sim.run(300)
+        out.append((sim.particles(), sim.ledger.terms(), len(sim._programs[0])))
+    (p_f, t_f, n_f), (p_s, t_s, n_s) = out
+    if scheme != "USF":
+        assert n_f < n_s  # fewer launches
+    for key in ("x", "v", "stress", "volume"):
+        np.testing.assert_allclose(p_f[key], p_s[key], rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(p_s[key]))))
+    np.testing.assert_allclose(t_f["total"], t_s["total"], rtol=1e-12)

@@ -29,6 +29,7 @@ __all__ = [
     "make_grid_update",
     "make_g2p",
     "make_stress_update",
+    "make_g2p_stress",
     "make_ledger_remap",
     "make_ledger_advance",
 ]
@@ -65,14 +66,17 @@ def _stencil_helpers(prec: Precision, shape: ShapeFunction):
 
 
 @functools.cache
-def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool):
-    """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes.
+def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False):
+    """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
+    when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
+    (allowed when no stress update comes between the two scatters, as in USL and MUSL).
 
     Particles whose stencil leaves the grid are skipped and counted in ``status``.
     Without ``with_mass`` it re-scatters momentum m_p v_p only (MUSL's re-mapping).
+    Arguments a variant does not use may be None.
     """
-    scalar, vec3 = prec.scalar, prec.vec3
-    S, W = shape.stencil, shape.weight
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
 
     @wp.kernel(**_KERNEL)
@@ -80,10 +84,13 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool):
         x: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
         m: wp.array(dtype=scalar),
+        sigma: wp.array(dtype=mat33),
+        vol: wp.array(dtype=scalar),
         origin: vec3,
         inv_dx: scalar,
         grid_m: wp.array3d(dtype=scalar),
         grid_p: wp.array3d(dtype=vec3),
+        grid_f: wp.array3d(dtype=vec3),
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
@@ -94,15 +101,25 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool):
             return
         mp = m[p]
         mv = mp * v[p]
+        sv = mat33()
+        if wp.static(with_force):
+            sv = -vol[p] * sigma[p]
         for a in range(S):
-            wx = W(xg[0] - scalar(b[0] + a))
+            tx = xg[0] - scalar(b[0] + a)
+            wx = W(tx)
             for c in range(S):
-                wy = W(xg[1] - scalar(b[1] + c))
+                ty = xg[1] - scalar(b[1] + c)
+                wy = W(ty)
                 for d in range(S):
-                    w = wx * wy * W(xg[2] - scalar(b[2] + d))
+                    tz = xg[2] - scalar(b[2] + d)
+                    wz = W(tz)
+                    w = wx * wy * wz
                     if wp.static(with_mass):
                         wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, w * mp)
                     wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * mv)
+                    if wp.static(with_force):
+                        grad = vec3(DW(tx) * wy * wz, wx * DW(ty) * wz, wx * wy * DW(tz)) * inv_dx
+                        wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
 
     return p2g
 
@@ -249,18 +266,100 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
     return grid_update
 
 
-@functools.cache
-def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
-    """Gather with FLIP increments: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12), v¹_p = v⁰_p + Σ S Δv Δt-free
-    form Σ S (v¹_v − v⁰_v) (Eqs. 13, 22-23). Reads x⁰ and writes x¹ to a second array, so later
-    stages of the step still see S_vp at x⁰. With ``ledger``: point kinetic energies
-    (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum), and the grid kinetic
-    energy change written as Eq. 34, −½Σ σ:(Δε⁰+Δε¹)V with σ the stress on the particle now
-    (the one that made the forces)."""
+def _gather_func(prec: Precision, shape: ShapeFunction, want_grad0: bool, want_grad1: bool):
+    """``wp.func`` gathering, at one particle, Σ S v¹ (Eq. 12), Σ S (v¹ − v⁰) (Eqs. 13, 23) and,
+    when wanted, the velocity gradients Σ v⁰ ⊗ ∇S and Σ v¹ ⊗ ∇S (Eqs. 7, 14)."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
-    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    need_dw = want_grad0 or want_grad1
+
+    @wp.func
+    def gather(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3)):
+        vsum = vec3()
+        dvp = vec3()
+        grad0 = mat33()
+        grad1 = mat33()
+        for a in range(S):
+            tx = xg[0] - scalar(b[0] + a)
+            wx = W(tx)
+            dwx = scalar(0.0)
+            if wp.static(need_dw):
+                dwx = DW(tx) * inv_dx
+            for c in range(S):
+                ty = xg[1] - scalar(b[1] + c)
+                wy = W(ty)
+                dwy = scalar(0.0)
+                if wp.static(need_dw):
+                    dwy = DW(ty) * inv_dx
+                for d in range(S):
+                    tz = xg[2] - scalar(b[2] + d)
+                    wz = W(tz)
+                    w = wx * wy * wz
+                    nv0 = grid_v0[b[0] + a, b[1] + c, b[2] + d]
+                    nv1 = grid_v1[b[0] + a, b[1] + c, b[2] + d]
+                    vsum += w * nv1
+                    dvp += w * (nv1 - nv0)
+                    if wp.static(need_dw):
+                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
+                        if wp.static(want_grad0):
+                            grad0 += wp.outer(nv0, grad)
+                        if wp.static(want_grad1):
+                            grad1 += wp.outer(nv1, grad)
+        return vsum, dvp, grad0, grad1
+
+    return gather
+
+
+def _finish_func(prec: Precision, with_ledger: bool):
+    """``wp.func`` writing x¹, v¹_p (Eqs. 12-13), flagging non-finite values, and adding the
+    point terms of the ledger: Eq. 21, ½ m_p|Δv_p|² (Eq. 24), momentum, and Eq. 34's
+    −½ σ:(Δε⁰+Δε¹) V with the force-making stress ``s_force``."""
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     f64 = wp.float64
+
+    @wp.func
+    def finish(
+        p: int, xp: vec3, vsum: vec3, dvp: vec3, grad0: mat33, grad1: mat33, s_force: mat33, dt: scalar,
+        x1: wp.array(dtype=vec3), v: wp.array(dtype=vec3), m: wp.array(dtype=scalar), vol: wp.array(dtype=scalar),
+        ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32),
+    ):
+        xp1 = xp + dt * vsum
+        x1[p] = xp1
+        vp0 = v[p]
+        vp1 = vp0 + dvp
+        v[p] = vp1
+        if not (wp.isfinite(xp1) and wp.isfinite(vp1)):
+            wp.atomic_add(status, STATUS_NONFINITE, 1)
+            wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
+        if wp.static(with_ledger):
+            r = ledger_row[0]
+            half = f64(0.5)
+            mp = f64(m[p])
+            g = grad0 + grad1
+            deps_sum = scalar(0.5) * (g + wp.transpose(g)) * dt
+            wp.atomic_add(ledger, r, E.KE_POINTS0, half * mp * f64(wp.dot(vp0, vp0)))
+            wp.atomic_add(ledger, r, E.KE_POINTS1, half * mp * f64(wp.dot(vp1, vp1)))
+            wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
+            wp.atomic_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
+            wp.atomic_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
+            wp.atomic_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
+            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(s_force, deps_sum)) * f64(vol[p]))
+
+    return finish
+
+
+@functools.cache
+def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
+    """Gather with FLIP increments: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12), v¹_p = v⁰_p + Σ S (v¹ − v⁰)
+    (Eqs. 13, 22-23). Reads x⁰ and writes x¹ to a second array, so later stages of the step
+    still see S_vp at x⁰. With ``with_ledger``: point kinetic energies (Eq. 21),
+    ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum), and the grid kinetic energy change
+    written as Eq. 34, −½Σ σ:(Δε⁰+Δε¹)V with σ the stress on the particle now (the one that
+    made the forces)."""
+    vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
+    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    gather = _gather_func(prec, shape, with_ledger, with_ledger)
+    finish = _finish_func(prec, with_ledger)
 
     @wp.kernel(**_KERNEL)
     def g2p(
@@ -285,51 +384,11 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
         if not stencil_inside(b, grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2]):
             x1[p] = xp  # already counted by p2g; left in place, the run stops with an error
             return
-        vsum = vec3()
-        dvp = vec3()
-        grad0 = mat33()
-        grad1 = mat33()
-        for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = DW(tx) * inv_dx
-            for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
-                dwy = DW(ty) * inv_dx
-                for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
-                    w = wx * wy * wz
-                    nv0 = grid_v0[b[0] + a, b[1] + c, b[2] + d]
-                    nv1 = grid_v1[b[0] + a, b[1] + c, b[2] + d]
-                    vsum += w * nv1
-                    dvp += w * (nv1 - nv0)
-                    if wp.static(with_ledger):
-                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
-                        grad0 += wp.outer(nv0, grad)
-                        grad1 += wp.outer(nv1, grad)
-        xp1 = xp + dt * vsum
-        x1[p] = xp1
-        vp0 = v[p]
-        vp1 = vp0 + dvp
-        v[p] = vp1
-        if not (wp.isfinite(xp1) and wp.isfinite(vp1)):
-            wp.atomic_add(status, STATUS_NONFINITE, 1)
-            wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
+        vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
+        s_force = mat33()
         if wp.static(with_ledger):
-            r = ledger_row[0]
-            half = f64(0.5)
-            mp = f64(m[p])
-            g = grad0 + grad1
-            deps_sum = scalar(0.5) * (g + wp.transpose(g)) * dt
-            wp.atomic_add(ledger, r, E.KE_POINTS0, half * mp * f64(wp.dot(vp0, vp0)))
-            wp.atomic_add(ledger, r, E.KE_POINTS1, half * mp * f64(wp.dot(vp1, vp1)))
-            wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
-            wp.atomic_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
-            wp.atomic_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
-            wp.atomic_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
-            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(sigma[p], deps_sum)) * f64(vol[p]))
+            s_force = sigma[p]
+        finish(p, xp, vsum, dvp, grad0, grad1, s_force, dt, x1, v, m, vol, ledger, ledger_row, status)
 
     return g2p
 
@@ -346,23 +405,57 @@ def _voigt(prec: Precision):
     return voigt_strain
 
 
+def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool):
+    """``wp.func`` applying one material update at particle p from its velocity gradient:
+    Δε = sym(∇v)h, ΔW = skew(∇v)h (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...)
+    (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h) unless volumes are held fixed, and the ledger's
+    stress terms: ½(σ⁰V¹ + σ¹V⁰):Δε (Eq. 30; Eq. 31 when V¹ = V⁰), ½ Δε:L:Δε V⁰
+    (Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume)."""
+    scalar, mat33 = prec.scalar, prec.mat33
+    voigt_strain = _voigt(prec)
+    f64 = wp.float64
+
+    @wp.func
+    def apply_stress(
+        p: int, t: int, grad: mat33, h: scalar, sigma: wp.array(dtype=mat33), vol: wp.array(dtype=scalar),
+        q: wp.array2d(dtype=scalar), params: params_type,
+        ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32),
+    ):
+        gt = wp.transpose(grad)
+        deps = scalar(0.5) * (grad + gt) * h
+        dspin = scalar(0.5) * (grad - gt) * h
+        s0 = sigma[p]
+        s1, L, diss = update(params, s0, deps, dspin, h, q, t)
+        sigma[p] = s1
+        v0 = vol[p]
+        v1 = v0
+        if wp.static(update_volume):
+            v1 = v0 * wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
+            vol[p] = v1
+        if wp.static(with_ledger):
+            r = ledger_row[0]
+            half = f64(0.5)
+            dse = half * (f64(wp.ddot(s0, deps)) * f64(v1) + f64(wp.ddot(s1, deps)) * f64(v0))
+            e6 = voigt_strain(deps)
+            wp.atomic_add(ledger, r, E.DSE, dse)
+            wp.atomic_add(ledger, r, E.LFORM, half * f64(wp.dot(e6, L * e6)) * f64(v0))
+            wp.atomic_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
+
+    return apply_stress
+
+
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
-    MUSL's re-mapped velocities), the material update σ¹ = update(σ⁰, Δε, ...) (Eqs. 8/15),
-    and the volume update V¹ = V⁰ det(I + ∇v Δt) unless volumes are held fixed.
+    MUSL's re-mapped velocities) and the material update (see ``_apply_stress_func``).
 
     Launched per body over its particle range ``[offset, offset + n)``; ``q`` holds that
     body's internal variables. ``fraction`` scales the increment (1, or ½ for split updates).
-    With ``ledger``: the strain-energy increment by the trapezoid rule, ½(σ⁰V¹ + σ¹V⁰):Δε
-    (Eq. 30; Eq. 31 when V¹ = V⁰), the tangent form ½ Δε:L:Δε V⁰ (Eqs. 42-43, 50-51), and
-    the dissipated energy (material's dissipation density × mean volume).
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    voigt_strain = _voigt(prec)
-    f64 = wp.float64
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger)
 
     @wp.kernel(**_KERNEL)
     def stress_update(
@@ -399,28 +492,56 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
                     wz = W(tz)
                     gw = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
                     grad += wp.outer(grid_v[b[0] + a, b[1] + c, b[2] + d], gw)
-        h = dt * fraction
-        gt = wp.transpose(grad)
-        deps = scalar(0.5) * (grad + gt) * h
-        dspin = scalar(0.5) * (grad - gt) * h
-        s0 = sigma[p]
-        s1, L, diss = update(params, s0, deps, dspin, h, q, t)
-        sigma[p] = s1
-        v0 = vol[p]
-        v1 = v0
-        if wp.static(update_volume):
-            v1 = v0 * wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
-            vol[p] = v1
-        if wp.static(with_ledger):
-            r = ledger_row[0]
-            half = f64(0.5)
-            dse = half * (f64(wp.ddot(s0, deps)) * f64(v1) + f64(wp.ddot(s1, deps)) * f64(v0))
-            e6 = voigt_strain(deps)
-            wp.atomic_add(ledger, r, E.DSE, dse)
-            wp.atomic_add(ledger, r, E.LFORM, half * f64(wp.dot(e6, L * e6)) * f64(v0))
-            wp.atomic_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
+        apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, ledger, ledger_row)
 
     return stress_update
+
+
+@functools.cache
+def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool):
+    """The gather (``make_g2p``) fused with the USL stress update from v¹ (Eq. 14-15): one
+    pass over a body's particles evaluates the stencil once for x¹, v¹_p and ∇v¹ at x⁰.
+    Same results as the two stages in sequence, to round-off."""
+    vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
+    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    gather = _gather_func(prec, shape, with_ledger, True)
+    finish = _finish_func(prec, with_ledger)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger)
+
+    @wp.kernel(**_KERNEL)
+    def g2p_stress(
+        offset: int,
+        x0: wp.array(dtype=vec3),
+        x1: wp.array(dtype=vec3),
+        v: wp.array(dtype=vec3),
+        grid_v0: wp.array3d(dtype=vec3),
+        grid_v1: wp.array3d(dtype=vec3),
+        origin: vec3,
+        inv_dx: scalar,
+        dt: scalar,
+        fraction: scalar,
+        m: wp.array(dtype=scalar),
+        sigma: wp.array(dtype=mat33),
+        vol: wp.array(dtype=scalar),
+        q: wp.array2d(dtype=scalar),
+        params: params_type,
+        ledger: wp.array2d(dtype=wp.float64),
+        ledger_row: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
+    ):
+        t = wp.tid()
+        p = offset + t
+        xp = x0[p]
+        xg, b = stencil_base(xp, origin, inv_dx)
+        if not stencil_inside(b, grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2]):
+            x1[p] = xp
+            return
+        vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
+        # Eq. 34 uses the force-making stress σ⁰ and the volume of the force scatter: before the update
+        finish(p, xp, vsum, dvp, grad0, grad1, sigma[p], dt, x1, v, m, vol, ledger, ledger_row, status)
+        apply_stress(p, t, grad1, dt * fraction, sigma, vol, q, params, ledger, ledger_row)
+
+    return g2p_stress
 
 
 @functools.cache

@@ -56,6 +56,10 @@ class SolverConfig:
             velocity and acceleration (the guard of Eq. 6 and Eq. 10 against tiny node mass).
         ledger_chunk: steps of ledger rows kept on the device between read-backs.
         cuda_graph: replay steps as CUDA graphs on CUDA devices.
+        fuse: fuse adjacent stages into one pass where the scheme allows (the force scatter
+            into the mass/momentum scatter when no stress update lies between them; the
+            gather with a following stress update from v¹). Same results to round-off;
+            False runs every stage as its own kernel (for comparison).
     """
 
     scheme: str = "USL"
@@ -70,6 +74,7 @@ class SolverConfig:
     mass_tolerance: float = 1e-10
     ledger_chunk: int = 4096
     cuda_graph: bool = True
+    fuse: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "scheme", get_scheme(self.scheme).name)
@@ -195,31 +200,54 @@ class Simulation:
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
         gv = K.make_grid_velocity(P, self._has_bc)
-        for stage in self.scheme.stages:
+        stages = list(self.scheme.stages)
+        kinds = [stg.kind for stg in stages]
+        # fusion plan: force into p2g when no stress update lies between them; g2p with a
+        # directly following stress(v1)
+        fuse_force = False
+        if cfg.fuse and "force" in kinds:
+            i_p2g, i_f = kinds.index("p2g"), kinds.index("force")
+            fuse_force = i_p2g < i_f and "stress" not in kinds[i_p2g:i_f]
+        skip = set()
+        for i, stage in enumerate(stages):
+            if i in skip:
+                continue
             if stage.kind == "p2g":
                 prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
-                launch(K.make_p2g(P, self.shape, True), st.n,
-                       [x0, st.v, st.mass, origin, inv_dx, self._grid_m, self._grid_v0, self._status])
+                launch(K.make_p2g(P, self.shape, True, fuse_force), st.n,
+                       [x0, st.v, st.mass, st.stress, st.volume, origin, inv_dx, self._grid_m, self._grid_v0,
+                        self._grid_v1, self._status])
             elif stage.kind == "grid_velocity":
                 launch(gv, nodes, [self._grid_m, self._grid_v0, m_tiny, self._bc_mask, self._bc_vel])
             elif stage.kind == "stress":
-                for body, mk, q, (start, count) in zip(self.bodies, self._materials, st.internal, st.ranges):
+                for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                     kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on)
                     launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, dt, P.scalar(stage.fraction),
                                          st.stress, st.volume, q, mk.params, lrows, lrow])
             elif stage.kind == "force":
-                launch(K.make_p2g_force(P, self.shape), st.n, [x0, st.stress, st.volume, origin, inv_dx, self._grid_v1])
+                if not fuse_force:
+                    launch(K.make_p2g_force(P, self.shape), st.n,
+                           [x0, st.stress, st.volume, origin, inv_dx, self._grid_v1])
             elif stage.kind == "grid_update":
                 launch(K.make_grid_update(P, self._has_bc, ledger_on), nodes,
                        [self._grid_m, self._grid_v0, self._grid_v1, dt, gravity, m_tiny, self._bc_mask, lrows, lrow])
             elif stage.kind == "g2p":
-                launch(K.make_g2p(P, self.shape, ledger_on), st.n,
-                       [x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
-                        st.mass, st.stress, st.volume, lrows, lrow, self._status])
+                nxt = stages[i + 1] if i + 1 < len(stages) else None
+                if cfg.fuse and nxt is not None and nxt.kind == "stress" and nxt.field == "v1":
+                    skip.add(i + 1)
+                    for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
+                        kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on)
+                        launch(kern, count, [start, x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
+                                             P.scalar(nxt.fraction), st.mass, st.stress, st.volume, q, mk.params,
+                                             lrows, lrow, self._status])
+                else:
+                    launch(K.make_g2p(P, self.shape, ledger_on), st.n,
+                           [x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
+                            st.mass, st.stress, st.volume, lrows, lrow, self._status])
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
-                launch(K.make_p2g(P, self.shape, False), st.n,
-                       [x0, st.v, st.mass, origin, inv_dx, self._grid_m, self._grid_vt, self._status])
+                launch(K.make_p2g(P, self.shape, False, False), st.n,
+                       [x0, st.v, st.mass, None, None, origin, inv_dx, self._grid_m, self._grid_vt, None, self._status])
                 launch(gv, nodes, [self._grid_m, self._grid_vt, m_tiny, self._bc_mask, self._bc_vel])
                 if ledger_on:
                     launch(K.make_ledger_remap(P), nodes,
