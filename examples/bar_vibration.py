@@ -16,9 +16,11 @@ L = 25, 25 cells (Δx = 1), 2 particles per cell per axis, E = 100, ρ = 1, v₀
 
 import argparse
 import sys
+from pathlib import Path
 
 from _common import add_run_options, positive_float, positive_int, print_summary
 
+from warpmpm import SimulationError
 from warpmpm.report import paper_figures, run_scene, write_outputs
 from warpmpm.scenes import bar_scene
 
@@ -39,6 +41,14 @@ def parse(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     a = parse(argv)
+    try:
+        return run(a)
+    except (ValueError, SimulationError) as e:  # bad combination of options, or a run that failed
+        print(f"{Path(__file__).name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+def run(a: argparse.Namespace) -> int:
     info = dict(problem="bar", mode=a.mode, cells=a.cells, ppc=a.ppc, dt_fraction=a.dt_fraction,
                 length=a.length, E=a.E, density=a.density, v0=a.v0)
     print(f"bar (Sec. 4.2), mode {a.mode}: L = {a.length:g}, {a.cells} cells, {a.ppc}^3 particles per cell, "

@@ -14,9 +14,11 @@ and, per scheme, <SCHEME>/summary.json and <SCHEME>/ledger.csv.
 
 import argparse
 import sys
+from pathlib import Path
 
 from _common import add_run_options, positive_float, print_summary
 
+from warpmpm import SimulationError
 from warpmpm.report import paper_figures, run_scene, write_outputs
 from warpmpm.scenes import single_point_scene
 
@@ -35,6 +37,14 @@ def parse(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     a = parse(argv)
+    try:
+        return run(a)
+    except (ValueError, SimulationError) as e:  # bad combination of options, or a run that failed
+        print(f"{Path(__file__).name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+def run(a: argparse.Namespace) -> int:
     info = dict(problem="single_point", mode=None, cells=1, ppc=1, dt_fraction=a.dt_fraction, length=1.0,
                 E=a.E, density=1.0, v0=a.v0, x0=a.x0, update_volume=a.update_volume)
     print(f"single material point (Sec. 4.1): E = {a.E:g}, x0 = {a.x0:g}, v0 = {a.v0:g}, "

@@ -209,3 +209,9 @@ def test_example_rejects_unknown_scheme(monkeypatch, capsys):
         mod.main(["--scheme", "usx"])
     err = capsys.readouterr().err
     assert "unknown scheme 'usx'" in err and "USF" in err
+
+
+def test_example_reports_an_unstable_time_step(monkeypatch, capsys):
+    mod = load_example("bar_vibration", monkeypatch)
+    assert mod.main(["--dt-fraction", "1.0", "--device", "cpu", "--scheme", "usf"]) == 2
+    assert "exceeds the stable limit" in capsys.readouterr().err
