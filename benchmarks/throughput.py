@@ -69,6 +69,8 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 reads log_level
+        wp.config.log_level = wp.LOG_WARNING
     device = args.device or mpm.default_device()
     rows = []
     for prec in args.precision:
