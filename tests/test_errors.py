@@ -65,6 +65,13 @@ def test_ledger_off_allocates_and_launches_nothing_for_it():
     on = mpm.Simulation(sc_on.grid, sc_on.bodies, sc_on.config)
     assert off.ledger is None and off._ledger_rows is None and off._ledger_totals is None
     assert on.device_bytes() > off.device_bytes()
-    assert len(off._programs[0]) == len(on._programs[0]) - 1  # only ledger_advance is extra
+    from warpmpm import kernels as K
+
+    P = off.precision
+    assert K.make_clock(P, False, False) in off.kernels and K.make_clock(P, True, False) in on.kernels
+    assert K.make_clock(P, True, False) not in off.kernels
+    assert K.make_grid_update(P, True, True) in on.kernels and K.make_grid_update(P, True, True) not in off.kernels
+    # the ledger-free kernels are shared, the ledger variants never launched without it
+    assert len(off.kernels) == len(on.kernels)
     with pytest.raises(RuntimeError, match="ledger is off"):
         off.ledger_totals()

@@ -19,7 +19,10 @@ Raw columns (per step, float64, energy units):
 ``g_ext``          Σ_v Δv_v·f_ext Δt (enters the tangent forms when a body force acts)
 ``dke_grid_eq34``  −½Σ_p σ:(Δε⁰+Δε¹)V with the force-making stress (Eq. 34)
 ``musl_d``         MUSL only: D = Σ_v (v¹_v − ṽ_v)·(m_vΔv_v − f_ext Δt), ṽ re-mapped velocities
-``momentum_x/y/z`` Σ_p m_p v¹_p after the step (not energy; for centre-of-mass velocity and checks)
+``momentum_x/y/z`` Σ_p m_p v¹_p after the step over the particles still present (not energy)
+``dt``             the step's time step (time)
+``removed_*``      mass, kinetic energy ½m|v¹|², strain energy and momentum of particles removed
+                   this step on leaving the grid (``SolverConfig(out_of_grid="remove")``)
 =================  ==========================================================================
 
 Derived (per step):
@@ -31,6 +34,11 @@ Derived (per step):
   ΔE_algorithm = −ΔKE_grid + W − ΔSE (Eq. 19; W = 0 in free vibration);
 * total error ΔE_error = −ΔE_interpolation − ΔE_algorithm (Eq. 17) = ΔKE_points + ΔSE − W;
 * tangent-stiffness forms of the algorithm and total error (see :func:`tangent_algorithm_error`).
+
+Balance: kinetic + strain (of the particles present) + removed = E₀ + Σ W + Σ ΔE_error, to
+round-off at every step. (Within a step a removed particle still counts in ΔKE_points and
+ΔSE, so the per-step error terms are those of the paper; its energy then leaves through
+``removed``.)
 """
 
 from __future__ import annotations
@@ -65,6 +73,13 @@ COLUMNS = (
     "momentum_x",
     "momentum_y",
     "momentum_z",
+    "dt",
+    "removed_mass",
+    "removed_ke",
+    "removed_se",
+    "removed_px",
+    "removed_py",
+    "removed_pz",
 )
 N_COLUMNS = len(COLUMNS)
 (
@@ -85,6 +100,13 @@ N_COLUMNS = len(COLUMNS)
     MOMENTUM_X,
     MOMENTUM_Y,
     MOMENTUM_Z,
+    DT,
+    REMOVED_MASS,
+    REMOVED_KE,
+    REMOVED_SE,
+    REMOVED_PX,
+    REMOVED_PY,
+    REMOVED_PZ,
 ) = range(N_COLUMNS)
 
 
@@ -124,13 +146,11 @@ class EnergyLedger:
 
     Attributes:
         scheme: the update scheme's name (selects the tangent form).
-        dt: time step (time).
         energy_initial: ½Σ m_p|v_p|² at the start (strain energy is measured from the
             initial state, so it starts at zero).
     """
 
     scheme: str
-    dt: float
     energy_initial: float
     _chunks: list = field(default_factory=list)
 
@@ -151,16 +171,17 @@ class EnergyLedger:
     def terms(self) -> dict[str, np.ndarray]:
         """Every per-step term of the paper and the running sums, each shape (steps,).
 
-        Keys: ``step``, ``time``, the raw columns, ``dke_points`` (Eq. 21), ``dke_grid``
+        Keys: ``step``, ``time`` (after the step), the raw columns, ``dke_points`` (Eq. 21), ``dke_grid``
         (Eq. 20), ``interpolation`` (Eq. 18), ``interpolation_eq24`` (Eq. 24), ``work``,
         ``algorithm`` (Eq. 19), ``error`` (Eq. 17), ``algorithm_tangent`` and
         ``error_tangent`` (Eqs. 42-43 / 50-51 / MUSL), ``kinetic`` and ``strain`` (energies
-        after each step), ``total`` (kinetic + strain), ``stored`` (strain − dissipated),
+        after each step, of the particles present), ``total`` (kinetic + strain), ``stored``
+        (strain − dissipated), ``removed`` (energy carried off by removed particles),
         and ``cum_*`` running sums of interpolation, algorithm, error, work, dissipation.
         """
         r = self.raw()
         n = len(r["dse"])
-        t: dict[str, np.ndarray] = {"step": np.arange(1, n + 1), "time": self.dt * np.arange(1, n + 1)}
+        t: dict[str, np.ndarray] = {"step": np.arange(1, n + 1), "time": np.cumsum(r["dt"])}
         t.update(r)
         t["dke_points"] = r["ke_points1"] - r["ke_points0"]
         t["dke_grid"] = r["ke_grid1"] - r["ke_grid0"]
@@ -174,10 +195,11 @@ class EnergyLedger:
             t["error_tangent"] = -t["interpolation_eq24"] - t["algorithm_tangent"]
         except ValueError:
             pass
-        t["kinetic"] = r["ke_points1"]
-        t["strain"] = np.cumsum(r["dse"])
+        t["kinetic"] = r["ke_points1"] - r["removed_ke"]
+        t["strain"] = np.cumsum(r["dse"] - r["removed_se"])
         t["total"] = t["kinetic"] + t["strain"]
         t["stored"] = t["strain"] - np.cumsum(r["dissipation"])
+        t["removed"] = np.cumsum(r["removed_ke"] + r["removed_se"])
         for name in ("interpolation", "algorithm", "error", "work", "dissipation"):
             t["cum_" + name] = np.cumsum(t[name])
         return t

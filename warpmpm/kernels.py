@@ -23,6 +23,10 @@ __all__ = [
     "STATUS_FIRST_OUT",
     "STATUS_NONFINITE",
     "STATUS_FIRST_NONFINITE",
+    "STATUS_NONFINITE_STEP",
+    "STATUS_REMOVED",
+    "STATUS_SIZE",
+    "make_clock",
     "make_p2g",
     "make_grid_velocity",
     "make_p2g_force",
@@ -31,14 +35,16 @@ __all__ = [
     "make_stress_update",
     "make_g2p_stress",
     "make_ledger_remap",
-    "make_ledger_advance",
 ]
 
 # slots of the int32 status array shared by the kernels
 STATUS_OUT_OF_GRID = 0  # number of particle-visits outside the grid (p2g)
 STATUS_FIRST_OUT = 1  # smallest index of such a particle
-STATUS_NONFINITE = 2  # number of particle-steps with a non-finite position or velocity (g2p)
+STATUS_NONFINITE = 2  # number of particle-steps with a non-finite position, velocity or stress
 STATUS_FIRST_NONFINITE = 3  # smallest index of such a particle
+STATUS_NONFINITE_STEP = 4  # earliest step (0-based, device counter) with a non-finite value
+STATUS_REMOVED = 5  # particles removed on leaving the grid (policy "remove")
+STATUS_SIZE = 6
 
 _KERNEL = dict(enable_backward=False, module="unique")
 
@@ -229,7 +235,7 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
         grid_m: wp.array3d(dtype=scalar),
         grid_v0: wp.array3d(dtype=vec3),
         grid_fv: wp.array3d(dtype=vec3),
-        dt: scalar,
+        dt_arr: wp.array(dtype=scalar),
         gravity: vec3,
         m_tiny: scalar,
         bc_mask: wp.array3d(dtype=wp.int32),
@@ -237,6 +243,7 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
         ledger_row: wp.array(dtype=wp.int32),
     ):
         i, j, k = wp.tid()
+        dt = dt_arr[0]
         m = grid_m[i, j, k]
         v0 = grid_v0[i, j, k]
         if m <= m_tiny:
@@ -310,46 +317,81 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_grad0: bool, want_g
     return gather
 
 
-def _finish_func(prec: Precision, with_ledger: bool):
+def _finish_func(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool, remove_out: bool):
     """``wp.func`` writing x¹, v¹_p (Eqs. 12-13), flagging non-finite values, and adding the
     point terms of the ledger: Eq. 21, ½ m_p|Δv_p|² (Eq. 24), momentum, and Eq. 34's
-    −½ σ:(Δε⁰+Δε¹) V with the force-making stress ``s_force``."""
+    −½ σ:(Δε⁰+Δε¹) V with the force-making stress ``s_force``.
+
+    ``track_vmax``: keep max |v¹_p| for the adaptive time step. ``remove_out``: a particle
+    whose new stencil leaves the grid is removed (mass, volume, velocity and stress set to
+    zero, position frozen at x⁰); its mass, momentum, kinetic and strain energy are booked
+    in the ledger's ``removed_*`` columns."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     f64 = wp.float64
 
     @wp.func
     def finish(
         p: int, xp: vec3, vsum: vec3, dvp: vec3, grad0: mat33, grad1: mat33, s_force: mat33, dt: scalar,
         x1: wp.array(dtype=vec3), v: wp.array(dtype=vec3), m: wp.array(dtype=scalar), vol: wp.array(dtype=scalar),
+        sigma: wp.array(dtype=mat33), origin: vec3, inv_dx: scalar, nodes: wp.vec3i,
+        vmax: wp.array(dtype=scalar), energy_p: wp.array(dtype=wp.float64), step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32),
-    ):
+    ) -> bool:
         xp1 = xp + dt * vsum
-        x1[p] = xp1
         vp0 = v[p]
         vp1 = vp0 + dvp
-        v[p] = vp1
+        removed = False
+        if wp.static(remove_out):
+            xg1, b1 = stencil_base(xp1, origin, inv_dx)
+            removed = not stencil_inside(b1, nodes[0], nodes[1], nodes[2])
+        if removed:
+            x1[p] = xp
+            v[p] = vec3()
+        else:
+            x1[p] = xp1
+            v[p] = vp1
         if not (wp.isfinite(xp1) and wp.isfinite(vp1)):
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
+            wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
+        if wp.static(track_vmax):
+            wp.atomic_max(vmax, 0, wp.length(vp1))
         if wp.static(with_ledger):
             r = ledger_row[0]
             half = f64(0.5)
             mp = f64(m[p])
             g = grad0 + grad1
             deps_sum = scalar(0.5) * (g + wp.transpose(g)) * dt
+            ke1 = half * mp * f64(wp.dot(vp1, vp1))
             wp.atomic_add(ledger, r, E.KE_POINTS0, half * mp * f64(wp.dot(vp0, vp0)))
-            wp.atomic_add(ledger, r, E.KE_POINTS1, half * mp * f64(wp.dot(vp1, vp1)))
+            wp.atomic_add(ledger, r, E.KE_POINTS1, ke1)
             wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
-            wp.atomic_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
-            wp.atomic_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
-            wp.atomic_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
             wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(s_force, deps_sum)) * f64(vol[p]))
+            if removed:
+                wp.atomic_add(ledger, r, E.REMOVED_MASS, mp)
+                wp.atomic_add(ledger, r, E.REMOVED_KE, ke1)
+                wp.atomic_add(ledger, r, E.REMOVED_SE, energy_p[p])
+                wp.atomic_add(ledger, r, E.REMOVED_PX, mp * f64(vp1[0]))
+                wp.atomic_add(ledger, r, E.REMOVED_PY, mp * f64(vp1[1]))
+                wp.atomic_add(ledger, r, E.REMOVED_PZ, mp * f64(vp1[2]))
+            else:
+                wp.atomic_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
+                wp.atomic_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
+                wp.atomic_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
+        if removed:
+            wp.atomic_add(status, STATUS_REMOVED, 1)
+            m[p] = scalar(0.0)
+            vol[p] = scalar(0.0)
+            sigma[p] = mat33()
+        return removed
 
     return finish
 
 
 @functools.cache
-def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
+def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool = False,
+             remove_out: bool = False):
     """Gather with FLIP increments: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12), v¹_p = v⁰_p + Σ S (v¹ − v⁰)
     (Eqs. 13, 22-23). Reads x⁰ and writes x¹ to a second array, so later stages of the step
     still see S_vp at x⁰. With ``with_ledger``: point kinetic energies (Eq. 21),
@@ -359,7 +401,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     gather = _gather_func(prec, shape, with_ledger, with_ledger)
-    finish = _finish_func(prec, with_ledger)
+    finish = _finish_func(prec, shape, with_ledger, track_vmax, remove_out)
 
     @wp.kernel(**_KERNEL)
     def g2p(
@@ -370,25 +412,35 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool):
         grid_v1: wp.array3d(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
-        dt: scalar,
+        dt_arr: wp.array(dtype=scalar),
         m: wp.array(dtype=scalar),
         sigma: wp.array(dtype=mat33),
         vol: wp.array(dtype=scalar),
+        vmax: wp.array(dtype=scalar),
+        energy_p: wp.array(dtype=wp.float64),
+        step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
         ledger_row: wp.array(dtype=wp.int32),
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
+        dt = dt_arr[0]
         xp = x0[p]
+        nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
-        if not stencil_inside(b, grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2]):
+        if not stencil_inside(b, nodes[0], nodes[1], nodes[2]):
             x1[p] = xp  # already counted by p2g; left in place, the run stops with an error
             return
+        if wp.static(remove_out):
+            if m[p] <= scalar(0.0):  # removed earlier: frozen
+                x1[p] = xp
+                return
         vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
         s_force = mat33()
         if wp.static(with_ledger):
             s_force = sigma[p]
-        finish(p, xp, vsum, dvp, grad0, grad1, s_force, dt, x1, v, m, vol, ledger, ledger_row, status)
+        finish(p, xp, vsum, dvp, grad0, grad1, s_force, dt, x1, v, m, vol, sigma, origin, inv_dx, nodes,
+               vmax, energy_p, step, ledger, ledger_row, status)
 
     return g2p
 
@@ -405,12 +457,16 @@ def _voigt(prec: Precision):
     return voigt_strain
 
 
-def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool):
+def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
+                       track_energy: bool = False):
     """``wp.func`` applying one material update at particle p from its velocity gradient:
     Δε = sym(∇v)h, ΔW = skew(∇v)h (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...)
     (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h) unless volumes are held fixed, and the ledger's
     stress terms: ½(σ⁰V¹ + σ¹V⁰):Δε (Eq. 30; Eq. 31 when V¹ = V⁰), ½ Δε:L:Δε V⁰
-    (Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume)."""
+    (Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume).
+    ``track_energy``: also accumulate each particle's strain-energy increments in ``energy_p``
+    (needed to book the energy of particles removed from the grid). A non-finite new stress
+    is flagged in ``status``."""
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
     f64 = wp.float64
@@ -418,8 +474,9 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
     @wp.func
     def apply_stress(
         p: int, t: int, grad: mat33, h: scalar, sigma: wp.array(dtype=mat33), vol: wp.array(dtype=scalar),
-        q: wp.array2d(dtype=scalar), params: params_type,
-        ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32),
+        q: wp.array2d(dtype=scalar), params: params_type, energy_p: wp.array(dtype=wp.float64),
+        step: wp.array(dtype=wp.int32), ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
     ):
         gt = wp.transpose(grad)
         deps = scalar(0.5) * (grad + gt) * h
@@ -427,6 +484,10 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
         s0 = sigma[p]
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         sigma[p] = s1
+        if not wp.isfinite(s1):
+            wp.atomic_add(status, STATUS_NONFINITE, 1)
+            wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
+            wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
         v0 = vol[p]
         v1 = v0
         if wp.static(update_volume):
@@ -438,6 +499,8 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
             dse = half * (f64(wp.ddot(s0, deps)) * f64(v1) + f64(wp.ddot(s1, deps)) * f64(v0))
             e6 = voigt_strain(deps)
             wp.atomic_add(ledger, r, E.DSE, dse)
+            if wp.static(track_energy):
+                energy_p[p] = energy_p[p] + dse
             wp.atomic_add(ledger, r, E.LFORM, half * f64(wp.dot(e6, L * e6)) * f64(v0))
             wp.atomic_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
 
@@ -445,7 +508,8 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
 
 
 @functools.cache
-def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool):
+def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
+                       track_energy: bool = False):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see ``_apply_stress_func``).
 
@@ -455,7 +519,7 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy)
 
     @wp.kernel(**_KERNEL)
     def stress_update(
@@ -464,16 +528,20 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
         grid_v: wp.array3d(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
-        dt: scalar,
+        dt_arr: wp.array(dtype=scalar),
         fraction: scalar,
         sigma: wp.array(dtype=mat33),
         vol: wp.array(dtype=scalar),
         q: wp.array2d(dtype=scalar),
         params: params_type,
+        energy_p: wp.array(dtype=wp.float64),
+        step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
         ledger_row: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
     ):
         t = wp.tid()
+        dt = dt_arr[0]
         p = offset + t
         xg, b = stencil_base(x0[p], origin, inv_dx)
         if not stencil_inside(b, grid_v.shape[0], grid_v.shape[1], grid_v.shape[2]):
@@ -492,21 +560,22 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
                     wz = W(tz)
                     gw = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
                     grad += wp.outer(grid_v[b[0] + a, b[1] + c, b[2] + d], gw)
-        apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, ledger, ledger_row)
+        apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, ledger_row, status)
 
     return stress_update
 
 
 @functools.cache
-def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool):
+def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
+                    track_vmax: bool = False, remove_out: bool = False):
     """The gather (``make_g2p``) fused with the USL stress update from v¹ (Eq. 14-15): one
     pass over a body's particles evaluates the stencil once for x¹, v¹_p and ∇v¹ at x⁰.
     Same results as the two stages in sequence, to round-off."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     gather = _gather_func(prec, shape, with_ledger, True)
-    finish = _finish_func(prec, with_ledger)
-    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger)
+    finish = _finish_func(prec, shape, with_ledger, track_vmax, remove_out)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, remove_out and with_ledger)
 
     @wp.kernel(**_KERNEL)
     def g2p_stress(
@@ -518,28 +587,39 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         grid_v1: wp.array3d(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
-        dt: scalar,
+        dt_arr: wp.array(dtype=scalar),
         fraction: scalar,
         m: wp.array(dtype=scalar),
         sigma: wp.array(dtype=mat33),
         vol: wp.array(dtype=scalar),
         q: wp.array2d(dtype=scalar),
         params: params_type,
+        vmax: wp.array(dtype=scalar),
+        energy_p: wp.array(dtype=wp.float64),
+        step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
         ledger_row: wp.array(dtype=wp.int32),
         status: wp.array(dtype=wp.int32),
     ):
         t = wp.tid()
+        dt = dt_arr[0]
         p = offset + t
         xp = x0[p]
+        nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
-        if not stencil_inside(b, grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2]):
+        if not stencil_inside(b, nodes[0], nodes[1], nodes[2]):
             x1[p] = xp
             return
+        if wp.static(remove_out):
+            if m[p] <= scalar(0.0):  # removed earlier: frozen
+                x1[p] = xp
+                return
         vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
         # Eq. 34 uses the force-making stress σ⁰ and the volume of the force scatter: before the update
-        finish(p, xp, vsum, dvp, grad0, grad1, sigma[p], dt, x1, v, m, vol, ledger, ledger_row, status)
-        apply_stress(p, t, grad1, dt * fraction, sigma, vol, q, params, ledger, ledger_row)
+        removed = finish(p, xp, vsum, dvp, grad0, grad1, sigma[p], dt, x1, v, m, vol, sigma, origin, inv_dx, nodes,
+                         vmax, energy_p, step, ledger, ledger_row, status)
+        if not removed:
+            apply_stress(p, t, grad1, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, ledger_row, status)
 
     return g2p_stress
 
@@ -557,12 +637,13 @@ def make_ledger_remap(prec: Precision):
         grid_v0: wp.array3d(dtype=vec3),
         grid_v1: wp.array3d(dtype=vec3),
         grid_vt: wp.array3d(dtype=vec3),
-        dt: scalar,
+        dt_arr: wp.array(dtype=scalar),
         gravity: vec3,
         ledger: wp.array2d(dtype=wp.float64),
         ledger_row: wp.array(dtype=wp.int32),
     ):
         i, j, k = wp.tid()
+        dt = dt_arr[0]
         m = grid_m[i, j, k]
         v1 = grid_v1[i, j, k]
         impulse = m * (v1 - grid_v0[i, j, k]) - (m * dt) * gravity
@@ -572,18 +653,36 @@ def make_ledger_remap(prec: Precision):
 
 
 @functools.cache
-def make_ledger_advance():
-    """End of a step: add the step's row into the running totals and move to the next row."""
+def make_clock(prec: Precision, with_ledger: bool, adaptive: bool):
+    """End of a step (one thread): record the step's Δt in the ledger, add the step's ledger row
+    into the running totals and move to the next row; advance the device step counter and the
+    simulated time; with ``adaptive``, set the next Δt = cfl Δx / (c_max + max|v_p|) and reset
+    the velocity maximum."""
+    scalar = prec.scalar
 
     @wp.kernel(**_KERNEL)
-    def ledger_advance(
+    def clock(
+        dt_arr: wp.array(dtype=scalar),
+        vmax: wp.array(dtype=scalar),
+        cfl_dx: scalar,
+        c_max: scalar,
+        step: wp.array(dtype=wp.int32),
+        time: wp.array(dtype=wp.float64),
         ledger: wp.array2d(dtype=wp.float64),
         ledger_row: wp.array(dtype=wp.int32),
         totals: wp.array(dtype=wp.float64),
     ):
-        r = ledger_row[0]
-        for j in range(ledger.shape[1]):
-            totals[j] = totals[j] + ledger[r, j]
-        ledger_row[0] = r + 1
+        dt = dt_arr[0]
+        if wp.static(with_ledger):
+            r = ledger_row[0]
+            ledger[r, E.DT] = wp.float64(dt)
+            for j in range(ledger.shape[1]):
+                totals[j] = totals[j] + ledger[r, j]
+            ledger_row[0] = r + 1
+        step[0] = step[0] + 1
+        time[0] = time[0] + wp.float64(dt)
+        if wp.static(adaptive):
+            dt_arr[0] = cfl_dx / (c_max + vmax[0])
+            vmax[0] = scalar(0.0)
 
-    return ledger_advance
+    return clock

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 import warp as wp
@@ -41,9 +41,13 @@ class SolverConfig:
 
     Attributes:
         scheme: stress-update order, a registered scheme name: ``"USF"``, ``"USL"``, ``"MUSL"``.
-        dt: fixed time step (time). None: ``cfl`` × the critical time step.
-        cfl: fraction of the critical time step Δt_c = Δx / (c_max + |v|_max) used when
-            ``dt`` is None; in (0, 1].
+        dt: fixed time step (time); refused above the stable limit Δt_c = Δx / (c_max + |v|_max)
+            (c_max: the largest elastic wave speed of the bodies' materials, |v|_max: the
+            largest initial particle speed). None: ``cfl`` × Δt_c.
+        cfl: fraction of Δt_c used when ``dt`` is None; in (0, 1].
+        adaptive_dt: recompute Δt = cfl × Δx / (c_max + max|v_p|) on the device after every
+            step (no host synchronisation); the Δt of every step is in the ledger (``dt``
+            column) and ``Simulation.dt`` is the current one. Requires ``dt=None``.
         precision: ``"float32"`` or ``"float64"`` for all particle and grid arrays.
         device: Warp device (``"cpu"``, ``"cuda:0"``...); None picks CUDA when present.
         energy: keep the energy ledger (:mod:`warpmpm.energy`); off allocates and launches
@@ -56,6 +60,14 @@ class SolverConfig:
             velocity and acceleration (the guard of Eq. 6 and Eq. 10 against tiny node mass).
         ledger_chunk: steps of ledger rows kept on the device between read-backs.
         cuda_graph: replay steps as CUDA graphs on CUDA devices.
+        out_of_grid: what happens when a particle's stencil leaves the grid: ``"error"`` stops
+            the run with :class:`SimulationError` naming the count, the first particle and its
+            position; ``"remove"`` removes the particle (mass, volume, velocity and stress set
+            to zero, position frozen) and books its mass, momentum and energy in the ledger's
+            ``removed_*`` columns.
+        check_interval: steps between device-status checks (particles out of the grid,
+            non-finite positions, velocities or stresses): a failure is detected at most this
+            many steps after it happens. Each check is one small device-to-host copy.
         fuse: fuse adjacent stages into one pass where the scheme allows (the force scatter
             into the mass/momentum scatter when no stress update lies between them; the
             gather with a following stress update from v¹). Same results to round-off;
@@ -74,6 +86,9 @@ class SolverConfig:
     mass_tolerance: float = 1e-10
     ledger_chunk: int = 4096
     cuda_graph: bool = True
+    adaptive_dt: bool = False
+    out_of_grid: Literal["error", "remove"] = "error"
+    check_interval: int = 1000
     fuse: bool = True
 
     def __post_init__(self):
@@ -90,6 +105,12 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.mass_tolerance must lie in [0, 1), got {self.mass_tolerance!r}")
         if int(self.ledger_chunk) < 1:
             raise ValueError("SolverConfig.ledger_chunk must be >= 1")
+        if int(self.check_interval) < 1:
+            raise ValueError(f"SolverConfig.check_interval must be >= 1, got {self.check_interval!r}")
+        if self.adaptive_dt and self.dt is not None:
+            raise ValueError("SolverConfig: give either a fixed dt or adaptive_dt=True (with dt=None), not both")
+        if self.out_of_grid not in ("error", "remove"):
+            raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
 
 
 class Simulation:
@@ -101,8 +122,8 @@ class Simulation:
         config: a :class:`SolverConfig`.
 
     Attributes:
-        dt: the time step in use (time). ``critical_dt``: Δx / (c_max + |v|_max) at the start.
-        steps: steps taken so far; ``time``: simulated time.
+        dt: the current time step (time). ``critical_dt``: Δx / (c_max + |v|_max) at the start.
+        steps: steps taken so far; ``time``: simulated time (read from the device).
         ledger: the :class:`~warpmpm.energy.EnergyLedger` (None when ``config.energy`` is off).
     """
 
@@ -123,16 +144,17 @@ class Simulation:
         c_max = max(b.material.wave_speed(b.density) for b in bodies)
         v_max = max(float(np.max(np.linalg.norm(s["v"], axis=1))) for s in samples)
         self.critical_dt = grid.cell_size / (c_max + v_max)
+        self.wave_speed = c_max
         if config.dt is None:
-            self.dt = config.cfl * self.critical_dt
+            dt0 = config.cfl * self.critical_dt
         else:
             if config.dt > self.critical_dt:
                 raise ValueError(
                     f"time step dt={config.dt:g} exceeds the stable limit {self.critical_dt:g} "
                     f"(= Δx / (c + |v|) = {grid.cell_size:g} / ({c_max:g} + {v_max:g})): "
-                    f"lower dt, or set dt=None to use cfl × the limit"
+                    f"lower dt, or set dt=None to use cfl × the limit (adaptive_dt=True to adapt it every step)"
                 )
-            self.dt = float(config.dt)
+            dt0 = float(config.dt)
 
         dev = self.device
         self.state = ParticleState(bodies, samples, P, dev)
@@ -149,7 +171,18 @@ class Simulation:
             self._bc_vel = wp.array(vel, dtype=P.vec3, device=dev)
         else:
             self._bc_mask = self._bc_vel = None
-        self._status = wp.array([0, 2**31 - 1, 0, 2**31 - 1], dtype=wp.int32, device=dev)
+        big = 2**31 - 1
+        status0 = [0] * K.STATUS_SIZE
+        status0[K.STATUS_FIRST_OUT] = status0[K.STATUS_FIRST_NONFINITE] = status0[K.STATUS_NONFINITE_STEP] = big
+        self._status = wp.array(status0, dtype=wp.int32, device=dev)
+        self._dt_arr = wp.array([dt0], dtype=P.scalar, device=dev)
+        self._dt0 = dt0
+        self._vmax = wp.zeros(1, dtype=P.scalar, device=dev) if config.adaptive_dt else None
+        self._step_dev = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._time_dev = wp.zeros(1, dtype=wp.float64, device=dev)
+        self._removing = config.out_of_grid == "remove"
+        self._energy_p = (wp.zeros(self.state.n, dtype=wp.float64, device=dev)
+                          if self._removing and config.energy else None)
 
         self.ledger = None
         self._ledger_rows = self._ledger_row = self._ledger_totals = None
@@ -159,7 +192,7 @@ class Simulation:
             self._ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
             m = self.state.mass.numpy().astype(np.float64)
             v = self.state.v.numpy().astype(np.float64)
-            self.ledger = EnergyLedger(self.scheme.name, self.dt, 0.5 * float(np.sum(m[:, None] * v * v)))
+            self.ledger = EnergyLedger(self.scheme.name, 0.5 * float(np.sum(m[:, None] * v * v)))
         self._pending = 0  # ledger rows on the device not yet read back
 
         self.steps = 0
@@ -187,16 +220,20 @@ class Simulation:
         x0, x1 = st.x[parity], st.x[1 - parity]
         origin = P.vec3(*self.grid.origin)
         inv_dx = P.scalar(1.0 / self.grid.cell_size)
-        dt = P.scalar(self.dt)
+        dt = self._dt_arr
         m_tiny = P.scalar(cfg.mass_tolerance * float(np.mean(st.mass.numpy())))
         gravity = P.vec3(*cfg.gravity)
         ledger_on = cfg.energy
         lrows, lrow = self._ledger_rows, self._ledger_row
         nodes = self.grid.nodes
         fields = {"v0": self._grid_v0, "v1": self._grid_v1, "vt": self._grid_vt}
+        track_energy = self._energy_p is not None
         prog = []
 
+        kernels = []
+
         def launch(kernel, dim, inputs):
+            kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
         gv = K.make_grid_velocity(P, self._has_bc)
@@ -221,9 +258,11 @@ class Simulation:
                 launch(gv, nodes, [self._grid_m, self._grid_v0, m_tiny, self._bc_mask, self._bc_vel])
             elif stage.kind == "stress":
                 for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
-                    kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on)
+                    kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
+                                                track_energy)
                     launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, dt, P.scalar(stage.fraction),
-                                         st.stress, st.volume, q, mk.params, lrows, lrow])
+                                         st.stress, st.volume, q, mk.params, self._energy_p, self._step_dev,
+                                         lrows, lrow, self._status])
             elif stage.kind == "force":
                 if not fuse_force:
                     launch(K.make_p2g_force(P, self.shape), st.n,
@@ -236,14 +275,16 @@ class Simulation:
                 if cfg.fuse and nxt is not None and nxt.kind == "stress" and nxt.field == "v1":
                     skip.add(i + 1)
                     for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
-                        kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on)
+                        kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
+                                                 cfg.adaptive_dt, self._removing)
                         launch(kern, count, [start, x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
                                              P.scalar(nxt.fraction), st.mass, st.stress, st.volume, q, mk.params,
-                                             lrows, lrow, self._status])
+                                             self._vmax, self._energy_p, self._step_dev, lrows, lrow, self._status])
                 else:
-                    launch(K.make_g2p(P, self.shape, ledger_on), st.n,
+                    launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing), st.n,
                            [x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
-                            st.mass, st.stress, st.volume, lrows, lrow, self._status])
+                            st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
+                            lrows, lrow, self._status])
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
                 launch(K.make_p2g(P, self.shape, False, False), st.n,
@@ -254,15 +295,30 @@ class Simulation:
                            [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, dt, gravity, lrows, lrow])
             else:  # pragma: no cover - Stage validates its kind
                 raise ValueError(f"unknown stage {stage.kind!r}")
-        if ledger_on:
-            launch(K.make_ledger_advance(), 1, [lrows, lrow, self._ledger_totals])
+        launch(K.make_clock(P, ledger_on, cfg.adaptive_dt), 1,
+               [self._dt_arr, self._vmax, P.scalar(cfg.cfl * self.grid.cell_size), P.scalar(self.wave_speed),
+                self._step_dev, self._time_dev, lrows, lrow, self._ledger_totals])
+        self.kernels = kernels  # the kernels one step launches, in order (for inspection)
         return prog
 
     # -- running --------------------------------------------------------------------------
 
     @property
     def time(self) -> float:
-        return self.steps * self.dt
+        """Simulated time (time units), read from the device."""
+        return float(self._time_dev.numpy()[0])
+
+    @property
+    def dt(self) -> float:
+        """The current time step (time units); fixed unless ``adaptive_dt``."""
+        if self._vmax is None:
+            return self._dt0
+        return float(self._dt_arr.numpy()[0])
+
+    @property
+    def removed(self) -> int:
+        """Number of particles removed on leaving the grid (``out_of_grid="remove"``)."""
+        return int(self._status.numpy()[K.STATUS_REMOVED])
 
     def _step_eager(self):
         for call in self._programs[self.state.parity]:
@@ -293,14 +349,18 @@ class Simulation:
 
     def run(self, steps: int) -> "Simulation":
         """Advance ``steps`` time steps. Ledger rows are read back every ``ledger_chunk``
-        steps and at the end; the run stops with :class:`SimulationError` when particles
-        left the grid or became non-finite (checked at those read-backs)."""
+        steps and at the end; every ``check_interval`` steps (and at the end) the device
+        status is read, and the run stops with :class:`SimulationError` when particles left
+        the grid (policy ``"error"``) or a position, velocity or stress became non-finite."""
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
         steps = int(steps)
-        if steps < 0:
-            raise ValueError(f"steps must be >= 0, got {steps}")
         chunk = int(self.config.ledger_chunk)
+        interval = int(self.config.check_interval)
         while steps > 0:
-            k = min(steps, chunk - self._pending) if self.ledger is not None else min(steps, chunk)
+            k = min(steps, interval)
+            if self.ledger is not None:
+                k = min(k, chunk - self._pending)
             self._advance(k)
             steps -= k
             self._pending += k
@@ -322,19 +382,28 @@ class Simulation:
 
     def _check_status(self):
         s = self._status.numpy()
-        if s[K.STATUS_OUT_OF_GRID] > 0:
-            i = int(s[K.STATUS_FIRST_OUT])
-            x = self.state.positions.numpy()[i]
-            raise SimulationError(
-                f"particles left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
-                f"the grid spans [{self.grid.lower.tolist()}, {self.grid.upper.tolist()}) — enlarge Grid.cells"
-            )
         if s[K.STATUS_NONFINITE] > 0:
             i = int(s[K.STATUS_FIRST_NONFINITE])
             raise SimulationError(
-                f"non-finite position or velocity by step {self.steps} ({int(s[K.STATUS_NONFINITE])} particle-steps), "
-                f"first particle {i}: the run went unstable; lower dt or try scheme 'MUSL'"
+                f"non-finite position, velocity or stress at step {int(s[K.STATUS_NONFINITE_STEP]) + 1} "
+                f"(checked by step {self.steps}; {int(s[K.STATUS_NONFINITE])} particle-updates), first particle {i}: "
+                f"the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
             )
+        if s[K.STATUS_OUT_OF_GRID] > 0:
+            i = int(s[K.STATUS_FIRST_OUT])
+            x = self.state.positions.numpy()[i]
+            n_out = int(np.sum(~self._inside(self.state.positions.numpy())))
+            raise SimulationError(
+                f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
+                f"the grid spans [{self.grid.lower.tolist()}, {self.grid.upper.tolist()}) — enlarge Grid.cells, "
+                f"or use SolverConfig(out_of_grid='remove') to remove such particles"
+            )
+
+    def _inside(self, x: np.ndarray) -> np.ndarray:
+        """Whether each position's stencil lies within the grid, shape (n,)."""
+        xg = (x - self.grid.lower) / self.grid.cell_size
+        base = np.floor(xg)
+        return np.all((base >= 0) & (base + self.shape.stencil - 1 < np.asarray(self.grid.nodes)), axis=1)
 
     # -- reading results -------------------------------------------------------------------
 

@@ -1,0 +1,126 @@
+"""Run control: adaptive Δt, particles leaving the grid, non-finite values caught on the device."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpmpm as mpm
+from materials import Hypoelastic
+
+
+def falling_block(device, **cfg):
+    grid = mpm.Grid(cell_size=0.5, cells=(6, 6, 12))
+    body = mpm.Body(mpm.Box((1.0, 1.0, 4.0), (2.0, 2.0, 5.0)), Hypoelastic(E=100.0, nu=0.2), density=1.0)
+    return mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, precision="float64", gravity=(0, 0, -5.0), **cfg))
+
+
+def test_adaptive_dt_follows_the_velocity(device):
+    sim = falling_block(device, adaptive_dt=True, cfl=0.5, energy=True)
+    dt_start = sim.dt
+    sim.run(40)
+    t = sim.ledger.terms()
+    c = sim.wave_speed
+    # every step's Δt is cfl Δx / (c + max|v|) with the speeds of the step before
+    vmax_before = np.concatenate([[0.0], np.abs(t["momentum_z"][:-1]) / np.sum(sim.particles()["mass"])])
+    np.testing.assert_allclose(t["dt"], 0.5 * 0.5 / (c + vmax_before), rtol=1e-9)
+    assert sim.dt < dt_start  # it fell faster, so the step shrank
+    assert sim.time == pytest.approx(np.sum(t["dt"]), rel=1e-12)
+    assert t["time"][-1] == pytest.approx(sim.time, rel=1e-12)
+
+
+def test_fixed_dt_time_and_ledger_dt(device):
+    sim = falling_block(device, dt=1e-3, energy=True)
+    sim.run(10)
+    assert sim.time == pytest.approx(1e-2, rel=1e-12)
+    assert np.all(sim.ledger.raw()["dt"] == 1e-3)
+
+
+def test_removed_particles_are_accounted(device):
+    """A body flying out of the grid: with policy 'remove' its particles leave the run, and
+    mass, momentum and energy balance with what the ledger says was removed."""
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0, nu=0.3), density=2.0,
+                    velocity=lambda x: np.c_[0.8 + 0.1 * (x[:, 0] - 2.5), np.zeros((len(x), 2))])
+    cfg = mpm.SolverConfig(device=device, precision="float64", cfl=0.4, energy=True, out_of_grid="remove")
+    sim = mpm.Simulation(grid, [body], cfg)
+    p0 = sim.particles()
+    m0 = np.sum(p0["mass"])
+    px0 = np.sum(p0["mass"] * p0["v"][:, 0])
+    sim.run(400)
+    p = sim.particles()
+    t = sim.ledger.terms()
+    n_removed = sim.removed
+    assert 0 < n_removed <= len(p["mass"])
+    assert np.count_nonzero(p["mass"] == 0) == n_removed
+    assert np.sum(p["mass"]) + np.sum(t["removed_mass"]) == pytest.approx(m0, rel=1e-12)
+    # no external force: momentum present + removed = initial
+    assert t["momentum_x"][-1] + np.sum(t["removed_px"]) == pytest.approx(px0, rel=1e-10)
+    # energy: present + removed = initial + work + cumulative error, every step
+    e0 = sim.ledger.energy_initial
+    balance = t["total"] + t["removed"] - e0 - np.cumsum(t["work"]) - t["cum_error"]
+    assert np.max(np.abs(balance)) < 1e-12 * e0
+    assert t["removed"][-1] > 0.1 * e0
+
+
+def test_default_policy_stops_with_the_particle_named(device):
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0), density=2.0, velocity=(1.0, 0, 0))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, cfl=0.4, check_interval=10))
+    with pytest.raises(mpm.SimulationError, match=r"particle\(s\) left the grid by step \d+: first particle \d+ at"):
+        sim.run(1000)
+    assert sim.steps < 1000  # stopped within check_interval steps of the event
+
+
+class NaNAfter(mpm.Material):
+    """A broken user material: its stress turns NaN once the strain exceeds a threshold."""
+
+    n_internal = 0
+
+    def __init__(self, E=100.0):
+        self.E = E
+
+    def wave_speed(self, density):
+        return math.sqrt(self.E / density)
+
+    def kernel(self, precision):
+        return _nan_kernel(precision, self.E)
+
+
+_NAN_CACHE = {}
+
+
+def _nan_kernel(precision, E):
+    key = precision.name
+    if key not in _NAN_CACHE:
+        scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+        @wp.struct
+        class NaNParams:
+            E: scalar
+
+        @wp.func
+        def nan_update(p: NaNParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                       q: wp.array2d(dtype=scalar), row: int):
+            s = sigma + p.E * deps
+            if wp.abs(s[0, 0]) > scalar(0.5):
+                s = s * wp.nan
+            return s, mat66(), scalar(0.0)
+
+        _NAN_CACHE[key] = (NaNParams, nan_update)
+    params_type, update = _NAN_CACHE[key]
+    params = params_type()
+    params.E = precision.scalar(E)
+    return mpm.MaterialKernel(params, update)
+
+
+def test_non_finite_stress_is_caught_and_named(device):
+    grid = mpm.Grid(cell_size=0.5, cells=(6, 4, 4), boundaries={"x-": "fixed"})
+    body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (2.0, 1.5, 1.5)), NaNAfter(), density=1.0,
+                    velocity=lambda x: np.c_[0.5 * x[:, 0], np.zeros((len(x), 2))])
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, cfl=0.3, check_interval=7))
+    with pytest.raises(mpm.SimulationError, match=r"non-finite position, velocity or stress at step (\d+)") as err:
+        sim.run(500)
+    step = int(err.value.args[0].split("at step ")[1].split()[0])
+    assert 1 <= step <= sim.steps <= step + 7
