@@ -138,3 +138,19 @@ def test_fused_stages_match_separate_stages(device, scheme):
     for key in ("x", "v", "stress", "volume"):
         np.testing.assert_allclose(p_f[key], p_s[key], rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(p_s[key]))))
     np.testing.assert_allclose(t_f["total"], t_s["total"], rtol=1e-12)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_sorting_by_cell_changes_only_round_off(device, scheme):
+    """Particles sorted by cell every few steps give the same motion (to round-off), read
+    back in the original particle order."""
+    out = []
+    for interval in (0, 3):
+        sim = random_block(device, scheme, "float64")
+        sim = mpm.Simulation(sim.grid, sim.bodies, mpm.SolverConfig(**{**sim.config.__dict__, "sort_interval": interval}))
+        sim.run(50)
+        out.append(sim.particles())
+    assert not np.array_equal(sim.state.ids.numpy(), np.arange(sim.state.n))  # it did reorder
+    for key in ("x", "v", "stress", "volume", "mass"):
+        scale = max(1e-30, np.max(np.abs(out[0][key])))
+        assert np.max(np.abs(out[0][key] - out[1][key])) <= 1e-12 * scale, key

@@ -21,6 +21,7 @@ from .particles import Body, ParticleState
 from .precision import PrecisionName, get_precision
 from .scheduler import get_scheme
 from .shape import get_shape_function
+from .sorting import ParticleSorter
 
 __all__ = ["SolverConfig", "Simulation", "SimulationError", "default_device"]
 
@@ -68,6 +69,9 @@ class SolverConfig:
         check_interval: steps between device-status checks (particles out of the grid,
             non-finite positions, velocities or stresses): a failure is detected at most this
             many steps after it happens. Each check is one small device-to-host copy.
+        sort_interval: steps between sorts of the particles by grid cell (memory locality for
+            the scatters and gathers); 0 never sorts; None: 0 on the CPU, 20 on CUDA. Results
+            are read back in the original particle order either way.
         fuse: fuse adjacent stages into one pass where the scheme allows (the force scatter
             into the mass/momentum scatter when no stress update lies between them; the
             gather with a following stress update from v¹). Same results to round-off;
@@ -89,6 +93,7 @@ class SolverConfig:
     adaptive_dt: bool = False
     out_of_grid: Literal["error", "remove"] = "error"
     check_interval: int = 1000
+    sort_interval: int | None = None
     fuse: bool = True
 
     def __post_init__(self):
@@ -109,6 +114,8 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.check_interval must be >= 1, got {self.check_interval!r}")
         if self.adaptive_dt and self.dt is not None:
             raise ValueError("SolverConfig: give either a fixed dt or adaptive_dt=True (with dt=None), not both")
+        if self.sort_interval is not None and (int(self.sort_interval) != self.sort_interval or self.sort_interval < 0):
+            raise ValueError(f"SolverConfig.sort_interval must be an integer >= 0 or None, got {self.sort_interval!r}")
         if self.out_of_grid not in ("error", "remove"):
             raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
 
@@ -194,6 +201,14 @@ class Simulation:
             v = self.state.v.numpy().astype(np.float64)
             self.ledger = EnergyLedger(self.scheme.name, 0.5 * float(np.sum(m[:, None] * v * v)))
         self._pending = 0  # ledger rows on the device not yet read back
+
+        interval = config.sort_interval
+        if interval is None:
+            interval = 20 if dev.is_cuda else 0
+        self._sort_interval = int(interval)
+        self._sorter = (ParticleSorter(self.state, grid, [a for a in (self._energy_p,) if a is not None])
+                        if self._sort_interval > 0 else None)
+        self._since_sort = 0
 
         self.steps = 0
         self._graph = None
@@ -326,6 +341,20 @@ class Simulation:
         self.state.parity ^= 1
 
     def _advance(self, n: int):
+        """Advance n steps, sorting the particles every ``sort_interval`` steps."""
+        while n > 0:
+            k = n
+            if self._sorter is not None:
+                k = min(n, self._sort_interval - self._since_sort)
+            self._advance_unsorted(k)
+            n -= k
+            if self._sorter is not None:
+                self._since_sort += k
+                if self._since_sort >= self._sort_interval:
+                    self._sorter.sort(self.state.parity)
+                    self._since_sort = 0
+
+    def _advance_unsorted(self, n: int):
         if not self._use_graph or n < 2:
             for _ in range(n):
                 self._step_eager()
@@ -383,7 +412,7 @@ class Simulation:
     def _check_status(self):
         s = self._status.numpy()
         if s[K.STATUS_NONFINITE] > 0:
-            i = int(s[K.STATUS_FIRST_NONFINITE])
+            i = self._original_index(int(s[K.STATUS_FIRST_NONFINITE]))
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[K.STATUS_NONFINITE_STEP]) + 1} "
                 f"(checked by step {self.steps}; {int(s[K.STATUS_NONFINITE])} particle-updates), first particle {i}: "
@@ -392,6 +421,7 @@ class Simulation:
         if s[K.STATUS_OUT_OF_GRID] > 0:
             i = int(s[K.STATUS_FIRST_OUT])
             x = self.state.positions.numpy()[i]
+            i = self._original_index(i)
             n_out = int(np.sum(~self._inside(self.state.positions.numpy())))
             raise SimulationError(
                 f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
@@ -413,18 +443,36 @@ class Simulation:
         Copies: later steps do not change them."""
         st = self.state
         body = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])
-        return {
+        out = {
             "x": st.positions.numpy().copy(),
             "v": st.v.numpy().copy(),
             "mass": st.mass.numpy().copy(),
             "volume": st.volume.numpy().copy(),
             "stress": st.stress.numpy().copy(),
-            "body": body,
         }
+        order = self._original_order()
+        if order is not None:
+            out = {k: a[order] for k, a in out.items()}
+        out["body"] = body
+        return out
+
+    def _original_order(self):
+        """Index array putting sorted particles back in their original order (None if unsorted)."""
+        if self._sorter is None:
+            return None
+        return np.argsort(self.state.ids.numpy(), kind="stable")
+
+    def _original_index(self, i: int) -> int:
+        return i if self._sorter is None else int(self.state.ids.numpy()[i])
 
     def internal(self, body: int = 0) -> np.ndarray:
         """Internal variables of body ``body``, shape (n_body, n_internal)."""
-        return self.state.internal[body].numpy().copy()
+        q = self.state.internal[body].numpy().copy()
+        order = self._original_order()
+        if order is None or q.size == 0:
+            return q
+        start, count = self.state.ranges[body]
+        return q[order[start:start + count] - start]
 
     def ledger_totals(self) -> np.ndarray:
         """Running sums of the raw ledger columns, read from the device (float64)."""
@@ -436,4 +484,6 @@ class Simulation:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         arrays = [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, self._bc_mask, self._bc_vel,
                   self._ledger_rows, self._ledger_row, self._ledger_totals, self._status]
-        return self.state.bytes() + sum(a.capacity for a in arrays if a is not None)
+        arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p]
+        extra = self._sorter.bytes() if self._sorter is not None else 0
+        return self.state.bytes() + extra + sum(a.capacity for a in arrays if a is not None)
