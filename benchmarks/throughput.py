@@ -22,7 +22,18 @@ import warpmpm as mpm
 from materials import Hypoelastic
 
 
-def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None):
+VARIANTS = {
+    # every optimisation off: one kernel per stage, no sorting, no CUDA graphs
+    "simple": dict(fuse=False, sort_interval=0, cuda_graph=False),
+    # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs
+    "optimised": dict(),
+    "no-sort": dict(sort_interval=0),
+    "no-fuse": dict(fuse=False),
+}
+
+
+def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
+                variant: str = "optimised"):
     """Cube of k³ cells × 8 particles ≈ 2**log2_particles, in a grid with 2 cells of margin."""
     cells = max(2, round((2**log2_particles / 8) ** (1 / 3)))
     margin = 2
@@ -36,13 +47,13 @@ def block_scene(log2_particles: int, scheme: str, precision: str, device: str, e
     body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), material or Hypoelastic(E=1e4, nu=0.3),
                     density=1.0, ppc=2, velocity=velocity)
     cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=energy,
-                           ledger_chunk=256)
+                           ledger_chunk=256, **VARIANTS[variant])
     return grid, [body], cfg
 
 
-def measure(log2n, scheme, precision, device, energy, steps, material=None):
+def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic"):
     t0 = time.perf_counter()
-    sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material))
+    sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
     sim.run(4)  # compile, load, capture
     wp.synchronize_device(sim.device)
     setup = time.perf_counter() - t0
@@ -54,8 +65,22 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None):
     return {
         "device": str(sim.device), "device_name": sim.device.name, "particles": n, "steps": steps,
         "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup,
+        "variant": variant, "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
     }
+
+
+def bench_material(name: str):
+    """The material of a benchmark row: the standard hypoelastic block, or a built-in model."""
+    if name == "hypoelastic":
+        return Hypoelastic(E=1e4, nu=0.3)
+    import materials
+
+    if name == "j2":
+        return materials.J2Plasticity(E=1e4, nu=0.3, yield_stress=5.0, isotropic_hardening=100.0)
+    if name == "viscoelastic":
+        return materials.Viscoelastic(E=1e4, nu=0.3, prony_weights=(0.3, 0.2, 0.1), prony_times=(0.1, 1.0, 10.0))
+    raise ValueError(f"unknown benchmark material {name!r}: hypoelastic, j2, viscoelastic")
 
 
 def main(argv=None):
@@ -66,6 +91,9 @@ def main(argv=None):
     ap.add_argument("--energy", nargs="+", default=["off"], choices=["off", "on"])
     ap.add_argument("--scheme", default="USL")
     ap.add_argument("--steps", type=int, default=None, help="timed steps (default: ~2e8 / particles, 10..200)")
+    ap.add_argument("--variants", nargs="+", default=["optimised"], choices=list(VARIANTS))
+    ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
+                    help="hypoelastic, or any name from the materials package with default-constructible test parameters")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -73,20 +101,30 @@ def main(argv=None):
         wp.config.log_level = wp.LOG_WARNING
     device = args.device or mpm.default_device()
     rows = []
-    for prec in args.precision:
-        for en in args.energy:
-            for s in args.sizes:
-                steps = args.steps or int(min(200, max(10, 2e8 / 2**s if "cuda" in device else 4e6 / 2**s)))
-                rows.append(measure(s, args.scheme, prec, device, en == "on", steps))
-                r = rows[-1]
-                print(f"  {r['particles']:>9d} particles {prec} ledger={en}: {r['updates_per_s']:.3e} /s", flush=True)
+    for mat_name in args.materials:
+        material = bench_material(mat_name)
+        for variant in args.variants:
+            for prec in args.precision:
+                for en in args.energy:
+                    for s in args.sizes:
+                        steps = args.steps or int(min(200, max(10, 2e8 / 2**s if "cuda" in device else 4e6 / 2**s)))
+                        try:
+                            rows.append(measure(s, args.scheme, prec, device, en == "on", steps, material, variant, mat_name))
+                        except Exception as exc:  # out of memory at the largest sizes: report and go on
+                            print(f"  2^{s} {prec} ledger={en} {variant}: failed: {exc}", flush=True)
+                            continue
+                        r = rows[-1]
+                        print(f"  {r['particles']:>9d} particles {mat_name} {variant} {prec} ledger={en}: "
+                              f"{r['updates_per_s']:.3e} /s", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     print(f"\nthroughput, scheme {args.scheme}, device {rows[0]['device']} ({rows[0]['device_name']})")
-    print(f"{'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} {'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s}")
+    print(f"{'material':>12s} {'variant':>9s} {'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} "
+          f"{'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s}")
     for r in rows:
-        print(f"{r['particles']:>10d} {r['precision']:>9s} {('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
+        print(f"{r['material']:>12s} {r['variant']:>9s} {r['particles']:>10d} {r['precision']:>9s} "
+              f"{('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
               f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f}")
 
 

@@ -133,3 +133,15 @@ def test_ledger_csv_round_trip(tmp_path):
     assert len(data) == 50
     for name in ("interpolation", "algorithm", "error", "total", "dse"):
         np.testing.assert_array_equal(data[name], t[name])
+
+
+def test_ledger_buckets_do_not_change_the_sums(device):
+    """Spreading the ledger's atomics over buckets (as on CUDA) gives the same per-step sums."""
+    out = []
+    for buckets in (1, 64):
+        sc = bar_scene(mode=5, scheme="USL", device=device)
+        sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "ledger_buckets": buckets}))
+        sim.run(100)
+        out.append(sim.ledger.raw())
+    for name in mpm.energy.COLUMNS:
+        np.testing.assert_allclose(out[0][name], out[1][name], rtol=1e-12, atol=1e-16)

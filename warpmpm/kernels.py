@@ -5,8 +5,10 @@ function, material update function, feature flags such as the energy ledger or b
 conditions); a scene builds only the kernels its scheme launches. Grid arrays are
 ``wp.array3d`` indexed by node (i, j, k); particle arrays are 1D over particles.
 
-Ledger accumulation: when a factory's ``ledger`` flag is on, the kernel adds its terms into
-row ``ledger_row[0]`` of a float64 array ``ledger`` (columns in :mod:`warpmpm.energy`).
+Ledger accumulation: when a factory's ``with_ledger`` flag is on, the kernel adds its terms
+into a float64 array ``ledger`` of shape (buckets, columns) (columns in :mod:`warpmpm.energy`),
+each thread into bucket ``index % buckets``: spreading the atomics over many addresses keeps
+them from serialising on the GPU. ``make_ledger_reduce`` sums the buckets into the step's row.
 """
 
 
@@ -27,6 +29,7 @@ __all__ = [
     "STATUS_REMOVED",
     "STATUS_SIZE",
     "make_clock",
+    "make_ledger_reduce",
     "make_p2g",
     "make_grid_velocity",
     "make_p2g_force",
@@ -257,7 +260,7 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
         v1 = v0 + dv
         grid_fv[i, j, k] = v1
         if wp.static(with_ledger):
-            r = ledger_row[0]
+            r = (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0]  # bucket
             fext_dt = (m * dt) * gravity
             vbar = scalar(0.5) * (v0 + v1)
             # reaction impulse of the constraints: what the node got beyond f + f_ext
@@ -358,7 +361,7 @@ def _finish_func(prec: Precision, shape: ShapeFunction, with_ledger: bool, track
         if wp.static(track_vmax):
             wp.atomic_max(vmax, 0, wp.length(vp1))
         if wp.static(with_ledger):
-            r = ledger_row[0]
+            r = p % ledger.shape[0]  # bucket
             half = f64(0.5)
             mp = f64(m[p])
             g = grad0 + grad1
@@ -494,7 +497,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
             v1 = v0 * wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
             vol[p] = v1
         if wp.static(with_ledger):
-            r = ledger_row[0]
+            r = p % ledger.shape[0]  # bucket
             half = f64(0.5)
             dse = half * (f64(wp.ddot(s0, deps)) * f64(v1) + f64(wp.ddot(s1, deps)) * f64(v0))
             e6 = voigt_strain(deps)
@@ -647,9 +650,30 @@ def make_ledger_remap(prec: Precision):
         m = grid_m[i, j, k]
         v1 = grid_v1[i, j, k]
         impulse = m * (v1 - grid_v0[i, j, k]) - (m * dt) * gravity
-        wp.atomic_add(ledger, ledger_row[0], E.MUSL_D, f64(wp.dot(v1 - grid_vt[i, j, k], impulse)))
+        wp.atomic_add(ledger, (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0], E.MUSL_D, f64(wp.dot(v1 - grid_vt[i, j, k], impulse)))
 
     return ledger_remap
+
+
+@functools.cache
+def make_ledger_reduce():
+    """Sum the ledger buckets of this step into row ``ledger_row[0]`` and clear them (one
+    thread per column)."""
+
+    @wp.kernel(**_KERNEL)
+    def ledger_reduce(
+        buckets: wp.array2d(dtype=wp.float64),
+        rows: wp.array2d(dtype=wp.float64),
+        ledger_row: wp.array(dtype=wp.int32),
+    ):
+        col = wp.tid()
+        total = wp.float64(0.0)
+        for b in range(buckets.shape[0]):
+            total += buckets[b, col]
+            buckets[b, col] = wp.float64(0.0)
+        rows[ledger_row[0], col] = total
+
+    return ledger_reduce
 
 
 @functools.cache

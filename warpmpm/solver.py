@@ -60,6 +60,8 @@ class SolverConfig:
         mass_tolerance: nodes lighter than this fraction of the mean particle mass get zero
             velocity and acceleration (the guard of Eq. 6 and Eq. 10 against tiny node mass).
         ledger_chunk: steps of ledger rows kept on the device between read-backs.
+        ledger_buckets: partial sums the ledger's atomics are spread over before each step's
+            reduction (None: 1 on the CPU, 256 on CUDA).
         cuda_graph: replay steps as CUDA graphs on CUDA devices.
         out_of_grid: what happens when a particle's stencil leaves the grid: ``"error"`` stops
             the run with :class:`SimulationError` naming the count, the first particle and its
@@ -89,6 +91,7 @@ class SolverConfig:
     shape_function: str = "linear"
     mass_tolerance: float = 1e-10
     ledger_chunk: int = 4096
+    ledger_buckets: int | None = None
     cuda_graph: bool = True
     adaptive_dt: bool = False
     out_of_grid: Literal["error", "remove"] = "error"
@@ -108,6 +111,8 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.gravity must be three finite numbers, got {self.gravity!r}")
         if not (0 <= self.mass_tolerance < 1):
             raise ValueError(f"SolverConfig.mass_tolerance must lie in [0, 1), got {self.mass_tolerance!r}")
+        if self.ledger_buckets is not None and int(self.ledger_buckets) < 1:
+            raise ValueError("SolverConfig.ledger_buckets must be >= 1 or None")
         if int(self.ledger_chunk) < 1:
             raise ValueError("SolverConfig.ledger_chunk must be >= 1")
         if int(self.check_interval) < 1:
@@ -192,8 +197,10 @@ class Simulation:
                           if self._removing and config.energy else None)
 
         self.ledger = None
-        self._ledger_rows = self._ledger_row = self._ledger_totals = None
+        self._ledger_rows = self._ledger_row = self._ledger_totals = self._ledger_buckets = None
         if config.energy:
+            buckets = config.ledger_buckets or (256 if dev.is_cuda else 1)
+            self._ledger_buckets = wp.zeros((int(buckets), N_COLUMNS), dtype=wp.float64, device=dev)
             self._ledger_rows = wp.zeros((int(config.ledger_chunk), N_COLUMNS), dtype=wp.float64, device=dev)
             self._ledger_row = wp.zeros(1, dtype=wp.int32, device=dev)
             self._ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
@@ -239,7 +246,7 @@ class Simulation:
         m_tiny = P.scalar(cfg.mass_tolerance * float(np.mean(st.mass.numpy())))
         gravity = P.vec3(*cfg.gravity)
         ledger_on = cfg.energy
-        lrows, lrow = self._ledger_rows, self._ledger_row
+        lrows, lrow = self._ledger_buckets, self._ledger_row  # kernels accumulate into buckets
         nodes = self.grid.nodes
         fields = {"v0": self._grid_v0, "v1": self._grid_v1, "vt": self._grid_vt}
         track_energy = self._energy_p is not None
@@ -310,9 +317,11 @@ class Simulation:
                            [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, dt, gravity, lrows, lrow])
             else:  # pragma: no cover - Stage validates its kind
                 raise ValueError(f"unknown stage {stage.kind!r}")
+        if ledger_on:
+            launch(K.make_ledger_reduce(), N_COLUMNS, [self._ledger_buckets, self._ledger_rows, lrow])
         launch(K.make_clock(P, ledger_on, cfg.adaptive_dt), 1,
                [self._dt_arr, self._vmax, P.scalar(cfg.cfl * self.grid.cell_size), P.scalar(self.wave_speed),
-                self._step_dev, self._time_dev, lrows, lrow, self._ledger_totals])
+                self._step_dev, self._time_dev, self._ledger_rows, lrow, self._ledger_totals])
         self.kernels = kernels  # the kernels one step launches, in order (for inspection)
         return prog
 
@@ -483,7 +492,7 @@ class Simulation:
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         arrays = [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, self._bc_mask, self._bc_vel,
-                  self._ledger_rows, self._ledger_row, self._ledger_totals, self._status]
+                  self._ledger_rows, self._ledger_buckets, self._ledger_row, self._ledger_totals, self._status]
         arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p]
         extra = self._sorter.bytes() if self._sorter is not None else 0
         return self.state.bytes() + extra + sum(a.capacity for a in arrays if a is not None)
