@@ -1,13 +1,20 @@
 """Linear isotropic hypoelasticity: σ¹ = σ⁰ + L:Δε (paper Eqs. 8/15, 40/48, 52).
 
-With the Jaumann objective rate the stress is also rotated with the spin increment,
-σ¹ = σ⁰ + L:Δε + ΔW σ⁰ − σ⁰ ΔW, so that a rigid rotation leaves the stress invariants
-unchanged (to first order in the rotation per step).
+With ``rate="jaumann"`` the stress follows the objective Jaumann rate
+σ̇ = C:D + Wσ − σW. Over an increment the old stress is first turned with the
+Hughes-Winget rotation Q = (I − ½ΔW)⁻¹(I + ½ΔW) of the spin increment ΔW = W Δt, then the
+elastic increment is added:
+
+    σ¹ = Q σ⁰ Qᵀ + λ tr(Δε) I + 2μ Δε.
+
+Q is exactly orthogonal, so a rigid rotation (Δε = 0) leaves the stress invariants unchanged
+to round-off, for any rotation per step; the update is first-order accurate in the coupling
+of rotation and deformation, and L (the derivative of σ¹ with respect to Δε) is the same
+constant isotropic tangent as without the objective rate.
 """
 
 
 import functools
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -15,12 +22,15 @@ import warp as wp
 
 from warpmpm import Material, MaterialKernel, Precision
 
+from ._common import check_elastic, check_rate, lame, tensor_funcs
+
 __all__ = ["Hypoelastic"]
 
 
 @functools.cache
 def _build(precision: Precision, jaumann: bool):
-    scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+    scalar, mat33 = precision.scalar, precision.mat33
+    T = tensor_funcs(precision)
 
     @wp.struct
     class HypoelasticParams:
@@ -37,31 +47,25 @@ def _build(precision: Precision, jaumann: bool):
         q: wp.array2d(dtype=scalar),
         row: int,
     ):
-        tr = deps[0, 0] + deps[1, 1] + deps[2, 2]
-        s = sigma + p.lam * tr * wp.identity(n=3, dtype=scalar) + scalar(2.0) * p.mu * deps
+        s = sigma
         if wp.static(jaumann):
-            s = s + dspin * sigma - sigma * dspin
-        L = mat66()
-        for i in range(3):
-            for j in range(3):
-                L[i, j] = p.lam
-            L[i, i] = p.lam + scalar(2.0) * p.mu
-            L[i + 3, i + 3] = p.mu
-        return s, L, scalar(0.0)
+            s = T.rotate(T.spin_rotation(dspin), sigma)
+        s = s + T.elastic_increment(deps, p.lam, p.mu)
+        return s, T.isotropic_tangent(p.lam, p.mu), scalar(0.0)
 
     return HypoelasticParams, hypoelastic_update
 
 
 @dataclass(frozen=True)
 class Hypoelastic(Material):
-    """Linear isotropic hypoelastic material.
+    """Linear isotropic hypoelastic material (no internal variables, no dissipation).
 
     Attributes:
         E: Young's modulus (stress, e.g. Pa); > 0.
-        nu: Poisson's ratio; in (-1, 0.5). With ν = 0 and lateral rollers a 3D bar
-            reproduces the paper's 1D bar exactly (the constrained modulus equals E).
+        nu: Poisson's ratio (dimensionless); in (-1, 0.5). With ν = 0 and lateral rollers a
+            3D bar reproduces the paper's 1D bar exactly (the constrained modulus equals E).
         rate: ``"none"`` (the paper's small-strain update, Eq. 8) or ``"jaumann"``
-            (objective Jaumann stress rate, for large rotations).
+            (objective Jaumann stress rate, for large rotations; see the module docstring).
     """
 
     E: float
@@ -71,19 +75,13 @@ class Hypoelastic(Material):
     n_internal = 0
 
     def __post_init__(self):
-        if not (math.isfinite(self.E) and self.E > 0):
-            raise ValueError(f"Hypoelastic: Young's modulus E must be > 0, got E={self.E!r}")
-        if not (math.isfinite(self.nu) and -1.0 < self.nu < 0.5):
-            raise ValueError(f"Hypoelastic: Poisson's ratio nu must lie in (-1, 0.5), got nu={self.nu!r}")
-        if self.rate not in ("none", "jaumann"):
-            raise ValueError(f"Hypoelastic: rate must be 'none' or 'jaumann', got rate={self.rate!r}")
+        check_elastic("Hypoelastic", self.E, self.nu)
+        check_rate("Hypoelastic", self.rate)
 
     @property
     def lame(self) -> tuple[float, float]:
         """Lamé parameters (λ, μ) (stress)."""
-        lam = self.E * self.nu / ((1 + self.nu) * (1 - 2 * self.nu))
-        mu = self.E / (2 * (1 + self.nu))
-        return lam, mu
+        return lame(self.E, self.nu)
 
     def kernel(self, precision: Precision) -> MaterialKernel:
         params_type, update = _build(precision, self.rate == "jaumann")
@@ -96,4 +94,4 @@ class Hypoelastic(Material):
     def wave_speed(self, density: float) -> float:
         """P-wave speed sqrt((λ + 2μ)/ρ) (length/time)."""
         lam, mu = self.lame
-        return math.sqrt((lam + 2 * mu) / density)
+        return ((lam + 2 * mu) / density) ** 0.5
