@@ -211,3 +211,19 @@ def test_elastic_block_hits_j2_block(device, scheme):
     assert d > 0.3 * e0
     closure = t["kinetic"][-1] + psi + d - e0 - t["cum_error"][-1]
     assert abs(closure) < 3e-3 * e0, closure
+
+
+@pytest.mark.parametrize("material", [J2, VISCO], ids=["j2", "viscoelastic"])
+def test_float32_follows_float64(device, material):
+    out = {}
+    for precision in ("float32", "float64"):
+        grid = mpm.Grid(cell_size=1.0, cells=(27, 1, 1), boundaries={"x-": "fixed", **_SIDES})
+        cfg = mpm.SolverConfig(scheme="USL", dt=0.1 / C_BAR, precision=precision, device=device)
+        sim = mpm.Simulation(grid, [bar_body(material)], cfg)
+        sim.run(700)
+        out[precision] = (sim.particles(), sim.internal(0))
+    (p32, q32), (p64, q64) = out["float32"], out["float64"]
+    for key in ("v", "stress"):
+        scale = np.max(np.abs(p64[key]))
+        assert np.max(np.abs(p32[key] - p64[key])) < 1e-3 * scale, key
+    assert np.max(np.abs(q32 - q64)) < 1e-3 * np.max(np.abs(q64))
