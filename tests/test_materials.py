@@ -96,20 +96,33 @@ def invariants(s):
     return np.array([np.trace(s), 0.5 * (np.trace(s) ** 2 - np.trace(s @ s)), np.linalg.det(s)])
 
 
+def sym_from_slots(v):
+    return np.array([[v[0], v[5], v[4]], [v[5], v[1], v[3]], [v[4], v[3], v[2]]])
+
+
+def slots_from_sym(a):
+    return np.array([a[0, 0], a[1, 1], a[2, 2], a[1, 2], a[0, 2], a[0, 1]])
+
+
 @pytest.mark.parametrize("material", [Hypoelastic(E=E, nu=NU, rate="jaumann"),
                                       J2Plasticity(E=E, nu=NU, yield_stress=100.0, kinematic_hardening=5.0,
                                                    rate="jaumann"),
-                                      Viscoelastic(E=E, nu=NU, weights=[0.3], times=[1.0], rate="jaumann")],
+                                      Viscoelastic(E=E, nu=NU, weights=[0.3], times=[1e30], rate="jaumann")],
                          ids=["hypoelastic", "j2", "viscoelastic"])
 def test_jaumann_rigid_rotation_keeps_invariants(material):
-    """A pre-stressed particle spun rigidly (Δε = 0, ΔW = Ω Δt) half a turn."""
+    """A pre-stressed particle spun rigidly (Δε = 0, ΔW = Ω Δt) half a turn; its tensor-valued
+    internal variables (J2 back stress, a Maxwell branch's stress) turn with it."""
     rng = np.random.default_rng(1)
     s0 = random_sym(rng, 10.0)
+    q0 = np.zeros(material.n_internal)
+    if material.n_internal:
+        a = random_sym(rng, 3.0)
+        q0[:6] = slots_from_sym(a - np.trace(a) / 3 * np.eye(3))  # deviatoric β or h
     steps, omega, dt = 400, 1.0, math.pi / 400
     dspin = np.zeros((steps, 3, 3))
     dspin[:, 1, 0], dspin[:, 0, 1] = omega * dt, -omega * dt  # rotation about z, rate ω
     drv = PointDriver(material)
-    out = drv.run(np.zeros((steps, 3, 3)), dspin=dspin, dt=dt, sigma0=s0)
+    out = drv.run(np.zeros((steps, 3, 3)), dspin=dspin, dt=dt, sigma0=s0, q0=q0)
     drift = max(np.max(np.abs(invariants(s) - invariants(s0)) / np.abs(invariants(s0))) for s in out.sigma)
     assert drift < 1e-12, drift
     # the stress turns with the body: back in the body frame it is σ⁰ (Hughes-Winget turns
@@ -117,7 +130,11 @@ def test_jaumann_rigid_rotation_keeps_invariants(material):
     theta = steps * 2 * math.atan(0.5 * omega * dt)
     R = rotation_z(theta)
     assert np.max(np.abs(R.T @ out.sigma[-1] @ R - s0)) < 1e-11 * np.max(np.abs(s0))
-    assert np.all(out.dissipation == 0.0)
+    if material.n_internal:
+        t0, t1 = sym_from_slots(q0[:6]), sym_from_slots(out.q[-1, :6])
+        assert np.max(np.abs(R.T @ t1 @ R - t0)) < 1e-11 * np.max(np.abs(t0))
+        assert np.max(np.abs(np.linalg.eigvalsh(t1) - np.linalg.eigvalsh(t0))) < 1e-12 * np.max(np.abs(t0))
+    assert np.max(out.dissipation) < 1e-25  # no straining: nothing dissipated (τ = 1e30: ~ Δt/τ)
 
 
 def test_without_objective_rate_stress_drifts_in_rotating_body():
