@@ -79,7 +79,7 @@ def bench_material(name: str):
     if name == "j2":
         return materials.J2Plasticity(E=1e4, nu=0.3, yield_stress=5.0, isotropic_hardening=100.0)
     if name == "viscoelastic":
-        return materials.Viscoelastic(E=1e4, nu=0.3, prony_weights=(0.3, 0.2, 0.1), prony_times=(0.1, 1.0, 10.0))
+        return materials.Viscoelastic(E=1e4, nu=0.3, weights=(0.3, 0.2, 0.1), times=(0.1, 1.0, 10.0))
     raise ValueError(f"unknown benchmark material {name!r}: hypoelastic, j2, viscoelastic")
 
 
