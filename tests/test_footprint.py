@@ -1,0 +1,48 @@
+"""A scene compiles and allocates only what it uses (issue 7: model only what a scene needs)."""
+
+import numpy as np
+
+import warpmpm as mpm
+from materials import Hypoelastic, J2Plasticity
+from warpmpm import kernels as K
+
+
+def scene(device, bodies, **cfg):
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    return mpm.Simulation(grid, bodies, mpm.SolverConfig(device=device, **cfg))
+
+
+def block(lo, material):
+    return mpm.Body(mpm.Box(lo, (lo[0] + 1.0, 1.5, 1.5)), material, density=1.0, ppc=2)
+
+
+def test_hypoelastic_scene_without_ledger_holds_no_extra_state(device):
+    sim = scene(device, [block((0.5, 0.5, 0.5), Hypoelastic(E=10.0))])
+    st = sim.state
+    n = st.n
+    assert [q.size for q in st.internal] == [0]  # no internal variables
+    assert sim._ledger_rows is None and sim._ledger_buckets is None and sim._ledger_totals is None
+    assert sim._energy_p is None and sim._vmax is None and sim._grid_vt is None
+    # no ledger kernel is launched
+    P = sim.precision
+    assert K.make_ledger_reduce() not in sim.kernels and K.make_ledger_remap(P) not in sim.kernels
+    # the particle state is x (two buffers), v, m, V, σ: nothing else per particle
+    elem = P.numpy().itemsize
+    assert st.bytes() == n * elem * (3 + 3 + 3 + 1 + 1 + 9)
+
+
+def test_adding_a_j2_body_adds_only_its_state(device):
+    elastic = block((0.5, 0.5, 0.5), Hypoelastic(E=10.0))
+    plastic = block((2.0, 0.5, 0.5), J2Plasticity(E=10.0, nu=0.3, yield_stress=0.1))
+    one = scene(device, [elastic])
+    two = scene(device, [elastic, plastic])
+    n_j2 = two.state.ranges[1][1]
+    elem = one.precision.numpy().itemsize
+    per_particle = elem * (3 + 3 + 3 + 1 + 1 + 9)
+    extra = two.state.bytes() - one.state.bytes()
+    assert extra == n_j2 * (per_particle + elem * J2Plasticity.n_internal)
+    assert [q.size for q in two.state.internal] == [0, n_j2 * J2Plasticity.n_internal]
+    # one stress kernel per material, specialised to it
+    kinds = {k.key for k in two.kernels}
+    assert len(two.kernels) == len(one.kernels) + 1
+    assert len(kinds) >= len({k.key for k in one.kernels})
