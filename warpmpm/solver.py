@@ -335,6 +335,95 @@ class Simulation:
             raise RuntimeError("the energy ledger is off: build the Simulation with SolverConfig(energy=True)")
         return self._ledger_totals.numpy().copy()
 
+    # -- checkpoints ------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The full mutable state as numpy copies, for a checkpoint (see :mod:`warpmpm.checkpoint`).
+
+        Keys: ``steps``, ``parity`` (which position buffer is current), ``dt``, ``scheme``,
+        ``precision``, ``x0`` and ``x1`` (both position buffers), ``v``, ``mass``, ``volume``,
+        ``stress``, ``internal_<i>`` per body, ``status``; with the ledger on also
+        ``ledger_rows`` (every per-step row so far), ``ledger_energy_initial`` and
+        ``ledger_totals`` (the device-side running sums). Grid arrays are not part of the
+        state: every step rebuilds them from the particles.
+        """
+        self._flush()
+        st = self.state
+        d = {
+            "steps": np.int64(self.steps),
+            "parity": np.int64(st.parity),
+            "dt": np.float64(self.dt),
+            "scheme": np.str_(self.scheme.name),
+            "precision": np.str_(self.precision.name),
+            "x0": st.x[0].numpy().copy(),
+            "x1": st.x[1].numpy().copy(),
+            "v": st.v.numpy().copy(),
+            "mass": st.mass.numpy().copy(),
+            "volume": st.volume.numpy().copy(),
+            "stress": st.stress.numpy().copy(),
+            "status": self._status.numpy().copy(),
+        }
+        for i, q in enumerate(st.internal):
+            d[f"internal_{i}"] = q.numpy().copy()
+        if self.ledger is not None:
+            raw = self.ledger.raw()
+            d["ledger_rows"] = np.stack([raw[name] for name in raw], axis=1)
+            d["ledger_energy_initial"] = np.float64(self.ledger.energy_initial)
+            d["ledger_totals"] = self._ledger_totals.numpy().copy()
+        return d
+
+    def load_state_dict(self, state) -> "Simulation":
+        """Restore a :meth:`state_dict` into this Simulation, built from the same scene.
+
+        Continuing then gives bit-for-bit the results of the run that was saved, on the same
+        device (where the kernels' atomic sums are deterministic: always on the CPU).
+        Raises ``ValueError`` when the state does not fit this scene (particle count, time
+        step, scheme, precision, masses, internal variables, ledger on or off).
+        """
+        st = self.state
+
+        def need(key):
+            if key not in state:
+                raise ValueError(f"checkpoint state lacks {key!r}: it was not written by Simulation.state_dict")
+            return np.asarray(state[key])
+
+        checks = [("scheme", str(need("scheme")), self.scheme.name),
+                  ("precision", str(need("precision")), self.precision.name),
+                  ("dt", float(need("dt")), self.dt),
+                  ("particle count", len(need("v")), st.n)]
+        for what, got, want in checks:
+            if got != want:
+                raise ValueError(f"checkpoint does not fit this scene: {what} is {got!r} there, {want!r} here; "
+                                 "rebuild the Simulation with the scene and SolverConfig the checkpoint came from")
+        if not np.array_equal(need("mass"), st.mass.numpy()):
+            raise ValueError("checkpoint does not fit this scene: particle masses differ; "
+                             "rebuild the Simulation with the scene the checkpoint came from")
+        has_ledger = "ledger_rows" in state
+        if has_ledger != (self.ledger is not None):
+            raise ValueError(f"checkpoint was written with energy={has_ledger}, this Simulation has "
+                             f"energy={self.ledger is not None}: build it with the same SolverConfig.energy")
+        arrays = [("x0", st.x[0]), ("x1", st.x[1]), ("v", st.v), ("volume", st.volume), ("stress", st.stress),
+                  ("status", self._status)]
+        arrays += [(f"internal_{i}", q) for i, q in enumerate(st.internal)]
+        if has_ledger:
+            arrays.append(("ledger_totals", self._ledger_totals))
+        for key, arr in arrays:
+            value = need(key)
+            if value.shape != arr.numpy().shape or value.dtype != arr.numpy().dtype:
+                raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
+                                 f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
+        for key, arr in arrays:
+            arr.assign(need(key))
+        st.parity = int(need("parity"))
+        self.steps = int(need("steps"))
+        self._pending = 0
+        if has_ledger:
+            self._ledger_rows.zero_()
+            self._ledger_row.zero_()
+            self.ledger = EnergyLedger(self.scheme.name, self.dt, float(need("ledger_energy_initial")))
+            self.ledger.append(need("ledger_rows"))
+        return self
+
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         arrays = [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, self._bc_mask, self._bc_vel,

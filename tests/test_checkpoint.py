@@ -1,0 +1,115 @@
+"""Checkpoint/restart: a run split in two by a checkpoint equals the unsplit run, bit for bit."""
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+from warpmpm.scenes.cube import cube_scene
+
+
+@functools.cache
+def _tracking_kernel(precision):
+    scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+    @wp.struct
+    class TrackingParams:
+        lam: scalar
+        mu: scalar
+
+    @wp.func
+    def tracking_update(p: TrackingParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                        q: wp.array2d(dtype=scalar), row: int):
+        tr = deps[0, 0] + deps[1, 1] + deps[2, 2]
+        s = sigma + p.lam * tr * wp.identity(n=3, dtype=scalar) + scalar(2.0) * p.mu * deps
+        q[row, 0] = q[row, 0] + wp.sqrt(scalar(2.0) / scalar(3.0) * wp.ddot(deps, deps))
+        L = mat66()
+        for i in range(3):
+            for j in range(3):
+                L[i, j] = p.lam
+            L[i, i] = p.lam + scalar(2.0) * p.mu
+            L[i + 3, i + 3] = p.mu
+        return s, L, scalar(0.0)
+
+    return TrackingParams, tracking_update
+
+
+@dataclass(frozen=True)
+class StrainTracking(mpm.Material):
+    """Linear elastic (as Hypoelastic) that also accumulates the equivalent strain
+    ∫ sqrt(2/3 dε:dε) in one internal variable: a material with internal state."""
+
+    E: float
+    nu: float = 0.0
+    n_internal = 1
+    internal_names = ("accumulated_strain",)
+
+    def kernel(self, precision):
+        params_type, update = _tracking_kernel(precision)
+        params = params_type()
+        lam, mu = Hypoelastic(self.E, self.nu).lame
+        params.lam, params.mu = precision.scalar(lam), precision.scalar(mu)
+        return mpm.MaterialKernel(params, update)
+
+    def wave_speed(self, density):
+        return Hypoelastic(self.E, self.nu).wave_speed(density)
+
+
+def _scene(device, scheme, precision, material=None):
+    sc = cube_scene(cells=4, scheme=scheme, precision=precision, device=device)
+    if material is not None:
+        body = sc.bodies[0]
+        sc = type(sc)(**{**sc.__dict__, "bodies": [mpm.Body(body.shape, material, body.density, body.ppc,
+                                                            body.velocity, name="cube")]})
+    return sc
+
+
+def _same(a, b):
+    pa, pb = a.particles(), b.particles()
+    for k in pa:
+        assert np.array_equal(pa[k], pb[k]), k
+    for i in range(len(a.bodies)):
+        assert np.array_equal(a.internal(i), b.internal(i))
+    ta, tb = a.ledger.terms(), b.ledger.terms()
+    assert ta.keys() == tb.keys()
+    for k in ta:
+        assert np.array_equal(ta[k], tb[k]), k
+    assert np.array_equal(a.ledger_totals(), b.ledger_totals())
+    assert a.steps == b.steps and a.time == b.time
+
+
+@pytest.mark.parametrize("scheme,precision", [("USF", "float64"), ("MUSL", "float32")])
+def test_split_run_equals_unsplit_run(device, scheme, precision, tmp_path):
+    if device != "cpu":
+        pytest.skip("bit-for-bit restarts need deterministic atomics: the CPU's (CUDA float atomics are unordered)")
+    sc = _scene(device, scheme, precision, StrainTracking(E=1e6, nu=0.3))
+    whole = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(61)   # odd: the restart lands on parity 1
+    first = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(27)
+    path = save_checkpoint(first, tmp_path / "half")
+    assert path.endswith(".npz")
+    first.run(34)
+    second = load_checkpoint(mpm.Simulation(sc.grid, sc.bodies, sc.config), path)
+    assert second.steps == 27 and second.state.parity == 1
+    second.run(34)
+    _same(whole, second)
+    _same(whole, first)  # saving does not disturb the run
+    assert np.all(whole.internal(0) > 0)  # the internal variable did evolve and was restored
+
+
+def test_checkpoint_refuses_another_scene(tmp_path):
+    sc = _scene("cpu", "MUSL", "float64")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(3)
+    path = save_checkpoint(sim, tmp_path / "a.npz")
+    other = cube_scene(cells=4, scheme="USF", precision="float64", device="cpu")
+    with pytest.raises(ValueError, match="scheme"):
+        load_checkpoint(mpm.Simulation(other.grid, other.bodies, other.config), path)
+    bigger = cube_scene(cells=5, scheme="MUSL", precision="float64", device="cpu")
+    with pytest.raises(ValueError, match="particle count|dt"):
+        load_checkpoint(mpm.Simulation(bigger.grid, bigger.bodies, bigger.config), path)
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(sim, tmp_path / "missing.npz")

@@ -1,0 +1,70 @@
+"""The command line: listing, option checking, a run, ``python -m warpmpm``."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from warpmpm.cli import main, parse_run
+from warpmpm.gallery import DEFAULT_EXAMPLE, EXAMPLES
+
+
+def test_list_names_every_example(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name, ex in EXAMPLES.items():
+        assert name in out and ex.summary in out
+    assert {"bar", "cantilever", "cube", "cantilever-damped"} <= set(EXAMPLES)
+    assert main(["fields"]) == 0
+    assert "von_mises" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,needle,valid", [
+    (["run", "pendulum"], "unknown example 'pendulum'", ["bar", "cantilever", "cube"]),
+    (["run", "cube", "--scheme", "RK4"], "unknown scheme 'RK4'", ["USF", "USL", "MUSL"]),
+    (["run", "cube", "--device", "tpu:3"], "unknown device 'tpu:3'", ["cpu"]),
+    (["run", "cube", "--precision", "float16"], "unknown precision 'float16'", ["float32", "float64"]),
+    (["run", "cube", "--field", "colour"], "unknown field 'colour'", ["von_mises", "speed"]),
+    (["frobnicate"], "unknown command 'frobnicate'", ["run EXAMPLE", "list"]),
+])
+def test_unknown_choices_are_rejected_with_the_valid_ones(capsys, argv, needle, valid):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err
+    for v in valid:
+        assert v in err
+
+
+def test_parse_run_defaults_and_tiny():
+    ex, args = parse_run(["cantilever", "--scheme", "usf", "--tiny", "--cells", "3"])
+    assert ex.name == "cantilever" and args.scheme == "USF"  # case-insensitive scheme names
+    assert args.cells == 3  # later options override --tiny's
+    assert args.periods == 0.3 and args.device in ("cpu", "cuda:0")
+    with pytest.raises(SystemExit):
+        parse_run(["cube", "--steps", "10", "--periods", "2"])  # mutually exclusive
+
+
+def test_run_writes_outputs_and_resumes(tmp_path, capsys):
+    out = str(tmp_path)
+    ck = str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--out", out, "--no-pictures", "--no-progress", "--device", "cpu"]
+    assert main(argv + ["--steps", "6", "--checkpoint", ck]) == 0
+    d = tmp_path / "cube"
+    assert {"cube.pvd", "ledger.csv", "energy.png", "signal.png", "summary.json"} <= set(os.listdir(d))
+    s = json.loads((d / "summary.json").read_text())
+    assert s["steps"] == 6 and s["device"] == "cpu" and s["momentum_drift"] < 1e-12
+    # resume from the checkpoint for 6 more steps: the ledger continues from step 6
+    assert main(argv + ["--steps", "6", "--resume", ck]) == 0
+    assert "resumed at step 6" in capsys.readouterr().out
+    rows = (d / "ledger.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 12
+    assert main(argv + ["--steps", "6", "--resume", str(tmp_path / "none.npz")]) == 2
+
+
+def test_python_m_warpmpm_entry_point():
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    r = subprocess.run([sys.executable, "-m", "warpmpm", "list"], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0 and DEFAULT_EXAMPLE in r.stdout and "(default)" in r.stdout

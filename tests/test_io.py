@@ -1,0 +1,140 @@
+"""Recorder, derived fields, ParaView files and energy plots."""
+
+import xml.etree.ElementTree as ET
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import pyvista as pv
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.fields import FIELDS, SI, register_field
+from warpmpm.io import BodyInfo, Frame, Recorder, _Shared, energy_balance, plot_energy, read_pvd, write_pvd
+from warpmpm.scenes import bar_scene
+
+
+def _frame(stress, v=None, material=None, internal=None, n_internal=0):
+    n = len(stress)
+    mat = material or Hypoelastic(E=200.0, nu=0.25)
+    body = BodyInfo("b", mat, 2.0, slice(0, n), tuple(getattr(mat, "internal_names", ())))
+    shared = _Shared(mass=np.full(n, 0.5), body=np.zeros(n, np.int32), x_initial=np.zeros((n, 3)),
+                     volume_initial=np.full(n, 0.25), bodies=[body], bounds=(np.zeros(3), np.ones(3)), units=SI,
+                     faces={})
+    return Frame(0, 0.0, np.full((n, 3), 0.1), np.zeros((n, 3)) if v is None else v, np.full(n, 0.25),
+                 np.asarray(stress, float), [internal if internal is not None else np.zeros((n, n_internal))], shared)
+
+
+def test_stress_fields_closed_forms():
+    uniaxial = np.diag([3.0, 0.0, 0.0])
+    shear = np.array([[0, 2.0, 0], [2.0, 0, 0], [0, 0, 0]])
+    hydro = -5.0 * np.eye(3)
+    fr = _frame([uniaxial, shear, hydro], v=np.array([[3.0, 4.0, 0.0], [0, 0, 0], [0, 0, 1.0]]))
+    # von Mises: σ for uniaxial stress, sqrt(3) τ for pure shear, 0 for a hydrostatic state
+    assert np.allclose(fr.field("von_mises"), [3.0, 2.0 * np.sqrt(3.0), 0.0])
+    assert np.allclose(fr.field("pressure"), [-1.0, 0.0, 5.0])
+    assert np.allclose(fr.field("stress_xy"), [0.0, 2.0, 0.0])
+    assert np.allclose(fr.field("speed"), [5.0, 0.0, 1.0])
+    # ½ρ|v|² with ρ = m/V = 2
+    assert np.allclose(fr.field("kinetic_energy_density"), [25.0, 0.0, 1.0])
+    # ½σ:C⁻¹:σ: uniaxial σ²/2E; shear τ²/2G; hydrostatic p²/2K
+    E, nu = 200.0, 0.25
+    G, K = E / (2 * (1 + nu)), E / (3 * (1 - 2 * nu))
+    assert np.allclose(fr.field("strain_energy_density"), [9 / (2 * E), 4 / (2 * G), 25 / (2 * K)])
+    assert np.allclose(fr.field("displacement"), 0.1)
+    assert np.allclose(fr.field("volume_ratio"), 1.0)
+    assert fr.scalar("velocity", "y")[0] == 4.0 and fr.scalar("velocity")[0] == 5.0
+
+
+def test_internal_variables_and_plastic_strain():
+    mat = SimpleNamespace(n_internal=2, internal_names=("backstress_norm", "plastic_strain"), E=1.0, nu=0.0)
+    q = np.array([[9.0, 0.01], [9.0, 0.02]])
+    fr = _frame([np.eye(3), np.eye(3)], material=mat, internal=q)
+    assert np.array_equal(fr.field("plastic_strain"), [0.01, 0.02])
+    assert np.array_equal(fr.field("internal:backstress_norm"), [9.0, 9.0])
+    assert "plastic_strain" in fr.available() and "internal:backstress_norm" in fr.available()
+    # an elastic-plastic material with (E, ν) keeps the closed-form elastic energy
+    assert np.all(np.isfinite(fr.field("strain_energy_density")))
+    # a material with other internal state (viscoelastic, say) gets NaN, not a wrong number
+    visco = SimpleNamespace(n_internal=1, internal_names=("branch",), E=1.0, nu=0.0)
+    fv = _frame([np.eye(3)], material=visco, n_internal=1)
+    assert np.isnan(fv.field("strain_energy_density")).all()
+    assert "plastic_strain" not in fv.available()
+    with pytest.raises(KeyError, match="plastic_strain"):
+        fv.field("plastic_strain")
+    with pytest.raises(ValueError, match="unknown field 'nope'.*von_mises"):
+        fv.field("nope")
+
+
+def test_register_field():
+    f = register_field("test_trace", lambda fr: np.trace(fr.stress, axis1=1, axis2=2), "stress", "trace of σ")
+    try:
+        assert np.allclose(_frame([2 * np.eye(3)]).field("test_trace"), [6.0])
+        with pytest.raises(ValueError, match="exists already"):
+            register_field("test_trace", f.func, "stress", "again")
+        with pytest.raises(ValueError, match="unknown quantity"):
+            register_field("test_bad", f.func, "furlongs", "bad")
+    finally:
+        FIELDS.pop("test_trace")
+
+
+@pytest.fixture(scope="module")
+def bar_run():
+    sc = bar_scene(mode=1, scheme="USF", cells=10, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    rec = Recorder(sim, every=40)
+    rec.run(300)
+    return sc, sim, rec
+
+
+def test_recorder_frames_and_energy(bar_run):
+    sc, sim, rec = bar_run
+    assert [f.step for f in rec.frames] == [0, 40, 80, 120, 160, 200, 240, 280, 300]
+    assert np.allclose([f.time for f in rec.frames], sim.dt * np.array([f.step for f in rec.frames]))
+    assert np.allclose(rec.frames[0].field("displacement"), 0.0, atol=1e-12)
+    last = rec.frames[-1]
+    p = sim.particles()
+    assert np.array_equal(last.x, p["x"]) and np.array_equal(last.stress, p["stress"])
+    # frames are copies: the first keeps the initial velocities
+    assert not np.array_equal(rec.frames[0].v, last.v)
+    # the energy density fields integrate to the ledger's energies
+    terms = sim.ledger.terms()
+    ke = np.sum(last.field("kinetic_energy_density") * last.volume)
+    assert ke == pytest.approx(terms["kinetic"][-1], rel=1e-12)
+    se = np.sum(last.field("strain_energy_density") * last.volume)
+    assert se == pytest.approx(terms["strain"][-1], rel=2e-2)  # Eq. 30 summed vs ½σ:C⁻¹:σ V: O(strain) apart
+    bal = energy_balance(sim, last)
+    assert bal["relative_error"] == pytest.approx((terms["total"][-1] - sim.ledger.energy_initial)
+                                                  / sim.ledger.energy_initial, abs=1e-12)
+
+
+def test_pvd_round_trip(bar_run, tmp_path):
+    sc, sim, rec = bar_run
+    pvd = write_pvd(rec.frames, tmp_path, "bar", fields=["velocity", "von_mises", "stress_xx", "displacement"])
+    root = ET.parse(pvd).getroot()
+    assert root.get("type") == "Collection" and len(root.findall(".//DataSet")) == len(rec.frames)
+    # PyVista's PVD reader (as ParaView) sees the time series and the fields
+    reader = pv.get_reader(pvd)
+    assert np.allclose(reader.time_values, [f.time for f in rec.frames])
+    reader.set_active_time_value(reader.time_values[4])
+    mesh = reader.read()[0]
+    fr = rec.frames[4]
+    assert mesh.n_points == fr.n
+    assert np.array_equal(mesh.points, fr.x)
+    for name in ("velocity", "von_mises", "stress_xx", "displacement"):
+        assert np.array_equal(mesh.point_data[name], fr.field(name)), name
+    assert np.array_equal(mesh.point_data["stress"].reshape(-1, 3, 3), fr.stress)
+    assert mesh.field_data["step"][0] == fr.step
+    pairs = read_pvd(pvd)
+    assert [t for t, _ in pairs] == [f.time for f in rec.frames]
+    with pytest.raises(ValueError, match="unknown field"):
+        write_pvd(rec.frames[:1], tmp_path, "x", fields=["no_such_field"])
+
+
+def test_energy_plot(bar_run, tmp_path):
+    sc, sim, rec = bar_run
+    path = plot_energy(sim.ledger, tmp_path / "energy.png", title="bar")
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB"))
+    assert img.shape[0] > 300 and img.std() > 10

@@ -1,0 +1,62 @@
+"""Off-screen PyVista pictures of recorded frames."""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import warpmpm as mpm
+from warpmpm.io import Recorder
+from warpmpm.scenes.cube import cube_scene
+from warpmpm.viz import View, animate, render_frame
+
+
+@pytest.fixture(scope="module")
+def cube_frames():
+    sc = cube_scene(cells=4, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    rec = Recorder(sim, every=10, units=sc.units)
+    rec.run(30)
+    return rec.frames
+
+
+def _background_fraction(img):
+    return float(np.mean(np.all(img == 255, axis=-1)))
+
+
+def test_frame_renders_off_screen(cube_frames, tmp_path):
+    img = render_frame(cube_frames[2], View(field="speed", window_size=(320, 240)), path=tmp_path / "a.png")
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+    # not blank: the body, box and scalar bar cover part of the white background in many colours
+    assert 0.2 < _background_fraction(img) < 0.97
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "a.png").convert("RGB")), img)
+
+
+def test_different_fields_give_different_pictures(cube_frames):
+    view = dict(window_size=(320, 240))
+    a = render_frame(cube_frames[2], View(field="speed", **view)).astype(int)
+    b = render_frame(cube_frames[2], View(field="pressure", cmap="coolwarm", **view)).astype(int)
+    c = render_frame(cube_frames[2], View(field="speed", **view)).astype(int)
+    assert np.array_equal(a, c)  # rendering is repeatable...
+    assert np.mean(np.any(a != b, axis=-1)) > 0.05  # ...and the field shows
+
+
+def test_points_style_and_animation(cube_frames, tmp_path):
+    img = render_frame(cube_frames[1], View(field="von_mises", style="points", window_size=(320, 240)))
+    assert _background_fraction(img) < 0.97
+    paths = animate(cube_frames, tmp_path / "anim.gif", View(field="speed", window_size=(240, 160)), mp4=False)
+    assert paths == [str(tmp_path / "anim.gif")]
+    gif = Image.open(paths[0])
+    assert gif.n_frames == len(cube_frames)
+    gif.seek(0)
+    f0 = np.asarray(gif.convert("RGB")).astype(int)
+    gif.seek(gif.n_frames - 1)
+    f1 = np.asarray(gif.convert("RGB")).astype(int)
+    assert np.any(f0 != f1)  # the body moved / changed colour
+
+
+def test_bad_view_is_rejected():
+    with pytest.raises(ValueError, match="unknown field"):
+        View(field="temperature")
+    with pytest.raises(ValueError, match="style"):
+        View(style="voxels")

@@ -1,0 +1,550 @@
+"""The example gallery: 3D vibration problems, each run by one command.
+
+``warpmpm run NAME`` (or :func:`run_example`) builds the example's scene, runs it under a
+:class:`~warpmpm.io.Recorder`, and leaves in ``OUT/NAME/``:
+
+* ``NAME.png``: a still of the frame where the shown field peaks; ``NAME.gif`` (and
+  ``NAME.mp4`` when an ffmpeg writer is installed): the animation of all frames;
+* ``NAME.pvd`` + ``NAME/NAME_NNNN.vtp``: the frames for ParaView;
+* ``ledger.csv``: the energy ledger per step; ``energy.png``: its plot; ``signal.png``: the
+  example's own plot (centre-of-mass velocity against theory, momenta...);
+* ``summary.json``: the example's numbers (frequencies and errors, drifts, decay) and the
+  run's figures (steps, Δt, device, wall time, steps per second).
+
+Examples (``warpmpm list``):
+
+* ``bar``: the paper's axial bar (Sec. 4.2) in 3D, period against Eq. 64;
+* ``cantilever``: a slender cantilever's first bending frequency against Timoshenko theory;
+* ``cube``: a free cube in torsion, spinning and drifting: momentum and angular momentum;
+* ``cantilever-damped``: the cantilever in any material of the ``materials`` package
+  (elastic-plastic, viscoelastic...): decay of the vibration and the dissipated energy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .analysis import mean_period
+from .fields import SCENE_UNITS, Units
+from .viz import View
+
+__all__ = ["Example", "Setup", "EXAMPLES", "DEFAULT_EXAMPLE", "register_example", "resolve_material",
+           "decay_figures"]
+
+
+@dataclass
+class Setup:
+    """What an example hands the runner.
+
+    Attributes:
+        grid, bodies, config: the scene (config carries scheme, precision, device).
+        units: labels of the scene's units.
+        period: the characteristic period (time) that ``--periods`` counts.
+        periods: periods run by default.
+        view: how frames are drawn.
+        analyse: ``analyse(sim, recorder) -> dict`` of the example's numbers.
+        plot: ``plot(sim, recorder, directory) -> list of paths`` of its own figures, or None.
+        headline: one line printed before the run.
+        report: ``report(numbers) -> str``: lines printed after the run.
+    """
+
+    grid: object
+    bodies: list
+    config: object
+    units: Units
+    period: float
+    periods: float
+    view: View
+    analyse: Callable
+    plot: Callable | None = None
+    headline: str = ""
+    report: Callable | None = None
+
+
+@dataclass(frozen=True)
+class Example:
+    """A gallery entry: ``arguments(parser)`` adds its own options, ``setup(args) -> Setup``."""
+
+    name: str
+    summary: str
+    setup: Callable
+    arguments: Callable | None = None
+    scheme: str = "MUSL"
+    tiny: tuple = ()  # command-line options of a seconds-long smoke configuration
+    extra: dict = field(default_factory=dict)
+
+
+EXAMPLES: dict[str, Example] = {}
+DEFAULT_EXAMPLE = "cantilever"
+
+
+def register_example(example: Example) -> Example:
+    if example.name in EXAMPLES:
+        raise ValueError(f"an example named {example.name!r} exists already")
+    EXAMPLES[example.name] = example
+    return example
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _com_velocity(sim, axis: int):
+    t = sim.ledger.terms()
+    mass = float(np.sum(sim.particles()["mass"], dtype=np.float64))
+    return t["time"], t["momentum_" + "xyz"[axis]] / mass
+
+
+# -- 1. the paper's bar -------------------------------------------------------------------------
+
+
+def _bar_args(ap):
+    ap.add_argument("--mode", type=int, default=5, help="bar mode n (default 5)")
+    ap.add_argument("--cells", type=int, default=25, help="cells along the bar (default 25, the paper's)")
+    ap.add_argument("--ppc", type=int, default=2, help="particles per cell per axis (default 2)")
+    ap.add_argument("--dt-fraction", type=float, default=0.1, help="Δt as a fraction of Δx/c (default 0.1)")
+
+
+def _bar_setup(a) -> Setup:
+    from .scenes import bar_scene
+
+    sc = bar_scene(mode=a.mode, scheme=a.scheme, cells=a.cells, ppc=a.ppc, dt_fraction=a.dt_fraction,
+                   precision=a.precision, device=a.device)
+
+    def analyse(sim, rec):
+        t, v = _com_velocity(sim, 0)
+        period = mean_period(t, v)
+        terms = sim.ledger.terms()
+        return {"mode": sc.mode, "cells": a.cells, "ppc": a.ppc, "period": period, "period_exact": sc.period,
+                "period_ratio": period / sc.period, "energy_ratio": float(terms["total"][-1] / sim.ledger.energy_initial)}
+
+    def plot(sim, rec, directory):
+        plt = _plt()
+        t, v = _com_velocity(sim, 0)
+        fig, ax = plt.subplots(figsize=(7, 3.2), constrained_layout=True)
+        ax.plot(t, v, label=f"MPM ({sim.scheme.name})", lw=1.2)
+        ax.plot(t, sc.exact_com_velocity(t), "--", label="exact (Eq. 68)", lw=1.0)
+        ax.set_xlabel("time")
+        ax.set_ylabel("centre-of-mass velocity")
+        ax.set_title(f"axial bar, mode {sc.mode}")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        path = os.path.join(directory, "signal.png")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+
+    return Setup(sc.grid, sc.bodies, sc.config, SCENE_UNITS, sc.period, 10.0,
+                 View(field="velocity", component="x", cmap="coolwarm", symmetric=True, view_vector=(0.35, -1.0, 0.55),
+                      zoom=1.25, title=f"paper's bar (Sec. 4.2), mode {sc.mode}"),
+                 analyse, plot,
+                 headline=f"the paper's bar (Sec. 4.2) in 3D: mode {sc.mode}, {a.cells} cells, exact period "
+                          f"{sc.period:.4g}",
+                 report=lambda r: f"period {r['period']:.5g} (exact {r['period_exact']:.5g}, ratio "
+                                  f"{r['period_ratio']:.4f}); energy final/initial {r['energy_ratio']:.4f}")
+
+
+register_example(Example(
+    "bar", "the paper's axial bar (Sec. 4.2) in 3D: fixed-free, mode n; period against Eq. 64",
+    _bar_setup, _bar_args, scheme="USL", tiny=("--mode", "1", "--cells", "10", "--periods", "0.5", "--frames", "3")))
+
+
+# -- 2. the cantilever ------------------------------------------------------------------------------
+
+
+def _cantilever_args(ap, cells=3, amplitude=0.01):
+    ap.add_argument("--cells", type=int, default=cells, help=f"grid cells across the thickness (default {cells})")
+    ap.add_argument("--ppc", type=int, default=2, help="particles per cell per axis (default 2)")
+    ap.add_argument("--slenderness", type=float, default=10.0, help="length / thickness (default 10)")
+    ap.add_argument("--tip-amplitude", type=float, default=amplitude,
+                    help=f"initial tip deflection amplitude in m (default {amplitude})")
+
+
+def _cantilever_analysis(sc, sim, rec):
+    t, v = _com_velocity(sim, 1)
+    from .scenes.cantilever import zero_crossing_period
+
+    period = zero_crossing_period(t, v)
+    f = 1.0 / period
+    f_t = sc.omega / (2 * math.pi)
+    f_eb = sc.omega_euler_bernoulli / (2 * math.pi)
+    return {"cells": int(round(sc.thickness / sim.grid.cell_size)), "particles": sim.state.n,
+            "length": sc.length, "thickness": sc.thickness,
+            "frequency": f, "frequency_timoshenko": f_t, "frequency_euler_bernoulli": f_eb,
+            "frequency_error": f / f_t - 1.0, "energy_ratio": float(sim.ledger.terms()["total"][-1]
+                                                                   / sim.ledger.energy_initial)}
+
+
+def _tip_deflection(rec, sc):
+    """Mean y-displacement of the particles in the last cell of the beam, per frame."""
+    fr0 = rec.frames[0]
+    tip = fr0.x_initial[:, 0] > sc.length - rec.sim.grid.cell_size
+    t = np.array([fr.time for fr in rec.frames])
+    w = np.array([np.mean(fr.x[tip, 1].astype(np.float64) - fr.x_initial[tip, 1]) for fr in rec.frames])
+    return t, w
+
+
+def _cantilever_plot(sc, title):
+    def plot(sim, rec, directory):
+        plt = _plt()
+        t, v = _com_velocity(sim, 1)
+        fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
+        a.plot(t * 1e3, v, label=f"MPM ({sim.scheme.name})", lw=1.2)
+        a.plot(t * 1e3, v[0] * np.cos(sc.omega * t) if len(v) else t, "--", label="Timoshenko frequency", lw=1.0)
+        a.set_ylabel("centre-of-mass v_y [m/s]")
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+        a.set_title(title)
+        tt, w = _tip_deflection(rec, sc)
+        b.plot(tt * 1e3, w * 1e3, "o-", ms=3, lw=1.0, label="MPM tip deflection (frames)")
+        b.set_xlabel("time [ms]")
+        b.set_ylabel("tip deflection [mm]")
+        b.legend(fontsize=8)
+        b.grid(alpha=0.3)
+        path = os.path.join(directory, "signal.png")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+
+    return plot
+
+
+def _cantilever_setup(a) -> Setup:
+    from .scenes.cantilever import cantilever_scene
+
+    sc = cantilever_scene(cells=a.cells, ppc=a.ppc, slenderness=a.slenderness, tip_amplitude=a.tip_amplitude,
+                          scheme=a.scheme, precision=a.precision, device=a.device)
+    return Setup(sc.grid, sc.bodies, sc.config, sc.units, sc.period, 1.6,
+                 View(field="von_mises", cmap="viridis", deform_scale=10.0, view_vector=(0.25, -0.55, 1.0),
+                      view_up=(0.0, 1.0, 0.0), zoom=1.3, title="cantilever, first bending mode"),
+                 lambda sim, rec: _cantilever_analysis(sc, sim, rec), _cantilever_plot(sc, "cantilever, mode 1"),
+                 headline=f"cantilever L = {sc.length:g} m, h = {sc.thickness:g} m, {a.cells} cells across h; "
+                          f"Timoshenko f1 = {sc.omega / (2 * math.pi):.4g} Hz",
+                 report=lambda r: f"first bending frequency {r['frequency']:.5g} Hz; Timoshenko "
+                                  f"{r['frequency_timoshenko']:.5g} Hz (error {100 * r['frequency_error']:+.2f}%), "
+                                  f"Euler-Bernoulli {r['frequency_euler_bernoulli']:.5g} Hz")
+
+
+register_example(Example(
+    "cantilever", "slender cantilever in its first bending mode: frequency against Timoshenko beam theory",
+    _cantilever_setup, _cantilever_args, scheme="MUSL",
+    tiny=("--cells", "2", "--slenderness", "4", "--periods", "0.3", "--frames", "3")))
+
+
+# -- 3. the free cube -------------------------------------------------------------------------------
+
+
+def _cube_args(ap):
+    ap.add_argument("--cells", type=int, default=8, help="cells along the cube's edge (default 8)")
+    ap.add_argument("--ppc", type=int, default=2, help="particles per cell per axis (default 2)")
+
+
+def _cube_setup(a) -> Setup:
+    from .scenes.cube import cube_scene, momentum_drift
+
+    sc = cube_scene(cells=a.cells, ppc=a.ppc, scheme=a.scheme, precision=a.precision, device=a.device)
+
+    def analyse(sim, rec):
+        out = momentum_drift(rec.frames)
+        terms = sim.ledger.terms()
+        P = np.stack([terms["momentum_x"], terms["momentum_y"], terms["momentum_z"]], axis=1)
+        out["momentum_drift_per_step"] = float(np.max(np.linalg.norm(P - sc.momentum, axis=1))
+                                               / np.linalg.norm(sc.momentum))
+        out["energy_ratio"] = float(terms["total"][-1] / sim.ledger.energy_initial)
+        out["cells"] = a.cells
+        return out
+
+    def plot(sim, rec, directory):
+        plt = _plt()
+        fr = rec.frames
+        t = np.array([f.time for f in fr]) * 1e3
+        P = np.array([f.momentum() for f in fr])
+        mass = float(np.sum(fr[0].mass))
+        X = np.array([np.sum(f.mass[:, None] * f.x.astype(np.float64), axis=0) / mass for f in fr])
+        Lc = np.array([f.angular_momentum() for f in fr]) - np.cross(X, P)
+        fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
+        for j, c in enumerate("xyz"):
+            ax.plot(t, P[:, j], label=f"P_{c}")
+            bx.plot(t, Lc[:, j], label=f"L_{c} (about the centre of mass)")
+        ax.set_ylabel("momentum [kg m/s]")
+        bx.set_ylabel("angular momentum [kg m²/s]")
+        bx.set_xlabel("time [ms]")
+        for axx in (ax, bx):
+            axx.legend(fontsize=8)
+            axx.grid(alpha=0.3)
+        ax.set_title("free cube: torsion + spin + drift")
+        path = os.path.join(directory, "signal.png")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+
+    return Setup(sc.grid, sc.bodies, sc.config, sc.units, sc.period, 5.0,
+                 View(field="speed", cmap="plasma", view_vector=(1.0, -1.4, 0.9), zoom=1.5,
+                      title="free cube: torsion, spin and drift"),
+                 analyse, plot,
+                 headline=f"free cube a = {sc.side:g} m, {a.cells} cells per edge, torsion period ~ {sc.period:.3g} s",
+                 report=lambda r: f"momentum drift {r['momentum_drift_per_step']:.2e} (relative, max over steps); "
+                                  f"angular momentum drift {r['angular_momentum_drift']:.2e} about the origin, "
+                                  f"{r['angular_momentum_drift_com']:.2e} about the centre of mass")
+
+
+register_example(Example(
+    "cube", "free cube in torsion, spinning and drifting: momentum and angular momentum conservation",
+    _cube_setup, _cube_args, scheme="MUSL", tiny=("--cells", "4", "--periods", "0.5", "--frames", "3")))
+
+
+# -- 4. the cantilever in any material ----------------------------------------------------------------
+
+
+def resolve_material(spec: str, defaults: dict):
+    """A material from ``"Name"`` or ``"Name:key=value,key=value"``, looked up lazily in the
+    ``materials`` package (case-insensitive). Constructor parameters named in ``defaults``
+    (e.g. ``E``, ``nu``) are filled from it unless the spec gives them.
+
+    Raises ``ValueError`` naming the available materials when ``Name`` is not there, and the
+    missing parameters when the constructor needs more."""
+    import materials
+
+    from .material import Material
+
+    name, _, rest = spec.partition(":")
+    name = name.strip()
+    available = {n: getattr(materials, n) for n in getattr(materials, "__all__", dir(materials))
+                 if isinstance(getattr(materials, n, None), type) and issubclass(getattr(materials, n), Material)}
+    match = [n for n in available if n.lower() == name.lower()]
+    if not match:
+        # a submodule may define it without being exported yet (materials/j2.py, ...)
+        try:
+            mod = importlib.import_module(f"materials.{name.lower()}")
+            found = {n: c for n, c in vars(mod).items() if isinstance(c, type) and issubclass(c, Material)
+                     and c is not Material}
+            match = [n for n in found if n.lower() == name.lower()] or list(found)[:1]
+            available.update(found)
+        except ImportError:
+            pass
+    if not match:
+        raise ValueError(f"no material {name!r} in the materials package; available: "
+                         f"{', '.join(sorted(available)) or 'none'}")
+    cls = available[match[0]]
+    kwargs = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise ValueError(f"material parameter {item!r} must be key=value (in {spec!r})")
+        try:
+            kwargs[key.strip()] = float(value)
+        except ValueError:
+            kwargs[key.strip()] = value.strip()
+    sig = inspect.signature(cls)
+    for key, value in defaults.items():
+        if key in sig.parameters and key not in kwargs:
+            kwargs[key] = value
+    unknown = [k for k in kwargs if k not in sig.parameters]
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no parameter {', '.join(unknown)}; its parameters: "
+                         f"{', '.join(sig.parameters)}")
+    missing = [k for k, p in sig.parameters.items() if p.default is inspect.Parameter.empty and k not in kwargs]
+    if missing:
+        raise ValueError(f"{cls.__name__} needs {', '.join(missing)}: give them as "
+                         f"--material '{cls.__name__}:{','.join(m + '=...' for m in missing)}'")
+    return cls(**kwargs)
+
+
+def decay_figures(t: np.ndarray, v: np.ndarray) -> dict[str, float]:
+    """Amplitude decay of an oscillating signal: its peaks (local maxima of |v| between zero
+    crossings), ``amplitude_ratio`` = last peak / first peak and the mean logarithmic
+    decrement per half cycle, ``log_decrement_half`` = mean ln(a_k / a_{k+1})."""
+    v = np.asarray(v, float)
+    s = np.sign(v)
+    cut = np.nonzero(s[:-1] * s[1:] < 0)[0] + 1
+    pieces = np.split(np.abs(v), cut)
+    peaks = np.array([p.max() for p in pieces if len(p)])
+    if len(peaks) < 2:
+        return {"amplitude_ratio": float("nan"), "log_decrement_half": float("nan"), "peaks": peaks.tolist()}
+    return {"amplitude_ratio": float(peaks[-1] / peaks[0]),
+            "log_decrement_half": float(np.mean(np.log(peaks[:-1] / peaks[1:]))), "peaks": peaks.tolist()}
+
+
+def _damped_args(ap):
+    _cantilever_args(ap, cells=2, amplitude=0.03)
+    ap.add_argument("--material", required=True,
+                    help="a material of the materials package, with parameters: NAME or NAME:key=value,... "
+                         "(E and nu default to the beam's 70e9 Pa and 0.3), e.g. Hypoelastic")
+
+
+def _damped_setup(a) -> Setup:
+    from .scenes.cantilever import cantilever_scene
+
+    E, nu = 70e9, 0.3
+    material = resolve_material(a.material, {"E": E, "nu": nu})
+    sc = cantilever_scene(cells=a.cells, ppc=a.ppc, slenderness=a.slenderness, tip_amplitude=a.tip_amplitude,
+                          E=E, nu=nu, material=material, scheme=a.scheme, precision=a.precision, device=a.device)
+    names = tuple(getattr(material, "internal_names", ()) or ())
+    shown = "plastic_strain" if "plastic_strain" in names else "von_mises"
+    mname = type(material).__name__
+
+    def analyse(sim, rec):
+        out = _cantilever_analysis(sc, sim, rec)
+        t, v = _com_velocity(sim, 1)
+        d = decay_figures(t, v)
+        terms = sim.ledger.terms()
+        e0 = sim.ledger.energy_initial
+        out.update(material=repr(material), amplitude_ratio=d["amplitude_ratio"],
+                   log_decrement_half=d["log_decrement_half"],
+                   dissipated_fraction=float(terms["cum_dissipation"][-1] / e0),
+                   mechanical_energy_ratio=float((terms["total"][-1] - terms["cum_dissipation"][-1]) / e0),
+                   energy_ratio=float(terms["total"][-1] / e0))
+        return out
+
+    return Setup(sc.grid, sc.bodies, sc.config, sc.units, sc.period, 4.0,
+                 View(field=shown, cmap="inferno" if shown == "plastic_strain" else "viridis", deform_scale=5.0,
+                      view_vector=(0.25, -0.55, 1.0), view_up=(0.0, 1.0, 0.0), zoom=1.3,
+                      title=f"cantilever in {mname}"),
+                 analyse, _cantilever_plot(sc, f"cantilever in {mname}"),
+                 headline=f"cantilever in {material!r}, {a.cells} cells across h, tip amplitude {a.tip_amplitude:g} m",
+                 report=lambda r: f"amplitude last/first peak {r['amplitude_ratio']:.4f}, log decrement per half cycle "
+                                  f"{r['log_decrement_half']:.4f}; dissipated {100 * r['dissipated_fraction']:.2f}% "
+                                  f"of the initial energy; frequency {r['frequency']:.5g} Hz "
+                                  f"(elastic Timoshenko {r['frequency_timoshenko']:.5g} Hz)")
+
+
+register_example(Example(
+    "cantilever-damped", "the cantilever in any material (--material NAME[:k=v,...]): decay and dissipated energy",
+    _damped_setup, _damped_args, scheme="MUSL",
+    tiny=("--material", "Hypoelastic", "--cells", "2", "--slenderness", "4", "--periods", "0.6", "--frames", "3")))
+
+
+# -- the runner -------------------------------------------------------------------------------------
+
+
+@dataclass
+class RunResult:
+    """What :func:`run_example` did: its ``numbers`` (summary.json), output ``directory``,
+    written ``files``, the ``sim`` and its ``recorder``."""
+
+    numbers: dict
+    directory: str
+    files: list
+    sim: object
+    recorder: object
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", dynamic_ncols=True, smoothing=0.1, leave=True)
+
+
+def run_example(example: Example, args: argparse.Namespace, log=print) -> RunResult:
+    """Run ``example`` with parsed command-line ``args`` (see :mod:`warpmpm.cli`)."""
+    from .checkpoint import load_checkpoint, save_checkpoint
+    from .io import Recorder, energy_balance, plot_energy
+    from .solver import Simulation
+
+    setup = example.setup(args)
+    sim = Simulation(setup.grid, setup.bodies, setup.config)
+    if args.resume:
+        load_checkpoint(sim, args.resume)
+    if args.steps is not None:
+        steps = int(args.steps)
+    else:
+        periods = setup.periods if args.periods is None else float(args.periods)
+        steps = max(1, int(round(periods * setup.period / sim.dt)))
+    every = max(1, math.ceil(steps / max(1, int(args.frames))))
+    directory = os.path.join(args.out, example.name)
+    os.makedirs(directory, exist_ok=True)
+    log(f"warpmpm: {setup.headline}")
+    log(f"  {sim.state.n} particles, {steps} steps of dt = {sim.dt:.4g} {setup.units.time} "
+        f"({sim.scheme.name}, {sim.precision.name}, {sim.device})" + (f", resumed at step {sim.steps}"
+                                                                      if args.resume else ""))
+
+    rec = Recorder(sim, every=every, units=setup.units)
+    bar = _progress_bar(steps, args.progress)
+
+    def progress(s, frame):
+        if bar is not None:
+            bar.set_postfix_str(f"energy error {100 * energy_balance(s, frame)['relative_error']:+.3f}%",
+                                refresh=False)
+            bar.update(s.steps - progress.last)
+            progress.last = s.steps
+
+    progress.last = sim.steps
+    t0 = time.perf_counter()
+    try:
+        rec.run(steps, progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+
+    numbers = {"example": example.name, "scheme": sim.scheme.name, "precision": sim.precision.name,
+               "device": str(sim.device), "particles": sim.state.n, "steps": steps, "dt": sim.dt,
+               "time": sim.time, "wall_seconds": wall, "steps_per_second": steps / wall if wall > 0 else float("nan"),
+               "energy_relative_error": energy_balance(sim)["relative_error"]}
+    numbers.update(setup.analyse(sim, rec))
+    files = []
+    if not args.no_vtk:
+        files.append(rec.write_pvd(directory, example.name))
+    csv = os.path.join(directory, "ledger.csv")
+    sim.ledger.to_csv(csv)
+    files.append(csv)
+    files.append(plot_energy(sim.ledger, os.path.join(directory, "energy.png"), title=example.name,
+                             units=setup.units))
+    if setup.plot is not None:
+        files += setup.plot(sim, rec, directory)
+    if not args.no_pictures:
+        files += _pictures(example, setup, rec, directory, args)
+    if args.checkpoint:
+        files.append(save_checkpoint(sim, args.checkpoint))
+    with open(os.path.join(directory, "summary.json"), "w") as f:
+        json.dump(numbers, f, indent=2, default=float)
+    files.append(os.path.join(directory, "summary.json"))
+    if setup.report is not None:
+        log("  " + setup.report(numbers))
+    log(f"  {steps} steps in {wall:.2f} s ({numbers['steps_per_second']:.0f} steps/s); energy error "
+        f"{100 * numbers['energy_relative_error']:+.3f}% of the initial energy")
+    log(f"  wrote {directory}/: " + ", ".join(sorted(os.path.relpath(p, directory) for p in files)))
+    return RunResult(numbers, directory, files, sim, rec)
+
+
+def _pictures(example, setup, rec, directory, args):
+    from dataclasses import replace
+
+    from .viz import animate, render_frame
+
+    view = setup.view
+    changes = {}
+    if args.field is not None:
+        changes.update(field=args.field, component=args.component, title=view.title)
+    elif args.component is not None:
+        changes["component"] = args.component
+    if args.deform_scale is not None:
+        changes["deform_scale"] = args.deform_scale
+    view = replace(view, **changes) if changes else view
+    # the still shows the frame where the field is largest
+    peaks = [np.nanmax(np.abs(fr.scalar(view.field, view.component))) if fr.n else 0 for fr in rec.frames]
+    k = int(np.nanargmax(peaks)) if np.any(np.isfinite(peaks)) else len(rec.frames) - 1
+    still = os.path.join(directory, f"{example.name}.png")
+    render_frame(rec.frames[k], view, path=still, show=args.show)
+    files = [still]
+    if not args.no_animation:
+        small = replace(view, window_size=(640, 360))
+        files += animate(rec.frames, os.path.join(directory, f"{example.name}.gif"), small, fps=args.fps)
+    return files

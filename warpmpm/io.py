@@ -1,0 +1,362 @@
+"""Output of a run: recorded frames on the host, ParaView files, energy plots.
+
+* :class:`Recorder` drives ``sim.run(every)`` in a loop and keeps a :class:`Frame` (host
+  copies of the particle arrays) after each interval; output fields (velocity magnitude,
+  displacement, von Mises stress, ... see :mod:`warpmpm.fields`) are derived from a frame
+  on demand, so recording costs one device-to-host copy per frame and rendering never
+  touches the simulation loop.
+* :func:`write_vtp` writes one frame as a VTK PolyData file (``.vtp``, one vertex per
+  particle, every field as point data); :func:`write_pvd` writes all frames plus a ``.pvd``
+  collection that ParaView opens as a time series.
+* :func:`plot_energy` draws the energy ledger (energies and cumulative errors) as a PNG;
+  the ledger itself goes to CSV with ``sim.ledger.to_csv``.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import energy as E
+from .fields import SI, Units, available_fields, elastic_constants, evaluate, get_field
+
+__all__ = [
+    "BodyInfo",
+    "Frame",
+    "Recorder",
+    "energy_balance",
+    "write_vtp",
+    "write_pvd",
+    "read_pvd",
+    "plot_energy",
+]
+
+
+@dataclass(frozen=True)
+class BodyInfo:
+    """What output needs to know of one body: its particle range and material."""
+
+    name: str
+    material: object
+    density: float
+    slice: slice
+    internal_names: tuple
+
+    @property
+    def elastic_constants(self):
+        return elastic_constants(self.material)
+
+
+@dataclass
+class _Shared:
+    """Constant per-particle data shared by all frames of one recording."""
+
+    mass: np.ndarray
+    body: np.ndarray
+    x_initial: np.ndarray
+    volume_initial: np.ndarray
+    bodies: list
+    bounds: tuple  # (lower (3,), upper (3,)) of the grid (length)
+    units: Units
+    faces: dict  # boundary condition kind per grid face ("x-": "fixed", ...)
+
+
+@dataclass
+class Frame:
+    """Particle state at one instant, on the host.
+
+    Attributes:
+        step, time: step count and simulated time (time) of the frame.
+        x, v: positions and velocities, (n, 3), in the simulation's precision.
+        volume: (n,); stress: (n, 3, 3); internal: per body, (n_body, n_internal).
+    Derived fields: :meth:`field` (cached per frame).
+    """
+
+    step: int
+    time: float
+    x: np.ndarray
+    v: np.ndarray
+    volume: np.ndarray
+    stress: np.ndarray
+    internal: list
+    shared: _Shared
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    n = property(lambda self: len(self.x))
+    mass = property(lambda self: self.shared.mass)
+    body = property(lambda self: self.shared.body)
+    x_initial = property(lambda self: self.shared.x_initial)
+    volume_initial = property(lambda self: self.shared.volume_initial)
+    bodies = property(lambda self: self.shared.bodies)
+    bounds = property(lambda self: self.shared.bounds)
+    units = property(lambda self: self.shared.units)
+    faces = property(lambda self: self.shared.faces)
+
+    def field(self, name: str) -> np.ndarray:
+        """Field ``name`` (see :mod:`warpmpm.fields`) as float64, (n,) or (n, 3)."""
+        if name not in self._cache:
+            self._cache[name] = evaluate(self, name)
+        return self._cache[name]
+
+    def scalar(self, name: str, component: str | int | None = None) -> np.ndarray:
+        """A scalar view of a field: vectors give their magnitude, or one component
+        (``"x"``, ``"y"``, ``"z"`` or 0-2) when ``component`` is given."""
+        value = self.field(name)
+        if value.ndim == 1:
+            if component is not None:
+                raise ValueError(f"field {name!r} is a scalar: it has no component {component!r}")
+            return value
+        if component is None:
+            return np.linalg.norm(value, axis=1)
+        j = "xyz".index(component) if isinstance(component, str) else int(component)
+        return value[:, j]
+
+    def available(self) -> list[str]:
+        """Names of the fields this frame can give."""
+        return available_fields(self)
+
+    def internal_named(self, name: str) -> np.ndarray:
+        """Internal variable ``name`` (by the materials' ``internal_names``) over all
+        particles; 0 for bodies whose material has no such variable. ``KeyError`` when no
+        body has it."""
+        out = np.zeros(self.n)
+        found = False
+        for b, body in enumerate(self.bodies):
+            if name in body.internal_names:
+                out[body.slice] = self.internal[b][:, body.internal_names.index(name)]
+                found = True
+        if not found:
+            raise KeyError(f"no material of this scene has an internal variable {name!r}")
+        return out
+
+    def angular_momentum(self, about=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """Σ_p m_p (x_p − about) × v_p (float64), mass·length²/time."""
+        r = self.x.astype(np.float64) - np.asarray(about, dtype=np.float64)
+        return np.sum(self.mass[:, None] * np.cross(r, self.v.astype(np.float64)), axis=0)
+
+    def momentum(self) -> np.ndarray:
+        """Σ_p m_p v_p (float64), mass·length/time."""
+        return np.sum(self.mass[:, None] * self.v.astype(np.float64), axis=0)
+
+    def kinetic_energy(self) -> float:
+        v = self.v.astype(np.float64)
+        return 0.5 * float(np.sum(self.mass * np.einsum("ni,ni->n", v, v)))
+
+
+def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
+    """The energy books of ``sim`` now (needs ``SolverConfig(energy=True)``).
+
+    Returns ``kinetic`` (½Σm|v|², from ``frame`` when given, else from the particles),
+    ``strain`` (Σ of the strain-energy increments, Eq. 30), ``work`` (external and boundary
+    work), ``dissipation``, ``initial`` and ``relative_error`` =
+    (kinetic + strain − work − initial) / initial, the cumulative total error of Eq. 17 over
+    the initial energy (NaN when the initial energy is zero).
+    """
+    totals = sim.ledger_totals()
+    if frame is None:
+        p = sim.particles()
+        v = p["v"].astype(np.float64)
+        kinetic = 0.5 * float(np.sum(p["mass"] * np.einsum("ni,ni->n", v, v)))
+    else:
+        kinetic = frame.kinetic_energy()
+    strain = float(totals[E.DSE])
+    work = float(totals[E.W_EXT] + totals[E.W_BC])
+    e0 = sim.ledger.energy_initial
+    rel = (kinetic + strain - work - e0) / e0 if e0 > 0 else float("nan")
+    return {"kinetic": kinetic, "strain": strain, "work": work, "dissipation": float(totals[E.DISSIPATION]),
+            "initial": e0, "relative_error": rel}
+
+
+class Recorder:
+    """Runs a Simulation in intervals and keeps a :class:`Frame` after each.
+
+    Args:
+        sim: the :class:`~warpmpm.Simulation`.
+        every: steps between frames (>= 1).
+        units: the scene's :class:`~warpmpm.fields.Units` (labels only).
+        record_now: take a frame of the current state on construction.
+
+    Displacements and volume ratios refer to the bodies' initial particles (re-sampled from
+    the scene, so they are right after a restart too).
+    """
+
+    def __init__(self, sim, every: int, units: Units = SI, record_now: bool = True):
+        every = int(every)
+        if every < 1:
+            raise ValueError(f"Recorder.every must be a number of steps >= 1, got {every}")
+        self.sim, self.every = sim, every
+        p = sim.particles()
+        samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
+        bodies = []
+        for b, (start, count) in zip(sim.bodies, sim.state.ranges):
+            names = tuple(getattr(b.material, "internal_names", ()) or ())
+            nq = int(b.material.n_internal)
+            if names and len(names) != nq:
+                raise ValueError(f"{type(b.material).__name__}.internal_names has {len(names)} names for "
+                                 f"{nq} internal variables")
+            bodies.append(BodyInfo(b.name, b.material, b.density, slice(start, start + count), names))
+        self.shared = _Shared(
+            mass=p["mass"].astype(np.float64),
+            body=p["body"],
+            x_initial=np.concatenate([s["x"] for s in samples]),
+            volume_initial=np.concatenate([s["volume"] for s in samples]),
+            bodies=bodies,
+            bounds=(np.asarray(sim.grid.lower, float), np.asarray(sim.grid.upper, float)),
+            units=units,
+            faces={f: (bc if isinstance(bc, str) else bc.kind) for f, bc in sim.grid.boundaries.items()},
+        )
+        self.frames: list[Frame] = []
+        if record_now:
+            self.record()
+
+    def record(self) -> Frame:
+        """Take a frame of the simulation's current state."""
+        sim = self.sim
+        p = sim.particles()
+        frame = Frame(step=sim.steps, time=sim.time, x=p["x"], v=p["v"], volume=p["volume"], stress=p["stress"],
+                      internal=[sim.internal(i) for i in range(len(sim.bodies))], shared=self.shared)
+        self.frames.append(frame)
+        return frame
+
+    def run(self, steps: int, progress: Callable | None = None) -> "Recorder":
+        """Advance ``steps`` steps, a frame every ``every`` steps (and one at the end).
+
+        ``progress(sim, frame)`` is called after each frame."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        while steps > 0:
+            k = min(self.every, steps)
+            self.sim.run(k)
+            steps -= k
+            frame = self.record()
+            if progress is not None:
+                progress(self.sim, frame)
+        return self
+
+    def field_range(self, name: str, component=None, frames: Sequence[Frame] | None = None) -> tuple[float, float]:
+        """(min, max) of a scalar view of field ``name`` over the frames (for fixed colour limits)."""
+        lo, hi = np.inf, -np.inf
+        for fr in frames or self.frames:
+            s = fr.scalar(name, component)
+            s = s[np.isfinite(s)]
+            if len(s):
+                lo, hi = min(lo, float(s.min())), max(hi, float(s.max()))
+        return (lo, hi) if lo <= hi else (0.0, 1.0)
+
+    def write_pvd(self, directory, name: str = "frames", fields: Sequence[str] | None = None) -> str:
+        """All frames as ``directory/name/name_NNNN.vtp`` plus ``directory/name.pvd``."""
+        return write_pvd(self.frames, directory, name, fields)
+
+
+# -- ParaView files ---------------------------------------------------------------------------
+
+
+def _polydata(frame: Frame, fields: Sequence[str] | None):
+    import pyvista as pv
+
+    cloud = pv.PolyData(np.ascontiguousarray(frame.x, dtype=np.float64))
+    names = list(fields) if fields is not None else frame.available()
+    for name in names:
+        get_field(name)  # a clear error for an unknown name
+        cloud.point_data[name] = frame.field(name)
+    cloud.point_data["stress"] = frame.stress.reshape(frame.n, 9).astype(np.float64)
+    cloud.point_data["mass"] = frame.mass
+    cloud.point_data["volume"] = frame.volume.astype(np.float64)
+    cloud.point_data["body"] = frame.body
+    cloud.field_data["time"] = np.array([frame.time])
+    cloud.field_data["step"] = np.array([frame.step])
+    return cloud
+
+
+def write_vtp(frame: Frame, path, fields: Sequence[str] | None = None) -> str:
+    """Write ``frame`` as VTK XML PolyData (binary) at ``path``: one vertex per particle with
+    the named ``fields`` (default: every available one) plus ``stress`` (9 components, a
+    tensor in ParaView), ``mass``, ``volume`` and ``body`` as point data, and ``time`` and
+    ``step`` as field data. Values are float64. Returns the path."""
+    path = os.fspath(path)
+    if not path.endswith(".vtp"):
+        raise ValueError(f"write_vtp writes .vtp files, got {path!r}")
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    _polydata(frame, fields).save(path, binary=True)
+    return path
+
+
+def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: Sequence[str] | None = None) -> str:
+    """Write each frame to ``directory/name/name_NNNN.vtp`` and the collection
+    ``directory/name.pvd`` listing them with their times (ParaView: File > Open the .pvd,
+    then play the time series). Returns the .pvd path."""
+    if not frames:
+        raise ValueError("write_pvd needs at least one frame: record some first")
+    directory = os.fspath(directory)
+    os.makedirs(os.path.join(directory, name), exist_ok=True)
+    root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
+    coll = ET.SubElement(root, "Collection")
+    width = max(4, len(str(len(frames) - 1)))
+    for i, fr in enumerate(frames):
+        rel = f"{name}/{name}_{i:0{width}d}.vtp"
+        write_vtp(fr, os.path.join(directory, rel), fields)
+        ET.SubElement(coll, "DataSet", timestep=repr(float(fr.time)), group="", part="0", file=rel)
+    ET.indent(root)
+    pvd = os.path.join(directory, f"{name}.pvd")
+    ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+    return pvd
+
+
+def read_pvd(path) -> list[tuple[float, object]]:
+    """The (time, ``pyvista.PolyData``) pairs of a ``.pvd`` collection written by :func:`write_pvd`."""
+    import pyvista as pv
+
+    path = os.fspath(path)
+    base = os.path.dirname(os.path.abspath(path))
+    out = []
+    for ds in ET.parse(path).getroot().iter("DataSet"):
+        out.append((float(ds.get("timestep")), pv.read(os.path.join(base, ds.get("file")))))
+    return out
+
+
+# -- energy plots -------------------------------------------------------------------------------
+
+
+def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
+    """PNG of the energy ledger against time: (top) kinetic, strain and total energy;
+    (middle) the cumulative total error (Eq. 17) and dissipated energy; (bottom) the
+    cumulative interpolation (Eq. 18) and algorithm (Eq. 19) errors whose sum it is; the
+    last two panels over the initial energy. Returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = ledger.terms()
+    if len(t["time"]) == 0:
+        raise ValueError("the ledger holds no step yet: run the simulation first")
+    e0 = ledger.energy_initial if ledger.energy_initial > 0 else max(float(np.max(np.abs(t["total"]))), 1e-300)
+    fig, (a, b, c) = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True, constrained_layout=True)
+    for key in ("kinetic", "strain", "total"):
+        a.plot(t["time"], t[key], label=key, lw=1.2)
+    if np.any(t["cum_dissipation"] != 0):
+        a.plot(t["time"], t["total"] - t["cum_dissipation"], "--", label="total − dissipated", lw=1.0)
+    a.set_ylabel(f"energy [{units.energy}]")
+    b.plot(t["time"], t["cum_error"] / e0, label="total error (Eq. 17)", lw=1.2, color="C3")
+    if np.any(t["cum_dissipation"] != 0):
+        b.plot(t["time"], t["cum_dissipation"] / e0, label="dissipated", lw=1.2, color="C4")
+    b.set_ylabel("cumulative / initial")
+    c.plot(t["time"], t["cum_interpolation"] / e0, label="interpolation error (Eq. 18)", lw=1.2)
+    c.plot(t["time"], t["cum_algorithm"] / e0, label="algorithm error (Eq. 19)", lw=1.2)
+    c.set_ylabel("cumulative / initial")
+    c.set_xlabel(f"time [{units.time}]")
+    for ax in (a, b, c):
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+    if title:
+        a.set_title(title)
+    path = os.fspath(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
