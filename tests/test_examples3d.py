@@ -17,7 +17,7 @@ from warpmpm.io import Recorder
 # -- beam theory ---------------------------------------------------------------------------------
 
 
-def _timoshenko_fe_omega(E, nu, rho, L, A, I, n_el=200):
+def _timoshenko_fe_omega(E, nu, rho, L, A, I, n_el=100):
     """First frequency of a clamped-free Timoshenko beam by finite elements (linear w and ψ,
     one-point shear integration, consistent mass): an independent check of the transfer-matrix root."""
     kappa, G = cowper_kappa_rectangle(nu), E / (2 * (1 + nu))

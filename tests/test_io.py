@@ -102,7 +102,7 @@ def test_recorder_frames_and_energy(bar_run):
     ke = np.sum(last.field("kinetic_energy_density") * last.volume)
     assert ke == pytest.approx(terms["kinetic"][-1], rel=1e-12)
     se = np.sum(last.field("strain_energy_density") * last.volume)
-    assert se == pytest.approx(terms["strain"][-1], rel=2e-2)  # Eq. 30 summed vs ½σ:C⁻¹:σ V: O(strain) apart
+    assert se == pytest.approx(terms["strain"][-1], rel=1e-2)  # Eq. 30 summed vs ½σ:C⁻¹:σ V: 0.3% apart
     bal = energy_balance(sim, last)
     assert bal["relative_error"] == pytest.approx((terms["total"][-1] - sim.ledger.energy_initial)
                                                   / sim.ledger.energy_initial, abs=1e-12)

@@ -60,3 +60,15 @@ def test_bad_view_is_rejected():
         View(field="temperature")
     with pytest.raises(ValueError, match="style"):
         View(style="voxels")
+
+
+def test_mp4_when_an_ffmpeg_writer_is_installed(cube_frames, tmp_path):
+    from warpmpm.viz import mp4_writer
+
+    if mp4_writer() is None:
+        pytest.skip("no ffmpeg writer (ffmpeg on PATH or imageio-ffmpeg) installed")
+    paths = animate(cube_frames, tmp_path / "anim.gif", View(field="speed", window_size=(241, 161)), mp4=True)
+    assert paths[1].endswith("anim.mp4")
+    with open(paths[1], "rb") as f:
+        head = f.read(12)
+    assert head[4:8] == b"ftyp"  # an MP4 container

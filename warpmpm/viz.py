@@ -118,17 +118,17 @@ class _Painter:
         lo, hi = frame.bounds
         self.bounds = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
         if view.show_grid_box:
-            self.p.add_mesh(pv.Box(self.bounds).outline(), color="gray", line_width=1)
+            self.p.add_mesh(pv.Box(self.bounds).outline(), color="gray", line_width=1, render=False)
             for face, kind in frame.faces.items():
                 if kind in ("fixed", "roller"):
                     self.p.add_mesh(self._face(face), color="black" if kind == "fixed" else "lightsteelblue",
-                                    opacity=0.35 if kind == "fixed" else 0.15)
+                                    opacity=0.35 if kind == "fixed" else 0.15, render=False)
         self.clim = clim
         self.actor = None
         self.text = None
         self.title = _scalar_title(frame, view)
         if view.title:
-            self.p.add_text(view.title, position=(12, 12), font_size=10, color="black")
+            self.p.add_text(view.title, position=(12, 12), font_size=10, color="black", render=False)
         self.camera_set = False
 
     def _face(self, face: str):
@@ -164,14 +164,14 @@ class _Painter:
             clim = (clim[0] - 0.5 * max(abs(clim[0]), 1e-30), clim[1] + 0.5 * max(abs(clim[1]), 1e-30))
         if self.actor is not None:
             self.p.remove_actor(self.actor, render=False)
-        kw = dict(scalars="value", cmap=v.cmap, clim=clim, nan_color="lightgray", show_scalar_bar=False)
+        kw = dict(scalars="value", cmap=v.cmap, clim=clim, nan_color="lightgray", show_scalar_bar=False, render=False)
         if v.style == "points":
             kw.update(render_points_as_spheres=True, point_size=max(2, int(v.window_size[1] / 120)))
         self.actor = self.p.add_mesh(mesh, **kw)
         if not self.p.scalar_bars:
             self.p.add_scalar_bar(self.title, vertical=True, position_x=0.87, position_y=0.12, height=0.7, width=0.06,
                                   title_font_size=14, label_font_size=12, color="black", fmt="%.3g",
-                                  mapper=self.actor.mapper)
+                                  mapper=self.actor.mapper, render=False)
         else:
             self.p.update_scalar_bar_range(clim)
         label = f"t = {frame.time:.5g} {frame.units.time}   step {frame.step}"
@@ -179,7 +179,8 @@ class _Painter:
             label += f"   displacements ×{v.deform_scale:g}"
         if self.text is not None:
             self.p.remove_actor(self.text, render=False)
-        self.text = self.p.add_text(label, position=(12, v.window_size[1] - 28), font_size=10, color="black")
+        self.text = self.p.add_text(label, position=(12, v.window_size[1] - 28), font_size=10, color="black",
+                                    render=False)
         if not self.camera_set:
             self.p.view_vector(v.view_vector, viewup=v.view_up)
             self.p.reset_camera(bounds=self.bounds)
@@ -187,6 +188,7 @@ class _Painter:
             self.camera_set = True
 
     def image(self) -> np.ndarray:
+        self.p.render()  # the actors were added with render=False: one render per frame
         return np.asarray(self.p.screenshot(None, return_img=True))
 
     def close(self):
