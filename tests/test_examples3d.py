@@ -1,11 +1,15 @@
 """The 3D vibration examples: beam theory, physics checks and a tiny smoke run of each."""
 
+import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import warp as wp
 
 import warpmpm as mpm
+from materials import Hypoelastic
 from warpmpm.cli import parse_run
 from warpmpm.gallery import EXAMPLES, decay_figures, resolve_material, run_example
 from warpmpm.scenes.beams import (cantilever_mode_shape, cowper_kappa_rectangle, euler_bernoulli_cantilever_omega,
@@ -152,3 +156,77 @@ def test_example_smoke(name, tmp_path):
         assert any(p.endswith("cantilever.gif") for p in res.files)
     if name == "cantilever-damped":  # Hypoelastic dissipates nothing
         assert res.numbers["dissipated_fraction"] == 0.0
+
+
+# -- the damped cantilever with a dissipative material of the user's own -------------------------
+
+
+@functools.cache
+def _kelvin_voigt_kernel(precision):
+    scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+    @wp.struct
+    class KelvinVoigtParams:
+        lam: scalar
+        mu: scalar
+        eta: scalar  # viscosity (stress × time)
+
+    @wp.func
+    def kelvin_voigt_update(p: KelvinVoigtParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                            q: wp.array2d(dtype=scalar), row: int):
+        # q[row] holds the elastic stress (Voigt 11 22 33 23 13 12); σ = σ_e + 2η Δε/Δt
+        se = mat33(q[row, 0], q[row, 5], q[row, 4], q[row, 5], q[row, 1], q[row, 3], q[row, 4], q[row, 3], q[row, 2])
+        tr = deps[0, 0] + deps[1, 1] + deps[2, 2]
+        se = se + p.lam * tr * wp.identity(n=3, dtype=scalar) + scalar(2.0) * p.mu * deps
+        q[row, 0] = se[0, 0]
+        q[row, 1] = se[1, 1]
+        q[row, 2] = se[2, 2]
+        q[row, 3] = se[1, 2]
+        q[row, 4] = se[0, 2]
+        q[row, 5] = se[0, 1]
+        c = scalar(2.0) * p.eta / dt
+        L = mat66()
+        for i in range(3):
+            for j in range(3):
+                L[i, j] = p.lam
+            L[i, i] = p.lam + scalar(2.0) * p.mu + c
+            L[i + 3, i + 3] = p.mu + scalar(0.5) * c
+        return se + c * deps, L, c * wp.ddot(deps, deps)
+
+    return KelvinVoigtParams, kelvin_voigt_update
+
+
+@dataclass(frozen=True)
+class KelvinVoigt(mpm.Material):
+    """Kelvin–Voigt solid σ = C:ε + 2η ε̇ (a test material written outside warpmpm and materials)."""
+
+    E: float
+    nu: float
+    eta: float
+    n_internal = 6
+    internal_names = ("se11", "se22", "se33", "se23", "se13", "se12")
+
+    def kernel(self, precision):
+        params_type, update = _kelvin_voigt_kernel(precision)
+        params = params_type()
+        lam, mu = Hypoelastic(self.E, self.nu).lame
+        params.lam, params.mu, params.eta = (precision.scalar(v) for v in (lam, mu, self.eta))
+        return mpm.MaterialKernel(params, update)
+
+    def wave_speed(self, density):
+        return Hypoelastic(self.E, self.nu).wave_speed(density)
+
+
+def test_damped_cantilever_decays_and_books_the_dissipation(tmp_path):
+    ex, args = parse_run(["cantilever-damped", "--material", f"{__name__}.KelvinVoigt:eta=2e5", "--cells", "2",
+                          "--slenderness", "4", "--periods", "3", "--frames", "6", "--no-pictures", "--no-vtk",
+                          "--no-progress", "--device", "cpu", "--out", str(tmp_path)])
+    r = run_example(ex, args, log=lambda *a: None).numbers
+    assert "KelvinVoigt" in r["material"]
+    assert 0.0 < r["amplitude_ratio"] < 0.95 and r["log_decrement_half"] > 0
+    assert 0.05 < r["dissipated_fraction"] < 1.0
+    # the books close: kinetic + strain (which includes the dissipated work) stays the initial energy
+    assert abs(r["energy_ratio"] - 1) < 0.01
+    assert r["mechanical_energy_ratio"] == pytest.approx(r["energy_ratio"] - r["dissipated_fraction"])
+    # what is left in the vibration matches its amplitude: energy ∝ amplitude² (0.573 vs 0.73² = 0.533)
+    assert r["mechanical_energy_ratio"] == pytest.approx(r["amplitude_ratio"] ** 2, rel=0.15)

@@ -313,9 +313,11 @@ register_example(Example(
 
 def resolve_material(spec: str, defaults: dict):
     """A material from ``"Name"`` or ``"Name:key=value,key=value"``, looked up lazily in the
-    ``materials`` package (case-insensitive). Constructor parameters named in ``defaults``
+    ``materials`` package (case-insensitive), or a user's own as ``"module.path.ClassName:..."``
+    (any importable :class:`~warpmpm.Material` subclass). Constructor parameters named in ``defaults``
     (e.g. ``E``, ``nu``) are filled from it unless the spec gives them.
 
+    Values are ints, floats, or tuples written with '/' (``weights=0.3/0.2``).
     Raises ``ValueError`` naming the available materials when ``Name`` is not there, and the
     missing parameters when the constructor needs more."""
     import materials
@@ -324,6 +326,15 @@ def resolve_material(spec: str, defaults: dict):
 
     name, _, rest = spec.partition(":")
     name = name.strip()
+    if "." in name:  # a material of the user's own: module.path.ClassName
+        module, _, cls_name = name.rpartition(".")
+        try:
+            cls = getattr(importlib.import_module(module), cls_name)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"cannot load material {name!r}: {exc}") from None
+        if not (isinstance(cls, type) and issubclass(cls, Material)):
+            raise ValueError(f"{name!r} is not a warpmpm.Material subclass")
+        return _construct(cls, rest, spec, defaults)
     available = {n: getattr(materials, n) for n in getattr(materials, "__all__", dir(materials))
                  if isinstance(getattr(materials, n, None), type) and issubclass(getattr(materials, n), Material)}
     match = [n for n in available if n.lower() == name.lower()]
@@ -332,24 +343,37 @@ def resolve_material(spec: str, defaults: dict):
         try:
             mod = importlib.import_module(f"materials.{name.lower()}")
             found = {n: c for n, c in vars(mod).items() if isinstance(c, type) and issubclass(c, Material)
-                     and c is not Material}
-            match = [n for n in found if n.lower() == name.lower()] or list(found)[:1]
+                     and c.__module__ == mod.__name__}
             available.update(found)
+            match = [n for n in found if n.lower() == name.lower()] or (list(found) if len(found) == 1 else [])
         except ImportError:
             pass
     if not match:
         raise ValueError(f"no material {name!r} in the materials package; available: "
                          f"{', '.join(sorted(available)) or 'none'}")
-    cls = available[match[0]]
+    return _construct(available[match[0]], rest, spec, defaults)
+
+
+def _value(text: str):
+    """A parameter value: int, float, a tuple of them separated by '/', or the text itself."""
+    if "/" in text:
+        return tuple(_value(t) for t in text.split("/"))
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _construct(cls, rest: str, spec: str, defaults: dict):
+    """``cls(**parameters)`` from the ``key=value,...`` text ``rest`` and ``defaults``."""
     kwargs = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, eq, value = item.partition("=")
         if not eq:
             raise ValueError(f"material parameter {item!r} must be key=value (in {spec!r})")
-        try:
-            kwargs[key.strip()] = float(value)
-        except ValueError:
-            kwargs[key.strip()] = value.strip()
+        kwargs[key.strip()] = _value(value.strip())
     sig = inspect.signature(cls)
     for key, value in defaults.items():
         if key in sig.parameters and key not in kwargs:
@@ -384,7 +408,8 @@ def _damped_args(ap):
     _cantilever_args(ap, cells=2, amplitude=0.03)
     ap.add_argument("--material", required=True,
                     help="a material of the materials package, with parameters: NAME or NAME:key=value,... "
-                         "(E and nu default to the beam's 70e9 Pa and 0.3), e.g. Hypoelastic")
+                         "(E and nu default to the beam's 70e9 Pa and 0.3), e.g. Hypoelastic; or a material of "
+                         "your own as module.path.ClassName:key=value,...")
 
 
 def _damped_setup(a) -> Setup:
