@@ -157,7 +157,7 @@ def available_fields(frame) -> list[str]:
     names = []
     for name in FIELDS:
         try:
-            FIELDS[name].func(frame)
+            frame.field(name)  # computed once: frames cache their fields
         except KeyError:
             continue
         names.append(name)
