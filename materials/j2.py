@@ -54,7 +54,7 @@ from ._common import check_elastic, check_rate, lame, tensor_funcs
 __all__ = ["J2Plasticity", "J2_SLOTS"]
 
 #: names of the internal-variable slots of :class:`J2Plasticity`
-J2_SLOTS = ("beta_11", "beta_22", "beta_33", "beta_23", "beta_13", "beta_12", "eq_plastic_strain", "plastic_work")
+J2_SLOTS = ("beta_11", "beta_22", "beta_33", "beta_23", "beta_13", "beta_12", "plastic_strain", "plastic_work")
 
 _SQRT_2_3 = math.sqrt(2.0 / 3.0)
 
@@ -149,6 +149,7 @@ class J2Plasticity(Material):
     rate: Literal["none", "jaumann"] = "none"
 
     n_internal = 8
+    internal_names = J2_SLOTS  # slot 6, "plastic_strain", is the equivalent plastic strain ᾱ
 
     def __post_init__(self):
         check_elastic("J2Plasticity", self.E, self.nu)

@@ -203,6 +203,12 @@ class Viscoelastic(Material):
         return 6 * len(self.weights)
 
     @property
+    def internal_names(self) -> tuple[str, ...]:
+        """Names of the internal-variable slots: ``branch<i>_s11 ... branch<i>_s12`` (stress)."""
+        comps = ("11", "22", "33", "23", "13", "12")
+        return tuple(f"branch{i}_s{c}" for i in range(len(self.weights)) for c in comps)
+
+    @property
     def moduli(self) -> tuple[float, float, float, tuple[float, ...]]:
         """(κ, G₀, G_∞, (G₁, …)) (stress)."""
         lam, g0 = lame(self.E, self.nu)
