@@ -21,7 +21,7 @@ from pathlib import Path
 from _common import add_run_options, positive_float, positive_int, print_summary
 
 from warpmpm import SimulationError
-from warpmpm.report import paper_figures, run_scene, write_outputs
+from warpmpm.report import paper_figures, prepare_output_folder, run_scene, write_outputs
 from warpmpm.scenes import bar_scene
 
 
@@ -49,6 +49,7 @@ def main(argv=None) -> int:
 
 
 def run(a: argparse.Namespace) -> int:
+    prepare_output_folder(a.out, "--out")  # before the runs, not at their end
     info = dict(problem="bar", mode=a.mode, cells=a.cells, ppc=a.ppc, dt_fraction=a.dt_fraction,
                 length=a.length, E=a.E, density=a.density, v0=a.v0)
     print(f"bar (Sec. 4.2), mode {a.mode}: L = {a.length:g}, {a.cells} cells, {a.ppc}^3 particles per cell, "

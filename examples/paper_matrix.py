@@ -23,7 +23,7 @@ from pathlib import Path
 
 from _common import positive_float, scheme_name
 
-from warpmpm.report import markdown_table
+from warpmpm.report import markdown_table, prepare_output_folder
 
 HERE = Path(__file__).resolve().parent
 
@@ -58,6 +58,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-csv", action="store_true", help="do not write the per-step ledger CSVs")
     ap.add_argument("--no-resolution", action="store_true", help="skip mode 5 on 50 cells")
     a = ap.parse_args(argv)
+    try:
+        prepare_output_folder(a.out, "--out")  # before the runs, not at their end
+    except ValueError as e:
+        print(f"{Path(__file__).name}: error: {e}", file=sys.stderr)
+        return 2
 
     common = ["--periods", str(a.periods), "--precision", a.precision] + (["--device", a.device] if a.device else [])
     common += ["--no-csv"] if a.no_csv else []

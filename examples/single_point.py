@@ -19,7 +19,7 @@ from pathlib import Path
 from _common import add_run_options, positive_float, print_summary
 
 from warpmpm import SimulationError
-from warpmpm.report import paper_figures, run_scene, write_outputs
+from warpmpm.report import paper_figures, prepare_output_folder, run_scene, write_outputs
 from warpmpm.scenes import single_point_scene
 
 
@@ -45,6 +45,7 @@ def main(argv=None) -> int:
 
 
 def run(a: argparse.Namespace) -> int:
+    prepare_output_folder(a.out, "--out")  # before the runs, not at their end
     info = dict(problem="single_point", mode=None, cells=1, ppc=1, dt_fraction=a.dt_fraction, length=1.0,
                 E=a.E, density=1.0, v0=a.v0, x0=a.x0, update_volume=a.update_volume)
     print(f"single material point (Sec. 4.1): E = {a.E:g}, x0 = {a.x0:g}, v0 = {a.v0:g}, "

@@ -11,14 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill"]
+from .checks import integer, positive, real_array, vec3
+
+__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill", "particles_per_cell"]
 
 
 def _vec3(value, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be three finite numbers, got {value!r}")
-    return arr
+    return vec3(value, name)
 
 
 @dataclass(frozen=True)
@@ -50,8 +49,7 @@ class Sphere:
 
     def __post_init__(self):
         _vec3(self.center, "Sphere.center")
-        if not (np.isfinite(self.radius) and self.radius > 0):
-            raise ValueError(f"Sphere.radius must be > 0, got {self.radius!r}")
+        positive(self.radius, "Sphere.radius")
 
     def bounds(self):
         c = np.asarray(self.center, float)
@@ -75,10 +73,8 @@ class Cylinder:
         a = _vec3(self.axis, "Cylinder.axis")
         if np.linalg.norm(a) == 0:
             raise ValueError("Cylinder.axis must be a non-zero vector")
-        if not (np.isfinite(self.radius) and self.radius > 0):
-            raise ValueError(f"Cylinder.radius must be > 0, got {self.radius!r}")
-        if not (np.isfinite(self.length) and self.length > 0):
-            raise ValueError(f"Cylinder.length must be > 0, got {self.length!r}")
+        positive(self.radius, "Cylinder.radius")
+        positive(self.length, "Cylinder.length")
 
     def _axis(self):
         a = np.asarray(self.axis, float)
@@ -101,22 +97,41 @@ class Cylinder:
 
 @dataclass(frozen=True, eq=False)
 class Points:
-    """Explicit particles: ``positions`` (n, 3) and ``volumes`` (n,) or one volume for all."""
+    """Explicit particles: ``positions`` (n, 3) (length) and ``volumes`` (n,) or one volume
+    for all (length³), each finite and > 0."""
 
     positions: np.ndarray
     volumes: np.ndarray | float
 
     def __post_init__(self):
-        x = np.asarray(self.positions, dtype=float)
-        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-            raise ValueError(f"Points.positions must have shape (n, 3) with n >= 1, got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ValueError("Points.positions contain NaN or Inf")
-        vol = np.broadcast_to(np.asarray(self.volumes, dtype=float), (len(x),))
+        x = real_array(self.positions, "Points.positions", (None, 3))
+        if len(x) == 0:
+            raise ValueError("Points.positions is empty: give at least one particle, shape (n, 3) with n >= 1")
+        vol = real_array(self.volumes, "Points.volumes")
+        if vol.ndim == 0:
+            vol = np.full(len(x), float(vol))
+        elif vol.shape != (len(x),):
+            raise ValueError(f"Points.volumes must be one number or one per particle, shape ({len(x)},) "
+                             f"like Points.positions {x.shape}, got shape {vol.shape}")
         if not np.all(vol > 0):
-            raise ValueError("Points.volumes must be > 0")
+            i = int(np.argmax(~(vol > 0)))
+            raise ValueError(f"Points.volumes must be > 0, got {vol[i]!r} at index {i}")
         object.__setattr__(self, "positions", x)
         object.__setattr__(self, "volumes", np.array(vol))
+
+
+def particles_per_cell(ppc) -> np.ndarray:
+    """``ppc`` (an int k, or three ints kx, ky, kz, each >= 1) as an int array of shape (3,)."""
+    if isinstance(ppc, (tuple, list, np.ndarray)):
+        items = list(np.asarray(ppc, dtype=object).ravel()) if not isinstance(ppc, (tuple, list)) else list(ppc)
+        if len(items) != 3:
+            raise ValueError(f"ppc (particles per cell per axis) must be one integer or three, got {ppc!r}")
+    else:
+        items = [ppc] * 3
+    try:
+        return np.array([integer(k, "ppc (particles per cell per axis)", 1) for k in items], dtype=int)
+    except TypeError:
+        raise TypeError(f"ppc (particles per cell per axis) must be an integer >= 1 or three of them, got {ppc!r}") from None
 
 
 def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +145,7 @@ def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarr
     """
     if isinstance(shape, Points):
         return shape.positions.copy(), shape.volumes.copy()
-    k = np.broadcast_to(np.asarray(ppc), (3,)).astype(int)
-    if np.any(k < 1) or np.any(np.asarray(ppc) != np.broadcast_to(np.asarray(ppc), (3,)).astype(int)):
-        raise ValueError(f"particles per cell must be integers >= 1, got {ppc!r}")
+    k = particles_per_cell(ppc)
     origin = np.asarray(origin, float)
     lo, hi = shape.bounds()
     c_lo = np.floor((lo - origin) / cell_size).astype(int)
@@ -145,6 +158,8 @@ def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarr
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     x = grid[shape.contains(grid)]
     if len(x) == 0:
-        raise ValueError(f"{shape!r} holds no particle at cell size {cell_size} and {ppc} particles per cell")
+        raise ValueError(f"{shape!r} holds no particle (an empty particle set) at cell size {cell_size} and "
+                         f"ppc={ppc!r} particles per cell per axis: particles sit at sub-cell centres, so make the "
+                         f"shape larger, or raise ppc, or use a smaller Grid.cell_size")
     vol = np.full(len(x), cell_size**3 / np.prod(k))
     return x, vol

@@ -12,6 +12,8 @@ from typing import Literal, Mapping
 
 import numpy as np
 
+from .checks import real, real_array, vec3
+
 __all__ = ["Grid", "BoundaryCondition", "FACES", "node_constraints"]
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -36,11 +38,13 @@ class BoundaryCondition:
     velocity: float | tuple[float, float, float] = 0.0
 
     def __post_init__(self):
+        if not isinstance(self.kind, str):
+            raise TypeError(f"BoundaryCondition.kind must be a string: 'fixed', 'roller' or 'free', got {self.kind!r}")
         if self.kind not in ("fixed", "roller", "free"):
             raise ValueError(
                 f"unknown boundary kind {self.kind!r}: choose 'fixed', 'roller' or 'free'"
             )
-        vel = np.asarray(self.velocity, dtype=float)
+        vel = real_array(self.velocity, "boundary velocity (BoundaryCondition.velocity)", finite_only=False)
         if self.kind == "roller" and vel.ndim != 0:
             raise ValueError("a roller prescribes only the normal velocity: give a scalar")
         if vel.ndim not in (0, 1) or (vel.ndim == 1 and vel.shape != (3,)):
@@ -68,16 +72,30 @@ class Grid:
     boundaries: Mapping[str, BoundaryCondition | str] = field(default_factory=dict)
 
     def __post_init__(self):
-        if not (np.isfinite(self.cell_size) and self.cell_size > 0):
+        cell_size = real(self.cell_size, "Grid.cell_size")
+        if not (np.isfinite(cell_size) and cell_size > 0):
             raise ValueError(f"Grid.cell_size must be a positive length, got {self.cell_size!r}")
-        cells = tuple(int(c) for c in self.cells)
-        if len(cells) != 3 or any(c < 1 for c in cells) or any(c != c0 for c, c0 in zip(cells, self.cells)):
+        object.__setattr__(self, "cell_size", cell_size)
+        if isinstance(self.cells, (str, bytes)) or not hasattr(self.cells, "__len__"):
+            raise TypeError(f"Grid.cells must be three integers >= 1 (cells along x, y, z), e.g. (10, 1, 1), "
+                            f"got {self.cells!r}")
+        if len(self.cells) != 3:
+            raise ValueError(f"Grid.cells must be three integers >= 1, got {self.cells!r}")
+        try:
+            cells = tuple(int(real(c, "Grid.cells")) for c in self.cells)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"Grid.cells must be three integers >= 1, got {self.cells!r}") from None
+        if any(c < 1 for c in cells) or any(c != c0 for c, c0 in zip(cells, self.cells)):
             raise ValueError(f"Grid.cells must be three integers >= 1, got {self.cells!r}")
         object.__setattr__(self, "cells", cells)
-        origin = tuple(float(o) for o in self.origin)
-        if len(origin) != 3 or not np.all(np.isfinite(origin)):
-            raise ValueError(f"Grid.origin must be three finite numbers, got {self.origin!r}")
+        try:
+            origin = tuple(float(o) for o in vec3(self.origin, "Grid.origin"))
+        except (TypeError, ValueError):
+            raise ValueError(f"Grid.origin must be three finite numbers, got {self.origin!r}") from None
         object.__setattr__(self, "origin", origin)
+        if not isinstance(self.boundaries, Mapping):
+            raise TypeError(f"Grid.boundaries must map faces ({', '.join(FACES)}) to conditions, "
+                            f"e.g. {{'x-': 'fixed'}}, got {self.boundaries!r}")
         bcs = {}
         for face, bc in dict(self.boundaries).items():
             if face not in FACES:

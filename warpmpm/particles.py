@@ -14,7 +14,8 @@ from typing import Callable, Union
 import numpy as np
 import warp as wp
 
-from .geometry import Box, Cylinder, Points, Sphere, fill
+from .checks import real, real_array
+from .geometry import Box, Cylinder, Points, Sphere, fill, particles_per_cell
 from .material import Material
 from .precision import Precision
 
@@ -48,31 +49,49 @@ class Body:
     name: str = "body"
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise TypeError(f"Body.name must be a string, got {self.name!r}")
+        who = f"Body {self.name!r}"
         if not isinstance(self.shape, (Box, Sphere, Cylinder, Points)):
-            raise TypeError(f"Body {self.name!r}: shape must be a Box, Sphere, Cylinder or Points, got {self.shape!r}")
+            raise TypeError(f"{who}: shape must be a warpmpm Box, Sphere, Cylinder or Points, got {self.shape!r}")
         if not isinstance(self.material, Material):
-            raise TypeError(f"Body {self.name!r}: material must be a warpmpm.Material, got {self.material!r}")
-        if not (math.isfinite(self.density) and self.density > 0):
-            raise ValueError(f"Body {self.name!r}: density must be > 0, got {self.density!r}")
+            hint = (" (materials are objects, not names: e.g. materials.Hypoelastic(E=..., nu=...))"
+                    if isinstance(self.material, str) else "")
+            raise TypeError(f"{who}: material must be a warpmpm.Material, got {self.material!r}{hint}")
+        density = real(self.density, f"{who}: density")
+        if not (math.isfinite(density) and density > 0):
+            raise ValueError(f"{who}: density must be > 0 (a finite mass per volume), got {self.density!r}")
+        if not isinstance(self.shape, Points):
+            try:
+                particles_per_cell(self.ppc)
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"{who}: {e}") from None
+        if not callable(self.velocity):
+            real_array(self.velocity, f"{who}: velocity (a 3-vector, or a function of the positions (n, 3))", (3,))
+        if self.stress is not None and not callable(self.stress):
+            s = real_array(self.stress, f"{who}: stress (None, a 3x3 matrix, or a function of the positions (n, 3))",
+                           (3, 3))
+            if not np.allclose(s, s.T):
+                raise ValueError(f"{who}: the initial stress must be symmetric, got {s.tolist()}")
 
     def sample(self, cell_size: float, origin) -> dict[str, np.ndarray]:
         """Particles of this body: positions, volumes, masses, velocities, stresses (float64)."""
         x, vol = fill(self.shape, cell_size, self.ppc, origin)
         n = len(x)
-        v = self.velocity(x) if callable(self.velocity) else np.broadcast_to(np.asarray(self.velocity, float), (n, 3))
-        v = np.asarray(v, dtype=float)
-        if v.shape != (n, 3) or not np.all(np.isfinite(v)):
-            raise ValueError(f"Body {self.name!r}: velocity must give finite values of shape ({n}, 3), got {v.shape}")
+        who = f"Body {self.name!r}"
+        if callable(self.velocity):
+            v = real_array(self.velocity(x.copy()), f"{who}: velocity(x) for the {n} particle positions x (n, 3)", (n, 3))
+        else:
+            v = np.broadcast_to(real_array(self.velocity, f"{who}: velocity", (3,)), (n, 3))
         if self.stress is None:
             s = np.zeros((n, 3, 3))
         elif callable(self.stress):
-            s = np.asarray(self.stress(x), dtype=float)
+            s = real_array(self.stress(x.copy()), f"{who}: stress(x) for the {n} particle positions x (n, 3)", (n, 3, 3))
         else:
-            s = np.broadcast_to(np.asarray(self.stress, dtype=float), (n, 3, 3))
-        if s.shape != (n, 3, 3) or not np.all(np.isfinite(s)):
-            raise ValueError(f"Body {self.name!r}: stress must give finite values of shape ({n}, 3, 3)")
+            s = np.broadcast_to(real_array(self.stress, f"{who}: stress", (3, 3)), (n, 3, 3))
         if not np.allclose(s, np.swapaxes(s, 1, 2)):
-            raise ValueError(f"Body {self.name!r}: the initial stress must be symmetric")
+            i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
+            raise ValueError(f"{who}: the initial stress must be symmetric, particle {i} at {x[i].tolist()} has {s[i].tolist()}")
         return {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
 
 

@@ -66,7 +66,7 @@ def get_precision(name: str | Precision) -> Precision:
         return name
     try:
         return _PRECISIONS[name]
-    except KeyError:
+    except (KeyError, TypeError):
         raise ValueError(
             f"unknown precision {name!r}: choose 'float32' (speed) or 'float64' (energy studies)"
         ) from None

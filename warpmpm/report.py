@@ -43,6 +43,7 @@ __all__ = [
     "run_scene",
     "summarize",
     "write_outputs",
+    "prepare_output_folder",
     "plot_velocity",
     "plot_energy",
     "plot_errors",
@@ -318,6 +319,32 @@ def _json_value(v):
     return v
 
 
+def prepare_output_folder(out, name: str = "output folder") -> str:
+    """Create folder ``out`` if needed and make sure files can be written in it, so that a
+    run fails before it starts, not at its end. ``name`` is how the caller's user knows the
+    setting (e.g. ``"--out"``). Returns ``out``.
+
+    Raises:
+        ValueError: ``out`` is empty, is (or lies under) a file, or cannot be created or
+            written (read-only file system, no permission), with the reason.
+    """
+    if not isinstance(out, (str, os.PathLike)) or not str(out):
+        raise ValueError(f"{name} must be a folder path, got {out!r}")
+    out = os.fspath(out)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"{name} {out!r} is a file, not a folder: choose another path")
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, f".warpmpm-write-test-{os.getpid()}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise ValueError(f"{name} {out!r} cannot be written ({e.strerror or e}): "
+                         f"choose a folder you can write to") from None
+    return out
+
+
 def write_outputs(out, runs: list[Run], title: str = "", figures: tuple[int, int, int] | None = None,
                   csv: bool = True) -> dict[str, str]:
     """Write one command's outputs to folder ``out`` (created if needed):
@@ -331,7 +358,7 @@ def write_outputs(out, runs: list[Run], title: str = "", figures: tuple[int, int
     """
     if not runs:
         raise ValueError("write_outputs needs at least one run")
-    os.makedirs(out, exist_ok=True)
+    prepare_output_folder(out)
     figs = figures or (None, None, None)
     paths = {
         "velocity": os.path.join(out, "velocity.png"),

@@ -70,6 +70,8 @@ _SHAPES = {"linear": linear_hat}
 def get_shape_function(name: str, precision: Precision) -> ShapeFunction:
     """Return shape function ``name`` (only ``"linear"`` so far) in ``precision``."""
     try:
-        return _SHAPES[name](precision)
-    except KeyError:
-        raise ValueError(f"unknown shape function {name!r}: choose one of {sorted(_SHAPES)}") from None
+        make = _SHAPES[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown shape function {name!r} (SolverConfig.shape_function): "
+                         f"choose one of {sorted(_SHAPES)}") from None
+    return make(precision)

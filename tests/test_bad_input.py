@@ -1,0 +1,292 @@
+"""Bad input raises an exception of a clear type whose message names the offending parameter
+and says what is allowed (issue 8). Complements tests/test_errors.py (not repeated here).
+
+Each case gives the exception type and two patterns the message must contain: the
+parameter's name and what is allowed. Cases marked xfail need validation in solver.py.
+"""
+
+import math
+import os
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.report import prepare_output_folder
+
+NAN, INF = math.nan, math.inf
+
+
+def grid(**kw):
+    args = dict(cell_size=1.0, cells=(4, 4, 4))
+    args.update(kw)
+    return mpm.Grid(**args)
+
+
+def body(**kw):
+    args = dict(shape=mpm.Box((1, 1, 1), (3, 3, 3)), material=Hypoelastic(E=1.0, nu=0.2), density=1.0)
+    args.update(kw)
+    return mpm.Body(**args)
+
+
+def simulation(bodies=None, g=None, **cfg):
+    cfg.setdefault("device", "cpu")
+    return mpm.Simulation(g if g is not None else grid(), bodies if bodies is not None else [body()],
+                          mpm.SolverConfig(**cfg))
+
+
+def points(x, vol=1.0):
+    return mpm.Points(np.asarray(x), vol)
+
+
+# (id, callable, exception type, pattern naming the parameter, pattern saying what is allowed)
+CASES = [
+    # -- non-positive values ------------------------------------------------------------
+    ("density negative", lambda: body(density=-2.0), ValueError, r"density", r"> 0"),
+    ("E zero", lambda: Hypoelastic(E=0.0), ValueError, r"modulus E", r"> 0"),
+    ("cell_size negative", lambda: grid(cell_size=-0.5), ValueError, r"Grid\.cell_size", r"positive"),
+    ("dt zero", lambda: mpm.SolverConfig(dt=0.0), ValueError, r"SolverConfig\.dt", r"positive time step or None"),
+    ("steps negative", lambda: simulation().run(-1), ValueError, r"steps", r"integer >= 0"),
+    ("steps fractional", lambda: simulation().run(2.5), ValueError, r"steps", r"integer >= 0"),
+    ("volume zero", lambda: points([[1.0, 1.0, 1.0]], 0.0), ValueError, r"Points\.volumes", r"> 0"),
+    ("ppc zero", lambda: body(ppc=0), ValueError, r"ppc", r">= 1"),
+    ("nu at -1", lambda: Hypoelastic(E=1.0, nu=-1.0), ValueError, r"Poisson's ratio nu", r"\(-1, 0\.5\)"),
+    ("nu above 0.5", lambda: Hypoelastic(E=1.0, nu=0.7), ValueError, r"Poisson's ratio nu", r"\(-1, 0\.5\)"),
+    # -- particles and the grid -------------------------------------------------------------
+    ("points below the origin", lambda: simulation([body(shape=points([[-0.5, 1.0, 1.0], [1.0, 1.0, 1.0]]))]),
+     ValueError, r"1 of 2 particles lie outside the grid", r"enlarge Grid\.cells or move the body"),
+    ("particle on the upper face", lambda: simulation([body(shape=points([[4.0, 1.0, 1.0]]))]),
+     ValueError, r"outside the grid \[\[0\.0, 0\.0, 0\.0\], \[4\.0, 4\.0, 4\.0\]\)", r"enlarge Grid\.cells"),
+    ("grid too small for the body", lambda: simulation([body(shape=mpm.Box((0, 0, 0), (6, 2, 2)))]),
+     ValueError, r"outside the grid", r"enlarge Grid\.cells"),
+    ("empty Points", lambda: points(np.zeros((0, 3))), ValueError, r"Points\.positions is empty", r"n >= 1"),
+    ("shape holding no particle", lambda: simulation([body(shape=mpm.Sphere((2.1, 2.1, 2.1), 0.05), ppc=1)]),
+     ValueError, r"holds no particle", r"make the shape larger, or raise ppc"),
+    ("no bodies", lambda: mpm.Simulation(grid(), [], mpm.SolverConfig(device="cpu")), ValueError,
+     r"Body", r"at least one"),
+    # -- array lengths and dtypes ---------------------------------------------------------
+    ("volumes of another length", lambda: points(np.ones((4, 3)), np.ones(3)), ValueError, r"Points\.volumes",
+     r"one number or one per particle, shape \(4,\)"),
+    ("positions (n, 2)", lambda: points(np.ones((4, 2))), ValueError, r"Points\.positions", r"shape \(n, 3\)"),
+    ("positions as strings", lambda: points([["1", "2", "3"]]), TypeError, r"Points\.positions", r"real numbers"),
+    ("positions complex", lambda: points(np.ones((2, 3)) * (1 + 1j)), TypeError, r"Points\.positions",
+     r"real numbers, got complex"),
+    ("positions boolean", lambda: points(np.ones((2, 3), dtype=bool)), TypeError, r"Points\.positions",
+     r"real numbers, got booleans"),
+    ("volumes complex", lambda: points(np.ones((2, 3)), np.ones(2) * 1j), TypeError, r"Points\.volumes",
+     r"real numbers"),
+    ("velocity field of wrong shape", lambda: simulation([body(velocity=lambda x: x[:, :2])]), ValueError,
+     r"velocity\(x\)", r"shape \(64, 3\)"),
+    ("velocity as a string", lambda: body(velocity="fast"), TypeError, r"velocity", r"3-vector, or a function"),
+    ("velocity field returning None", lambda: simulation([body(velocity=lambda x: None)]), TypeError,
+     r"velocity\(x\)", r"real numbers"),
+    ("stress of wrong shape", lambda: body(stress=np.ones(3)), ValueError, r"stress", r"shape \(3, 3\)"),
+    ("stress not symmetric", lambda: body(stress=np.triu(np.ones((3, 3)))), ValueError, r"initial stress",
+     r"symmetric"),
+    ("stress field not symmetric", lambda: simulation([body(stress=lambda x: np.tile(np.triu(np.ones((3, 3))),
+                                                                                      (len(x), 1, 1)))]),
+     ValueError, r"initial stress", r"symmetric, particle 0"),
+    ("density as a string", lambda: body(density="1000"), TypeError, r"density", r"real number"),
+    ("E complex", lambda: Hypoelastic(E=1e3 + 1j), ValueError, r"modulus E", r"> 0 and finite"),
+    ("nu as a string", lambda: Hypoelastic(E=1.0, nu="0.3"), ValueError, r"Poisson's ratio nu", r"\(-1, 0\.5\)"),
+    ("cell_size as a string", lambda: grid(cell_size="0.5"), TypeError, r"Grid\.cell_size", r"real number"),
+    ("cells as one int", lambda: grid(cells=4), TypeError, r"Grid\.cells", r"three integers >= 1"),
+    ("ppc of two entries", lambda: body(ppc=(2, 2)), ValueError, r"ppc", r"one integer or three"),
+    ("ppc fractional", lambda: body(ppc=1.5), TypeError, r"ppc", r"integer >= 1"),
+    ("sphere radius as a string", lambda: mpm.Sphere((0, 0, 0), "1"), TypeError, r"Sphere\.radius",
+     r"real number"),
+    # -- NaN and Inf in any input ------------------------------------------------------------
+    ("positions NaN", lambda: points([[1.0, NAN, 1.0]]), ValueError, r"Points\.positions", r"finite"),
+    ("volumes Inf", lambda: points([[1.0, 1.0, 1.0], [2, 2, 2]], [1.0, INF]), ValueError, r"Points\.volumes",
+     r"finite.*index 1"),
+    ("velocity field NaN", lambda: simulation([body(velocity=lambda x: np.where(x > 2, NAN, 0.0))]), ValueError,
+     r"velocity\(x\)", r"finite"),
+    ("velocity Inf", lambda: body(velocity=(INF, 0.0, 0.0)), ValueError, r"velocity", r"finite"),
+    ("stress field Inf", lambda: simulation([body(stress=lambda x: np.full((len(x), 3, 3), INF))]), ValueError,
+     r"stress\(x\)", r"finite"),
+    ("stress NaN", lambda: body(stress=np.full((3, 3), NAN)), ValueError, r"stress", r"finite"),
+    ("E NaN", lambda: Hypoelastic(E=NAN), ValueError, r"modulus E", r"> 0"),
+    ("E Inf", lambda: Hypoelastic(E=INF), ValueError, r"modulus E", r"> 0"),
+    ("nu NaN", lambda: Hypoelastic(E=1.0, nu=NAN), ValueError, r"Poisson's ratio nu", r"\(-1, 0\.5\)"),
+    ("density NaN", lambda: body(density=NAN), ValueError, r"density", r"> 0"),
+    ("density Inf", lambda: body(density=INF), ValueError, r"density", r"finite"),
+    ("dt NaN", lambda: mpm.SolverConfig(dt=NAN), ValueError, r"SolverConfig\.dt", r"positive time step"),
+    ("dt Inf", lambda: mpm.SolverConfig(dt=INF), ValueError, r"SolverConfig\.dt", r"positive time step"),
+    ("gravity NaN", lambda: mpm.SolverConfig(gravity=(0.0, 0.0, NAN)), ValueError, r"SolverConfig\.gravity",
+     r"three finite numbers"),
+    ("cfl NaN", lambda: mpm.SolverConfig(cfl=NAN), ValueError, r"SolverConfig\.cfl", r"\(0, 1\]"),
+    ("mass_tolerance NaN", lambda: mpm.SolverConfig(mass_tolerance=NAN), ValueError,
+     r"SolverConfig\.mass_tolerance", r"\[0, 1\)"),
+    ("origin Inf", lambda: grid(origin=(0.0, INF, 0.0)), ValueError, r"Grid\.origin", r"three finite numbers"),
+    ("cell_size NaN", lambda: grid(cell_size=NAN), ValueError, r"Grid\.cell_size", r"positive length"),
+    ("boundary velocity NaN", lambda: mpm.BoundaryCondition("fixed", (0.0, NAN, 0.0)), ValueError,
+     r"boundary velocity", r"finite"),
+    ("sphere centre NaN", lambda: mpm.Sphere((NAN, 0, 0), 1.0), ValueError, r"Sphere\.center", r"finite"),
+    ("box corner Inf", lambda: mpm.Box((0, 0, 0), (1, INF, 1)), ValueError, r"Box\.hi", r"finite"),
+    ("cylinder radius Inf", lambda: mpm.Cylinder((0, 0, 0), (0, 0, 1), INF, 1.0), ValueError,
+     r"Cylinder\.radius", r"finite number > 0"),
+    # -- unknown names ---------------------------------------------------------------------
+    ("scheme of another type", lambda: mpm.SolverConfig(scheme=None), ValueError, r"unknown scheme None",
+     r"USF, USL, MUSL"),
+    ("stress rate unknown", lambda: Hypoelastic(E=1.0, rate="truesdell"), ValueError, r"rate",
+     r"'none' or 'jaumann'"),
+    ("material by name", lambda: body(material="steel"), TypeError, r"material must be a warpmpm\.Material",
+     r"materials\.Hypoelastic"),
+    ("shape by name", lambda: body(shape="box"), TypeError, r"shape", r"Box, Sphere, Cylinder or Points"),
+    ("shape function unknown", lambda: simulation(shape_function="cubic"), ValueError,
+     r"shape function 'cubic' \(SolverConfig\.shape_function\)", r"\['linear'\]"),
+    ("precision of another type", lambda: mpm.get_precision(["float64"]), ValueError, r"unknown precision",
+     r"'float32'.*'float64'"),
+    ("boundary kind of another type", lambda: mpm.BoundaryCondition(kind=1), TypeError, r"BoundaryCondition\.kind",
+     r"'fixed', 'roller' or 'free'"),
+    # -- boundary conditions -----------------------------------------------------------------
+    ("face without a sign", lambda: grid(boundaries={"x": "fixed"}), ValueError, r"unknown grid face 'x'",
+     r"x-, x\+, y-, y\+, z-, z\+"),
+    ("face in capitals", lambda: grid(boundaries={"X-": "fixed"}), ValueError, r"unknown grid face 'X-'",
+     r"x-, x\+"),
+    ("boundaries as a list", lambda: grid(boundaries=["x-"]), TypeError, r"Grid\.boundaries", r"map faces"),
+    ("boundary of another type", lambda: grid(boundaries={"x-": 3}), TypeError, r"face 'x-'",
+     r"BoundaryCondition or a kind string"),
+    ("roller with a vector velocity", lambda: mpm.BoundaryCondition("roller", (1.0, 0.0, 0.0)), ValueError,
+     r"roller", r"normal velocity: give a scalar"),
+]
+
+
+@pytest.mark.parametrize("make, exc, names, allowed", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_raises_a_clear_error(make, exc, names, allowed):
+    with pytest.raises(exc) as err:
+        make()
+    message = str(err.value)
+    assert err.type is exc  # not a subclass raised deep inside numpy or Warp
+    assert __import__("re").search(names, message), f"message does not name the parameter: {message}"
+    assert __import__("re").search(allowed, message), f"message does not say what is allowed: {message}"
+
+
+def test_there_are_at_least_25_distinct_cases():
+    assert len({c[0] for c in CASES}) == len(CASES) >= 25
+
+
+# -- output folders: refused before any run starts ----------------------------------------
+
+
+@pytest.fixture
+def a_file(tmp_path):
+    path = tmp_path / "not_a_folder"
+    path.write_text("a file")
+    return path
+
+
+def test_output_folder_under_a_file(a_file):
+    with pytest.raises(ValueError, match=r"--out '.*not_a_folder.*' cannot be written .*choose a folder"):
+        prepare_output_folder(a_file / "out", "--out")
+
+
+def test_output_folder_that_is_a_file(a_file):
+    with pytest.raises(ValueError, match=r"output folder '.*' is a file, not a folder"):
+        prepare_output_folder(a_file)
+
+
+def test_output_folder_is_created_and_kept_clean(tmp_path):
+    out = tmp_path / "a" / "b"
+    assert prepare_output_folder(out) == os.fspath(out)
+    assert out.is_dir() and list(out.iterdir()) == []
+
+
+def _example(name):
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    import sys
+
+    sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(f"bad_input_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("example", ["bar_vibration", "single_point", "paper_matrix"])
+def test_example_refuses_an_unwritable_out_before_running(example, a_file, capsys):
+    rc = _example(example).main(["--out", str(a_file / "out"), "--periods", "1"])
+    out, err = capsys.readouterr()
+    assert rc == 2
+    assert "error: --out" in err and "cannot be written" in err
+    assert "period" not in out  # nothing ran: no summary line
+
+
+# -- validations that belong in solver.py (xfail until it has them) --------------------------
+
+
+@pytest.mark.skipif(wp.is_cuda_available(), reason="a CUDA device is present")
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.device naming an absent CUDA device "
+                                       "must raise a ValueError that names SolverConfig.device and the devices present")
+def test_cuda_device_where_there_is_none():
+    with pytest.raises(ValueError, match=r"SolverConfig\.device.*cuda:0.*'cpu'"):
+        simulation(device="cuda:0")
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: an unknown device name must raise a ValueError "
+                                       "naming SolverConfig.device and the devices present")
+def test_unknown_device_name():
+    with pytest.raises(ValueError, match=r"SolverConfig\.device.*'tpu'.*'cpu'"):
+        simulation(device="tpu")
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(bodies=...) entries must be Body "
+                                       "(now AttributeError: 'str' object has no attribute 'sample')")
+def test_bodies_that_are_not_bodies():
+    with pytest.raises(TypeError, match=r"bodies.*Body"):
+        mpm.Simulation(grid(), ["steel block"], mpm.SolverConfig(device="cpu"))
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(grid=...) must be a Grid "
+                                       "(a dict now gives AttributeError: 'dict' object has no attribute 'cell_size')")
+def test_grid_that_is_not_a_grid():
+    with pytest.raises(TypeError, match=r"grid.*Grid"):
+        mpm.Simulation({"cell_size": 1.0, "cells": (4, 4, 4)}, [body()], mpm.SolverConfig(device="cpu"))
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(config=...) must be a SolverConfig "
+                                       "(now AttributeError: 'dict' object has no attribute 'scheme')")
+def test_config_that_is_not_a_config():
+    with pytest.raises(TypeError, match=r"config.*SolverConfig"):
+        mpm.Simulation(grid(), [body()], {"scheme": "USF"})
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.dt of a non-number type must raise "
+                                       "TypeError naming SolverConfig.dt (now math.isfinite's 'must be real number, "
+                                       "not str')")
+def test_dt_as_a_string():
+    with pytest.raises(TypeError, match=r"SolverConfig\.dt"):
+        mpm.SolverConfig(dt="0.01")
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.cfl of a non-number type (now "
+                                       "TypeError \"'<' not supported between 'int' and 'str'\")")
+def test_cfl_as_a_string():
+    with pytest.raises(TypeError, match=r"SolverConfig\.cfl"):
+        mpm.SolverConfig(cfl="0.5")
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.gravity given as a string (now "
+                                       "numpy's 'could not convert string to float')")
+def test_gravity_as_a_string():
+    with pytest.raises((TypeError, ValueError), match=r"SolverConfig\.gravity"):
+        mpm.SolverConfig(gravity="down")
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.ledger_chunk and check_interval "
+                                       "must be integers (1.5 is now truncated silently)")
+def test_check_interval_fractional():
+    with pytest.raises((TypeError, ValueError), match=r"SolverConfig\.check_interval.*integer"):
+        mpm.SolverConfig(check_interval=1.5)
+
+
+@pytest.mark.xfail(strict=True, reason="needs solver.py validation: boolean flags (energy, update_volume, "
+                                       "adaptive_dt, cuda_graph, fuse) must be bools (energy='no' now turns it on)")
+def test_energy_flag_as_a_string():
+    with pytest.raises(TypeError, match=r"SolverConfig\.energy.*True or False"):
+        mpm.SolverConfig(energy="no")
