@@ -1,0 +1,58 @@
+"""Pieces shared by the stability studies (not part of the package).
+
+Every study is a script with a ``main(argv)`` that prints its measured results as a
+markdown table last; ``--device`` picks the Warp device (default: CUDA when present).
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import warp as wp
+
+# before anything initialises Warp: no banner, no module-load lines
+wp.config.quiet = True
+if hasattr(wp, "LOG_WARNING"):
+    wp.config.log_level = wp.LOG_WARNING
+
+try:
+    import warpmpm  # noqa: F401
+except ImportError:  # running from a source checkout without installing
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from warpmpm import SimulationError  # noqa: E402
+
+
+def run_chunked(sim, steps: int, chunk: int = 100, each=None) -> tuple[str, float]:
+    """Run ``steps`` steps of ``sim`` in chunks of ``chunk`` steps, so that a blow-up is
+    caught within a chunk; ``each(sim)`` is called after every chunk.
+
+    Returns (outcome, wall seconds): outcome is ``"ok"`` or the :class:`SimulationError`
+    message that stopped the run (then ``sim.steps`` says when)."""
+    t0 = time.perf_counter()
+    try:
+        while sim.steps < steps:
+            sim.run(min(chunk, steps - sim.steps))
+            if each is not None:
+                each(sim)
+    except SimulationError as e:
+        return str(e), time.perf_counter() - t0
+    return "ok", time.perf_counter() - t0
+
+
+def short(outcome: str) -> str:
+    """A table-sized account of a run's outcome."""
+    if outcome == "ok":
+        return "ran"
+    if "non-finite" in outcome:
+        return "stopped: non-finite"
+    if "left the grid" in outcome:
+        return "stopped: left grid"
+    return "stopped: " + outcome[:30]
+
+
+def markdown(head: list[str], rows: list[list]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
