@@ -2,7 +2,7 @@
 and says what is allowed (issue 8). Complements tests/test_errors.py (not repeated here).
 
 Each case gives the exception type and two patterns the message must contain: the
-parameter's name and what is allowed. Cases marked xfail need validation in solver.py.
+parameter's name and what is allowed.
 """
 
 import math
@@ -217,76 +217,55 @@ def test_example_refuses_an_unwritable_out_before_running(example, a_file, capsy
     assert "period" not in out  # nothing ran: no summary line
 
 
-# -- validations that belong in solver.py (xfail until it has them) --------------------------
+# -- validations in solver.py ---------------------------------------------------------------
 
 
 @pytest.mark.skipif(wp.is_cuda_available(), reason="a CUDA device is present")
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.device naming an absent CUDA device "
-                                       "must raise a ValueError that names SolverConfig.device and the devices present")
 def test_cuda_device_where_there_is_none():
     with pytest.raises(ValueError, match=r"SolverConfig\.device.*cuda:0.*'cpu'"):
         simulation(device="cuda:0")
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: an unknown device name must raise a ValueError "
-                                       "naming SolverConfig.device and the devices present")
 def test_unknown_device_name():
     with pytest.raises(ValueError, match=r"SolverConfig\.device.*'tpu'.*'cpu'"):
         simulation(device="tpu")
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(bodies=...) entries must be Body "
-                                       "(now AttributeError: 'str' object has no attribute 'sample')")
 def test_bodies_that_are_not_bodies():
     with pytest.raises(TypeError, match=r"bodies.*Body"):
         mpm.Simulation(grid(), ["steel block"], mpm.SolverConfig(device="cpu"))
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(grid=...) must be a Grid "
-                                       "(a dict now gives AttributeError: 'dict' object has no attribute 'cell_size')")
 def test_grid_that_is_not_a_grid():
     with pytest.raises(TypeError, match=r"grid.*Grid"):
         mpm.Simulation({"cell_size": 1.0, "cells": (4, 4, 4)}, [body()], mpm.SolverConfig(device="cpu"))
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: Simulation(config=...) must be a SolverConfig "
-                                       "(now AttributeError: 'dict' object has no attribute 'scheme')")
 def test_config_that_is_not_a_config():
     with pytest.raises(TypeError, match=r"config.*SolverConfig"):
         mpm.Simulation(grid(), [body()], {"scheme": "USF"})
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.dt of a non-number type must raise "
-                                       "TypeError naming SolverConfig.dt (now math.isfinite's 'must be real number, "
-                                       "not str')")
 def test_dt_as_a_string():
     with pytest.raises(TypeError, match=r"SolverConfig\.dt"):
         mpm.SolverConfig(dt="0.01")
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.cfl of a non-number type (now "
-                                       "TypeError \"'<' not supported between 'int' and 'str'\")")
 def test_cfl_as_a_string():
     with pytest.raises(TypeError, match=r"SolverConfig\.cfl"):
         mpm.SolverConfig(cfl="0.5")
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.gravity given as a string (now "
-                                       "numpy's 'could not convert string to float')")
 def test_gravity_as_a_string():
     with pytest.raises((TypeError, ValueError), match=r"SolverConfig\.gravity"):
         mpm.SolverConfig(gravity="down")
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: SolverConfig.ledger_chunk and check_interval "
-                                       "must be integers (1.5 is now truncated silently)")
 def test_check_interval_fractional():
     with pytest.raises((TypeError, ValueError), match=r"SolverConfig\.check_interval.*integer"):
         mpm.SolverConfig(check_interval=1.5)
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py validation: boolean flags (energy, update_volume, "
-                                       "adaptive_dt, cuda_graph, fuse) must be bools (energy='no' now turns it on)")
 def test_energy_flag_as_a_string():
     with pytest.raises(TypeError, match=r"SolverConfig\.energy.*True or False"):
         mpm.SolverConfig(energy="no")

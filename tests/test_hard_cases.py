@@ -43,7 +43,7 @@ def test_usl_cell_crossing_blow_up_is_stopped(device):
     """Δx = 0.5, v0 = 0.1: the free end enters the empty cell and USL blows up; the run stops
     with SimulationError within a check interval instead of running on."""
     _, sim = bar("USL", 50, device=device)
-    with pytest.raises(mpm.SimulationError, match=r"left the grid|non-finite"):
+    with pytest.raises(mpm.SimulationError, match=r"left the grid|non-finite|runaway"):
         sim.run(2000)  # 1 period; measured: stopped at step 300
     assert sim.steps <= 1000
 
@@ -75,13 +75,14 @@ def test_usl_blows_up_when_the_free_end_enters_the_empty_cell(factor, blows_up, 
         assert np.max(np.abs(e - 1)) < 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="needs solver.py: a runaway guard. USL on Δx = 0.25 (v0 = 0.1) jumps to "
-                                       "50x its energy at step ~260 (a particle's volume falls to 0.40 V0 in one step) "
-                                       "but positions and velocities stay finite and inside the grid, so nothing stops it")
 def test_usl_runaway_on_the_finest_grid_is_stopped():
+    """USL on Δx = 0.25 (v0 = 0.1) jumps to 50x its energy at step ~260 while positions and
+    velocities stay finite and inside the grid: the runaway guard (a strain increment of 0.79
+    in one step, against MUSL's largest 0.00135) stops it, naming the step and particle."""
     _, sim = bar("USL", 100, device="cpu")
-    with pytest.raises(mpm.SimulationError):
+    with pytest.raises(mpm.SimulationError, match=r"runaway at step (\d+).*particle \d+"):
         sim.run(500)
+    assert sim.steps <= 500
 
 
 # -- large rotation ---------------------------------------------------------------------------

@@ -124,3 +124,17 @@ def test_non_finite_stress_is_caught_and_named(device):
         sim.run(500)
     step = int(err.value.args[0].split("at step ")[1].split()[0])
     assert 1 <= step <= sim.steps <= step + 7
+
+
+def test_a_stopped_run_keeps_its_ledger_up_to_the_stop(device):
+    """When the runaway guard stops USL on the Δx = 0.25 bar, the ledger holds every step up to
+    the stop, with the energy spike that caused it."""
+    from warpmpm.scenes import bar_scene
+
+    sc = bar_scene(mode=1, scheme="USL", cells=100, v0=0.1, device=device)
+    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "check_interval": 100}))
+    with pytest.raises(mpm.SimulationError, match="runaway"):
+        sim.run(1000)
+    t = sim.ledger.terms()
+    assert len(t["step"]) == sim.steps
+    assert np.max(t["total"]) > 2 * sim.ledger.energy_initial  # the spike is on record

@@ -27,6 +27,9 @@ __all__ = [
     "STATUS_FIRST_NONFINITE",
     "STATUS_NONFINITE_STEP",
     "STATUS_REMOVED",
+    "STATUS_RUNAWAY",
+    "STATUS_FIRST_RUNAWAY",
+    "STATUS_RUNAWAY_STEP",
     "STATUS_SIZE",
     "make_clock",
     "make_ledger_reduce",
@@ -47,7 +50,10 @@ STATUS_NONFINITE = 2  # number of particle-steps with a non-finite position, vel
 STATUS_FIRST_NONFINITE = 3  # smallest index of such a particle
 STATUS_NONFINITE_STEP = 4  # earliest step (0-based, device counter) with a non-finite value
 STATUS_REMOVED = 5  # particles removed on leaving the grid (policy "remove")
-STATUS_SIZE = 6
+STATUS_RUNAWAY = 6  # stress updates with |Δε| above the limit or det(I + ∇vΔt) ≤ 0
+STATUS_FIRST_RUNAWAY = 7  # smallest index of such a particle
+STATUS_RUNAWAY_STEP = 8  # earliest step (0-based) with one
+STATUS_SIZE = 9
 
 _KERNEL = dict(enable_backward=False, module="unique")
 
@@ -461,7 +467,7 @@ def _voigt(prec: Precision):
 
 
 def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
-                       track_energy: bool = False):
+                       track_energy: bool = False, strain_limit: float | None = None):
     """``wp.func`` applying one material update at particle p from its velocity gradient:
     Δε = sym(∇v)h, ΔW = skew(∇v)h (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...)
     (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h) unless volumes are held fixed, and the ledger's
@@ -469,7 +475,8 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
     (Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume).
     ``track_energy``: also accumulate each particle's strain-energy increments in ``energy_p``
     (needed to book the energy of particles removed from the grid). A non-finite new stress
-    is flagged in ``status``."""
+    is flagged in ``status``; with ``strain_limit``, so is a strain increment with Frobenius
+    norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard)."""
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
     f64 = wp.float64
@@ -491,6 +498,12 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
             wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
+        if wp.static(strain_limit is not None):
+            jac = wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
+            if wp.ddot(deps, deps) > scalar(wp.static((strain_limit or 0.0) ** 2)) or jac <= scalar(0.0):
+                wp.atomic_add(status, STATUS_RUNAWAY, 1)
+                wp.atomic_min(status, STATUS_FIRST_RUNAWAY, p)
+                wp.atomic_min(status, STATUS_RUNAWAY_STEP, step[0])
         v0 = vol[p]
         v1 = v0
         if wp.static(update_volume):
@@ -512,7 +525,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
 
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
-                       track_energy: bool = False):
+                       track_energy: bool = False, strain_limit: float | None = None):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see ``_apply_stress_func``).
 
@@ -522,7 +535,8 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy,
+                                      strain_limit)
 
     @wp.kernel(**_KERNEL)
     def stress_update(
@@ -570,7 +584,7 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
 
 @functools.cache
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
-                    track_vmax: bool = False, remove_out: bool = False):
+                    track_vmax: bool = False, remove_out: bool = False, strain_limit: float | None = None):
     """The gather (``make_g2p``) fused with the USL stress update from v¹ (Eq. 14-15): one
     pass over a body's particles evaluates the stencil once for x¹, v¹_p and ∇v¹ at x⁰.
     Same results as the two stages in sequence, to round-off."""
@@ -578,7 +592,8 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     gather = _gather_func(prec, shape, with_ledger, True)
     finish = _finish_func(prec, shape, with_ledger, track_vmax, remove_out)
-    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, remove_out and with_ledger)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, remove_out and with_ledger,
+                                      strain_limit)
 
     @wp.kernel(**_KERNEL)
     def g2p_stress(

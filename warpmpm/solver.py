@@ -14,6 +14,7 @@ from typing import Literal, Sequence
 import numpy as np
 import warp as wp
 
+from . import checks
 from . import kernels as K
 from .energy import N_COLUMNS, EnergyLedger
 from .grid import Grid, node_constraints
@@ -74,6 +75,10 @@ class SolverConfig:
         sort_interval: steps between sorts of the particles by grid cell (memory locality for
             the scatters and gathers); 0 never sorts; None: 0 on the CPU, 20 on CUDA. Results
             are read back in the original particle order either way.
+        strain_increment_limit: runaway guard: a particle whose strain increment in one stress
+            update exceeds this (Frobenius norm of Δε), or whose volume ratio det(I + ∇vΔt)
+            is ≤ 0, stops the run with :class:`SimulationError` at the next status check —
+            an explicit step this large means the run has gone unstable. None turns it off.
         fuse: fuse adjacent stages into one pass where the scheme allows (the force scatter
             into the mass/momentum scatter when no stress update lies between them; the
             gather with a following stress update from v¹). Same results to round-off;
@@ -97,32 +102,59 @@ class SolverConfig:
     out_of_grid: Literal["error", "remove"] = "error"
     check_interval: int = 1000
     sort_interval: int | None = None
+    strain_increment_limit: float | None = 0.5
     fuse: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "scheme", get_scheme(self.scheme).name)
         get_precision(self.precision)
-        if self.dt is not None and not (math.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"SolverConfig.dt must be a positive time step or None, got {self.dt!r}")
+        get_shape_function(self.shape_function, get_precision(self.precision))
+        if self.device is not None and not isinstance(self.device, str):
+            raise TypeError(f"SolverConfig.device must be a device name such as 'cpu' or 'cuda:0', or None; "
+                            f"got {self.device!r}")
+        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise TypeError(f"SolverConfig.{flag} must be True or False, got {getattr(self, flag)!r}")
+        if self.dt is not None:
+            checks.real(self.dt, "SolverConfig.dt")
+            if not (math.isfinite(self.dt) and self.dt > 0):
+                raise ValueError(f"SolverConfig.dt must be a positive time step or None, got {self.dt!r}")
+        checks.real(self.cfl, "SolverConfig.cfl")
         if not (0 < self.cfl <= 1):
             raise ValueError(f"SolverConfig.cfl must lie in (0, 1], got {self.cfl!r}")
-        g = np.asarray(self.gravity, dtype=float)
+        g = checks.real_array(self.gravity, "SolverConfig.gravity", finite_only=False) \
+            if not isinstance(self.gravity, (str, bytes)) else checks.vec3(self.gravity, "SolverConfig.gravity")
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f"SolverConfig.gravity must be three finite numbers, got {self.gravity!r}")
+        object.__setattr__(self, "gravity", tuple(g.tolist()))
+        checks.real(self.mass_tolerance, "SolverConfig.mass_tolerance")
         if not (0 <= self.mass_tolerance < 1):
             raise ValueError(f"SolverConfig.mass_tolerance must lie in [0, 1), got {self.mass_tolerance!r}")
-        if self.ledger_buckets is not None and int(self.ledger_buckets) < 1:
-            raise ValueError("SolverConfig.ledger_buckets must be >= 1 or None")
-        if int(self.ledger_chunk) < 1:
-            raise ValueError("SolverConfig.ledger_chunk must be >= 1")
-        if int(self.check_interval) < 1:
-            raise ValueError(f"SolverConfig.check_interval must be >= 1, got {self.check_interval!r}")
+        if self.ledger_buckets is not None:
+            checks.integer(self.ledger_buckets, "SolverConfig.ledger_buckets", 1)
+        checks.integer(self.ledger_chunk, "SolverConfig.ledger_chunk", 1)
+        checks.integer(self.check_interval, "SolverConfig.check_interval", 1)
+        if self.sort_interval is not None:
+            checks.integer(self.sort_interval, "SolverConfig.sort_interval (or None)", 0)
         if self.adaptive_dt and self.dt is not None:
             raise ValueError("SolverConfig: give either a fixed dt or adaptive_dt=True (with dt=None), not both")
-        if self.sort_interval is not None and (int(self.sort_interval) != self.sort_interval or self.sort_interval < 0):
-            raise ValueError(f"SolverConfig.sort_interval must be an integer >= 0 or None, got {self.sort_interval!r}")
         if self.out_of_grid not in ("error", "remove"):
             raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
+        if self.strain_increment_limit is not None:
+            checks.positive(self.strain_increment_limit, "SolverConfig.strain_increment_limit (or None)")
+
+
+def _resolve_device(name):
+    """The Warp device for ``SolverConfig.device``, with a clear error for absent ones."""
+    wp.init()
+    present = [str(d) for d in wp.get_devices()]
+    if name is None:
+        return wp.get_device(default_device())
+    if name not in present and not (name == "cuda" and wp.is_cuda_available()):
+        hint = " (no CUDA device is present on this machine)" if name.startswith("cuda") else ""
+        raise ValueError(f"SolverConfig.device {name!r} is not available{hint}: devices present are "
+                         f"{', '.join(repr(d) for d in present)}; None picks CUDA when present, else the CPU")
+    return wp.get_device(name)
 
 
 class Simulation:
@@ -140,14 +172,21 @@ class Simulation:
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig()):
+        if not isinstance(grid, Grid):
+            raise TypeError(f"Simulation: grid must be a warpmpm.Grid, got {type(grid).__name__}")
+        if not isinstance(config, SolverConfig):
+            raise TypeError(f"Simulation: config must be a warpmpm.SolverConfig, got {type(config).__name__}")
         if isinstance(bodies, Body):
             bodies = [bodies]
         bodies = list(bodies)
         if not bodies:
             raise ValueError("a simulation needs at least one Body")
+        for i, b in enumerate(bodies):
+            if not isinstance(b, Body):
+                raise TypeError(f"Simulation: bodies[{i}] must be a warpmpm.Body, got {type(b).__name__} ({b!r:.60})")
         self.grid, self.bodies, self.config = grid, bodies, config
         self.scheme = get_scheme(config.scheme)
-        self.device = wp.get_device(config.device or default_device())
+        self.device = _resolve_device(config.device)
         P = self.precision = get_precision(config.precision)
         self.shape = get_shape_function(config.shape_function, P)
 
@@ -186,7 +225,9 @@ class Simulation:
             self._bc_mask = self._bc_vel = None
         big = 2**31 - 1
         status0 = [0] * K.STATUS_SIZE
-        status0[K.STATUS_FIRST_OUT] = status0[K.STATUS_FIRST_NONFINITE] = status0[K.STATUS_NONFINITE_STEP] = big
+        for slot in (K.STATUS_FIRST_OUT, K.STATUS_FIRST_NONFINITE, K.STATUS_NONFINITE_STEP,
+                     K.STATUS_FIRST_RUNAWAY, K.STATUS_RUNAWAY_STEP):
+            status0[slot] = big
         self._status = wp.array(status0, dtype=wp.int32, device=dev)
         self._dt_arr = wp.array([dt0], dtype=P.scalar, device=dev)
         self._dt0 = dt0
@@ -282,7 +323,7 @@ class Simulation:
             elif stage.kind == "stress":
                 for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                     kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
-                                                track_energy)
+                                                track_energy, cfg.strain_increment_limit)
                     launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, dt, P.scalar(stage.fraction),
                                          st.stress, st.volume, q, mk.params, self._energy_p, self._step_dev,
                                          lrows, lrow, self._status])
@@ -299,7 +340,7 @@ class Simulation:
                     skip.add(i + 1)
                     for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                         kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
-                                                 cfg.adaptive_dt, self._removing)
+                                                 cfg.adaptive_dt, self._removing, cfg.strain_increment_limit)
                         launch(kern, count, [start, x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
                                              P.scalar(nxt.fraction), st.mass, st.stress, st.volume, q, mk.params,
                                              self._vmax, self._energy_p, self._step_dev, lrows, lrow, self._status])
@@ -421,6 +462,8 @@ class Simulation:
 
     def _check_status(self):
         s = self._status.numpy()
+        if s[K.STATUS_NONFINITE] or s[K.STATUS_RUNAWAY] or s[K.STATUS_OUT_OF_GRID]:
+            self._flush()  # keep the ledger rows up to the stop: they show what went wrong
         if s[K.STATUS_NONFINITE] > 0:
             i = self._original_index(int(s[K.STATUS_FIRST_NONFINITE]))
             raise SimulationError(
@@ -428,15 +471,29 @@ class Simulation:
                 f"(checked by step {self.steps}; {int(s[K.STATUS_NONFINITE])} particle-updates), first particle {i}: "
                 f"the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
             )
+        if s[K.STATUS_RUNAWAY] > 0:
+            i = self._original_index(int(s[K.STATUS_FIRST_RUNAWAY]))
+            limit = self.config.strain_increment_limit
+            raise SimulationError(
+                f"runaway at step {int(s[K.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} took a "
+                f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
+                f"({int(s[K.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, or try scheme "
+                f"'MUSL' (USL is unstable where nodes of tiny mass appear); "
+                f"SolverConfig.strain_increment_limit sets the guard"
+            )
         if s[K.STATUS_OUT_OF_GRID] > 0:
             i = int(s[K.STATUS_FIRST_OUT])
             x = self.state.positions.numpy()[i]
+            speed = float(np.linalg.norm(self.state.v.numpy()[i]))
             i = self._original_index(i)
             n_out = int(np.sum(~self._inside(self.state.positions.numpy())))
+            hint = (f"enlarge Grid.cells, or use SolverConfig(out_of_grid='remove') to remove such particles")
+            if speed > self.wave_speed:
+                hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
+                        f"likely gone unstable: lower dt, or try scheme 'MUSL'")
             raise SimulationError(
                 f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
-                f"the grid spans [{self.grid.lower.tolist()}, {self.grid.upper.tolist()}) — enlarge Grid.cells, "
-                f"or use SolverConfig(out_of_grid='remove') to remove such particles"
+                f"the grid spans [{self.grid.lower.tolist()}, {self.grid.upper.tolist()}) — {hint}"
             )
 
     def _inside(self, x: np.ndarray) -> np.ndarray:
