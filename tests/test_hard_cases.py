@@ -261,3 +261,26 @@ def test_cell_crossing_ten_periods_on_the_finest_grid(scheme, bound):
     sim.run(int(round(10 * sc.period / sim.dt)))
     e = sim.ledger.terms()["total"] / sim.ledger.energy_initial
     assert np.max(np.abs(e - 1)) < bound
+
+
+# -- plastic impact (Taylor test) -------------------------------------------------------------
+
+
+def test_taylor_impact_plastic_work_matches_the_ledger():
+    """A J2 bar striking a rigid frictionless wall: it shortens to about Taylor's estimate, and
+    the plastic work accumulated by the material equals the ledger's dissipation."""
+    from warpmpm.scenes.taylor import taylor_scene
+
+    sc = taylor_scene(speed=0.45, cell_size=0.1, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    sim.run(1500)
+    t = sim.ledger.terms()
+    p, q = sim.particles(), sim.internal(0)
+    e0 = sim.ledger.energy_initial
+    plastic_work = np.sum(p["volume"] * q[:, 7])
+    assert t["cum_dissipation"][-1] > 0.8 * e0  # most of the impact energy went into plastic work
+    assert plastic_work == pytest.approx(t["cum_dissipation"][-1], rel=5e-3)
+    ratio = np.max(p["x"][:, 0]) / sc.length
+    assert ratio < 0.95 and ratio == pytest.approx(sc.taylor_ratio, rel=0.05)
+    assert np.all(np.diff(t["cum_dissipation"]) >= 0)
+    assert abs(t["cum_error"][-1]) < 0.01 * e0
