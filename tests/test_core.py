@@ -11,10 +11,10 @@ from warpmpm.scenes import bar_scene, single_point_scene
 
 from helpers import com_period, com_velocity
 
-SCHEMES = ["USF", "USL", "MUSL"]
+SCHEMES = ["USF", "USL", "MUSL", "USAVG"]
 
 
-def random_block(device, scheme, precision, seed=0, energy=False):
+def random_block(device, scheme, precision, seed=0, energy=False, **cfg):
     """A free body of randomly placed particles (each uniformly at random in the middle of
     its own eighth of a cell), translating, spinning and breathing slowly enough that no
     particle leaves the body's cells: a particle entering an empty cell makes a node of
@@ -32,7 +32,7 @@ def random_block(device, scheme, precision, seed=0, energy=False):
 
     body = mpm.Body(mpm.Points(x, 4.0**3 / n), Hypoelastic(E=50.0, nu=0.3), density=2.0, velocity=velocity)
     grid = mpm.Grid(cell_size=1.0, cells=(8, 8, 8))
-    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=energy)
+    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=energy, **cfg)
     return mpm.Simulation(grid, [body], cfg)
 
 

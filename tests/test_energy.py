@@ -7,29 +7,46 @@ import warpmpm as mpm
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene, single_point_scene
 
-SCHEMES = ["USF", "USL", "MUSL"]
+SCHEMES = ["USF", "USL", "MUSL", "USAVG"]
+SHAPES = ["linear", "ugimp", "quadratic"]
+# the transfers: the paper's FLIP (Eq. 13), a PIC/FLIP blend, PIC, APIC
+TRANSFERS = {"FLIP": {}, "blend": {"transfer": "FLIP", "flip_fraction": 0.95}, "PIC": {"transfer": "PIC"},
+             "APIC": {"transfer": "APIC"}}
 
 
-def run_bar(device, scheme, steps=1000, **kw):
+def run_bar(device, scheme, steps=1000, shape="linear", transfer="FLIP", **kw):
     sc = bar_scene(mode=kw.pop("mode", 5), scheme=scheme, device=device, **kw)
-    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    cfg = mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape, **TRANSFERS[transfer]})
+    sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
     sim.run(steps)
     return sc, sim
 
 
+def matrix_steps(shape, transfer):
+    """1000 steps for the paper's combination (linear hats, FLIP), 300 for the others."""
+    return 1000 if (shape, transfer) == ("linear", "FLIP") else 300
+
+
+@pytest.mark.parametrize("transfer", list(TRANSFERS))
+@pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("scheme", SCHEMES)
-def test_bar_mode5_ledger_identities(device, scheme):
-    """Eq. 24 (node velocity changes) = Eq. 18 (kinetic energy changes), and Eq. 34 = Eq. 20,
-    to 1e-12 of the initial energy at every one of 1000 steps; Eq. 24 ≥ 0 every step."""
-    sc, sim = run_bar(device, scheme, steps=1000)
+def test_bar_mode5_ledger_identities(device, scheme, shape, transfer):
+    """Eq. 24 (node velocity changes; its PIC/blend/APIC forms) = Eq. 18 (kinetic energy
+    changes), and Eq. 34 = Eq. 20, to 1e-12 of the initial energy at every step, for every
+    scheme × shape function × transfer; the interpolation error ≥ 0 every step (for APIC
+    after the affine drift, which is zero for the quadratic B-spline)."""
+    steps = matrix_steps(shape, transfer)
+    sc, sim = run_bar(device, scheme, steps=steps, shape=shape, transfer=transfer)
     t = sim.ledger.terms()
     e0 = sim.ledger.energy_initial
-    assert len(t["step"]) == 1000
+    assert len(t["step"]) == steps
     assert np.max(np.abs(t["interpolation_eq24"] - t["interpolation"])) < 1e-12 * e0
-    assert np.min(t["interpolation_eq24"]) > -1e-14 * e0
-    assert np.min(t["interpolation"]) > -1e-12 * e0
-    if scheme in ("USF", "USL"):
-        assert np.max(np.abs(t["dke_grid_eq34"] + t["work"] - t["dke_grid"])) < 1e-12 * e0
+    definite = t["interpolation_eq24"] + t["affine_drift"]
+    assert np.min(definite) > -1e-14 * e0
+    assert np.min(t["interpolation"] + t["affine_drift"]) > -1e-12 * e0
+    if transfer == "FLIP" or shape == "quadratic":
+        assert np.max(np.abs(t["affine_drift"])) < 1e-14 * e0
+    assert np.max(np.abs(t["dke_grid_eq34"] + t["work"] - t["dke_grid"])) < 1e-12 * e0
     # the terms are not trivially zero: an unresolved mode has real interpolation error
     assert np.sum(t["interpolation"]) > 1e-4 * e0
     # the device-side running totals equal the sums of the read-back rows
@@ -39,10 +56,15 @@ def test_bar_mode5_ledger_identities(device, scheme):
         assert totals[j] == pytest.approx(np.sum(raw[name]), rel=1e-12, abs=1e-14 * e0)
 
 
+@pytest.mark.parametrize("transfer", list(TRANSFERS))
+@pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("scheme", SCHEMES)
-def test_tangent_forms_equal_direct_bookkeeping(device, scheme):
-    """Hypoelastic, volumes fixed: Eqs. 42-43 (USF), 50-51 (USL), the MUSL form = Eqs. 17, 19."""
-    sc, sim = run_bar(device, scheme, steps=1000, update_volume=False)
+def test_tangent_forms_equal_direct_bookkeeping(device, scheme, shape, transfer):
+    """Hypoelastic, volumes fixed: Eqs. 42-43 (USF), 50-51 (USL), the USAVG form
+    ⅛Σ(Δε⁰:L:Δε⁰ − Δε¹:L:Δε¹)V and the MUSL form = Eqs. 17, 19, for every shape function
+    and transfer."""
+    sc, sim = run_bar(device, scheme, steps=matrix_steps(shape, transfer), shape=shape, transfer=transfer,
+                      update_volume=False)
     t = sim.ledger.terms()
     e0 = sim.ledger.energy_initial
     assert np.max(np.abs(t["algorithm_tangent"] - t["algorithm"])) < 1e-12 * e0

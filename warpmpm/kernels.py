@@ -38,6 +38,9 @@ __all__ = [
     "make_stress_update",
     "make_g2p_stress",
     "make_ledger_remap",
+    "make_fold",
+    "make_unfold",
+    "TRANSFERS",
 ]
 
 # slots of the int32 status array shared by the kernels
@@ -51,42 +54,110 @@ STATUS_SIZE = 6
 
 _KERNEL = dict(enable_backward=False, module="unique")
 
+# transfer kinds (a specialisation key of the gather): FLIP increments (Eqs. 12-13), PIC,
+# a PIC/FLIP blend with run-time FLIP fraction, APIC (affine particle-in-cell)
+TRANSFERS = ("flip", "pic", "blend", "apic")
+
+# smallest second moment D_aa/Δx² of a stencil used in APIC's D⁻¹ (a linear-hat particle
+# exactly on a node plane has D_aa = 0 there)
+_MOMENT_FLOOR = 1e-6
+
 
 def _stencil_helpers(prec: Precision, shape: ShapeFunction):
-    """Shared ``wp.func`` helpers: stencil origin and in-grid test for a particle."""
+    """Shared ``wp.func`` helpers: stencil origin and in-grid test for a particle.
+
+    Grid arrays carry ``shape.pad`` ghost layers outside every face (see
+    :mod:`warpmpm.shape`) and kernels receive the origin of the padded array. A particle is
+    in the grid when its position lies in the grid's domain [lower, upper) on every axis;
+    then every node of its stencil exists in the padded arrays."""
     scalar, vec3 = prec.scalar, prec.vec3
-    S = shape.stencil
     base = shape.base
+    pad = shape.pad
 
     @wp.func
     def stencil_base(x: vec3, origin: vec3, inv_dx: scalar):
         xg = (x - origin) * inv_dx
         return xg, wp.vec3i(base(xg[0]), base(xg[1]), base(xg[2]))
 
+    lo_f = float(pad)
+    hi_i = 1 + pad
+
     @wp.func
-    def stencil_inside(b: wp.vec3i, nx: int, ny: int, nz: int) -> bool:
-        # all S x S x S nodes of the stencil must exist
-        return (
-            b[0] >= 0 and b[1] >= 0 and b[2] >= 0
-            and b[0] + S - 1 < nx and b[1] + S - 1 < ny and b[2] + S - 1 < nz
-        )
+    def stencil_inside(xg: vec3, nodes: wp.vec3i) -> bool:
+        # pad <= xg < nodes - 1 - pad on every axis (false for NaN)
+        lo = scalar(lo_f)
+        hx = scalar(float(nodes[0] - hi_i))
+        hy = scalar(float(nodes[1] - hi_i))
+        hz = scalar(float(nodes[2] - hi_i))
+        return xg[0] >= lo and xg[1] >= lo and xg[2] >= lo and xg[0] < hx and xg[1] < hy and xg[2] < hz
 
     return stencil_base, stencil_inside
 
 
+def _moment_func(prec: Precision, shape: ShapeFunction):
+    """``wp.func`` giving APIC's D_p⁻¹ (diagonal, 1/length²) at grid coordinate ``xg``:
+    D_aa = Σ_j S(t_j) t_j² Δx² over the axis stencil (¼Δx² for the quadratic B-spline,
+    f(1−f)Δx² for the hat, f the position in the cell), floored at 1e-6 Δx²."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    S, W, base = shape.stencil, shape.weight, shape.base
+
+    @wp.func
+    def axis_moment(xa: scalar) -> scalar:
+        b = base(xa)
+        mom = scalar(0.0)
+        for j in range(S):
+            t = xa - scalar(b + j)
+            mom += W(t) * t * t
+        return wp.max(mom, scalar(_MOMENT_FLOOR))
+
+    @wp.func
+    def inv_moments(xg: vec3, inv_dx: scalar) -> vec3:
+        f = inv_dx * inv_dx
+        return vec3(f / axis_moment(xg[0]), f / axis_moment(xg[1]), f / axis_moment(xg[2]))
+
+    return inv_moments
+
+
+def _scale_columns(prec: Precision):
+    mat33, vec3 = prec.mat33, prec.vec3
+
+    @wp.func
+    def scale_columns(B: mat33, d: vec3) -> mat33:
+        # B diag(d): column a times d[a]  (C = B D⁻¹)
+        out = B
+        for r in range(3):
+            for c in range(3):
+                out[r, c] = B[r, c] * d[c]
+        return out
+
+    @wp.func
+    def affine_energy(B: mat33, d: vec3):
+        # tr(B diag(d) Bᵀ) = Σ_a d[a] |column a of B|²
+        tot = d[0] * (B[0, 0] * B[0, 0] + B[1, 0] * B[1, 0] + B[2, 0] * B[2, 0])
+        tot += d[1] * (B[0, 1] * B[0, 1] + B[1, 1] * B[1, 1] + B[2, 1] * B[2, 1])
+        tot += d[2] * (B[0, 2] * B[0, 2] + B[1, 2] * B[1, 2] + B[2, 2] * B[2, 2])
+        return tot
+
+    return scale_columns, affine_energy
+
+
 @functools.cache
-def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False):
+def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False):
     """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
 
-    Particles whose stencil leaves the grid are skipped and counted in ``status``.
-    Without ``with_mass`` it re-scatters momentum m_p v_p only (MUSL's re-mapping).
-    Arguments a variant does not use may be None.
+    ``affine`` (APIC): the momentum is that of the particle's affine velocity field,
+    p_v = Σ_p S_vp m_p (v_p + B_p D_p⁻¹ (x_v − x_p)), with B_p the stored affine matrix
+    (velocity × length) and D_p = Σ_v S_vp (x_v − x_p)⊗(x_v − x_p) at the current position.
+
+    Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
+    it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    inv_moments = _moment_func(prec, shape)
 
     @wp.kernel(**_KERNEL)
     def p2g(
@@ -95,6 +166,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         m: wp.array(dtype=scalar),
         sigma: wp.array(dtype=mat33),
         vol: wp.array(dtype=scalar),
+        aff: wp.array(dtype=mat33),
         origin: vec3,
         inv_dx: scalar,
         grid_m: wp.array3d(dtype=scalar),
@@ -104,7 +176,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     ):
         p = wp.tid()
         xg, b = stencil_base(x[p], origin, inv_dx)
-        if not stencil_inside(b, grid_m.shape[0], grid_m.shape[1], grid_m.shape[2]):
+        if not stencil_inside(xg, wp.vec3i(grid_p.shape[0], grid_p.shape[1], grid_p.shape[2])):
             wp.atomic_add(status, STATUS_OUT_OF_GRID, 1)
             wp.atomic_min(status, STATUS_FIRST_OUT, p)
             return
@@ -113,6 +185,15 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         sv = mat33()
         if wp.static(with_force):
             sv = -vol[p] * sigma[p]
+        mc = mat33()
+        dx = scalar(1.0) / inv_dx
+        if wp.static(affine):
+            # m_p C_p = m_p B_p D_p⁻¹, applied to (x_v − x_p) = −t Δx per axis
+            invd = inv_moments(xg, inv_dx)
+            Bp = aff[p]
+            for r in range(3):
+                for c in range(3):
+                    mc[r, c] = mp * Bp[r, c] * invd[c] * dx
         for a in range(S):
             tx = xg[0] - scalar(b[0] + a)
             wx = W(tx)
@@ -125,12 +206,130 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     w = wx * wy * wz
                     if wp.static(with_mass):
                         wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, w * mp)
-                    wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * mv)
+                    if wp.static(affine):
+                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * (mv - mc * vec3(tx, ty, tz)))
+                    else:
+                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * mv)
                     if wp.static(with_force):
                         grad = vec3(DW(tx) * wy * wz, wx * DW(ty) * wz, wx * wy * DW(tz)) * inv_dx
                         wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
 
     return p2g
+
+
+@functools.cache
+def make_fold(prec: Precision, with_mass: bool, with_second: bool = False):
+    """Fold the ghost layer of one axis onto the grid (method of images, :mod:`warpmpm.shape`).
+
+    Launched over the padded grid for ``axis`` (0, 1, 2) with ``lo_mask``/``hi_mask`` the
+    velocity components constrained by the lower/upper face (bits 1, 2, 4; −1: a free face,
+    whose ghost nodes stay ordinary nodes). The ghost node g mirrors node k across the face
+    node f: mass goes to k (even); a vector component goes to k with sign +1 (even, a free
+    component) or −1 (odd, a constrained one), and an odd component also puts 2× its value on
+    f, so that every component's folded functions stay a partition of unity with
+    Σ∇S = 0 (f is constrained in that component, so this only shows in its reaction).
+    The ghost is zeroed. Scattered quantities fold this way: mass, momentum, internal force.
+    Axes are folded one after another (x, y, z), which composes the tensor-product images.
+    """
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.kernel(**_KERNEL)
+    def fold(
+        axis: int,
+        n_axis: int,
+        lo_mask: int,
+        hi_mask: int,
+        grid_m: wp.array3d(dtype=scalar),
+        grid_a: wp.array3d(dtype=vec3),
+        grid_b: wp.array3d(dtype=vec3),
+    ):
+        i, j, k = wp.tid()
+        g = wp.vec3i(i, j, k)
+        c = g[axis]
+        mask = int(-1)
+        face = int(0)
+        mirror = int(0)
+        if c == 0:
+            mask = lo_mask
+            face = 1
+            mirror = 2
+        if c == n_axis - 1:
+            mask = hi_mask
+            face = n_axis - 2
+            mirror = n_axis - 3
+        if mask < 0:
+            return
+        f = g
+        f[axis] = face
+        r = g
+        r[axis] = mirror
+        if wp.static(with_mass):
+            wp.atomic_add(grid_m, r[0], r[1], r[2], grid_m[i, j, k])
+            grid_m[i, j, k] = scalar(0.0)
+        va = grid_a[i, j, k]
+        to_r = va
+        to_f = vec3()
+        for d in range(3):
+            if (mask >> d) & 1:
+                to_r[d] = -va[d]
+                to_f[d] = scalar(2.0) * va[d]
+        wp.atomic_add(grid_a, r[0], r[1], r[2], to_r)
+        wp.atomic_add(grid_a, f[0], f[1], f[2], to_f)
+        grid_a[i, j, k] = vec3()
+        if wp.static(with_second):
+            vb = grid_b[i, j, k]
+            to_r = vb
+            to_f = vec3()
+            for d in range(3):
+                if (mask >> d) & 1:
+                    to_r[d] = -vb[d]
+                    to_f[d] = scalar(2.0) * vb[d]
+            wp.atomic_add(grid_b, r[0], r[1], r[2], to_r)
+            wp.atomic_add(grid_b, f[0], f[1], f[2], to_f)
+            grid_b[i, j, k] = vec3()
+
+    return fold
+
+
+@functools.cache
+def make_unfold(prec: Precision):
+    """Give the ghost nodes of one axis their image velocities (the transpose of
+    :func:`make_fold`): v_g = v_k for an even component, v_g = 2 v_f − v_k for an odd one
+    (the reflection about the face velocity). Gathers and strain increments then read the
+    padded grid with the uniform shape functions and see exactly the folded functions.
+    Same arguments as the fold; axes are unfolded one after another (x, y, z)."""
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.kernel(**_KERNEL)
+    def unfold(axis: int, n_axis: int, lo_mask: int, hi_mask: int, grid_v: wp.array3d(dtype=vec3)):
+        i, j, k = wp.tid()
+        g = wp.vec3i(i, j, k)
+        c = g[axis]
+        mask = int(-1)
+        face = int(0)
+        mirror = int(0)
+        if c == 0:
+            mask = lo_mask
+            face = 1
+            mirror = 2
+        if c == n_axis - 1:
+            mask = hi_mask
+            face = n_axis - 2
+            mirror = n_axis - 3
+        if mask < 0:
+            return
+        f = g
+        f[axis] = face
+        r = g
+        r[axis] = mirror
+        vf = grid_v[f[0], f[1], f[2]]
+        out = grid_v[r[0], r[1], r[2]]
+        for d in range(3):
+            if (mask >> d) & 1:
+                out[d] = scalar(2.0) * vf[d] - out[d]
+        grid_v[i, j, k] = out
+
+    return unfold
 
 
 def _bc_funcs(prec: Precision):
@@ -156,12 +355,14 @@ def _bc_funcs(prec: Precision):
 
 
 @functools.cache
-def make_grid_velocity(prec: Precision, has_bc: bool):
+def make_grid_velocity(prec: Precision, has_bc: bool, with_ledger: bool = False):
     """Node velocity v = p / m (Eq. 6), in place over the momentum array, then the
     prescribed components. Nodes with m ≤ ``m_tiny`` get v = 0 (guard for tiny node mass:
-    such a node is touched only by the far tail of a shape function)."""
+    such a node is touched only by the far tail of a shape function). With ``with_ledger``,
+    books ``bc_p2g`` = Σ v·(p − m v) over constrained nodes (see :mod:`warpmpm.energy`)."""
     scalar, vec3 = prec.scalar, prec.vec3
     impose_velocity, _ = _bc_funcs(prec)
+    f64 = wp.float64
 
     @wp.kernel(**_KERNEL)
     def grid_velocity(
@@ -170,14 +371,21 @@ def make_grid_velocity(prec: Precision, has_bc: bool):
         m_tiny: scalar,
         bc_mask: wp.array3d(dtype=wp.int32),
         bc_vel: wp.array3d(dtype=vec3),
+        ledger: wp.array2d(dtype=wp.float64),
     ):
         i, j, k = wp.tid()
         m = grid_m[i, j, k]
+        pv = grid_v[i, j, k]
         v = vec3()
         if m > m_tiny:
-            v = grid_v[i, j, k] / m
+            v = pv / m
         if wp.static(has_bc):
-            v = impose_velocity(v, bc_mask[i, j, k], bc_vel[i, j, k])
+            mask = bc_mask[i, j, k]
+            v = impose_velocity(v, mask, bc_vel[i, j, k])
+            if wp.static(with_ledger):
+                if mask != 0:
+                    r = (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0]
+                    wp.atomic_add(ledger, r, E.BC_P2G, f64(wp.dot(v, pv - m * v)))
         grid_v[i, j, k] = v
 
     return grid_velocity
@@ -202,7 +410,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
     ):
         p = wp.tid()
         xg, b = stencil_base(x[p], origin, inv_dx)
-        if not stencil_inside(b, grid_f.shape[0], grid_f.shape[1], grid_f.shape[2]):
+        if not stencil_inside(xg, wp.vec3i(grid_f.shape[0], grid_f.shape[1], grid_f.shape[2])):
             return
         sv = -vol[p] * sigma[p]
         for a in range(S):
@@ -276,19 +484,28 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
     return grid_update
 
 
-def _gather_func(prec: Precision, shape: ShapeFunction, want_grad0: bool, want_grad1: bool):
-    """``wp.func`` gathering, at one particle, Σ S v¹ (Eq. 12), Σ S (v¹ − v⁰) (Eqs. 13, 23) and,
-    when wanted, the velocity gradients Σ v⁰ ⊗ ∇S and Σ v¹ ⊗ ∇S (Eqs. 7, 14)."""
+def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0bar: bool, want_grad0: bool,
+                 want_grad1: bool, want_affine: bool, want_spread: bool):
+    """``wp.func`` gathering, at one particle (grid coordinate ``xg``, stencil base ``b``):
+    Σ S v¹ (Eq. 12) always, and as wanted: Σ S (v¹ − v⁰) (Eqs. 13, 23), Σ S v⁰, the velocity
+    gradients Σ v⁰ ⊗ ∇S and Σ v¹ ⊗ ∇S (Eqs. 7, 14), APIC's Σ S v¹ ⊗ (x_v − x_p), and the
+    spread Σ S |u(x_v) − v⁰_v|² of the particle's field u(x) = ``u_v`` + ``u_c`` (x − x_p)
+    about the node velocities (ledger ``pic_start``)."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     need_dw = want_grad0 or want_grad1
 
     @wp.func
-    def gather(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3)):
+    def gather(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3),
+               u_v: vec3, u_c: mat33):
+        dx = scalar(1.0) / inv_dx
         vsum = vec3()
         dvp = vec3()
+        v0bar = vec3()
         grad0 = mat33()
         grad1 = mat33()
+        bsum = mat33()
+        spread = scalar(0.0)
         for a in range(S):
             tx = xg[0] - scalar(b[0] + a)
             wx = W(tx)
@@ -308,52 +525,125 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_grad0: bool, want_g
                     nv0 = grid_v0[b[0] + a, b[1] + c, b[2] + d]
                     nv1 = grid_v1[b[0] + a, b[1] + c, b[2] + d]
                     vsum += w * nv1
-                    dvp += w * (nv1 - nv0)
+                    if wp.static(want_dvp):
+                        dvp += w * (nv1 - nv0)
+                    if wp.static(want_v0bar):
+                        v0bar += w * nv0
                     if wp.static(need_dw):
                         grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
                         if wp.static(want_grad0):
                             grad0 += wp.outer(nv0, grad)
                         if wp.static(want_grad1):
                             grad1 += wp.outer(nv1, grad)
-        return vsum, dvp, grad0, grad1
+                    if wp.static(want_affine or want_spread):
+                        rv = vec3(-tx, -ty, -tz) * dx  # x_v − x_p
+                        if wp.static(want_affine):
+                            bsum += w * wp.outer(nv1, rv)
+                        if wp.static(want_spread):
+                            du = u_v + u_c * rv - nv0
+                            spread += w * wp.dot(du, du)
+        return vsum, dvp, v0bar, grad0, grad1, bsum, spread
 
     return gather
 
 
-def _finish_func(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool, remove_out: bool):
-    """``wp.func`` writing x¹, v¹_p (Eqs. 12-13), flagging non-finite values, and adding the
-    point terms of the ledger: Eq. 21, ½ m_p|Δv_p|² (Eq. 24), momentum, and Eq. 34's
-    −½ σ:(Δε⁰+Δε¹) V with the force-making stress ``s_force``.
-
-    ``track_vmax``: keep max |v¹_p| for the adaptive time step. ``remove_out``: a particle
-    whose new stencil leaves the grid is removed (mass, volume, velocity and stress set to
-    zero, position frozen at x⁰); its mass, momentum, kinetic and strain energy are booked
-    in the ledger's ``removed_*`` columns."""
+def _residual_func(prec: Precision, shape: ShapeFunction):
+    """``wp.func``: Σ S |v¹_v − u(x_v)|² of the gather's fit u(x) = ``u_v`` + ``u_c``(x − x_p)
+    to the node velocities (ledger ``pic_end``; a second pass over the stencil)."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    S, W = shape.stencil, shape.weight
+
+    @wp.func
+    def residual(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v1: wp.array3d(dtype=vec3), u_v: vec3, u_c: mat33):
+        dx = scalar(1.0) / inv_dx
+        res = scalar(0.0)
+        for a in range(S):
+            tx = xg[0] - scalar(b[0] + a)
+            wx = W(tx)
+            for c in range(S):
+                ty = xg[1] - scalar(b[1] + c)
+                wy = W(ty)
+                for d in range(S):
+                    tz = xg[2] - scalar(b[2] + d)
+                    w = wx * wy * W(tz)
+                    du = grid_v1[b[0] + a, b[1] + c, b[2] + d] - u_v - u_c * (vec3(-tx, -ty, -tz) * dx)
+                    res += w * wp.dot(du, du)
+        return res
+
+    return residual
+
+
+def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_ledger: bool, want_grad1: bool,
+                    track_vmax: bool, remove_out: bool):
+    """``wp.func`` doing the gather at one particle: the transfer's new velocity, x¹, the
+    ledger's point terms and the removal of a particle leaving the grid. Returns (removed, ∇v¹).
+
+    Transfers (:data:`TRANSFERS`): ``flip`` v¹_p = v⁰_p + Σ S Δv (Eq. 13); ``pic``
+    v¹_p = Σ S v¹; ``blend`` α(v⁰_p + Σ S Δv) + (1 − α) Σ S v¹ with α = ``alpha``; ``apic``
+    v¹_p = Σ S v¹ and B¹_p = Σ S v¹ ⊗ (x_v − x⁰_p). Always x¹ = x⁰ + Σ S v¹ Δt (Eq. 12); x¹ is
+    written to a second array, so later stages of the step still see S_vp at x⁰.
+
+    Ledger (``with_ledger``): point kinetic energies (Eq. 21; with APIC plus
+    ½m tr(B D⁻¹ Bᵀ), D at x⁰ before and at x¹ after), ½ m_p|Σ S Δv|² (Eq. 24, second sum),
+    Eq. 34's −½ σ:(Δε⁰+Δε¹) V with the force-making stress (the one on the particle now),
+    momentum, and for PIC/blend/APIC the terms of :func:`warpmpm.energy.interpolation_node_form`.
+    ``remove_out``: a particle whose new position leaves the grid is removed (mass, volume,
+    velocity, stress and affine matrix zeroed, position frozen at x⁰), its mass, momentum,
+    kinetic and strain energy booked in the ledger's ``removed_*`` columns."""
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    if transfer not in TRANSFERS:
+        raise ValueError(f"unknown transfer kind {transfer!r}: one of {TRANSFERS}")
+    apic = transfer == "apic"
+    non_flip = transfer != "flip"
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    inv_moments = _moment_func(prec, shape)
+    scale_columns, affine_energy = _scale_columns(prec)
+    want_dvp = transfer in ("flip", "blend") or with_ledger
+    want_v0bar = transfer == "blend" and with_ledger
+    gather = _gather_func(prec, shape, want_dvp, want_v0bar, with_ledger, with_ledger or want_grad1, apic,
+                          with_ledger and non_flip)
+    residual = _residual_func(prec, shape)
     f64 = wp.float64
 
     @wp.func
-    def finish(
-        p: int, xp: vec3, vsum: vec3, dvp: vec3, grad0: mat33, grad1: mat33, s_force: mat33, dt: scalar,
-        x1: wp.array(dtype=vec3), v: wp.array(dtype=vec3), m: wp.array(dtype=scalar), vol: wp.array(dtype=scalar),
-        sigma: wp.array(dtype=mat33), origin: vec3, inv_dx: scalar, nodes: wp.vec3i,
-        vmax: wp.array(dtype=scalar), energy_p: wp.array(dtype=wp.float64), step: wp.array(dtype=wp.int32),
-        ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32),
-    ) -> bool:
-        xp1 = xp + dt * vsum
+    def g2p_point(
+        p: int, xp: vec3, xg: vec3, b: wp.vec3i, dt: scalar, alpha: scalar, origin: vec3, inv_dx: scalar,
+        nodes: wp.vec3i, x1: wp.array(dtype=vec3), v: wp.array(dtype=vec3), m: wp.array(dtype=scalar),
+        vol: wp.array(dtype=scalar), sigma: wp.array(dtype=mat33), aff: wp.array(dtype=mat33),
+        grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3), vmax: wp.array(dtype=scalar),
+        energy_p: wp.array(dtype=wp.float64), step: wp.array(dtype=wp.int32), ledger: wp.array2d(dtype=wp.float64),
+        status: wp.array(dtype=wp.int32),
+    ):
         vp0 = v[p]
-        vp1 = vp0 + dvp
+        B0 = mat33()
+        C0 = mat33()
+        invd0 = vec3()
+        if wp.static(apic):
+            B0 = aff[p]
+            invd0 = inv_moments(xg, inv_dx)
+            C0 = scale_columns(B0, invd0)
+        vsum, dvp, v0bar, grad0, grad1, B1, spread = gather(xg, b, inv_dx, grid_v0, grid_v1, vp0, C0)
+        vp1 = vsum
+        if wp.static(transfer == "flip"):
+            vp1 = vp0 + dvp
+        if wp.static(transfer == "blend"):
+            vp1 = alpha * (vp0 + dvp) + (scalar(1.0) - alpha) * vsum
+        xp1 = xp + dt * vsum
         removed = False
         if wp.static(remove_out):
             xg1, b1 = stencil_base(xp1, origin, inv_dx)
-            removed = not stencil_inside(b1, nodes[0], nodes[1], nodes[2])
+            removed = not stencil_inside(xg1, nodes)
         if removed:
             x1[p] = xp
             v[p] = vec3()
         else:
             x1[p] = xp1
             v[p] = vp1
+        if wp.static(apic):
+            if removed:
+                aff[p] = mat33()
+            else:
+                aff[p] = B1
         if not (wp.isfinite(xp1) and wp.isfinite(vp1)):
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
@@ -366,11 +656,29 @@ def _finish_func(prec: Precision, shape: ShapeFunction, with_ledger: bool, track
             mp = f64(m[p])
             g = grad0 + grad1
             deps_sum = scalar(0.5) * (g + wp.transpose(g)) * dt
+            ke0 = half * mp * f64(wp.dot(vp0, vp0))
             ke1 = half * mp * f64(wp.dot(vp1, vp1))
-            wp.atomic_add(ledger, r, E.KE_POINTS0, half * mp * f64(wp.dot(vp0, vp0)))
+            if wp.static(apic):
+                xnow = xp1
+                if removed:
+                    xnow = xp
+                invd1 = inv_moments((xnow - origin) * inv_dx, inv_dx)
+                ke0 += half * mp * f64(affine_energy(B0, invd0))
+                ke1 += half * mp * f64(affine_energy(B1, invd1))
+                wp.atomic_add(ledger, r, E.AFFINE_DRIFT, half * mp * f64(affine_energy(B1, invd1 - invd0)))
+            wp.atomic_add(ledger, r, E.KE_POINTS0, ke0)
             wp.atomic_add(ledger, r, E.KE_POINTS1, ke1)
             wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
-            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(s_force, deps_sum)) * f64(vol[p]))
+            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(sigma[p], deps_sum)) * f64(vol[p]))
+            if wp.static(non_flip):
+                C1 = mat33()
+                if wp.static(apic):
+                    C1 = scale_columns(B1, invd0)
+                wp.atomic_add(ledger, r, E.PIC_START, half * mp * f64(spread))
+                wp.atomic_add(ledger, r, E.PIC_END, half * mp * f64(residual(xg, b, inv_dx, grid_v1, vsum, C1)))
+            if wp.static(transfer == "blend"):
+                dev = vp0 - v0bar
+                wp.atomic_add(ledger, r, E.FLIP_MEMORY, half * mp * f64(wp.dot(dev, dev)))
             if removed:
                 wp.atomic_add(ledger, r, E.REMOVED_MASS, mp)
                 wp.atomic_add(ledger, r, E.REMOVED_KE, ke1)
@@ -387,35 +695,35 @@ def _finish_func(prec: Precision, shape: ShapeFunction, with_ledger: bool, track
             m[p] = scalar(0.0)
             vol[p] = scalar(0.0)
             sigma[p] = mat33()
-        return removed
+        return removed, grad1
 
-    return finish
+    return g2p_point
 
 
 @functools.cache
 def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool = False,
-             remove_out: bool = False):
-    """Gather with FLIP increments: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12), v¹_p = v⁰_p + Σ S (v¹ − v⁰)
-    (Eqs. 13, 22-23). Reads x⁰ and writes x¹ to a second array, so later stages of the step
-    still see S_vp at x⁰. With ``with_ledger``: point kinetic energies (Eq. 21),
-    ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum), and the grid kinetic energy change
-    written as Eq. 34, −½Σ σ:(Δε⁰+Δε¹)V with σ the stress on the particle now (the one that
-    made the forces)."""
+             remove_out: bool = False, transfer: str = "flip"):
+    """Gather: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12) and the particle velocity by the ``transfer``
+    (FLIP increments of Eq. 13 by default; see ``_g2p_point_func``). With ``with_ledger``:
+    point kinetic energies (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum),
+    and the grid kinetic energy change written as Eq. 34, −½Σ σ:(Δε⁰+Δε¹)V with σ the stress
+    on the particle now (the one that made the forces)."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    gather = _gather_func(prec, shape, with_ledger, with_ledger)
-    finish = _finish_func(prec, shape, with_ledger, track_vmax, remove_out)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out)
 
     @wp.kernel(**_KERNEL)
     def g2p(
         x0: wp.array(dtype=vec3),
         x1: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
+        aff: wp.array(dtype=mat33),
         grid_v0: wp.array3d(dtype=vec3),
         grid_v1: wp.array3d(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
         dt_arr: wp.array(dtype=scalar),
+        alpha: scalar,
         m: wp.array(dtype=scalar),
         sigma: wp.array(dtype=mat33),
         vol: wp.array(dtype=scalar),
@@ -423,7 +731,6 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
         energy_p: wp.array(dtype=wp.float64),
         step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
-        ledger_row: wp.array(dtype=wp.int32),
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
@@ -431,19 +738,15 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
         xp = x0[p]
         nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
-        if not stencil_inside(b, nodes[0], nodes[1], nodes[2]):
+        if not stencil_inside(xg, nodes):
             x1[p] = xp  # already counted by p2g; left in place, the run stops with an error
             return
         if wp.static(remove_out):
             if m[p] <= scalar(0.0):  # removed earlier: frozen
                 x1[p] = xp
                 return
-        vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
-        s_force = mat33()
-        if wp.static(with_ledger):
-            s_force = sigma[p]
-        finish(p, xp, vsum, dvp, grad0, grad1, s_force, dt, x1, v, m, vol, sigma, origin, inv_dx, nodes,
-               vmax, energy_p, step, ledger, ledger_row, status)
+        g2p_point(p, xp, xg, b, dt, alpha, origin, inv_dx, nodes, x1, v, m, vol, sigma, aff, grid_v0, grid_v1,
+                  vmax, energy_p, step, ledger, status)
 
     return g2p
 
@@ -465,8 +768,9 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
     """``wp.func`` applying one material update at particle p from its velocity gradient:
     Δε = sym(∇v)h, ΔW = skew(∇v)h (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...)
     (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h) unless volumes are held fixed, and the ledger's
-    stress terms: ½(σ⁰V¹ + σ¹V⁰):Δε (Eq. 30; Eq. 31 when V¹ = V⁰), ½ Δε:L:Δε V⁰
-    (Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume).
+    stress terms: ½(σ⁰V¹ + σ¹V⁰):Δε (Eq. 30; Eq. 31 when V¹ = V⁰), ½ Δε:L:Δε V⁰ into
+    ledger column ``lform_col`` (``lform_early`` before the force scatter, ``lform_late``
+    after; Eqs. 42, 50) and the dissipated energy (dissipation density × mean volume).
     ``track_energy``: also accumulate each particle's strain-energy increments in ``energy_p``
     (needed to book the energy of particles removed from the grid). A non-finite new stress
     is flagged in ``status``."""
@@ -478,7 +782,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
     def apply_stress(
         p: int, t: int, grad: mat33, h: scalar, sigma: wp.array(dtype=mat33), vol: wp.array(dtype=scalar),
         q: wp.array2d(dtype=scalar), params: params_type, energy_p: wp.array(dtype=wp.float64),
-        step: wp.array(dtype=wp.int32), ledger: wp.array2d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32),
+        step: wp.array(dtype=wp.int32), ledger: wp.array2d(dtype=wp.float64), lform_col: int,
         status: wp.array(dtype=wp.int32),
     ):
         gt = wp.transpose(grad)
@@ -504,7 +808,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
             wp.atomic_add(ledger, r, E.DSE, dse)
             if wp.static(track_energy):
                 energy_p[p] = energy_p[p] + dse
-            wp.atomic_add(ledger, r, E.LFORM, half * f64(wp.dot(e6, L * e6)) * f64(v0))
+            wp.atomic_add(ledger, r, lform_col, half * f64(wp.dot(e6, L * e6)) * f64(v0))
             wp.atomic_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
 
     return apply_stress
@@ -517,7 +821,8 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     MUSL's re-mapped velocities) and the material update (see ``_apply_stress_func``).
 
     Launched per body over its particle range ``[offset, offset + n)``; ``q`` holds that
-    body's internal variables. ``fraction`` scales the increment (1, or ½ for split updates).
+    body's internal variables. ``fraction`` scales the increment (1, or ½ for split updates);
+    ``lform_col`` is the ledger column of ½Δε:L:Δε V (``energy.LFORM_EARLY`` or ``LFORM_LATE``).
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
@@ -540,14 +845,14 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
         energy_p: wp.array(dtype=wp.float64),
         step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
-        ledger_row: wp.array(dtype=wp.int32),
+        lform_col: int,
         status: wp.array(dtype=wp.int32),
     ):
         t = wp.tid()
         dt = dt_arr[0]
         p = offset + t
         xg, b = stencil_base(x0[p], origin, inv_dx)
-        if not stencil_inside(b, grid_v.shape[0], grid_v.shape[1], grid_v.shape[2]):
+        if not stencil_inside(xg, wp.vec3i(grid_v.shape[0], grid_v.shape[1], grid_v.shape[2])):
             return
         grad = mat33()
         for a in range(S):
@@ -563,21 +868,20 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
                     wz = W(tz)
                     gw = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
                     grad += wp.outer(grid_v[b[0] + a, b[1] + c, b[2] + d], gw)
-        apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, ledger_row, status)
+        apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, lform_col, status)
 
     return stress_update
 
 
 @functools.cache
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
-                    track_vmax: bool = False, remove_out: bool = False):
-    """The gather (``make_g2p``) fused with the USL stress update from v¹ (Eq. 14-15): one
-    pass over a body's particles evaluates the stencil once for x¹, v¹_p and ∇v¹ at x⁰.
-    Same results as the two stages in sequence, to round-off."""
+                    track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip"):
+    """The gather (``make_g2p``) fused with a following stress update from v¹ (Eqs. 14-15,
+    USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
+    once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    gather = _gather_func(prec, shape, with_ledger, True)
-    finish = _finish_func(prec, shape, with_ledger, track_vmax, remove_out)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out)
     apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, remove_out and with_ledger)
 
     @wp.kernel(**_KERNEL)
@@ -586,11 +890,13 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         x0: wp.array(dtype=vec3),
         x1: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
+        aff: wp.array(dtype=mat33),
         grid_v0: wp.array3d(dtype=vec3),
         grid_v1: wp.array3d(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
         dt_arr: wp.array(dtype=scalar),
+        alpha: scalar,
         fraction: scalar,
         m: wp.array(dtype=scalar),
         sigma: wp.array(dtype=mat33),
@@ -601,7 +907,7 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         energy_p: wp.array(dtype=wp.float64),
         step: wp.array(dtype=wp.int32),
         ledger: wp.array2d(dtype=wp.float64),
-        ledger_row: wp.array(dtype=wp.int32),
+        lform_col: int,
         status: wp.array(dtype=wp.int32),
     ):
         t = wp.tid()
@@ -610,19 +916,18 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         xp = x0[p]
         nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
-        if not stencil_inside(b, nodes[0], nodes[1], nodes[2]):
+        if not stencil_inside(xg, nodes):
             x1[p] = xp
             return
         if wp.static(remove_out):
             if m[p] <= scalar(0.0):  # removed earlier: frozen
                 x1[p] = xp
                 return
-        vsum, dvp, grad0, grad1 = gather(xg, b, inv_dx, grid_v0, grid_v1)
-        # Eq. 34 uses the force-making stress σ⁰ and the volume of the force scatter: before the update
-        removed = finish(p, xp, vsum, dvp, grad0, grad1, sigma[p], dt, x1, v, m, vol, sigma, origin, inv_dx, nodes,
-                         vmax, energy_p, step, ledger, ledger_row, status)
+        # Eq. 34 uses the force-making stress and the volume of the force scatter: before the update
+        removed, grad1 = g2p_point(p, xp, xg, b, dt, alpha, origin, inv_dx, nodes, x1, v, m, vol, sigma, aff,
+                                   grid_v0, grid_v1, vmax, energy_p, step, ledger, status)
         if not removed:
-            apply_stress(p, t, grad1, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, ledger_row, status)
+            apply_stress(p, t, grad1, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, lform_col, status)
 
     return g2p_stress
 

@@ -1,7 +1,7 @@
 """Update schemes as explicit sequences of stages that share the same kernels.
 
 A :class:`Scheme` is a name and a tuple of :class:`Stage`; the solver turns each stage into
-kernel launches. A new order (USAVG, say) is a new sequence registered with
+kernel launches. A new order (USAVG below, say) is a new sequence registered with
 :func:`register_scheme`, not a new solver.
 
 Stages (paper Sec. 2.2):
@@ -18,8 +18,14 @@ Stages (paper Sec. 2.2):
 ``stress(vt)``         Δε from ṽ and the material update                           — MUSL
 =====================  =====================================================================
 
+USAVG (update stress average, as NairnMPM offers it) is the sequence ``p2g``,
+``grid_velocity``, ``stress(v0, ½)``, ``force``, ``grid_update``, ``g2p``, ``stress(v1, ½)``:
+half the increment from v⁰ makes the force-making stress σ½ = σ⁰ + L:Δε⁰/2, the other half
+from v¹ completes the step, σ¹ = σ½ + L:Δε¹/2.
+
 Every strain increment is evaluated with ∇S_vp at x⁰ (the grid moves with the material
-during the step), which is what makes the ledger identities (Eq. 34) exact.
+during the step), which is what makes the ledger identities (Eq. 34) exact. The fractions
+of a scheme's stress stages add up to one whole increment per step.
 """
 
 from __future__ import annotations
@@ -74,10 +80,26 @@ class Scheme:
         for s in self.stages:
             if s.kind == "stress" and s.field == "vt" and "remap" not in kinds[: self.stages.index(s)]:
                 raise ValueError(f"scheme {self.name!r}: stress(vt) needs a 'remap' stage before it")
+        total = sum(s.fraction for s in self.stages if s.kind == "stress")
+        if abs(total - 1.0) > 1e-12:
+            raise ValueError(f"scheme {self.name!r}: the fractions of its stress stages add up to {total:g}, "
+                             f"not one whole increment per step")
 
     @property
     def needs_remap(self) -> bool:
         return any(s.kind == "remap" for s in self.stages)
+
+    def force_index(self) -> int:
+        """Position of the (first) ``force`` stage: stress stages before it make the force."""
+        return [s.kind for s in self.stages].index("force")
+
+    def stress_fractions(self) -> tuple[float, float]:
+        """(a, b): the increment fractions applied before the force scatter (from v⁰, they make
+        the force-making stress σ_f = σ⁰ + a L:Δε⁰) and after it (from v¹ or ṽ)."""
+        i_f = self.force_index()
+        a = sum(s.fraction for s in self.stages[:i_f] if s.kind == "stress")
+        b = sum(s.fraction for s in self.stages[i_f:] if s.kind == "stress")
+        return a, b
 
 
 _P2G = Stage("p2g")
@@ -101,6 +123,8 @@ register_scheme(Scheme("USL", (_P2G, _GV, _F, _GU, _G2P, Stage("stress", "v1")),
                        "update stress last: Δε¹ from v¹ (Eqs. 14-15)"))
 register_scheme(Scheme("MUSL", (_P2G, _GV, _F, _GU, _G2P, Stage("remap"), Stage("stress", "vt")),
                        "modified USL: Δε from the updated particle velocities re-mapped to the grid"))
+register_scheme(Scheme("USAVG", (_P2G, _GV, Stage("stress", "v0", 0.5), _F, _GU, _G2P, Stage("stress", "v1", 0.5)),
+                       "update stress average: half the increment from v⁰ before the force, half from v¹ after"))
 
 
 def get_scheme(name: str) -> Scheme:

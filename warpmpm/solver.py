@@ -14,13 +14,14 @@ from typing import Literal, Sequence
 import numpy as np
 import warp as wp
 
+from . import energy as E
 from . import kernels as K
 from .energy import N_COLUMNS, EnergyLedger
 from .grid import Grid, node_constraints
 from .particles import Body, ParticleState
 from .precision import PrecisionName, get_precision
 from .scheduler import get_scheme
-from .shape import get_shape_function
+from .shape import SHAPE_FUNCTIONS, get_shape_function
 from .sorting import ParticleSorter
 
 __all__ = ["SolverConfig", "Simulation", "SimulationError", "default_device"]
@@ -41,10 +42,14 @@ class SolverConfig:
     """How a scene is solved.
 
     Attributes:
-        scheme: stress-update order, a registered scheme name: ``"USF"``, ``"USL"``, ``"MUSL"``.
+        scheme: stress-update order, a registered scheme name: ``"USF"``, ``"USL"``, ``"MUSL"``,
+            ``"USAVG"`` (half the increment before the node update, half after).
         dt: fixed time step (time); refused above the stable limit Δt_c = Δx / (c_max + |v|_max)
             (c_max: the largest elastic wave speed of the bodies' materials, |v|_max: the
-            largest initial particle speed). None: ``cfl`` × Δt_c.
+            largest initial particle speed). None: ``cfl`` × Δt_c. The same limit is used for
+            every shape function: it is the hat's (lumped mass, ω_max = 2c/Δx); the smoother
+            functions' own limits are larger (the quadratic B-spline's ω_max is 2c/(√3Δx), so
+            its limit is √3 Δx/c; uGIMP's lies between), so Δx/c is a safe bound for all.
         cfl: fraction of Δt_c used when ``dt`` is None; in (0, 1].
         adaptive_dt: recompute Δt = cfl × Δx / (c_max + max|v_p|) on the device after every
             step (no host synchronisation); the Δt of every step is in the ledger (``dt``
@@ -56,7 +61,18 @@ class SolverConfig:
         update_volume: update particle volumes with the deformation, V¹ = V⁰ det(I + ∇vΔt)
             (Eq. 30 in the ledger); False holds them fixed (Eq. 31).
         gravity: uniform body acceleration (length/time²).
-        shape_function: ``"linear"`` (hat functions, Eq. 1).
+        shape_function: ``"linear"`` (hat functions, Eq. 1), ``"ugimp"`` (uniform GIMP, its
+            particle half-width fixed at half the initial particle size, which must be the same
+            for all particles) or ``"quadratic"`` (quadratic B-spline). The wider two keep a layer
+            of ghost nodes outside the grid's faces, folded onto fixed and roller faces by the
+            method of images (:mod:`warpmpm.shape`); such a face must prescribe zero velocity.
+        transfer: how the gather sets particle velocities: ``"FLIP"`` (the paper's increments,
+            Eq. 13, blended with PIC by ``flip_fraction``), ``"PIC"`` (v¹_p = Σ S v¹), or
+            ``"APIC"`` (affine particle-in-cell: each particle also carries an affine matrix
+            B_p, allocated only for APIC; angular momentum is conserved).
+        flip_fraction: with ``"FLIP"``, the fraction α of the FLIP update,
+            v¹_p = α(v⁰_p + Σ S Δv) + (1 − α) Σ S v¹ (None: 1, pure FLIP; 0 is PIC). Must be None
+            with ``"PIC"`` and ``"APIC"``.
         mass_tolerance: nodes lighter than this fraction of the mean particle mass get zero
             velocity and acceleration (the guard of Eq. 6 and Eq. 10 against tiny node mass).
         ledger_chunk: steps of ledger rows kept on the device between read-backs.
@@ -89,6 +105,8 @@ class SolverConfig:
     update_volume: bool = True
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_function: str = "linear"
+    transfer: str = "FLIP"
+    flip_fraction: float | None = None
     mass_tolerance: float = 1e-10
     ledger_chunk: int = 4096
     ledger_buckets: int | None = None
@@ -98,6 +116,21 @@ class SolverConfig:
     check_interval: int = 1000
     sort_interval: int | None = None
     fuse: bool = True
+
+    @property
+    def alpha(self) -> float:
+        """The FLIP fraction α of the gather (1 for FLIP, 0 for PIC and APIC)."""
+        if self.transfer == "FLIP":
+            return 1.0 if self.flip_fraction is None else float(self.flip_fraction)
+        return 0.0
+
+    @property
+    def transfer_kind(self) -> str:
+        """The gather's specialisation (``warpmpm.kernels.TRANSFERS``)."""
+        if self.transfer == "APIC":
+            return "apic"
+        a = self.alpha
+        return "flip" if a == 1.0 else "pic" if a == 0.0 else "blend"
 
     def __post_init__(self):
         object.__setattr__(self, "scheme", get_scheme(self.scheme).name)
@@ -121,6 +154,20 @@ class SolverConfig:
             raise ValueError("SolverConfig: give either a fixed dt or adaptive_dt=True (with dt=None), not both")
         if self.sort_interval is not None and (int(self.sort_interval) != self.sort_interval or self.sort_interval < 0):
             raise ValueError(f"SolverConfig.sort_interval must be an integer >= 0 or None, got {self.sort_interval!r}")
+        if not isinstance(self.shape_function, str) or self.shape_function.lower() not in SHAPE_FUNCTIONS:
+            raise ValueError(f"unknown shape function {self.shape_function!r}: choose one of {', '.join(SHAPE_FUNCTIONS)}")
+        object.__setattr__(self, "shape_function", self.shape_function.lower())
+        transfer = self.transfer.upper() if isinstance(self.transfer, str) else self.transfer
+        if transfer not in ("FLIP", "PIC", "APIC"):
+            raise ValueError(f"unknown transfer {self.transfer!r}: choose 'FLIP', 'PIC' or 'APIC'")
+        object.__setattr__(self, "transfer", transfer)
+        if self.flip_fraction is not None:
+            if transfer != "FLIP":
+                raise ValueError(f"SolverConfig.flip_fraction blends FLIP with PIC and needs transfer='FLIP', "
+                                 f"got transfer={transfer!r}")
+            a = float(self.flip_fraction)
+            if not (math.isfinite(a) and 0.0 <= a <= 1.0):
+                raise ValueError(f"SolverConfig.flip_fraction must lie in [0, 1] (1: FLIP, 0: PIC), got {self.flip_fraction!r}")
         if self.out_of_grid not in ("error", "remove"):
             raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
 
@@ -149,10 +196,12 @@ class Simulation:
         self.scheme = get_scheme(config.scheme)
         self.device = wp.get_device(config.device or default_device())
         P = self.precision = get_precision(config.precision)
-        self.shape = get_shape_function(config.shape_function, P)
 
         samples = [b.sample(grid.cell_size, grid.origin) for b in bodies]
         self._check_inside(samples)
+        self.shape = get_shape_function(config.shape_function, P, self._gimp_half_width(samples))
+        self._pad = self.shape.pad
+        self._folds = self._fold_masks()
         c_max = max(b.material.wave_speed(b.density) for b in bodies)
         v_max = max(float(np.max(np.linalg.norm(s["v"], axis=1))) for s in samples)
         self.critical_dt = grid.cell_size / (c_max + v_max)
@@ -171,7 +220,9 @@ class Simulation:
         dev = self.device
         self.state = ParticleState(bodies, samples, P, dev)
         self._materials = [b.material.kernel(P) for b in bodies]
-        nodes = grid.nodes
+        # grid arrays with the shape function's ghost layers (origin of the padded array below)
+        nodes = tuple(n + 2 * self._pad for n in grid.nodes)
+        self._nodes = nodes
         self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
         self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
         self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
@@ -179,6 +230,11 @@ class Simulation:
         self._has_bc = grid.has_constraints
         if self._has_bc:
             mask, vel = node_constraints(grid)
+            if self._pad:
+                # ghost layers repeat the constraints of the face planes they lie in
+                k = self._pad
+                mask = np.pad(mask, k, mode="edge")
+                vel = np.pad(vel, ((k, k), (k, k), (k, k), (0, 0)), mode="edge")
             self._bc_mask = wp.array(mask, dtype=wp.int32, device=dev)
             self._bc_vel = wp.array(vel, dtype=P.vec3, device=dev)
         else:
@@ -195,6 +251,8 @@ class Simulation:
         self._removing = config.out_of_grid == "remove"
         self._energy_p = (wp.zeros(self.state.n, dtype=wp.float64, device=dev)
                           if self._removing and config.energy else None)
+        # APIC's affine matrices B_p (velocity × length), zero at the start
+        self._affine = wp.zeros(self.state.n, dtype=P.mat33, device=dev) if config.transfer == "APIC" else None
 
         self.ledger = None
         self._ledger_rows = self._ledger_row = self._ledger_totals = self._ledger_buckets = None
@@ -206,14 +264,15 @@ class Simulation:
             self._ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
             m = self.state.mass.numpy().astype(np.float64)
             v = self.state.v.numpy().astype(np.float64)
-            self.ledger = EnergyLedger(self.scheme.name, 0.5 * float(np.sum(m[:, None] * v * v)))
+            self.ledger = EnergyLedger(self.scheme.name, 0.5 * float(np.sum(m[:, None] * v * v)),
+                                       config.transfer, config.alpha)
         self._pending = 0  # ledger rows on the device not yet read back
 
         interval = config.sort_interval
         if interval is None:
             interval = 20 if dev.is_cuda else 0
         self._sort_interval = int(interval)
-        self._sorter = (ParticleSorter(self.state, grid, [a for a in (self._energy_p,) if a is not None])
+        self._sorter = (ParticleSorter(self.state, grid, [a for a in (self._energy_p, self._affine) if a is not None])
                         if self._sort_interval > 0 else None)
         self._since_sort = 0
 
@@ -235,21 +294,66 @@ class Simulation:
                     f"[{lo.tolist()}, {hi.tolist()}), the first at {s['x'][i].tolist()}: enlarge Grid.cells or move the body"
                 )
 
+    def _gimp_half_width(self, samples):
+        """uGIMP's particle half-width l_p = ½ V_p^(1/3) / Δx (cells) from the initial volumes;
+        None for the other shape functions."""
+        if self.config.shape_function != "ugimp":
+            return None
+        vol = np.concatenate([s["volume"] for s in samples])
+        lo, hi = float(np.min(vol)), float(np.max(vol))
+        if hi > lo * (1 + 1e-9):
+            raise ValueError(
+                f"shape function 'ugimp' (uniform GIMP) gives every particle the same domain, but the "
+                f"particle volumes range from {lo:g} to {hi:g}: give all bodies the same ppc (and Points one "
+                f"volume), or use shape_function='quadratic'"
+            )
+        lp = 0.5 * hi ** (1.0 / 3.0) / self.grid.cell_size
+        if lp > 0.5:
+            raise ValueError(f"shape function 'ugimp': particles of {hi:g} volume are larger than a cell "
+                             f"(half-width {lp:g} cells > 1/2): use ppc >= 1 or smaller particles")
+        return lp
+
+    def _fold_masks(self):
+        """Per axis (lower, upper) fold mask of the ghost layer: −1 for a free face (ghost nodes
+        are ordinary nodes), else the constrained velocity components (bits 1, 2, 4)."""
+        if self._pad == 0:
+            return None
+        folds = []
+        for axis, name in enumerate("xyz"):
+            pair = []
+            for side in "-+":
+                bc = self.grid.boundaries.get(name + side)
+                if bc is None or bc.kind == "free":
+                    pair.append(-1)
+                    continue
+                if np.any(np.asarray(bc.velocity, dtype=float) != 0.0):
+                    raise ValueError(
+                        f"face {name + side!r} prescribes a non-zero velocity, which the shape function "
+                        f"{self.config.shape_function!r} cannot mirror across the face: use shape_function='linear' "
+                        f"for moving boundaries"
+                    )
+                pair.append(7 if bc.kind == "fixed" else 1 << axis)
+            folds.append(tuple(pair))
+        return tuple(folds)
+
     def _build_program(self, parity: int):
         """Every launch of one step reading positions from buffer ``parity``, in order."""
         P, cfg, st = self.precision, self.config, self.state
         dev = self.device
         x0, x1 = st.x[parity], st.x[1 - parity]
-        origin = P.vec3(*self.grid.origin)
+        pad = self._pad
+        origin = P.vec3(*(np.asarray(self.grid.origin) - pad * self.grid.cell_size))  # of the padded arrays
         inv_dx = P.scalar(1.0 / self.grid.cell_size)
         dt = self._dt_arr
         m_tiny = P.scalar(cfg.mass_tolerance * float(np.mean(st.mass.numpy())))
         gravity = P.vec3(*cfg.gravity)
         ledger_on = cfg.energy
         lrows, lrow = self._ledger_buckets, self._ledger_row  # kernels accumulate into buckets
-        nodes = self.grid.nodes
+        nodes = self._nodes
         fields = {"v0": self._grid_v0, "v1": self._grid_v1, "vt": self._grid_vt}
         track_energy = self._energy_p is not None
+        transfer, alpha = cfg.transfer_kind, P.scalar(cfg.alpha)
+        apic = self._affine is not None
         prog = []
 
         kernels = []
@@ -258,60 +362,83 @@ class Simulation:
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
-        gv = K.make_grid_velocity(P, self._has_bc)
+        fold_axes = [(a, lo, hi) for a, (lo, hi) in enumerate(self._folds or ()) if lo >= 0 or hi >= 0]
+
+        def fold(grid_m, grid_a, grid_b=None):
+            # the ghost layers of constrained faces onto the grid, axis by axis (method of images)
+            for a, lo, hi in fold_axes:
+                launch(K.make_fold(P, grid_m is not None, grid_b is not None), nodes,
+                       [a, nodes[a], lo, hi, grid_m, grid_a, grid_b])
+
+        def unfold(grid_v):
+            for a, lo, hi in fold_axes:
+                launch(K.make_unfold(P), nodes, [a, nodes[a], lo, hi, grid_v])
+
         stages = list(self.scheme.stages)
         kinds = [stg.kind for stg in stages]
+        i_force = self.scheme.force_index()
         # fusion plan: force into p2g when no stress update lies between them; g2p with a
         # directly following stress(v1)
         fuse_force = False
         if cfg.fuse and "force" in kinds:
-            i_p2g, i_f = kinds.index("p2g"), kinds.index("force")
-            fuse_force = i_p2g < i_f and "stress" not in kinds[i_p2g:i_f]
+            i_p2g = kinds.index("p2g")
+            fuse_force = i_p2g < i_force and "stress" not in kinds[i_p2g:i_force]
         skip = set()
         for i, stage in enumerate(stages):
             if i in skip:
                 continue
+            lform = E.LFORM_EARLY if i < i_force else E.LFORM_LATE
             if stage.kind == "p2g":
                 prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
-                launch(K.make_p2g(P, self.shape, True, fuse_force), st.n,
-                       [x0, st.v, st.mass, st.stress, st.volume, origin, inv_dx, self._grid_m, self._grid_v0,
-                        self._grid_v1, self._status])
+                launch(K.make_p2g(P, self.shape, True, fuse_force, apic), st.n,
+                       [x0, st.v, st.mass, st.stress, st.volume, self._affine, origin, inv_dx, self._grid_m,
+                        self._grid_v0, self._grid_v1, self._status])
+                fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
             elif stage.kind == "grid_velocity":
-                launch(gv, nodes, [self._grid_m, self._grid_v0, m_tiny, self._bc_mask, self._bc_vel])
+                launch(K.make_grid_velocity(P, self._has_bc, ledger_on), nodes,
+                       [self._grid_m, self._grid_v0, m_tiny, self._bc_mask, self._bc_vel, lrows])
+                unfold(self._grid_v0)
             elif stage.kind == "stress":
                 for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                     kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
                                                 track_energy)
                     launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, dt, P.scalar(stage.fraction),
                                          st.stress, st.volume, q, mk.params, self._energy_p, self._step_dev,
-                                         lrows, lrow, self._status])
+                                         lrows, lform, self._status])
             elif stage.kind == "force":
                 if not fuse_force:
                     launch(K.make_p2g_force(P, self.shape), st.n,
                            [x0, st.stress, st.volume, origin, inv_dx, self._grid_v1])
+                    fold(None, self._grid_v1)
             elif stage.kind == "grid_update":
                 launch(K.make_grid_update(P, self._has_bc, ledger_on), nodes,
                        [self._grid_m, self._grid_v0, self._grid_v1, dt, gravity, m_tiny, self._bc_mask, lrows, lrow])
+                unfold(self._grid_v1)
             elif stage.kind == "g2p":
                 nxt = stages[i + 1] if i + 1 < len(stages) else None
                 if cfg.fuse and nxt is not None and nxt.kind == "stress" and nxt.field == "v1":
                     skip.add(i + 1)
                     for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                         kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
-                                                 cfg.adaptive_dt, self._removing)
-                        launch(kern, count, [start, x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
-                                             P.scalar(nxt.fraction), st.mass, st.stress, st.volume, q, mk.params,
-                                             self._vmax, self._energy_p, self._step_dev, lrows, lrow, self._status])
+                                                 cfg.adaptive_dt, self._removing, transfer)
+                        launch(kern, count, [start, x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin,
+                                             inv_dx, dt, alpha, P.scalar(nxt.fraction), st.mass, st.stress, st.volume,
+                                             q, mk.params, self._vmax, self._energy_p, self._step_dev, lrows,
+                                             E.LFORM_EARLY if i + 1 < i_force else E.LFORM_LATE, self._status])
                 else:
-                    launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing), st.n,
-                           [x0, x1, st.v, self._grid_v0, self._grid_v1, origin, inv_dx, dt,
+                    launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing, transfer), st.n,
+                           [x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin, inv_dx, dt, alpha,
                             st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
-                            lrows, lrow, self._status])
+                            lrows, self._status])
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
-                launch(K.make_p2g(P, self.shape, False, False), st.n,
-                       [x0, st.v, st.mass, None, None, origin, inv_dx, self._grid_m, self._grid_vt, None, self._status])
-                launch(gv, nodes, [self._grid_m, self._grid_vt, m_tiny, self._bc_mask, self._bc_vel])
+                launch(K.make_p2g(P, self.shape, False, False, apic), st.n,
+                       [x0, st.v, st.mass, None, None, self._affine, origin, inv_dx, self._grid_m, self._grid_vt, None,
+                        self._status])
+                fold(None, self._grid_vt)
+                launch(K.make_grid_velocity(P, self._has_bc), nodes,
+                       [self._grid_m, self._grid_vt, m_tiny, self._bc_mask, self._bc_vel, None])
+                unfold(self._grid_vt)
                 if ledger_on:
                     launch(K.make_ledger_remap(P), nodes,
                            [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, dt, gravity, lrows, lrow])
@@ -439,17 +566,19 @@ class Simulation:
             )
 
     def _inside(self, x: np.ndarray) -> np.ndarray:
-        """Whether each position's stencil lies within the grid, shape (n,)."""
+        """Whether each position lies in the grid's domain [lower, upper) (then its whole
+        stencil exists, ghost layers included), shape (n,). The kernels' test, on the host."""
         xg = (x - self.grid.lower) / self.grid.cell_size
-        base = np.floor(xg)
-        return np.all((base >= 0) & (base + self.shape.stencil - 1 < np.asarray(self.grid.nodes)), axis=1)
+        return np.all((xg >= 0) & (xg < np.asarray(self.grid.cells)), axis=1)
 
     # -- reading results -------------------------------------------------------------------
 
     def particles(self) -> dict[str, np.ndarray]:
         """Particle fields as numpy arrays: ``x`` (n, 3), ``v`` (n, 3), ``mass`` (n,),
-        ``volume`` (n,), ``stress`` (n, 3, 3), ``body`` (n,) index of each particle's body.
-        Copies: later steps do not change them."""
+        ``volume`` (n,), ``stress`` (n, 3, 3), ``body`` (n,) index of each particle's body, and
+        with APIC ``affine`` (n, 3, 3), the matrices B_p = Σ_v S_vp v_v ⊗ (x_v − x_p) (velocity ×
+        length; the particle's velocity field is v_p + B_p D_p⁻¹(x − x_p)). Copies: later
+        steps do not change them."""
         st = self.state
         body = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])
         out = {
@@ -459,6 +588,8 @@ class Simulation:
             "volume": st.volume.numpy().copy(),
             "stress": st.stress.numpy().copy(),
         }
+        if self._affine is not None:
+            out["affine"] = self._affine.numpy().copy()
         order = self._original_order()
         if order is not None:
             out = {k: a[order] for k, a in out.items()}
@@ -493,6 +624,6 @@ class Simulation:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         arrays = [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, self._bc_mask, self._bc_vel,
                   self._ledger_rows, self._ledger_buckets, self._ledger_row, self._ledger_totals, self._status]
-        arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p]
+        arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p, self._affine]
         extra = self._sorter.bytes() if self._sorter is not None else 0
         return self.state.bytes() + extra + sum(a.capacity for a in arrays if a is not None)
