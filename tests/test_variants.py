@@ -156,13 +156,17 @@ def test_removal_at_the_domain_with_wide_stencil(device):
     cfg = mpm.SolverConfig(device=device, precision="float64", cfl=0.4, energy=True, out_of_grid="remove",
                            shape_function="quadratic", transfer="APIC")
     sim = mpm.Simulation(grid, [body], cfg)
-    m0 = np.sum(sim.particles()["mass"])
+    p0 = sim.particles()
+    m0 = np.sum(p0["mass"])
     sim.run(400)
     p, t = sim.particles(), sim.ledger.terms()
     assert 0 < sim.removed and np.count_nonzero(p["mass"] == 0) == sim.removed
     assert np.all(p["x"][p["mass"] > 0, 0] < grid.upper[0])
     assert np.sum(p["mass"]) + np.sum(t["removed_mass"]) == pytest.approx(m0, rel=1e-12)
     e0 = sim.ledger.energy_initial
+    # APIC starts from the initial velocity gradient: E₀ includes the affine field's energy
+    assert t["ke_points0"][0] == pytest.approx(e0, rel=1e-12)
+    assert e0 > 0.5 * np.sum(p0["mass"][:, None] * p0["v"] ** 2)
     balance = t["total"] + t["removed"] - e0 - np.cumsum(t["work"]) - t["cum_error"]
     assert np.max(np.abs(balance)) < 1e-12 * e0
 
@@ -193,3 +197,19 @@ def test_ugimp_needs_one_particle_size_and_wide_stencils_no_moving_face():
     # uGIMP's particle half-width: half the particle size, in cells
     sim = mpm.Simulation(grid, [a], mpm.SolverConfig(device="cpu", shape_function="ugimp"))
     assert sim.shape.half_width == pytest.approx(0.25)
+
+
+def test_study_script_runs(tmp_path):
+    """studies/variants.py (the scheme × shape × transfer study) as a smoke test."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "variants.py"
+    spec = importlib.util.spec_from_file_location("variants_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    assert study.main(["--quick", "--scenes", "bar5", "--schemes", "USAVG", "--shapes", "quadratic",
+                       "--transfers", "APIC", "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "table.md").read_text().splitlines()
+    assert len(table) == 3 and "| bar5 | USAVG | quadratic | APIC |" in table[2] and "stable" in table[2]
+    assert (tmp_path / "variants.png").stat().st_size > 0

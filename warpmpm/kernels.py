@@ -2,8 +2,18 @@
 
 Every factory is specialised at code-generation time on its keys (precision, shape
 function, material update function, feature flags such as the energy ledger or boundary
-conditions); a scene builds only the kernels its scheme launches. Grid arrays are
-``wp.array3d`` indexed by node (i, j, k); particle arrays are 1D over particles.
+conditions, the transfer); a scene builds only the kernels its scheme launches. Grid arrays
+are ``wp.array3d`` indexed by node (i, j, k), with ``shape.pad`` ghost layers outside every
+face for 3-node stencils (kernels get the padded array's origin); particle arrays are 1D over
+particles.
+
+Ghost layers (3-node stencils, :mod:`warpmpm.shape`): after each scatter, ``make_fold`` folds
+the ghost nodes of fixed and roller faces onto the grid (method of images); after each node
+velocity solve, ``make_unfold`` writes the images back into them. Particle kernels always
+read and write the padded grid with the uniform functions, so they see exactly the folded,
+per-component functions: the scatter of component d uses N⁽ᵈ⁾_v and the gather its
+transpose. That transposition is what keeps the ledger's identities exact (Eqs. 18 = 24,
+20 = 34); see :mod:`warpmpm.energy`.
 
 Ledger accumulation: when a factory's ``with_ledger`` flag is on, the kernel adds its terms
 into a float64 array ``ledger`` of shape (buckets, columns) (columns in :mod:`warpmpm.energy`),
@@ -40,6 +50,7 @@ __all__ = [
     "make_ledger_remap",
     "make_fold",
     "make_unfold",
+    "make_affine_from_gradient",
     "TRANSFERS",
 ]
 
@@ -215,6 +226,27 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
 
     return p2g
+
+
+@functools.cache
+def make_affine_from_gradient(prec: Precision, shape: ShapeFunction):
+    """APIC initialisation, in place: B_p = C_p D_p from a velocity gradient C_p (D_p as in
+    :func:`make_p2g`, at the particle's position)."""
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    inv_moments = _moment_func(prec, shape)
+
+    @wp.kernel(**_KERNEL)
+    def affine_from_gradient(x: wp.array(dtype=vec3), origin: vec3, inv_dx: scalar, aff: wp.array(dtype=mat33)):
+        p = wp.tid()
+        invd = inv_moments((x[p] - origin) * inv_dx, inv_dx)
+        C = aff[p]
+        B = mat33()
+        for r in range(3):
+            for c in range(3):
+                B[r, c] = C[r, c] / invd[c]
+        aff[p] = B
+
+    return affine_from_gradient
 
 
 @functools.cache

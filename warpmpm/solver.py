@@ -251,8 +251,8 @@ class Simulation:
         self._removing = config.out_of_grid == "remove"
         self._energy_p = (wp.zeros(self.state.n, dtype=wp.float64, device=dev)
                           if self._removing and config.energy else None)
-        # APIC's affine matrices B_p (velocity × length), zero at the start
-        self._affine = wp.zeros(self.state.n, dtype=P.mat33, device=dev) if config.transfer == "APIC" else None
+        # APIC's affine matrices B_p (velocity × length), from the initial velocity gradient
+        self._affine = self._initial_affine(samples) if config.transfer == "APIC" else None
 
         self.ledger = None
         self._ledger_rows = self._ledger_row = self._ledger_totals = self._ledger_buckets = None
@@ -264,8 +264,11 @@ class Simulation:
             self._ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
             m = self.state.mass.numpy().astype(np.float64)
             v = self.state.v.numpy().astype(np.float64)
-            self.ledger = EnergyLedger(self.scheme.name, 0.5 * float(np.sum(m[:, None] * v * v)),
-                                       config.transfer, config.alpha)
+            e0 = 0.5 * float(np.sum(m[:, None] * v * v))
+            if self._affine is not None:  # + ½m tr(C D Cᵀ) = ½m B:C, the affine field's kinetic energy
+                e0 += 0.5 * float(np.sum(m * np.einsum("pij,pij->p", self._affine.numpy().astype(np.float64),
+                                                       self._initial_gradient)))
+            self.ledger = EnergyLedger(self.scheme.name, e0, config.transfer, config.alpha)
         self._pending = 0  # ledger rows on the device not yet read back
 
         interval = config.sort_interval
@@ -293,6 +296,33 @@ class Simulation:
                     f"body {body.name!r}: {int(outside.sum())} of {len(outside)} particles lie outside the grid "
                     f"[{lo.tolist()}, {hi.tolist()}), the first at {s['x'][i].tolist()}: enlarge Grid.cells or move the body"
                 )
+
+    def _initial_affine(self, samples):
+        """APIC's B⁰_p = C_p D_p with C_p = ∇v(x_p) the initial velocity gradient (central
+        differences of a body's velocity function, step 1e-4 Δx; zero for a uniform velocity),
+        so each particle starts with the affine part of the initial motion."""
+        P, dev = self.precision, self.device
+        grads = []
+        h = 1e-4 * self.grid.cell_size
+        for body, smp in zip(self.bodies, samples):
+            g = np.zeros((len(smp["x"]), 3, 3))
+            if callable(body.velocity):
+                for j in range(3):
+                    e = np.zeros(3)
+                    e[j] = h
+                    g[:, :, j] = (np.asarray(body.velocity(smp["x"] + e), float)
+                                  - np.asarray(body.velocity(smp["x"] - e), float)) / (2 * h)
+            grads.append(g)
+        grad = np.concatenate(grads)
+        if not np.all(np.isfinite(grad)):
+            raise ValueError("APIC: the initial velocity field has a non-finite gradient at some particle")
+        self._initial_gradient = grad
+        aff = wp.array(grad, dtype=P.mat33, device=dev)
+        pad = self._pad
+        origin = P.vec3(*(np.asarray(self.grid.origin) - pad * self.grid.cell_size))
+        wp.launch(K.make_affine_from_gradient(P, self.shape), self.state.n,
+                  [self.state.positions, origin, P.scalar(1.0 / self.grid.cell_size), aff], device=dev)
+        return aff
 
     def _gimp_half_width(self, samples):
         """uGIMP's particle half-width l_p = ½ V_p^(1/3) / Δx (cells) from the initial volumes;
@@ -531,7 +561,11 @@ class Simulation:
             self._pending += k
             if self.ledger is not None and self._pending == chunk:
                 self._flush()
-            self._check_status()
+            try:
+                self._check_status()
+            except SimulationError:
+                self._flush()  # keep the ledger rows up to the failure for diagnosis
+                raise
         self._flush()
         return self
 
