@@ -67,22 +67,30 @@ def test_pic_does_not_conserve_angular_momentum(device):
 
 def hard_case(device, scheme, shape, steps=600):
     """The cell-crossing hard case: the bar in mode 1 with v0 = 0.1 on Δx = 0.25; its free
-    end moves ±0.64 cells and first crosses a node at step ~260."""
+    end moves ±0.64 cells and first crosses a node at step ~260. Returns E/E₀ per step and
+    whether the run stopped with a SimulationError."""
     sc = bar_scene(mode=1, cells=100, scheme=scheme, device=device)
-    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape}))
-    sim.run(steps)
-    return sim.ledger.terms()["total"] / sim.ledger.energy_initial
+    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape,
+                                                                 "check_interval": 50}))
+    stopped = False
+    try:
+        sim.run(steps)
+    except mpm.SimulationError:
+        stopped = True
+    return sim.ledger.terms()["total"] / sim.ledger.energy_initial, stopped
 
 
 def test_hard_case_smooth_shapes_stable_where_linear_usl_is_not(device):
     """Measured: linear-hat USL does not produce a NaN here, but when the free end's particle
     enters a new cell the node of tiny mass gets a huge velocity, its strain increment and
-    volume change jump, and the energy jumps to ~40× E₀ within one step (it stays there).
-    The quadratic B-spline and uGIMP keep the energy within 1% of E₀."""
-    e = hard_case(device, "USL", "linear")
-    assert np.max(e) > 5.0, np.max(e)
+    volume change jump, and the energy jumps to ~40× E₀ within one step (it stays there);
+    a run-time guard against such increments may stop the run instead. The quadratic
+    B-spline and uGIMP run through with the energy within 1% of E₀."""
+    e, stopped = hard_case(device, "USL", "linear")
+    assert stopped or np.max(e) > 5.0, np.max(e)
     for shape in ("quadratic", "ugimp"):
-        e = hard_case(device, "USL", shape)
+        e, stopped = hard_case(device, "USL", shape)
+        assert not stopped and len(e) == 600
         assert np.max(np.abs(e - 1.0)) < 0.01, (shape, np.max(np.abs(e - 1.0)))
 
 
