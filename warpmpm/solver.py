@@ -155,11 +155,12 @@ class SolverConfig:
         if self.sort_interval is not None and (int(self.sort_interval) != self.sort_interval or self.sort_interval < 0):
             raise ValueError(f"SolverConfig.sort_interval must be an integer >= 0 or None, got {self.sort_interval!r}")
         if not isinstance(self.shape_function, str) or self.shape_function.lower() not in SHAPE_FUNCTIONS:
-            raise ValueError(f"unknown shape function {self.shape_function!r}: choose one of {', '.join(SHAPE_FUNCTIONS)}")
+            raise ValueError(f"unknown shape function {self.shape_function!r} (SolverConfig.shape_function): "
+                             f"choose one of {list(SHAPE_FUNCTIONS)}")
         object.__setattr__(self, "shape_function", self.shape_function.lower())
         transfer = self.transfer.upper() if isinstance(self.transfer, str) else self.transfer
         if transfer not in ("FLIP", "PIC", "APIC"):
-            raise ValueError(f"unknown transfer {self.transfer!r}: choose 'FLIP', 'PIC' or 'APIC'")
+            raise ValueError(f"unknown transfer {self.transfer!r} (SolverConfig.transfer): choose 'FLIP', 'PIC' or 'APIC'")
         object.__setattr__(self, "transfer", transfer)
         if self.flip_fraction is not None:
             if transfer != "FLIP":
