@@ -136,7 +136,7 @@ CASES = [
      r"materials\.Hypoelastic"),
     ("shape by name", lambda: body(shape="box"), TypeError, r"shape", r"Box, Sphere, Cylinder or Points"),
     ("shape function unknown", lambda: simulation(shape_function="cubic"), ValueError,
-     r"shape function 'cubic' \(SolverConfig\.shape_function\)", r"\['linear'\]"),
+     r"shape function 'cubic' \(SolverConfig\.shape_function\)", r"\['linear', 'ugimp', 'quadratic'\]"),
     ("precision of another type", lambda: mpm.get_precision(["float64"]), ValueError, r"unknown precision",
      r"'float32'.*'float64'"),
     ("boundary kind of another type", lambda: mpm.BoundaryCondition(kind=1), TypeError, r"BoundaryCondition\.kind",

@@ -119,6 +119,8 @@ def test_checkpoint_refuses_another_scene(tmp_path):
     {"sort_interval": 7},
     {"adaptive_dt": True},
     {"out_of_grid": "remove", "energy": True},
+    {"transfer": "APIC", "shape_function": "ugimp", "energy": True, "sort_interval": 5},
+    {"shape_function": "ugimp", "scheme": "USAVG", "energy": True},
 ])
 def test_restart_is_bit_for_bit_with_run_control(tmp_path, options):
     """Sorting, the adaptive time step and particle removal keep device state of their own
@@ -128,7 +130,8 @@ def test_restart_is_bit_for_bit_with_run_control(tmp_path, options):
         drift = 0.8 if options.get("out_of_grid") == "remove" else 0.02  # leave the grid only when removing
         body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), StrainTracking(E=50.0, nu=0.3), density=2.0,
                         velocity=lambda x: np.c_[drift + 0.03 * (x[:, 0] - 2.5), 0.01 * (x[:, 2] - 1.0), np.zeros(len(x))])
-        return mpm.Simulation(grid, [body], mpm.SolverConfig(scheme="MUSL", device="cpu", precision="float64", cfl=0.4, **options))
+        cfg = {"scheme": "MUSL", **options}
+        return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", precision="float64", cfl=0.4, **cfg))
 
     whole = build().run(300)
     first = build().run(130)
