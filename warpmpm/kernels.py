@@ -214,13 +214,20 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         for a in range(S):
             tx = xg[0] - scalar(b[0] + a)
             wx = W(tx)
+            dwx = scalar(0.0)
+            if wp.static(with_force):
+                dwx = DW(tx) * inv_dx  # per axis once, not per node: the innermost loop runs S³ times
             for c in range(S):
                 ty = xg[1] - scalar(b[1] + c)
                 wy = W(ty)
+                wxy = wx * wy
+                dwy = scalar(0.0)
+                if wp.static(with_force):
+                    dwy = DW(ty) * inv_dx
                 for d in range(S):
                     tz = xg[2] - scalar(b[2] + d)
                     wz = W(tz)
-                    w = wx * wy * wz
+                    w = wxy * wz
                     if wp.static(with_mass):
                         wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, w * mp)
                     if wp.static(affine):
@@ -228,7 +235,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     else:
                         wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * mv)
                     if wp.static(with_force):
-                        grad = vec3(DW(tx) * wy * wz, wx * DW(ty) * wz, wx * wy * DW(tz)) * inv_dx
+                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wxy * DW(tz) * inv_dx)
                         wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
 
     return p2g
@@ -682,7 +689,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 aff[p] = mat33()
             else:
                 aff[p] = B1
-        if not (wp.isfinite(xp1) and wp.isfinite(vp1)):
+        if not wp.isfinite(wp.dot(xp1, xp1) + wp.dot(vp1, vp1)):  # any NaN/Inf component, one test
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
             wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
@@ -830,12 +837,15 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
         s0 = sigma[p]
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         sigma[p] = s1
-        if not wp.isfinite(s1):
+        # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
+        if not wp.isfinite(wp.ddot(s1, s1)):
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
             wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
-        if wp.static(strain_limit is not None):
+        jac = scalar(1.0)
+        if wp.static(update_volume or strain_limit is not None):
             jac = wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
+        if wp.static(strain_limit is not None):
             if wp.ddot(deps, deps) > scalar(wp.static((strain_limit or 0.0) ** 2)) or jac <= scalar(0.0):
                 wp.atomic_add(status, STATUS_RUNAWAY, 1)
                 wp.atomic_min(status, STATUS_FIRST_RUNAWAY, p)
@@ -843,7 +853,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
         v0 = vol[p]
         v1 = v0
         if wp.static(update_volume):
-            v1 = v0 * wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
+            v1 = v0 * jac
             vol[p] = v1
         if wp.static(with_ledger):
             r = p % ledger.shape[0]  # bucket
