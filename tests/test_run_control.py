@@ -138,3 +138,36 @@ def test_a_stopped_run_keeps_its_ledger_up_to_the_stop(device):
     t = sim.ledger.terms()
     assert len(t["step"]) == sim.steps
     assert np.max(t["total"]) > 2 * sim.ledger.energy_initial  # the spike is on record
+
+
+def test_last_good_state_is_kept_on_disk(tmp_path):
+    """A run that goes non-finite stops naming the step; its last good state (at most
+    check_interval steps earlier) is on disk, finite, and restores into a fresh Simulation."""
+    from warpmpm.checkpoint import load_checkpoint
+
+    path = tmp_path / "last_good.npz"
+
+    def build():
+        grid = mpm.Grid(cell_size=0.5, cells=(6, 4, 4), boundaries={"x-": "fixed"})
+        body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (2.0, 1.5, 1.5)), NaNAfter(), density=1.0,
+                        velocity=lambda x: np.c_[0.5 * x[:, 0], np.zeros((len(x), 2))])
+        return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", cfl=0.3, check_interval=5,
+                                                             last_good=str(path)))
+
+    sim = build()
+    with pytest.raises(mpm.SimulationError, match=r"last good state, at step (\d+), is in .*last_good.npz") as err:
+        sim.run(500)
+    good = int(err.value.args[0].split("at step ")[-1].split(",")[0])
+    bad = int(err.value.args[0].split("stress at step ")[1].split()[0])
+    assert good < bad <= good + 5
+    restored = load_checkpoint(build(), path)
+    assert restored.steps == good
+    p = restored.particles()
+    assert np.all(np.isfinite(p["x"])) and np.all(np.isfinite(p["stress"]))
+
+
+def test_last_good_path_must_be_writable(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ValueError, match=r"SolverConfig.last_good .* cannot be written"):
+        falling_block("cpu", last_good=str(blocker / "state.npz"))

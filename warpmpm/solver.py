@@ -8,6 +8,7 @@ synchronisation inside the step loop (on CUDA, pairs of steps replay as one CUDA
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -91,6 +92,12 @@ class SolverConfig:
         sort_interval: steps between sorts of the particles by grid cell (memory locality for
             the scatters and gathers); 0 never sorts; None: 0 on the CPU, 20 on CUDA. Results
             are read back in the original particle order either way.
+        last_good: path of a checkpoint file (``.npz``) rewritten with the full state after
+            every status check that finds nothing wrong (every ``check_interval`` steps, and at
+            the start): when a run stops with :class:`SimulationError`, its last good state
+            (at most ``check_interval`` steps before the failure) is on disk there, ready for
+            :func:`warpmpm.checkpoint.load_checkpoint`. Each save copies the state to the host.
+            None keeps nothing on disk.
         strain_increment_limit: runaway guard: a particle whose strain increment in one stress
             update exceeds this (Frobenius norm of Δε), or whose volume ratio det(I + ∇vΔt)
             is ≤ 0, stops the run with :class:`SimulationError` at the next status check —
@@ -121,6 +128,7 @@ class SolverConfig:
     check_interval: int = 1000
     sort_interval: int | None = None
     strain_increment_limit: float | None = 0.5
+    last_good: str | None = None
     fuse: bool = True
 
     @property
@@ -189,6 +197,10 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
         if self.strain_increment_limit is not None:
             checks.positive(self.strain_increment_limit, "SolverConfig.strain_increment_limit (or None)")
+        if self.last_good is not None:
+            if not isinstance(self.last_good, (str, os.PathLike)):
+                raise TypeError(f"SolverConfig.last_good must be a file path or None, got {self.last_good!r}")
+            object.__setattr__(self, "last_good", os.fspath(self.last_good))
 
 
 def _resolve_device(name):
@@ -325,6 +337,12 @@ class Simulation:
         self._graph = None
         self._use_graph = config.cuda_graph and dev.is_cuda
         self._programs = [self._build_program(0), self._build_program(1)]
+        self._last_good_path, self._last_good_step = None, None
+        try:
+            self._save_last_good()  # also proves the path writable before any step runs
+        except OSError as e:
+            raise ValueError(f"SolverConfig.last_good {config.last_good!r} cannot be written ({e}): "
+                             f"give a path in a writable folder") from None
 
     # -- set-up ---------------------------------------------------------------------------
 
@@ -605,8 +623,22 @@ class Simulation:
             if self.ledger is not None and self._pending == chunk:
                 self._flush()
             self._check_status()
+            self._save_last_good()
         self._flush()
         return self
+
+    def _save_last_good(self):
+        if self.config.last_good is None:
+            return
+        from .checkpoint import save_checkpoint  # checkpoint.py builds on this module
+
+        self._last_good_path = save_checkpoint(self, self.config.last_good)
+        self._last_good_step = self.steps
+
+    def _last_good_hint(self) -> str:
+        if self.config.last_good is None:
+            return " (set SolverConfig.last_good to keep the last good state on disk)"
+        return f"; the last good state, at step {self._last_good_step}, is in {self._last_good_path}"
 
     def _flush(self):
         if self.ledger is None or self._pending == 0:
@@ -628,6 +660,7 @@ class Simulation:
                 f"non-finite position, velocity or stress at step {int(s[K.STATUS_NONFINITE_STEP]) + 1} "
                 f"(checked by step {self.steps}; {int(s[K.STATUS_NONFINITE])} particle-updates), first particle {i}: "
                 f"the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
+                + self._last_good_hint()
             )
         if s[K.STATUS_RUNAWAY] > 0:
             i = self._original_index(int(s[K.STATUS_FIRST_RUNAWAY]))
@@ -637,7 +670,7 @@ class Simulation:
                 f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
                 f"({int(s[K.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, or try scheme "
                 f"'MUSL' (USL is unstable where nodes of tiny mass appear); "
-                f"SolverConfig.strain_increment_limit sets the guard"
+                f"SolverConfig.strain_increment_limit sets the guard" + self._last_good_hint()
             )
         if s[K.STATUS_OUT_OF_GRID] > 0:
             i = int(s[K.STATUS_FIRST_OUT])
@@ -652,6 +685,7 @@ class Simulation:
             raise SimulationError(
                 f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
                 f"the grid spans [{self.grid.lower.tolist()}, {self.grid.upper.tolist()}) — {hint}"
+                + self._last_good_hint()
             )
 
     def _inside(self, x: np.ndarray) -> np.ndarray:
