@@ -167,3 +167,27 @@ def test_ledger_buckets_do_not_change_the_sums(device):
         out.append(sim.ledger.raw())
     for name in mpm.energy.COLUMNS:
         np.testing.assert_allclose(out[0][name], out[1][name], rtol=1e-12, atol=1e-16)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_particle_error_shares_sum_to_the_ledger(device, scheme):
+    """Each particle's share of the total error (interpolation share ≥ 0 plus algorithm share)
+    sums to the ledger's cumulative Eq. 17, also with particles sorted by cell."""
+    sc = bar_scene(mode=5, scheme=scheme, device=device)
+    cfg = mpm.SolverConfig(**{**sc.config.__dict__, "particle_error": True, "sort_interval": 50})
+    sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
+    sim.run(400)
+    e = sim.particle_energy_error()
+    t = sim.ledger.terms()
+    e0 = sim.ledger.energy_initial
+    assert e.shape == (sim.state.n,)
+    assert np.sum(e) == pytest.approx(t["cum_error"][-1], abs=1e-12 * e0)
+    assert np.max(np.abs(e)) > 1e-6 * e0  # non-trivial, and spread over the particles
+    assert np.count_nonzero(np.abs(e) > 1e-9 * e0) > sim.state.n // 2
+
+
+def test_particle_error_needs_ledger_and_flip():
+    with pytest.raises(ValueError, match="particle_error needs the energy ledger"):
+        mpm.SolverConfig(particle_error=True)
+    with pytest.raises(ValueError, match="particle_error needs"):
+        mpm.SolverConfig(particle_error=True, energy=True, transfer="APIC")

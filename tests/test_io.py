@@ -138,3 +138,20 @@ def test_energy_plot(bar_run, tmp_path):
 
     img = np.asarray(Image.open(path).convert("RGB"))
     assert img.shape[0] > 300 and img.std() > 10
+
+
+def test_energy_error_field_is_recorded_and_written(tmp_path):
+    """The per-particle energy-error field: recorded frames carry it (NaN when it is off), it
+    sums to the ledger's cumulative error, and it reaches the VTP files."""
+    sc = bar_scene(mode=5, scheme="USL", device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "particle_error": True}))
+    rec = Recorder(sim, every=50)
+    rec.run(200)
+    e = rec.frames[-1].field("energy_error")
+    assert np.sum(e) == pytest.approx(sim.ledger.terms()["cum_error"][-1], abs=1e-12 * sim.ledger.energy_initial)
+    assert np.all(rec.frames[0].field("energy_error") == 0.0)  # nothing accumulated at t = 0
+    pvd = rec.write_pvd(tmp_path, fields=["energy_error"])
+    mesh = read_pvd(pvd)[-1][1]
+    np.testing.assert_allclose(np.asarray(mesh.point_data["energy_error"]), e, rtol=1e-6, atol=1e-15)
+    off = Recorder(mpm.Simulation(sc.grid, sc.bodies, sc.config), every=10)
+    assert np.all(np.isnan(off.frames[0].field("energy_error")))

@@ -26,6 +26,10 @@ name                                  definition                                
                                       by the material's ``internal_names``; 0 for
                                       bodies of materials without one
 ``volume_ratio``                      V_p / V_p(t=0)                                dimensionless
+``energy_error``                      the particle's share of the cumulative total  energy
+                                      energy error (Eq. 17), recorded with
+                                      ``SolverConfig(particle_error=True)``; NaN
+                                      otherwise
 ====================================  ============================================  ==============
 
 The elastic strain energy density needs the material's elasticity. A material may define
@@ -245,6 +249,15 @@ register_field("kinetic_energy_density", _kinetic_energy_density, "energy_densit
 register_field("strain_energy_density", _strain_energy_density, "energy_density",
                "elastic strain energy per volume 1/2 sigma:C^-1:sigma (isotropic linear elastic bodies)",
                "strain energy density")
+def _energy_error(frame) -> np.ndarray:
+    if frame.energy_error is None:
+        return np.full(frame.n, np.nan)
+    return frame.energy_error
+
+
+register_field("energy_error", _energy_error, "energy",
+               "each particle's share of the cumulative total energy error (Eq. 17; SolverConfig.particle_error)",
+               "energy error")
 register_field("energy_density", _energy_density, "energy_density", "kinetic + elastic strain energy per volume",
                "energy density")
 register_field("plastic_strain", _plastic_strain, "strain", "equivalent plastic strain (materials that track it)",

@@ -84,6 +84,7 @@ class Frame:
     stress: np.ndarray
     internal: list
     shared: _Shared
+    energy_error: np.ndarray | None = None  # per-particle share of Σ ΔE_error (SolverConfig.particle_error)
     _cache: dict = field(default_factory=dict, repr=False)
 
     n = property(lambda self: len(self.x))
@@ -218,7 +219,8 @@ class Recorder:
         sim = self.sim
         p = sim.particles()
         frame = Frame(step=sim.steps, time=sim.time, x=p["x"], v=p["v"], volume=p["volume"], stress=p["stress"],
-                      internal=[sim.internal(i) for i in range(len(sim.bodies))], shared=self.shared)
+                      internal=[sim.internal(i) for i in range(len(sim.bodies))], shared=self.shared,
+                      energy_error=sim.particle_energy_error() if sim.config.particle_error else None)
         self.frames.append(frame)
         return frame
 

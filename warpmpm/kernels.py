@@ -619,7 +619,7 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
 
 
 def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_ledger: bool, want_grad1: bool,
-                    track_vmax: bool, remove_out: bool):
+                    track_vmax: bool, remove_out: bool, track_error: bool = False):
     """``wp.func`` doing the gather at one particle: the transfer's new velocity, x¹, the
     ledger's point terms and the removal of a particle leaving the grid. Returns (removed, ∇v¹).
 
@@ -634,8 +634,17 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     momentum, and for PIC/blend/APIC the terms of :func:`warpmpm.energy.interpolation_node_form`.
     ``remove_out``: a particle whose new position leaves the grid is removed (mass, volume,
     velocity, stress and affine matrix zeroed, position frozen at x⁰), its mass, momentum,
-    kinetic and strain energy booked in the ledger's ``removed_*`` columns."""
+    kinetic and strain energy booked in the ledger's ``removed_*`` columns.
+
+    ``track_error`` (FLIP, with the ledger): each particle's share of the total error (Eq. 17)
+    accumulates in ``energy_p[n + p]`` (``energy_p`` then holds 2n values; its first half is
+    Σ ΔSE_p from the stress update). With m_v = Σ_p S_vp m_p, Eq. 24 splits into the shares
+    ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
+    α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    S_ERR, W_ERR = shape.stencil, shape.weight
+    if track_error and not (with_ledger and transfer == "flip"):
+        raise ValueError("per-particle energy errors need the energy ledger and the FLIP transfer")
     if transfer not in TRANSFERS:
         raise ValueError(f"unknown transfer kind {transfer!r}: one of {TRANSFERS}")
     apic = transfer == "apic"
@@ -714,7 +723,21 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             wp.atomic_add(ledger, r, E.KE_POINTS0, ke0)
             wp.atomic_add(ledger, r, E.KE_POINTS1, ke1)
             wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
-            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -half * f64(wp.ddot(sigma[p], deps_sum)) * f64(vol[p]))
+            eq34_share = half * f64(wp.ddot(sigma[p], deps_sum)) * f64(vol[p])
+            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -eq34_share)
+            if wp.static(track_error):
+                s2 = scalar(0.0)
+                for a in range(S_ERR):
+                    wx = W_ERR(xg[0] - scalar(b[0] + a))
+                    for c in range(S_ERR):
+                        wxy = wx * W_ERR(xg[1] - scalar(b[1] + c))
+                        for d in range(S_ERR):
+                            w = wxy * W_ERR(xg[2] - scalar(b[2] + d))
+                            dvn = grid_v1[b[0] + a, b[1] + c, b[2] + d] - grid_v0[b[0] + a, b[1] + c, b[2] + d]
+                            s2 += w * wp.dot(dvn, dvn)
+                iota = half * mp * (f64(s2) - f64(wp.dot(dvp, dvp)))
+                n_half = energy_p.shape[0] // 2
+                energy_p[n_half + p] = energy_p[n_half + p] - iota - eq34_share
             if wp.static(non_flip):
                 C1 = mat33()
                 if wp.static(apic):
@@ -747,7 +770,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
 
 @functools.cache
 def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool = False,
-             remove_out: bool = False, transfer: str = "flip"):
+             remove_out: bool = False, transfer: str = "flip", track_error: bool = False):
     """Gather: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12) and the particle velocity by the ``transfer``
     (FLIP increments of Eq. 13 by default; see ``_g2p_point_func``). With ``with_ledger``:
     point kinetic energies (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum),
@@ -755,7 +778,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
     on the particle now (the one that made the forces)."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error)
 
     @wp.kernel(**_KERNEL)
     def g2p(
@@ -932,15 +955,15 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
 @functools.cache
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
                     track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
-                    strain_limit: float | None = None):
+                    strain_limit: float | None = None, track_error: bool = False):
     """The gather (``make_g2p``) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out)
-    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, remove_out and with_ledger,
-                                      strain_limit)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error)
+    apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger,
+                                      (remove_out or track_error) and with_ledger, strain_limit)
 
     @wp.kernel(**_KERNEL)
     def g2p_stress(

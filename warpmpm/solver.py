@@ -98,6 +98,11 @@ class SolverConfig:
             (at most ``check_interval`` steps before the failure) is on disk there, ready for
             :func:`warpmpm.checkpoint.load_checkpoint`. Each save copies the state to the host.
             None keeps nothing on disk.
+        particle_error: keep each particle's share of the total energy error (Eq. 17), summed
+            over the steps (needs ``energy=True`` and the FLIP transfer): the interpolation
+            share ½m_p(Σ_v S_vp|Δv_v|² − |Δv_p|²) ≥ 0 of Eq. 24 and the algorithm share
+            ½σ:(Δε⁰+Δε¹)V − ΔSE_p of Eq. 35; the shares sum to the ledger's ``cum_error``.
+            Read with :meth:`Simulation.particle_energy_error`; 16 bytes per particle.
         strain_increment_limit: runaway guard: a particle whose strain increment in one stress
             update exceeds this (Frobenius norm of Δε), or whose volume ratio det(I + ∇vΔt)
             is ≤ 0, stops the run with :class:`SimulationError` at the next status check —
@@ -129,6 +134,7 @@ class SolverConfig:
     sort_interval: int | None = None
     strain_increment_limit: float | None = 0.5
     last_good: str | None = None
+    particle_error: bool = False
     fuse: bool = True
 
     @property
@@ -152,7 +158,7 @@ class SolverConfig:
         if self.device is not None and not isinstance(self.device, str):
             raise TypeError(f"SolverConfig.device must be a device name such as 'cpu' or 'cuda:0', or None; "
                             f"got {self.device!r}")
-        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse"):
+        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse", "particle_error"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise TypeError(f"SolverConfig.{flag} must be True or False, got {getattr(self, flag)!r}")
         if self.dt is not None:
@@ -197,6 +203,10 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
         if self.strain_increment_limit is not None:
             checks.positive(self.strain_increment_limit, "SolverConfig.strain_increment_limit (or None)")
+        if self.particle_error and not (self.energy and self.transfer == "FLIP" and self.flip_fraction is None):
+            raise ValueError("SolverConfig.particle_error needs the energy ledger (energy=True) and the pure FLIP "
+                             f"transfer; got energy={self.energy}, transfer={self.transfer!r}, "
+                             f"flip_fraction={self.flip_fraction!r}")
         if self.last_good is not None:
             if not isinstance(self.last_good, (str, os.PathLike)):
                 raise TypeError(f"SolverConfig.last_good must be a file path or None, got {self.last_good!r}")
@@ -303,8 +313,11 @@ class Simulation:
         self._step_dev = wp.zeros(1, dtype=wp.int32, device=dev)
         self._time_dev = wp.zeros(1, dtype=wp.float64, device=dev)
         self._removing = config.out_of_grid == "remove"
-        self._energy_p = (wp.zeros(self.state.n, dtype=wp.float64, device=dev)
-                          if self._removing and config.energy else None)
+        # per-particle energies (float64): Σ ΔSE_p, for removals; with particle_error also the
+        # gather's share of each particle's error, in a second half (see _g2p_point_func)
+        n_energy = self.state.n * (2 if config.particle_error else 1)
+        self._energy_p = (wp.zeros(n_energy, dtype=wp.float64, device=dev)
+                          if (self._removing or config.particle_error) and config.energy else None)
         # APIC's affine matrices B_p (velocity × length), from the initial velocity gradient
         self._affine = self._initial_affine(samples) if config.transfer == "APIC" else None
 
@@ -329,7 +342,8 @@ class Simulation:
         if interval is None:
             interval = 20 if dev.is_cuda else 0
         self._sort_interval = int(interval)
-        self._sorter = (ParticleSorter(self.state, grid, [a for a in (self._energy_p, self._affine) if a is not None])
+        self._sorter = (ParticleSorter(self.state, grid, [a for a in (*self._energy_halves(), self._affine)
+                                                          if a is not None])
                         if self._sort_interval > 0 else None)
         self._since_sort = 0
 
@@ -511,13 +525,14 @@ class Simulation:
                     for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                         kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
                                                  cfg.adaptive_dt, self._removing, transfer,
-                                                 cfg.strain_increment_limit)
+                                                 cfg.strain_increment_limit, cfg.particle_error)
                         launch(kern, count, [start, x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin,
                                              inv_dx, dt, alpha, P.scalar(nxt.fraction), st.mass, st.stress, st.volume,
                                              q, mk.params, self._vmax, self._energy_p, self._step_dev, lrows,
                                              E.LFORM_EARLY if i + 1 < i_force else E.LFORM_LATE, self._status])
                 else:
-                    launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing, transfer), st.n,
+                    launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing, transfer,
+                                      cfg.particle_error), st.n,
                            [x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin, inv_dx, dt, alpha,
                             st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
                             lrows, self._status])
@@ -718,6 +733,29 @@ class Simulation:
             out = {k: a[order] for k, a in out.items()}
         out["body"] = body
         return out
+
+    def _energy_halves(self):
+        """The per-particle energy array, as views of n values each (one or two)."""
+        e = self._energy_p
+        if e is None:
+            return []
+        n = self.state.n
+        if e.shape[0] == n:
+            return [e]
+        return [wp.array(ptr=e.ptr + k * n * 8, dtype=wp.float64, shape=(n,), device=e.device) for k in (0, 1)]
+
+    def particle_energy_error(self) -> np.ndarray:
+        """Each particle's share of the cumulative total energy error (Eq. 17), (n,), float64,
+        in the original particle order; the shares sum to ``ledger.terms()["cum_error"][-1]``.
+        Needs ``SolverConfig(particle_error=True)``."""
+        if not self.config.particle_error:
+            raise RuntimeError("per-particle energy errors are off: build the Simulation with "
+                               "SolverConfig(energy=True, particle_error=True)")
+        e = self._energy_p.numpy().astype(np.float64)
+        n = self.state.n
+        share = e[:n] + e[n:]
+        order = self._original_order()
+        return share if order is None else share[order]
 
     def _original_order(self):
         """Index array putting sorted particles back in their original order (None if unsorted)."""
