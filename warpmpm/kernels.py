@@ -262,6 +262,29 @@ def make_affine_from_gradient(prec: Precision, shape: ShapeFunction):
     return affine_from_gradient
 
 
+@wp.func
+def ghost_images(g: wp.vec3i, axis: int, n_axis: int, lo_mask: int, hi_mask: int):
+    """For a ghost node g of the padded grid along ``axis``: the constraint mask of its face
+    (−1 when g is no ghost), the face node f and the mirror node r (the image of g about f)."""
+    c = g[axis]
+    mask = int(-1)
+    face = int(0)
+    mirror = int(0)
+    if c == 0:
+        mask = lo_mask
+        face = 1
+        mirror = 2
+    if c == n_axis - 1:
+        mask = hi_mask
+        face = n_axis - 2
+        mirror = n_axis - 3
+    f = g
+    f[axis] = face
+    r = g
+    r[axis] = mirror
+    return mask, f, r
+
+
 @functools.cache
 def make_fold(prec: Precision, with_mass: bool, with_second: bool = False):
     """Fold the ghost layer of one axis onto the grid (method of images, :mod:`warpmpm.shape`).
@@ -289,25 +312,9 @@ def make_fold(prec: Precision, with_mass: bool, with_second: bool = False):
         grid_b: wp.array3d(dtype=vec3),
     ):
         i, j, k = wp.tid()
-        g = wp.vec3i(i, j, k)
-        c = g[axis]
-        mask = int(-1)
-        face = int(0)
-        mirror = int(0)
-        if c == 0:
-            mask = lo_mask
-            face = 1
-            mirror = 2
-        if c == n_axis - 1:
-            mask = hi_mask
-            face = n_axis - 2
-            mirror = n_axis - 3
+        mask, f, r = ghost_images(wp.vec3i(i, j, k), axis, n_axis, lo_mask, hi_mask)
         if mask < 0:
             return
-        f = g
-        f[axis] = face
-        r = g
-        r[axis] = mirror
         if wp.static(with_mass):
             wp.atomic_add(grid_m, r[0], r[1], r[2], grid_m[i, j, k])
             grid_m[i, j, k] = scalar(0.0)
@@ -348,25 +355,9 @@ def make_unfold(prec: Precision):
     @wp.kernel(**_KERNEL)
     def unfold(axis: int, n_axis: int, lo_mask: int, hi_mask: int, grid_v: wp.array3d(dtype=vec3)):
         i, j, k = wp.tid()
-        g = wp.vec3i(i, j, k)
-        c = g[axis]
-        mask = int(-1)
-        face = int(0)
-        mirror = int(0)
-        if c == 0:
-            mask = lo_mask
-            face = 1
-            mirror = 2
-        if c == n_axis - 1:
-            mask = hi_mask
-            face = n_axis - 2
-            mirror = n_axis - 3
+        mask, f, r = ghost_images(wp.vec3i(i, j, k), axis, n_axis, lo_mask, hi_mask)
         if mask < 0:
             return
-        f = g
-        f[axis] = face
-        r = g
-        r[axis] = mirror
         vf = grid_v[f[0], f[1], f[2]]
         out = grid_v[r[0], r[1], r[2]]
         for d in range(3):
