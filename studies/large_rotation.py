@@ -15,6 +15,17 @@ E/E₀ (the ledger's energy error is E/E₀ − 1; no work is done on the cube).
 Table 2: the material alone (:class:`materials.driver.PointDriver`) under the same rigid spin from
 the uniaxial stress σ = e_x ⊗ e_x, 1000 increments a turn: σ_yy after a quarter turn (1 if the
 stress turned with the material) and |σ| after each turn (1 if the invariants are kept).
+
+Table 3: the rate under imposed motion, :func:`~warpmpm.scenes.simple_shear_scene` (a block
+sheared by a moving lid, MUSL, 4 cells across): the middle's mean stress against each rate's
+closed form, and the ledger's stored energy against the lid's work.
+
+Why the free cube cannot show unbounded spurious growth: for the isotropic hypoelastic update
+the rate of the complementary energy ½σ:C⁻¹:σ is σ:D with either rate (the Jaumann terms
+Wσ − σW are traceless and σ:(Wσ − σW) = 0), and the ledger closes for both, so a free body's
+stored energy stays below its initial energy whatever the rate: the non-objective error shows
+as wrongly oriented stress that the body's own dynamics re-equilibrates, bounded. Growth needs
+work done on the body, as the lid does in simple shear.
 """
 
 import argparse
@@ -27,7 +38,7 @@ from _common import markdown, run_chunked, short
 from materials import Hypoelastic
 from materials.driver import PointDriver
 from warpmpm import Simulation
-from warpmpm.scenes import angular_momentum, spinning_cube_scene
+from warpmpm.scenes import angular_momentum, simple_shear_scene, spinning_cube_scene
 
 
 def von_mises(s: np.ndarray) -> np.ndarray:
@@ -86,12 +97,34 @@ def main(argv=None) -> int:
         norms = [np.linalg.norm(h[k * n]) for k in range(1, 6)]
         mat_rows.append([rate, f"{h[n // 4][1, 1]:.4f}", f"{h[n // 4][0, 0]:.4f}"] + [f"{x:.4f}" for x in norms])
 
+    shear_rows = []
+    for rate in ("jaumann", "none"):
+        sc = simple_shear_scene(rate=rate, max_shear=1.0, device=a.device)
+        sim = Simulation(sc.grid, sc.bodies, sc.config)
+        mid = sc.middle(sim.particles()["x"])
+        volume = sc.length * sc.height * sc.grid.cell_size
+        mu = sc.shear_modulus
+        for gamma in (0.25, 0.5, 0.75, 1.0):
+            outcome, _ = run_chunked(sim, sc.steps_for(gamma, sim.dt), chunk=100)
+            g = sc.shear_rate * sim.time
+            s = sim.particles()["stress"][mid].mean(axis=0) / mu
+            exact = sc.closed_form(g, rate, 1.0)
+            t = sim.ledger.terms()
+            work = float(np.sum(t["work"]))
+            shear_rows.append([rate, f"{g:.3f}", f"{s[0, 1]:.4f} ({exact[0, 1]:.4f})", f"{s[0, 0]:.4f} ({exact[0, 0]:.4f})",
+                               f"{t['strain'][-1] / (mu * volume):.4f}", f"{work / (mu * volume):.4f}",
+                               f"{t['kinetic'][-1] / (mu * volume):.5f}", short(outcome)])
+            if outcome != "ok":
+                break
+
     print("\n## 1. Spinning cube, ω = 2π, E = 1e4, ν = 0.3, float64 (first and last turn)\n")
     print(markdown(["rate", "scheme", "cells/edge", "particles", "outcome", "turn", "Lz/Lz0", "max σ_vm/ρω²R²",
                     "SE/E0", "E/E0", "wall s"], rows))
     print("\n## 2. The material alone under the rigid spin, 1000 increments a turn, from σ = e_x ⊗ e_x\n")
     print(markdown(["rate", "σ_yy at 1/4 turn", "σ_xx at 1/4 turn"] + [f"|σ| after {k} turn(s)" for k in range(1, 6)],
                    mat_rows))
+    print("\n## 3. Simple shear by a moving lid, 8:1 block, 4 cells across (middle-half mean stress; closed form)\n")
+    print(markdown(["rate", "γ", "σ_xy/μ", "σ_xx/μ", "SE/μV", "lid work/μV", "KE/μV", "outcome"], shear_rows))
     return 0
 
 
