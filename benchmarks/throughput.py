@@ -29,6 +29,11 @@ VARIANTS = {
     "optimised": dict(),
     "no-sort": dict(sort_interval=0),
     "no-fuse": dict(fuse=False),
+    "sort-5": dict(sort_interval=5),
+    # scatters summed per thread block in shared memory before the global atomics
+    "block": dict(scatter="block"),
+    "block-256": dict(scatter="block", block_dim=256),
+    "block-64": dict(scatter="block", block_dim=64),
 }
 
 

@@ -44,6 +44,8 @@ __all__ = [
     "make_clock",
     "make_ledger_reduce",
     "make_p2g",
+    "make_p2g_block",
+    "BlockRegion",
     "make_grid_velocity",
     "make_p2g_force",
     "make_grid_update",
@@ -239,6 +241,180 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
 
     return p2g
+
+
+class BlockRegion(tuple):
+    """Shape (nx, ny, nz) of the node region a thread block of :func:`make_p2g_block` sums
+    in shared memory, and its offset from the block's first particle's stencil base."""
+
+    @staticmethod
+    def for_block(block_dim: int, stencil: int, particles_per_cell: int, nodes: tuple[int, int, int]) -> "BlockRegion":
+        """The region for ``block_dim`` consecutive particles sorted by cell (z fastest, then y,
+        then x: the key of :mod:`warpmpm.sorting`), ``particles_per_cell`` to a cell, on a
+        padded grid of ``nodes``: one node of slack before the first stencil and after the
+        last along every axis (particles drift between sorts), the cells a block spans along z,
+        and, where that covers all of z, the rows it spans along y. Particles whose stencil
+        leaves the region are scattered straight to the grid, so any region is correct; a
+        good one only makes that rare."""
+        cells = -(-int(block_dim) // max(1, int(particles_per_cell)))  # cells a block spans
+        rz = stencil + 1 + cells
+        ry = stencil + 2
+        if rz >= nodes[2]:  # a block spans whole z-rows: take all of z, and the rows along y
+            rz = nodes[2]
+            ry = min(nodes[1], stencil + 2 + -(-cells // max(1, nodes[2] - 1)))
+        rx = min(nodes[0], stencil + 2)
+        return BlockRegion((int(rx), int(min(ry, nodes[1])), int(rz)))
+
+
+@functools.cache
+def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
+    """A node's partial sums in shared memory: mass (if scattered), momentum, force (if fused)."""
+    ann = {"p": prec.vec3}
+    if with_mass:
+        ann["m"] = prec.scalar
+    if with_force:
+        ann["f"] = prec.vec3
+    cls = type(f"NodeSum_{prec.name}_{int(with_mass)}{int(with_force)}", (), {"__annotations__": ann,
+                                                                            "__module__": __name__})
+    return wp.struct(cls)
+
+
+@functools.cache
+def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool, affine: bool,
+                   region: BlockRegion):
+    """:func:`make_p2g` with the contributions of a thread block's particles summed in shared
+    memory before the global atomics (launch with ``dim`` a multiple of ``block_dim``; threads
+    past the last particle contribute nothing).
+
+    With the particles sorted by cell, a block's particles touch a small region of nodes: the
+    block sums its contributions to the nodes of a ``region``-shaped box (anchored one node
+    before the stencil of the block's first particle) in shared memory, with shared-memory
+    atomics, then adds each non-zero node sum to the grid with one global atomic per
+    component. A contribution outside the box goes straight to the grid. The sums are those of
+    :func:`make_p2g` up to the order of the floating-point additions. On the CPU (one thread a
+    block unless ``wp.config.enable_cpu_blocks``) each particle sums only its own stencil.
+    """
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    inv_moments = _moment_func(prec, shape)
+    NodeSum = _node_sum_struct(prec, with_mass, with_force)
+    RX, RY, RZ = (int(r) for r in region)
+    R = RX * RY * RZ
+
+    @wp.kernel(**_KERNEL)
+    def p2g_block(
+        x: wp.array(dtype=vec3),
+        v: wp.array(dtype=vec3),
+        m: wp.array(dtype=scalar),
+        sigma: wp.array(dtype=mat33),
+        vol: wp.array(dtype=scalar),
+        aff: wp.array(dtype=mat33),
+        n: int,
+        origin: vec3,
+        inv_dx: scalar,
+        grid_m: wp.array3d(dtype=scalar),
+        grid_p: wp.array3d(dtype=vec3),
+        grid_f: wp.array3d(dtype=vec3),
+        status: wp.array(dtype=wp.int32),
+    ):
+        p = wp.tid()
+        acc = wp.tile_zeros(shape=R, dtype=NodeSum, storage="shared")
+        bd = wp.block_dim()
+        lane = p % bd
+        nodes = wp.vec3i(grid_p.shape[0], grid_p.shape[1], grid_p.shape[2])
+        # the box: anchored one node before the stencil base of the block's first particle
+        first = wp.min(p - lane, n - 1)
+        xg0, b0 = stencil_base(x[first], origin, inv_dx)
+        o = b0 - wp.vec3i(1, 1, 1)
+        if RZ == nodes[2]:
+            o = wp.vec3i(o[0], o[1], 0)
+        active = p < n
+        xg = vec3()
+        b = wp.vec3i(0, 0, 0)
+        if active:
+            xg, b = stencil_base(x[p], origin, inv_dx)
+            if not stencil_inside(xg, nodes):
+                wp.atomic_add(status, STATUS_OUT_OF_GRID, 1)
+                wp.atomic_min(status, STATUS_FIRST_OUT, p)
+                active = False
+        mp = scalar(0.0)
+        mv = vec3()
+        sv = mat33()
+        mc = mat33()
+        dx = scalar(1.0) / inv_dx
+        if active:
+            mp = m[p]
+            mv = mp * v[p]
+            if wp.static(with_force):
+                sv = -vol[p] * sigma[p]
+            if wp.static(affine):
+                invd = inv_moments(xg, inv_dx)
+                Bp = aff[p]
+                for r in range(3):
+                    for c in range(3):
+                        mc[r, c] = mp * Bp[r, c] * invd[c] * dx
+        # every thread reaches every tile_scatter_add (a cooperative call), active or not
+        for a in range(S):
+            tx = xg[0] - scalar(b[0] + a)
+            wx = W(tx)
+            dwx = scalar(0.0)
+            if wp.static(with_force):
+                dwx = DW(tx) * inv_dx
+            for c in range(S):
+                ty = xg[1] - scalar(b[1] + c)
+                wy = W(ty)
+                wxy = wx * wy
+                dwy = scalar(0.0)
+                if wp.static(with_force):
+                    dwy = DW(ty) * inv_dx
+                for d in range(S):
+                    tz = xg[2] - scalar(b[2] + d)
+                    w = wxy * W(tz)
+                    s = NodeSum()
+                    if wp.static(affine):
+                        s.p = w * (mv - mc * vec3(tx, ty, tz))
+                    else:
+                        s.p = w * mv
+                    if wp.static(with_mass):
+                        s.m = w * mp
+                    if wp.static(with_force):
+                        s.f = sv * vec3(dwx * wy * W(tz), wx * dwy * W(tz), wxy * DW(tz) * inv_dx)
+                    li = b[0] + a - o[0]
+                    lj = b[1] + c - o[1]
+                    lk = b[2] + d - o[2]
+                    local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
+                    if active and not local:
+                        if wp.static(with_mass):
+                            wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, s.m)
+                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, s.p)
+                        if wp.static(with_force):
+                            wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, s.f)
+                    idx = int(0)
+                    if local:
+                        idx = (li * RY + lj) * RZ + lk
+                    wp.tile_scatter_add(acc, idx, s, local)
+        # the block's node sums to the grid: one atomic per touched node and component
+        j = lane
+        while j < R:
+            e = acc[j]
+            gi = o[0] + j // (RY * RZ)
+            gj = o[1] + (j // RZ) % RY
+            gk = o[2] + j % RZ
+            touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
+            if wp.static(with_mass):
+                touched = touched or e.m != scalar(0.0)
+            if wp.static(with_force):
+                touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
+            if touched:
+                if wp.static(with_mass):
+                    wp.atomic_add(grid_m, gi, gj, gk, e.m)
+                wp.atomic_add(grid_p, gi, gj, gk, e.p)
+                if wp.static(with_force):
+                    wp.atomic_add(grid_f, gi, gj, gk, e.f)
+            j += bd
+
+    return p2g_block
 
 
 @functools.cache

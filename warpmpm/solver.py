@@ -111,6 +111,15 @@ class SolverConfig:
             into the mass/momentum scatter when no stress update lies between them; the
             gather with a following stress update from v¹). Same results to round-off;
             False runs every stage as its own kernel (for comparison).
+        scatter: how the particle-to-grid scatters of mass and momentum (and the force fused
+            with them) reach the grid: ``"atomic"``, one global atomic per particle, node and
+            component; ``"block"``, each thread block of ``block_dim`` particles first sums its
+            contributions in shared memory over a small box of nodes and adds each touched
+            node once (:func:`warpmpm.kernels.make_p2g_block`; it pays only with the particles
+            sorted by cell, as they are on CUDA by default). None: ``"atomic"``. Same results
+            up to the order of the floating-point additions.
+        block_dim: threads per block of the ``"block"`` scatter (32 to 1024). On the CPU a block
+            is one thread unless ``warp.config.enable_cpu_blocks`` is set.
     """
 
     scheme: str = "USL"
@@ -136,6 +145,8 @@ class SolverConfig:
     last_good: str | None = None
     particle_error: bool = False
     fuse: bool = True
+    scatter: Literal["atomic", "block"] | None = None
+    block_dim: int = 128
 
     @property
     def alpha(self) -> float:
@@ -207,6 +218,11 @@ class SolverConfig:
             raise ValueError("SolverConfig.particle_error needs the energy ledger (energy=True) and the pure FLIP "
                              f"transfer; got energy={self.energy}, transfer={self.transfer!r}, "
                              f"flip_fraction={self.flip_fraction!r}")
+        if self.scatter is not None and self.scatter not in ("atomic", "block"):
+            raise ValueError(f"SolverConfig.scatter must be 'atomic', 'block' or None, got {self.scatter!r}")
+        checks.integer(self.block_dim, "SolverConfig.block_dim", 32)
+        if self.block_dim > 1024:
+            raise ValueError(f"SolverConfig.block_dim must lie in [32, 1024] (threads per block), got {self.block_dim!r}")
         if self.last_good is not None:
             if not isinstance(self.last_good, (str, os.PathLike)):
                 raise TypeError(f"SolverConfig.last_good must be a file path or None, got {self.last_good!r}")
@@ -285,6 +301,12 @@ class Simulation:
         # grid arrays with the shape function's ghost layers (origin of the padded array below)
         nodes = tuple(n + 2 * self._pad for n in grid.nodes)
         self._nodes = nodes
+        self._block_region = None
+        if config.scatter == "block":
+            # particles per cell from the mean particle volume (a block's span of cells)
+            vol = np.concatenate([smp["volume"] for smp in samples])
+            ppc = max(1, int(round(grid.cell_size**3 / float(np.mean(vol)))))
+            self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes)
         self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
         self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
         self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
@@ -468,6 +490,17 @@ class Simulation:
 
         fold_axes = [(a, lo, hi) for a, (lo, hi) in enumerate(self._folds or ()) if lo >= 0 or hi >= 0]
 
+        def scatter(with_mass, with_force, inputs):
+            # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
+            if self._block_region is None:
+                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic), st.n, inputs)
+                return
+            kernel = K.make_p2g_block(P, self.shape, with_mass, with_force, apic, self._block_region)
+            bd = cfg.block_dim
+            kernels.append(kernel)
+            prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs[:6] + [st.n] + inputs[6:],
+                                  device=dev, block_dim=bd, record_cmd=True).launch)
+
         def fold(grid_m, grid_a, grid_b=None):
             # the ghost layers of constrained faces onto the grid, axis by axis (method of images)
             for a, lo, hi in fold_axes:
@@ -494,9 +527,8 @@ class Simulation:
             lform = E.LFORM_EARLY if i < i_force else E.LFORM_LATE
             if stage.kind == "p2g":
                 prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
-                launch(K.make_p2g(P, self.shape, True, fuse_force, apic), st.n,
-                       [x0, st.v, st.mass, st.stress, st.volume, self._affine, origin, inv_dx, self._grid_m,
-                        self._grid_v0, self._grid_v1, self._status])
+                scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, origin, inv_dx,
+                                           self._grid_m, self._grid_v0, self._grid_v1, self._status])
                 fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
             elif stage.kind == "grid_velocity":
                 launch(K.make_grid_velocity(P, self._has_bc, ledger_on), nodes,
@@ -538,9 +570,8 @@ class Simulation:
                             lrows, self._status])
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
-                launch(K.make_p2g(P, self.shape, False, False, apic), st.n,
-                       [x0, st.v, st.mass, None, None, self._affine, origin, inv_dx, self._grid_m, self._grid_vt, None,
-                        self._status])
+                scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, origin, inv_dx, self._grid_m,
+                                       self._grid_vt, None, self._status])
                 fold(None, self._grid_vt)
                 launch(K.make_grid_velocity(P, self._has_bc), nodes,
                        [self._grid_m, self._grid_vt, m_tiny, self._bc_mask, self._bc_vel, None])

@@ -1,0 +1,94 @@
+"""The block-summed scatter (SolverConfig(scatter="block"), kernels.make_p2g_block): each
+thread block sums its particles' contributions in shared memory before the global atomics.
+It must give the atomic scatter's results to round-off for every scheme, shape function and
+transfer, sorted or not, and refuse bad settings."""
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warpmpm as mpm
+from test_core import random_block
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("scheme", ["USL", "MUSL", "USF"])
+@pytest.mark.parametrize("shape,transfer", [("linear", "FLIP"), ("quadratic", "FLIP"), ("quadratic", "APIC")])
+def test_block_scatter_matches_atomic_scatter(device, scheme, shape, transfer):
+    out = []
+    for scatter in ("atomic", "block"):
+        sim = random_block(device, scheme, "float64", energy=True, shape_function=shape, transfer=transfer,
+                           sort_interval=4, scatter=scatter, block_dim=64)
+        sim.run(40)
+        out.append((sim.particles(), sim.ledger.terms()))
+    (pa, ta), (pb, tb) = out
+    for key in ("x", "v", "stress", "volume"):
+        scale = max(1e-30, np.max(np.abs(pa[key])))
+        assert np.max(np.abs(pa[key] - pb[key])) <= 1e-12 * scale, key
+    np.testing.assert_allclose(tb["total"], ta["total"], rtol=1e-12)
+    np.testing.assert_allclose(tb["cum_error"], ta["cum_error"], rtol=0, atol=1e-12 * ta["total"][0])
+
+
+def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():
+    """With CPU blocks on (a block of 64 lanes, as on the GPU), the shared-memory sums are
+    taken, and the grid equals the atomic scatter's to round-off (not bit for bit: the
+    additions come in another order). Run apart: the setting changes how CPU kernels build."""
+    script = textwrap.dedent("""
+        import numpy as np, warp as wp
+        wp.config.quiet = True
+        wp.config.log_level = wp.LOG_WARNING
+        wp.config.enable_cpu_blocks = True
+        from warpmpm import kernels as K
+        from warpmpm.precision import get_precision
+        from warpmpm.shape import get_shape_function
+        P = get_precision("float64")
+        rng = np.random.default_rng(3)
+        nodes, n, h = (12, 9, 14), 2000, 0.1
+        x = rng.uniform(0.0, 1.0, (n, 3)) * (np.array(nodes) - 1.001) * h
+        key = np.floor(x / h).astype(int)
+        x = x[np.lexsort((key[:, 2], key[:, 1], key[:, 0]))]  # sorted by cell, z fastest
+        worst, differs = 0.0, False
+        for name in ("linear", "quadratic"):
+            sh = get_shape_function(name, P)
+            pad = sh.pad
+            xs = x + pad * h
+            arr = lambda a, t: wp.array(a, dtype=t, device="cpu")
+            ins = [arr(xs, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
+                   arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
+                   arr(rng.normal(size=(n, 3, 3)), P.mat33)]
+            grids = []
+            for block in (False, True):
+                shp = tuple(k + 2 * pad for k in nodes)
+                g = [wp.zeros(shp, dtype=P.scalar), wp.zeros(shp, dtype=P.vec3), wp.zeros(shp, dtype=P.vec3)]
+                st = wp.zeros(K.STATUS_SIZE, dtype=wp.int32)
+                tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h)] + g + [st]
+                if block:
+                    reg = K.BlockRegion.for_block(64, sh.stencil, 8, shp)
+                    wp.launch(K.make_p2g_block(P, sh, True, True, True, reg), 2048, ins + [n] + tail, block_dim=64)
+                else:
+                    wp.launch(K.make_p2g(P, sh, True, True, True), n, ins + tail)
+                assert st.numpy()[K.STATUS_OUT_OF_GRID] == 0
+                grids.append([a.numpy() for a in g])
+            for a, b in zip(*grids):
+                worst = max(worst, float(np.max(np.abs(a - b)) / np.max(np.abs(a))))
+                differs = differs or not np.array_equal(a, b)
+        print(worst, differs)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                       env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    worst, differs = r.stdout.split()[-2:]
+    assert float(worst) < 1e-13
+    assert differs == "True"  # the block sums were taken (another order of additions)
+
+
+@pytest.mark.parametrize("bad,match", [({"scatter": "shared"}, "scatter"), ({"block_dim": 16}, "block_dim"),
+                                       ({"block_dim": 2048}, "block_dim"), ({"block_dim": 64.5}, "block_dim")])
+def test_block_scatter_settings_are_checked(bad, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        mpm.SolverConfig(**bad)
