@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One call's worth of GPU work: CUDA tests, throughput table, materials rows.
+# One call's worth of GPU work: throughput tables first (the figures that matter most), then
+# the materials rows and the CUDA tests.
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [lean]      (lean: fewer rows, for a short device budget)
@@ -13,10 +14,6 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
 {
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
-  echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block scatter, ledger identities)"
-  if [ -n "$lean" ]; then tests="tests/test_core.py tests/test_block_scatter.py"; else
-    tests="tests/test_core.py tests/test_block_scatter.py tests/test_energy.py tests/test_footprint.py"; fi
-  timeout 150 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
   timeout 150 $tp --sizes 23 --variants simple optimised no-sort block block-256 --json "$OUT/variants.json" 2>&1 | tail -7
   echo "== ledger on, float64"
@@ -28,4 +25,8 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
     echo "== materials (2^21 particles, float32, ledger off)"
     timeout 60 $tp --sizes 21 --materials hypoelastic j2 viscoelastic --json "$OUT/materials.json" 2>&1 | tail -5
   fi
+  echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block scatter, ledger identities)"
+  if [ -n "$lean" ]; then tests="tests/test_core.py tests/test_block_scatter.py"; else
+    tests="tests/test_core.py tests/test_block_scatter.py tests/test_energy.py tests/test_footprint.py"; fi
+  timeout 150 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8
 } 2>&1 | tee "$log"
