@@ -1,4 +1,4 @@
-"""Speed against error: the paper's bar in mode 5 over resolutions and time steps.
+"""Speed against error: the paper's bar in mode 5, or the cantilever, over resolutions and time steps.
 
 Each run: the bar (Sec. 4.2) in mode ``--mode`` for ``--periods`` exact periods with the
 energy ledger on, one combination of cells along the bar, particles per cell per axis, Δt
@@ -9,6 +9,13 @@ and more accurate) is marked per error measure. Prints a table last; writes JSON
 
     python benchmarks/speed_vs_error.py --device cpu --out results/speed_vs_error
     python benchmarks/speed_vs_error.py --full          # the wider sweep (minutes on a CPU)
+    python benchmarks/speed_vs_error.py --scene cantilever --out results/speed_vs_error_cantilever
+
+``--scene cantilever``: :func:`~warpmpm.scenes.cantilever_scene` (L/h = 10, aluminium) in its
+first bending mode for ``--periods`` periods (default 2), ``--cells`` across the thickness
+(default 2 3 4), Δt fractions of the CFL limit (default 0.5 0.25), schemes MUSL and USF; the
+period comes from the zero crossings of the centre-of-mass y-velocity and its error is against
+Timoshenko beam theory (itself within a fraction of a percent of 3D elasticity at L/h = 10).
 """
 
 from __future__ import annotations
@@ -17,12 +24,15 @@ import argparse
 import itertools
 import json
 import os
+import time
 
 import numpy as np
 import warp as wp
 
+from warpmpm import Simulation
 from warpmpm.report import run_scene
 from warpmpm.scenes import bar_scene
+from warpmpm.scenes.cantilever import cantilever_scene, zero_crossing_period
 
 
 def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
@@ -38,10 +48,11 @@ def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default=None)
+    ap.add_argument("--scene", default="bar", choices=["bar", "cantilever"])
     ap.add_argument("--precision", default="float64", choices=["float32", "float64"])
     ap.add_argument("--mode", type=int, default=5)
-    ap.add_argument("--periods", type=float, default=10.0)
-    ap.add_argument("--schemes", nargs="+", default=["USF", "USL"])
+    ap.add_argument("--periods", type=float, default=None, help="periods run (bar: 10, cantilever: 2)")
+    ap.add_argument("--schemes", nargs="+", default=None, help="bar: USF USL; cantilever: MUSL USF")
     ap.add_argument("--cells", type=int, nargs="+", default=None)
     ap.add_argument("--ppc", type=int, nargs="+", default=None)
     ap.add_argument("--dt-fractions", type=float, nargs="+", default=None)
@@ -51,13 +62,17 @@ def main(argv=None):
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING"):
         wp.config.log_level = wp.LOG_WARNING
+    os.makedirs(args.out, exist_ok=True)
+    if args.scene == "cantilever":
+        return cantilever_sweep(args)
+    args.periods = args.periods or 10.0
+    schemes = args.schemes or ["USF", "USL"]
     cells = args.cells or ([25, 50, 100, 200] if args.full else [25, 50, 100])
     ppcs = args.ppc or ([1, 2, 3] if args.full else [1, 2])
     fracs = args.dt_fractions or ([0.4, 0.2, 0.1, 0.05] if args.full else [0.4, 0.1])
-    os.makedirs(args.out, exist_ok=True)
 
     rows = []
-    for scheme, n, k, frac in itertools.product(args.schemes, cells, ppcs, fracs):
+    for scheme, n, k, frac in itertools.product(schemes, cells, ppcs, fracs):
         sc = bar_scene(mode=args.mode, scheme=scheme, cells=n, ppc=k, dt_fraction=frac,
                        precision=args.precision, device=args.device)
         run = run_scene(sc, periods=args.periods)
@@ -73,6 +88,41 @@ def main(argv=None):
         print(f"  {scheme} cells={n:4d} ppc={k} dt={frac:<5g} wall={row['wall_s']:.3f}s "
               f"period err={row['period_error']:.2e} energy err={row['energy_error']:.2e}", flush=True)
 
+    _report(rows, args, f"bar mode {args.mode}")
+
+
+def cantilever_sweep(args):
+    """The cantilever rows: one run per scheme × cells across h × ppc × Δt fraction."""
+    periods = args.periods or 2.0
+    args.periods = periods
+    rows = []
+    for scheme, n, k, frac in itertools.product(args.schemes or ["MUSL", "USF"], args.cells or [2, 3, 4],
+                                                args.ppc or [2], args.dt_fractions or [0.5, 0.25]):
+        sc = cantilever_scene(cells=n, ppc=k, scheme=scheme, cfl=frac, precision=args.precision, device=args.device)
+        sim = Simulation(sc.grid, sc.bodies, sc.config)
+        steps = int(round(periods * sc.period / sim.dt))
+        sim.run(2)  # compile and load outside the timing
+        wp.synchronize_device(sim.device)
+        t0 = time.perf_counter()
+        sim.run(steps - 2)
+        wp.synchronize_device(sim.device)
+        wall = time.perf_counter() - t0
+        t = sim.ledger.terms()
+        period = zero_crossing_period(t["time"], t["momentum_y"])
+        row = {
+            "scheme": scheme, "cells": n, "ppc": k, "dt_fraction": frac, "particles": int(sim.state.n),
+            "steps": steps, "wall_s": wall, "device": str(sim.device),
+            "updates_per_s": sim.state.n * (steps - 2) / wall,
+            "period_error": abs(period / sc.period - 1.0),
+            "energy_error": float(np.max(np.abs(t["cum_error"]))) / float(sim.ledger.energy_initial),
+        }
+        rows.append(row)
+        print(f"  {scheme} cells={n} ppc={k} dt={frac:<5g} wall={wall:.3f}s period err={row['period_error']:.2e} "
+              f"energy err={row['energy_error']:.2e}", flush=True)
+    _report(rows, args, "cantilever (L/h = 10), cells across h")
+
+
+def _report(rows, args, what):
     t = np.array([r["wall_s"] for r in rows])
     for key in ("period_error", "energy_error"):
         front = pareto(t, np.array([r[key] for r in rows]))
@@ -80,10 +130,10 @@ def main(argv=None):
             r["pareto_" + key] = bool(f)
     with open(os.path.join(args.out, "speed_vs_error.json"), "w") as f:
         json.dump(rows, f, indent=1)
-    _plot(rows, os.path.join(args.out, "speed_vs_error.png"), args.mode)
+    _plot(rows, os.path.join(args.out, "speed_vs_error.png"), what)
 
     dev = rows[0]["device"]
-    print(f"\nspeed against error: bar mode {args.mode}, {args.periods:g} periods, {args.precision}, device {dev}")
+    print(f"\nspeed against error: {what}, {args.periods:g} periods, {args.precision}, device {dev}")
     print("(P: on the Pareto front of period error; E: of energy error)")
     print(f"{'scheme':>6s} {'cells':>5s} {'ppc':>3s} {'dt/(dx/c)':>9s} {'steps':>6s} {'wall s':>8s} "
           f"{'updates/s':>10s} {'period err':>10s} {'energy err':>10s} front")
@@ -94,7 +144,7 @@ def main(argv=None):
               f"{r['energy_error']:>10.2e} {mark}")
 
 
-def _plot(rows, path, mode):
+def _plot(rows, path, what):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -121,7 +171,7 @@ def _plot(rows, path, mode):
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"bar mode {mode}: error against cost ({rows[0]['device']}); labels cells/ppc/Δt fraction")
+    fig.suptitle(f"{what}: error against cost ({rows[0]['device']}); labels cells/ppc/Δt fraction")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
