@@ -15,7 +15,7 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 150 $tp --sizes 23 --variants simple optimised no-sort block block-256 --json "$OUT/variants.json" 2>&1 | tail -7
+  timeout 150 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --json "$OUT/variants.json" 2>&1 | tail -7
   echo "== ledger on, float64"
   timeout 100 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised block \
       --json "$OUT/precision.json" 2>&1 | tail -9

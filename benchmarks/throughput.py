@@ -3,6 +3,10 @@
 Scene: a free hypoelastic block (E = 1e4, ν = 0.3, ρ = 1) in a breathing motion, 2×2×2
 particles per cell, linear hat functions; scheme USL by default. Timing is after warm-up
 and compilation, synchronised. Prints a table last and writes JSON with ``--json``.
+Per row, ``setup s`` is the scene's construction, which builds its kernels (with
+``--cold-cache`` the kernel cache starts empty, in a temporary folder, so the first row of each
+kernel set includes code generation and compilation: the compile time), and ``first s`` the
+first 4 steps (module loading, CUDA-graph capture).
 
     python benchmarks/throughput.py --device cpu --sizes 15 16 17
     python benchmarks/throughput.py --device cuda:0 --sizes 15 18 21 24 --precision float32 float64 --energy off on
@@ -59,9 +63,11 @@ def block_scene(log2_particles: int, scheme: str, precision: str, device: str, e
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic"):
     t0 = time.perf_counter()
     sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
-    sim.run(4)  # compile, load, capture
-    wp.synchronize_device(sim.device)
     setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim.run(4)  # compile (cold cache), load, capture
+    wp.synchronize_device(sim.device)
+    first = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim.run(steps)
     wp.synchronize_device(sim.device)
@@ -69,7 +75,7 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None, vari
     n = sim.state.n
     return {
         "device": str(sim.device), "device_name": sim.device.name, "particles": n, "steps": steps,
-        "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup,
+        "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup, "first_s": first,
         "variant": variant, "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
     }
@@ -100,7 +106,14 @@ def main(argv=None):
     ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
                     help="hypoelastic, or any name from the materials package with default-constructible test parameters")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--cold-cache", action="store_true",
+                    help="start from an empty kernel cache (a temporary folder), so 'first s' includes compilation")
     args = ap.parse_args(argv)
+    if args.cold_cache:  # before Warp initialises: it reads the cache path then
+        import os
+        import tempfile
+
+        os.environ["WARP_CACHE_PATH"] = tempfile.mkdtemp(prefix="warpmpm-cold-cache-")
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 reads log_level
         wp.config.log_level = wp.LOG_WARNING
@@ -126,11 +139,11 @@ def main(argv=None):
             json.dump(rows, f, indent=1)
     print(f"\nthroughput, scheme {args.scheme}, device {rows[0]['device']} ({rows[0]['device_name']})")
     print(f"{'material':>12s} {'variant':>9s} {'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} "
-          f"{'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s}")
+          f"{'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s} {'first s':>8s}")
     for r in rows:
         print(f"{r['material']:>12s} {r['variant']:>9s} {r['particles']:>10d} {r['precision']:>9s} "
               f"{('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
-              f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f}")
+              f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f} {r['first_s']:>8.2f}")
 
 
 if __name__ == "__main__":
