@@ -16,9 +16,10 @@ Table 2: the material alone (:class:`materials.driver.PointDriver`) under the sa
 the uniaxial stress σ = e_x ⊗ e_x, 1000 increments a turn: σ_yy after a quarter turn (1 if the
 stress turned with the material) and |σ| after each turn (1 if the invariants are kept).
 
-Table 3: the rate under imposed motion, :func:`~warpmpm.scenes.simple_shear_scene` (a block
-sheared by a moving lid, MUSL, 4 cells across): the middle's mean stress against each rate's
-closed form, and the ledger's stored energy against the lid's work.
+Table 3: the rate under imposed motion, :func:`~warpmpm.scenes.simple_shear_scene` (a layer,
+periodic along x, sheared by a moving lid, MUSL, 4 cells across): the mean stress against each
+rate's closed form, the spread of the stress over the particles (0 for homogeneous shear), and
+the ledger's stored energy against its closed form and the lid's work.
 
 Why the free cube cannot show unbounded spurious growth: for the isotropic hypoelastic update
 the rate of the complementary energy ½σ:C⁻¹:σ is σ:D with either rate (the Jaumann terms
@@ -99,21 +100,21 @@ def main(argv=None) -> int:
 
     shear_rows = []
     for rate in ("jaumann", "none"):
-        sc = simple_shear_scene(rate=rate, max_shear=1.0, device=a.device)
+        sc = simple_shear_scene(rate=rate, device=a.device)
         sim = Simulation(sc.grid, sc.bodies, sc.config)
-        mid = sc.middle(sim.particles()["x"])
-        volume = sc.length * sc.height * sc.grid.cell_size
-        mu = sc.shear_modulus
-        for gamma in (0.25, 0.5, 0.75, 1.0):
+        mu, vol = sc.shear_modulus, sc.volume
+        for gamma in (math.pi / 8, math.pi / 4, 3 * math.pi / 8, math.pi / 2, 3 * math.pi / 4, math.pi):
             outcome, _ = run_chunked(sim, sc.steps_for(gamma, sim.dt), chunk=100)
             g = sc.shear_rate * sim.time
-            s = sim.particles()["stress"][mid].mean(axis=0) / mu
+            st = sim.particles()["stress"]
+            s = st.mean(axis=0) / mu
             exact = sc.closed_form(g, rate, 1.0)
             t = sim.ledger.terms()
             work = float(np.sum(t["work"]))
             shear_rows.append([rate, f"{g:.3f}", f"{s[0, 1]:.4f} ({exact[0, 1]:.4f})", f"{s[0, 0]:.4f} ({exact[0, 0]:.4f})",
-                               f"{t['strain'][-1] / (mu * volume):.4f}", f"{work / (mu * volume):.4f}",
-                               f"{t['kinetic'][-1] / (mu * volume):.5f}", short(outcome)])
+                               f"{np.max(np.ptp(st, axis=0)) / mu:.1e}",
+                               f"{t['strain'][-1] / (mu * vol):.4f} ({sc.stored_energy(g, rate, 1.0):.4f})",
+                               f"{work / (mu * vol):.4f}", f"{t['kinetic'][-1] / (mu * vol):.5f}", short(outcome)])
             if outcome != "ok":
                 break
 
@@ -123,8 +124,9 @@ def main(argv=None) -> int:
     print("\n## 2. The material alone under the rigid spin, 1000 increments a turn, from σ = e_x ⊗ e_x\n")
     print(markdown(["rate", "σ_yy at 1/4 turn", "σ_xx at 1/4 turn"] + [f"|σ| after {k} turn(s)" for k in range(1, 6)],
                    mat_rows))
-    print("\n## 3. Simple shear by a moving lid, 8:1 block, 4 cells across (middle-half mean stress; closed form)\n")
-    print(markdown(["rate", "γ", "σ_xy/μ", "σ_xx/μ", "SE/μV", "lid work/μV", "KE/μV", "outcome"], shear_rows))
+    print("\n## 3. Simple shear by a moving lid, layer periodic along x, 4 cells across (mean stress; closed form)\n")
+    print(markdown(["rate", "γ", "σ_xy/μ", "σ_xx/μ", "spread/μ", "SE/μV (closed form)", "lid work/μV", "KE/μV",
+                    "outcome"], shear_rows))
     return 0
 
 

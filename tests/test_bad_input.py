@@ -140,7 +140,7 @@ CASES = [
     ("precision of another type", lambda: mpm.get_precision(["float64"]), ValueError, r"unknown precision",
      r"'float32'.*'float64'"),
     ("boundary kind of another type", lambda: mpm.BoundaryCondition(kind=1), TypeError, r"BoundaryCondition\.kind",
-     r"'fixed', 'roller' or 'free'"),
+     r"'fixed', 'roller', 'free' or 'periodic'"),
     # -- boundary conditions -----------------------------------------------------------------
     ("face without a sign", lambda: grid(boundaries={"x": "fixed"}), ValueError, r"unknown grid face 'x'",
      r"x-, x\+, y-, y\+, z-, z\+"),
@@ -149,6 +149,8 @@ CASES = [
     ("boundaries as a list", lambda: grid(boundaries=["x-"]), TypeError, r"Grid\.boundaries", r"map faces"),
     ("boundary of another type", lambda: grid(boundaries={"x-": 3}), TypeError, r"face 'x-'",
      r"BoundaryCondition or a kind string"),
+    ("periodic face without its partner", lambda: grid(boundaries={"x-": "periodic"}), ValueError,
+     r"'x-' and 'x\+'", r"set both .* to 'periodic'"),
     ("roller with a vector velocity", lambda: mpm.BoundaryCondition("roller", (1.0, 0.0, 0.0)), ValueError,
      r"roller", r"normal velocity: give a scalar"),
 ]

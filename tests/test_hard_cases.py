@@ -153,41 +153,41 @@ def test_spinning_cube_stays_bounded_and_reports_its_energy_error(device):
 
 
 def test_simple_shear_shows_the_stress_rate_in_the_stress_and_the_ledger(device):
-    """Large rotation under imposed motion: a block sheared by a moving lid to γ = 0.75 (MUSL,
-    float64, 4 cells across; the material lines across the block turn by 37°). In the block's
-    middle the MPM stress follows each rate's closed form (Dienes 1979) to 2 % of μ: with the
-    Jaumann rate the stress turns with the material (σ_xy = μ sin γ, σ_xx = −σ_yy = μ(1 − cos γ)),
-    without an objective rate it does not (σ_xy = μγ, no normal stress). The ledger books the
-    lid's work, which balances kinetic plus stored energy to 2 %, and its stored energy tells the
-    rates apart: per volume μ(1 − cos γ) against μγ²/2, 4.7 % apart at γ = 0.75.
+    """Large rotation under imposed motion: a layer, periodic along x, sheared by a moving lid
+    to γ = π/2 (MUSL, float64, 4 cells across; the material lines across the layer turn by
+    58°). The shear is homogeneous: every particle's stress equals every other's to 1e-9 μ.
+    It follows each rate's closed form (Dienes 1979) to 0.01 μ: with the Jaumann rate the
+    stress turns with the material (σ_xy = μ sin γ, at its peak μ here; σ_xx = −σ_yy =
+    μ(1 − cos γ)), without an objective rate σ_xy = μγ keeps growing and no normal stress
+    appears. The ledger books the lid's work, which balances kinetic plus stored energy to
+    1 %, and its stored energy tells the rates apart: per volume μ(1 − cos γ) = μ against
+    μγ²/2 = 1.234 μ.
 
-    Measured: middle σ_xy/μ = 0.6800 (closed form 0.6822) and 0.7492 (0.7508), σ_xx/μ = 0.2697
-    (0.2688) and 0.0039 (0); ledger SE/μV = 0.2556 and 0.2698, low by 4-5 % from the free ends.
-    Beyond γ ≈ 0.8 on this grid the free ends flap (kinetic energy grows) with either rate."""
-    gamma = 0.75
+    Measured: σ_xy/μ = 1.0026 and 1.5688, σ_xx/μ = 0.9954 and 0.0000; ledger SE/μV = 0.9995
+    and 1.2306; balance 0.26 % and 0.33 % of the work."""
+    gamma = math.pi / 2
     stored = {}
     for rate in ("jaumann", "none"):
-        sc = simple_shear_scene(rate=rate, max_shear=gamma, device=device)
+        sc = simple_shear_scene(rate=rate, device=device)
         sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
-        mid = sc.middle(sim.particles()["x"])
         sim.run(sc.steps_for(gamma, sim.dt))
         g = sc.shear_rate * sim.time
         assert abs(g - gamma) <= 0.5 * sc.shear_rate * sim.dt * (1 + 1e-9)
         mu = sc.shear_modulus
-        s = sim.particles()["stress"][mid].mean(axis=0)
-        np.testing.assert_allclose(s, sc.closed_form(g, rate, mu), atol=0.02 * mu)
+        p = sim.particles()
+        assert np.all(p["x"][:, 0] >= 0) and np.all(p["x"][:, 0] < sc.length)  # wrapped into the period
+        s = p["stress"]
+        assert np.max(np.ptp(s, axis=0)) < 1e-9 * mu  # homogeneous
+        np.testing.assert_allclose(s.mean(axis=0), sc.closed_form(g, rate, mu), atol=0.01 * mu)
         t = sim.ledger.terms()
-        volume = sc.length * sc.height * sc.grid.cell_size
         work = float(np.sum(t["work"]))
         assert work > 0 and np.all(np.isfinite(t["total"]))
         balance = t["kinetic"][-1] + t["strain"][-1] - sim.ledger.energy_initial - work
-        assert abs(balance) < 0.02 * work
-        stored[rate] = t["strain"][-1] / (mu * volume)
-        exact = (1 - math.cos(g)) if rate == "jaumann" else g * g / 2
-        assert stored[rate] == pytest.approx(exact, rel=0.08)
-    # the non-objective update stores more: closed forms 0.2683 and 0.2813 per μV
-    difference = stored["none"] - stored["jaumann"]
-    assert difference == pytest.approx(gamma**2 / 2 - (1 - math.cos(gamma)), rel=0.3)
+        assert abs(balance) < 0.01 * work
+        stored[rate] = t["strain"][-1] / (mu * sc.volume)
+        assert stored[rate] == pytest.approx(sc.stored_energy(g, rate, 1.0), rel=0.01)
+    # the non-objective update stores more: closed forms 1 and π²/8 per μV
+    assert stored["none"] - stored["jaumann"] == pytest.approx(gamma**2 / 2 - 1, rel=0.05)
 
 
 def test_usl_spinning_cube_is_stopped(device):

@@ -17,7 +17,7 @@ from .checks import real, real_array, vec3
 __all__ = ["Grid", "BoundaryCondition", "FACES", "node_constraints"]
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
-BoundaryKind = Literal["fixed", "roller", "free"]
+BoundaryKind = Literal["fixed", "roller", "free", "periodic"]
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,10 @@ class BoundaryCondition:
         kind: ``"fixed"`` — every velocity component prescribed (default zero) and every
             acceleration component zero; ``"roller"`` (symmetry) — the velocity component
             normal to the face prescribed (default zero) and its acceleration zero, the
-            tangential components free; ``"free"`` — nothing imposed.
+            tangential components free; ``"free"`` — nothing imposed; ``"periodic"`` — the
+            face is identified with the opposite one (both faces of the axis must say so): the
+            nodes of the upper face are images of those of the lower face, and particles that
+            leave through one face come back through the other.
         velocity: prescribed velocity (length/time). For ``"fixed"`` a 3-vector (or a scalar
             applied to every component); for ``"roller"`` the normal component (a scalar).
             Non-zero values do work on the system, booked as boundary work in the ledger.
@@ -39,10 +42,11 @@ class BoundaryCondition:
 
     def __post_init__(self):
         if not isinstance(self.kind, str):
-            raise TypeError(f"BoundaryCondition.kind must be a string: 'fixed', 'roller' or 'free', got {self.kind!r}")
-        if self.kind not in ("fixed", "roller", "free"):
+            raise TypeError(f"BoundaryCondition.kind must be a string: 'fixed', 'roller', 'free' or 'periodic', "
+                            f"got {self.kind!r}")
+        if self.kind not in ("fixed", "roller", "free", "periodic"):
             raise ValueError(
-                f"unknown boundary kind {self.kind!r}: choose 'fixed', 'roller' or 'free'"
+                f"unknown boundary kind {self.kind!r}: choose 'fixed', 'roller', 'free' or 'periodic'"
             )
         vel = real_array(self.velocity, "boundary velocity (BoundaryCondition.velocity)", finite_only=False)
         if self.kind == "roller" and vel.ndim != 0:
@@ -51,6 +55,9 @@ class BoundaryCondition:
             raise ValueError(f"boundary velocity must be a scalar or a 3-vector, got {self.velocity!r}")
         if not np.all(np.isfinite(vel)):
             raise ValueError(f"boundary velocity must be finite, got {self.velocity!r}")
+        if self.kind in ("periodic", "free") and np.any(vel != 0):
+            raise ValueError(f"a {self.kind} face prescribes no velocity: leave BoundaryCondition.velocity at 0, "
+                             f"got {self.velocity!r}")
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,12 @@ class Grid:
             if not isinstance(bcs[face], BoundaryCondition):
                 raise TypeError(f"boundary for face {face!r} must be a BoundaryCondition or a kind string")
         object.__setattr__(self, "boundaries", bcs)
+        for axis in "xyz":
+            lo, hi = (bcs.get(axis + side, BoundaryCondition("free")).kind == "periodic" for side in "-+")
+            if lo != hi:
+                raise ValueError(f"periodic faces come in pairs: set both '{axis}-' and '{axis}+' to 'periodic' "
+                                 f"(one is {'periodic' if lo else bcs.get(axis + '-', BoundaryCondition('free')).kind!r}, "
+                                 f"the other {'periodic' if hi else bcs.get(axis + '+', BoundaryCondition('free')).kind!r})")
 
     @property
     def nodes(self) -> tuple[int, int, int]:
@@ -123,7 +136,12 @@ class Grid:
     @property
     def has_constraints(self) -> bool:
         """Whether any face carries a fixed or roller condition."""
-        return any(bc.kind != "free" for bc in self.boundaries.values())
+        return any(bc.kind in ("fixed", "roller") for bc in self.boundaries.values())
+
+    @property
+    def periodic(self) -> tuple[bool, bool, bool]:
+        """Per axis, whether its two faces are periodic (identified with each other)."""
+        return tuple(self.boundaries.get(a + "-", BoundaryCondition("free")).kind == "periodic" for a in "xyz")
 
 
 def node_constraints(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
@@ -140,7 +158,7 @@ def node_constraints(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     vel = np.zeros(grid.nodes + (3,), dtype=np.float64)
     for face in FACES:
         bc = grid.boundaries.get(face)
-        if bc is None or bc.kind == "free":
+        if bc is None or bc.kind in ("free", "periodic"):
             continue
         axis = "xyz".index(face[0])
         index = 0 if face[1] == "-" else grid.nodes[axis] - 1

@@ -55,6 +55,9 @@ __all__ = [
     "make_ledger_remap",
     "make_fold",
     "make_unfold",
+    "make_periodic_fold",
+    "make_periodic_unfold",
+    "make_wrap_positions",
     "make_affine_from_gradient",
     "TRANSFERS",
 ]
@@ -542,6 +545,82 @@ def make_unfold(prec: Precision):
         grid_v[i, j, k] = out
 
     return unfold
+
+
+@functools.cache
+def make_periodic_fold(prec: Precision, with_mass: bool, with_second: bool = False):
+    """Identify the upper face's nodes of a periodic ``axis`` with the lower face's (linear hat,
+    no ghost layer): each scattered quantity at node (.., n, ..) is added to node (.., 0, ..) and
+    zeroed, so the image node carries no mass and the ledger's node sums count each node once.
+    Launched over the face (the grid's node counts with ``axis`` set to 1); axes are folded one
+    after another, which composes at edges and corners."""
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.kernel(**_KERNEL)
+    def periodic_fold(
+        axis: int,
+        n_axis: int,
+        grid_m: wp.array3d(dtype=scalar),
+        grid_a: wp.array3d(dtype=vec3),
+        grid_b: wp.array3d(dtype=vec3),
+    ):
+        i, j, k = wp.tid()
+        img = wp.vec3i(i, j, k)
+        img[axis] = n_axis - 1
+        c = wp.vec3i(i, j, k)
+        c[axis] = 0
+        if wp.static(with_mass):
+            grid_m[c[0], c[1], c[2]] = grid_m[c[0], c[1], c[2]] + grid_m[img[0], img[1], img[2]]
+            grid_m[img[0], img[1], img[2]] = scalar(0.0)
+        grid_a[c[0], c[1], c[2]] = grid_a[c[0], c[1], c[2]] + grid_a[img[0], img[1], img[2]]
+        grid_a[img[0], img[1], img[2]] = vec3()
+        if wp.static(with_second):
+            grid_b[c[0], c[1], c[2]] = grid_b[c[0], c[1], c[2]] + grid_b[img[0], img[1], img[2]]
+            grid_b[img[0], img[1], img[2]] = vec3()
+
+    return periodic_fold
+
+
+@functools.cache
+def make_periodic_unfold(prec: Precision):
+    """The transpose of :func:`make_periodic_fold`: the image nodes of a periodic axis take the
+    velocities of the nodes they stand for, so gathers read the periodic field."""
+    vec3 = prec.vec3
+
+    @wp.kernel(**_KERNEL)
+    def periodic_unfold(axis: int, n_axis: int, grid_v: wp.array3d(dtype=vec3)):
+        i, j, k = wp.tid()
+        img = wp.vec3i(i, j, k)
+        img[axis] = n_axis - 1
+        c = wp.vec3i(i, j, k)
+        c[axis] = 0
+        grid_v[img[0], img[1], img[2]] = grid_v[c[0], c[1], c[2]]
+
+    return periodic_unfold
+
+
+@functools.cache
+def make_wrap_positions(prec: Precision, periodic: tuple[bool, bool, bool]):
+    """Bring positions that left the domain along a periodic axis back into [lower, upper)
+    (length): x ← x − L floor((x − lower)/L), L the domain's extent along the axis."""
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.kernel(**_KERNEL)
+    def wrap_positions(x: wp.array(dtype=vec3), lower: vec3, extent: vec3):
+        p = wp.tid()
+        xp = x[p]
+        for a in range(3):
+            if wp.static(periodic[0]) and a == 0 or wp.static(periodic[1]) and a == 1 or wp.static(periodic[2]) and a == 2:
+                u = xp[a] - lower[a]
+                u = u - extent[a] * wp.floor(u / extent[a])
+                if u >= extent[a]:  # rounding of a tiny negative u
+                    u = u - extent[a]
+                if u < scalar(0.0):
+                    u = scalar(0.0)
+                xp[a] = lower[a] + u
+        x[p] = xp
+
+    return wrap_positions
 
 
 def _bc_funcs(prec: Precision):

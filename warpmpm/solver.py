@@ -279,6 +279,9 @@ class Simulation:
         self.shape = get_shape_function(config.shape_function, P, self._gimp_half_width(samples))
         self._pad = self.shape.pad
         self._folds = self._fold_masks()
+        if any(grid.periodic) and self._pad:
+            raise ValueError(f"periodic faces work with shape_function='linear' for now (the "
+                             f"{config.shape_function!r} stencil reaches beyond the faces): use shape_function='linear'")
         c_max = max(b.material.wave_speed(b.density) for b in bodies)
         v_max = max(float(np.max(np.linalg.norm(s["v"], axis=1))) for s in samples)
         self.critical_dt = grid.cell_size / (c_max + v_max)
@@ -506,10 +509,30 @@ class Simulation:
             for a, lo, hi in fold_axes:
                 launch(K.make_fold(P, grid_m is not None, grid_b is not None), nodes,
                        [a, nodes[a], lo, hi, grid_m, grid_a, grid_b])
+            periodic_fold(grid_m, grid_a, grid_b)
 
         def unfold(grid_v):
             for a, lo, hi in fold_axes:
                 launch(K.make_unfold(P), nodes, [a, nodes[a], lo, hi, grid_v])
+            for a in periodic_axes:
+                launch(K.make_periodic_unfold(P), face(a), [a, nodes[a], grid_v])
+
+        # periodic axes (linear hat only): the upper face's nodes are images of the lower face's
+        periodic_axes = [a for a in range(3) if self.grid.periodic[a]]
+
+        def face(a):
+            return tuple(1 if b == a else nodes[b] for b in range(3))
+
+        def periodic_fold(grid_m, grid_a, grid_b=None):
+            for a in periodic_axes:
+                launch(K.make_periodic_fold(P, grid_m is not None, grid_b is not None), face(a),
+                       [a, nodes[a], grid_m, grid_a, grid_b])
+
+        def wrap(x):
+            if periodic_axes:
+                lower = P.vec3(*self.grid.lower)
+                launch(K.make_wrap_positions(P, tuple(self.grid.periodic)), st.n,
+                       [x, lower, P.vec3(*(self.grid.upper - self.grid.lower))])
 
         stages = list(self.scheme.stages)
         kinds = [stg.kind for stg in stages]
@@ -568,6 +591,7 @@ class Simulation:
                            [x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin, inv_dx, dt, alpha,
                             st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
                             lrows, self._status])
+                wrap(x1)
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
                 scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, origin, inv_dx, self._grid_m,

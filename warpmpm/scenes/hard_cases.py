@@ -4,11 +4,12 @@
   velocity v = ω e_z × (x − c); with an objective (Jaumann) stress rate a rigid rotation
   leaves the stress invariants unchanged, without one the stress is not rotated with the
   material.
-* :func:`simple_shear_scene` — large rotation under imposed motion: a long block sheared
-  between a fixed floor and a moving lid (Dienes' simple shear, 1979). The spin W = γ̇/2 turns
-  the stress with the material under the Jaumann rate (σ_xy = μ sin γ, σ_xx = −σ_yy =
-  μ(1 − cos γ)); without an objective rate σ_xy = μγ and no normal stress appears. The lid's
-  work is booked in the ledger, so the rates' different stored energies show there.
+* :func:`simple_shear_scene` — large rotation under imposed motion: a layer, periodic along
+  the shear, sheared between a fixed floor and a moving lid (Dienes' simple shear, 1979). The
+  spin W = γ̇/2 turns the stress with the material under the Jaumann rate (σ_xy = μ sin γ,
+  σ_xx = −σ_yy = μ(1 − cos γ), bounded); without an objective rate σ_xy = μγ grows without
+  bound and no normal stress appears. The lid's work is booked in the ledger, so the rates'
+  different stored energies show there.
 * :func:`colliding_spheres_scene` — impact: two elastic spheres meeting head-on along x, the
   3D version of the colliding disks of Sulsky, Zhou & Schreyer (1995) (E = 1000, ν = 0.3,
   ρ = 1000, radius 0.2, speed 0.1 each, Δx = 0.05). MPM's single velocity field gives
@@ -109,8 +110,8 @@ class SimpleShearScene:
     grid: Grid
     bodies: list
     config: SolverConfig
-    height: float  # block height H between floor and lid (length)
-    length: float  # block length along the shear direction x (length)
+    height: float  # layer height H between floor and lid (length)
+    length: float  # period of the layer along the shear direction x (length)
     lid_speed: float  # lid velocity V along x (length/time); shear rate γ̇ = V/H
     shear_modulus: float  # μ (stress)
 
@@ -119,21 +120,22 @@ class SimpleShearScene:
         """γ̇ = V/H (1/time)."""
         return self.lid_speed / self.height
 
+    @property
+    def volume(self) -> float:
+        """Volume of the layer (length³)."""
+        return self.length * self.height * self.grid.cell_size
+
     def steps_for(self, gamma: float, dt: float) -> int:
         """Steps of size ``dt`` until the shear reaches ``gamma``."""
         return int(round(gamma / self.shear_rate / dt))
-
-    def middle(self, x0: np.ndarray) -> np.ndarray:
-        """Mask of the particles whose initial x lies in the middle half of the block, away from
-        the free ends, where the shear is homogeneous; ``x0``: initial positions, shape (n, 3)."""
-        return (x0[:, 0] > self.length / 4) & (x0[:, 0] < 3 * self.length / 4)
 
     @staticmethod
     def closed_form(gamma: float, rate: str, mu: float) -> np.ndarray:
         """Stress (3, 3) of the isotropic hypoelastic material in homogeneous simple shear γ
         (x along the lid, y across): Jaumann (Dienes 1979) σ_xy = μ sin γ, σ_xx = −σ_yy =
-        μ(1 − cos γ); no objective rate σ_xy = μγ, no normal stress. The stored energy per
-        volume ∫σ_xy dγ is μ(1 − cos γ) and μγ²/2."""
+        μ(1 − cos γ), bounded (|σ| = 2μ|sin(γ/2)| ≤ 2μ); no objective rate σ_xy = μγ, no normal
+        stress, growing without bound. The stored energy per volume ∫σ_xy dγ is μ(1 − cos γ)
+        and μγ²/2."""
         s = np.zeros((3, 3))
         if rate == "jaumann":
             s[0, 1] = s[1, 0] = mu * math.sin(gamma)
@@ -144,39 +146,50 @@ class SimpleShearScene:
             raise ValueError(f"rate must be 'jaumann' or 'none', got {rate!r}")
         return s
 
+    @staticmethod
+    def stored_energy(gamma: float, rate: str, mu: float) -> float:
+        """Closed-form stored energy per volume, μ(1 − cos γ) (Jaumann) or μγ²/2 (none) (stress)."""
+        if rate == "jaumann":
+            return mu * (1 - math.cos(gamma))
+        if rate == "none":
+            return mu * gamma * gamma / 2
+        raise ValueError(f"rate must be 'jaumann' or 'none', got {rate!r}")
+
 
 def simple_shear_scene(rate: str = "jaumann", scheme: str = "MUSL", cells: int = 4, ppc: int = 2,
-                       height: float = 1.0, aspect: float = 8.0, max_shear: float = 1.0, E: float = 1.0,
-                       nu: float = 0.3, density: float = 1.0, lid_speed: float = 0.05, cfl: float = 0.5,
-                       precision: str = "float64", device: str | None = None, energy: bool = True,
-                       check_interval: int = 100) -> SimpleShearScene:
-    """A block ``aspect`` × ``height`` long (x) and ``height`` high (y), one cell deep (z, roller
-    faces: plane strain), between a fixed floor (face y−) and a lid (face y+) moving at
-    ``lid_speed`` along x: simple shear at γ̇ = V/H, imposed through the grid's faces. The ends
-    of the block are free, so only its middle half shears homogeneously. The particles start
-    with the steady profile v_x = V y/H, so the shear starts without a transient; V is a small
-    fraction of the shear-wave speed (0.08 by default), so the shear is nearly quasi-static.
-    The grid leaves room along x for the lid's travel up to ``max_shear``; the block stays
-    stable to γ ≈ 0.8 on 4 cells across (beyond, its free ends start to flap).
-    ``rate`` is the :class:`~materials.Hypoelastic` stress rate (``"jaumann"`` or ``"none"``)."""
+                       height: float = 1.0, aspect: float = 1.0, E: float = 1.0, nu: float = 0.3,
+                       density: float = 1.0, lid_speed: float = 0.05, cfl: float = 0.5, precision: str = "float64",
+                       device: str | None = None, energy: bool = True, check_interval: int = 100) -> SimpleShearScene:
+    """An elastic layer ``height`` high (y) between a fixed floor (face y−) and a lid (face y+)
+    moving at ``lid_speed`` along x: simple shear at γ̇ = V/H imposed through the grid's faces.
+    The layer is periodic along x (period ``aspect`` × ``height``; faces x± periodic) and one
+    cell deep with roller faces along z (plane strain), so the shear is homogeneous: every
+    particle sees the same deformation. The particles start with the steady profile
+    v_x = V y/H, so the shear starts without a transient; V is a small fraction of the
+    shear-wave speed (0.08 by default), so the shear is nearly quasi-static. Linear hat
+    functions (moving faces and periodic faces need them).
+    ``rate`` is the :class:`~materials.Hypoelastic` stress rate (``"jaumann"`` or ``"none"``).
+    """
     if int(cells) != cells or cells < 1:
-        raise ValueError(f"cells (cells across the block height) must be an integer >= 1, got {cells!r}")
-    for name, value in (("height", height), ("aspect", aspect), ("max_shear", max_shear), ("lid_speed", lid_speed)):
+        raise ValueError(f"cells (cells across the layer height) must be an integer >= 1, got {cells!r}")
+    for name, value in (("height", height), ("aspect", aspect), ("lid_speed", lid_speed)):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be > 0, got {value!r}")
+    n_long = aspect * cells
+    if abs(n_long - round(n_long)) > 1e-9:
+        raise ValueError(f"aspect × cells = {n_long:g} must be a whole number of cells along x")
     dx = height / cells
     length = aspect * height
-    margin = 2
-    nx = int(math.ceil((length + max_shear * height) / dx)) + 2 * margin
-    bcs = {"y-": "fixed", "y+": BoundaryCondition("fixed", (lid_speed, 0.0, 0.0)), "z-": "roller", "z+": "roller"}
-    grid = Grid(cell_size=dx, cells=(nx, int(cells), 1), origin=(-margin * dx, 0.0, 0.0), boundaries=bcs)
+    bcs = {"x-": "periodic", "x+": "periodic", "y-": "fixed", "y+": BoundaryCondition("fixed", (lid_speed, 0.0, 0.0)),
+           "z-": "roller", "z+": "roller"}
+    grid = Grid(cell_size=dx, cells=(int(round(n_long)), int(cells), 1), boundaries=bcs)
     material = Hypoelastic(E=E, nu=nu, rate=rate)
 
     def velocity(x):
         return np.c_[lid_speed * x[:, 1] / height, np.zeros(len(x)), np.zeros(len(x))]
 
     body = Body(Box((0.0, 0.0, 0.0), (length, height, dx)), material, density=density, ppc=ppc,
-                velocity=velocity, name="block")
+                velocity=velocity, name="layer")
     config = SolverConfig(scheme=scheme, cfl=cfl, precision=precision, device=device, energy=energy,
                           check_interval=check_interval)
     return SimpleShearScene(grid, [body], config, float(height), float(length), float(lid_speed),
