@@ -1,4 +1,4 @@
-"""The block-summed scatter (SolverConfig(scatter="block"), kernels.make_p2g_block): each
+"""The block-summed scatter (SolverConfig(scatter="block"), kernels.make_p2g with a BlockRegion): each
 thread block sums its particles' contributions in shared memory before the global atomics.
 It must give the atomic scatter's results to round-off for every scheme, shape function and
 transfer, sorted or not, and refuse bad settings."""
@@ -69,9 +69,9 @@ def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():
                 tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h)] + g + [st]
                 if block:
                     reg = K.BlockRegion.for_block(64, sh.stencil, 8, shp)
-                    wp.launch(K.make_p2g_block(P, sh, True, True, True, reg), 2048, ins + [n] + tail, block_dim=64)
+                    wp.launch(K.make_p2g(P, sh, True, True, True, reg), 2048, ins + [n] + tail, block_dim=64)
                 else:
-                    wp.launch(K.make_p2g(P, sh, True, True, True), n, ins + tail)
+                    wp.launch(K.make_p2g(P, sh, True, True, True), n, ins + [n] + tail)
                 assert st.numpy()[K.STATUS_OUT_OF_GRID] == 0
                 grids.append([a.numpy() for a in g])
             for a, b in zip(*grids):

@@ -43,7 +43,7 @@ def scatter_one(sim, x, sigma):
     origin = P.vec3(*(np.asarray(sim.grid.origin) - sim._pad * sim.grid.cell_size))
     wp.launch(K.make_p2g(P, sim.shape, True, True), 1,
               [arr([x], P.vec3), arr([[1.0, 1.0, 1.0]], P.vec3), arr([1.0], P.scalar), arr([sigma], P.mat33),
-               arr([1.0], P.scalar), None, origin, P.scalar(1.0 / sim.grid.cell_size), gm, gp, gf, sim._status],
+               arr([1.0], P.scalar), None, 1, origin, P.scalar(1.0 / sim.grid.cell_size), gm, gp, gf, sim._status],
               device=dev)
     for a, (lo, hi) in enumerate(sim._folds or ()):
         if lo >= 0 or hi >= 0:

@@ -44,7 +44,6 @@ __all__ = [
     "make_clock",
     "make_ledger_reduce",
     "make_p2g",
-    "make_p2g_block",
     "BlockRegion",
     "make_grid_velocity",
     "make_p2g_force",
@@ -163,91 +162,8 @@ def _scale_columns(prec: Precision):
     return scale_columns, affine_energy
 
 
-@functools.cache
-def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False):
-    """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
-    when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
-    (allowed when no stress update comes between the two scatters, as in USL and MUSL).
-
-    ``affine`` (APIC): the momentum is that of the particle's affine velocity field,
-    p_v = Σ_p S_vp m_p (v_p + B_p D_p⁻¹ (x_v − x_p)), with B_p the stored affine matrix
-    (velocity × length) and D_p = Σ_v S_vp (x_v − x_p)⊗(x_v − x_p) at the current position.
-
-    Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
-    it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
-    """
-    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S, W, DW = shape.stencil, shape.weight, shape.dweight
-    stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    inv_moments = _moment_func(prec, shape)
-
-    @wp.kernel(**_KERNEL)
-    def p2g(
-        x: wp.array(dtype=vec3),
-        v: wp.array(dtype=vec3),
-        m: wp.array(dtype=scalar),
-        sigma: wp.array(dtype=mat33),
-        vol: wp.array(dtype=scalar),
-        aff: wp.array(dtype=mat33),
-        origin: vec3,
-        inv_dx: scalar,
-        grid_m: wp.array3d(dtype=scalar),
-        grid_p: wp.array3d(dtype=vec3),
-        grid_f: wp.array3d(dtype=vec3),
-        status: wp.array(dtype=wp.int32),
-    ):
-        p = wp.tid()
-        xg, b = stencil_base(x[p], origin, inv_dx)
-        if not stencil_inside(xg, wp.vec3i(grid_p.shape[0], grid_p.shape[1], grid_p.shape[2])):
-            wp.atomic_add(status, STATUS_OUT_OF_GRID, 1)
-            wp.atomic_min(status, STATUS_FIRST_OUT, p)
-            return
-        mp = m[p]
-        mv = mp * v[p]
-        sv = mat33()
-        if wp.static(with_force):
-            sv = -vol[p] * sigma[p]
-        mc = mat33()
-        dx = scalar(1.0) / inv_dx
-        if wp.static(affine):
-            # m_p C_p = m_p B_p D_p⁻¹, applied to (x_v − x_p) = −t Δx per axis
-            invd = inv_moments(xg, inv_dx)
-            Bp = aff[p]
-            for r in range(3):
-                for c in range(3):
-                    mc[r, c] = mp * Bp[r, c] * invd[c] * dx
-        for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = scalar(0.0)
-            if wp.static(with_force):
-                dwx = DW(tx) * inv_dx  # per axis once, not per node: the innermost loop runs S³ times
-            for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
-                wxy = wx * wy
-                dwy = scalar(0.0)
-                if wp.static(with_force):
-                    dwy = DW(ty) * inv_dx
-                for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
-                    w = wxy * wz
-                    if wp.static(with_mass):
-                        wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, w * mp)
-                    if wp.static(affine):
-                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * (mv - mc * vec3(tx, ty, tz)))
-                    else:
-                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, w * mv)
-                    if wp.static(with_force):
-                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wxy * DW(tz) * inv_dx)
-                        wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
-
-    return p2g
-
-
 class BlockRegion(tuple):
-    """Shape (nx, ny, nz) of the node region a thread block of :func:`make_p2g_block` sums
+    """Shape (nx, ny, nz) of the node region a thread block of :func:`make_p2g` sums
     in shared memory, and its offset from the block's first particle's stencil base."""
 
     @staticmethod
@@ -283,30 +199,41 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 
 @functools.cache
-def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool, affine: bool,
-                   region: BlockRegion):
-    """:func:`make_p2g` with the contributions of a thread block's particles summed in shared
-    memory before the global atomics (launch with ``dim`` a multiple of ``block_dim``; threads
-    past the last particle contribute nothing).
+def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False,
+             region: BlockRegion | None = None):
+    """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
+    when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
+    (allowed when no stress update comes between the two scatters, as in USL and MUSL).
 
-    With the particles sorted by cell, a block's particles touch a small region of nodes: the
-    block sums its contributions to the nodes of a ``region``-shaped box (anchored one node
-    before the stencil of the block's first particle) in shared memory, with shared-memory
-    atomics, then adds each non-zero node sum to the grid with one global atomic per
-    component. A contribution outside the box goes straight to the grid. The sums are those of
-    :func:`make_p2g` up to the order of the floating-point additions. On the CPU (one thread a
-    block unless ``wp.config.enable_cpu_blocks``) each particle sums only its own stencil.
+    ``affine`` (APIC): the momentum is that of the particle's affine velocity field,
+    p_v = Σ_p S_vp m_p (v_p + B_p D_p⁻¹ (x_v − x_p)), with B_p the stored affine matrix
+    (velocity × length) and D_p = Σ_v S_vp (x_v − x_p)⊗(x_v − x_p) at the current position.
+
+    ``region`` None: one global atomic per particle, node and component (launch over the
+    ``n`` particles). A :class:`BlockRegion`: the contributions of a thread block's particles
+    are first summed in shared memory (launch with ``dim`` a multiple of ``block_dim``; threads
+    past the last particle contribute nothing). With the particles sorted by cell a block's
+    particles touch a small region of nodes: the block sums its contributions to the nodes of
+    a ``region``-shaped box (anchored one node before the stencil of the block's first particle)
+    with shared-memory atomics, then adds each non-zero node sum to the grid with one global
+    atomic per component. A contribution outside the box goes straight to the grid. The sums
+    are the atomic ones up to the order of the floating-point additions. On the CPU (one thread
+    a block unless ``wp.config.enable_cpu_blocks``) each particle sums only its own stencil.
+
+    Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
+    it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S, W, DW = shape.stencil, shape.weight, shape.dweight
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     inv_moments = _moment_func(prec, shape)
     NodeSum = _node_sum_struct(prec, with_mass, with_force)
-    RX, RY, RZ = (int(r) for r in region)
+    block = region is not None
+    RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
 
     @wp.kernel(**_KERNEL)
-    def p2g_block(
+    def p2g(
         x: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
         m: wp.array(dtype=scalar),
@@ -322,16 +249,19 @@ def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
-        acc = wp.tile_zeros(shape=R, dtype=NodeSum, storage="shared")
-        bd = wp.block_dim()
-        lane = p % bd
         nodes = wp.vec3i(grid_p.shape[0], grid_p.shape[1], grid_p.shape[2])
-        # the box: anchored one node before the stencil base of the block's first particle
-        first = wp.min(p - lane, n - 1)
-        xg0, b0 = stencil_base(x[first], origin, inv_dx)
-        o = b0 - wp.vec3i(1, 1, 1)
-        if RZ == nodes[2]:
-            o = wp.vec3i(o[0], o[1], 0)
+        lane = int(0)
+        bd = int(1)
+        o = wp.vec3i(0, 0, 0)
+        if wp.static(block):
+            acc = wp.tile_zeros(shape=R, dtype=NodeSum, storage="shared")
+            bd = wp.block_dim()
+            lane = p % bd
+            # the box: anchored one node before the stencil base of the block's first particle
+            xg0, b0 = stencil_base(x[wp.min(p - lane, n - 1)], origin, inv_dx)
+            o = b0 - wp.vec3i(1, 1, 1)
+            if RZ == nodes[2]:
+                o = wp.vec3i(o[0], o[1], 0)
         active = p < n
         xg = vec3()
         b = wp.vec3i(0, 0, 0)
@@ -341,6 +271,9 @@ def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_
                 wp.atomic_add(status, STATUS_OUT_OF_GRID, 1)
                 wp.atomic_min(status, STATUS_FIRST_OUT, p)
                 active = False
+        if wp.static(not block):
+            if not active:
+                return
         mp = scalar(0.0)
         mv = vec3()
         sv = mat33()
@@ -352,18 +285,19 @@ def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_
             if wp.static(with_force):
                 sv = -vol[p] * sigma[p]
             if wp.static(affine):
+                # m_p C_p = m_p B_p D_p⁻¹, applied to (x_v − x_p) = −t Δx per axis
                 invd = inv_moments(xg, inv_dx)
                 Bp = aff[p]
                 for r in range(3):
                     for c in range(3):
                         mc[r, c] = mp * Bp[r, c] * invd[c] * dx
-        # every thread reaches every tile_scatter_add (a cooperative call), active or not
+        # with a block, every thread reaches every tile_scatter_add (a cooperative call)
         for a in range(S):
             tx = xg[0] - scalar(b[0] + a)
             wx = W(tx)
             dwx = scalar(0.0)
             if wp.static(with_force):
-                dwx = DW(tx) * inv_dx
+                dwx = DW(tx) * inv_dx  # per axis once, not per node: the innermost loop runs S³ times
             for c in range(S):
                 ty = xg[1] - scalar(b[1] + c)
                 wy = W(ty)
@@ -373,7 +307,8 @@ def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_
                     dwy = DW(ty) * inv_dx
                 for d in range(S):
                     tz = xg[2] - scalar(b[2] + d)
-                    w = wxy * W(tz)
+                    wz = W(tz)
+                    w = wxy * wz
                     s = NodeSum()
                     if wp.static(affine):
                         s.p = w * (mv - mc * vec3(tx, ty, tz))
@@ -382,43 +317,46 @@ def make_p2g_block(prec: Precision, shape: ShapeFunction, with_mass: bool, with_
                     if wp.static(with_mass):
                         s.m = w * mp
                     if wp.static(with_force):
-                        s.f = sv * vec3(dwx * wy * W(tz), wx * dwy * W(tz), wxy * DW(tz) * inv_dx)
-                    li = b[0] + a - o[0]
-                    lj = b[1] + c - o[1]
-                    lk = b[2] + d - o[2]
-                    local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
+                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * DW(tz) * inv_dx)
+                    local = False
+                    idx = int(0)
+                    if wp.static(block):
+                        li = b[0] + a - o[0]
+                        lj = b[1] + c - o[1]
+                        lk = b[2] + d - o[2]
+                        local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
+                        if local:
+                            idx = (li * RY + lj) * RZ + lk
                     if active and not local:
                         if wp.static(with_mass):
                             wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, s.m)
                         wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, s.p)
                         if wp.static(with_force):
                             wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, s.f)
-                    idx = int(0)
-                    if local:
-                        idx = (li * RY + lj) * RZ + lk
-                    wp.tile_scatter_add(acc, idx, s, local)
-        # the block's node sums to the grid: one atomic per touched node and component
-        j = lane
-        while j < R:
-            e = acc[j]
-            gi = o[0] + j // (RY * RZ)
-            gj = o[1] + (j // RZ) % RY
-            gk = o[2] + j % RZ
-            touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
-            if wp.static(with_mass):
-                touched = touched or e.m != scalar(0.0)
-            if wp.static(with_force):
-                touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
-            if touched:
+                    if wp.static(block):
+                        wp.tile_scatter_add(acc, idx, s, local)
+        if wp.static(block):
+            # the block's node sums to the grid: one atomic per touched node and component
+            j = lane
+            while j < R:
+                e = acc[j]
+                gi = o[0] + j // (RY * RZ)
+                gj = o[1] + (j // RZ) % RY
+                gk = o[2] + j % RZ
+                touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
                 if wp.static(with_mass):
-                    wp.atomic_add(grid_m, gi, gj, gk, e.m)
-                wp.atomic_add(grid_p, gi, gj, gk, e.p)
+                    touched = touched or e.m != scalar(0.0)
                 if wp.static(with_force):
-                    wp.atomic_add(grid_f, gi, gj, gk, e.f)
-            j += bd
+                    touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
+                if touched:
+                    if wp.static(with_mass):
+                        wp.atomic_add(grid_m, gi, gj, gk, e.m)
+                    wp.atomic_add(grid_p, gi, gj, gk, e.p)
+                    if wp.static(with_force):
+                        wp.atomic_add(grid_f, gi, gj, gk, e.f)
+                j += bd
 
-    return p2g_block
-
+    return p2g
 
 @functools.cache
 def make_affine_from_gradient(prec: Precision, shape: ShapeFunction):

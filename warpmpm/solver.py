@@ -115,7 +115,7 @@ class SolverConfig:
             with them) reach the grid: ``"atomic"``, one global atomic per particle, node and
             component; ``"block"``, each thread block of ``block_dim`` particles first sums its
             contributions in shared memory over a small box of nodes and adds each touched
-            node once (:func:`warpmpm.kernels.make_p2g_block`; it pays only with the particles
+            node once (:func:`warpmpm.kernels.make_p2g` with a block region; it pays only with the particles
             sorted by cell, as they are on CUDA by default). None: ``"atomic"``. Same results
             up to the order of the floating-point additions.
         block_dim: threads per block of the ``"block"`` scatter (32 to 1024). On the CPU a block
@@ -495,14 +495,15 @@ class Simulation:
 
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
+            inputs = inputs[:6] + [st.n] + inputs[6:]
             if self._block_region is None:
                 launch(K.make_p2g(P, self.shape, with_mass, with_force, apic), st.n, inputs)
                 return
-            kernel = K.make_p2g_block(P, self.shape, with_mass, with_force, apic, self._block_region)
+            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region)
             bd = cfg.block_dim
             kernels.append(kernel)
-            prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs[:6] + [st.n] + inputs[6:],
-                                  device=dev, block_dim=bd, record_cmd=True).launch)
+            prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs, device=dev, block_dim=bd,
+                                  record_cmd=True).launch)
 
         def fold(grid_m, grid_a, grid_b=None):
             # the ghost layers of constrained faces onto the grid, axis by axis (method of images)
