@@ -92,3 +92,17 @@ def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():
 def test_block_scatter_settings_are_checked(bad, match):
     with pytest.raises((ValueError, TypeError), match=match):
         mpm.SolverConfig(**bad)
+
+
+def test_block_region_fits_shared_memory():
+    """The box of a block-summed scatter is capped to the shared memory a block may take
+    (40 KB: 48 KB is CUDA's default limit per block): float64, B-spline, 1024 threads would
+    need 5 × 5 × 132 nodes uncapped."""
+    from warpmpm.kernels import BlockRegion
+
+    full = BlockRegion.for_block(1024, 3, 8, (200, 200, 200))
+    assert full == (5, 5, 132)
+    capped = BlockRegion.for_block(1024, 3, 8, (200, 200, 200), max_nodes=40960 // 56)
+    assert capped[0] * capped[1] * capped[2] * 56 <= 40960 and capped[0] == 5 and capped[1] == 5
+    with pytest.raises(ValueError, match="scatter='atomic'"):
+        BlockRegion.for_block(128, 3, 8, (200, 200, 200), max_nodes=50)

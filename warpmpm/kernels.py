@@ -167,14 +167,16 @@ class BlockRegion(tuple):
     in shared memory, and its offset from the block's first particle's stencil base."""
 
     @staticmethod
-    def for_block(block_dim: int, stencil: int, particles_per_cell: int, nodes: tuple[int, int, int]) -> "BlockRegion":
+    def for_block(block_dim: int, stencil: int, particles_per_cell: int, nodes: tuple[int, int, int],
+                  max_nodes: int | None = None) -> "BlockRegion":
         """The region for ``block_dim`` consecutive particles sorted by cell (z fastest, then y,
         then x: the key of :mod:`warpmpm.sorting`), ``particles_per_cell`` to a cell, on a
         padded grid of ``nodes``: one node of slack before the first stencil and after the
         last along every axis (particles drift between sorts), the cells a block spans along z,
         and, where that covers all of z, the rows it spans along y. Particles whose stencil
         leaves the region are scattered straight to the grid, so any region is correct; a
-        good one only makes that rare."""
+        good one only makes that rare. ``max_nodes`` caps the region's node count (the
+        shared memory a block may take): y-rows, then z-nodes, are dropped until it fits."""
         cells = -(-int(block_dim) // max(1, int(particles_per_cell)))  # cells a block spans
         rz = stencil + 1 + cells
         ry = stencil + 2
@@ -182,7 +184,16 @@ class BlockRegion(tuple):
             rz = nodes[2]
             ry = min(nodes[1], stencil + 2 + -(-cells // max(1, nodes[2] - 1)))
         rx = min(nodes[0], stencil + 2)
-        return BlockRegion((int(rx), int(min(ry, nodes[1])), int(rz)))
+        ry = min(ry, nodes[1])
+        if max_nodes is not None:
+            while rx * ry * rz > max_nodes and ry > min(nodes[1], stencil + 2):
+                ry -= 1
+            while rx * ry * rz > max_nodes and rz > min(nodes[2], stencil + 2):
+                rz -= 1
+            if rx * ry * rz > max_nodes:
+                raise ValueError(f"a block-summed scatter needs at least {rx * ry * rz} nodes of shared memory, "
+                                 f"more than the {max_nodes} allowed: use scatter='atomic'")
+        return BlockRegion((int(rx), int(ry), int(rz)))
 
 
 @functools.cache

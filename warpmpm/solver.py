@@ -309,7 +309,10 @@ class Simulation:
             # particles per cell from the mean particle volume (a block's span of cells)
             vol = np.concatenate([smp["volume"] for smp in samples])
             ppc = max(1, int(round(grid.cell_size**3 / float(np.mean(vol)))))
-            self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes)
+            # at most 40 KB of shared memory a block (48 KB is the default limit per block on CUDA)
+            per_node = 7 * np.dtype(P.numpy).itemsize
+            self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes,
+                                                         max_nodes=40960 // per_node)
         self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
         self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
         self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
