@@ -4,7 +4,7 @@
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [lean]      (lean: the target rows only, ~4 min, no tests)
-set -u
+set -u -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
@@ -15,22 +15,22 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
   if [ -n "$lean" ]; then  # the figures the targets name, nothing else (about 4 min)
-    echo "== 2^23 particles, USL: simple, optimised, block; ledger on; float64"
-    timeout 150 $tp --sizes 23 --variants simple optimised block --json "$OUT/variants.json" 2>&1 | tail -5
+    echo "== 2^23 particles, USL, float32, ledger off: simple, optimised, block; then optimised with ledger on/off, float32/float64"
+    timeout 150 $tp --sizes 23 --variants simple optimised block --json "$OUT/variants.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \
-        --json "$OUT/precision.json" 2>&1 | tail -6
+        --json "$OUT/precision.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --json "$OUT/variants.json" 2>&1 | tail -7
+  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --json "$OUT/variants.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
   timeout 100 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised block \
-      --json "$OUT/precision.json" 2>&1 | tail -9
+      --json "$OUT/precision.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
   echo "== sizes"
-  timeout 80 $tp --sizes 15 18 21 24 --variants optimised block --json "$OUT/sizes.json" 2>&1 | tail -9
+  timeout 80 $tp --sizes 15 18 21 24 --variants optimised block --json "$OUT/sizes.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
   echo "== materials (2^21 particles, float32, ledger off)"
-  timeout 50 $tp --sizes 21 --materials hypoelastic j2 viscoelastic --json "$OUT/materials.json" 2>&1 | tail -5
+  timeout 50 $tp --sizes 21 --materials hypoelastic j2 viscoelastic --json "$OUT/materials.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
   echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block scatter, ledger identities)"
   tests="tests/test_core.py tests/test_block_scatter.py tests/test_periodic.py tests/test_energy.py tests/test_footprint.py"
-  timeout 100 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8
+  timeout 100 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
 } 2>&1 | tee "$log"

@@ -50,13 +50,13 @@ def main(argv=None):
     ap.add_argument("--device", default=None)
     ap.add_argument("--scene", default="bar", choices=["bar", "cantilever"])
     ap.add_argument("--precision", default="float64", choices=["float32", "float64"])
-    ap.add_argument("--mode", type=int, default=5)
+    ap.add_argument("--mode", type=int, default=5, help="bar mode (the bar only)")
     ap.add_argument("--periods", type=float, default=None, help="periods run (bar: 10, cantilever: 2)")
     ap.add_argument("--schemes", nargs="+", default=None, help="bar: USF USL; cantilever: MUSL USF")
     ap.add_argument("--cells", type=int, nargs="+", default=None)
     ap.add_argument("--ppc", type=int, nargs="+", default=None)
     ap.add_argument("--dt-fractions", type=float, nargs="+", default=None)
-    ap.add_argument("--full", action="store_true", help="wider sweep: cells 25..200, ppc 1..3, Δt 0.4..0.05")
+    ap.add_argument("--full", action="store_true", help="wider sweep: cells 25..200, ppc 1..3, Δt 0.4..0.05 (the bar only)")
     ap.add_argument("--out", default="results/speed_vs_error")
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -93,6 +93,9 @@ def main(argv=None):
 
 def cantilever_sweep(args):
     """The cantilever rows: one run per scheme × cells across h × ppc × Δt fraction."""
+    if args.full or args.mode != 5:
+        raise SystemExit("--full and --mode are for the bar; give the cantilever's sweep with --cells, --ppc, "
+                         "--dt-fractions and --schemes")
     periods = args.periods or 2.0
     args.periods = periods
     rows = []

@@ -107,13 +107,19 @@ def main(argv=None):
                     help="hypoelastic, or any name from the materials package with default-constructible test parameters")
     ap.add_argument("--json", default=None)
     ap.add_argument("--cold-cache", action="store_true",
-                    help="start from an empty kernel cache (a temporary folder), so 'first s' includes compilation")
+                    help="start from an empty kernel cache (a temporary folder, removed at exit), so 'setup s' "
+                         "includes code generation and compilation")
     args = ap.parse_args(argv)
     if args.cold_cache:  # before Warp initialises: it reads the cache path then
         import os
         import tempfile
 
-        os.environ["WARP_CACHE_PATH"] = tempfile.mkdtemp(prefix="warpmpm-cold-cache-")
+        import atexit
+        import shutil
+
+        cold = tempfile.mkdtemp(prefix="warpmpm-cold-cache-")
+        atexit.register(shutil.rmtree, cold, ignore_errors=True)
+        os.environ["WARP_CACHE_PATH"] = cold
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 reads log_level
         wp.config.log_level = wp.LOG_WARNING

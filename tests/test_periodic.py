@@ -104,3 +104,100 @@ def test_periodic_face_prescribes_no_velocity():
 def test_periodic_faces_need_the_linear_hat(shape):
     with pytest.raises(ValueError, match="periodic faces work with shape_function='linear'"):
         periodic_bar("cpu", "USL", shape_function=shape)
+
+
+def test_periodic_faces_keep_particles_under_the_remove_policy(device):
+    """With out_of_grid="remove", a particle crossing a periodic face wraps around: nothing is
+    removed and the mass stays."""
+    sim = periodic_bar(device, "USL", out_of_grid="remove")
+    mass = float(np.sum(sim.particles()["mass"]))
+    sim.run(200)  # the bar drifts 0.3 a time unit: its last columns cross the faces
+    assert sim.removed == 0
+    assert float(np.sum(sim.particles()["mass"])) == pytest.approx(mass, rel=1e-12)
+
+
+@pytest.mark.parametrize("lower,dx,cells", [(0.5, 1 / 16, 16), (0.3, 0.1, 10), (0.0, 0.1, 10)])
+def test_wrapped_float32_positions_stay_inside_the_grid(lower, dx, cells):
+    """Positions a few ulps past either face, wrapped in float32 (the default precision), land
+    where the next scatter finds them inside the grid (lower + u may round onto the upper face)."""
+    from warpmpm import kernels as K
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+    import warp as wp
+
+    P = get_precision("float32")
+    f32 = np.float32
+    L = dx * cells
+    xs = []
+    for start in (f32(lower), f32(lower + L)):
+        c = start
+        for _ in range(40):
+            c = np.nextafter(c, f32(-1e9))
+            xs.append(c)
+    for start in (f32(lower + L),):
+        c = start
+        for _ in range(40):
+            xs.append(c)
+            c = np.nextafter(c, f32(1e9))
+    n = len(xs)
+    pos = np.zeros((n, 3), dtype=f32)
+    pos[:, 0] = xs
+    pos[:, 1:] = f32(0.5 * dx)
+    x = wp.array(pos, dtype=P.vec3, device="cpu")
+    wp.launch(K.make_wrap_positions(P, (True, False, False)), n,
+              [x, P.vec3(lower, 0.0, 0.0), P.vec3(L, dx, dx), P.scalar(1.0 / dx), P.vec3(cells, 1, 1)], device="cpu")
+    nodes = (cells + 1, 2, 2)
+    g = [wp.zeros(nodes, dtype=P.scalar), wp.zeros(nodes, dtype=P.vec3), wp.zeros(nodes, dtype=P.vec3)]
+    status = wp.zeros(K.STATUS_SIZE, dtype=wp.int32)
+    arr = lambda a, t: wp.array(a, dtype=t, device="cpu")
+    wp.launch(K.make_p2g(P, get_shape_function("linear", P), True, False), n,
+              [x, arr(np.zeros((n, 3)), P.vec3), arr(np.ones(n), P.scalar), None, None, None, n,
+               P.vec3(lower, 0.0, 0.0), P.scalar(1.0 / dx), *g, status], device="cpu")
+    assert status.numpy()[K.STATUS_OUT_OF_GRID] == 0
+    assert float(np.sum(g[0].numpy())) == pytest.approx(n, rel=1e-6)
+
+
+@pytest.mark.parametrize("axes,scheme", [((True, True, False), "USL"), ((True, True, True), "USL"),
+                                         ((True, True, True), "MUSL")])
+def test_periodic_box_is_invariant_under_a_shift_by_whole_cells(axes, scheme):
+    """Two and three periodic axes (the folds compose at edges and corners): a velocity field
+    and the same field shifted by whole cells give the same motion, shifted, to round-off; the
+    ledger's Eq. 18 = Eq. 24 holds; with three periodic axes momentum is conserved."""
+    n, dx = (8, 8, 6), 0.25
+    Lv = np.array(n) * dx
+    k = 2 * math.pi / Lv
+
+    def run(shift):
+        def v(x):
+            y = x - shift
+            out = np.zeros_like(x)
+            out[:, 0] = 0.2 + 0.02 * np.sin(k[1] * y[:, 1]) + 0.01 * np.sin(k[0] * y[:, 0])
+            out[:, 1] = 0.15 + 0.02 * np.sin(k[2] * y[:, 2]) * axes[2] + 0.01 * np.cos(k[0] * y[:, 0])
+            out[:, 2] = (-0.1 + 0.02 * np.sin(k[0] * y[:, 0]) * np.cos(k[1] * y[:, 1])) * axes[2]
+            return out
+
+        faces = {}
+        for a, name in enumerate("xyz"):
+            faces[name + "-"] = faces[name + "+"] = "periodic" if axes[a] else "roller"
+        body = mpm.Body(mpm.Box((0, 0, 0), tuple(Lv)), Hypoelastic(E=10.0, nu=0.3), 1.0, ppc=2, velocity=v)
+        sim = mpm.Simulation(mpm.Grid(dx, n, boundaries=faces), [body],
+                             mpm.SolverConfig(scheme=scheme, precision="float64", energy=True, device="cpu"))
+        X0 = sim.particles()["x"]
+        p0 = sim.particles()
+        sim.run(150)
+        return X0, p0, sim.particles(), sim.ledger
+
+    s = np.array([3, 5, 2 if axes[2] else 0]) * dx
+    XA, pa0, pa, ledger = run(np.zeros(3))
+    XB, _, pb, _ = run(s)
+    key = {tuple(np.round(np.mod(x, Lv) / dx * 4).astype(int)): i for i, x in enumerate(XA)}
+    idx = np.array([key[tuple(np.round(np.mod(x - s, Lv) / dx * 4).astype(int))] for x in XB])
+    assert np.max(np.abs(np.mod(pb["x"] - s - pa["x"][idx] + Lv / 2, Lv) - Lv / 2)) < 1e-12
+    assert np.max(np.abs(pb["v"] - pa["v"][idx])) < 1e-12
+    assert np.max(np.abs(pb["stress"] - pa["stress"][idx])) < 1e-10 * np.max(np.abs(pa["stress"]))
+    t = ledger.terms()
+    assert np.max(np.abs(t["interpolation"] - t["interpolation_eq24"])) < 1e-13 * ledger.energy_initial
+    if all(axes):
+        P0 = np.sum(pa0["mass"][:, None] * pa0["v"], axis=0)
+        P1 = np.sum(pa["mass"][:, None] * pa["v"], axis=0)
+        assert np.max(np.abs(P1 - P0)) < 1e-12 * np.sum(pa["mass"])

@@ -234,8 +234,10 @@ _COMPONENTS = {"xx": (0, 0), "yy": (1, 1), "zz": (2, 2), "yz": (1, 2), "xz": (0,
 register_field("velocity", lambda fr: fr.v, "velocity", "particle velocity v (vector)", "velocity")
 register_field("speed", lambda fr: np.linalg.norm(fr.v.astype(np.float64), axis=1), "velocity",
                "velocity magnitude |v|", "speed")
+# with periodic faces x is the wrapped position: the displacement jumps by the period where a
+# particle came back through the opposite face
 register_field("displacement", lambda fr: fr.x.astype(np.float64) - fr.x_initial, "length",
-               "displacement x - x(0) (vector)", "displacement")
+               "displacement x - x(0) (vector; with periodic faces, of the wrapped position)", "displacement")
 register_field("displacement_magnitude", lambda fr: np.linalg.norm(fr.x.astype(np.float64) - fr.x_initial, axis=1),
                "length", "displacement magnitude |x - x(0)|", "displacement magnitude")
 register_field("von_mises", _von_mises, "stress", "von Mises stress sqrt(3/2 s:s)", "von Mises stress")

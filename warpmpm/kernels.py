@@ -555,7 +555,7 @@ def make_wrap_positions(prec: Precision, periodic: tuple[bool, bool, bool]):
     scalar, vec3 = prec.scalar, prec.vec3
 
     @wp.kernel(**_KERNEL)
-    def wrap_positions(x: wp.array(dtype=vec3), lower: vec3, extent: vec3):
+    def wrap_positions(x: wp.array(dtype=vec3), lower: vec3, extent: vec3, inv_dx: scalar, cells: vec3):
         p = wp.tid()
         xp = x[p]
         for a in range(3):
@@ -566,7 +566,11 @@ def make_wrap_positions(prec: Precision, periodic: tuple[bool, bool, bool]):
                     u = u - extent[a]
                 if u < scalar(0.0):
                     u = scalar(0.0)
-                xp[a] = lower[a] + u
+                xa = lower[a] + u
+                # p2g's in-grid test, evaluated as stencil_base does: lower + u may round onto the upper face
+                if not ((xa - lower[a]) * inv_dx < cells[a]):
+                    xa = lower[a]
+                xp[a] = xa
         x[p] = xp
 
     return wrap_positions
@@ -814,7 +818,7 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
 
 
 def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_ledger: bool, want_grad1: bool,
-                    track_vmax: bool, remove_out: bool, track_error: bool = False):
+                    track_vmax: bool, remove_out: bool, track_error: bool = False, periodic: tuple = (False, False, False)):
     """``wp.func`` doing the gather at one particle: the transfer's new velocity, x¹, the
     ledger's point terms and the removal of a particle leaving the grid. Returns (removed, ∇v¹).
 
@@ -881,6 +885,9 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
         removed = False
         if wp.static(remove_out):
             xg1, b1 = stencil_base(xp1, origin, inv_dx)
+            for a in range(3):  # a periodic axis has no outside: wrap_positions brings x back
+                if wp.static(periodic[0]) and a == 0 or wp.static(periodic[1]) and a == 1 or wp.static(periodic[2]) and a == 2:
+                    xg1[a] = scalar(0.5)
             removed = not stencil_inside(xg1, nodes)
         if removed:
             x1[p] = xp
@@ -965,7 +972,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
 
 @functools.cache
 def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vmax: bool = False,
-             remove_out: bool = False, transfer: str = "flip", track_error: bool = False):
+             remove_out: bool = False, transfer: str = "flip", track_error: bool = False, periodic: tuple = (False, False, False)):
     """Gather: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12) and the particle velocity by the ``transfer``
     (FLIP increments of Eq. 13 by default; see ``_g2p_point_func``). With ``with_ledger``:
     point kinetic energies (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum),
@@ -973,7 +980,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
     on the particle now (the one that made the forces)."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error, periodic)
 
     @wp.kernel(**_KERNEL)
     def g2p(
@@ -1150,13 +1157,13 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
 @functools.cache
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, update_volume: bool, with_ledger: bool,
                     track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
-                    strain_limit: float | None = None, track_error: bool = False):
+                    strain_limit: float | None = None, track_error: bool = False, periodic: tuple = (False, False, False)):
     """The gather (``make_g2p``) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off."""
     vec3, mat33, scalar = prec.vec3, prec.mat33, prec.scalar
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic)
     apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger,
                                       (remove_out or track_error) and with_ledger, strain_limit)
 

@@ -536,7 +536,7 @@ class Simulation:
             if periodic_axes:
                 lower = P.vec3(*self.grid.lower)
                 launch(K.make_wrap_positions(P, tuple(self.grid.periodic)), st.n,
-                       [x, lower, P.vec3(*(self.grid.upper - self.grid.lower))])
+                       [x, lower, P.vec3(*(self.grid.upper - self.grid.lower)), inv_dx, P.vec3(*self.grid.cells)])
 
         stages = list(self.scheme.stages)
         kinds = [stg.kind for stg in stages]
@@ -584,14 +584,14 @@ class Simulation:
                     for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                         kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
                                                  cfg.adaptive_dt, self._removing, transfer,
-                                                 cfg.strain_increment_limit, cfg.particle_error)
+                                                 cfg.strain_increment_limit, cfg.particle_error, tuple(self.grid.periodic))
                         launch(kern, count, [start, x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin,
                                              inv_dx, dt, alpha, P.scalar(nxt.fraction), st.mass, st.stress, st.volume,
                                              q, mk.params, self._vmax, self._energy_p, self._step_dev, lrows,
                                              E.LFORM_EARLY if i + 1 < i_force else E.LFORM_LATE, self._status])
                 else:
                     launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing, transfer,
-                                      cfg.particle_error), st.n,
+                                      cfg.particle_error, tuple(self.grid.periodic)), st.n,
                            [x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin, inv_dx, dt, alpha,
                             st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
                             lrows, self._status])
