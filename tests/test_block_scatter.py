@@ -106,3 +106,69 @@ def test_block_region_fits_shared_memory():
     assert capped[0] * capped[1] * capped[2] * 56 <= 40960 and capped[0] == 5 and capped[1] == 5
     with pytest.raises(ValueError, match="scatter='atomic'"):
         BlockRegion.for_block(128, 3, 8, (200, 200, 200), max_nodes=50)
+
+
+def test_block_scatter_with_cpu_blocks_handles_every_variant_and_stray_particle():
+    """With 32- and 64-lane CPU blocks: unsorted particles, particles outside the grid and a
+    NaN position, a particle count that is no multiple of the block, every variant (mass,
+    fused force, APIC) and both stencils give the atomic scatter's grid to round-off and the
+    same out-of-grid count; a whole MUSL run on a periodic bar, unsorted and sorted, matches
+    the atomic run to round-off. Run apart: the setting changes how CPU kernels build."""
+    script = textwrap.dedent("""
+        import sys
+        import numpy as np, warp as wp
+        wp.config.quiet = True
+        wp.config.log_level = wp.LOG_WARNING
+        wp.config.enable_cpu_blocks = True
+        sys.path.insert(0, "tests")
+        from warpmpm import kernels as K
+        from warpmpm.precision import get_precision
+        from warpmpm.shape import get_shape_function
+        from test_periodic import periodic_bar
+        P = get_precision("float64")
+        rng = np.random.default_rng(7)
+        nodes, n, h = (10, 7, 12), 1500, 0.1
+        worst = 0.0
+        arr = lambda a, t: wp.array(a, dtype=t, device="cpu")
+        for name in ("linear", "quadratic"):
+            sh = get_shape_function(name, P)
+            shp = tuple(k + 2 * sh.pad for k in nodes)
+            x = rng.uniform(0.0, 1.0, (n, 3)) * (np.array(nodes) - 1.001) * h + sh.pad * h
+            x[::97] = -0.5  # outside
+            x[5] = np.nan
+            for flags in ((True, True, True), (True, False, False), (False, False, True), (True, True, False)):
+                ins = [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
+                       arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
+                       arr(rng.normal(size=(n, 3, 3)), P.mat33)]
+                res = []
+                for bd in (0, 64, 32):
+                    g = [wp.zeros(shp, dtype=P.scalar), wp.zeros(shp, dtype=P.vec3), wp.zeros(shp, dtype=P.vec3)]
+                    st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32)
+                    tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h)] + g + [st]
+                    if bd:
+                        reg = K.BlockRegion.for_block(bd, sh.stencil, 8, shp)
+                        wp.launch(K.make_p2g(P, sh, *flags, reg), -(-n // bd) * bd, ins + [n] + tail, block_dim=bd)
+                    else:
+                        wp.launch(K.make_p2g(P, sh, *flags), n, ins + [n] + tail)
+                    res.append(([a.numpy() for a in g], st.numpy()[:2].tolist()))
+                for g, s in res[1:]:
+                    assert s == res[0][1] and s[0] > 0, (s, res[0][1])
+                    for a, b in zip(res[0][0], g):
+                        if np.max(np.abs(a)) > 0:
+                            worst = max(worst, float(np.max(np.abs(a - b)) / np.max(np.abs(a))))
+        sim_worst = 0.0
+        for sort in (0, 3):
+            out = []
+            for scatter in ("atomic", "block"):
+                sim = periodic_bar("cpu", "MUSL", scatter=scatter, block_dim=32, sort_interval=sort)
+                sim.run(100)
+                out.append(sim.particles())
+            for k in ("x", "v", "stress"):
+                sim_worst = max(sim_worst, float(np.max(np.abs(out[0][k] - out[1][k])) / np.max(np.abs(out[0][k]))))
+        print(worst, sim_worst)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=900,
+                       env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    worst, sim_worst = (float(v) for v in r.stdout.split()[-2:])
+    assert worst < 1e-13 and sim_worst < 1e-12
