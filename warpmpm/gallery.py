@@ -104,6 +104,14 @@ def _plt():
     return plt
 
 
+def _save_signal(fig, directory: str) -> list[str]:
+    """Write a scene's signal figure as ``signal.png`` in ``directory`` and close it."""
+    path = os.path.join(directory, "signal.png")
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return [path]
+
+
 def _com_velocity(sim, axis: int):
     t = sim.ledger.terms()
     mass = float(np.sum(sim.particles()["mass"], dtype=np.float64))
@@ -144,10 +152,7 @@ def _bar_setup(a) -> Setup:
         ax.set_title(f"axial bar, mode {sc.mode}")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        path = os.path.join(directory, "signal.png")
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return [path]
+        return _save_signal(fig, directory)
 
     return Setup(sc.grid, sc.bodies, sc.config, SCENE_UNITS, sc.period, 10.0,
                  View(field="velocity", component="x", cmap="coolwarm", symmetric=True, view_vector=(0.35, -1.0, 0.55),
@@ -216,10 +221,7 @@ def _cantilever_plot(sc, title):
         b.set_ylabel("tip deflection [mm]")
         b.legend(fontsize=8)
         b.grid(alpha=0.3)
-        path = os.path.join(directory, "signal.png")
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return [path]
+        return _save_signal(fig, directory)
 
     return plot
 
@@ -288,10 +290,7 @@ def _cube_setup(a) -> Setup:
             axx.legend(fontsize=8)
             axx.grid(alpha=0.3)
         ax.set_title("free cube: torsion + spin + drift")
-        path = os.path.join(directory, "signal.png")
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return [path]
+        return _save_signal(fig, directory)
 
     return Setup(sc.grid, sc.bodies, sc.config, sc.units, sc.period, 5.0,
                  View(field="speed", cmap="plasma", view_vector=(1.0, -1.4, 0.9), zoom=1.5,

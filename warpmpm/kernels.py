@@ -429,6 +429,21 @@ def make_fold(prec: Precision, with_mass: bool, with_second: bool = False):
     """
     scalar, vec3 = prec.scalar, prec.vec3
 
+    @wp.func
+    def fold_vector(grid: wp.array3d(dtype=vec3), g: wp.vec3i, mask: int, f: wp.vec3i, r: wp.vec3i):
+        # ghost g onto its mirror r (sign −1 for a constrained component, which also puts 2× on
+        # the face node f), then zero the ghost
+        vg = grid[g[0], g[1], g[2]]
+        to_r = vg
+        to_f = vec3()
+        for d in range(3):
+            if (mask >> d) & 1:
+                to_r[d] = -vg[d]
+                to_f[d] = scalar(2.0) * vg[d]
+        wp.atomic_add(grid, r[0], r[1], r[2], to_r)
+        wp.atomic_add(grid, f[0], f[1], f[2], to_f)
+        grid[g[0], g[1], g[2]] = vec3()
+
     @wp.kernel(**_KERNEL)
     def fold(
         axis: int,
@@ -446,27 +461,9 @@ def make_fold(prec: Precision, with_mass: bool, with_second: bool = False):
         if wp.static(with_mass):
             wp.atomic_add(grid_m, r[0], r[1], r[2], grid_m[i, j, k])
             grid_m[i, j, k] = scalar(0.0)
-        va = grid_a[i, j, k]
-        to_r = va
-        to_f = vec3()
-        for d in range(3):
-            if (mask >> d) & 1:
-                to_r[d] = -va[d]
-                to_f[d] = scalar(2.0) * va[d]
-        wp.atomic_add(grid_a, r[0], r[1], r[2], to_r)
-        wp.atomic_add(grid_a, f[0], f[1], f[2], to_f)
-        grid_a[i, j, k] = vec3()
+        fold_vector(grid_a, wp.vec3i(i, j, k), mask, f, r)
         if wp.static(with_second):
-            vb = grid_b[i, j, k]
-            to_r = vb
-            to_f = vec3()
-            for d in range(3):
-                if (mask >> d) & 1:
-                    to_r[d] = -vb[d]
-                    to_f[d] = scalar(2.0) * vb[d]
-            wp.atomic_add(grid_b, r[0], r[1], r[2], to_r)
-            wp.atomic_add(grid_b, f[0], f[1], f[2], to_f)
-            grid_b[i, j, k] = vec3()
+            fold_vector(grid_b, wp.vec3i(i, j, k), mask, f, r)
 
     return fold
 
@@ -495,6 +492,11 @@ def make_unfold(prec: Precision):
 
     return unfold
 
+
+
+def _axis_bits(axes) -> int:
+    """Bit a set for each true entry of ``axes`` (three bools): a compile-time constant."""
+    return sum(1 << a for a in range(3) if axes[a])
 
 @functools.cache
 def make_periodic_fold(prec: Precision, with_mass: bool, with_second: bool = False):
@@ -553,13 +555,14 @@ def make_wrap_positions(prec: Precision, periodic: tuple[bool, bool, bool]):
     """Bring positions that left the domain along a periodic axis back into [lower, upper)
     (length): x ← x − L floor((x − lower)/L), L the domain's extent along the axis."""
     scalar, vec3 = prec.scalar, prec.vec3
+    PERIODIC = _axis_bits(periodic)
 
     @wp.kernel(**_KERNEL)
     def wrap_positions(x: wp.array(dtype=vec3), lower: vec3, extent: vec3, inv_dx: scalar, cells: vec3):
         p = wp.tid()
         xp = x[p]
         for a in range(3):
-            if wp.static(periodic[0]) and a == 0 or wp.static(periodic[1]) and a == 1 or wp.static(periodic[2]) and a == 2:
+            if (PERIODIC >> a) & 1:
                 u = xp[a] - lower[a]
                 u = u - extent[a] * wp.floor(u / extent[a])
                 if u >= extent[a]:  # rounding of a tiny negative u
@@ -841,6 +844,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
     α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
+    PERIODIC = _axis_bits(periodic)  # a periodic axis has no outside
     S_ERR, W_ERR = shape.stencil, shape.weight
     if track_error and not (with_ledger and transfer == "flip"):
         raise ValueError("per-particle energy errors need the energy ledger and the FLIP transfer")
@@ -885,8 +889,8 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
         removed = False
         if wp.static(remove_out):
             xg1, b1 = stencil_base(xp1, origin, inv_dx)
-            for a in range(3):  # a periodic axis has no outside: wrap_positions brings x back
-                if wp.static(periodic[0]) and a == 0 or wp.static(periodic[1]) and a == 1 or wp.static(periodic[2]) and a == 2:
+            for a in range(3):  # wrap_positions brings x back along a periodic axis
+                if (PERIODIC >> a) & 1:
                     xg1[a] = scalar(0.5)
             removed = not stencil_inside(xg1, nodes)
         if removed:

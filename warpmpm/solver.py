@@ -498,7 +498,6 @@ class Simulation:
 
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
-            inputs = inputs[:6] + [st.n] + inputs[6:]
             if self._block_region is None:
                 launch(K.make_p2g(P, self.shape, with_mass, with_force, apic), st.n, inputs)
                 return
@@ -554,7 +553,7 @@ class Simulation:
             lform = E.LFORM_EARLY if i < i_force else E.LFORM_LATE
             if stage.kind == "p2g":
                 prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
-                scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, origin, inv_dx,
+                scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, st.n, origin, inv_dx,
                                            self._grid_m, self._grid_v0, self._grid_v1, self._status])
                 fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
             elif stage.kind == "grid_velocity":
@@ -598,7 +597,7 @@ class Simulation:
                 wrap(x1)
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
-                scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, origin, inv_dx, self._grid_m,
+                scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, st.n, origin, inv_dx, self._grid_m,
                                        self._grid_vt, None, self._status])
                 fold(None, self._grid_vt)
                 launch(K.make_grid_velocity(P, self._has_bc), nodes,
