@@ -1,0 +1,109 @@
+"""Every kernel a scene launches compiles for CUDA, on a machine without a GPU.
+
+The CPU runs of the suite exercise Warp's CPU code path only; code that is valid C++ but not
+valid CUDA (tile primitives, shared memory, atomics on struct fields, a ``wp.static`` branch
+taken only on CUDA) would show first on a GPU machine. Warp ships NVRTC, which compiles CUDA
+without a driver: these tests record every kernel the solver launches in a few CPU steps of
+scenes that between them take every specialisation (schemes, precisions, shape functions,
+transfers, the three materials, ledger on/off, block scatter, sorting, fixed, moving and
+periodic faces, particle removal) and compile each kernel's module for sm_90 (H100/H200).
+They run where no CUDA device is present (on a GPU the CUDA tests run the kernels for real)
+and skip where Warp has no NVRTC."""
+
+import os
+
+import numpy as np
+import pytest
+import warp as wp
+
+import materials
+import warpmpm as mpm
+from warpmpm.scenes import simple_shear_scene
+
+from test_core import random_block
+
+ARCH = 90  # H100 / H200
+
+
+def _nvrtc_archs():
+    runtime = getattr(getattr(wp, "_src", None), "context", None)
+    runtime = getattr(runtime, "runtime", None)
+    return set(getattr(runtime, "nvrtc_supported_archs", ()) or ())
+
+
+pytestmark = [
+    pytest.mark.skipif(wp.is_cuda_available(), reason="a CUDA device is present: the CUDA tests run the kernels"),
+    pytest.mark.skipif(ARCH not in _nvrtc_archs(), reason=f"this Warp build has no NVRTC for sm_{ARCH}"),
+]
+
+
+def _two_materials(precision, **cfg):
+    """A J2 body beside a viscoelastic one, each with its internal variables."""
+    grid = mpm.Grid(cell_size=1.0, cells=(10, 6, 6))
+
+    def velocity(x):
+        return 0.01 * (x - 5.0)
+
+    bodies = [
+        mpm.Body(mpm.Box((1.0, 1.0, 1.0), (4.0, 5.0, 5.0)),
+                 materials.J2Plasticity(E=1e3, nu=0.3, yield_stress=0.5, isotropic_hardening=10.0),
+                 density=1.0, ppc=2, velocity=velocity),
+        mpm.Body(mpm.Box((6.0, 1.0, 1.0), (9.0, 5.0, 5.0)),
+                 materials.Viscoelastic(E=1e3, nu=0.3, weights=(0.3, 0.2), times=(0.1, 1.0)),
+                 density=1.0, ppc=2, velocity=velocity),
+    ]
+    return mpm.Simulation(grid, bodies, mpm.SolverConfig(precision=precision, device="cpu", cfl=0.2, **cfg))
+
+
+def _shear(**cfg):
+    sc = simple_shear_scene(device="cpu")
+    from dataclasses import replace
+    return mpm.Simulation(sc.grid, sc.bodies, replace(sc.config, **cfg))
+
+
+SCENES = {
+    # the standard scene's kernels: fused USL, sorted, block scatter, ledger, adaptive Δt
+    "usl-f32-block-sorted-ledger": lambda: random_block("cpu", "USL", "float32", energy=True, scatter="block",
+                                                        sort_interval=2, adaptive_dt=True),
+    "usl-f32-atomic": lambda: random_block("cpu", "USL", "float32"),
+    "musl-f64-apic-bspline-unfused": lambda: random_block("cpu", "MUSL", "float64", energy=True, transfer="APIC",
+                                                          shape_function="quadratic", fuse=False),
+    "usf-ugimp-blend-block": lambda: random_block("cpu", "USF", "float32", shape_function="ugimp",
+                                                  flip_fraction=0.9, scatter="block"),
+    "usavg-remove-particle-error": lambda: random_block("cpu", "USAVG", "float64", energy=True,
+                                                        out_of_grid="remove", particle_error=True, sort_interval=2),
+    "j2-viscoelastic-ledger": lambda: _two_materials("float32", energy=True, scheme="MUSL"),
+    "j2-viscoelastic-f64-block": lambda: _two_materials("float64", scatter="block"),
+    "periodic-moving-lid-block": lambda: _shear(scatter="block", sort_interval=2),
+}
+
+
+@pytest.fixture(scope="module")
+def module_dir():
+    path = os.path.join(wp.config.kernel_cache_dir or ".", f"warpmpm-aot-sm{ARCH}")
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+@pytest.mark.parametrize("scene", list(SCENES))
+def test_every_launched_kernel_compiles_for_cuda(scene, module_dir, monkeypatch):
+    launched = []
+    real_launch = wp.launch
+
+    def recording_launch(kernel, *args, **kwargs):
+        launched.append(kernel)
+        return real_launch(kernel, *args, **kwargs)
+
+    monkeypatch.setattr(wp, "launch", recording_launch)
+    sim = SCENES[scene]()
+    sim.run(3)
+    assert np.all(np.isfinite(sim.particles()["x"]))
+    modules = {id(k.module): k.module for k in launched}
+    assert len(modules) >= 4, [k.key for k in launched]  # the step's kernels were recorded
+    failures = []
+    for module in modules.values():
+        try:
+            wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=True)
+        except Exception as e:  # report every module that fails, not only the first
+            failures.append(f"{module.name}: {type(e).__name__}: {str(e)[-2000:]}")
+    assert not failures, "\n\n".join(failures)
