@@ -3,7 +3,10 @@
 # the materials rows and the CUDA tests.
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
-#   bash benchmarks/gpu_session.sh [lean]      (lean: the target rows only, ~4 min, no tests)
+#   bash benchmarks/gpu_session.sh [lean|extra]
+#     lean:  the target rows only, ~4 min, no tests
+#     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
+#            float32 and float64, PNGs and JSON in $OUT) and the materials_speed table, ~5 min
 set -u -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -14,7 +17,17 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
 {
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
-  if [ -n "$lean" ]; then  # the figures the targets name, nothing else (about 4 min)
+  if [ "$lean" = extra ]; then
+    for prec in float32 float64; do
+      echo "== speed against error, bar mode 5, cuda:0, $prec"
+      timeout 200 python3 benchmarks/speed_vs_error.py --device cuda:0 --precision $prec --out "$OUT/sve_$prec" 2>&1 | tail -16 \
+        || echo "!! the command above failed or timed out (exit $?)"
+    done
+    echo "== materials_speed, cuda:0"
+    timeout 100 python3 benchmarks/materials_speed.py --device cuda:0 --log2n 21 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    exit 0
+  fi
+  if [ "$lean" = lean ]; then  # the figures the targets name, nothing else (about 4 min)
     echo "== 2^23 particles, USL, float32, ledger off: simple, optimised, block; then optimised with ledger on/off, float32/float64"
     timeout 150 $tp --sizes 23 --variants simple optimised block --json "$OUT/variants.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \

@@ -133,7 +133,11 @@ def _report(rows, args, what):
             r["pareto_" + key] = bool(f)
     with open(os.path.join(args.out, "speed_vs_error.json"), "w") as f:
         json.dump(rows, f, indent=1)
-    _plot(rows, os.path.join(args.out, "speed_vs_error.png"), what)
+    try:
+        _plot(rows, os.path.join(args.out, "speed_vs_error.png"), what)
+    except ImportError as e:  # a bare GPU machine: the JSON holds every figure of the plot
+        print(f"no PNG ({e}); plot later from {os.path.join(args.out, 'speed_vs_error.json')} "
+              "with speed_vs_error.plot_json")
 
     dev = rows[0]["device"]
     print(f"\nspeed against error: {what}, {args.periods:g} periods, {args.precision}, device {dev}")
@@ -145,6 +149,12 @@ def _report(rows, args, what):
         print(f"{r['scheme']:>6s} {r['cells']:>5d} {r['ppc']:>3d} {r['dt_fraction']:>9g} {r['steps']:>6d} "
               f"{r['wall_s']:>8.3f} {r['updates_per_s']:>10.3e} {r['period_error']:>10.2e} "
               f"{r['energy_error']:>10.2e} {mark}")
+
+
+def plot_json(json_path: str, png_path: str, what: str = "bar mode 5") -> None:
+    """Draw the plot of a run's JSON (for runs made where matplotlib is missing)."""
+    with open(json_path) as f:
+        _plot(json.load(f), png_path, what)
 
 
 def _plot(rows, path, what):
