@@ -46,3 +46,22 @@ def test_adding_a_j2_body_adds_only_its_state(device):
     kinds = {k.key for k in two.kernels}
     assert len(two.kernels) == len(one.kernels) + 1
     assert len(kinds) >= len({k.key for k in one.kernels})
+
+
+def test_standard_scene_memory_per_particle_with_cuda_defaults(device):
+    """Issue 7's memory target: at most 160 bytes of device memory per particle for the standard
+    scene (hypoelastic block, float32, 2×2×2 per cell), sorting scratch and grid included, with
+    the CUDA defaults (sorting every 20 steps, 256 ledger buckets) on any device. The layout:
+    x twice, v, m, V, σ (80 B), the sort's keys, values, ids and scratch (60 B), the grid (a few B)."""
+    cells, margin = 32, 2  # 32³ cells × 8 particles = 2^18
+    n_nodes = cells + 2 * margin
+    grid = mpm.Grid(cell_size=1.0, cells=(n_nodes,) * 3)
+    body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), Hypoelastic(E=1e4, nu=0.3), density=1.0, ppc=2)
+    for energy in (False, True):
+        sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, precision="float32", energy=energy,
+                                                            sort_interval=20, ledger_buckets=256))
+        n = sim.state.n
+        assert n == 2**18
+        assert sim._sorter is not None  # the sort scratch is counted
+        per_particle = sim.device_bytes() / n
+        assert 80 + 60 <= per_particle <= 160, per_particle
