@@ -94,6 +94,14 @@ def bench_material(name: str):
     raise ValueError(f"unknown benchmark material {name!r}: hypoelastic, j2, viscoelastic")
 
 
+def default_steps(log2n: int, device: str) -> int:
+    """Timed steps: ~4e6 particle-steps on the CPU (10..200); on CUDA ~6e8, in whole multiples
+    of the default sort interval (20), 40..200, so each timed window holds whole sort periods."""
+    if "cuda" in str(device):
+        return 20 * int(min(10, max(2, round(6e8 / 2**log2n / 20))))
+    return int(min(200, max(10, 4e6 / 2**log2n)))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default=None)
@@ -101,7 +109,7 @@ def main(argv=None):
     ap.add_argument("--precision", nargs="+", default=["float32"])
     ap.add_argument("--energy", nargs="+", default=["off"], choices=["off", "on"])
     ap.add_argument("--scheme", default="USL")
-    ap.add_argument("--steps", type=int, default=None, help="timed steps (default: ~2e8 / particles, 10..200)")
+    ap.add_argument("--steps", type=int, default=None, help="timed steps (default: see default_steps)")
     ap.add_argument("--variants", nargs="+", default=["optimised"], choices=list(VARIANTS))
     ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
                     help="hypoelastic, or any name from the materials package with default-constructible test parameters")
@@ -131,7 +139,7 @@ def main(argv=None):
             for prec in args.precision:
                 for en in args.energy:
                     for s in args.sizes:
-                        steps = args.steps or int(min(200, max(10, 2e8 / 2**s if "cuda" in device else 4e6 / 2**s)))
+                        steps = args.steps or default_steps(s, device)
                         try:
                             rows.append(measure(s, args.scheme, prec, device, en == "on", steps, material, variant, mat_name))
                         except Exception as exc:  # out of memory at the largest sizes: report and go on
