@@ -68,6 +68,8 @@ SCENES = {
     "usl-f32-atomic": lambda: random_block("cpu", "USL", "float32"),
     "musl-f64-apic-bspline-unfused": lambda: random_block("cpu", "MUSL", "float64", energy=True, transfer="APIC",
                                                           shape_function="quadratic", fuse=False),
+    "usl-f64-bspline-apic-block": lambda: random_block("cpu", "USL", "float64", transfer="APIC",
+                                                       shape_function="quadratic", scatter="block", block_dim=256),
     "usf-ugimp-blend-block": lambda: random_block("cpu", "USF", "float32", shape_function="ugimp",
                                                   flip_fraction=0.9, scatter="block"),
     "usavg-remove-particle-error": lambda: random_block("cpu", "USAVG", "float64", energy=True,
