@@ -4,7 +4,7 @@
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [lean|extra]
-#     lean:  the target rows only, ~4 min, no tests
+#     lean:  the target rows and test_core on cuda:0 only, ~5 min
 #     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
 #            float32 and float64, PNGs and JSON in $OUT) and the materials_speed table, ~5 min
 set -u -o pipefail
@@ -32,6 +32,8 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
     timeout 150 $tp --sizes 23 --variants simple optimised block --json "$OUT/variants.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \
         --json "$OUT/precision.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
+    echo "== tests on cuda:0: cpu/cuda agreement and conservation (test_core)"
+    timeout 90 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
