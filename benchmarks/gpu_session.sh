@@ -29,7 +29,7 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
   fi
   if [ "$lean" = lean ]; then  # the figures the targets name, nothing else (about 4 min)
     echo "== 2^23 particles, USL, float32, ledger off: simple, optimised, block; then optimised with ledger on/off, float32/float64"
-    timeout 150 $tp --sizes 23 --variants simple optimised block --json "$OUT/variants.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 150 $tp --sizes 23 --variants simple optimised block --kernel-times --json "$OUT/variants.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
     timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \
         --json "$OUT/precision.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
     echo "== tests on cuda:0: cpu/cuda agreement and conservation (test_core)"
@@ -37,7 +37,7 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --json "$OUT/variants.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --kernel-times --json "$OUT/variants.json" 2>&1 | tail -18 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
   timeout 100 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised block \
       --json "$OUT/precision.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"

@@ -60,7 +60,56 @@ def block_scene(log2_particles: int, scheme: str, precision: str, device: str, e
     return grid, [body], cfg
 
 
-def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic"):
+def _short_name(name: str) -> str:
+    # 'forward kernel make_p2g__locals__p2g_67e9541b' -> 'p2g'; memcpy/memset and builtins as Warp names them
+    if name.startswith("forward kernel "):
+        name = name.removeprefix("forward kernel ").split("__locals__")[-1]
+        return name.rsplit("_", 1)[0] if "_" in name else name
+    return name
+
+
+def kernel_times(sim, steps: int = 10) -> dict[str, float]:
+    """Milliseconds a step per kernel (and per copy/fill), from ``steps`` steps launched one by
+    one (no CUDA graph) plus one sort where the scene sorts, that sort's time spread over its
+    interval. CUDA: Warp's event timing (``wp.timing_begin``); CPU: a clock around each launch."""
+    times: dict[str, float] = {}
+    if sim.device.is_cuda:
+        wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    for _ in range(steps):
+        for call, kernel in zip(sim._programs[sim.state.parity], _program_names(sim)):  # one step, eagerly
+            t0 = time.perf_counter()
+            call()
+            if not sim.device.is_cuda:
+                times[kernel] = times.get(kernel, 0.0) + 1e3 * (time.perf_counter() - t0) / steps
+        sim.state.parity ^= 1
+    if sim.device.is_cuda:
+        for r in wp.timing_end():
+            key = _short_name(r.name)
+            times[key] = times.get(key, 0.0) + r.elapsed / steps
+    if sim._sorter is not None:
+        if sim.device.is_cuda:
+            wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+            sim._sorter.sort(sim.state.parity)
+            sort_ms = sum(r.elapsed for r in wp.timing_end())
+        else:
+            t0 = time.perf_counter()
+            sim._sorter.sort(sim.state.parity)
+            sort_ms = 1e3 * (time.perf_counter() - t0)
+        times["sort (per step)"] = sort_ms / sim._sort_interval
+    return times
+
+
+def _program_names(sim):
+    # the program holds the step's launches and array fills in order; name each for the CPU clock
+    names = iter(k.key.split("__locals__")[-1] for k in sim.kernels)
+    out = []
+    for call in sim._programs[sim.state.parity]:
+        out.append(next(names, "?") if type(getattr(call, "__self__", None)).__name__ == "Launch" else "fill")
+    return out
+
+
+def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
+            with_kernel_times=False):
     t0 = time.perf_counter()
     sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
     setup = time.perf_counter() - t0
@@ -78,6 +127,7 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None, vari
         "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup, "first_s": first,
         "variant": variant, "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
+        "kernel_ms": kernel_times(sim) if with_kernel_times else None,
     }
 
 
@@ -114,6 +164,8 @@ def main(argv=None):
     ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
                     help="hypoelastic, or any name from the materials package with default-constructible test parameters")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--kernel-times", action="store_true",
+                    help="after each row's timing, print milliseconds a step per kernel (10 steps launched one by one)")
     ap.add_argument("--cold-cache", action="store_true",
                     help="start from an empty kernel cache (a temporary folder, removed at exit), so 'setup s' "
                          "includes code generation and compilation")
@@ -141,13 +193,19 @@ def main(argv=None):
                     for s in args.sizes:
                         steps = args.steps or default_steps(s, device)
                         try:
-                            rows.append(measure(s, args.scheme, prec, device, en == "on", steps, material, variant, mat_name))
+                            rows.append(measure(s, args.scheme, prec, device, en == "on", steps, material, variant, mat_name,
+                                                args.kernel_times))
                         except Exception as exc:  # out of memory at the largest sizes: report and go on
                             print(f"  2^{s} {prec} ledger={en} {variant}: failed: {exc}", flush=True)
                             continue
                         r = rows[-1]
                         print(f"  {r['particles']:>9d} particles {mat_name} {variant} {prec} ledger={en}: "
                               f"{r['updates_per_s']:.3e} /s", flush=True)
+                        if r["kernel_ms"]:
+                            total = sum(r["kernel_ms"].values())
+                            print("    ms a step: " + ", ".join(f"{k} {v:.3f}" for k, v in
+                                                            sorted(r["kernel_ms"].items(), key=lambda kv: -kv[1]))
+                                  + f" (sum {total:.3f})", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
