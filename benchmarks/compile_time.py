@@ -7,7 +7,8 @@ scene's construction and first step, as a user waits for them). ``cuda s``: code
 and NVRTC compilation of the same kernels to sm_90 machine code (H100/H200), which Warp can do
 without a GPU or a driver, so the figure is measured here; on a GPU machine the first launch
 pays it (plus loading). Rows run in one process in order, so a kernel shared with an earlier
-row (the clock, the grid update) is not compiled twice: ``modules`` counts the new ones.
+row (the clock, the grid update) is not compiled twice: ``modules`` counts the new ones. The first
+row also pays Warp's one-time start-up (a few seconds).
 
     python benchmarks/compile_time.py
     python benchmarks/compile_time.py --variants optimised block --precision float32 float64 --energy off on
@@ -45,7 +46,7 @@ def measure(variant: str, precision: str, energy: bool, seen: set, cuda_dir: str
     real_launch = wp.launch
 
     def recording_launch(kernel, *args, **kwargs):
-        launched.append(kernel)
+        launched.append((kernel, kwargs.get("block_dim")))
         return real_launch(kernel, *args, **kwargs)
 
     wp.launch = recording_launch
@@ -56,13 +57,18 @@ def measure(variant: str, precision: str, energy: bool, seen: set, cuda_dir: str
         cpu_s = time.perf_counter() - t0
     finally:
         wp.launch = real_launch
-    modules = [m for m in {id(k.module): k.module for k in launched}.values() if id(m) not in seen]
-    seen.update(id(m) for m in modules)
+    modules = [(m, bd) for key, (m, bd) in {(id(k.module), bd): (k.module, bd) for k, bd in launched}.items()
+               if key not in seen]
+    seen.update((id(m), bd) for m, bd in modules)
     cuda_s = float("nan")
     if _nvrtc_available():
         t0 = time.perf_counter()
-        for m in modules:
-            wp.compile_aot_module(m, arch=ARCH, module_dir=cuda_dir, use_ptx=False)
+        for m, bd in modules:
+            if bd is None:
+                wp.compile_aot_module(m, arch=ARCH, module_dir=cuda_dir, use_ptx=False)
+            else:  # a tile kernel: compiled for the block size it is launched with
+                m._compile(None, cuda_dir, output_arch=ARCH, use_ptx=False,
+                           options=m.resolve_options(wp.config, block_dim=bd))
         cuda_s = time.perf_counter() - t0
     return {"variant": variant, "precision": precision, "energy": energy, "modules": len(modules),
             "cpu_s": cpu_s, "cuda_s": cuda_s}

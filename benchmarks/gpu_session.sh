@@ -14,13 +14,14 @@ export PYTHONUNBUFFERED=1
 log="$OUT/gpu.log"
 lean=${1:-}
 tp="python3 benchmarks/throughput.py --device cuda:0"
+python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
 {
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
   if [ "$lean" = extra ]; then
     for prec in float32 float64; do
       echo "== speed against error, bar mode 5, cuda:0, $prec"
-      timeout 200 python3 benchmarks/speed_vs_error.py --device cuda:0 --precision $prec --out "$OUT/sve_$prec" 2>&1 | tail -16 \
+      timeout 200 python3 benchmarks/speed_vs_error.py --device cuda:0 --precision $prec --out "$OUT/sve_$prec" 2>&1 | tail -32 \
         || echo "!! the command above failed or timed out (exit $?)"
     done
     echo "== materials_speed, cuda:0"
@@ -29,15 +30,15 @@ tp="python3 benchmarks/throughput.py --device cuda:0"
   fi
   if [ "$lean" = lean ]; then  # the figures the targets name, nothing else (about 4 min)
     echo "== 2^23 particles, USL, float32, ledger off: simple, optimised, block; then optimised with ledger on/off, float32/float64"
-    timeout 150 $tp --sizes 23 --variants simple optimised block --kernel-times --json "$OUT/variants.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 150 $tp --sizes 23 --variants simple optimised block --kernel-times --json "$OUT/variants.json" 2>&1 | tail -16 || echo "!! the command above failed or timed out (exit $?)"
     timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \
         --json "$OUT/precision.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
     echo "== tests on cuda:0: cpu/cuda agreement and conservation (test_core)"
-    timeout 90 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --kernel-times --json "$OUT/variants.json" 2>&1 | tail -18 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --kernel-times --json "$OUT/variants.json" 2>&1 | tail -24 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
   timeout 100 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised block \
       --json "$OUT/precision.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"

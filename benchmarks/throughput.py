@@ -87,15 +87,13 @@ def kernel_times(sim, steps: int = 10) -> dict[str, float]:
             key = _short_name(r.name)
             times[key] = times.get(key, 0.0) + r.elapsed / steps
     if sim._sorter is not None:
-        if sim.device.is_cuda:
-            wp.timing_begin(cuda_filter=wp.TIMING_ALL)
-            sim._sorter.sort(sim.state.parity)
-            sort_ms = sum(r.elapsed for r in wp.timing_end())
-        else:
-            t0 = time.perf_counter()
-            sim._sorter.sort(sim.state.parity)
-            sort_ms = 1e3 * (time.perf_counter() - t0)
-        times["sort (per step)"] = sort_ms / sim._sort_interval
+        # wall clock around the whole sort, synchronised: Warp's event timing does not see the
+        # radix sort (a native call, not a kernel launch)
+        wp.synchronize_device(sim.device)
+        t0 = time.perf_counter()
+        sim._sorter.sort(sim.state.parity)
+        wp.synchronize_device(sim.device)
+        times["sort (per step)"] = 1e3 * (time.perf_counter() - t0) / sim._sort_interval
     return times
 
 

@@ -1,4 +1,4 @@
-"""Every kernel a scene launches compiles for CUDA, on a machine without a GPU.
+"""Every kernel these scenes launch compiles for CUDA, on a machine without a GPU.
 
 The CPU runs of the suite exercise Warp's CPU code path only; code that is valid C++ but not
 valid CUDA (tile primitives, shared memory, atomics on struct fields, a ``wp.static`` branch
@@ -7,6 +7,8 @@ without a driver: these tests record every kernel the solver launches in a few C
 scenes that between them take every specialisation (schemes, precisions, shape functions,
 transfers, the three materials, ledger on/off, block scatter, sorting, fixed, moving and
 periodic faces, particle removal) and compile each kernel's module for sm_90 (H100/H200).
+Tile kernels are compiled for the block size they are launched with (``WP_TILE_BLOCK_DIM`` is a
+compile-time constant), and to machine code (cubin), so NVRTC's assembler runs too.
 They run where no CUDA device is present (on a GPU the CUDA tests run the kernels for real)
 and skip where Warp has no NVRTC."""
 
@@ -18,7 +20,7 @@ import warp as wp
 
 import materials
 import warpmpm as mpm
-from warpmpm.scenes import simple_shear_scene
+from warpmpm.scenes import bar_scene, simple_shear_scene
 
 from test_core import random_block
 
@@ -55,6 +57,22 @@ def _two_materials(precision, **cfg):
     return mpm.Simulation(grid, bodies, mpm.SolverConfig(precision=precision, device="cpu", cfl=0.2, **cfg))
 
 
+def _bar(**cfg):
+    """The paper's bar: a fixed end and roller sides (ghost-layer folds for the wide stencils)."""
+    sc = bar_scene(mode=1, cells=8, device="cpu")
+    return mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, **cfg}))
+
+
+def compile_for_cuda(module, block_dim, module_dir):
+    """NVRTC compile of ``module`` to sm_90 machine code, for the launch's ``block_dim``."""
+    if block_dim is None or not hasattr(module, "resolve_options"):
+        return wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=False)
+    # the public AOT call compiles the module's default block size (256); a tile kernel launched
+    # with another one is another binary (Module.load does the same per launch)
+    return module._compile(None, module_dir, output_arch=ARCH, use_ptx=False,
+                           options=module.resolve_options(wp.config, block_dim=block_dim))
+
+
 def _shear(**cfg):
     sc = simple_shear_scene(device="cpu")
     from dataclasses import replace
@@ -74,8 +92,12 @@ SCENES = {
                                                   flip_fraction=0.9, scatter="block"),
     "usavg-remove-particle-error": lambda: random_block("cpu", "USAVG", "float64", energy=True,
                                                         out_of_grid="remove", particle_error=True, sort_interval=2),
-    "j2-viscoelastic-ledger": lambda: _two_materials("float32", energy=True, scheme="MUSL"),
-    "j2-viscoelastic-f64-block": lambda: _two_materials("float64", scatter="block"),
+    # sorting the internal variables too (gather2d)
+    "j2-viscoelastic-ledger-sorted": lambda: _two_materials("float32", energy=True, scheme="MUSL", sort_interval=2),
+    "j2-viscoelastic-f64-block-sorted": lambda: _two_materials("float64", scatter="block", sort_interval=2),
+    # ghost-layer fold/unfold at fixed and roller faces
+    "bar-bspline-folds": lambda: _bar(shape_function="quadratic", scheme="MUSL"),
+    "bar-ugimp-folds-block": lambda: _bar(shape_function="ugimp", scatter="block", precision="float32"),
     "periodic-moving-lid-block": lambda: _shear(scatter="block", sort_interval=2),
 }
 
@@ -93,19 +115,21 @@ def test_every_launched_kernel_compiles_for_cuda(scene, module_dir, monkeypatch)
     real_launch = wp.launch
 
     def recording_launch(kernel, *args, **kwargs):
-        launched.append(kernel)
+        launched.append((kernel, kwargs.get("block_dim")))
         return real_launch(kernel, *args, **kwargs)
 
     monkeypatch.setattr(wp, "launch", recording_launch)
     sim = SCENES[scene]()
     sim.run(3)
     assert np.all(np.isfinite(sim.particles()["x"]))
-    modules = {id(k.module): k.module for k in launched}
-    assert len(modules) >= 4, [k.key for k in launched]  # the step's kernels were recorded
+    modules = {(id(k.module), bd): (k.module, bd) for k, bd in launched}
+    assert len(modules) >= 4, [k.key for k, _ in launched]  # the step's kernels were recorded
+    if "block" in scene:
+        assert any(bd is not None for _, bd in modules.values())  # the tile kernel is among them
     failures = []
-    for module in modules.values():
+    for module, bd in modules.values():
         try:
-            wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=True)
+            compile_for_cuda(module, bd, module_dir)
         except Exception as e:  # report every module that fails, not only the first
-            failures.append(f"{module.name}: {type(e).__name__}: {str(e)[-2000:]}")
+            failures.append(f"{module.name} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
     assert not failures, "\n\n".join(failures)
