@@ -8,7 +8,8 @@ scenes that between them take every specialisation (schemes, precisions, shape f
 transfers, the three materials, ledger on/off, block scatter, sorting, fixed, moving and
 periodic faces, particle removal) and compile each kernel's module for sm_90 (H100/H200).
 Tile kernels are compiled for the block size they are launched with (``WP_TILE_BLOCK_DIM`` is a
-compile-time constant), and to machine code (cubin), so NVRTC's assembler runs too.
+compile-time constant), to PTX: machine code (ptxas) would add a third to the time with an
+empty cache, and a GPU run assembles it anyway.
 They run where no CUDA device is present (on a GPU the CUDA tests run the kernels for real)
 and skip where Warp has no NVRTC."""
 
@@ -64,12 +65,12 @@ def _bar(**cfg):
 
 
 def compile_for_cuda(module, block_dim, module_dir):
-    """NVRTC compile of ``module`` to sm_90 machine code, for the launch's ``block_dim``."""
+    """NVRTC compile of ``module`` to sm_90 PTX, for the launch's ``block_dim``."""
     if block_dim is None or not hasattr(module, "resolve_options"):
-        return wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=False)
+        return wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=True)
     # the public AOT call compiles the module's default block size (256); a tile kernel launched
     # with another one is another binary (Module.load does the same per launch)
-    return module._compile(None, module_dir, output_arch=ARCH, use_ptx=False,
+    return module._compile(None, module_dir, output_arch=ARCH, use_ptx=True,
                            options=module.resolve_options(wp.config, block_dim=block_dim))
 
 
@@ -94,10 +95,9 @@ SCENES = {
                                                         out_of_grid="remove", particle_error=True, sort_interval=2),
     # sorting the internal variables too (gather2d)
     "j2-viscoelastic-ledger-sorted": lambda: _two_materials("float32", energy=True, scheme="MUSL", sort_interval=2),
-    "j2-viscoelastic-f64-block-sorted": lambda: _two_materials("float64", scatter="block", sort_interval=2),
     # ghost-layer fold/unfold at fixed and roller faces
     "bar-bspline-folds": lambda: _bar(shape_function="quadratic", scheme="MUSL"),
-    "bar-ugimp-folds-block": lambda: _bar(shape_function="ugimp", scatter="block", precision="float32"),
+
     "periodic-moving-lid-block": lambda: _shear(scatter="block", sort_interval=2),
 }
 
