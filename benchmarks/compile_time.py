@@ -29,6 +29,7 @@ os.environ["WARP_CACHE_PATH"] = COLD  # before Warp initialises: it reads the ca
 import warp as wp  # noqa: E402
 
 import warpmpm as mpm  # noqa: E402
+from warpmpm.cuda_codegen import compile_for_cuda, nvrtc_available, recording_launches  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from throughput import VARIANTS, block_scene  # noqa: E402
@@ -36,39 +37,20 @@ from throughput import VARIANTS, block_scene  # noqa: E402
 ARCH = 90
 
 
-def _nvrtc_available() -> bool:
-    runtime = getattr(getattr(getattr(wp, "_src", None), "context", None), "runtime", None)
-    return ARCH in set(getattr(runtime, "nvrtc_supported_archs", ()) or ())
-
-
 def measure(variant: str, precision: str, energy: bool, seen: set, cuda_dir: str) -> dict:
-    launched = []
-    real_launch = wp.launch
-
-    def recording_launch(kernel, *args, **kwargs):
-        launched.append((kernel, kwargs.get("block_dim")))
-        return real_launch(kernel, *args, **kwargs)
-
-    wp.launch = recording_launch
-    try:
+    with recording_launches() as launched:
         t0 = time.perf_counter()
         sim = mpm.Simulation(*block_scene(12, "USL", precision, "cpu", energy, variant=variant))
         sim.run(1)
         cpu_s = time.perf_counter() - t0
-    finally:
-        wp.launch = real_launch
     modules = [(m, bd) for key, (m, bd) in {(id(k.module), bd): (k.module, bd) for k, bd in launched}.items()
                if key not in seen]
     seen.update((id(m), bd) for m, bd in modules)
     cuda_s = float("nan")
-    if _nvrtc_available():
+    if nvrtc_available(ARCH):
         t0 = time.perf_counter()
         for m, bd in modules:
-            if bd is None:
-                wp.compile_aot_module(m, arch=ARCH, module_dir=cuda_dir, use_ptx=False)
-            else:  # a tile kernel: compiled for the block size it is launched with
-                m._compile(None, cuda_dir, output_arch=ARCH, use_ptx=False,
-                           options=m.resolve_options(wp.config, block_dim=bd))
+            compile_for_cuda(m, bd, ARCH, cuda_dir, use_ptx=False)  # machine code, as a GPU run builds
         cuda_s = time.perf_counter() - t0
     return {"variant": variant, "precision": precision, "energy": energy, "modules": len(modules),
             "cpu_s": cpu_s, "cuda_s": cuda_s}
@@ -91,7 +73,7 @@ def main(argv=None):
             for en in args.energy:
                 rows.append(measure(variant, precision, en == "on", seen, cuda_dir))
     print(f"\ncompile time, standard scene (USL, linear hat), empty kernel cache; CUDA: NVRTC to sm_{ARCH}"
-          + ("" if _nvrtc_available() else " (not available in this Warp build)"))
+          + ("" if nvrtc_available(ARCH) else " (not available in this Warp build)"))
     print(f"{'variant':>9s} {'precision':>9s} {'ledger':>6s} {'modules':>7s} {'cpu s':>7s} {'cuda s':>7s}")
     for r in rows:
         print(f"{r['variant']:>9s} {r['precision']:>9s} {('on' if r['energy'] else 'off'):>6s} {r['modules']:>7d} "

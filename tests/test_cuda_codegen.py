@@ -21,6 +21,7 @@ import warp as wp
 
 import materials
 import warpmpm as mpm
+from warpmpm.cuda_codegen import compile_for_cuda, nvrtc_available, recording_launches
 from warpmpm.scenes import bar_scene, simple_shear_scene
 
 from test_core import random_block
@@ -28,15 +29,9 @@ from test_core import random_block
 ARCH = 90  # H100 / H200
 
 
-def _nvrtc_archs():
-    runtime = getattr(getattr(wp, "_src", None), "context", None)
-    runtime = getattr(runtime, "runtime", None)
-    return set(getattr(runtime, "nvrtc_supported_archs", ()) or ())
-
-
 pytestmark = [
     pytest.mark.skipif(wp.is_cuda_available(), reason="a CUDA device is present: the CUDA tests run the kernels"),
-    pytest.mark.skipif(ARCH not in _nvrtc_archs(), reason=f"this Warp build has no NVRTC for sm_{ARCH}"),
+    pytest.mark.skipif(not nvrtc_available(ARCH), reason=f"this Warp build has no NVRTC for sm_{ARCH}"),
 ]
 
 
@@ -62,16 +57,6 @@ def _bar(**cfg):
     """The paper's bar: a fixed end and roller sides (ghost-layer folds for the wide stencils)."""
     sc = bar_scene(mode=1, cells=8, device="cpu")
     return mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, **cfg}))
-
-
-def compile_for_cuda(module, block_dim, module_dir):
-    """NVRTC compile of ``module`` to sm_90 PTX, for the launch's ``block_dim``."""
-    if block_dim is None or not hasattr(module, "resolve_options"):
-        return wp.compile_aot_module(module, arch=ARCH, module_dir=module_dir, use_ptx=True)
-    # the public AOT call compiles the module's default block size (256); a tile kernel launched
-    # with another one is another binary (Module.load does the same per launch)
-    return module._compile(None, module_dir, output_arch=ARCH, use_ptx=True,
-                           options=module.resolve_options(wp.config, block_dim=block_dim))
 
 
 def _shear(**cfg):
@@ -110,17 +95,10 @@ def module_dir():
 
 
 @pytest.mark.parametrize("scene", list(SCENES))
-def test_every_launched_kernel_compiles_for_cuda(scene, module_dir, monkeypatch):
-    launched = []
-    real_launch = wp.launch
-
-    def recording_launch(kernel, *args, **kwargs):
-        launched.append((kernel, kwargs.get("block_dim")))
-        return real_launch(kernel, *args, **kwargs)
-
-    monkeypatch.setattr(wp, "launch", recording_launch)
-    sim = SCENES[scene]()
-    sim.run(3)
+def test_every_launched_kernel_compiles_for_cuda(scene, module_dir):
+    with recording_launches() as launched:
+        sim = SCENES[scene]()
+        sim.run(3)
     assert np.all(np.isfinite(sim.particles()["x"]))
     modules = {(id(k.module), bd): (k.module, bd) for k, bd in launched}
     assert len(modules) >= 4, [k.key for k, _ in launched]  # the step's kernels were recorded
@@ -129,7 +107,7 @@ def test_every_launched_kernel_compiles_for_cuda(scene, module_dir, monkeypatch)
     failures = []
     for module, bd in modules.values():
         try:
-            compile_for_cuda(module, bd, module_dir)
+            compile_for_cuda(module, bd, ARCH, module_dir, use_ptx=True)
         except Exception as e:  # report every module that fails, not only the first
             failures.append(f"{module.name} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
     assert not failures, "\n\n".join(failures)
