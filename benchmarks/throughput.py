@@ -75,8 +75,9 @@ def kernel_times(sim, steps: int = 10) -> dict[str, float]:
     times: dict[str, float] = {}
     if sim.device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    names = _program_names(sim)  # both parities' programs launch the same kernels in the same order
     for _ in range(steps):
-        for call, kernel in zip(sim._programs[sim.state.parity], _program_names(sim)):  # one step, eagerly
+        for call, kernel in zip(sim._programs[sim.state.parity], names):  # one step, eagerly
             t0 = time.perf_counter()
             call()
             if not sim.device.is_cuda:
