@@ -6,6 +6,7 @@ transfer, sorted or not, and refuse bad settings."""
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,8 @@ import warpmpm as mpm
 from test_core import random_block
 
 ROOT = Path(__file__).resolve().parents[1]
+# the block scatter on the CPU is deliberate here (correctness, not speed)
+pytestmark = pytest.mark.filterwarnings("ignore::warpmpm.PerformanceWarning")
 
 
 @pytest.mark.parametrize("scheme", ["USL", "MUSL", "USF"])
@@ -85,6 +88,25 @@ def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():
     worst, differs = r.stdout.split()[-2:]
     assert float(worst) < 1e-13
     assert differs == "True"  # the block sums were taken (another order of additions)
+
+
+@pytest.mark.filterwarnings("default::warpmpm.PerformanceWarning")
+def test_block_scatter_warns_where_it_cannot_pay(device):
+    """On the CPU a block is one thread, and unsorted particles miss the block's box: either
+    way the block scatter only adds work, and the user is told so at set-up (once)."""
+    if device == "cpu":
+        with pytest.warns(mpm.PerformanceWarning, match="on the CPU") as record:
+            random_block(device, "USL", "float32", scatter="block")
+    else:
+        with pytest.warns(mpm.PerformanceWarning, match="sort_interval=0") as record:
+            random_block(device, "USL", "float32", scatter="block", sort_interval=0)
+    # once, and pointing at the line that built the Simulation (in random_block)
+    assert len(record) == 1 and Path(record[0].filename).name == "test_core.py"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", mpm.PerformanceWarning)
+        random_block(device, "USL", "float32")  # the atomic default never warns
+        if device != "cpu":
+            random_block(device, "USL", "float32", scatter="block")  # sorted on CUDA: it may pay
 
 
 @pytest.mark.parametrize("bad,match", [({"scatter": "shared"}, "scatter"), ({"block_dim": 16}, "block_dim"),

@@ -75,6 +75,7 @@ def test_periodic_bar_has_the_period_of_an_infinite_bar(device):
     assert errors[0] / errors[1] > 3.0  # at least second order
 
 
+@pytest.mark.filterwarnings("ignore::warpmpm.PerformanceWarning")  # the block scatter on the CPU is deliberate
 def test_periodic_block_scatter_matches_atomic(device):
     out = []
     for scatter in ("atomic", "block"):

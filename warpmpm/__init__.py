@@ -13,7 +13,7 @@ from .material import Material, MaterialKernel
 from .particles import Body
 from .precision import Precision, get_precision
 from .scheduler import SCHEMES, Scheme, Stage, register_scheme
-from .solver import Simulation, SimulationError, SolverConfig, default_device
+from .solver import PerformanceWarning, Simulation, SimulationError, SolverConfig, default_device
 
 __version__ = "0.1.0"
 
@@ -26,6 +26,7 @@ __all__ = [
     "Grid",
     "Material",
     "MaterialKernel",
+    "PerformanceWarning",
     "Points",
     "Precision",
     "SCHEMES",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -26,7 +27,12 @@ from .scheduler import get_scheme
 from .shape import SHAPE_FUNCTIONS, get_shape_function
 from .sorting import ParticleSorter
 
-__all__ = ["SolverConfig", "Simulation", "SimulationError", "default_device"]
+__all__ = ["PerformanceWarning", "SolverConfig", "Simulation", "SimulationError", "default_device"]
+
+
+class PerformanceWarning(UserWarning):
+    """A setting that gives correct results but runs slower than another would (the
+    message says which). Silence it with ``warnings.simplefilter("ignore", PerformanceWarning)``."""
 
 
 class SimulationError(RuntimeError):
@@ -374,6 +380,8 @@ class Simulation:
                                                           if a is not None])
                         if self._sort_interval > 0 else None)
         self._since_sort = 0
+        if config.scatter == "block":
+            self._warn_block_scatter(dev)
 
         self.steps = 0
         self._graph = None
@@ -444,6 +452,21 @@ class Simulation:
             raise ValueError(f"shape function 'ugimp': particles of {hi:g} volume are larger than a cell "
                              f"(half-width {lp:g} cells > 1/2): use ppc >= 1 or smaller particles")
         return lp
+
+
+    def _warn_block_scatter(self, dev):
+        """A block-summed scatter that cannot pay: say so once, at set-up (results are right either way)."""
+        if not dev.is_cuda and not wp.config.enable_cpu_blocks:
+            warnings.warn("SolverConfig(scatter='block') on the CPU: a CPU block is one thread (unless "
+                          "warp.config.enable_cpu_blocks is set), so nothing is summed across particles and the "
+                          "scatter only does extra work (5-7x slower than scatter='atomic' in "
+                          "benchmarks/throughput.py); use scatter='atomic' (the default) on the CPU",
+                          PerformanceWarning, stacklevel=3)
+        elif self._sort_interval == 0:
+            warnings.warn("SolverConfig(scatter='block') with sort_interval=0: unsorted, a block's particles lie "
+                          "all over the grid, so most contributions miss the block's box and go to global memory "
+                          "anyway; sort the particles (sort_interval=20 is CUDA's default) or use scatter='atomic'",
+                          PerformanceWarning, stacklevel=3)
 
     def _fold_masks(self):
         """Per axis (lower, upper) fold mask of the ghost layer: −1 for a free face (ghost nodes
