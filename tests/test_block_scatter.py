@@ -69,7 +69,7 @@ def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():
                 shp = tuple(k + 2 * pad for k in nodes)
                 g = [wp.zeros(shp, dtype=P.scalar), wp.zeros(shp, dtype=P.vec3), wp.zeros(shp, dtype=P.vec3)]
                 st = wp.zeros(K.STATUS_SIZE, dtype=wp.int32)
-                tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h)] + g + [st]
+                tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*shp)] + [a.flatten() for a in g] + [st]
                 if block:
                     reg = K.BlockRegion.for_block(64, sh.stencil, 8, shp)
                     wp.launch(K.make_p2g(P, sh, True, True, True, reg), 2048, ins + [n] + tail, block_dim=64)
@@ -166,7 +166,7 @@ def test_block_scatter_with_cpu_blocks_handles_every_variant_and_stray_particle(
                 for bd in (0, 64, 32):
                     g = [wp.zeros(shp, dtype=P.scalar), wp.zeros(shp, dtype=P.vec3), wp.zeros(shp, dtype=P.vec3)]
                     st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32)
-                    tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h)] + g + [st]
+                    tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*shp)] + [a.flatten() for a in g] + [st]
                     if bd:
                         reg = K.BlockRegion.for_block(bd, sh.stencil, 8, shp)
                         wp.launch(K.make_p2g(P, sh, *flags, reg), -(-n // bd) * bd, ins + [n] + tail, block_dim=bd)

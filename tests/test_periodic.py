@@ -153,7 +153,8 @@ def test_wrapped_float32_positions_stay_inside_the_grid(lower, dx, cells):
     arr = lambda a, t: wp.array(a, dtype=t, device="cpu")
     wp.launch(K.make_p2g(P, get_shape_function("linear", P), True, False), n,
               [x, arr(np.zeros((n, 3)), P.vec3), arr(np.ones(n), P.scalar), None, None, None, n,
-               P.vec3(lower, 0.0, 0.0), P.scalar(1.0 / dx), *g, status], device="cpu")
+               P.vec3(lower, 0.0, 0.0), P.scalar(1.0 / dx), wp.vec3i(*nodes), *[a.flatten() for a in g], status],
+              device="cpu")
     assert status.numpy()[K.STATUS_OUT_OF_GRID] == 0
     assert float(np.sum(g[0].numpy())) == pytest.approx(n, rel=1e-6)
 

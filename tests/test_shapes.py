@@ -43,7 +43,8 @@ def scatter_one(sim, x, sigma):
     origin = P.vec3(*(np.asarray(sim.grid.origin) - sim._pad * sim.grid.cell_size))
     wp.launch(K.make_p2g(P, sim.shape, True, True), 1,
               [arr([x], P.vec3), arr([[1.0, 1.0, 1.0]], P.vec3), arr([1.0], P.scalar), arr([sigma], P.mat33),
-               arr([1.0], P.scalar), None, 1, origin, P.scalar(1.0 / sim.grid.cell_size), gm, gp, gf, sim._status],
+               arr([1.0], P.scalar), None, 1, origin, P.scalar(1.0 / sim.grid.cell_size), wp.vec3i(*sim._nodes),
+               gm.flatten(), gp.flatten(), gf.flatten(), sim._status],
               device=dev)
     for a, (lo, hi) in enumerate(sim._folds or ()):
         if lo >= 0 or hi >= 0:
@@ -84,3 +85,43 @@ def test_partition_of_unity_and_consistent_gradients(device, shape, boundaries):
             moment = np.einsum("ijka,ijkb->ab", f, X)
             np.testing.assert_allclose(moment, -sigma, rtol=0, atol=1e-11, err_msg=str(xc))
     assert sim._status.numpy()[K.STATUS_OUT_OF_GRID] == 0
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_closed_form_per_axis_matches_the_shape_function(shape, precision):
+    """The kernels take a shape's weights per axis from its closed form (``ShapeFunction.axis``):
+    it must equal weight(t) and dweight(t) at every stencil node j, t = f − j, for positions f
+    all over the stencil range, its ends included (ulp-level differences only)."""
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+
+    P = get_precision(precision)
+    sh = get_shape_function(shape, P)
+    S = sh.stencil
+    vecS = wp.types.vector(length=S, dtype=P.scalar)
+    AXIS, W, DW, BASE = sh.axis, sh.weight, sh.dweight, sh.base
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def compare(xg: wp.array(dtype=P.scalar), closed: wp.array2d(dtype=P.scalar), direct: wp.array2d(dtype=P.scalar)):
+        i = wp.tid()
+        b = BASE(xg[i])
+        w, dw = AXIS(xg[i] - P.scalar(b))
+        for j in range(S):
+            t = xg[i] - P.scalar(b + j)
+            closed[i, j] = w[j]
+            closed[i, S + j] = dw[j]
+            direct[i, j] = W(t)
+            direct[i, S + j] = DW(t)
+
+    xs = np.concatenate([np.random.default_rng(3).uniform(2.0, 5.0, 400), np.arange(2.0, 5.01, 0.5),
+                         np.nextafter(np.arange(2.0, 5.01, 0.5), 0.0)]).astype(P.numpy)
+    xg = wp.array(xs, dtype=P.scalar, device="cpu")
+    closed = wp.zeros((len(xs), 2 * S), dtype=P.scalar, device="cpu")
+    direct = wp.zeros_like(closed)
+    wp.launch(compare, len(xs), [xg, closed, direct], device="cpu")
+    tol = 8 * np.finfo(P.numpy).eps
+    np.testing.assert_allclose(closed.numpy()[:, :S], direct.numpy()[:, :S], rtol=0, atol=tol)
+    np.testing.assert_allclose(closed.numpy()[:, S:], direct.numpy()[:, S:], rtol=0, atol=tol)
+    np.testing.assert_allclose(closed.numpy()[:, :S].sum(1), 1.0, atol=tol)  # partition of unity
+    np.testing.assert_allclose(closed.numpy()[:, S:].sum(1), 0.0, atol=tol)  # Σ dS = 0

@@ -4,7 +4,8 @@ Every factory is specialised at code-generation time on its keys (precision, sha
 function, material update function, feature flags such as the energy ledger or boundary
 conditions, the transfer); a scene builds only the kernels its scheme launches. Grid arrays
 are ``wp.array3d`` indexed by node (i, j, k), with ``shape.pad`` ghost layers outside every
-face for 3-node stencils (kernels get the padded array's origin); particle arrays are 1D over
+face for 3-node stencils (kernels get the padded array's origin); the particle kernels take
+them as flat views with the node counts (:func:`node_index`). Particle arrays are 1D over
 particles.
 
 Ghost layers (3-node stencils, :mod:`warpmpm.shape`): after each scatter, ``make_fold`` folds
@@ -113,6 +114,62 @@ def _stencil_helpers(prec: Precision, shape: ShapeFunction):
         return xg[0] >= lo and xg[1] >= lo and xg[2] >= lo and xg[0] < hx and xg[1] < hy and xg[2] < hz
 
     return stencil_base, stencil_inside
+
+
+@functools.cache
+def _axis_weights_func(prec: Precision, shape: ShapeFunction, with_grad: bool):
+    """``wp.func`` (xg, b, inv_dx) -> the stencil's weights along each axis, S(xg_a − (b_a + j))
+    for j < stencil, and with ``with_grad`` their derivatives dS/dx (1/length; zero vectors
+    without): evaluated once per axis and node, 3 × stencil times, not once per stencil node
+    and axis. A node's weight is the product S_x S_y S_z (Eq. 1's tensor product)."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    vecS = wp.types.vector(length=S, dtype=scalar)
+    AXIS = shape.axis
+
+    if AXIS is not None:  # the shape's closed form per axis
+
+        @wp.func
+        def axis_weights(xg: vec3, b: wp.vec3i, inv_dx: scalar):
+            wx, gx = AXIS(xg[0] - scalar(b[0]))
+            wy, gy = AXIS(xg[1] - scalar(b[1]))
+            wz, gz = AXIS(xg[2] - scalar(b[2]))
+            if wp.static(with_grad):
+                return wx, wy, wz, gx * inv_dx, gy * inv_dx, gz * inv_dx
+            return wx, wy, wz, vecS(), vecS(), vecS()
+
+        return axis_weights
+
+    @wp.func
+    def axis_weights(xg: vec3, b: wp.vec3i, inv_dx: scalar):
+        wx = vecS()
+        wy = vecS()
+        wz = vecS()
+        gx = vecS()
+        gy = vecS()
+        gz = vecS()
+        for j in range(S):
+            tx = xg[0] - scalar(b[0] + j)
+            ty = xg[1] - scalar(b[1] + j)
+            tz = xg[2] - scalar(b[2] + j)
+            wx[j] = W(tx)
+            wy[j] = W(ty)
+            wz[j] = W(tz)
+            if wp.static(with_grad):
+                gx[j] = DW(tx) * inv_dx
+                gy[j] = DW(ty) * inv_dx
+                gz[j] = DW(tz) * inv_dx
+        return wx, wy, wz, gx, gy, gz
+
+    return axis_weights
+
+
+@wp.func
+def node_index(b: wp.vec3i, nodes: wp.vec3i) -> int:
+    """Flat index of node ``b`` in a C-ordered grid of ``nodes`` (the particle kernels take the
+    grid arrays flattened: one index computation a stencil node, not three, and no negative-index
+    wrap per axis, which Warp's 3D indexing does on every access)."""
+    return (b[0] * nodes[1] + b[1]) * nodes[2] + b[2]
 
 
 def _moment_func(prec: Precision, shape: ShapeFunction):
@@ -231,7 +288,8 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     are the atomic ones up to the order of the floating-point additions. On the CPU (one thread
     a block unless ``wp.config.enable_cpu_blocks``) each particle sums only its own stencil.
 
-    Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
+    The grid arrays are flat views (C order) of the padded grid of ``nodes`` nodes a side
+    (:func:`node_index`). Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
     it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
@@ -239,6 +297,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     inv_moments = _moment_func(prec, shape)
     NodeSum = _node_sum_struct(prec, with_mass, with_force)
+    axis_weights = _axis_weights_func(prec, shape, with_force)
     block = region is not None
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
@@ -254,13 +313,15 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         n: int,
         origin: vec3,
         inv_dx: scalar,
-        grid_m: wp.array3d(dtype=scalar),
-        grid_p: wp.array3d(dtype=vec3),
-        grid_f: wp.array3d(dtype=vec3),
+        nodes: wp.vec3i,
+        grid_m: wp.array(dtype=scalar),
+        grid_p: wp.array(dtype=vec3),
+        grid_f: wp.array(dtype=vec3),
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
-        nodes = wp.vec3i(grid_p.shape[0], grid_p.shape[1], grid_p.shape[2])
+        sx = nodes[1] * nodes[2]  # flat-index strides of the x and y axes (z: 1)
+        sy = nodes[2]
         lane = int(0)
         bd = int(1)
         o = wp.vec3i(0, 0, 0)
@@ -290,6 +351,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         sv = mat33()
         mc = mat33()
         dx = scalar(1.0) / inv_dx
+        base = node_index(b, nodes)
         if active:
             mp = m[p]
             mv = mp * v[p]
@@ -302,33 +364,28 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                 for r in range(3):
                     for c in range(3):
                         mc[r, c] = mp * Bp[r, c] * invd[c] * dx
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         # with a block, every thread reaches every tile_scatter_add (a cooperative call)
         for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = scalar(0.0)
-            if wp.static(with_force):
-                dwx = DW(tx) * inv_dx  # per axis once, not per node: the innermost loop runs S³ times
+            wx = Wx[a]
+            dwx = Gx[a]
             for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
+                wy = Wy[c]
                 wxy = wx * wy
-                dwy = scalar(0.0)
-                if wp.static(with_force):
-                    dwy = DW(ty) * inv_dx
+                dwy = Gy[c]
                 for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
+                    wz = Wz[d]
                     w = wxy * wz
                     s = NodeSum()
                     if wp.static(affine):
-                        s.p = w * (mv - mc * vec3(tx, ty, tz))
+                        t = xg - vec3(scalar(b[0] + a), scalar(b[1] + c), scalar(b[2] + d))
+                        s.p = w * (mv - mc * t)
                     else:
                         s.p = w * mv
                     if wp.static(with_mass):
                         s.m = w * mp
                     if wp.static(with_force):
-                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * DW(tz) * inv_dx)
+                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * Gz[d])
                     local = False
                     idx = int(0)
                     if wp.static(block):
@@ -339,11 +396,12 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         if local:
                             idx = (li * RY + lj) * RZ + lk
                     if active and not local:
+                        g = base + a * sx + c * sy + d
                         if wp.static(with_mass):
-                            wp.atomic_add(grid_m, b[0] + a, b[1] + c, b[2] + d, s.m)
-                        wp.atomic_add(grid_p, b[0] + a, b[1] + c, b[2] + d, s.p)
+                            wp.atomic_add(grid_m, g, s.m)
+                        wp.atomic_add(grid_p, g, s.p)
                         if wp.static(with_force):
-                            wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, s.f)
+                            wp.atomic_add(grid_f, g, s.f)
                     if wp.static(block):
                         wp.tile_scatter_add(acc, idx, s, local)
         if wp.static(block):
@@ -351,9 +409,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
             j = lane
             while j < R:
                 e = acc[j]
-                gi = o[0] + j // (RY * RZ)
-                gj = o[1] + (j // RZ) % RY
-                gk = o[2] + j % RZ
+                g = node_index(o + wp.vec3i(j // (RY * RZ), (j // RZ) % RY, j % RZ), nodes)
                 touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
                 if wp.static(with_mass):
                     touched = touched or e.m != scalar(0.0)
@@ -361,10 +417,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
                 if touched:
                     if wp.static(with_mass):
-                        wp.atomic_add(grid_m, gi, gj, gk, e.m)
-                    wp.atomic_add(grid_p, gi, gj, gk, e.p)
+                        wp.atomic_add(grid_m, g, e.m)
+                    wp.atomic_add(grid_p, g, e.p)
                     if wp.static(with_force):
-                        wp.atomic_add(grid_f, gi, gj, gk, e.f)
+                        wp.atomic_add(grid_f, g, e.f)
                 j += bd
 
     return p2g
@@ -643,8 +699,9 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
     """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9)."""
     scalar, vec3 = prec.scalar, prec.vec3
     mat33 = prec.mat33
-    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    S = shape.stencil
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    axis_weights = _axis_weights_func(prec, shape, True)
 
     @wp.kernel(**_KERNEL)
     def p2g_force(
@@ -653,26 +710,21 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
         vol: wp.array(dtype=scalar),
         origin: vec3,
         inv_dx: scalar,
-        grid_f: wp.array3d(dtype=vec3),
+        nodes: wp.vec3i,
+        grid_f: wp.array(dtype=vec3),
     ):
         p = wp.tid()
         xg, b = stencil_base(x[p], origin, inv_dx)
-        if not stencil_inside(xg, wp.vec3i(grid_f.shape[0], grid_f.shape[1], grid_f.shape[2])):
+        if not stencil_inside(xg, nodes):
             return
         sv = -vol[p] * sigma[p]
+        base = node_index(b, nodes)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = DW(tx) * inv_dx
             for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
-                dwy = DW(ty) * inv_dx
                 for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
-                    grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
-                    wp.atomic_add(grid_f, b[0] + a, b[1] + c, b[2] + d, sv * grad)
+                    grad = vec3(Gx[a] * Wy[c] * Wz[d], Wx[a] * Gy[c] * Wz[d], Wx[a] * Wy[c] * Gz[d])
+                    wp.atomic_add(grid_f, base + (a * nodes[1] + c) * nodes[2] + d, sv * grad)
 
     return p2g_force
 
@@ -739,13 +791,15 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0b
     spread Σ S |u(x_v) − v⁰_v|² of the particle's field u(x) = ``u_v`` + ``u_c`` (x − x_p)
     about the node velocities (ledger ``pic_start``)."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    S = shape.stencil
     need_dw = want_grad0 or want_grad1
+    axis_weights = _axis_weights_func(prec, shape, need_dw)
 
     @wp.func
-    def gather(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3),
-               u_v: vec3, u_c: mat33):
+    def gather(xg: vec3, b: wp.vec3i, inv_dx: scalar, nodes: wp.vec3i, grid_v0: wp.array(dtype=vec3),
+               grid_v1: wp.array(dtype=vec3), u_v: vec3, u_c: mat33):
         dx = scalar(1.0) / inv_dx
+        base = node_index(b, nodes)
         vsum = vec3()
         dvp = vec3()
         v0bar = vec3()
@@ -753,37 +807,32 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0b
         grad1 = mat33()
         bsum = mat33()
         spread = scalar(0.0)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = scalar(0.0)
-            if wp.static(need_dw):
-                dwx = DW(tx) * inv_dx
+            wx = Wx[a]
+            dwx = Gx[a]
             for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
-                dwy = scalar(0.0)
-                if wp.static(need_dw):
-                    dwy = DW(ty) * inv_dx
+                wy = Wy[c]
+                dwy = Gy[c]
                 for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
+                    wz = Wz[d]
                     w = wx * wy * wz
-                    nv0 = grid_v0[b[0] + a, b[1] + c, b[2] + d]
-                    nv1 = grid_v1[b[0] + a, b[1] + c, b[2] + d]
+                    g = base + (a * nodes[1] + c) * nodes[2] + d
+                    nv0 = grid_v0[g]
+                    nv1 = grid_v1[g]
                     vsum += w * nv1
                     if wp.static(want_dvp):
                         dvp += w * (nv1 - nv0)
                     if wp.static(want_v0bar):
                         v0bar += w * nv0
                     if wp.static(need_dw):
-                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
+                        grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * Gz[d])
                         if wp.static(want_grad0):
                             grad0 += wp.outer(nv0, grad)
                         if wp.static(want_grad1):
                             grad1 += wp.outer(nv1, grad)
                     if wp.static(want_affine or want_spread):
-                        rv = vec3(-tx, -ty, -tz) * dx  # x_v − x_p
+                        rv = (vec3(scalar(b[0] + a), scalar(b[1] + c), scalar(b[2] + d)) - xg) * dx  # x_v − x_p
                         if wp.static(want_affine):
                             bsum += w * wp.outer(nv1, rv)
                         if wp.static(want_spread):
@@ -798,22 +847,22 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
     """``wp.func``: Σ S |v¹_v − u(x_v)|² of the gather's fit u(x) = ``u_v`` + ``u_c``(x − x_p)
     to the node velocities (ledger ``pic_end``; a second pass over the stencil)."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S, W = shape.stencil, shape.weight
+    S = shape.stencil
+    axis_weights = _axis_weights_func(prec, shape, False)
 
     @wp.func
-    def residual(xg: vec3, b: wp.vec3i, inv_dx: scalar, grid_v1: wp.array3d(dtype=vec3), u_v: vec3, u_c: mat33):
+    def residual(xg: vec3, b: wp.vec3i, inv_dx: scalar, nodes: wp.vec3i, grid_v1: wp.array(dtype=vec3), u_v: vec3,
+                 u_c: mat33):
         dx = scalar(1.0) / inv_dx
+        base = node_index(b, nodes)
         res = scalar(0.0)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
             for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
                 for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    w = wx * wy * W(tz)
-                    du = grid_v1[b[0] + a, b[1] + c, b[2] + d] - u_v - u_c * (vec3(-tx, -ty, -tz) * dx)
+                    w = Wx[a] * Wy[c] * Wz[d]
+                    rv = (vec3(scalar(b[0] + a), scalar(b[1] + c), scalar(b[2] + d)) - xg) * dx  # x_v − x_p
+                    du = grid_v1[base + (a * nodes[1] + c) * nodes[2] + d] - u_v - u_c * rv
                     res += w * wp.dot(du, du)
         return res
 
@@ -845,7 +894,8 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     PERIODIC = _axis_bits(periodic)  # a periodic axis has no outside
-    S_ERR, W_ERR = shape.stencil, shape.weight
+    S_ERR = shape.stencil
+    err_weights = _axis_weights_func(prec, shape, False)
     if track_error and not (with_ledger and transfer == "flip"):
         raise ValueError("per-particle energy errors need the energy ledger and the FLIP transfer")
     if transfer not in TRANSFERS:
@@ -867,7 +917,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
         p: int, xp: vec3, xg: vec3, b: wp.vec3i, dt: scalar, alpha: scalar, origin: vec3, inv_dx: scalar,
         nodes: wp.vec3i, x1: wp.array(dtype=vec3), v: wp.array(dtype=vec3), m: wp.array(dtype=scalar),
         vol: wp.array(dtype=scalar), sigma: wp.array(dtype=mat33), aff: wp.array(dtype=mat33),
-        grid_v0: wp.array3d(dtype=vec3), grid_v1: wp.array3d(dtype=vec3), vmax: wp.array(dtype=scalar),
+        grid_v0: wp.array(dtype=vec3), grid_v1: wp.array(dtype=vec3), vmax: wp.array(dtype=scalar),
         energy_p: wp.array(dtype=wp.float64), step: wp.array(dtype=wp.int32), ledger: wp.array2d(dtype=wp.float64),
         status: wp.array(dtype=wp.int32),
     ):
@@ -879,7 +929,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             B0 = aff[p]
             invd0 = inv_moments(xg, inv_dx)
             C0 = scale_columns(B0, invd0)
-        vsum, dvp, v0bar, grad0, grad1, B1, spread = gather(xg, b, inv_dx, grid_v0, grid_v1, vp0, C0)
+        vsum, dvp, v0bar, grad0, grad1, B1, spread = gather(xg, b, inv_dx, nodes, grid_v0, grid_v1, vp0, C0)
         vp1 = vsum
         if wp.static(transfer == "flip"):
             vp1 = vp0 + dvp
@@ -933,13 +983,14 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -eq34_share)
             if wp.static(track_error):
                 s2 = scalar(0.0)
+                Wx, Wy, Wz, Gx, Gy, Gz = err_weights(xg, b, inv_dx)
                 for a in range(S_ERR):
-                    wx = W_ERR(xg[0] - scalar(b[0] + a))
                     for c in range(S_ERR):
-                        wxy = wx * W_ERR(xg[1] - scalar(b[1] + c))
+                        wxy = Wx[a] * Wy[c]
                         for d in range(S_ERR):
-                            w = wxy * W_ERR(xg[2] - scalar(b[2] + d))
-                            dvn = grid_v1[b[0] + a, b[1] + c, b[2] + d] - grid_v0[b[0] + a, b[1] + c, b[2] + d]
+                            w = wxy * Wz[d]
+                            gn = node_index(b + wp.vec3i(a, c, d), nodes)
+                            dvn = grid_v1[gn] - grid_v0[gn]
                             s2 += w * wp.dot(dvn, dvn)
                 iota = half * mp * (f64(s2) - f64(wp.dot(dvp, dvp)))
                 n_half = energy_p.shape[0] // 2
@@ -949,7 +1000,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 if wp.static(apic):
                     C1 = scale_columns(B1, invd0)
                 wp.atomic_add(ledger, r, E.PIC_START, half * mp * f64(spread))
-                wp.atomic_add(ledger, r, E.PIC_END, half * mp * f64(residual(xg, b, inv_dx, grid_v1, vsum, C1)))
+                wp.atomic_add(ledger, r, E.PIC_END, half * mp * f64(residual(xg, b, inv_dx, nodes, grid_v1, vsum, C1)))
             if wp.static(transfer == "blend"):
                 dev = vp0 - v0bar
                 wp.atomic_add(ledger, r, E.FLIP_MEMORY, half * mp * f64(wp.dot(dev, dev)))
@@ -992,10 +1043,11 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
         x1: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
         aff: wp.array(dtype=mat33),
-        grid_v0: wp.array3d(dtype=vec3),
-        grid_v1: wp.array3d(dtype=vec3),
+        grid_v0: wp.array(dtype=vec3),
+        grid_v1: wp.array(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
+        nodes: wp.vec3i,
         dt_arr: wp.array(dtype=scalar),
         alpha: scalar,
         m: wp.array(dtype=scalar),
@@ -1010,7 +1062,6 @@ def make_g2p(prec: Precision, shape: ShapeFunction, with_ledger: bool, track_vma
         p = wp.tid()
         dt = dt_arr[0]
         xp = x0[p]
-        nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
         if not stencil_inside(xg, nodes):
             x1[p] = xp  # already counted by p2g; left in place, the run stops with an error
@@ -1109,8 +1160,9 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     ``lform_col`` is the ledger column of ½Δε:L:Δε V (``energy.LFORM_EARLY`` or ``LFORM_LATE``).
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    S = shape.stencil
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
+    axis_weights = _axis_weights_func(prec, shape, True)
     apply_stress = _apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy,
                                       strain_limit)
 
@@ -1118,9 +1170,10 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     def stress_update(
         offset: int,
         x0: wp.array(dtype=vec3),
-        grid_v: wp.array3d(dtype=vec3),
+        grid_v: wp.array(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
+        nodes: wp.vec3i,
         dt_arr: wp.array(dtype=scalar),
         fraction: scalar,
         sigma: wp.array(dtype=mat33),
@@ -1137,22 +1190,16 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
         dt = dt_arr[0]
         p = offset + t
         xg, b = stencil_base(x0[p], origin, inv_dx)
-        if not stencil_inside(xg, wp.vec3i(grid_v.shape[0], grid_v.shape[1], grid_v.shape[2])):
+        if not stencil_inside(xg, nodes):
             return
         grad = mat33()
+        base = node_index(b, nodes)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         for a in range(S):
-            tx = xg[0] - scalar(b[0] + a)
-            wx = W(tx)
-            dwx = DW(tx) * inv_dx
             for c in range(S):
-                ty = xg[1] - scalar(b[1] + c)
-                wy = W(ty)
-                dwy = DW(ty) * inv_dx
                 for d in range(S):
-                    tz = xg[2] - scalar(b[2] + d)
-                    wz = W(tz)
-                    gw = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * DW(tz) * inv_dx)
-                    grad += wp.outer(grid_v[b[0] + a, b[1] + c, b[2] + d], gw)
+                    gw = vec3(Gx[a] * Wy[c] * Wz[d], Wx[a] * Gy[c] * Wz[d], Wx[a] * Wy[c] * Gz[d])
+                    grad += wp.outer(grid_v[base + (a * nodes[1] + c) * nodes[2] + d], gw)
         apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, lform_col, status)
 
     return stress_update
@@ -1178,10 +1225,11 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         x1: wp.array(dtype=vec3),
         v: wp.array(dtype=vec3),
         aff: wp.array(dtype=mat33),
-        grid_v0: wp.array3d(dtype=vec3),
-        grid_v1: wp.array3d(dtype=vec3),
+        grid_v0: wp.array(dtype=vec3),
+        grid_v1: wp.array(dtype=vec3),
         origin: vec3,
         inv_dx: scalar,
+        nodes: wp.vec3i,
         dt_arr: wp.array(dtype=scalar),
         alpha: scalar,
         fraction: scalar,
@@ -1201,7 +1249,6 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         dt = dt_arr[0]
         p = offset + t
         xp = x0[p]
-        nodes = wp.vec3i(grid_v0.shape[0], grid_v0.shape[1], grid_v0.shape[2])
         xg, b = stencil_base(xp, origin, inv_dx)
         if not stencil_inside(xg, nodes):
             x1[p] = xp

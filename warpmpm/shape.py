@@ -59,6 +59,11 @@ class ShapeFunction:
         pad: ghost-node layers the grid needs outside each face (0 or 1).
         base, weight, dweight: the ``wp.func`` of the module docstring.
         half_width: uGIMP's particle half-width l_p (cells); 0 for the others.
+        axis: optional ``wp.func`` (f) -> (weights, derivatives), two vectors of ``stencil``
+            values: S(f − j) and dS/dt(f − j) for the stencil's nodes j = 0, 1, ... along one
+            axis, f = xg − base(xg) the position in the stencil (cells). The same values as
+            ``weight``/``dweight`` in closed form, without their branches on |t|: the particle
+            kernels evaluate it once per axis (None: they call ``weight``/``dweight`` per node).
     """
 
     name: str
@@ -68,6 +73,7 @@ class ShapeFunction:
     weight: object
     dweight: object
     half_width: float = 0.0
+    axis: object = None
 
 
 @functools.cache
@@ -98,7 +104,14 @@ def linear_hat(precision: Precision) -> ShapeFunction:
             return scalar(-1.0)
         return scalar(1.0)
 
-    return ShapeFunction("linear", 2, 0, hat_base, hat_weight, hat_dweight)
+    vec2 = wp.types.vector(length=2, dtype=scalar)
+
+    @wp.func
+    def hat_axis(f: scalar):
+        # f in [0, 1): node 0 at t = f (slope −1), node 1 at t = f − 1 (slope +1)
+        return vec2(scalar(1.0) - f, f), vec2(scalar(-1.0), scalar(1.0))
+
+    return ShapeFunction("linear", 2, 0, hat_base, hat_weight, hat_dweight, axis=hat_axis)
 
 
 def _three_node_base(scalar):
@@ -134,7 +147,19 @@ def quadratic_bspline(precision: Precision) -> ShapeFunction:
             return -wp.sign(t) * (scalar(1.5) - a)
         return scalar(0.0)
 
-    return ShapeFunction("quadratic", 3, 1, _three_node_base(scalar), bspline_weight, bspline_dweight)
+    vec3 = wp.types.vector(length=3, dtype=scalar)
+
+    @wp.func
+    def bspline_axis(f: scalar):
+        # f in [0.5, 1.5): t = f, f − 1, f − 2 at the three nodes
+        r0 = scalar(1.5) - f
+        c = f - scalar(1.0)
+        r2 = f - scalar(0.5)
+        return (vec3(scalar(0.5) * r0 * r0, scalar(0.75) - c * c, scalar(0.5) * r2 * r2),
+                vec3(-r0, scalar(-2.0) * c, r2))
+
+    return ShapeFunction("quadratic", 3, 1, _three_node_base(scalar), bspline_weight, bspline_dweight,
+                         axis=bspline_axis)
 
 
 @functools.cache

@@ -505,7 +505,14 @@ class Simulation:
         ledger_on = cfg.energy
         lrows, lrow = self._ledger_buckets, self._ledger_row  # kernels accumulate into buckets
         nodes = self._nodes
-        fields = {"v0": self._grid_v0, "v1": self._grid_v1, "vt": self._grid_vt}
+        nodes_i = wp.vec3i(*nodes)
+
+        def flat(a):
+            # particle kernels index the grid flat (kernels.node_index): a view, no copy
+            return None if a is None else a.flatten()
+
+        grid_m, grid_v0, grid_v1, grid_vt = (flat(a) for a in (self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt))
+        fields = {"v0": grid_v0, "v1": grid_v1, "vt": grid_vt}
         track_energy = self._energy_p is not None
         transfer, alpha = cfg.transfer_kind, P.scalar(cfg.alpha)
         apic = self._affine is not None
@@ -577,7 +584,7 @@ class Simulation:
             if stage.kind == "p2g":
                 prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
                 scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, st.n, origin, inv_dx,
-                                           self._grid_m, self._grid_v0, self._grid_v1, self._status])
+                                           nodes_i, grid_m, grid_v0, grid_v1, self._status])
                 fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
             elif stage.kind == "grid_velocity":
                 launch(K.make_grid_velocity(P, self._has_bc, ledger_on), nodes,
@@ -587,13 +594,14 @@ class Simulation:
                 for mk, q, (start, count) in zip(self._materials, st.internal, st.ranges):
                     kern = K.make_stress_update(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
                                                 track_energy, cfg.strain_increment_limit)
-                    launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, dt, P.scalar(stage.fraction),
+                    launch(kern, count, [start, x0, fields[stage.field], origin, inv_dx, nodes_i, dt,
+                                         P.scalar(stage.fraction),
                                          st.stress, st.volume, q, mk.params, self._energy_p, self._step_dev,
                                          lrows, lform, self._status])
             elif stage.kind == "force":
                 if not fuse_force:
                     launch(K.make_p2g_force(P, self.shape), st.n,
-                           [x0, st.stress, st.volume, origin, inv_dx, self._grid_v1])
+                           [x0, st.stress, st.volume, origin, inv_dx, nodes_i, grid_v1])
                     fold(None, self._grid_v1)
             elif stage.kind == "grid_update":
                 launch(K.make_grid_update(P, self._has_bc, ledger_on), nodes,
@@ -607,21 +615,21 @@ class Simulation:
                         kern = K.make_g2p_stress(P, self.shape, mk.update, mk.params._cls, cfg.update_volume, ledger_on,
                                                  cfg.adaptive_dt, self._removing, transfer,
                                                  cfg.strain_increment_limit, cfg.particle_error, tuple(self.grid.periodic))
-                        launch(kern, count, [start, x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin,
-                                             inv_dx, dt, alpha, P.scalar(nxt.fraction), st.mass, st.stress, st.volume,
+                        launch(kern, count, [start, x0, x1, st.v, self._affine, grid_v0, grid_v1, origin,
+                                             inv_dx, nodes_i, dt, alpha, P.scalar(nxt.fraction), st.mass, st.stress, st.volume,
                                              q, mk.params, self._vmax, self._energy_p, self._step_dev, lrows,
                                              E.LFORM_EARLY if i + 1 < i_force else E.LFORM_LATE, self._status])
                 else:
                     launch(K.make_g2p(P, self.shape, ledger_on, cfg.adaptive_dt, self._removing, transfer,
                                       cfg.particle_error, tuple(self.grid.periodic)), st.n,
-                           [x0, x1, st.v, self._affine, self._grid_v0, self._grid_v1, origin, inv_dx, dt, alpha,
+                           [x0, x1, st.v, self._affine, grid_v0, grid_v1, origin, inv_dx, nodes_i, dt, alpha,
                             st.mass, st.stress, st.volume, self._vmax, self._energy_p, self._step_dev,
                             lrows, self._status])
                 wrap(x1)
             elif stage.kind == "remap":
                 prog.append(self._grid_vt.zero_)
-                scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, st.n, origin, inv_dx, self._grid_m,
-                                       self._grid_vt, None, self._status])
+                scatter(False, False, [x0, st.v, st.mass, None, None, self._affine, st.n, origin, inv_dx, nodes_i,
+                                       grid_m, grid_vt, None, self._status])
                 fold(None, self._grid_vt)
                 launch(K.make_grid_velocity(P, self._has_bc), nodes,
                        [self._grid_m, self._grid_vt, m_tiny, self._bc_mask, self._bc_vel, None])
