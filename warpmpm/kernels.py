@@ -117,6 +117,20 @@ def _stencil_helpers(prec: Precision, shape: ShapeFunction):
 
 
 @functools.cache
+def _finite_func(prec: Precision):
+    """``wp.func`` (q) -> False for NaN and ±Inf: q − q is 0 for every finite q and NaN
+    otherwise. Inline arithmetic, where ``wp.isfinite`` converts to double and calls a helper
+    on the CPU (the fused gather and stress update runs ~5 % faster with this)."""
+    scalar = prec.scalar
+
+    @wp.func
+    def is_finite(q: scalar) -> bool:
+        return q - q == scalar(0.0)
+
+    return is_finite
+
+
+@functools.cache
 def _axis_weights_func(prec: Precision, shape: ShapeFunction, with_grad: bool):
     """``wp.func`` (xg, b, inv_dx) -> the stencil's weights along each axis, S(xg_a − (b_a + j))
     for j < stencil, and with ``with_grad`` their derivatives dS/dx (1/length; zero vectors
@@ -901,6 +915,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     if transfer not in TRANSFERS:
         raise ValueError(f"unknown transfer kind {transfer!r}: one of {TRANSFERS}")
     apic = transfer == "apic"
+    is_finite = _finite_func(prec)
     non_flip = transfer != "flip"
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     inv_moments = _moment_func(prec, shape)
@@ -954,7 +969,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 aff[p] = mat33()
             else:
                 aff[p] = B1
-        if not wp.isfinite(wp.dot(xp1, xp1) + wp.dot(vp1, vp1)):  # any NaN/Inf component, one test
+        if not is_finite(wp.dot(xp1, xp1) + wp.dot(vp1, vp1)):  # any NaN/Inf component, one test
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
             wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
@@ -1102,6 +1117,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
     norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard)."""
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
+    is_finite = _finite_func(prec)
     f64 = wp.float64
 
     @wp.func
@@ -1118,7 +1134,7 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         sigma[p] = s1
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
-        if not wp.isfinite(wp.ddot(s1, s1)):
+        if not is_finite(wp.ddot(s1, s1)):
             wp.atomic_add(status, STATUS_NONFINITE, 1)
             wp.atomic_min(status, STATUS_FIRST_NONFINITE, p)
             wp.atomic_min(status, STATUS_NONFINITE_STEP, step[0])
