@@ -59,6 +59,14 @@ def main(argv=None):
     vol.from_numpy(np.full(n, dx**3 / 8, np.float32))
     m.from_numpy(np.full(n, rho * dx**3 / 8, np.float32))
 
+    @ti.func
+    def stencil(xp):
+        # the hat's stencil base, weights (1 − f, f) and derivatives per axis
+        xg = xp * inv_dx
+        base = ti.cast(ti.floor(xg), ti.i32)
+        f = xg - base
+        return base, [1.0 - f, f], [ti.Vector([-inv_dx] * 3), ti.Vector([inv_dx] * 3)]
+
     def build(serial):
         @ti.kernel
         def p2g():
@@ -69,11 +77,7 @@ def main(argv=None):
             if ti.static(serial):
                 ti.loop_config(serialize=True)
             for s in range(n):
-                xg = x[s] * inv_dx
-                base = ti.cast(ti.floor(xg), ti.i32)
-                f = xg - base
-                w = [1.0 - f, f]
-                dw = [ti.Vector([-inv_dx] * 3), ti.Vector([inv_dx] * 3)]
+                base, w, dw = stencil(x[s])
                 mp = m[s]
                 mv = mp * v[s]
                 sv = -vol[s] * sig[s]
@@ -98,11 +102,7 @@ def main(argv=None):
     @ti.kernel
     def g2p():
         for s in range(n):
-            xg = x[s] * inv_dx
-            base = ti.cast(ti.floor(xg), ti.i32)
-            f = xg - base
-            w = [1.0 - f, f]
-            dw = [ti.Vector([-inv_dx] * 3), ti.Vector([inv_dx] * 3)]
+            base, w, dw = stencil(x[s])
             vs = ti.Vector.zero(ti.f32, 3)
             dv = ti.Vector.zero(ti.f32, 3)
             grad = ti.Matrix.zero(ti.f32, 3, 3)
