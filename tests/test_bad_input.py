@@ -64,6 +64,8 @@ CASES = [
     ("empty Points", lambda: points(np.zeros((0, 3))), ValueError, r"Points\.positions is empty", r"n >= 1"),
     ("shape holding no particle", lambda: simulation([body(shape=mpm.Sphere((2.1, 2.1, 2.1), 0.05), ppc=1)]),
      ValueError, r"holds no particle", r"make the shape larger, or raise ppc"),
+    ("grid beyond a 32-bit node index", lambda: simulation(g=grid(cells=(1300, 1300, 1300))), ValueError,
+     r"2,202,\d+,\d+ nodes", r"fewer cells"),
     ("no bodies", lambda: mpm.Simulation(grid(), [], mpm.SolverConfig(device="cpu")), ValueError,
      r"Body", r"at least one"),
     # -- array lengths and dtypes ---------------------------------------------------------

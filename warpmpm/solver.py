@@ -309,6 +309,9 @@ class Simulation:
         self._materials = [b.material.kernel(P) for b in bodies]
         # grid arrays with the shape function's ghost layers (origin of the padded array below)
         nodes = tuple(n + 2 * self._pad for n in grid.nodes)
+        if int(np.prod(nodes, dtype=np.int64)) >= 2**31:  # the particle kernels' flat node index is 32-bit
+            raise ValueError(f"the grid has {int(np.prod(nodes, dtype=np.int64)):,} nodes (with ghost layers), more than "
+                             f"the 2^31 - 1 a 32-bit node index reaches: use fewer cells (Grid.cells) or larger ones")
         self._nodes = nodes
         self._block_region = None
         if config.scatter == "block":
