@@ -91,8 +91,9 @@ def test_partition_of_unity_and_consistent_gradients(device, shape, boundaries):
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 def test_closed_form_per_axis_matches_the_shape_function(shape, precision):
     """The kernels take a shape's weights per axis from its closed form (``ShapeFunction.axis``):
-    it must equal weight(t) and dweight(t) at every stencil node j, t = f − j, for positions f
-    all over the stencil range, its ends included (ulp-level differences only)."""
+    it must equal weight(t) and dweight(t) at every stencil node j, t = f − j, for positions all
+    over the grid, cell 0 and the stencil's ends included (the weights to a few ulp: in cell 0
+    the hat's closed form is the exact one where weight(t) rounds)."""
     from warpmpm.precision import get_precision
     from warpmpm.shape import get_shape_function
 
@@ -114,8 +115,8 @@ def test_closed_form_per_axis_matches_the_shape_function(shape, precision):
             direct[i, j] = W(t)
             direct[i, S + j] = DW(t)
 
-    xs = np.concatenate([np.random.default_rng(3).uniform(2.0, 5.0, 400), np.arange(2.0, 5.01, 0.5),
-                         np.nextafter(np.arange(2.0, 5.01, 0.5), 0.0)]).astype(P.numpy)
+    xs = np.concatenate([np.random.default_rng(3).uniform(0.0, 5.0, 400), np.arange(0.0, 5.01, 0.5),
+                         np.nextafter(np.arange(0.5, 5.01, 0.5), 0.0)]).astype(P.numpy)
     xg = wp.array(xs, dtype=P.scalar, device="cpu")
     closed = wp.zeros((len(xs), 2 * S), dtype=P.scalar, device="cpu")
     direct = wp.zeros_like(closed)

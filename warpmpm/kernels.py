@@ -357,6 +357,9 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                 wp.atomic_add(status, STATUS_OUT_OF_GRID, 1)
                 wp.atomic_min(status, STATUS_FIRST_OUT, p)
                 active = False
+                # a block's inactive lanes still run the stencil loop: keep its indices in range
+                xg = vec3()
+                b = wp.vec3i(0, 0, 0)
         if wp.static(not block):
             if not active:
                 return
