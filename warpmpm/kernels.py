@@ -186,6 +186,13 @@ def node_index(b: wp.vec3i, nodes: wp.vec3i) -> int:
     return (b[0] * nodes[1] + b[1]) * nodes[2] + b[2]
 
 
+@wp.func
+def stencil_node(base: int, a: int, c: int, d: int, nodes: wp.vec3i) -> int:
+    """Flat index of the stencil node (a, c, d) steps from the node of flat index ``base``
+    (``node_index`` of the stencil base)."""
+    return base + (a * nodes[1] + c) * nodes[2] + d
+
+
 def _moment_func(prec: Precision, shape: ShapeFunction):
     """``wp.func`` giving APIC's D_p⁻¹ (diagonal, 1/length²) at grid coordinate ``xg``:
     D_aa = Σ_j S(t_j) t_j² Δx² over the axis stencil (¼Δx² for the quadratic B-spline,
@@ -307,7 +314,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S, W, DW = shape.stencil, shape.weight, shape.dweight
+    S = shape.stencil
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     inv_moments = _moment_func(prec, shape)
     NodeSum = _node_sum_struct(prec, with_mass, with_force)
@@ -334,8 +341,6 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         status: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
-        sx = nodes[1] * nodes[2]  # flat-index strides of the x and y axes (z: 1)
-        sy = nodes[2]
         lane = int(0)
         bd = int(1)
         o = wp.vec3i(0, 0, 0)
@@ -413,7 +418,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         if local:
                             idx = (li * RY + lj) * RZ + lk
                     if active and not local:
-                        g = base + a * sx + c * sy + d
+                        g = stencil_node(base, a, c, d, nodes)
                         if wp.static(with_mass):
                             wp.atomic_add(grid_m, g, s.m)
                         wp.atomic_add(grid_p, g, s.p)
@@ -741,7 +746,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
             for c in range(S):
                 for d in range(S):
                     grad = vec3(Gx[a] * Wy[c] * Wz[d], Wx[a] * Gy[c] * Wz[d], Wx[a] * Wy[c] * Gz[d])
-                    wp.atomic_add(grid_f, base + (a * nodes[1] + c) * nodes[2] + d, sv * grad)
+                    wp.atomic_add(grid_f, stencil_node(base, a, c, d, nodes), sv * grad)
 
     return p2g_force
 
@@ -834,7 +839,7 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0b
                 for d in range(S):
                     wz = Wz[d]
                     w = wx * wy * wz
-                    g = base + (a * nodes[1] + c) * nodes[2] + d
+                    g = stencil_node(base, a, c, d, nodes)
                     nv0 = grid_v0[g]
                     nv1 = grid_v1[g]
                     vsum += w * nv1
@@ -879,7 +884,7 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
                 for d in range(S):
                     w = Wx[a] * Wy[c] * Wz[d]
                     rv = (vec3(scalar(b[0] + a), scalar(b[1] + c), scalar(b[2] + d)) - xg) * dx  # x_v − x_p
-                    du = grid_v1[base + (a * nodes[1] + c) * nodes[2] + d] - u_v - u_c * rv
+                    du = grid_v1[stencil_node(base, a, c, d, nodes)] - u_v - u_c * rv
                     res += w * wp.dot(du, du)
         return res
 
@@ -1002,12 +1007,13 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             if wp.static(track_error):
                 s2 = scalar(0.0)
                 Wx, Wy, Wz, Gx, Gy, Gz = err_weights(xg, b, inv_dx)
+                base_e = node_index(b, nodes)
                 for a in range(S_ERR):
                     for c in range(S_ERR):
                         wxy = Wx[a] * Wy[c]
                         for d in range(S_ERR):
                             w = wxy * Wz[d]
-                            gn = node_index(b + wp.vec3i(a, c, d), nodes)
+                            gn = stencil_node(base_e, a, c, d, nodes)
                             dvn = grid_v1[gn] - grid_v0[gn]
                             s2 += w * wp.dot(dvn, dvn)
                 iota = half * mp * (f64(s2) - f64(wp.dot(dvp, dvp)))
@@ -1218,7 +1224,7 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
             for c in range(S):
                 for d in range(S):
                     gw = vec3(Gx[a] * Wy[c] * Wz[d], Wx[a] * Gy[c] * Wz[d], Wx[a] * Wy[c] * Gz[d])
-                    grad += wp.outer(grid_v[base + (a * nodes[1] + c) * nodes[2] + d], gw)
+                    grad += wp.outer(grid_v[stencil_node(base, a, c, d, nodes)], gw)
         apply_stress(p, t, grad, dt * fraction, sigma, vol, q, params, energy_p, step, ledger, lform_col, status)
 
     return stress_update

@@ -309,8 +309,9 @@ class Simulation:
         self._materials = [b.material.kernel(P) for b in bodies]
         # grid arrays with the shape function's ghost layers (origin of the padded array below)
         nodes = tuple(n + 2 * self._pad for n in grid.nodes)
-        if int(np.prod(nodes, dtype=np.int64)) >= 2**31:  # the particle kernels' flat node index is 32-bit
-            raise ValueError(f"the grid has {int(np.prod(nodes, dtype=np.int64)):,} nodes (with ghost layers), more than "
+        n_nodes = int(np.prod(nodes, dtype=np.int64))
+        if n_nodes >= 2**31:  # the particle kernels' flat node index is 32-bit
+            raise ValueError(f"the grid has {n_nodes:,} nodes (with ghost layers), more than "
                              f"the 2^31 - 1 a 32-bit node index reaches: use fewer cells (Grid.cells) or larger ones")
         self._nodes = nodes
         self._block_region = None
@@ -455,7 +456,6 @@ class Simulation:
             raise ValueError(f"shape function 'ugimp': particles of {hi:g} volume are larger than a cell "
                              f"(half-width {lp:g} cells > 1/2): use ppc >= 1 or smaller particles")
         return lp
-
 
     def _warn_block_scatter(self, dev):
         """A block-summed scatter that cannot pay: say so once, at set-up (results are right either way)."""
