@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One call's worth of GPU work: throughput tables first (the figures that matter most), then
-# the materials rows and the CUDA tests.
+# the CUDA tests.
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [min|lean|extra]
@@ -46,15 +46,14 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 200 $tp --sizes 23 --variants simple optimised no-sort block block-256 --cold-cache --kernel-times --json "$OUT/variants.json" 2>&1 | tail -24 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 200 $tp --sizes 23 --variants simple optimised block-plain atomic atomic-plain no-sort --kernel-times \
+      --json "$OUT/variants.json" 2>&1 | tail -26 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
-  timeout 100 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised block \
-      --json "$OUT/precision.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 120 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised --kernel-times \
+      --json "$OUT/precision.json" 2>&1 | tail -14 || echo "!! the command above failed or timed out (exit $?)"
   echo "== sizes"
-  timeout 80 $tp --sizes 15 18 21 24 --variants optimised block --json "$OUT/sizes.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
-  echo "== materials (2^21 particles, float32, ledger off)"
-  timeout 50 $tp --sizes 21 --materials hypoelastic j2 viscoelastic --json "$OUT/materials.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 80 $tp --sizes 15 18 21 24 --variants optimised --json "$OUT/sizes.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
   echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block scatter, ledger identities)"
   tests="tests/test_core.py tests/test_block_scatter.py tests/test_periodic.py tests/test_energy.py tests/test_footprint.py"
-  timeout 100 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 170 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
 } 2>&1 | tee "$log"

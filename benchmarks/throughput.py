@@ -15,6 +15,7 @@ first 4 steps (module loading, CUDA-graph capture).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import time
@@ -23,22 +24,45 @@ import numpy as np
 import warp as wp
 
 import warpmpm as mpm
+from warpmpm import kernels as K
 from materials import Hypoelastic
 
 
 VARIANTS = {
     # every optimisation off: one kernel per stage, no sorting, no CUDA graphs
     "simple": dict(fuse=False, sort_interval=0, cuda_graph=False),
-    # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs
+    # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs, the block-summed
+    # scatter on CUDA (when sorted), stencils visited in rotated orders on CUDA
     "optimised": dict(),
     "no-sort": dict(sort_interval=0),
+    "atomic": dict(scatter="atomic"),
     "no-fuse": dict(fuse=False),
     "sort-5": dict(sort_interval=5),
     # scatters summed per thread block in shared memory before the global atomics
     "block": dict(scatter="block"),
     "block-256": dict(scatter="block", block_dim=256),
     "block-64": dict(scatter="block", block_dim=64),
+    # as "atomic"/"block", with every lane visiting its stencil in the plain order (no rotation)
+    "atomic-plain": dict(scatter="atomic"),
+    "block-plain": dict(scatter="block"),
 }
+PLAIN_ORDER = ("atomic-plain", "block-plain")
+
+
+@contextlib.contextmanager
+def plain_stencil_order(on: bool):
+    """While on, the solver's scatter factories build kernels with the plain stencil order
+    (``rotated=False``) on every device: the variants that show what the rotation gives."""
+    if not on:
+        yield
+        return
+    real_p2g, real_force = K.make_p2g, K.make_p2g_force
+    K.make_p2g = lambda *a: real_p2g(*a[:6], False)
+    K.make_p2g_force = lambda *a: real_force(*a[:2], False)
+    try:
+        yield
+    finally:
+        K.make_p2g, K.make_p2g_force = real_p2g, real_force
 
 
 def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
@@ -110,7 +134,8 @@ def _program_names(sim):
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
             with_kernel_times=False):
     t0 = time.perf_counter()
-    sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
+    with plain_stencil_order(variant in PLAIN_ORDER):
+        sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim.run(4)  # compile (cold cache), load, capture

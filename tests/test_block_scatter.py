@@ -134,7 +134,8 @@ def test_block_scatter_with_cpu_blocks_handles_every_variant_and_stray_particle(
     """With 32- and 64-lane CPU blocks: unsorted particles, particles outside the grid and a
     NaN position, a particle count that is no multiple of the block, every variant (mass,
     fused force, APIC) and both stencils give the atomic scatter's grid to round-off and the
-    same out-of-grid count; a whole MUSL run on a periodic bar, unsorted and sorted, matches
+    same out-of-grid count, in the plain stencil order and in CUDA's rotated one; a whole
+    MUSL run on a periodic bar, unsorted and sorted, matches
     the atomic run to round-off. Run apart: the setting changes how CPU kernels build."""
     script = textwrap.dedent("""
         import sys
@@ -163,15 +164,17 @@ def test_block_scatter_with_cpu_blocks_handles_every_variant_and_stray_particle(
                        arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
                        arr(rng.normal(size=(n, 3, 3)), P.mat33)]
                 res = []
-                for bd in (0, 64, 32):
+                # the plain atomic scatter first (the reference), then the stencil visited in
+                # rotated orders (CUDA's), atomic and in 32-lane blocks
+                for bd, rot in ((0, False), (0, True), (64, False), (32, True)):
                     g = [wp.zeros(shp, dtype=P.scalar), wp.zeros(shp, dtype=P.vec3), wp.zeros(shp, dtype=P.vec3)]
                     st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32)
                     tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*shp)] + [a.flatten() for a in g] + [st]
                     if bd:
                         reg = K.BlockRegion.for_block(bd, sh.stencil, 8, shp)
-                        wp.launch(K.make_p2g(P, sh, *flags, reg), -(-n // bd) * bd, ins + [n] + tail, block_dim=bd)
+                        wp.launch(K.make_p2g(P, sh, *flags, reg, rot), -(-n // bd) * bd, ins + [n] + tail, block_dim=bd)
                     else:
-                        wp.launch(K.make_p2g(P, sh, *flags), n, ins + [n] + tail)
+                        wp.launch(K.make_p2g(P, sh, *flags, None, rot), n, ins + [n] + tail)
                     res.append(([a.numpy() for a in g], st.numpy()[:2].tolist()))
                 for g, s in res[1:]:
                     assert s == res[0][1] and s[0] > 0, (s, res[0][1])
@@ -194,3 +197,34 @@ def test_block_scatter_with_cpu_blocks_handles_every_variant_and_stray_particle(
     assert r.returncode == 0, r.stderr[-2000:]
     worst, sim_worst = (float(v) for v in r.stdout.split()[-2:])
     assert worst < 1e-13 and sim_worst < 1e-12
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic", "ugimp"])
+def test_rotated_stencil_order_gives_the_same_force_scatter(shape):
+    """The force scatter (Eq. 9) with each particle's stencil visited in CUDA's rotated order
+    adds the same terms to the same nodes as the plain order: the grids agree to round-off,
+    particles of every rotation (index mod stencil³) included, a stray one outside skipped."""
+    import warp as wp
+    from warpmpm import kernels as K
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+
+    P = get_precision("float64")
+    sh = get_shape_function(shape, P, 0.25)
+    rng = np.random.default_rng(3)
+    nodes, n, h = (9, 8, 10), 700, 0.5
+    shp = tuple(k + 2 * sh.pad for k in nodes)
+    x = rng.uniform(0.0, 1.0, (n, 3)) * (np.array(nodes) - 1.001) * h + sh.pad * h
+    x[13] = -1.0
+    sigma = wp.array(rng.normal(size=(n, 3, 3)), dtype=P.mat33, device="cpu")
+    vol = wp.array(rng.uniform(1, 2, n), dtype=P.scalar, device="cpu")
+    xs = wp.array(x, dtype=P.vec3, device="cpu")
+    grids = []
+    for rot in (False, True):
+        g = wp.zeros(shp, dtype=P.vec3, device="cpu")
+        wp.launch(K.make_p2g_force(P, sh, rot), n, [xs, sigma, vol, P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h),
+                                                    wp.vec3i(*shp), g.flatten()], device="cpu")
+        grids.append(g.numpy())
+    plain, rotated = grids
+    assert np.count_nonzero(np.abs(plain).sum(axis=-1)) > 0.5 * np.prod(shp)
+    assert np.max(np.abs(rotated - plain)) <= 1e-13 * np.max(np.abs(plain))

@@ -112,3 +112,28 @@ def test_every_launched_kernel_compiles_for_cuda(scene, module_dir):
         except Exception as e:  # report every module that fails, not only the first
             failures.append(f"{module.name} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
     assert not failures, "\n\n".join(failures)
+
+
+def test_rotated_scatters_compile_for_cuda(module_dir):
+    """The scatters only CUDA runs: each lane visiting its stencil in a rotated order
+    (kernels.make_p2g, rotated=True), atomic and block-summed, and the force scatter; the CPU
+    scenes above build the plain order only."""
+    from warpmpm import kernels as K
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+
+    built = []
+    for prec, shape, apic in (("float32", "linear", False), ("float64", "quadratic", True)):
+        P = get_precision(prec)
+        sh = get_shape_function(shape, P)
+        region = K.BlockRegion.for_block(128, sh.stencil, 8, (40, 40, 40))
+        built += [(K.make_p2g(P, sh, True, True, apic, None, True), None),
+                  (K.make_p2g(P, sh, True, True, apic, region, True), 128),
+                  (K.make_p2g_force(P, sh, True), None)]
+    failures = []
+    for kernel, bd in built:
+        try:
+            compile_for_cuda(kernel.module, bd, ARCH, module_dir, use_ptx=True)
+        except Exception as e:
+            failures.append(f"{kernel.key} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
+    assert not failures, "\n\n".join(failures)

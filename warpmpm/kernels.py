@@ -17,9 +17,10 @@ transpose. That transposition is what keeps the ledger's identities exact (Eqs. 
 20 = 34); see :mod:`warpmpm.energy`.
 
 Ledger accumulation: when a factory's ``with_ledger`` flag is on, the kernel adds its terms
-into a float64 array ``ledger`` of shape (buckets, columns) (columns in :mod:`warpmpm.energy`),
-each thread into bucket ``index % buckets``: spreading the atomics over many addresses keeps
-them from serialising on the GPU. ``make_ledger_reduce`` sums the buckets into the step's row.
+into a float64 array ``ledger`` of shape (buckets, columns) (columns in :mod:`warpmpm.energy`)
+with :func:`ledger_add`, each thread into bucket ``index % buckets``; on CUDA a full warp first
+sums its 32 values, so one atomic in 32 reaches the buckets. ``make_ledger_reduce`` sums the
+buckets into the step's row.
 """
 
 
@@ -75,6 +76,41 @@ STATUS_RUNAWAY_STEP = 8  # earliest step (0-based) with one
 STATUS_SIZE = 9
 
 _KERNEL = dict(enable_backward=False, module="unique")
+
+# Every thread of a particle kernel adds ~10 float64 ledger terms; as one global atomic each,
+# 8M particles pile ~10^4 atomics onto every bucket address a step, which the GPU serialises
+# (the ledger took g2p_stress from 0.44 to 2.2 ms at 2^23 particles on an H100). A full warp's
+# butterfly sum (5 shuffles) leaves one atomic in 32. A partial warp (a branch taken by some
+# lanes only, the last warp of a launch) adds lane by lane, as before. CPU: a plain add (the
+# CPU backend runs one thread at a time; its atomics are plain adds too).
+_LEDGER_ADD = """
+#if defined(__CUDA_ARCH__)
+    double* ptr = wp::address(ledger, r, col);
+    unsigned int lanes = __activemask();
+    // all 32 lanes here, and all adding to the same column (true of every call site; checked, so
+    // that lanes of two call sites meeting in one non-inlined body can never be mixed)
+    if (lanes == 0xffffffffu && __all_sync(0xffffffffu, col == __shfl_sync(0xffffffffu, col, 0))) {
+        double s = value;
+        for (int o = 16; o > 0; o >>= 1)
+            s += __shfl_xor_sync(0xffffffffu, s, o);
+        if ((threadIdx.x & 31) == 0)
+            atomicAdd(ptr, s);
+    } else {
+        atomicAdd(ptr, value);
+    }
+#else
+    *wp::address(ledger, r, col) += value;
+#endif
+"""
+
+
+@wp.func_native(_LEDGER_ADD)
+def ledger_add(ledger: wp.array2d(dtype=wp.float64), r: int, col: int, value: wp.float64):
+    """Add ``value`` to ``ledger[r, col]`` (a ledger bucket; the row may be any bucket, since
+    only the sum over buckets is read). Lanes of a warp that all call it together (same
+    ``col``, which every caller passes as a constant or a launch argument) are summed first
+    and land in the first lane's bucket."""
+    ...
 
 # transfer kinds (a specialisation key of the gather): FLIP increments (Eqs. 12-13), PIC,
 # a PIC/FLIP blend with run-time FLIP fraction, APIC (affine particle-in-cell)
@@ -193,6 +229,47 @@ def stencil_node(base: int, a: int, c: int, d: int, nodes: wp.vec3i) -> int:
     return base + (a * nodes[1] + c) * nodes[2] + d
 
 
+def _stencil_order_funcs(prec: Precision, shape: ShapeFunction, rotated: bool):
+    """``wp.func``s (lane_rotation, rotate, pick) for the order in which a scatter visits a
+    particle's stencil nodes. Not ``rotated``: the plain order (rotation 0, and ``pick`` is
+    ``v[i]``). ``rotated``: particle ``p`` starts at stencil node (ra, rc, rd), the digits of
+    ``p mod stencil³`` in base ``stencil``, and steps through the stencil cyclically along each
+    axis, so the stencil³ consecutive particles of one cell each start at a different node;
+    ``pick`` reads a weight at a run-time index by selects (a dynamic index into a vector held
+    in registers would send it to local memory on CUDA)."""
+    scalar = prec.scalar
+    S = shape.stencil
+    vecS = wp.types.vector(length=S, dtype=scalar)
+
+    @wp.func
+    def lane_rotation(p: int):
+        if wp.static(rotated):
+            k = p % (S * S * S)
+            return k // (S * S), (k // S) % S, k % S
+        return 0, 0, 0
+
+    @wp.func
+    def rotate(j: int, r: int) -> int:
+        if wp.static(rotated):
+            jr = j + r
+            if jr >= S:
+                jr -= S
+            return jr
+        return j
+
+    @wp.func
+    def pick(v: vecS, i: int) -> scalar:
+        if wp.static(rotated):
+            out = v[0]
+            for j in range(1, S):
+                if i == j:
+                    out = v[j]
+            return out
+        return v[i]
+
+    return lane_rotation, rotate, pick
+
+
 def _moment_func(prec: Precision, shape: ShapeFunction):
     """``wp.func`` giving APIC's D_p⁻¹ (diagonal, 1/length²) at grid coordinate ``xg``:
     D_aa = Σ_j S(t_j) t_j² Δx² over the axis stencil (¼Δx² for the quadratic B-spline,
@@ -289,7 +366,7 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 @functools.cache
 def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False,
-             region: BlockRegion | None = None):
+             region: BlockRegion | None = None, rotated: bool = False):
     """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
@@ -309,6 +386,12 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     are the atomic ones up to the order of the floating-point additions. On the CPU (one thread
     a block unless ``wp.config.enable_cpu_blocks``) each particle sums only its own stencil.
 
+    ``rotated``: each particle visits its stencil nodes in an order rotated by its index
+    (:func:`_stencil_order_funcs`), so that sorted particles of one cell, in neighbouring lanes
+    of a GPU warp, add to different nodes at each step instead of all to the same one (same-address
+    atomics in one warp serialise, in global and in shared memory). Same sums up to the order of
+    the additions; off, the order is the plain one (the CPU's, where nothing runs in lanes).
+
     The grid arrays are flat views (C order) of the padded grid of ``nodes`` nodes a side
     (:func:`node_index`). Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
     it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
@@ -319,6 +402,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     inv_moments = _moment_func(prec, shape)
     NodeSum = _node_sum_struct(prec, with_mass, with_force)
     axis_weights = _axis_weights_func(prec, shape, with_force)
+    lane_rotation, rotate, pick = _stencil_order_funcs(prec, shape, rotated)
     block = region is not None
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
@@ -387,16 +471,20 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     for c in range(3):
                         mc[r, c] = mp * Bp[r, c] * invd[c] * dx
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
+        ra, rc, rd = lane_rotation(p)
         # with a block, every thread reaches every tile_scatter_add (a cooperative call)
-        for a in range(S):
-            wx = Wx[a]
-            dwx = Gx[a]
-            for c in range(S):
-                wy = Wy[c]
+        for a0 in range(S):
+            a = rotate(a0, ra)
+            wx = pick(Wx, a)
+            dwx = pick(Gx, a)
+            for c0 in range(S):
+                c = rotate(c0, rc)
+                wy = pick(Wy, c)
                 wxy = wx * wy
-                dwy = Gy[c]
-                for d in range(S):
-                    wz = Wz[d]
+                dwy = pick(Gy, c)
+                for d0 in range(S):
+                    d = rotate(d0, rd)
+                    wz = pick(Wz, d)
                     w = wxy * wz
                     s = NodeSum()
                     if wp.static(affine):
@@ -407,7 +495,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     if wp.static(with_mass):
                         s.m = w * mp
                     if wp.static(with_force):
-                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * Gz[d])
+                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * pick(Gz, d))
                     local = False
                     idx = int(0)
                     if wp.static(block):
@@ -710,20 +798,22 @@ def make_grid_velocity(prec: Precision, has_bc: bool, with_ledger: bool = False)
             if wp.static(with_ledger):
                 if mask != 0:
                     r = (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0]
-                    wp.atomic_add(ledger, r, E.BC_P2G, f64(wp.dot(v, pv - m * v)))
+                    ledger_add(ledger, r, E.BC_P2G, f64(wp.dot(v, pv - m * v)))
         grid_v[i, j, k] = v
 
     return grid_velocity
 
 
 @functools.cache
-def make_p2g_force(prec: Precision, shape: ShapeFunction):
-    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9)."""
+def make_p2g_force(prec: Precision, shape: ShapeFunction, rotated: bool = False):
+    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9). ``rotated``: as for
+    :func:`make_p2g`."""
     scalar, vec3 = prec.scalar, prec.vec3
     mat33 = prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     axis_weights = _axis_weights_func(prec, shape, True)
+    lane_rotation, rotate, pick = _stencil_order_funcs(prec, shape, rotated)
 
     @wp.kernel(**_KERNEL)
     def p2g_force(
@@ -742,10 +832,19 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
         sv = -vol[p] * sigma[p]
         base = node_index(b, nodes)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
-        for a in range(S):
-            for c in range(S):
-                for d in range(S):
-                    grad = vec3(Gx[a] * Wy[c] * Wz[d], Wx[a] * Gy[c] * Wz[d], Wx[a] * Wy[c] * Gz[d])
+        ra, rc, rd = lane_rotation(p)
+        for a0 in range(S):
+            a = rotate(a0, ra)
+            wx = pick(Wx, a)
+            dwx = pick(Gx, a)
+            for c0 in range(S):
+                c = rotate(c0, rc)
+                wy = pick(Wy, c)
+                dwy = pick(Gy, c)
+                for d0 in range(S):
+                    d = rotate(d0, rd)
+                    wz = pick(Wz, d)
+                    grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * pick(Gz, d))
                     wp.atomic_add(grid_f, stencil_node(base, a, c, d, nodes), sv * grad)
 
     return p2g_force
@@ -795,12 +894,12 @@ def make_grid_update(prec: Precision, has_bc: bool, with_ledger: bool):
             # reaction impulse of the constraints: what the node got beyond f + f_ext
             reac_dt = m * dv - dt * f - fext_dt
             half = f64(0.5)
-            wp.atomic_add(ledger, r, E.KE_GRID0, half * f64(m) * f64(wp.dot(v0, v0)))
-            wp.atomic_add(ledger, r, E.KE_GRID1, half * f64(m) * f64(wp.dot(v1, v1)))
-            wp.atomic_add(ledger, r, E.GRID_DV2, half * f64(m) * f64(wp.dot(dv, dv)))
-            wp.atomic_add(ledger, r, E.W_EXT, f64(wp.dot(fext_dt, vbar)))
-            wp.atomic_add(ledger, r, E.W_BC, f64(wp.dot(reac_dt, vbar)))
-            wp.atomic_add(ledger, r, E.G_EXT, f64(wp.dot(dv, fext_dt)))
+            ledger_add(ledger, r, E.KE_GRID0, half * f64(m) * f64(wp.dot(v0, v0)))
+            ledger_add(ledger, r, E.KE_GRID1, half * f64(m) * f64(wp.dot(v1, v1)))
+            ledger_add(ledger, r, E.GRID_DV2, half * f64(m) * f64(wp.dot(dv, dv)))
+            ledger_add(ledger, r, E.W_EXT, f64(wp.dot(fext_dt, vbar)))
+            ledger_add(ledger, r, E.W_BC, f64(wp.dot(reac_dt, vbar)))
+            ledger_add(ledger, r, E.G_EXT, f64(wp.dot(dv, fext_dt)))
 
     return grid_update
 
@@ -998,12 +1097,12 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 invd1 = inv_moments((xnow - origin) * inv_dx, inv_dx)
                 ke0 += half * mp * f64(affine_energy(B0, invd0))
                 ke1 += half * mp * f64(affine_energy(B1, invd1))
-                wp.atomic_add(ledger, r, E.AFFINE_DRIFT, half * mp * f64(affine_energy(B1, invd1 - invd0)))
-            wp.atomic_add(ledger, r, E.KE_POINTS0, ke0)
-            wp.atomic_add(ledger, r, E.KE_POINTS1, ke1)
-            wp.atomic_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
+                ledger_add(ledger, r, E.AFFINE_DRIFT, half * mp * f64(affine_energy(B1, invd1 - invd0)))
+            ledger_add(ledger, r, E.KE_POINTS0, ke0)
+            ledger_add(ledger, r, E.KE_POINTS1, ke1)
+            ledger_add(ledger, r, E.POINT_DV2, half * mp * f64(wp.dot(dvp, dvp)))
             eq34_share = half * f64(wp.ddot(sigma[p], deps_sum)) * f64(vol[p])
-            wp.atomic_add(ledger, r, E.DKE_GRID_EQ34, -eq34_share)
+            ledger_add(ledger, r, E.DKE_GRID_EQ34, -eq34_share)
             if wp.static(track_error):
                 s2 = scalar(0.0)
                 Wx, Wy, Wz, Gx, Gy, Gz = err_weights(xg, b, inv_dx)
@@ -1023,22 +1122,22 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 C1 = mat33()
                 if wp.static(apic):
                     C1 = scale_columns(B1, invd0)
-                wp.atomic_add(ledger, r, E.PIC_START, half * mp * f64(spread))
-                wp.atomic_add(ledger, r, E.PIC_END, half * mp * f64(residual(xg, b, inv_dx, nodes, grid_v1, vsum, C1)))
+                ledger_add(ledger, r, E.PIC_START, half * mp * f64(spread))
+                ledger_add(ledger, r, E.PIC_END, half * mp * f64(residual(xg, b, inv_dx, nodes, grid_v1, vsum, C1)))
             if wp.static(transfer == "blend"):
                 dev = vp0 - v0bar
-                wp.atomic_add(ledger, r, E.FLIP_MEMORY, half * mp * f64(wp.dot(dev, dev)))
+                ledger_add(ledger, r, E.FLIP_MEMORY, half * mp * f64(wp.dot(dev, dev)))
             if removed:
-                wp.atomic_add(ledger, r, E.REMOVED_MASS, mp)
-                wp.atomic_add(ledger, r, E.REMOVED_KE, ke1)
-                wp.atomic_add(ledger, r, E.REMOVED_SE, energy_p[p])
-                wp.atomic_add(ledger, r, E.REMOVED_PX, mp * f64(vp1[0]))
-                wp.atomic_add(ledger, r, E.REMOVED_PY, mp * f64(vp1[1]))
-                wp.atomic_add(ledger, r, E.REMOVED_PZ, mp * f64(vp1[2]))
+                ledger_add(ledger, r, E.REMOVED_MASS, mp)
+                ledger_add(ledger, r, E.REMOVED_KE, ke1)
+                ledger_add(ledger, r, E.REMOVED_SE, energy_p[p])
+                ledger_add(ledger, r, E.REMOVED_PX, mp * f64(vp1[0]))
+                ledger_add(ledger, r, E.REMOVED_PY, mp * f64(vp1[1]))
+                ledger_add(ledger, r, E.REMOVED_PZ, mp * f64(vp1[2]))
             else:
-                wp.atomic_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
-                wp.atomic_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
-                wp.atomic_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
+                ledger_add(ledger, r, E.MOMENTUM_X, mp * f64(vp1[0]))
+                ledger_add(ledger, r, E.MOMENTUM_Y, mp * f64(vp1[1]))
+                ledger_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
         if removed:
             wp.atomic_add(status, STATUS_REMOVED, 1)
             m[p] = scalar(0.0)
@@ -1165,11 +1264,11 @@ def _apply_stress_func(prec: Precision, update, params_type, update_volume: bool
             half = f64(0.5)
             dse = half * (f64(wp.ddot(s0, deps)) * f64(v1) + f64(wp.ddot(s1, deps)) * f64(v0))
             e6 = voigt_strain(deps)
-            wp.atomic_add(ledger, r, E.DSE, dse)
+            ledger_add(ledger, r, E.DSE, dse)
             if wp.static(track_energy):
                 energy_p[p] = energy_p[p] + dse
-            wp.atomic_add(ledger, r, lform_col, half * f64(wp.dot(e6, L * e6)) * f64(v0))
-            wp.atomic_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
+            ledger_add(ledger, r, lform_col, half * f64(wp.dot(e6, L * e6)) * f64(v0))
+            ledger_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
 
     return apply_stress
 
@@ -1314,7 +1413,7 @@ def make_ledger_remap(prec: Precision):
         m = grid_m[i, j, k]
         v1 = grid_v1[i, j, k]
         impulse = m * (v1 - grid_v0[i, j, k]) - (m * dt) * gravity
-        wp.atomic_add(ledger, (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0], E.MUSL_D, f64(wp.dot(v1 - grid_vt[i, j, k], impulse)))
+        ledger_add(ledger, (i * grid_m.shape[1] * grid_m.shape[2] + j * grid_m.shape[2] + k) % ledger.shape[0], E.MUSL_D, f64(wp.dot(v1 - grid_vt[i, j, k], impulse)))
 
     return ledger_remap
 

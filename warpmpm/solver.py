@@ -122,8 +122,10 @@ class SolverConfig:
             component; ``"block"``, each thread block of ``block_dim`` particles first sums its
             contributions in shared memory over a small box of nodes and adds each touched
             node once (:func:`warpmpm.kernels.make_p2g` with a block region; it pays only with the particles
-            sorted by cell, as they are on CUDA by default). None: ``"atomic"``. Same results
-            up to the order of the floating-point additions.
+            sorted by cell, as they are on CUDA by default). None: ``"block"`` on CUDA with
+            sorting on (``sort_interval`` > 0; 4.5× the atomic scatter's speed on an H100 at
+            2^23 sorted particles), else ``"atomic"``. Same results up to the order of the
+            floating-point additions.
         block_dim: threads per block of the ``"block"`` scatter (32 to 1024). On the CPU a block
             is one thread unless ``warp.config.enable_cpu_blocks`` is set.
     """
@@ -314,15 +316,26 @@ class Simulation:
             raise ValueError(f"the grid has {n_nodes:,} nodes (with ghost layers), more than "
                              f"the 2^31 - 1 a 32-bit node index reaches: use fewer cells (Grid.cells) or larger ones")
         self._nodes = nodes
+        interval = config.sort_interval
+        if interval is None:
+            interval = 20 if dev.is_cuda else 0
+        self._sort_interval = int(interval)
+        # the default scatter: block-summed where it pays (CUDA, particles sorted), else atomic
+        self._scatter = config.scatter or ("block" if dev.is_cuda and self._sort_interval > 0 else "atomic")
         self._block_region = None
-        if config.scatter == "block":
+        if self._scatter == "block":
             # particles per cell from the mean particle volume (a block's span of cells)
             vol = np.concatenate([smp["volume"] for smp in samples])
             ppc = max(1, int(round(grid.cell_size**3 / float(np.mean(vol)))))
             # at most 40 KB of shared memory a block (48 KB is the default limit per block on CUDA)
             per_node = 7 * np.dtype(P.numpy).itemsize
-            self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes,
-                                                         max_nodes=40960 // per_node)
+            try:
+                self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes,
+                                                             max_nodes=40960 // per_node)
+            except ValueError:
+                if config.scatter == "block":
+                    raise
+                self._scatter = "atomic"  # the default: fall back where the region does not fit
         self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
         self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
         self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
@@ -376,10 +389,6 @@ class Simulation:
             self.ledger = EnergyLedger(self.scheme.name, e0, config.transfer, config.alpha)
         self._pending = 0  # ledger rows on the device not yet read back
 
-        interval = config.sort_interval
-        if interval is None:
-            interval = 20 if dev.is_cuda else 0
-        self._sort_interval = int(interval)
         self._sorter = (ParticleSorter(self.state, grid, [a for a in (*self._energy_halves(), self._affine)
                                                           if a is not None])
                         if self._sort_interval > 0 else None)
@@ -527,14 +536,17 @@ class Simulation:
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
+        # on CUDA, the lanes of a warp visit their stencils in rotated orders (make_p2g): sorted
+        # particles of one cell then add to different nodes at once, not all to the same one
+        rotated = dev.is_cuda
         fold_axes = [(a, lo, hi) for a, (lo, hi) in enumerate(self._folds or ()) if lo >= 0 or hi >= 0]
 
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
             if self._block_region is None:
-                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic), st.n, inputs)
+                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, None, rotated), st.n, inputs)
                 return
-            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region)
+            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, rotated)
             bd = cfg.block_dim
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs, device=dev, block_dim=bd,
@@ -603,7 +615,7 @@ class Simulation:
                                          lrows, lform, self._status])
             elif stage.kind == "force":
                 if not fuse_force:
-                    launch(K.make_p2g_force(P, self.shape), st.n,
+                    launch(K.make_p2g_force(P, self.shape, rotated), st.n,
                            [x0, st.stress, st.volume, origin, inv_dx, nodes_i, grid_v1])
                     fold(None, self._grid_v1)
             elif stage.kind == "grid_update":
