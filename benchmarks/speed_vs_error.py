@@ -162,6 +162,7 @@ def _plot(rows, path, what):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib import ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     t = np.array([r["wall_s"] for r in rows])
@@ -180,6 +181,12 @@ def _plot(rows, path, what):
                         xytext=(3, 3), textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        # ticks at 1, 2, 5 × 10^k labelled plainly: the default labels minor ticks too where an
+        # axis spans about a decade, and they overlap
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(ticker.NullFormatter())
         ax.set_xlabel("wall time of the run (s)")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)

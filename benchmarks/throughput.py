@@ -36,6 +36,8 @@ VARIANTS = {
     "optimised": dict(),
     "no-sort": dict(sort_interval=0),
     "atomic": dict(scatter="atomic"),
+    # the atomic scatter with each cell's lanes summed by warp shuffles first
+    "warp": dict(scatter="warp"),
     "no-fuse": dict(fuse=False),
     "sort-5": dict(sort_interval=5),
     # scatters summed per thread block in shared memory before the global atomics
@@ -57,7 +59,7 @@ def plain_stencil_order(on: bool):
         yield
         return
     real_p2g, real_force = K.make_p2g, K.make_p2g_force
-    K.make_p2g = lambda *a: real_p2g(*a[:6], False)
+    K.make_p2g = lambda *a: real_p2g(*a[:6], False, *a[7:])
     K.make_p2g_force = lambda *a: real_force(*a[:2], False)
     try:
         yield

@@ -23,18 +23,21 @@ pytestmark = pytest.mark.filterwarnings("ignore::warpmpm.PerformanceWarning")
 @pytest.mark.parametrize("scheme", ["USL", "MUSL", "USF"])
 @pytest.mark.parametrize("shape,transfer", [("linear", "FLIP"), ("quadratic", "FLIP"), ("quadratic", "APIC")])
 def test_block_scatter_matches_atomic_scatter(device, scheme, shape, transfer):
+    """The block-summed and the warp-summed scatter (scatter="warp": on CUDA, a cell's lanes
+    summed by shuffles) give the atomic scatter's particles and ledger to round-off."""
     out = []
-    for scatter in ("atomic", "block"):
+    for scatter in ("atomic", "block", "warp"):
         sim = random_block(device, scheme, "float64", energy=True, shape_function=shape, transfer=transfer,
                            sort_interval=4, scatter=scatter, block_dim=64)
         sim.run(40)
         out.append((sim.particles(), sim.ledger.terms()))
-    (pa, ta), (pb, tb) = out
-    for key in ("x", "v", "stress", "volume"):
-        scale = max(1e-30, np.max(np.abs(pa[key])))
-        assert np.max(np.abs(pa[key] - pb[key])) <= 1e-12 * scale, key
-    np.testing.assert_allclose(tb["total"], ta["total"], rtol=1e-12)
-    np.testing.assert_allclose(tb["cum_error"], ta["cum_error"], rtol=0, atol=1e-12 * ta["total"][0])
+    (pa, ta) = out[0]
+    for pb, tb in out[1:]:
+        for key in ("x", "v", "stress", "volume"):
+            scale = max(1e-30, np.max(np.abs(pa[key])))
+            assert np.max(np.abs(pa[key] - pb[key])) <= 1e-12 * scale, key
+        np.testing.assert_allclose(tb["total"], ta["total"], rtol=1e-12)
+        np.testing.assert_allclose(tb["cum_error"], ta["cum_error"], rtol=0, atol=1e-12 * ta["total"][0])
 
 
 def test_block_scatter_sums_in_shared_memory_on_cpu_blocks():

@@ -229,6 +229,83 @@ def stencil_node(base: int, a: int, c: int, d: int, nodes: wp.vec3i) -> int:
     return base + (a * nodes[1] + c) * nodes[2] + d
 
 
+_SEGMENT = """
+#if defined(__CUDA_ARCH__)
+    if (__activemask() != 0xffffffffu)
+        return -1;
+    int lane = threadIdx.x & 31;
+    int prev = __shfl_up_sync(0xffffffffu, key, 1);
+    unsigned int heads = __ballot_sync(0xffffffffu, lane == 0 || prev != key);
+    int start = 31 - __clz(heads & (0xffffffffu >> (31 - lane)));
+    int tail = (lane == 31 || ((heads >> (lane + 1)) & 1u)) ? 1 : 0;
+    return start | (tail << 5);
+#else
+    return -1;
+#endif
+"""
+
+# inclusive segmented scan (Hillis-Steele, 5 shuffles a component): a lane adds the partial sum
+# o lanes up only while that lane lies in its own segment, so the tail ends with the whole sum
+_SEGMENT_SUM = """
+#if defined(__CUDA_ARCH__)
+    if (info < 0)
+        return v;
+    int lane = threadIdx.x & 31;
+    int start = info & 31;
+    auto s = v;
+    for (int o = 1; o < 32; o <<= 1) {{
+{shuffles}
+        if (lane - o >= start) {{
+{adds}
+        }}
+    }}
+    return s;
+#else
+    return v;
+#endif
+"""
+
+
+@functools.cache
+def _warp_segment_funcs(prec: Precision):
+    """Native ``wp.func``s (segment, segment_sum, segment_sum_vec3) for a warp-summed scatter.
+
+    ``segment(key) -> info``: the lanes of a full warp with equal ``key`` in consecutive lanes
+    form a segment (particles sorted by cell: the lanes of one cell, at one stencil node);
+    ``info`` holds the segment's first lane and whether this lane is its last (:func:`segment_tail`).
+    ``segment_sum(v, info)``: the sum of ``v`` over the segment's lanes up to this one, so the
+    last lane holds the segment's sum. Every lane of the warp must call them together (no
+    branch between them that some lanes skip). Where the warp is not full (the last warp of a
+    launch), and on the CPU, ``info`` is −1: every lane its own segment, its own value."""
+    T = "double" if prec.name == "float64" else "float"
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.func_native(_SEGMENT)
+    def segment(key: int) -> int:
+        ...
+
+    one = _SEGMENT_SUM.format(shuffles=f"        {T} u = __shfl_up_sync(0xffffffffu, s, o);", adds="            s += u;")
+    three = _SEGMENT_SUM.format(
+        shuffles="\n".join(f"        {T} u{i} = __shfl_up_sync(0xffffffffu, s.c[{i}], o);" for i in range(3)),
+        adds="\n".join(f"            s.c[{i}] += u{i};" for i in range(3)))
+
+    @wp.func_native(one)
+    def segment_sum(v: scalar, info: int) -> scalar:
+        ...
+
+    @wp.func_native(three)
+    def segment_sum_vec3(v: vec3, info: int) -> vec3:
+        ...
+
+    return segment, segment_sum, segment_sum_vec3
+
+
+@wp.func
+def segment_tail(info: int) -> bool:
+    """Whether the lane of ``info`` (see :func:`_warp_segment_funcs`) holds its segment's sum."""
+    return info < 0 or ((info >> 5) & 1) == 1
+
+
 def _stencil_order_funcs(prec: Precision, shape: ShapeFunction, rotated: bool):
     """``wp.func``s (lane_rotation, rotate, pick) for the order in which a scatter visits a
     particle's stencil nodes. Not ``rotated``: the plain order (rotation 0, and ``pick`` is
@@ -366,7 +443,7 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 @functools.cache
 def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False,
-             region: BlockRegion | None = None, rotated: bool = False):
+             region: BlockRegion | None = None, rotated: bool = False, warp_sum: bool = False):
     """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
@@ -392,6 +469,13 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     atomics in one warp serialise, in global and in shared memory). Same sums up to the order of
     the additions; off, the order is the plain one (the CPU's, where nothing runs in lanes).
 
+    ``warp_sum`` (atomic scatter, plain order): at each stencil node, the lanes of a GPU warp
+    that add to the same node in consecutive lanes (sorted particles of one cell) first sum
+    their contributions with warp shuffles, and only the last of them adds the sum to the grid
+    (:func:`_warp_segment_funcs`): about one global atomic per cell and node instead of one per
+    particle and node. Unsorted, every lane is its own segment (the plain atomic scatter, plus
+    the shuffles). On the CPU it is the plain atomic scatter.
+
     The grid arrays are flat views (C order) of the padded grid of ``nodes`` nodes a side
     (:func:`node_index`). Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
     it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
@@ -404,6 +488,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     axis_weights = _axis_weights_func(prec, shape, with_force)
     lane_rotation, rotate, pick = _stencil_order_funcs(prec, shape, rotated)
     block = region is not None
+    if warp_sum and (block or rotated):
+        raise ValueError("make_p2g: warp_sum sums the lanes of one node in the plain stencil order, "
+                         "without a block region (region=None, rotated=False)")
+    segment, segment_sum, segment_sum_vec3 = _warp_segment_funcs(prec)
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
 
@@ -449,7 +537,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                 # a block's inactive lanes still run the stencil loop: keep its indices in range
                 xg = vec3()
                 b = wp.vec3i(0, 0, 0)
-        if wp.static(not block):
+        if wp.static(not block and not warp_sum):
             if not active:
                 return
         mp = scalar(0.0)
@@ -505,13 +593,32 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
                         if local:
                             idx = (li * RY + lj) * RZ + lk
-                    if active and not local:
+                    if wp.static(warp_sum):
+                        # a cell's lanes sum at this node; an inactive lane keeps a key of its own
                         g = stencil_node(base, a, c, d, nodes)
+                        key = g
+                        if not active:
+                            key = -1 - (p & 31)
+                        info = segment(key)
+                        s.p = segment_sum_vec3(s.p, info)
                         if wp.static(with_mass):
-                            wp.atomic_add(grid_m, g, s.m)
-                        wp.atomic_add(grid_p, g, s.p)
+                            s.m = segment_sum(s.m, info)
                         if wp.static(with_force):
-                            wp.atomic_add(grid_f, g, s.f)
+                            s.f = segment_sum_vec3(s.f, info)
+                        if active and segment_tail(info):
+                            if wp.static(with_mass):
+                                wp.atomic_add(grid_m, g, s.m)
+                            wp.atomic_add(grid_p, g, s.p)
+                            if wp.static(with_force):
+                                wp.atomic_add(grid_f, g, s.f)
+                    if wp.static(not warp_sum):
+                        if active and not local:
+                            g = stencil_node(base, a, c, d, nodes)
+                            if wp.static(with_mass):
+                                wp.atomic_add(grid_m, g, s.m)
+                            wp.atomic_add(grid_p, g, s.p)
+                            if wp.static(with_force):
+                                wp.atomic_add(grid_f, g, s.f)
                     if wp.static(block):
                         wp.tile_scatter_add(acc, idx, s, local)
         if wp.static(block):

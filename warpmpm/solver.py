@@ -122,7 +122,10 @@ class SolverConfig:
             component; ``"block"``, each thread block of ``block_dim`` particles first sums its
             contributions in shared memory over a small box of nodes and adds each touched
             node once (:func:`warpmpm.kernels.make_p2g` with a block region; it pays only with the particles
-            sorted by cell, as they are on CUDA by default). None: ``"block"`` on CUDA with
+            sorted by cell, as they are on CUDA by default); ``"warp"``, the lanes of a CUDA warp
+            that add to the same node (sorted particles of one cell) sum by warp shuffles first
+            and one of them adds the sum (``make_p2g(warp_sum=True)``; on the CPU, the atomic
+            scatter). None: ``"block"`` on CUDA with
             sorting on (``sort_interval`` > 0; 4.5× the atomic scatter's speed on an H100 at
             2^23 sorted particles), else ``"atomic"``. Same results up to the order of the
             floating-point additions.
@@ -153,7 +156,7 @@ class SolverConfig:
     last_good: str | None = None
     particle_error: bool = False
     fuse: bool = True
-    scatter: Literal["atomic", "block"] | None = None
+    scatter: Literal["atomic", "block", "warp"] | None = None
     block_dim: int = 128
 
     @property
@@ -226,8 +229,8 @@ class SolverConfig:
             raise ValueError("SolverConfig.particle_error needs the energy ledger (energy=True) and the pure FLIP "
                              f"transfer; got energy={self.energy}, transfer={self.transfer!r}, "
                              f"flip_fraction={self.flip_fraction!r}")
-        if self.scatter is not None and self.scatter not in ("atomic", "block"):
-            raise ValueError(f"SolverConfig.scatter must be 'atomic', 'block' or None, got {self.scatter!r}")
+        if self.scatter is not None and self.scatter not in ("atomic", "block", "warp"):
+            raise ValueError(f"SolverConfig.scatter must be 'atomic', 'block', 'warp' or None, got {self.scatter!r}")
         checks.integer(self.block_dim, "SolverConfig.block_dim", 32)
         if self.block_dim > 1024:
             raise ValueError(f"SolverConfig.block_dim must lie in [32, 1024] (threads per block), got {self.block_dim!r}")
@@ -544,7 +547,9 @@ class Simulation:
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
             if self._block_region is None:
-                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, None, rotated), st.n, inputs)
+                warp_sum = self._scatter == "warp"
+                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, None, rotated and not warp_sum, warp_sum),
+                       st.n, inputs)
                 return
             kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, rotated)
             bd = cfg.block_dim
