@@ -46,14 +46,13 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 200 $tp --sizes 23 --variants simple optimised block-plain atomic atomic-plain warp no-sort --kernel-times \
-      --json "$OUT/variants.json" 2>&1 | tail -30 || echo "!! the command above failed or timed out (exit $?)"
+  timeout 150 $tp --sizes 23 --variants simple optimised block-plain atomic atomic-plain warp --kernel-times \
+      --json "$OUT/variants.json" 2>&1 | tail -28 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
-  timeout 180 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised warp --kernel-times \
+  timeout 130 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised warp --kernel-times \
       --json "$OUT/precision.json" 2>&1 | tail -26 || echo "!! the command above failed or timed out (exit $?)"
-  echo "== sizes"
-  timeout 60 $tp --sizes 24 --variants optimised warp --json "$OUT/sizes.json" 2>&1 | tail -5 || echo "!! the command above failed or timed out (exit $?)"
-  echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block scatter, ledger identities)"
-  tests="tests/test_core.py tests/test_block_scatter.py tests/test_periodic.py tests/test_energy.py tests/test_footprint.py"
-  timeout 170 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+  echo "== tests on cuda:0 (cpu/cuda agreement, conservation, block and warp scatter, ledger identities)"
+  tests="tests/test_core.py tests/test_block_scatter.py tests/test_energy.py tests/test_periodic.py tests/test_footprint.py"
+  timeout 150 python3 -m pytest -q -x -p no:cacheprovider $tests -k cuda 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+  [ "$lean" = sizes ] && timeout 60 $tp --sizes 24 --variants optimised warp --json "$OUT/sizes.json" 2>&1 | tail -5
 } 2>&1 | tee "$log"
