@@ -5,7 +5,7 @@
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [min|lean|extra]
 #     min:   2^23 simple/optimised/block with the ledger off and on, float64 optimised, and the cpu/cuda agreement test, ~3.5 min
-#     lean:  the target rows and test_core on cuda:0 only, ~5 min
+#     lean:  the target rows, the scatter variants and the core CUDA tests, ~4.5 min
 #     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
 #            float32 and float64, PNGs and JSON in $OUT) and the materials_speed table, ~5 min
 set -u -o pipefail
@@ -36,13 +36,15 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     timeout 45 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py -k "cuda and agree" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
-  if [ "$lean" = lean ]; then  # the figures the targets name, nothing else (about 4 min)
-    echo "== 2^23 particles, USL, float32, ledger off: simple, optimised, block; then optimised with ledger on/off, float32/float64"
-    timeout 150 $tp --sizes 23 --variants simple optimised block --kernel-times --json "$OUT/variants.json" 2>&1 | tail -16 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 90 $tp --sizes 23 --precision float32 float64 --energy on off --variants optimised \
-        --json "$OUT/precision.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
-    echo "== tests on cuda:0: cpu/cuda agreement and conservation (test_core)"
-    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
+  if [ "$lean" = lean ]; then  # the target rows, what rotation and warp sums give, the core CUDA tests (~4.5 min)
+    echo "== 2^23 particles, USL, float32, ledger off: the scatters"
+    timeout 100 $tp --sizes 23 --variants optimised block-plain atomic-plain warp --kernel-times \
+        --json "$OUT/variants.json" 2>&1 | tail -18 || echo "!! the command above failed or timed out (exit $?)"
+    echo "== ledger on/off, float32/float64"
+    timeout 110 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised warp --kernel-times \
+        --json "$OUT/precision.json" 2>&1 | tail -26 || echo "!! the command above failed or timed out (exit $?)"
+    echo "== tests on cuda:0: cpu/cuda agreement, conservation, block and warp scatter"
+    timeout 75 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_block_scatter.py -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
