@@ -31,7 +31,7 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
   fi
   if [ "$lean" = min ]; then  # the least that answers the targets and the scatter choice (~3 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 70 $tp --sizes 23 --variants optimised block-plain atomic-plain warp --kernel-times \
+    timeout 70 $tp --sizes 23 --variants optimised block-rotated atomic-rotated warp --kernel-times \
         --json "$OUT/min.json" 2>&1 | tail -14 || echo "!! the command above failed or timed out (exit $?)"
     timeout 70 $tp --sizes 23 --variants optimised warp --precision float32 float64 --energy on \
         --json "$OUT/min_ledger.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
@@ -42,7 +42,7 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
   fi
   if [ "$lean" = lean ]; then  # the target rows, what rotation and warp sums give, the core CUDA tests (~4.5 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 100 $tp --sizes 23 --variants optimised block-plain atomic-plain warp --kernel-times \
+    timeout 100 $tp --sizes 23 --variants optimised block-rotated atomic-rotated warp --kernel-times \
         --json "$OUT/variants.json" 2>&1 | tail -18 || echo "!! the command above failed or timed out (exit $?)"
     echo "== ledger on/off, float32/float64"
     timeout 110 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised warp --kernel-times \
@@ -52,7 +52,7 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     exit 0
   fi
   echo "== throughput at 2^23 particles, USL, float32, ledger off: what each optimisation gives"
-  timeout 150 $tp --sizes 23 --variants simple optimised block-plain atomic atomic-plain warp --kernel-times \
+  timeout 150 $tp --sizes 23 --variants simple optimised block-rotated atomic atomic-rotated warp --kernel-times \
       --json "$OUT/variants.json" 2>&1 | tail -28 || echo "!! the command above failed or timed out (exit $?)"
   echo "== ledger on, float64"
   timeout 130 $tp --sizes 23 --precision float32 float64 --energy off on --variants optimised warp --kernel-times \

@@ -32,7 +32,7 @@ VARIANTS = {
     # every optimisation off: one kernel per stage, no sorting, no CUDA graphs
     "simple": dict(fuse=False, sort_interval=0, cuda_graph=False),
     # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs, the block-summed
-    # scatter on CUDA (when sorted), stencils visited in rotated orders on CUDA
+    # scatter on CUDA (when sorted)
     "optimised": dict(),
     "no-sort": dict(sort_interval=0),
     "atomic": dict(scatter="atomic"),
@@ -44,23 +44,24 @@ VARIANTS = {
     "block": dict(scatter="block"),
     "block-256": dict(scatter="block", block_dim=256),
     "block-64": dict(scatter="block", block_dim=64),
-    # as "atomic"/"block", with every lane visiting its stencil in the plain order (no rotation)
-    "atomic-plain": dict(scatter="atomic"),
-    "block-plain": dict(scatter="block"),
+    # as "atomic"/"block", with each lane visiting its stencil in a rotated order (kernels.make_p2g,
+    # rotated=True), so a cell's sorted particles add to different nodes at once
+    "atomic-rotated": dict(scatter="atomic"),
+    "block-rotated": dict(scatter="block"),
 }
-PLAIN_ORDER = ("atomic-plain", "block-plain")
+ROTATED_ORDER = ("atomic-rotated", "block-rotated")
 
 
 @contextlib.contextmanager
-def plain_stencil_order(on: bool):
-    """While on, the solver's scatter factories build kernels with the plain stencil order
-    (``rotated=False``) on every device: the variants that show what the rotation gives."""
+def rotated_stencil_order(on: bool):
+    """While on, the solver's scatter factories build kernels with the rotated stencil order
+    (``rotated=True``; the solver builds the plain one): the variants that show what it gives."""
     if not on:
         yield
         return
     real_p2g, real_force = K.make_p2g, K.make_p2g_force
-    K.make_p2g = lambda *a: real_p2g(*a[:6], False, *a[7:])
-    K.make_p2g_force = lambda *a: real_force(*a[:2], False)
+    K.make_p2g = lambda *a: real_p2g(*a[:6], not a[7], a[7])  # a[7]: warp sums (plain order only)
+    K.make_p2g_force = lambda *a: real_force(*a[:2], True)
     try:
         yield
     finally:
@@ -136,7 +137,7 @@ def _program_names(sim):
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
             with_kernel_times=False):
     t0 = time.perf_counter()
-    with plain_stencil_order(variant in PLAIN_ORDER):
+    with rotated_stencil_order(variant in ROTATED_ORDER):
         sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()

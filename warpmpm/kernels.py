@@ -467,7 +467,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     (:func:`_stencil_order_funcs`), so that sorted particles of one cell, in neighbouring lanes
     of a GPU warp, add to different nodes at each step instead of all to the same one (same-address
     atomics in one warp serialise, in global and in shared memory). Same sums up to the order of
-    the additions; off, the order is the plain one (the CPU's, where nothing runs in lanes).
+    the additions. The solver builds the plain order: the rotated one is not yet timed on a GPU.
 
     ``warp_sum`` (atomic scatter, plain order): at each stencil node, the lanes of a GPU warp
     that add to the same node in consecutive lanes (sorted particles of one cell) first sum

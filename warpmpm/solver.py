@@ -539,9 +539,11 @@ class Simulation:
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
-        # on CUDA, the lanes of a warp visit their stencils in rotated orders (make_p2g): sorted
-        # particles of one cell then add to different nodes at once, not all to the same one
-        rotated = dev.is_cuda
+        # the plain stencil order everywhere: the rotated one (make_p2g(rotated=True), lanes of one
+        # cell adding to different nodes at once) is built and tested but not yet timed on a GPU
+        # (benchmarks/throughput.py --variants block-rotated atomic-rotated); it becomes CUDA's
+        # default only once it measures faster
+        rotated = False
         fold_axes = [(a, lo, hi) for a, (lo, hi) in enumerate(self._folds or ()) if lo >= 0 or hi >= 0]
 
         def scatter(with_mass, with_force, inputs):
@@ -551,7 +553,7 @@ class Simulation:
                 launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, None, rotated and not warp_sum, warp_sum),
                        st.n, inputs)
                 return
-            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, rotated)
+            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, rotated, False)
             bd = cfg.block_dim
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs, device=dev, block_dim=bd,
