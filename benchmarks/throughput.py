@@ -60,8 +60,8 @@ def rotated_stencil_order(on: bool):
         yield
         return
     real_p2g, real_force = K.make_p2g, K.make_p2g_force
-    K.make_p2g = lambda *a: real_p2g(*a[:6], not a[7], a[7])  # a[7]: warp sums (plain order only)
-    K.make_p2g_force = lambda *a: real_force(*a[:2], True)
+    K.make_p2g = lambda *a, warp_sum=False: real_p2g(*a, rotated=not warp_sum, warp_sum=warp_sum)
+    K.make_p2g_force = lambda *a: real_force(*a, rotated=True)
     try:
         yield
     finally:

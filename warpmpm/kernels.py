@@ -307,13 +307,14 @@ def segment_tail(info: int) -> bool:
 
 
 def _stencil_order_funcs(prec: Precision, shape: ShapeFunction, rotated: bool):
-    """``wp.func``s (lane_rotation, rotate, pick) for the order in which a scatter visits a
-    particle's stencil nodes. Not ``rotated``: the plain order (rotation 0, and ``pick`` is
-    ``v[i]``). ``rotated``: particle ``p`` starts at stencil node (ra, rc, rd), the digits of
-    ``p mod stencil³`` in base ``stencil``, and steps through the stencil cyclically along each
-    axis, so the stencil³ consecutive particles of one cell each start at a different node;
-    ``pick`` reads a weight at a run-time index by selects (a dynamic index into a vector held
-    in registers would send it to local memory on CUDA)."""
+    """``wp.func``s (lane_rotation, axis_step) for the order in which a scatter visits a
+    particle's stencil nodes: ``axis_step(W, G, j0, r)`` gives the ``j0``-th node visited along
+    an axis, j, with its weight W[j] and derivative G[j]. Not ``rotated``: the plain order
+    (rotation 0, j = j0). ``rotated``: particle ``p`` starts at stencil node (ra, rc, rd), the
+    digits of ``p mod stencil³`` in base ``stencil``, and steps through the stencil cyclically
+    along each axis, so the stencil³ consecutive particles of one cell each start at a different
+    node; the weights are then read at a run-time index by selects (a dynamic index into a
+    vector held in registers would send it to local memory on CUDA)."""
     scalar = prec.scalar
     S = shape.stencil
     vecS = wp.types.vector(length=S, dtype=scalar)
@@ -326,25 +327,21 @@ def _stencil_order_funcs(prec: Precision, shape: ShapeFunction, rotated: bool):
         return 0, 0, 0
 
     @wp.func
-    def rotate(j: int, r: int) -> int:
+    def axis_step(W: vecS, G: vecS, j0: int, r: int):
         if wp.static(rotated):
-            jr = j + r
-            if jr >= S:
-                jr -= S
-            return jr
-        return j
+            j = j0 + r
+            if j >= S:
+                j -= S
+            w = W[0]
+            dw = G[0]
+            for i in range(1, S):
+                if j == i:
+                    w = W[i]
+                    dw = G[i]
+            return j, w, dw
+        return j0, W[j0], G[j0]
 
-    @wp.func
-    def pick(v: vecS, i: int) -> scalar:
-        if wp.static(rotated):
-            out = v[0]
-            for j in range(1, S):
-                if i == j:
-                    out = v[j]
-            return out
-        return v[i]
-
-    return lane_rotation, rotate, pick
+    return lane_rotation, axis_step
 
 
 def _moment_func(prec: Precision, shape: ShapeFunction):
@@ -486,7 +483,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     inv_moments = _moment_func(prec, shape)
     NodeSum = _node_sum_struct(prec, with_mass, with_force)
     axis_weights = _axis_weights_func(prec, shape, with_force)
-    lane_rotation, rotate, pick = _stencil_order_funcs(prec, shape, rotated)
+    lane_rotation, axis_step = _stencil_order_funcs(prec, shape, rotated)
     block = region is not None
     if warp_sum and (block or rotated):
         raise ValueError("make_p2g: warp_sum sums the lanes of one node in the plain stencil order, "
@@ -562,17 +559,12 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         ra, rc, rd = lane_rotation(p)
         # with a block, every thread reaches every tile_scatter_add (a cooperative call)
         for a0 in range(S):
-            a = rotate(a0, ra)
-            wx = pick(Wx, a)
-            dwx = pick(Gx, a)
+            a, wx, dwx = axis_step(Wx, Gx, a0, ra)
             for c0 in range(S):
-                c = rotate(c0, rc)
-                wy = pick(Wy, c)
+                c, wy, dwy = axis_step(Wy, Gy, c0, rc)
                 wxy = wx * wy
-                dwy = pick(Gy, c)
                 for d0 in range(S):
-                    d = rotate(d0, rd)
-                    wz = pick(Wz, d)
+                    d, wz, dwz = axis_step(Wz, Gz, d0, rd)
                     w = wxy * wz
                     s = NodeSum()
                     if wp.static(affine):
@@ -583,7 +575,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     if wp.static(with_mass):
                         s.m = w * mp
                     if wp.static(with_force):
-                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * pick(Gz, d))
+                        s.f = sv * vec3(dwx * wy * wz, wx * dwy * wz, wxy * dwz)
                     local = False
                     idx = int(0)
                     if wp.static(block):
@@ -593,9 +585,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
                         if local:
                             idx = (li * RY + lj) * RZ + lk
+                    g = stencil_node(base, a, c, d, nodes)
+                    to_grid = active and not local  # a contribution straight to the grid
                     if wp.static(warp_sum):
                         # a cell's lanes sum at this node; an inactive lane keeps a key of its own
-                        g = stencil_node(base, a, c, d, nodes)
                         key = g
                         if not active:
                             key = -1 - (p & 31)
@@ -605,20 +598,13 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                             s.m = segment_sum(s.m, info)
                         if wp.static(with_force):
                             s.f = segment_sum_vec3(s.f, info)
-                        if active and segment_tail(info):
-                            if wp.static(with_mass):
-                                wp.atomic_add(grid_m, g, s.m)
-                            wp.atomic_add(grid_p, g, s.p)
-                            if wp.static(with_force):
-                                wp.atomic_add(grid_f, g, s.f)
-                    if wp.static(not warp_sum):
-                        if active and not local:
-                            g = stencil_node(base, a, c, d, nodes)
-                            if wp.static(with_mass):
-                                wp.atomic_add(grid_m, g, s.m)
-                            wp.atomic_add(grid_p, g, s.p)
-                            if wp.static(with_force):
-                                wp.atomic_add(grid_f, g, s.f)
+                        to_grid = active and segment_tail(info)  # the segment's sum, from its last lane
+                    if to_grid:
+                        if wp.static(with_mass):
+                            wp.atomic_add(grid_m, g, s.m)
+                        wp.atomic_add(grid_p, g, s.p)
+                        if wp.static(with_force):
+                            wp.atomic_add(grid_f, g, s.f)
                     if wp.static(block):
                         wp.tile_scatter_add(acc, idx, s, local)
         if wp.static(block):
@@ -920,7 +906,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, rotated: bool = False)
     S = shape.stencil
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     axis_weights = _axis_weights_func(prec, shape, True)
-    lane_rotation, rotate, pick = _stencil_order_funcs(prec, shape, rotated)
+    lane_rotation, axis_step = _stencil_order_funcs(prec, shape, rotated)
 
     @wp.kernel(**_KERNEL)
     def p2g_force(
@@ -941,17 +927,12 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, rotated: bool = False)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         ra, rc, rd = lane_rotation(p)
         for a0 in range(S):
-            a = rotate(a0, ra)
-            wx = pick(Wx, a)
-            dwx = pick(Gx, a)
+            a, wx, dwx = axis_step(Wx, Gx, a0, ra)
             for c0 in range(S):
-                c = rotate(c0, rc)
-                wy = pick(Wy, c)
-                dwy = pick(Gy, c)
+                c, wy, dwy = axis_step(Wy, Gy, c0, rc)
                 for d0 in range(S):
-                    d = rotate(d0, rd)
-                    wz = pick(Wz, d)
-                    grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * pick(Gz, d))
+                    d, wz, dwz = axis_step(Wz, Gz, d0, rd)
+                    grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * dwz)
                     wp.atomic_add(grid_f, stencil_node(base, a, c, d, nodes), sv * grad)
 
     return p2g_force

@@ -539,21 +539,17 @@ class Simulation:
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
 
-        # the plain stencil order everywhere: the rotated one (make_p2g(rotated=True), lanes of one
-        # cell adding to different nodes at once) is built and tested but not yet timed on a GPU
-        # (benchmarks/throughput.py --variants block-rotated atomic-rotated); it becomes CUDA's
-        # default only once it measures faster
-        rotated = False
         fold_axes = [(a, lo, hi) for a, (lo, hi) in enumerate(self._folds or ()) if lo >= 0 or hi >= 0]
 
         def scatter(with_mass, with_force, inputs):
-            # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle or block-summed
+            # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle, warp- or
+            # block-summed; in the plain stencil order (make_p2g's rotated one, built and tested, is
+            # not yet timed on a GPU: benchmarks/throughput.py --variants block-rotated atomic-rotated)
             if self._block_region is None:
-                warp_sum = self._scatter == "warp"
-                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, None, rotated and not warp_sum, warp_sum),
+                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, warp_sum=self._scatter == "warp"),
                        st.n, inputs)
                 return
-            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, rotated, False)
+            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region)
             bd = cfg.block_dim
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs, device=dev, block_dim=bd,
@@ -622,7 +618,7 @@ class Simulation:
                                          lrows, lform, self._status])
             elif stage.kind == "force":
                 if not fuse_force:
-                    launch(K.make_p2g_force(P, self.shape, rotated), st.n,
+                    launch(K.make_p2g_force(P, self.shape), st.n,
                            [x0, st.stress, st.volume, origin, inv_dx, nodes_i, grid_v1])
                     fold(None, self._grid_v1)
             elif stage.kind == "grid_update":
