@@ -48,20 +48,43 @@ VARIANTS = {
     # rotated=True), so a cell's sorted particles add to different nodes at once
     "atomic-rotated": dict(scatter="atomic"),
     "block-rotated": dict(scatter="block"),
+    # the block sums in a static shared-memory array, two barriers a scatter (make_p2g,
+    # native_block=True) instead of a Warp tile's one barrier a stencil node; rotated or plain order
+    "block-native": dict(scatter="block"),
+    "block-native-plain": dict(scatter="block"),
 }
-ROTATED_ORDER = ("atomic-rotated", "block-rotated")
+# make_p2g options (the solver builds the plain order with tiles) that these variants build with
+KERNEL_OPTIONS = {
+    "atomic-rotated": dict(rotated=True),
+    "block-rotated": dict(rotated=True),
+    "block-native": dict(rotated=True, native_block=True),
+    "block-native-plain": dict(native_block=True),
+}
+
 
 
 @contextlib.contextmanager
-def rotated_stencil_order(on: bool):
-    """While on, the solver's scatter factories build kernels with the rotated stencil order
-    (``rotated=True``; the solver builds the plain one): the variants that show what it gives."""
-    if not on:
+def scatter_kernel_options(variant: str):
+    """While on, the solver's scatter factories build their kernels with the variant's
+    :data:`KERNEL_OPTIONS` (a rotated stencil order, the native block array): the variants that
+    show what each gives. ``native_block`` applies to block scatters only (a region passed),
+    ``rotated`` to all but the warp-summed one (which sums in the plain order)."""
+    opts = KERNEL_OPTIONS.get(variant)
+    if not opts:
         yield
         return
     real_p2g, real_force = K.make_p2g, K.make_p2g_force
-    K.make_p2g = lambda *a, warp_sum=False: real_p2g(*a, rotated=not warp_sum, warp_sum=warp_sum)
-    K.make_p2g_force = lambda *a: real_force(*a, rotated=True)
+
+    def make_p2g(*a, **kw):
+        extra = dict(opts)
+        if len(a) < 6 or a[5] is None:
+            extra.pop("native_block", None)
+        if kw.get("warp_sum"):
+            extra.pop("rotated", None)
+        return real_p2g(*a, **kw, **extra)
+
+    K.make_p2g = make_p2g
+    K.make_p2g_force = lambda *a: real_force(*a, rotated=bool(opts.get("rotated")))
     try:
         yield
     finally:
@@ -137,7 +160,7 @@ def _program_names(sim):
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
             with_kernel_times=False):
     t0 = time.perf_counter()
-    with rotated_stencil_order(variant in ROTATED_ORDER):
+    with scatter_kernel_options(variant):
         sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()

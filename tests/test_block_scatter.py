@@ -247,3 +247,57 @@ def test_default_scatter_is_block_summed_on_cuda_when_sorted(device):
     assert not builds_block(sort_interval=0)
     assert not builds_block(scatter="atomic", sort_interval=4)
     assert builds_block(scatter="block", sort_interval=4)
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_native_block_scatter_matches_atomic_scatter(device, precision):
+    """The block scatter summed in a static shared-memory array (make_p2g(native_block=True),
+    two barriers a block), in the plain and the rotated stencil order, with mass, fused force
+    and APIC, on sorted particles with a few outside the grid and a count that is no multiple
+    of the block: the atomic scatter's grid to round-off and the same out-of-grid count. On
+    CUDA the shared sums must be taken (the grid differs from the atomic one in the last bits
+    somewhere); on the CPU there is no shared array, so every contribution goes straight to the
+    grid, in the atomic scatter's order: the same grid bit for bit."""
+    import warp as wp
+    from warpmpm import kernels as K
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+
+    P = get_precision(precision)
+    rng = np.random.default_rng(11)
+    nodes, n, h, bd = (12, 9, 14), 3001, 0.1, 64
+    x = rng.uniform(0.0, 1.0, (n, 3)) * (np.array(nodes) - 1.001) * h
+    key = np.floor(x / h).astype(int)
+    x = x[np.lexsort((key[:, 2], key[:, 1], key[:, 0]))]  # sorted by cell, z fastest
+    x[::301] = -0.5  # outside the grid
+    sh = get_shape_function("linear", P)
+    arr = lambda a, t: wp.array(a, dtype=t, device=device)
+    ins = [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
+           arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
+           arr(rng.normal(size=(n, 3, 3)), P.mat33), n]
+    tol = 1e-5 if precision == "float32" else 1e-13
+    for flags in ((True, True, True), (True, True, False), (False, False, False)):
+        for rot in (False, True):
+            res = []
+            for native in (False, True):
+                g = [wp.zeros(nodes, dtype=P.scalar, device=device), wp.zeros(nodes, dtype=P.vec3, device=device),
+                     wp.zeros(nodes, dtype=P.vec3, device=device)]
+                st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32, device=device)
+                tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*nodes)] + [a.flatten() for a in g] + [st]
+                if native:
+                    reg = K.BlockRegion.for_block(bd, sh.stencil, 8, nodes)
+                    kern = K.make_p2g(P, sh, *flags, reg, rot, native_block=True)
+                    wp.launch(kern, -(-n // bd) * bd, ins + tail, block_dim=bd, device=device)
+                else:
+                    wp.launch(K.make_p2g(P, sh, *flags, None, rot), n, ins + tail, device=device)
+                res.append(([a.numpy().astype(np.float64) for a in g], st.numpy()[:2].tolist()))
+            (ga, sa), (gb, sb) = res
+            assert sa == sb and sa[0] == len(x[::301]), (sa, sb)
+            for name, a, b in zip(("mass", "momentum", "force"), ga, gb):
+                if not np.any(a):
+                    continue
+                assert np.max(np.abs(a - b)) <= tol * np.max(np.abs(a)), (flags, rot, name)
+                if device == "cpu":
+                    assert np.array_equal(a, b), (flags, rot, name)
+            if device != "cpu":
+                assert any(not np.array_equal(a, b) for a, b in zip(ga, gb)), "the shared sums were not taken"

@@ -306,6 +306,83 @@ def segment_tail(info: int) -> bool:
     return info < 0 or ((info >> 5) & 1) == 1
 
 
+# A block's node sums in static shared memory, one array of ``size`` values (component-major:
+# component k of region node j at k * R + j), with two barriers a block: one after zeroing, one
+# before the flush (a tile_scatter_add call ends with a barrier: eight a stencil for 2-node
+# stencils). The functions pass the array as its 32-bit shared-window address so that the adds
+# compile to shared-memory atomics (a generic pointer would take the generic path). CPU: no
+# array (address −1); the kernel then sends every contribution straight to the grid.
+_SHARED_OPEN = """
+#if defined(__CUDA_ARCH__)
+    __shared__ {T} sums[{size}];
+    for (int i = threadIdx.x; i < {size}; i += blockDim.x)
+        sums[i] = 0;
+    __syncthreads();
+    return (int)__cvta_generic_to_shared(sums);
+#else
+    return -1;
+#endif
+"""
+
+_SHARED_ADD = """
+#if defined(__CUDA_ARCH__)
+    {T}* s = ({T}*)__cvta_shared_to_generic((size_t)address);
+{adds}
+#endif
+"""
+
+_SHARED_GET = """
+#if defined(__CUDA_ARCH__)
+    return (({T}*)__cvta_shared_to_generic((size_t)address))[i];
+#else
+    return 0;
+#endif
+"""
+
+_BLOCK_SYNC = """
+#if defined(__CUDA_ARCH__)
+    __syncthreads();
+#endif
+"""
+
+
+@functools.cache
+def _shared_sum_funcs(prec: Precision, region_nodes: int, components: int):
+    """Native ``wp.func``s (shared_open, shared_add, shared_add_vec3, shared_get, block_sync) for
+    a block-summed scatter in static shared memory: ``components`` values (mass, momentum, force)
+    for each of the ``region_nodes`` nodes of a block's region. ``shared_open()`` zeroes the
+    array (every thread of the block must call it, once) and returns its address (−1 on the CPU);
+    ``shared_add(address, i, v)`` adds ``v`` at value ``i`` (``shared_add_vec3``: three values
+    ``region_nodes`` apart), with shared-memory atomics; ``block_sync()`` is a block barrier;
+    ``shared_get(address, i)`` reads value ``i``."""
+    T = "double" if prec.name == "float64" else "float"
+    scalar, vec3 = prec.scalar, prec.vec3
+    size = region_nodes * components
+
+    @wp.func_native(_SHARED_OPEN.format(T=T, size=size))
+    def shared_open() -> int:
+        ...
+
+    @wp.func_native(_SHARED_ADD.format(T=T, adds="    atomicAdd(s + i, v);"))
+    def shared_add(address: int, i: int, v: scalar):
+        ...
+
+    @wp.func_native(_SHARED_ADD.format(T=T, adds="\n".join(
+        f"    atomicAdd(s + i + {k * region_nodes}, v.c[{k}]);" for k in range(3))))
+    def shared_add_vec3(address: int, i: int, v: vec3):
+        ...
+
+    @wp.func_native(_SHARED_GET.format(T=T))
+    def shared_get(address: int, i: int) -> scalar:
+        ...
+
+    @wp.func_native(_BLOCK_SYNC)
+    def block_sync():
+        ...
+
+    return shared_open, shared_add, shared_add_vec3, shared_get, block_sync
+
+
 def _stencil_order_funcs(prec: Precision, shape: ShapeFunction, rotated: bool):
     """``wp.func``s (lane_rotation, axis_step) for the order in which a scatter visits a
     particle's stencil nodes: ``axis_step(W, G, j0, r)`` gives the ``j0``-th node visited along
@@ -440,7 +517,8 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 @functools.cache
 def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False,
-             region: BlockRegion | None = None, rotated: bool = False, warp_sum: bool = False):
+             region: BlockRegion | None = None, rotated: bool = False, warp_sum: bool = False,
+             native_block: bool = False):
     """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
@@ -471,7 +549,12 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     their contributions with warp shuffles, and only the last of them adds the sum to the grid
     (:func:`_warp_segment_funcs`): about one global atomic per cell and node instead of one per
     particle and node. Unsorted, every lane is its own segment (the plain atomic scatter, plus
-    the shuffles). On the CPU it is the plain atomic scatter.
+    the shuffles). On the CPU it is the plain atomic scatter. The lanes of a segment are those of
+    one stencil base (cell), so the segments are found once a particle and serve all its nodes.
+
+    ``native_block`` (with a ``region``): the block's sums live in a static shared-memory array
+    (:func:`_shared_sum_funcs`) instead of a Warp tile: two block barriers a scatter instead of
+    one after every stencil node's ``tile_scatter_add``. Same sums up to the order of additions.
 
     The grid arrays are flat views (C order) of the padded grid of ``nodes`` nodes a side
     (:func:`node_index`). Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
@@ -485,12 +568,20 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     axis_weights = _axis_weights_func(prec, shape, with_force)
     lane_rotation, axis_step = _stencil_order_funcs(prec, shape, rotated)
     block = region is not None
+    native = bool(native_block)
+    if native and not block:
+        raise ValueError("make_p2g: native_block sums a block region in shared memory; pass a region")
     if warp_sum and (block or rotated):
         raise ValueError("make_p2g: warp_sum sums the lanes of one node in the plain stencil order, "
                          "without a block region (region=None, rotated=False)")
     segment, segment_sum, segment_sum_vec3 = _warp_segment_funcs(prec)
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
+    tile = block and not native
+    # components of a node sum, in the native array's order: momentum, mass, force
+    KP, KM, KF = 0, 3, 3 + int(with_mass)
+    shared_open, shared_add, shared_add_vec3, shared_get, block_sync = _shared_sum_funcs(
+        prec, R, 3 + int(with_mass) + 3 * int(with_force))
 
     @wp.kernel(**_KERNEL)
     def p2g(
@@ -513,8 +604,12 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         lane = int(0)
         bd = int(1)
         o = wp.vec3i(0, 0, 0)
+        sh = int(-1)  # the native array's address; −1: none (CPU, or not native)
         if wp.static(block):
-            acc = wp.tile_zeros(shape=R, dtype=NodeSum, storage="shared")
+            if wp.static(tile):
+                acc = wp.tile_zeros(shape=R, dtype=NodeSum, storage="shared")
+            else:
+                sh = shared_open()
             bd = wp.block_dim()
             lane = p % bd
             # the box: anchored one node before the stencil base of the block's first particle
@@ -557,7 +652,14 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         mc[r, c] = mp * Bp[r, c] * invd[c] * dx
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         ra, rc, rd = lane_rotation(p)
-        # with a block, every thread reaches every tile_scatter_add (a cooperative call)
+        info = int(-1)
+        if wp.static(warp_sum):
+            # a cell's lanes form a segment at each of its nodes; an inactive lane keeps a key of its own
+            key = base
+            if not active:
+                key = -1 - (p & 31)
+            info = segment(key)
+        # with a tile, every thread reaches every tile_scatter_add (a cooperative call)
         for a0 in range(S):
             a, wx, dwx = axis_step(Wx, Gx, a0, ra)
             for c0 in range(S):
@@ -583,16 +685,13 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         lj = b[1] + c - o[1]
                         lk = b[2] + d - o[2]
                         local = active and li >= 0 and li < RX and lj >= 0 and lj < RY and lk >= 0 and lk < RZ
+                        if wp.static(native):
+                            local = local and sh >= 0
                         if local:
                             idx = (li * RY + lj) * RZ + lk
                     g = stencil_node(base, a, c, d, nodes)
                     to_grid = active and not local  # a contribution straight to the grid
                     if wp.static(warp_sum):
-                        # a cell's lanes sum at this node; an inactive lane keeps a key of its own
-                        key = g
-                        if not active:
-                            key = -1 - (p & 31)
-                        info = segment(key)
                         s.p = segment_sum_vec3(s.p, info)
                         if wp.static(with_mass):
                             s.m = segment_sum(s.m, info)
@@ -605,13 +704,35 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         wp.atomic_add(grid_p, g, s.p)
                         if wp.static(with_force):
                             wp.atomic_add(grid_f, g, s.f)
-                    if wp.static(block):
+                    if wp.static(tile):
                         wp.tile_scatter_add(acc, idx, s, local)
+                    if wp.static(native):
+                        if local:
+                            shared_add_vec3(sh, idx + KP * R, s.p)
+                            if wp.static(with_mass):
+                                shared_add(sh, idx + KM * R, s.m)
+                            if wp.static(with_force):
+                                shared_add_vec3(sh, idx + KF * R, s.f)
+        if wp.static(native):
+            block_sync()
         if wp.static(block):
             # the block's node sums to the grid: one atomic per touched node and component
             j = lane
+            if wp.static(native):
+                if sh < 0:
+                    j = R  # no array (CPU): every contribution went straight to the grid
             while j < R:
-                e = acc[j]
+                e = NodeSum()
+                if wp.static(tile):
+                    e = acc[j]
+                else:
+                    e.p = vec3(shared_get(sh, j + KP * R), shared_get(sh, j + (KP + 1) * R),
+                               shared_get(sh, j + (KP + 2) * R))
+                    if wp.static(with_mass):
+                        e.m = shared_get(sh, j + KM * R)
+                    if wp.static(with_force):
+                        e.f = vec3(shared_get(sh, j + KF * R), shared_get(sh, j + (KF + 1) * R),
+                                   shared_get(sh, j + (KF + 2) * R))
                 g = node_index(o + wp.vec3i(j // (RY * RZ), (j // RZ) % RY, j % RZ), nodes)
                 touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
                 if wp.static(with_mass):
