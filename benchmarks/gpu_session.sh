@@ -4,7 +4,7 @@
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [min|lean|extra]
-#     min:   2^23: the scatter variants, the ledger and float64 rows, the cpu/cuda agreement tests, ~3.5 min
+#     min:   2^23: the scatter variants, the ledger and float64 rows, the cpu/cuda agreement tests, ~4 min
 #     lean:  the target rows, the scatter variants and the core CUDA tests, ~4.5 min
 #     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
 #            float32 and float64, PNGs and JSON in $OUT) and the materials_speed table, ~5 min
@@ -29,15 +29,16 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     timeout 100 python3 benchmarks/materials_speed.py --device cuda:0 --log2n 21 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
-  if [ "$lean" = min ]; then  # the least that answers the targets and the scatter choice (~3 min)
+  if [ "$lean" = min ]; then  # the least that answers the targets and the scatter choice (~4 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 70 $tp --sizes 23 --variants optimised block-rotated atomic-rotated warp --kernel-times \
-        --json "$OUT/min.json" 2>&1 | tail -14 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 70 $tp --sizes 23 --variants optimised warp --precision float32 float64 --energy on \
-        --json "$OUT/min_ledger.json" 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 35 $tp --sizes 23 --variants optimised warp --precision float64 --energy off \
-        --json "$OUT/min64.json" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_block_scatter.py -k "cuda and (agree or matches)" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 110 $tp --sizes 23 --variants optimised block-rotated block-native block-native-plain warp atomic-rotated \
+        --kernel-times --json "$OUT/min.json" 2>&1 | tail -16 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 80 $tp --sizes 23 --variants optimised block-native warp --precision float32 float64 --energy on \
+        --json "$OUT/min_ledger.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 50 $tp --sizes 23 --variants optimised block-native warp --precision float64 --energy off \
+        --json "$OUT/min64.json" 2>&1 | tail -5 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_block_scatter.py \
+        -k "cuda and (agree or matches)" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   if [ "$lean" = lean ]; then  # the target rows, what rotation and warp sums give, the core CUDA tests (~4.5 min)
