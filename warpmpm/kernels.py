@@ -238,22 +238,38 @@ _SEGMENT = """
     unsigned int heads = __ballot_sync(0xffffffffu, lane == 0 || prev != key);
     int start = 31 - __clz(heads & (0xffffffffu >> (31 - lane)));
     int tail = (lane == 31 || ((heads >> (lane + 1)) & 1u)) ? 1 : 0;
-    return start | (tail << 5);
+    // the scan's rounds: ceil(log2) of the warp's longest segment (3 for cells of 8 particles,
+    // not 5 for a whole warp); warp-uniform, so the scan's loop never diverges
+    int len = lane - start + 1;
+#if __CUDA_ARCH__ >= 800
+    len = __reduce_max_sync(0xffffffffu, len);
+#else
+    for (int o = 16; o > 0; o >>= 1)
+        len = max(len, __shfl_xor_sync(0xffffffffu, len, o));
+#endif
+    int rounds = 32 - __clz(len - 1);
+    return start | (tail << 5) | (rounds << 6);
 #else
     return -1;
 #endif
 """
 
-# inclusive segmented scan (Hillis-Steele, 5 shuffles a component): a lane adds the partial sum
-# o lanes up only while that lane lies in its own segment, so the tail ends with the whole sum
+# inclusive segmented scan (Hillis-Steele, one shuffle a component and round, as many rounds as
+# the warp's longest segment needs): a lane adds the partial sum o lanes up only while that lane
+# lies in its own segment, so the tail ends with the whole sum
 _SEGMENT_SUM = """
 #if defined(__CUDA_ARCH__)
     if (info < 0)
         return v;
     int lane = threadIdx.x & 31;
     int start = info & 31;
+    int rounds = info >> 6;
     auto s = v;
-    for (int o = 1; o < 32; o <<= 1) {{
+#pragma unroll
+    for (int k = 0; k < 5; ++k) {{
+        if (k >= rounds)
+            break;
+        int o = 1 << k;
 {shuffles}
         if (lane - o >= start) {{
 {adds}
@@ -272,7 +288,8 @@ def _warp_segment_funcs(prec: Precision):
 
     ``segment(key) -> info``: the lanes of a full warp with equal ``key`` in consecutive lanes
     form a segment (particles sorted by cell: the lanes of one cell, at one stencil node);
-    ``info`` holds the segment's first lane and whether this lane is its last (:func:`segment_tail`).
+    ``info`` holds the segment's first lane (bits 0-4), whether this lane is its last (bit 5,
+    :func:`segment_tail`) and the scan rounds the warp's longest segment needs (bits 6-8).
     ``segment_sum(v, info)``: the sum of ``v`` over the segment's lanes up to this one, so the
     last lane holds the segment's sum. Every lane of the warp must call them together (no
     branch between them that some lanes skip). Where the warp is not full (the last warp of a
