@@ -3,7 +3,9 @@
 # the CUDA tests.
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
-#   bash benchmarks/gpu_session.sh [min|lean|extra]
+#   bash benchmarks/gpu_session.sh [auto|min|lean|extra]
+#     auto:  the scatters at 2^23, then ledger/float64, sizes and materials with the fastest, the CUDA
+#            core and scatter tests, ~6 min
 #     min:   2^23: the scatter variants, the ledger and float64 rows, the cpu/cuda agreement tests, ~4 min
 #     lean:  the target rows, the scatter variants and the core CUDA tests, ~4.5 min
 #     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
@@ -27,6 +29,24 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     done
     echo "== materials_speed, cuda:0"
     timeout 100 python3 benchmarks/materials_speed.py --device cuda:0 --log2n 21 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    exit 0
+  fi
+  if [ "$lean" = auto ]; then  # one call: the scatters, then every other row with the fastest (~6 min)
+    echo "== 2^23 particles, USL, float32, ledger off: the scatters"
+    timeout 120 $tp --sizes 23 --variants optimised block-native block-native-plain block-rotated warp atomic-rotated \
+        --kernel-times --json "$OUT/scatters.json" 2>&1 | tail -16 || echo "!! the command above failed or timed out (exit $?)"
+    best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    echo "== fastest: $best; ledger on/off, float32/float64, it and the tile block (optimised)"
+    timeout 110 $tp --sizes 23 --variants $best optimised --precision float32 float64 --energy off on \
+        --kernel-times --json "$OUT/precision.json" 2>&1 | tail -24 || echo "!! the command above failed or timed out (exit $?)"
+    echo "== sizes and materials, $best"
+    timeout 70 $tp --sizes 15 18 21 24 --variants $best --json "$OUT/sizes.json" 2>&1 | tail -6 \
+        || echo "!! the command above failed or timed out (exit $?)"
+    timeout 60 $tp --sizes 21 --variants $best --materials hypoelastic j2 viscoelastic --energy off on \
+        --json "$OUT/materials.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    echo "== tests on cuda:0: cpu/cuda agreement, block, native and warp scatters"
+    timeout 90 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_block_scatter.py -k cuda \
+        2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   if [ "$lean" = min ]; then  # the least that answers the targets and the scatter choice (~4 min)

@@ -260,10 +260,10 @@ def main(argv=None):
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     print(f"\nthroughput, scheme {args.scheme}, device {rows[0]['device']} ({rows[0]['device_name']})")
-    print(f"{'material':>12s} {'variant':>9s} {'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} "
+    print(f"{'material':>12s} {'variant':>18s} {'particles':>10s} {'precision':>9s} {'ledger':>6s} {'steps':>6s} "
           f"{'updates/s':>11s} {'B/particle':>10s} {'setup s':>8s} {'first s':>8s}")
     for r in rows:
-        print(f"{r['material']:>12s} {r['variant']:>9s} {r['particles']:>10d} {r['precision']:>9s} "
+        print(f"{r['material']:>12s} {r['variant']:>18s} {r['particles']:>10d} {r['precision']:>9s} "
               f"{('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
               f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f} {r['first_s']:>8.2f}")
 
