@@ -301,3 +301,41 @@ def test_native_block_scatter_matches_atomic_scatter(device, precision):
                     assert np.array_equal(a, b), (flags, rot, name)
             if device != "cpu":
                 assert any(not np.array_equal(a, b) for a, b in zip(ga, gb)), "the shared sums were not taken"
+
+
+def test_warp_summed_scatter_matches_atomic_for_every_segment_length(device):
+    """The warp-summed scatter (make_p2g(warp_sum=True)) on particles in runs of one cell of
+    1, 2, 3, 4, 5, 8, 9, 16, 17 and 32 particles (each scan-round count from 0 to 5, runs
+    across warp boundaries, a partial last warp) with a few particles outside the grid: the
+    atomic scatter's grid to round-off, with mass, fused force and APIC."""
+    import warp as wp
+    from warpmpm import kernels as K
+    from warpmpm.precision import get_precision
+    from warpmpm.shape import get_shape_function
+
+    P = get_precision("float64")
+    rng = np.random.default_rng(5)
+    nodes, h = (10, 9, 11), 0.1
+    lengths = [1, 2, 3, 4, 5, 8, 9, 16, 17, 32, 32, 1, 17, 9, 3, 2, 1, 5]
+    cells = rng.choice(np.prod(np.array(nodes) - 1), size=len(lengths), replace=False)
+    ijk = np.stack(np.unravel_index(cells, np.array(nodes) - 1), -1)
+    x = np.concatenate([(ijk[i] + rng.uniform(0.05, 0.95, (L, 3))) * h for i, L in enumerate(lengths)])
+    x[[7, 70, 150]] = -1.0  # outside the grid
+    n = len(x)
+    sh = get_shape_function("linear", P)
+    arr = lambda a, t: wp.array(a, dtype=t, device=device)
+    ins = [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
+           arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
+           arr(rng.normal(size=(n, 3, 3)), P.mat33), n]
+    res = []
+    for warp_sum in (False, True):
+        g = [wp.zeros(nodes, dtype=P.scalar, device=device), wp.zeros(nodes, dtype=P.vec3, device=device),
+             wp.zeros(nodes, dtype=P.vec3, device=device)]
+        st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32, device=device)
+        tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*nodes)] + [a.flatten() for a in g] + [st]
+        wp.launch(K.make_p2g(P, sh, True, True, True, warp_sum=warp_sum), n, ins + tail, device=device)
+        res.append(([a.numpy() for a in g], st.numpy()[:2].tolist()))
+    (ga, sa), (gb, sb) = res
+    assert sa == sb == [3, 7]
+    for a, b in zip(ga, gb):
+        assert np.max(np.abs(a - b)) <= 1e-13 * np.max(np.abs(a))

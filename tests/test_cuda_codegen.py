@@ -117,7 +117,8 @@ def test_every_launched_kernel_compiles_for_cuda(scene, module_dir):
 def test_rotated_scatters_compile_for_cuda(module_dir):
     """The scatters only CUDA runs: each lane visiting its stencil in a rotated order
     (kernels.make_p2g, rotated=True), atomic and block-summed, and the force scatter; the CPU
-    scenes above build the plain order only. And the warp-summed scatter (native shuffles)."""
+    scenes above build the plain order only. And the warp-summed scatter (native shuffles) and
+    the block scatter summed in a native shared-memory array (native_block=True), both orders."""
     from warpmpm import kernels as K
     from warpmpm.precision import get_precision
     from warpmpm.shape import get_shape_function
@@ -130,7 +131,9 @@ def test_rotated_scatters_compile_for_cuda(module_dir):
         built += [(K.make_p2g(P, sh, True, True, apic, None, True), None),
                   (K.make_p2g(P, sh, True, True, apic, region, True), 128),
                   (K.make_p2g_force(P, sh, True), None),
-                  (K.make_p2g(P, sh, True, True, apic, None, False, True), None)]  # warp-summed
+                  (K.make_p2g(P, sh, True, True, apic, None, False, True), None),  # warp-summed
+                  (K.make_p2g(P, sh, True, True, apic, region, False, native_block=True), 128),
+                  (K.make_p2g(P, sh, False, False, apic, region, True, native_block=True), 128)]
     failures = []
     for kernel, bd in built:
         try:

@@ -332,6 +332,7 @@ def segment_tail(info: int) -> bool:
 _SHARED_OPEN = """
 #if defined(__CUDA_ARCH__)
     __shared__ {T} sums[{size}];
+    __syncthreads();  // a block looping over particles (grid-stride) has flushed the last sums
     for (int i = threadIdx.x; i < {size}; i += blockDim.x)
         sums[i] = 0;
     __syncthreads();
@@ -363,6 +364,11 @@ _BLOCK_SYNC = """
 """
 
 
+# the most static shared memory a native block scatter's sums may take (CUDA allows 48 KB a block
+# statically; Warp's own static shared takes up to ~5 KB)
+SHARED_SUM_BYTES = 40960
+
+
 @functools.cache
 def _shared_sum_funcs(prec: Precision, region_nodes: int, components: int):
     """Native ``wp.func``s (shared_open, shared_add, shared_add_vec3, shared_get, block_sync) for
@@ -375,6 +381,11 @@ def _shared_sum_funcs(prec: Precision, region_nodes: int, components: int):
     T = "double" if prec.name == "float64" else "float"
     scalar, vec3 = prec.scalar, prec.vec3
     size = region_nodes * components
+    if size * (8 if T == "double" else 4) > SHARED_SUM_BYTES:
+        raise ValueError(f"a native block scatter of {region_nodes} nodes × {components} values needs "
+                         f"{size * (8 if T == 'double' else 4)} B of shared memory, more than the "
+                         f"{SHARED_SUM_BYTES} B allowed (48 KB of static shared memory a block, less "
+                         f"Warp's own): use a smaller region (BlockRegion.for_block(max_nodes=...))")
 
     @wp.func_native(_SHARED_OPEN.format(T=T, size=size))
     def shared_open() -> int:

@@ -334,7 +334,7 @@ class Simulation:
             per_node = 7 * np.dtype(P.numpy).itemsize
             try:
                 self._block_region = K.BlockRegion.for_block(config.block_dim, self.shape.stencil, ppc, nodes,
-                                                             max_nodes=40960 // per_node)
+                                                             max_nodes=K.SHARED_SUM_BYTES // per_node)
             except ValueError:
                 if config.scatter == "block":
                     raise
