@@ -3,7 +3,9 @@
 # the CUDA tests.
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
-#   bash benchmarks/gpu_session.sh [auto|min|lean|extra]
+#   bash benchmarks/gpu_session.sh [quick|auto|min|lean|extra]
+#     quick: the tile, native-block and warp scatters at 2^23, ledger on and float64 with the fastest,
+#            the CUDA scatter tests, ~3 min
 #     auto:  the scatters at 2^23, then ledger/float64, sizes and materials with the fastest, the CUDA
 #            core and scatter tests, ~6 min
 #     min:   2^23: the scatter variants, the ledger and float64 rows, the cpu/cuda agreement tests, ~4 min
@@ -29,6 +31,20 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     done
     echo "== materials_speed, cuda:0"
     timeout 100 python3 benchmarks/materials_speed.py --device cuda:0 --log2n 21 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    exit 0
+  fi
+  if [ "$lean" = quick ]; then  # the least device time that answers the targets (~3 min)
+    echo "== 2^23 particles, USL, float32, ledger off: the scatters"
+    timeout 70 $tp --sizes 23 --variants optimised block-native warp --kernel-times \
+        --json "$OUT/scatters.json" 2>&1 | tail -9 || echo "!! the command above failed or timed out (exit $?)"
+    best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    echo "== fastest: $best; ledger on, float64"
+    timeout 60 $tp --sizes 23 --variants $best --precision float32 float64 --energy on \
+        --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 30 $tp --sizes 23 --variants $best --precision float64 \
+        --kernel-times --json "$OUT/f64.json" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_block_scatter.py -k "cuda and (matches or segment)" \
+        2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   if [ "$lean" = auto ]; then  # one call: the scatters, then every other row with the fastest (~6 min)
