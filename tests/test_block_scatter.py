@@ -249,6 +249,31 @@ def test_default_scatter_is_block_summed_on_cuda_when_sorted(device):
     assert builds_block(scatter="block", sort_interval=4)
 
 
+def _scatter_inputs(x, P, device, rng):
+    """make_p2g's particle arguments for positions ``x`` (n, 3): random velocities, masses,
+    stresses, volumes and affine matrices, and n."""
+    import warp as wp
+
+    n = len(x)
+    arr = lambda a, t: wp.array(a, dtype=t, device=device)
+    return [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
+            arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
+            arr(rng.normal(size=(n, 3, 3)), P.mat33), n]
+
+
+def _scatter_to_fresh_grid(kernel, dim, inputs, P, nodes, h, device, block_dim=None):
+    """Launch a make_p2g kernel onto zeroed grids of ``nodes``: the grids (mass, momentum,
+    force, as float64 numpy arrays) and the status's out-of-grid count and first index."""
+    import warp as wp
+    from warpmpm import kernels as K
+
+    g = [wp.zeros(nodes, dtype=t, device=device) for t in (P.scalar, P.vec3, P.vec3)]
+    st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32, device=device)
+    tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*nodes)] + [a.flatten() for a in g] + [st]
+    wp.launch(kernel, dim, inputs + tail, device=device, block_dim=block_dim or 256)
+    return [a.numpy().astype(np.float64) for a in g], st.numpy()[:2].tolist()
+
+
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 def test_native_block_scatter_matches_atomic_scatter(device, precision):
     """The block scatter summed in a static shared-memory array (make_p2g(native_block=True),
@@ -258,7 +283,6 @@ def test_native_block_scatter_matches_atomic_scatter(device, precision):
     CUDA the shared sums must be taken (the grid differs from the atomic one in the last bits
     somewhere); on the CPU there is no shared array, so every contribution goes straight to the
     grid, in the atomic scatter's order: the same grid bit for bit."""
-    import warp as wp
     from warpmpm import kernels as K
     from warpmpm.precision import get_precision
     from warpmpm.shape import get_shape_function
@@ -271,26 +295,14 @@ def test_native_block_scatter_matches_atomic_scatter(device, precision):
     x = x[np.lexsort((key[:, 2], key[:, 1], key[:, 0]))]  # sorted by cell, z fastest
     x[::301] = -0.5  # outside the grid
     sh = get_shape_function("linear", P)
-    arr = lambda a, t: wp.array(a, dtype=t, device=device)
-    ins = [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
-           arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
-           arr(rng.normal(size=(n, 3, 3)), P.mat33), n]
+    ins = _scatter_inputs(x, P, device, rng)
     tol = 1e-5 if precision == "float32" else 1e-13
     for flags in ((True, True, True), (True, True, False), (False, False, False)):
         for rot in (False, True):
-            res = []
-            for native in (False, True):
-                g = [wp.zeros(nodes, dtype=P.scalar, device=device), wp.zeros(nodes, dtype=P.vec3, device=device),
-                     wp.zeros(nodes, dtype=P.vec3, device=device)]
-                st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32, device=device)
-                tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*nodes)] + [a.flatten() for a in g] + [st]
-                if native:
-                    reg = K.BlockRegion.for_block(bd, sh.stencil, 8, nodes)
-                    kern = K.make_p2g(P, sh, *flags, reg, rot, native_block=True)
-                    wp.launch(kern, -(-n // bd) * bd, ins + tail, block_dim=bd, device=device)
-                else:
-                    wp.launch(K.make_p2g(P, sh, *flags, None, rot), n, ins + tail, device=device)
-                res.append(([a.numpy().astype(np.float64) for a in g], st.numpy()[:2].tolist()))
+            reg = K.BlockRegion.for_block(bd, sh.stencil, 8, nodes)
+            res = [_scatter_to_fresh_grid(K.make_p2g(P, sh, *flags, None, rot), n, ins, P, nodes, h, device),
+                   _scatter_to_fresh_grid(K.make_p2g(P, sh, *flags, reg, rot, native_block=True), -(-n // bd) * bd,
+                                          ins, P, nodes, h, device, block_dim=bd)]
             (ga, sa), (gb, sb) = res
             assert sa == sb and sa[0] == len(x[::301]), (sa, sb)
             for name, a, b in zip(("mass", "momentum", "force"), ga, gb):
@@ -308,7 +320,6 @@ def test_warp_summed_scatter_matches_atomic_for_every_segment_length(device):
     1, 2, 3, 4, 5, 8, 9, 16, 17 and 32 particles (each scan-round count from 0 to 5, runs
     across warp boundaries, a partial last warp) with a few particles outside the grid: the
     atomic scatter's grid to round-off, with mass, fused force and APIC."""
-    import warp as wp
     from warpmpm import kernels as K
     from warpmpm.precision import get_precision
     from warpmpm.shape import get_shape_function
@@ -323,18 +334,9 @@ def test_warp_summed_scatter_matches_atomic_for_every_segment_length(device):
     x[[7, 70, 150]] = -1.0  # outside the grid
     n = len(x)
     sh = get_shape_function("linear", P)
-    arr = lambda a, t: wp.array(a, dtype=t, device=device)
-    ins = [arr(x, P.vec3), arr(rng.normal(size=(n, 3)), P.vec3), arr(rng.uniform(1, 2, n), P.scalar),
-           arr(rng.normal(size=(n, 3, 3)), P.mat33), arr(rng.uniform(1, 2, n), P.scalar),
-           arr(rng.normal(size=(n, 3, 3)), P.mat33), n]
-    res = []
-    for warp_sum in (False, True):
-        g = [wp.zeros(nodes, dtype=P.scalar, device=device), wp.zeros(nodes, dtype=P.vec3, device=device),
-             wp.zeros(nodes, dtype=P.vec3, device=device)]
-        st = wp.array([0, 2**31 - 1] + [0] * (K.STATUS_SIZE - 2), dtype=wp.int32, device=device)
-        tail = [P.vec3(0.0, 0.0, 0.0), P.scalar(1.0 / h), wp.vec3i(*nodes)] + [a.flatten() for a in g] + [st]
-        wp.launch(K.make_p2g(P, sh, True, True, True, warp_sum=warp_sum), n, ins + tail, device=device)
-        res.append(([a.numpy() for a in g], st.numpy()[:2].tolist()))
+    ins = _scatter_inputs(x, P, device, rng)
+    res = [_scatter_to_fresh_grid(K.make_p2g(P, sh, True, True, True, warp_sum=w), n, ins, P, nodes, h, device)
+           for w in (False, True)]
     (ga, sa), (gb, sb) = res
     assert sa == sb == [3, 7]
     for a, b in zip(ga, gb):
