@@ -43,7 +43,7 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
         --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
     timeout 30 $tp --sizes 23 --variants $best --precision float64 \
         --kernel-times --json "$OUT/f64.json" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_block_scatter.py -k "cuda and (matches or segment)" \
+    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_block_scatter.py -k "cuda and (native or segment or (matches_atomic and linear))" \
         2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
