@@ -48,3 +48,31 @@ def test_compile_time_table(tmp_path):
                tmp_path=tmp_path)
     last = text.strip().splitlines()[-1].split()
     assert last[0] == "total" and int(last[1]) >= 4 and float(last[2]) > 0
+
+
+def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
+    """benchmarks/sass_counts.py counts ops of a cuobjdump listing (offsets of any width,
+    predicated ops by their op); with cuobjdump on PATH it also counts the real kernels: the
+    tile block scatter's shared-memory float adds are compare-and-swap loops, the native array
+    takes 3 barriers a block against the tile's one a stencil node, and the warp-summed
+    scatter shuffles where the atomic one does not."""
+    import shutil
+
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    from sass_counts import op_counts
+
+    listing = """
+        /*0a00*/  @P0 REDG.E.ADD.F32.FTZ.RN.STRONG.GPU desc[UR16][R28.64], R46 ;
+        /*1f40*/       BAR.SYNC.DEFER_BLOCKING 0x0 ;
+        /*10f40*/ @!P1 ATOMS.CAST.SPIN P1, [R3], R4, R5 ;
+        /*10f50*/      SHFL.UP PT, R30, R26, 0x1, RZ ;
+    """
+    assert op_counts(listing) == {"REDG.E.ADD.F32.FTZ.RN.STRONG.GPU": 1, "BAR.SYNC.DEFER_BLOCKING": 1,
+                                  "ATOMS.CAST.SPIN": 1, "SHFL.UP": 1}
+    if shutil.which("cuobjdump") is None:
+        return  # the kernels' own counts need cuobjdump (not a dependency)
+    text = run("sass_counts.py", "--variants", "block", "block-native", "warp", "atomic", tmp_path=tmp_path)
+    counts = {line.split()[0]: line.split() for line in text.splitlines()[-4:]}
+    assert int(counts["block"][4]) == 10 and int(counts["block-native"][4]) == 3
+    assert int(counts["block"][3]) > 0 and "ATOMS.CAST.SPIN" in counts["block"][-2]
+    assert int(counts["warp"][6]) > 0 and int(counts["atomic"][6]) == 0
