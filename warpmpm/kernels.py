@@ -112,6 +112,61 @@ def ledger_add(ledger: wp.array2d(dtype=wp.float64), r: int, col: int, value: wp
     and land in the first lane's bucket."""
     ...
 
+# Warp 1.19 adds a float64 under NVRTC with inline PTX `atom.add.f64` on a generic address, a
+# volatile asm with a memory clobber: sm_90 code then tests at run time whether each address is
+# shared, global or local (three paths, a compare-and-swap loop among them), keeps the returned
+# value (ATOM, not the fire-and-forget RED), and no load may move across it. CUDA's own
+# atomicAdd(double*) compiles to one RED.E.ADD.F64 on a global array (benchmarks/sass_counts.py
+# --precision float64). The scatters add float64 through it; float32 keeps wp.atomic_add (RED).
+_ADD_F64 = """
+#if defined(__CUDA_ARCH__)
+    atomicAdd(wp::address(a, i), v);
+#else
+    *wp::address(a, i) += v;
+#endif
+"""
+
+_ADD_VEC3_F64 = """
+    auto* p = wp::address(a, i);
+#if defined(__CUDA_ARCH__)
+    atomicAdd(&p->c[0], v.c[0]);
+    atomicAdd(&p->c[1], v.c[1]);
+    atomicAdd(&p->c[2], v.c[2]);
+#else
+    p->c[0] += v.c[0];
+    p->c[1] += v.c[1];
+    p->c[2] += v.c[2];
+#endif
+"""
+
+
+@functools.cache
+def _grid_add_funcs(prec: Precision):
+    """``wp.func``s (grid_add, grid_add_vec3): atomically add a scalar or vec3 to element ``i``
+    of a flat grid array, as one global reduction a component on CUDA (see ``_ADD_F64``)."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    if prec.name != "float64":
+        @wp.func
+        def grid_add(a: wp.array(dtype=scalar), i: int, v: scalar):
+            wp.atomic_add(a, i, v)
+
+        @wp.func
+        def grid_add_vec3(a: wp.array(dtype=vec3), i: int, v: vec3):
+            wp.atomic_add(a, i, v)
+
+        return grid_add, grid_add_vec3
+
+    @wp.func_native(_ADD_F64)
+    def grid_add(a: wp.array(dtype=scalar), i: int, v: scalar):
+        ...
+
+    @wp.func_native(_ADD_VEC3_F64)
+    def grid_add_vec3(a: wp.array(dtype=vec3), i: int, v: vec3):
+        ...
+
+    return grid_add, grid_add_vec3
+
+
 # transfer kinds (a specialisation key of the gather): FLIP increments (Eqs. 12-13), PIC,
 # a PIC/FLIP blend with run-time FLIP fraction, APIC (affine particle-in-cell)
 TRANSFERS = ("flip", "pic", "blend", "apic")
@@ -603,6 +658,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         raise ValueError("make_p2g: warp_sum sums the lanes of one node in the plain stencil order, "
                          "without a block region (region=None, rotated=False)")
     segment, segment_sum, segment_sum_vec3 = _warp_segment_funcs(prec)
+    grid_add, grid_add_vec3 = _grid_add_funcs(prec)
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
     R = RX * RY * RZ
     tile = block and not native
@@ -728,10 +784,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                         to_grid = active and segment_tail(info)  # the segment's sum, from its last lane
                     if to_grid:
                         if wp.static(with_mass):
-                            wp.atomic_add(grid_m, g, s.m)
-                        wp.atomic_add(grid_p, g, s.p)
+                            grid_add(grid_m, g, s.m)
+                        grid_add_vec3(grid_p, g, s.p)
                         if wp.static(with_force):
-                            wp.atomic_add(grid_f, g, s.f)
+                            grid_add_vec3(grid_f, g, s.f)
                     if wp.static(tile):
                         wp.tile_scatter_add(acc, idx, s, local)
                     if wp.static(native):
@@ -769,10 +825,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                     touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
                 if touched:
                     if wp.static(with_mass):
-                        wp.atomic_add(grid_m, g, e.m)
-                    wp.atomic_add(grid_p, g, e.p)
+                        grid_add(grid_m, g, e.m)
+                    grid_add_vec3(grid_p, g, e.p)
                     if wp.static(with_force):
-                        wp.atomic_add(grid_f, g, e.f)
+                        grid_add_vec3(grid_f, g, e.f)
                 j += bd
 
     return p2g
@@ -1056,6 +1112,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, rotated: bool = False)
     stencil_base, stencil_inside = _stencil_helpers(prec, shape)
     axis_weights = _axis_weights_func(prec, shape, True)
     lane_rotation, axis_step = _stencil_order_funcs(prec, shape, rotated)
+    _, grid_add_vec3 = _grid_add_funcs(prec)
 
     @wp.kernel(**_KERNEL)
     def p2g_force(
@@ -1082,7 +1139,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, rotated: bool = False)
                 for d0 in range(S):
                     d, wz, dwz = axis_step(Wz, Gz, d0, rd)
                     grad = vec3(dwx * wy * wz, wx * dwy * wz, wx * wy * dwz)
-                    wp.atomic_add(grid_f, stencil_node(base, a, c, d, nodes), sv * grad)
+                    grid_add_vec3(grid_f, stencil_node(base, a, c, d, nodes), sv * grad)
 
     return p2g_force
 
