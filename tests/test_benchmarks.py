@@ -55,7 +55,8 @@ def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
     predicated ops by their op); with cuobjdump on PATH it also counts the real kernels: the
     tile block scatter's shared-memory float adds are compare-and-swap loops, the native array
     takes 3 barriers a block against the tile's one a stencil node, and the warp-summed
-    scatter shuffles where the atomic one does not."""
+    scatter shuffles where the atomic one does not; the float64 atomic scatter adds by global
+    reductions only (no shared-or-global compare-and-swap path)."""
     import shutil
 
     sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
@@ -76,3 +77,7 @@ def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
     assert int(counts["block"][4]) == 10 and int(counts["block-native"][4]) == 3
     assert int(counts["block"][3]) > 0 and "ATOMS.CAST.SPIN" in counts["block"][-2]
     assert int(counts["warp"][6]) > 0 and int(counts["atomic"][6]) == 0
+    # float64: CUDA's atomicAdd(double*), one global reduction a component, no generic-address CAS path
+    text = run("sass_counts.py", "--variants", "atomic", "--precision", "float64", tmp_path=tmp_path)
+    row = text.splitlines()[-1].split()
+    assert row[0] == "atomic" and int(row[3]) == 0 and int(row[5]) >= 56
