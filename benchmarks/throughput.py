@@ -62,7 +62,6 @@ KERNEL_OPTIONS = {
 }
 
 
-
 @contextlib.contextmanager
 def scatter_kernel_options(variant: str):
     """While on, the solver's scatter factories build their kernels with the variant's

@@ -667,6 +667,21 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     shared_open, shared_add, shared_add_vec3, shared_get, block_sync = _shared_sum_funcs(
         prec, R, 3 + int(with_mass) + 3 * int(with_force))
 
+    @wp.func
+    def add_to_grid(grid_m: wp.array(dtype=scalar), grid_p: wp.array(dtype=vec3), grid_f: wp.array(dtype=vec3),
+                    g: int, s: NodeSum):
+        # a node sum (one particle's, a warp segment's or a block's) to node g of the grid
+        if wp.static(with_mass):
+            grid_add(grid_m, g, s.m)
+        grid_add_vec3(grid_p, g, s.p)
+        if wp.static(with_force):
+            grid_add_vec3(grid_f, g, s.f)
+
+    @wp.func
+    def shared_get_vec3(sh: int, i: int):
+        # the vec3 shared_add_vec3 adds at value i (components R apart)
+        return vec3(shared_get(sh, i), shared_get(sh, i + R), shared_get(sh, i + 2 * R))
+
     @wp.kernel(**_KERNEL)
     def p2g(
         x: wp.array(dtype=vec3),
@@ -783,11 +798,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                             s.f = segment_sum_vec3(s.f, info)
                         to_grid = active and segment_tail(info)  # the segment's sum, from its last lane
                     if to_grid:
-                        if wp.static(with_mass):
-                            grid_add(grid_m, g, s.m)
-                        grid_add_vec3(grid_p, g, s.p)
-                        if wp.static(with_force):
-                            grid_add_vec3(grid_f, g, s.f)
+                        add_to_grid(grid_m, grid_p, grid_f, g, s)
                     if wp.static(tile):
                         wp.tile_scatter_add(acc, idx, s, local)
                     if wp.static(native):
@@ -810,13 +821,11 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                 if wp.static(tile):
                     e = acc[j]
                 else:
-                    e.p = vec3(shared_get(sh, j + KP * R), shared_get(sh, j + (KP + 1) * R),
-                               shared_get(sh, j + (KP + 2) * R))
+                    e.p = shared_get_vec3(sh, j + KP * R)
                     if wp.static(with_mass):
                         e.m = shared_get(sh, j + KM * R)
                     if wp.static(with_force):
-                        e.f = vec3(shared_get(sh, j + KF * R), shared_get(sh, j + (KF + 1) * R),
-                                   shared_get(sh, j + (KF + 2) * R))
+                        e.f = shared_get_vec3(sh, j + KF * R)
                 g = node_index(o + wp.vec3i(j // (RY * RZ), (j // RZ) % RY, j % RZ), nodes)
                 touched = e.p[0] != scalar(0.0) or e.p[1] != scalar(0.0) or e.p[2] != scalar(0.0)
                 if wp.static(with_mass):
@@ -824,11 +833,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
                 if wp.static(with_force):
                     touched = touched or e.f[0] != scalar(0.0) or e.f[1] != scalar(0.0) or e.f[2] != scalar(0.0)
                 if touched:
-                    if wp.static(with_mass):
-                        grid_add(grid_m, g, e.m)
-                    grid_add_vec3(grid_p, g, e.p)
-                    if wp.static(with_force):
-                        grid_add_vec3(grid_f, g, e.f)
+                    add_to_grid(grid_m, grid_p, grid_f, g, e)
                 j += bd
 
     return p2g

@@ -543,8 +543,9 @@ class Simulation:
 
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle, warp- or
-            # block-summed; in the plain stencil order (make_p2g's rotated one, built and tested, is
-            # not yet timed on a GPU: benchmarks/throughput.py --variants block-rotated atomic-rotated)
+            # block-summed (a Warp tile); in the plain stencil order. make_p2g's rotated order and
+            # native block array, built and tested, are not yet timed on a GPU (benchmarks/throughput.py
+            # --variants block-native block-native-plain block-rotated atomic-rotated)
             if self._block_region is None:
                 launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, warp_sum=self._scatter == "warp"),
                        st.n, inputs)
