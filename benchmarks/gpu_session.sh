@@ -6,8 +6,8 @@
 #   bash benchmarks/gpu_session.sh [quick|auto|min|lean|extra]
 #     quick: the tile, native-block and warp scatters at 2^23, ledger on and float64 with the fastest,
 #            the CUDA scatter tests, ~3 min
-#     auto:  the scatters at 2^23, then ledger/float64, sizes and materials with the fastest, the CUDA
-#            core and scatter tests, ~6 min
+#     auto:  the scatters at 2^23 (plain and packed grid), then ledger/float64, sizes and materials with
+#            the fastest, the CUDA packed-grid, core and scatter tests, ~7 min
 #     min:   2^23: the scatter variants, the ledger and float64 rows, the cpu/cuda agreement tests, ~4 min
 #     lean:  the target rows, the scatter variants and the core CUDA tests, ~4.5 min
 #     extra: for a later call on the same warm machine: speed against error on cuda:0 (bar mode 5,
@@ -35,34 +35,39 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
   fi
   if [ "$lean" = quick ]; then  # the least device time that answers the targets (~3 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 70 $tp --sizes 23 --variants optimised block-native warp --kernel-times \
-        --json "$OUT/scatters.json" 2>&1 | tail -9 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 100 $tp --sizes 23 --variants optimised block-native warp packed warp-packed --kernel-times \
+        --json "$OUT/scatters.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
     best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
-    echo "== fastest: $best; ledger on, float64"
-    timeout 60 $tp --sizes 23 --variants $best --precision float32 float64 --energy on \
-        --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -7 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 30 $tp --sizes 23 --variants $best --precision float64 \
+    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if 'packed' not in x['variant']]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    echo "== fastest: $best (float64: $best64); ledger on, float64"
+    timeout 40 $tp --sizes 23 --variants $best --precision float32 --energy on \
+        --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -5 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 50 $tp --sizes 23 --variants $best64 --precision float64 --energy off on \
         --kernel-times --json "$OUT/f64.json" 2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
-    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_block_scatter.py -k "cuda and (native or segment or (matches_atomic and linear))" \
+    timeout 60 python3 -m pytest -q -x -p no:cacheprovider tests/test_block_scatter.py tests/test_packed_grid.py -k "cuda and (native or segment or packed or (matches_atomic and linear))" \
         2>&1 | tail -4 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   if [ "$lean" = auto ]; then  # one call: the scatters, then every other row with the fastest (~6 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 120 $tp --sizes 23 --variants optimised block-native block-native-plain block-rotated warp atomic-rotated \
-        --kernel-times --json "$OUT/scatters.json" 2>&1 | tail -16 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 160 $tp --sizes 23 --variants optimised block-native warp atomic-rotated packed atomic-packed warp-packed \
+        block-native-packed --kernel-times --json "$OUT/scatters.json" 2>&1 | tail -20 || echo "!! the command above failed or timed out (exit $?)"
     best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
-    echo "== fastest: $best; ledger on/off, float32/float64, it and the tile block (optimised)"
-    timeout 110 $tp --sizes 23 --variants $best optimised --precision float32 float64 --energy off on \
-        --kernel-times --json "$OUT/precision.json" 2>&1 | tail -24 || echo "!! the command above failed or timed out (exit $?)"
+    # float64 has no packed grid: the fastest of the others
+    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if 'packed' not in x['variant']]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    echo "== fastest: $best (float64: $best64); ledger on/off, float32/float64, and the tile block (optimised)"
+    timeout 100 $tp --sizes 23 --variants $best optimised --precision float32 --energy on \
+        --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 80 $tp --sizes 23 --variants $best64 --precision float64 --energy off on \
+        --kernel-times --json "$OUT/f64.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
     echo "== sizes and materials, $best"
     timeout 70 $tp --sizes 15 18 21 24 --variants $best --json "$OUT/sizes.json" 2>&1 | tail -6 \
         || echo "!! the command above failed or timed out (exit $?)"
     timeout 60 $tp --sizes 21 --variants $best --materials hypoelastic j2 viscoelastic --energy off on \
         --json "$OUT/materials.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
     echo "== tests on cuda:0: cpu/cuda agreement, block, native and warp scatters"
-    timeout 90 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_block_scatter.py -k cuda \
-        2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 90 python3 -m pytest -q -x -p no:cacheprovider tests/test_packed_grid.py tests/test_core.py tests/test_block_scatter.py \
+        -k cuda 2>&1 | tail -6 || echo "!! the command above failed or timed out (exit $?)"
     exit 0
   fi
   if [ "$lean" = min ]; then  # the least that answers the targets and the scatter choice (~4 min)

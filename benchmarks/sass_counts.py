@@ -35,7 +35,7 @@ import throughput as T  # noqa: E402
 import warpmpm as mpm  # noqa: E402
 from warpmpm.cuda_codegen import compile_for_cuda, nvrtc_available, recording_launches  # noqa: E402
 
-OP = re.compile(r"/\*[0-9a-f]{4,}\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_.]+)")
+OP = re.compile(r"/\*[0-9a-f]{4,}\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Za-z0-9_.]+)")  # F32x4: a vector op
 GROUPS = ("ATOMS", "BAR", "RED", "SHFL", "LDG", "STG")
 
 

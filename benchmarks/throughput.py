@@ -52,6 +52,12 @@ VARIANTS = {
     # native_block=True) instead of a Warp tile's one barrier a stencil node; rotated or plain order
     "block-native": dict(scatter="block"),
     "block-native-plain": dict(scatter="block"),
+    # float32 node sums packed in vec4s (SolverConfig.packed_grid): 2 vector reductions a node sum
+    # instead of 7; with the default (block), the atomic, the warp-summed and the native block scatter
+    "packed": dict(packed_grid=True),
+    "atomic-packed": dict(scatter="atomic", packed_grid=True),
+    "warp-packed": dict(scatter="warp", packed_grid=True),
+    "block-native-packed": dict(scatter="block", packed_grid=True),
 }
 # make_p2g options (the solver builds the plain order with tiles) that these variants build with
 KERNEL_OPTIONS = {
@@ -59,6 +65,7 @@ KERNEL_OPTIONS = {
     "block-rotated": dict(rotated=True),
     "block-native": dict(rotated=True, native_block=True),
     "block-native-plain": dict(native_block=True),
+    "block-native-packed": dict(rotated=True, native_block=True),
 }
 
 

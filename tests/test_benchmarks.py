@@ -56,7 +56,8 @@ def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
     tile block scatter's shared-memory float adds are compare-and-swap loops, the native array
     takes 3 barriers a block against the tile's one a stencil node, and the warp-summed
     scatter shuffles where the atomic one does not; the float64 atomic scatter adds by global
-    reductions only (no shared-or-global compare-and-swap path)."""
+    reductions only (no shared-or-global compare-and-swap path); the packed grid's atomic scatter
+    takes 40 global reductions fewer (56 scalar ones become 16 of four floats)."""
     import shutil
 
     sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
@@ -81,3 +82,7 @@ def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
     text = run("sass_counts.py", "--variants", "atomic", "--precision", "float64", tmp_path=tmp_path)
     row = text.splitlines()[-1].split()
     assert row[0] == "atomic" and int(row[3]) == 0 and int(row[5]) >= 56
+    # the packed grid: a node sum in 2 float4 reductions (16 for the 8 nodes) instead of 7 scalar ones
+    text = run("sass_counts.py", "--variants", "atomic", "atomic-packed", tmp_path=tmp_path)
+    plain, packed = (line.split() for line in text.splitlines()[-2:])
+    assert packed[0] == "atomic-packed" and int(plain[5]) - int(packed[5]) == 40

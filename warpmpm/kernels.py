@@ -46,6 +46,8 @@ __all__ = [
     "make_clock",
     "make_ledger_reduce",
     "make_p2g",
+    "grid_add_packed",
+    "packed_views",
     "BlockRegion",
     "make_grid_velocity",
     "make_p2g_force",
@@ -138,6 +140,49 @@ _ADD_VEC3_F64 = """
     p->c[2] += v.c[2];
 #endif
 """
+
+
+# A packed grid (SolverConfig.packed_grid, float32) keeps a node's momentum and mass in one
+# 16-byte vec4, and its force in another (the fourth float unused): sm_90 adds four floats to a
+# global float4 with one vector reduction (REDG.E.ADD.F32x4), so a node sum of mass, momentum
+# and force takes 2 global reductions instead of 7. Older GPUs add the four floats one by one.
+_ADD_PACKED_F32 = """
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+    atomicAdd(reinterpret_cast<float4*>(wp::address(a, i)), make_float4(v.c[0], v.c[1], v.c[2], w));
+#elif defined(__CUDA_ARCH__)
+    float* q = reinterpret_cast<float*>(wp::address(a, i));
+    atomicAdd(q, v.c[0]);
+    atomicAdd(q + 1, v.c[1]);
+    atomicAdd(q + 2, v.c[2]);
+    atomicAdd(q + 3, w);
+#else
+    float* q = reinterpret_cast<float*>(wp::address(a, i));
+    q[0] += v.c[0];
+    q[1] += v.c[1];
+    q[2] += v.c[2];
+    q[3] += w;
+#endif
+"""
+
+
+@wp.func_native(_ADD_PACKED_F32)
+def grid_add_packed(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3, w: wp.float32):
+    """Add ``v`` to ``a[i]`` and ``w`` to the float after it, in one vector reduction on sm_90.
+    ``a`` must be a vec3 view of a float32 vec4 array (16-byte stride: :func:`packed_views`)."""
+    ...
+
+
+def packed_views(packed: wp.array, with_w: bool = True):
+    """(vec3 view of components 0-2, float32 view of component 3 or None) of a float32 vec4
+    array ``packed`` of any shape: strided views of the same memory, no copy. The grid kernels
+    index them as any array; :func:`grid_add_packed` adds to both at once."""
+    if packed.dtype != wp.vec4 or not packed.is_contiguous:
+        raise ValueError("packed_views: expected a contiguous float32 vec4 array")
+    xyz = wp.array(ptr=packed.ptr, shape=packed.shape, strides=packed.strides, dtype=wp.vec3,
+                   device=packed.device)
+    w = (wp.array(ptr=packed.ptr + 12, shape=packed.shape, strides=packed.strides, dtype=wp.float32,
+                  device=packed.device) if with_w else None)
+    return xyz, w
 
 
 @functools.cache
@@ -601,7 +646,7 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 @functools.cache
 def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force: bool = False, affine: bool = False,
              region: BlockRegion | None = None, rotated: bool = False, warp_sum: bool = False,
-             native_block: bool = False):
+             native_block: bool = False, packed: bool = False):
     """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
@@ -639,6 +684,10 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     (:func:`_shared_sum_funcs`) instead of a Warp tile: two block barriers a scatter instead of
     one after every stencil node's ``tile_scatter_add``. Same sums up to the order of additions.
 
+    ``packed`` (float32, ``with_mass``): ``grid_p`` and ``grid_m`` are the two views of one vec4
+    array and ``grid_f`` the vec3 view of another (:func:`packed_views`): a node sum reaches the
+    grid as 2 vector reductions (:func:`grid_add_packed`) instead of 7 scalar ones.
+
     The grid arrays are flat views (C order) of the padded grid of ``nodes`` nodes a side
     (:func:`node_index`). Particles outside the grid are skipped and counted in ``status``. Without ``with_mass``
     it re-scatters momentum only (MUSL's re-mapping). Arguments a variant does not use may be None.
@@ -657,6 +706,9 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     if warp_sum and (block or rotated):
         raise ValueError("make_p2g: warp_sum sums the lanes of one node in the plain stencil order, "
                          "without a block region (region=None, rotated=False)")
+    if packed and (prec.name != "float32" or not with_mass):
+        raise ValueError("make_p2g: a packed grid holds float32 mass and momentum together; "
+                         "pass packed=False for float64 or a momentum-only scatter")
     segment, segment_sum, segment_sum_vec3 = _warp_segment_funcs(prec)
     grid_add, grid_add_vec3 = _grid_add_funcs(prec)
     RX, RY, RZ = (int(r) for r in region) if block else (1, 1, 1)
@@ -671,11 +723,16 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
     def add_to_grid(grid_m: wp.array(dtype=scalar), grid_p: wp.array(dtype=vec3), grid_f: wp.array(dtype=vec3),
                     g: int, s: NodeSum):
         # a node sum (one particle's, a warp segment's or a block's) to node g of the grid
-        if wp.static(with_mass):
-            grid_add(grid_m, g, s.m)
-        grid_add_vec3(grid_p, g, s.p)
-        if wp.static(with_force):
-            grid_add_vec3(grid_f, g, s.f)
+        if wp.static(packed):
+            grid_add_packed(grid_p, g, s.p, s.m)
+            if wp.static(with_force):
+                grid_add_packed(grid_f, g, s.f, scalar(0.0))
+        else:
+            if wp.static(with_mass):
+                grid_add(grid_m, g, s.m)
+            grid_add_vec3(grid_p, g, s.p)
+            if wp.static(with_force):
+                grid_add_vec3(grid_f, g, s.f)
 
     @wp.func
     def shared_get_vec3(sh: int, i: int):

@@ -131,6 +131,12 @@ class SolverConfig:
             floating-point additions.
         block_dim: threads per block of the ``"block"`` scatter (32 to 1024). On the CPU a block
             is one thread unless ``warp.config.enable_cpu_blocks`` is set.
+        packed_grid: float32 only. Keep each node's momentum and mass in one 16-byte vec4 and its
+            force in another (:func:`warpmpm.kernels.packed_views`), so that a scatter adds a
+            node's mass, momentum and force with 2 vector reductions instead of 7 scalar ones
+            (sm_90 and later; older GPUs and the CPU add the floats one by one). Same results
+            to round-off (bit for bit on the CPU); 4 more bytes a node. Off by default: not yet
+            timed on a GPU (``benchmarks/throughput.py --variants packed warp-packed``).
     """
 
     scheme: str = "USL"
@@ -158,6 +164,7 @@ class SolverConfig:
     fuse: bool = True
     scatter: Literal["atomic", "block", "warp"] | None = None
     block_dim: int = 128
+    packed_grid: bool = False
 
     @property
     def alpha(self) -> float:
@@ -180,7 +187,7 @@ class SolverConfig:
         if self.device is not None and not isinstance(self.device, str):
             raise TypeError(f"SolverConfig.device must be a device name such as 'cpu' or 'cuda:0', or None; "
                             f"got {self.device!r}")
-        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse", "particle_error"):
+        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse", "particle_error", "packed_grid"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise TypeError(f"SolverConfig.{flag} must be True or False, got {getattr(self, flag)!r}")
         if self.dt is not None:
@@ -232,6 +239,9 @@ class SolverConfig:
         if self.scatter is not None and self.scatter not in ("atomic", "block", "warp"):
             raise ValueError(f"SolverConfig.scatter must be 'atomic', 'block', 'warp' or None, got {self.scatter!r}")
         checks.integer(self.block_dim, "SolverConfig.block_dim", 32)
+        if self.packed_grid and get_precision(self.precision).name != "float32":
+            raise ValueError(f"SolverConfig.packed_grid packs float32 node sums; with precision={self.precision!r} "
+                             f"set packed_grid=False")
         if self.block_dim > 1024:
             raise ValueError(f"SolverConfig.block_dim must lie in [32, 1024] (threads per block), got {self.block_dim!r}")
         if self.last_good is not None:
@@ -339,9 +349,16 @@ class Simulation:
                 if config.scatter == "block":
                     raise
                 self._scatter = "atomic"  # the default: fall back where the region does not fit
-        self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
-        self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
-        self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
+        # packed: [momentum, mass] and [force, unused] of a node in one vec4 each (views below)
+        self._grid_packed = ((wp.zeros(nodes, dtype=wp.vec4, device=dev), wp.zeros(nodes, dtype=wp.vec4, device=dev))
+                             if config.packed_grid else None)
+        if self._grid_packed is None:
+            self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
+            self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
+            self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
+        else:
+            self._grid_v0, self._grid_m = K.packed_views(self._grid_packed[0])
+            self._grid_v1, _ = K.packed_views(self._grid_packed[1], with_w=False)
         self._grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if self.scheme.needs_remap else None
         self._has_bc = grid.has_constraints
         if self._has_bc:
@@ -526,7 +543,12 @@ class Simulation:
             # particle kernels index the grid flat (kernels.node_index): a view, no copy
             return None if a is None else a.flatten()
 
-        grid_m, grid_v0, grid_v1, grid_vt = (flat(a) for a in (self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt))
+        if self._grid_packed is None:
+            grid_m, grid_v0, grid_v1 = (flat(a) for a in (self._grid_m, self._grid_v0, self._grid_v1))
+        else:  # strided views do not flatten: flat views of the flattened vec4 arrays
+            grid_v0, grid_m = K.packed_views(flat(self._grid_packed[0]))
+            grid_v1, _ = K.packed_views(flat(self._grid_packed[1]), with_w=False)
+        grid_vt = flat(self._grid_vt)
         fields = {"v0": grid_v0, "v1": grid_v1, "vt": grid_vt}
         track_energy = self._energy_p is not None
         transfer, alpha = cfg.transfer_kind, P.scalar(cfg.alpha)
@@ -546,11 +568,12 @@ class Simulation:
             # block-summed (a Warp tile); in the plain stencil order. make_p2g's rotated order and
             # native block array, built and tested, are not yet timed on a GPU (benchmarks/throughput.py
             # --variants block-native block-native-plain block-rotated atomic-rotated)
+            packed = self._grid_packed is not None and with_mass  # MUSL's re-mapped momentum is not packed
             if self._block_region is None:
-                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, warp_sum=self._scatter == "warp"),
-                       st.n, inputs)
+                launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, warp_sum=self._scatter == "warp",
+                                  packed=packed), st.n, inputs)
                 return
-            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region)
+            kernel = K.make_p2g(P, self.shape, with_mass, with_force, apic, self._block_region, packed=packed)
             bd = cfg.block_dim
             kernels.append(kernel)
             prog.append(wp.launch(kernel, dim=-(-st.n // bd) * bd, inputs=inputs, device=dev, block_dim=bd,
@@ -601,7 +624,10 @@ class Simulation:
                 continue
             lform = E.LFORM_EARLY if i < i_force else E.LFORM_LATE
             if stage.kind == "p2g":
-                prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
+                if self._grid_packed is None:
+                    prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
+                else:
+                    prog += [a.zero_ for a in self._grid_packed]
                 scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, st.n, origin, inv_dx,
                                            nodes_i, grid_m, grid_v0, grid_v1, self._status])
                 fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
@@ -1000,7 +1026,8 @@ class Simulation:
 
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
-        arrays = [self._grid_m, self._grid_v0, self._grid_v1, self._grid_vt, self._bc_mask, self._bc_vel,
+        grid = list(self._grid_packed) if self._grid_packed is not None else [self._grid_m, self._grid_v0, self._grid_v1]
+        arrays = grid + [self._grid_vt, self._bc_mask, self._bc_vel,
                   self._ledger_rows, self._ledger_buckets, self._ledger_row, self._ledger_totals, self._status]
         arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p, self._affine]
         extra = self._sorter.bytes() if self._sorter is not None else 0
