@@ -8,6 +8,7 @@ import pytest
 import warp as wp
 
 import warpmpm as mpm
+from materials import Hypoelastic
 from warpmpm import kernels as K
 from warpmpm.precision import get_precision
 from warpmpm.shape import get_shape_function
@@ -87,3 +88,28 @@ def test_packed_grid_refuses_float64_and_momentum_only_scatters():
             K.make_p2g(P, get_shape_function("linear", P), with_mass, packed=True)
     with pytest.raises(ValueError, match="contiguous float32 vec4"):
         K.packed_views(wp.zeros(4, dtype=wp.vec3, device="cpu"))
+
+
+@pytest.mark.parametrize("shape,boundaries", [
+    ("quadratic", {"x-": "fixed", "y-": "roller", "z-": "roller"}),  # ghost layers folded onto the faces
+    ("linear", {"x-": "periodic", "x+": "periodic", "y-": "roller", "y+": "roller"}),  # periodic images
+])
+def test_packed_grid_under_constraints_folds_and_gravity(device, shape, boundaries):
+    """The kernels that fold ghost layers and periodic images, apply constraints and gravity read
+    and write the packed grid through its strided views: same particles as separate arrays."""
+    out = []
+    for packed in (False, True):
+        grid = mpm.Grid(0.25, (8, 4, 4), boundaries=boundaries)
+        body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (2.0, 0.75, 0.75)), Hypoelastic(E=200.0, nu=0.3), 1.0, ppc=2,
+                        velocity=lambda x: np.c_[0.05 * np.sin(x[:, 0]), 0.02 * x[:, 2], np.zeros(len(x))])
+        cfg = mpm.SolverConfig(scheme="USF", precision="float32", device=device, energy=True, shape_function=shape,
+                               gravity=(0.0, -0.5, 0.0), packed_grid=packed)
+        sim = mpm.Simulation(grid, [body], cfg)
+        sim.run(25)
+        out.append(sim.particles())
+    for key in ("x", "v", "stress"):
+        if device == "cpu":
+            np.testing.assert_array_equal(out[1][key], out[0][key], err_msg=key)
+        else:
+            assert np.max(np.abs(out[1][key] - out[0][key])) <= 1e-5 * np.max(np.abs(out[0][key])), key
+    assert np.max(np.abs(out[0]["v"][:, 1])) > 1e-3  # gravity and the constraints acted
