@@ -55,6 +55,7 @@ VARIANTS = {
     # float32 node sums packed in vec4s (SolverConfig.packed_grid): 2 vector reductions a node sum
     # instead of 7; with the default (block), the atomic, the warp-summed and the native block scatter
     "packed": dict(packed_grid=True),
+    "unpacked": dict(packed_grid=False),  # the defaults with separate grid arrays (the CPU's baseline)
     "atomic-packed": dict(scatter="atomic", packed_grid=True),
     "warp-packed": dict(scatter="warp", packed_grid=True),
     "block-native-packed": dict(scatter="block", packed_grid=True),

@@ -80,7 +80,7 @@ def test_packed_p2g_adds_mass_and_momentum_to_their_views(device):
 def test_packed_grid_refuses_float64_and_momentum_only_scatters():
     with pytest.raises(ValueError, match="packed_grid packs float32"):
         mpm.SolverConfig(precision="float64", packed_grid=True)
-    with pytest.raises(TypeError, match="packed_grid must be True or False"):
+    with pytest.raises(TypeError, match="packed_grid must be True, False or None"):
         mpm.SolverConfig(packed_grid="yes")
     for prec, with_mass in (("float64", True), ("float32", False)):
         P = get_precision(prec)
@@ -113,3 +113,11 @@ def test_packed_grid_under_constraints_folds_and_gravity(device, shape, boundari
         else:
             assert np.max(np.abs(out[1][key] - out[0][key])) <= 1e-5 * np.max(np.abs(out[0][key])), key
     assert np.max(np.abs(out[0]["v"][:, 1])) > 1e-3  # gravity and the constraints acted
+
+
+def test_packed_grid_default_is_float32_on_the_cpu_only(device):
+    """None (the default) packs float32 grids on the CPU, where it is measured to pay; CUDA and
+    float64 keep separate arrays."""
+    for precision in ("float32", "float64"):
+        sim = random_block(device, "USL", precision)
+        assert (sim._grid_packed is not None) == (precision == "float32" and device == "cpu")

@@ -135,8 +135,10 @@ class SolverConfig:
             force in another (:func:`warpmpm.kernels.packed_views`), so that a scatter adds a
             node's mass, momentum and force with 2 vector reductions instead of 7 scalar ones
             (sm_90 and later; older GPUs and the CPU add the floats one by one). Same results
-            to round-off (bit for bit on the CPU); 4 more bytes a node. Off by default: not yet
-            timed on a GPU (``benchmarks/throughput.py --variants packed warp-packed``).
+            to round-off (bit for bit on the CPU); 4 more bytes a node. None: on for float32 on
+            the CPU (the scatter takes 18 % less time there: a node's sums share a cache line),
+            off on CUDA (not yet timed on a GPU: ``benchmarks/throughput.py --variants packed``)
+            and for float64.
     """
 
     scheme: str = "USL"
@@ -164,7 +166,7 @@ class SolverConfig:
     fuse: bool = True
     scatter: Literal["atomic", "block", "warp"] | None = None
     block_dim: int = 128
-    packed_grid: bool = False
+    packed_grid: bool | None = None
 
     @property
     def alpha(self) -> float:
@@ -187,9 +189,12 @@ class SolverConfig:
         if self.device is not None and not isinstance(self.device, str):
             raise TypeError(f"SolverConfig.device must be a device name such as 'cpu' or 'cuda:0', or None; "
                             f"got {self.device!r}")
-        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse", "particle_error", "packed_grid"):
+        for flag in ("energy", "update_volume", "cuda_graph", "adaptive_dt", "fuse", "particle_error"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise TypeError(f"SolverConfig.{flag} must be True or False, got {getattr(self, flag)!r}")
+        if self.packed_grid is not None and not isinstance(self.packed_grid, (bool, np.bool_)):
+            raise TypeError(f"SolverConfig.packed_grid must be True, False or None (the device's default), "
+                            f"got {self.packed_grid!r}")
         if self.dt is not None:
             checks.real(self.dt, "SolverConfig.dt")
             if not (math.isfinite(self.dt) and self.dt > 0):
@@ -350,8 +355,11 @@ class Simulation:
                     raise
                 self._scatter = "atomic"  # the default: fall back where the region does not fit
         # packed: [momentum, mass] and [force, unused] of a node in one vec4 each (views below)
+        packed = config.packed_grid
+        if packed is None:  # the default: where it is measured to pay
+            packed = P.name == "float32" and not dev.is_cuda
         self._grid_packed = ((wp.zeros(nodes, dtype=wp.vec4, device=dev), wp.zeros(nodes, dtype=wp.vec4, device=dev))
-                             if config.packed_grid else None)
+                             if packed else None)
         if self._grid_packed is None:
             self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
             self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
