@@ -56,7 +56,7 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
     # float64 has no packed grid: the fastest of the others
     best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if 'packed' not in x['variant']]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
     echo "== fastest: $best (float64: $best64); ledger on/off, float32/float64, and the tile block (optimised)"
-    timeout 100 $tp --sizes 23 --variants $best optimised --precision float32 --energy on \
+    timeout 100 $tp --sizes 23 --variants $(printf "%s\n" $best optimised | sort -u) --precision float32 --energy on \
         --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
     timeout 80 $tp --sizes 23 --variants $best64 --precision float64 --energy off on \
         --kernel-times --json "$OUT/f64.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
