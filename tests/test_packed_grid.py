@@ -86,7 +86,7 @@ def test_packed_grid_refuses_float64_and_momentum_only_scatters():
         P = get_precision(prec)
         with pytest.raises(ValueError, match="packed grid holds float32"):
             K.make_p2g(P, get_shape_function("linear", P), with_mass, packed=True)
-    with pytest.raises(ValueError, match="contiguous float32 vec4"):
+    with pytest.raises(ValueError, match="16-byte aligned"):
         K.packed_views(wp.zeros(4, dtype=wp.vec3, device="cpu"))
 
 

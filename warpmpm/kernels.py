@@ -174,10 +174,11 @@ def grid_add_packed(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3, w: wp.float3
 
 def packed_views(packed: wp.array, with_w: bool = True):
     """(vec3 view of components 0-2, float32 view of component 3 or None) of a float32 vec4
-    array ``packed`` of any shape: strided views of the same memory, no copy. The grid kernels
-    index them as any array; :func:`grid_add_packed` adds to both at once."""
-    if packed.dtype != wp.vec4 or not packed.is_contiguous:
-        raise ValueError("packed_views: expected a contiguous float32 vec4 array")
+    array ``packed`` of any shape and 16-byte aligned strides: strided views of the same
+    memory, no copy. The grid kernels index them as any array; :func:`grid_add_packed` adds to
+    both at once."""
+    if packed.dtype != wp.vec4 or packed.ptr % 16 or any(st % 16 for st in packed.strides):
+        raise ValueError("packed_views: expected a float32 vec4 array with 16-byte aligned elements")
     xyz = wp.array(ptr=packed.ptr, shape=packed.shape, strides=packed.strides, dtype=wp.vec3,
                    device=packed.device)
     w = (wp.array(ptr=packed.ptr + 12, shape=packed.shape, strides=packed.strides, dtype=wp.float32,

@@ -135,8 +135,9 @@ class SolverConfig:
             force in another (:func:`warpmpm.kernels.packed_views`), so that a scatter adds a
             node's mass, momentum and force with 2 vector reductions instead of 7 scalar ones
             (sm_90 and later; older GPUs and the CPU add the floats one by one). Same results
-            to round-off (bit for bit on the CPU); 4 more bytes a node. None: on for float32 on
-            the CPU (the scatter takes 18 % less time there: a node's sums share a cache line),
+            to round-off (bit for bit on the CPU); 4 more bytes a node. The two vec4s of a node
+            lie side by side, so a gather reads v⁰ and v¹ from one 32-byte sector. None: on for
+            float32 on the CPU (the scatter takes ~25 % less time there, the step ~12 %),
             off on CUDA (not yet timed on a GPU: ``benchmarks/throughput.py --variants packed``)
             and for float64.
     """
@@ -354,19 +355,21 @@ class Simulation:
                 if config.scatter == "block":
                     raise
                 self._scatter = "atomic"  # the default: fall back where the region does not fit
-        # packed: [momentum, mass] and [force, unused] of a node in one vec4 each (views below)
+        # packed: a node's 32 bytes [momentum, mass | force, unused], two vec4s side by side, so
+        # that a scatter adds each vec4 with one reduction and a gather reads v⁰ and v¹ of a node
+        # from one 32-byte sector (the views below)
         packed = config.packed_grid
         if packed is None:  # the default: where it is measured to pay
             packed = P.name == "float32" and not dev.is_cuda
-        self._grid_packed = ((wp.zeros(nodes, dtype=wp.vec4, device=dev), wp.zeros(nodes, dtype=wp.vec4, device=dev))
-                             if packed else None)
+        self._grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if packed else None
         if self._grid_packed is None:
             self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
             self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
             self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
         else:
-            self._grid_v0, self._grid_m = K.packed_views(self._grid_packed[0])
-            self._grid_v1, _ = K.packed_views(self._grid_packed[1], with_w=False)
+            half0, half1 = self._packed_halves(nodes, self._grid_packed.strides[:3])
+            self._grid_v0, self._grid_m = K.packed_views(half0)
+            self._grid_v1, _ = K.packed_views(half1, with_w=False)
         self._grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if self.scheme.needs_remap else None
         self._has_bc = grid.has_constraints
         if self._has_bc:
@@ -554,8 +557,9 @@ class Simulation:
         if self._grid_packed is None:
             grid_m, grid_v0, grid_v1 = (flat(a) for a in (self._grid_m, self._grid_v0, self._grid_v1))
         else:  # strided views do not flatten: flat views of the flattened vec4 arrays
-            grid_v0, grid_m = K.packed_views(flat(self._grid_packed[0]))
-            grid_v1, _ = K.packed_views(flat(self._grid_packed[1]), with_w=False)
+            half0, half1 = self._packed_halves((int(np.prod(nodes)),), (32,))
+            grid_v0, grid_m = K.packed_views(half0)
+            grid_v1, _ = K.packed_views(half1, with_w=False)
         grid_vt = flat(self._grid_vt)
         fields = {"v0": grid_v0, "v1": grid_v1, "vt": grid_vt}
         track_energy = self._energy_p is not None
@@ -635,7 +639,7 @@ class Simulation:
                 if self._grid_packed is None:
                     prog += [self._grid_m.zero_, self._grid_v0.zero_, self._grid_v1.zero_]
                 else:
-                    prog += [a.zero_ for a in self._grid_packed]
+                    prog.append(self._grid_packed.zero_)
                 scatter(True, fuse_force, [x0, st.v, st.mass, st.stress, st.volume, self._affine, st.n, origin, inv_dx,
                                            nodes_i, grid_m, grid_v0, grid_v1, self._status])
                 fold(self._grid_m, self._grid_v0, self._grid_v1 if fuse_force else None)
@@ -1032,9 +1036,16 @@ class Simulation:
             self.ledger.append(need("ledger_rows"))
         return self
 
+    def _packed_halves(self, shape, strides):
+        """The two vec4 halves of the packed grid's nodes (views of ``shape`` and byte
+        ``strides``: the 3D grid's, or a flat one's (32,))."""
+        st = self._grid_packed
+        return tuple(wp.array(ptr=st.ptr + 16 * h, shape=tuple(shape), strides=tuple(strides), dtype=wp.vec4,
+                              device=st.device) for h in (0, 1))
+
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
-        grid = list(self._grid_packed) if self._grid_packed is not None else [self._grid_m, self._grid_v0, self._grid_v1]
+        grid = [self._grid_packed] if self._grid_packed is not None else [self._grid_m, self._grid_v0, self._grid_v1]
         arrays = grid + [self._grid_vt, self._bc_mask, self._bc_vel,
                   self._ledger_rows, self._ledger_buckets, self._ledger_row, self._ledger_totals, self._status]
         arrays += [self._dt_arr, self._vmax, self._step_dev, self._time_dev, self._energy_p, self._affine]
