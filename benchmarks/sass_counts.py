@@ -8,7 +8,8 @@ retry loop, which is how sm_90 adds floats in shared memory), block barriers (``
 reductions (``RED``), warp shuffles (``SHFL``), global loads and stores. Counts are static
 (each op in the code once, divergent fallback paths included), not executed. The scene is
 built on the CPU, so a variant that leaves the scatter to the device default (``optimised``)
-counts the CPU's choice (atomic): name the scatter (``block``, ``warp``...).
+counts the CPU's choice (atomic): name the scatter (``block``, ``warp``...). The grid layout is
+CUDA's default (separate arrays) unless the variant packs it (``*-packed``).
 
 cuobjdump is not a dependency; it comes from the package registry::
 
@@ -19,6 +20,7 @@ cuobjdump is not a dependency; it comes from the package registry::
 
 import argparse
 import collections
+import dataclasses
 import os
 import re
 import shutil
@@ -49,7 +51,10 @@ def kernel_counts(variant: str, precision: str, ledger: bool, kernel: str, cuobj
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # block scatters on the CPU warn that they cannot pay there
         with T.scatter_kernel_options(variant), recording_launches() as launched:
-            sim = mpm.Simulation(*T.block_scene(12, "USL", precision, "cpu", ledger, None, variant))
+            grid, bodies, cfg = T.block_scene(12, "USL", precision, "cpu", ledger, None, variant)
+            if "packed_grid" not in T.VARIANTS[variant]:  # CUDA's default layout, not the CPU's
+                cfg = dataclasses.replace(cfg, packed_grid=False)
+            sim = mpm.Simulation(grid, bodies, cfg)
             sim.run(2)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
