@@ -121,3 +121,13 @@ def test_packed_grid_default_is_float32_on_the_cpu_only(device):
     for precision in ("float32", "float64"):
         sim = random_block(device, "USL", precision)
         assert (sim._grid_packed is not None) == (precision == "float32" and device == "cpu")
+
+
+def test_packed_grid_keeps_within_warps_32_bit_strides():
+    """Warp keeps byte strides in 32 bits: a y-z plane of 2^26 nodes or more cannot be packed
+    (32 B a node): explicit packing is refused with a clear error, the default falls back to
+    separate arrays. Checked before any allocation."""
+    grid = mpm.Grid(1.0, (1, 8191, 8191))
+    body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), Hypoelastic(E=1.0), 1.0, ppc=1)
+    with pytest.raises(ValueError, match="packed_grid=True: a y-z plane of 67,108,864 nodes"):
+        mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", packed_grid=True))

@@ -47,6 +47,7 @@ __all__ = [
     "make_ledger_reduce",
     "make_p2g",
     "grid_add_packed",
+    "grid_add_packed_xyz",
     "packed_views",
     "BlockRegion",
     "make_grid_velocity",
@@ -165,10 +166,35 @@ _ADD_PACKED_F32 = """
 """
 
 
+# the force's vec4 (its fourth float unused): one vector reduction on sm_90, three scalar ones before
+_ADD_PACKED_XYZ_F32 = """
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+    atomicAdd(reinterpret_cast<float4*>(wp::address(a, i)), make_float4(v.c[0], v.c[1], v.c[2], 0.0f));
+#elif defined(__CUDA_ARCH__)
+    float* q = reinterpret_cast<float*>(wp::address(a, i));
+    atomicAdd(q, v.c[0]);
+    atomicAdd(q + 1, v.c[1]);
+    atomicAdd(q + 2, v.c[2]);
+#else
+    float* q = reinterpret_cast<float*>(wp::address(a, i));
+    q[0] += v.c[0];
+    q[1] += v.c[1];
+    q[2] += v.c[2];
+#endif
+"""
+
+
 @wp.func_native(_ADD_PACKED_F32)
 def grid_add_packed(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3, w: wp.float32):
     """Add ``v`` to ``a[i]`` and ``w`` to the float after it, in one vector reduction on sm_90.
     ``a`` must be a vec3 view of a float32 vec4 array (16-byte stride: :func:`packed_views`)."""
+    ...
+
+
+@wp.func_native(_ADD_PACKED_XYZ_F32)
+def grid_add_packed_xyz(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3):
+    """Add ``v`` to ``a[i]`` of a vec3 view of a float32 vec4 array (:func:`packed_views`): one
+    vector reduction on sm_90 (the fourth float gets 0), three scalar ones on older GPUs."""
     ...
 
 
@@ -727,7 +753,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, with_mass: bool, with_force:
         if wp.static(packed):
             grid_add_packed(grid_p, g, s.p, s.m)
             if wp.static(with_force):
-                grid_add_packed(grid_f, g, s.f, scalar(0.0))
+                grid_add_packed_xyz(grid_f, g, s.f)
         else:
             if wp.static(with_mass):
                 grid_add(grid_m, g, s.m)

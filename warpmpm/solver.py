@@ -334,6 +334,12 @@ class Simulation:
         if n_nodes >= 2**31:  # the particle kernels' flat node index is 32-bit
             raise ValueError(f"the grid has {n_nodes:,} nodes (with ghost layers), more than "
                              f"the 2^31 - 1 a 32-bit node index reaches: use fewer cells (Grid.cells) or larger ones")
+        # Warp keeps an array's byte strides in 32 bits: a grid's outer stride (a y-z plane of
+        # nodes: 12 B a node for a vec3 array, 32 B packed) must stay below 2^31
+        plane = int(nodes[1]) * int(nodes[2])
+        if plane * 12 >= 2**31:
+            raise ValueError(f"a y-z plane of the grid has {plane:,} nodes (with ghost layers); Warp's 32-bit array "
+                             f"strides reach {2**31 // 12:,}: use fewer cells along y and z (Grid.cells)")
         self._nodes = nodes
         interval = config.sort_interval
         if interval is None:
@@ -359,8 +365,13 @@ class Simulation:
         # that a scatter adds each vec4 with one reduction and a gather reads v⁰ and v¹ of a node
         # from one 32-byte sector (the views below)
         packed = config.packed_grid
-        if packed is None:  # the default: where it is measured to pay
-            packed = P.name == "float32" and not dev.is_cuda
+        packed_fits = int(nodes[1]) * int(nodes[2]) * 32 < 2**31  # Warp's 32-bit strides, as above
+        if packed is None:  # the default: where it is measured to pay (and fits)
+            packed = P.name == "float32" and not dev.is_cuda and packed_fits
+        elif packed and not packed_fits:
+            raise ValueError(f"packed_grid=True: a y-z plane of {int(nodes[1]) * int(nodes[2]):,} nodes takes more than "
+                             f"Warp's 32-bit array strides reach at 32 B a node ({2**31 // 32:,} nodes): set "
+                             f"packed_grid=False or use fewer cells along y and z")
         self._grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if packed else None
         if self._grid_packed is None:
             self._grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
