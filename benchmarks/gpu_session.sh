@@ -4,7 +4,8 @@
 # Run from the repository root on the GPU machine, with Warp importable (PYTHONPATH) and,
 # if pytest is missing there, wheels in .whl/. Writes everything to $OUT/gpu.log as well.
 #   bash benchmarks/gpu_session.sh [quick|auto|min|lean|extra]
-#     quick: the tile, native-block and warp scatters at 2^23, ledger on and float64 with the fastest,
+#     quick: the defaults (warp-summed, packed), unpacked, tile/native block and atomic at 2^23, ledger on
+#            and float64 with the fastest,
 #            the CUDA scatter tests, ~3 min
 #     auto:  the scatters at 2^23 (plain and packed grid), then ledger/float64, sizes and materials with
 #            the fastest, the CUDA packed-grid, core and scatter tests, ~7 min
@@ -35,10 +36,10 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
   fi
   if [ "$lean" = quick ]; then  # the least device time that answers the targets (~3 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 100 $tp --sizes 23 --variants optimised block-native warp packed warp-packed --kernel-times \
+    timeout 100 $tp --sizes 23 --variants optimised unpacked block block-native atomic --kernel-times \
         --json "$OUT/scatters.json" 2>&1 | tail -12 || echo "!! the command above failed or timed out (exit $?)"
     best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
-    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if 'packed' not in x['variant']]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if x['variant'] in ('optimised', 'unpacked', 'block', 'block-native', 'atomic', 'atomic-rotated', 'simple')]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
     echo "== fastest: $best (float64: $best64); ledger on, float64"
     timeout 40 $tp --sizes 23 --variants $best --precision float32 --energy on \
         --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -5 || echo "!! the command above failed or timed out (exit $?)"
@@ -50,13 +51,13 @@ python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index -
   fi
   if [ "$lean" = auto ]; then  # one call: the scatters, then every other row with the fastest (~6 min)
     echo "== 2^23 particles, USL, float32, ledger off: the scatters"
-    timeout 160 $tp --sizes 23 --variants optimised block-native warp atomic-rotated packed atomic-packed warp-packed \
-        block-native-packed --kernel-times --json "$OUT/scatters.json" 2>&1 | tail -20 || echo "!! the command above failed or timed out (exit $?)"
+    timeout 160 $tp --sizes 23 --variants optimised unpacked block block-native block-native-packed atomic-rotated \
+        atomic-packed simple --kernel-times --json "$OUT/scatters.json" 2>&1 | tail -20 || echo "!! the command above failed or timed out (exit $?)"
     best=$(python3 -c "import json; r = json.load(open('$OUT/scatters.json')); print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
     # float64 has no packed grid: the fastest of the others
-    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if 'packed' not in x['variant']]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
-    echo "== fastest: $best (float64: $best64); ledger on/off, float32/float64, and the tile block (optimised)"
-    timeout 100 $tp --sizes 23 --variants $(printf "%s\n" $best optimised | sort -u) --precision float32 --energy on \
+    best64=$(python3 -c "import json; r = [x for x in json.load(open('$OUT/scatters.json')) if x['variant'] in ('optimised', 'unpacked', 'block', 'block-native', 'atomic', 'atomic-rotated', 'simple')]; print(max(r, key=lambda x: x['updates_per_s'])['variant'])" 2>/dev/null || echo optimised)
+    echo "== fastest: $best (float64: $best64); ledger on/off, float32/float64, and the tile block (the old default)"
+    timeout 100 $tp --sizes 23 --variants $(printf "%s\n" $best block | sort -u) --precision float32 --energy on \
         --kernel-times --json "$OUT/ledger.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"
     timeout 80 $tp --sizes 23 --variants $best64 --precision float64 --energy off on \
         --kernel-times --json "$OUT/f64.json" 2>&1 | tail -8 || echo "!! the command above failed or timed out (exit $?)"

@@ -8,8 +8,8 @@ retry loop, which is how sm_90 adds floats in shared memory), block barriers (``
 reductions (``RED``), warp shuffles (``SHFL``), global loads and stores. Counts are static
 (each op in the code once, divergent fallback paths included), not executed. The scene is
 built on the CPU, so a variant that leaves the scatter to the device default (``optimised``)
-counts the CPU's choice (atomic): name the scatter (``block``, ``warp``...). The grid layout is
-CUDA's default (separate arrays) unless the variant packs it (``*-packed``).
+counts the CPU's choice (atomic): name the scatter (``block``, ``warp``...). The grid is
+counted with separate arrays unless the variant packs it (``*-packed``; float32's default).
 
 cuobjdump is not a dependency; it comes from the package registry::
 
@@ -52,7 +52,7 @@ def kernel_counts(variant: str, precision: str, ledger: bool, kernel: str, cuobj
         warnings.simplefilter("ignore")  # block scatters on the CPU warn that they cannot pay there
         with T.scatter_kernel_options(variant), recording_launches() as launched:
             grid, bodies, cfg = T.block_scene(12, "USL", precision, "cpu", ledger, None, variant)
-            if "packed_grid" not in T.VARIANTS[variant]:  # CUDA's default layout, not the CPU's
+            if "packed_grid" not in T.VARIANTS[variant]:  # separate arrays unless the variant packs
                 cfg = dataclasses.replace(cfg, packed_grid=False)
             sim = mpm.Simulation(grid, bodies, cfg)
             sim.run(2)

@@ -2,7 +2,7 @@
 
 Scene: a free hypoelastic block (E = 1e4, ν = 0.3, ρ = 1) in a breathing motion, 2×2×2
 particles per cell, linear hat functions; scheme USL by default. Timing is after warm-up
-and compilation, synchronised. Prints a table last and writes JSON with ``--json``.
+and compilation, synchronised: the faster of two timed windows of ``steps`` steps each. Prints a table last and writes JSON with ``--json``.
 Per row, ``setup s`` is the scene's construction, which builds its kernels (with
 ``--cold-cache`` the kernel cache starts empty, in a temporary folder, so the first row of each
 kernel set includes code generation and compilation: the compile time), and ``first s`` the
@@ -31,8 +31,8 @@ from materials import Hypoelastic
 VARIANTS = {
     # every optimisation off: one kernel per stage, no sorting, no CUDA graphs
     "simple": dict(fuse=False, sort_interval=0, cuda_graph=False),
-    # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs, the block-summed
-    # scatter on CUDA (when sorted)
+    # the defaults: fused stages, sorting by cell on CUDA, CUDA graphs, the warp-summed
+    # scatter on CUDA (when sorted), the packed grid (float32)
     "optimised": dict(),
     "no-sort": dict(sort_interval=0),
     "atomic": dict(scatter="atomic"),
@@ -52,10 +52,10 @@ VARIANTS = {
     # native_block=True) instead of a Warp tile's one barrier a stencil node; rotated or plain order
     "block-native": dict(scatter="block"),
     "block-native-plain": dict(scatter="block"),
-    # float32 node sums packed in vec4s (SolverConfig.packed_grid): 2 vector reductions a node sum
-    # instead of 7; with the default (block), the atomic, the warp-summed and the native block scatter
+    # float32 node sums packed in vec4s (SolverConfig.packed_grid, float32's default): 2 vector
+    # reductions a node sum instead of 7; explicitly, with the atomic, warp and native block scatters
     "packed": dict(packed_grid=True),
-    "unpacked": dict(packed_grid=False),  # the defaults with separate grid arrays (the CPU's baseline)
+    "unpacked": dict(packed_grid=False),  # the defaults with separate grid arrays
     "atomic-packed": dict(scatter="atomic", packed_grid=True),
     "warp-packed": dict(scatter="warp", packed_grid=True),
     "block-native-packed": dict(scatter="block", packed_grid=True),
@@ -174,14 +174,21 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None, vari
     sim.run(4)  # compile (cold cache), load, capture
     wp.synchronize_device(sim.device)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sim.run(steps)
-    wp.synchronize_device(sim.device)
-    wall = time.perf_counter() - t0
+    # two timed windows, the faster reported: the first window of a process on an H100 ran up
+    # to 8x slower than the same row later (clocks and memory pools still warming up; the
+    # first row of every benchmark process), which a single window cannot tell from a slow kernel
+    walls = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        sim.run(steps)
+        wp.synchronize_device(sim.device)
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
     n = sim.state.n
     return {
         "device": str(sim.device), "device_name": sim.device.name, "particles": n, "steps": steps,
-        "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "setup_s": setup, "first_s": first,
+        "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "wall_s_windows": walls,
+        "setup_s": setup, "first_s": first,
         "variant": variant, "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
         "kernel_ms": kernel_times(sim) if with_kernel_times else None,

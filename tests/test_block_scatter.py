@@ -233,20 +233,22 @@ def test_rotated_stencil_order_gives_the_same_force_scatter(shape):
     assert np.max(np.abs(rotated - plain)) <= 1e-13 * np.max(np.abs(plain))
 
 
-def test_default_scatter_is_block_summed_on_cuda_when_sorted(device):
-    """scatter=None: the block-summed scatter on CUDA with sorting on (its default), the atomic
+def test_default_scatter_is_warp_summed_on_cuda_when_sorted(device):
+    """scatter=None: the warp-summed scatter on CUDA with sorting on (its default), the atomic
     one on the CPU and wherever particles are left unsorted; an explicit choice always holds."""
     from warpmpm.cuda_codegen import recording_launches
 
-    def builds_block(**cfg):
+    def built(**cfg):
         with recording_launches() as launched:
-            random_block(device, "USL", "float32", **cfg)
-        return any(bd is not None for _, bd in launched)  # the tile kernel launches with a block size
+            sim = random_block(device, "USL", "float32", **cfg)
+        block = any(bd is not None for _, bd in launched)  # the tile kernel launches with a block size
+        return sim._scatter, block
 
-    assert builds_block() == device.startswith("cuda")
-    assert not builds_block(sort_interval=0)
-    assert not builds_block(scatter="atomic", sort_interval=4)
-    assert builds_block(scatter="block", sort_interval=4)
+    assert built() == ("warp" if device.startswith("cuda") else "atomic", False)
+    assert built(sort_interval=0) == ("atomic", False)
+    assert built(scatter="atomic", sort_interval=4) == ("atomic", False)
+    assert built(scatter="warp", sort_interval=4) == ("warp", False)
+    assert built(scatter="block", sort_interval=4) == ("block", True)
 
 
 def _scatter_inputs(x, P, device, rng):

@@ -115,12 +115,12 @@ def test_packed_grid_under_constraints_folds_and_gravity(device, shape, boundari
     assert np.max(np.abs(out[0]["v"][:, 1])) > 1e-3  # gravity and the constraints acted
 
 
-def test_packed_grid_default_is_float32_on_the_cpu_only(device):
-    """None (the default) packs float32 grids on the CPU, where it is measured to pay; CUDA and
-    float64 keep separate arrays."""
+def test_packed_grid_default_is_float32(device):
+    """None (the default) packs float32 grids, on the CPU and CUDA (measured to pay on both);
+    float64 keeps separate arrays."""
     for precision in ("float32", "float64"):
         sim = random_block(device, "USL", precision)
-        assert (sim._grid_packed is not None) == (precision == "float32" and device == "cpu")
+        assert (sim._grid_packed is not None) == (precision == "float32")
 
 
 def test_packed_grid_keeps_within_warps_32_bit_strides():

@@ -125,10 +125,10 @@ class SolverConfig:
             sorted by cell, as they are on CUDA by default); ``"warp"``, the lanes of a CUDA warp
             that add to the same node (sorted particles of one cell) sum by warp shuffles first
             and one of them adds the sum (``make_p2g(warp_sum=True)``; on the CPU, the atomic
-            scatter). None: ``"block"`` on CUDA with
-            sorting on (``sort_interval`` > 0; 4.5× the atomic scatter's speed on an H100 at
-            2^23 sorted particles), else ``"atomic"``. Same results up to the order of the
-            floating-point additions.
+            scatter). None: ``"warp"`` on CUDA with sorting on (``sort_interval`` > 0; on an
+            H100 at 2^23 sorted particles, float32, 7.0e9 particle-updates/s against the block
+            scatter's 3.4e9 and the sorted atomic one's ~0.8e9), else ``"atomic"``. Same results
+            up to the order of the floating-point additions.
         block_dim: threads per block of the ``"block"`` scatter (32 to 1024). On the CPU a block
             is one thread unless ``warp.config.enable_cpu_blocks`` is set.
         packed_grid: float32 only. Keep each node's momentum and mass in one 16-byte vec4 and its
@@ -137,9 +137,10 @@ class SolverConfig:
             (sm_90 and later; older GPUs and the CPU add the floats one by one). Same results
             to round-off (bit for bit on the CPU); 4 more bytes a node. The two vec4s of a node
             lie side by side, so a gather reads v⁰ and v¹ from one 32-byte sector. None: on for
-            float32 on the CPU (the scatter takes ~25 % less time there, the step ~12 %),
-            off on CUDA (not yet timed on a GPU: ``benchmarks/throughput.py --variants packed``)
-            and for float64.
+            float32 (on the CPU the scatter takes ~25 % less time, the step ~12 %; on an H100
+            with the warp-summed scatter, 7.55e9 particle-updates/s instead of 6.99e9 at 2^23),
+            off for float64 and for a grid whose y-z plane of nodes exceeds Warp's 32-bit
+            strides at 32 B a node.
     """
 
     scheme: str = "USL"
@@ -345,8 +346,9 @@ class Simulation:
         if interval is None:
             interval = 20 if dev.is_cuda else 0
         self._sort_interval = int(interval)
-        # the default scatter: block-summed where it pays (CUDA, particles sorted), else atomic
-        self._scatter = config.scatter or ("block" if dev.is_cuda and self._sort_interval > 0 else "atomic")
+        # the default scatter: warp-summed where it pays (CUDA, particles sorted), else atomic
+        # warp-summed on an H100: 7.0e9 particle-updates/s against the block's 3.4e9 (2^23, sorted)
+        self._scatter = config.scatter or ("warp" if dev.is_cuda and self._sort_interval > 0 else "atomic")
         self._block_region = None
         if self._scatter == "block":
             # particles per cell from the mean particle volume (a block's span of cells)
@@ -366,8 +368,8 @@ class Simulation:
         # from one 32-byte sector (the views below)
         packed = config.packed_grid
         packed_fits = int(nodes[1]) * int(nodes[2]) * 32 < 2**31  # Warp's 32-bit strides, as above
-        if packed is None:  # the default: where it is measured to pay (and fits)
-            packed = P.name == "float32" and not dev.is_cuda and packed_fits
+        if packed is None:  # the default: float32 wherever it fits (measured to pay on the CPU and CUDA)
+            packed = P.name == "float32" and packed_fits
         elif packed and not packed_fits:
             raise ValueError(f"packed_grid=True: a y-z plane of {int(nodes[1]) * int(nodes[2]):,} nodes takes more than "
                              f"Warp's 32-bit array strides reach at 32 B a node ({2**31 // 32:,} nodes): set "
