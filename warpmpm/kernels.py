@@ -46,8 +46,6 @@ __all__ = [
     "make_clock",
     "make_ledger_reduce",
     "make_p2g",
-    "grid_add_packed",
-    "grid_add_packed_xyz",
     "packed_views",
     "BlockRegion",
     "make_grid_velocity",
@@ -147,51 +145,35 @@ _ADD_VEC3_F64 = """
 # 16-byte vec4, and its force in another (the fourth float unused): sm_90 adds four floats to a
 # global float4 with one vector reduction (REDG.E.ADD.F32x4), so a node sum of mass, momentum
 # and force takes 2 global reductions instead of 7. Older GPUs add the four floats one by one.
-_ADD_PACKED_F32 = """
+def _packed_add_source(with_w: bool) -> str:
+    # the vec3 (and, with_w, the float after it) of a packed node: one float4 reduction on sm_90
+    # (w = 0 without with_w), scalar atomics before, plain adds on the CPU
+    n = 4 if with_w else 3
+    vals = "v.c[0], v.c[1], v.c[2], " + ("w" if with_w else "0.0f")
+    vec = [f"v.c[{k}]" for k in range(3)] + ["w"]
+    atomics = "\n".join(f"    atomicAdd(q + {k}, {vec[k]});" for k in range(n))
+    plain = "\n".join(f"    q[{k}] += {vec[k]};" for k in range(n))
+    return f"""
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
-    atomicAdd(reinterpret_cast<float4*>(wp::address(a, i)), make_float4(v.c[0], v.c[1], v.c[2], w));
+    atomicAdd(reinterpret_cast<float4*>(wp::address(a, i)), make_float4({vals}));
 #elif defined(__CUDA_ARCH__)
     float* q = reinterpret_cast<float*>(wp::address(a, i));
-    atomicAdd(q, v.c[0]);
-    atomicAdd(q + 1, v.c[1]);
-    atomicAdd(q + 2, v.c[2]);
-    atomicAdd(q + 3, w);
+{atomics}
 #else
     float* q = reinterpret_cast<float*>(wp::address(a, i));
-    q[0] += v.c[0];
-    q[1] += v.c[1];
-    q[2] += v.c[2];
-    q[3] += w;
+{plain}
 #endif
 """
 
 
-# the force's vec4 (its fourth float unused): one vector reduction on sm_90, three scalar ones before
-_ADD_PACKED_XYZ_F32 = """
-#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
-    atomicAdd(reinterpret_cast<float4*>(wp::address(a, i)), make_float4(v.c[0], v.c[1], v.c[2], 0.0f));
-#elif defined(__CUDA_ARCH__)
-    float* q = reinterpret_cast<float*>(wp::address(a, i));
-    atomicAdd(q, v.c[0]);
-    atomicAdd(q + 1, v.c[1]);
-    atomicAdd(q + 2, v.c[2]);
-#else
-    float* q = reinterpret_cast<float*>(wp::address(a, i));
-    q[0] += v.c[0];
-    q[1] += v.c[1];
-    q[2] += v.c[2];
-#endif
-"""
-
-
-@wp.func_native(_ADD_PACKED_F32)
+@wp.func_native(_packed_add_source(with_w=True))
 def grid_add_packed(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3, w: wp.float32):
     """Add ``v`` to ``a[i]`` and ``w`` to the float after it, in one vector reduction on sm_90.
     ``a`` must be a vec3 view of a float32 vec4 array (16-byte stride: :func:`packed_views`)."""
     ...
 
 
-@wp.func_native(_ADD_PACKED_XYZ_F32)
+@wp.func_native(_packed_add_source(with_w=False))
 def grid_add_packed_xyz(a: wp.array(dtype=wp.vec3), i: int, v: wp.vec3):
     """Add ``v`` to ``a[i]`` of a vec3 view of a float32 vec4 array (:func:`packed_views`): one
     vector reduction on sm_90 (the fourth float gets 0), three scalar ones on older GPUs."""

@@ -367,11 +367,11 @@ class Simulation:
         # that a scatter adds each vec4 with one reduction and a gather reads v⁰ and v¹ of a node
         # from one 32-byte sector (the views below)
         packed = config.packed_grid
-        packed_fits = int(nodes[1]) * int(nodes[2]) * 32 < 2**31  # Warp's 32-bit strides, as above
+        packed_fits = plane * 32 < 2**31  # Warp's 32-bit strides, as above
         if packed is None:  # the default: float32 wherever it fits (measured to pay on the CPU and CUDA)
             packed = P.name == "float32" and packed_fits
         elif packed and not packed_fits:
-            raise ValueError(f"packed_grid=True: a y-z plane of {int(nodes[1]) * int(nodes[2]):,} nodes takes more than "
+            raise ValueError(f"packed_grid=True: a y-z plane of {plane:,} nodes takes more than "
                              f"Warp's 32-bit array strides reach at 32 B a node ({2**31 // 32:,} nodes): set "
                              f"packed_grid=False or use fewer cells along y and z")
         self._grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if packed else None
@@ -380,9 +380,7 @@ class Simulation:
             self._grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # momentum, then v⁰
             self._grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)  # force, then v¹
         else:
-            half0, half1 = self._packed_halves(nodes, self._grid_packed.strides[:3])
-            self._grid_v0, self._grid_m = K.packed_views(half0)
-            self._grid_v1, _ = K.packed_views(half1, with_w=False)
+            self._grid_m, self._grid_v0, self._grid_v1 = self._packed_grid_views(nodes, self._grid_packed.strides[:3])
         self._grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if self.scheme.needs_remap else None
         self._has_bc = grid.has_constraints
         if self._has_bc:
@@ -569,10 +567,8 @@ class Simulation:
 
         if self._grid_packed is None:
             grid_m, grid_v0, grid_v1 = (flat(a) for a in (self._grid_m, self._grid_v0, self._grid_v1))
-        else:  # strided views do not flatten: flat views of the flattened vec4 arrays
-            half0, half1 = self._packed_halves((int(np.prod(nodes)),), (32,))
-            grid_v0, grid_m = K.packed_views(half0)
-            grid_v1, _ = K.packed_views(half1, with_w=False)
+        else:  # strided views do not flatten: flat views of the packed storage
+            grid_m, grid_v0, grid_v1 = self._packed_grid_views((int(np.prod(nodes)),), (32,))
         grid_vt = flat(self._grid_vt)
         fields = {"v0": grid_v0, "v1": grid_v1, "vt": grid_vt}
         track_energy = self._energy_p is not None
@@ -590,9 +586,9 @@ class Simulation:
 
         def scatter(with_mass, with_force, inputs):
             # particle-to-grid scatter (Eqs. 4, 5 and, fused, 9): atomic per particle, warp- or
-            # block-summed (a Warp tile); in the plain stencil order. make_p2g's rotated order and
-            # native block array, built and tested, are not yet timed on a GPU (benchmarks/throughput.py
-            # --variants block-native block-native-plain block-rotated atomic-rotated)
+            # block-summed (a Warp tile); in the plain stencil order. make_p2g's native block array
+            # (3.79e9 on an H100 against the tile's 3.44e9) stays a benchmark option: the warp-summed
+            # default is 2x both; the rotated order is not yet timed on a GPU
             packed = self._grid_packed is not None and with_mass  # MUSL's re-mapped momentum is not packed
             if self._block_region is None:
                 launch(K.make_p2g(P, self.shape, with_mass, with_force, apic, warp_sum=self._scatter == "warp",
@@ -1049,12 +1045,16 @@ class Simulation:
             self.ledger.append(need("ledger_rows"))
         return self
 
-    def _packed_halves(self, shape, strides):
-        """The two vec4 halves of the packed grid's nodes (views of ``shape`` and byte
-        ``strides``: the 3D grid's, or a flat one's (32,))."""
+    def _packed_grid_views(self, shape, strides):
+        """(mass, momentum/v⁰, force/v¹) views of the packed grid's storage, of ``shape`` and
+        byte ``strides`` (the 3D grid's, or a flat one's (32,)): the nodes' two vec4 halves,
+        split by :func:`warpmpm.kernels.packed_views`."""
         st = self._grid_packed
-        return tuple(wp.array(ptr=st.ptr + 16 * h, shape=tuple(shape), strides=tuple(strides), dtype=wp.vec4,
-                              device=st.device) for h in (0, 1))
+        half0, half1 = (wp.array(ptr=st.ptr + 16 * h, shape=tuple(shape), strides=tuple(strides), dtype=wp.vec4,
+                                 device=st.device) for h in (0, 1))
+        v0, m = K.packed_views(half0)
+        v1, _ = K.packed_views(half1, with_w=False)
+        return m, v0, v1
 
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
