@@ -8,7 +8,9 @@ grid and three materials (two bodies of different materials in one scene). Every
 the energy ledger unless its name says otherwise, so every ledger column is compared too.
 
 Regenerate (only when a change of results is intended, and say why in the commit):
-``python3 tests/golden_scenes.py --write``.
+``python3 tests/golden_scenes.py --write``. A change that only adds outputs (a new ledger
+column, appended after the existing ones) uses ``--add``: it writes only if every stored
+output is reproduced bit for bit and the stored ledger totals are a prefix of the new ones.
 """
 
 from __future__ import annotations
@@ -189,15 +191,35 @@ def run_scene(name: str) -> dict[str, np.ndarray]:
     return out
 
 
+def additions_only(stored, new: dict[str, np.ndarray]) -> list[str]:
+    """What of the ``stored`` outputs ``new`` changes (empty: ``new`` only adds outputs)."""
+    changed = []
+    for key in stored.files:
+        want = stored[key]
+        have = np.asarray(new.get(key)) if key in new else None
+        if key == "ledger_totals" and have is not None and have.shape[0] >= want.shape[0]:
+            have = have[: want.shape[0]]
+        if have is None or want.shape != have.shape or want.dtype != have.dtype \
+                or not np.array_equal(want, have, equal_nan=True):
+            changed.append(key)
+    return changed
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help="write tests/golden/<scene>.npz")
+    ap.add_argument("--add", action="store_true",
+                    help="write only if the change adds outputs and alters none of the stored ones")
     ap.add_argument("scenes", nargs="*", help="scene names (default: all)")
     args = ap.parse_args()
     GOLDEN_DIR.mkdir(exist_ok=True)
     for name in args.scenes or SCENES:
         data = run_scene(name)
-        if args.write:
+        if args.add:
+            changed = additions_only(np.load(GOLDEN_DIR / f"{name}.npz"), data)
+            if changed:
+                raise SystemExit(f"{name}: not an addition, these stored outputs change: {changed}")
+        if args.write or args.add:
             np.savez_compressed(GOLDEN_DIR / f"{name}.npz", **data)
         print(name, "particles", len(data["particles_x"]), "removed", int(data["removed"]))
 
