@@ -36,6 +36,12 @@ Raw columns (per step, float64, energy units):
 ``dt``             the step's time step (time)
 ``removed_*``      mass, kinetic energy ½m|v¹|², strain energy and momentum of particles removed
                    this step on leaving the grid (``SolverConfig(out_of_grid="remove")``)
+``damping_local``  energy taken out by local (Cundall) damping forces f_d on the grid,
+                   −Σ_v f_d·½(v⁰+v¹)Δt (:mod:`warpmpm.damping`; zero without it)
+``damping_kinetic`` kinetic energy ½Σ_p m_p|v_p|² removed by kinetic-peak dynamic relaxation,
+                   which zeroes the particle velocities before the step's scatter
+``dse_exact``      Σ_p V⁰_p (W(F¹_p) − W(F⁰_p)), the exact stored-energy change of materials
+                   with a stored-energy function W (hyperelastic; zero for the others)
 =================  ==========================================================================
 
 Derived (per step):
@@ -45,12 +51,16 @@ Derived (per step):
   node velocities (``interpolation_eq24``): Eq. 24, ``grid_dv2 − point_dv2``, for FLIP, and
   the forms of :func:`interpolation_node_form` for PIC, blends and APIC; equal to round-off;
 * external work W = w_ext + w_bc; algorithm error
-  ΔE_algorithm = −ΔKE_grid + W − ΔSE (Eq. 19; W = 0 in free vibration);
+  ΔE_algorithm = −ΔKE_grid + W − D_local − ΔSE (Eq. 19; W = 0 in free vibration; D_local the
+  energy local damping takes out of the grid, a work term of the node update like W);
 * total error ΔE_error = −ΔE_interpolation − ΔE_algorithm (Eq. 17) = ΔKE_points + ΔSE − W;
 * tangent-stiffness forms of the algorithm and total error (see :func:`tangent_algorithm_error`).
 
-Balance: kinetic + strain (of the particles present) + removed = E₀ + Σ W + Σ ΔE_error, to
-round-off at every step. (Within a step a removed particle still counts in ΔKE_points and
+Balance: kinetic + strain (of the particles present) + removed + damped = E₀ + Σ W + Σ ΔE_error,
+to round-off at every step (``balance`` is the difference). Damped energy counts both damping
+columns: local damping's through the algorithm error above, kinetic damping's because its reset
+lies between two steps (the next step's ke_points0 starts from the zeroed velocities), outside
+every per-step term. (Within a step a removed particle still counts in ΔKE_points and
 ΔSE, so the per-step error terms are those of the paper; its energy then leaves through
 ``removed``.)
 
@@ -113,6 +123,9 @@ COLUMNS = (
     "removed_px",
     "removed_py",
     "removed_pz",
+    "damping_local",
+    "damping_kinetic",
+    "dse_exact",
 )
 N_COLUMNS = len(COLUMNS)
 (
@@ -146,6 +159,9 @@ N_COLUMNS = len(COLUMNS)
     REMOVED_PX,
     REMOVED_PY,
     REMOVED_PZ,
+    DAMPING_LOCAL,
+    DAMPING_KINETIC,
+    DSE_EXACT,
 ) = range(N_COLUMNS)
 
 
@@ -298,8 +314,11 @@ class EnergyLedger:
         ``algorithm`` (Eq. 19), ``error`` (Eq. 17), ``algorithm_tangent`` and
         ``error_tangent`` (Eqs. 42-43 / 50-51 / USAVG / MUSL), ``kinetic`` and ``strain`` (energies
         after each step, of the particles present), ``total`` (kinetic + strain), ``stored``
-        (strain − dissipated), ``removed`` (energy carried off by removed particles),
-        and ``cum_*`` running sums of interpolation, algorithm, error, work, dissipation.
+        (strain − dissipated), ``removed`` (energy carried off by removed particles), ``damped``
+        (energy taken out by damping), ``strain_exact`` (Σ V⁰ W(F) − its start, for materials with
+        a stored-energy function), ``cum_*`` running sums of interpolation, algorithm, error,
+        work, dissipation, and ``balance`` = total + removed + damped − E₀ − cum_work − cum_error
+        (zero to round-off).
         """
         r = self.raw()
         n = len(r["dse"])
@@ -310,7 +329,7 @@ class EnergyLedger:
         t["interpolation"] = t["dke_grid"] - t["dke_points"]
         t["interpolation_eq24"] = interpolation_node_form(self.transfer, self.flip_fraction, r)
         t["work"] = r["w_ext"] + r["w_bc"]
-        t["algorithm"] = -t["dke_grid"] + t["work"] - r["dse"]
+        t["algorithm"] = -t["dke_grid"] + t["work"] - r["damping_local"] - r["dse"]
         t["error"] = -t["interpolation"] - t["algorithm"]
         try:
             t["algorithm_tangent"] = tangent_algorithm_error(self.scheme, r)
@@ -322,8 +341,12 @@ class EnergyLedger:
         t["total"] = t["kinetic"] + t["strain"]
         t["stored"] = t["strain"] - np.cumsum(r["dissipation"])
         t["removed"] = np.cumsum(r["removed_ke"] + r["removed_se"])
+        t["damped"] = np.cumsum(r["damping_local"] + r["damping_kinetic"])
+        t["strain_exact"] = np.cumsum(r["dse_exact"])
         for name in ("interpolation", "algorithm", "error", "work", "dissipation"):
             t["cum_" + name] = np.cumsum(t[name])
+        t["balance"] = (t["total"] + t["removed"] + t["damped"] - self.energy_initial - t["cum_work"]
+                        - t["cum_error"])
         return t
 
     def to_csv(self, path) -> None:
