@@ -188,6 +188,7 @@ class NeoHookean(Material):
 
     n_internal = 9
     internal_names = NEO_HOOKEAN_SLOTS
+    deformation_gradient = 0
 
     def __post_init__(self):
         E, nu = check_elastic("NeoHookean", self.E, self.nu)

@@ -7,6 +7,7 @@ performance settings); :class:`Simulation` compiles it into a :class:`Model` (st
 :class:`State` (what steps advance) and a plan of launches, and runs it.
 """
 
+from .damping import KineticDamping, LocalDamping, SettleReport
 from .energy import EnergyLedger
 from .geometry import Box, Cylinder, Points, Sphere
 from .grid import BoundaryCondition, Grid
@@ -31,6 +32,8 @@ __all__ = [
     "EnergyLedger",
     "Grid",
     "GridBoundary",
+    "KineticDamping",
+    "LocalDamping",
     "Material",
     "Model",
     "MaterialKernel",
@@ -42,6 +45,7 @@ __all__ = [
     "Pressure",
     "Precision",
     "SCHEMES",
+    "SettleReport",
     "Scheme",
     "Simulation",
     "SimulationError",

@@ -11,8 +11,14 @@ allocates and launches nothing for them.
 Surface loads act on a body's boundary particles: those within half a particle spacing of a
 face of the body's bounding box, each carrying the area V_p^(2/3) of its cubic particle domain,
 so that a face sampled on the body's lattice carries traction × the face's area in total.
-The load's direction is fixed in space (a follower load, turning with the surface, is not
-offered yet).
+Each acts at its particle's face, x_p + ½ h n (h = V_p^(1/3), n the outward normal), not at
+its centre: the shape functions then hand the whole load to the nodes of the body's surface
+instead of a share of it to the nodes half a particle inside (with linear hats a quarter of
+it, which the last cell's stress then misses). A traction's direction is fixed in space; a
+:class:`Pressure` with ``follower=True`` turns and stretches with the surface instead: its
+force is Nanson's −p J F⁻ᵀ N A₀ and its point of action x_p + F d₀, with F the particle's
+deformation gradient, so it needs a material that carries F
+(``Material.deformation_gradient``, e.g. :class:`~materials.NeoHookean`).
 """
 
 from __future__ import annotations
@@ -116,9 +122,17 @@ class Load:
                              f"got {self.body!r}")
         return int(self.body)
 
+    #: whether the force follows the surface's deformation (Nanson's formula with the particle's F)
+    follower: bool = False
+
     def forces(self, body, sample: dict) -> np.ndarray:
         """Base force F_p of each of the body's particles (force units), shape (n_body, 3)."""
         raise NotImplementedError
+
+    def offsets(self, body, sample: dict) -> np.ndarray | None:
+        """Where on each particle the force acts, from its centre (length), shape (n_body, 3);
+        None: at the centre."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -221,19 +235,32 @@ class Traction(Load):
         out[chosen] = area[chosen, None] * self._vector(normal)[None, :]
         return out
 
+    def offsets(self, body, sample):
+        chosen, area, normal = _face_particles(body, sample, self.face, type(self).__name__)
+        out = np.zeros((len(sample["x"]), 3))
+        out[chosen] = 0.5 * np.sqrt(area[chosen, None]) * normal[None, :]  # half the spacing h = √area
+        return out
+
 
 @dataclass(frozen=True)
 class Pressure(Traction):
     """A pressure (stress units, > 0 pushes into the body) on a face of a body's bounding box:
-    the traction −p n, n the face's outward normal."""
+    the traction −p n, n the face's outward normal.
+
+    ``follower=True``: n turns and the area stretches with the surface (Nanson's formula with each
+    particle's deformation gradient; the body's material must carry F, see the module docstring).
+    """
 
     body: int | str
     face: str
     pressure: float = 0.0
     traction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     time: TimeFunction | None = None
+    follower: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.follower, (bool, np.bool_)):
+            raise TypeError(f"Pressure.follower must be True or False, got {self.follower!r}")
         p = real_array(self.pressure, "Pressure.pressure")
         if p.shape != () or not math.isfinite(float(p)):
             raise ValueError(f"Pressure.pressure must be one finite number, got {self.pressure!r}")

@@ -65,6 +65,10 @@ class Material(abc.ABC):
     #: number of scalar internal variables carried by each particle of this material
     n_internal: int = 0
 
+    #: the first of nine internal variables that hold the deformation gradient F (row-major),
+    #: for materials that carry it (follower loads read it); None: F is not carried
+    deformation_gradient: int | None = None
+
     @abc.abstractmethod
     def kernel(self, precision: Precision) -> MaterialKernel:
         """Parameters struct and update function specialised to ``precision``."""

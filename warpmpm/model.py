@@ -17,6 +17,7 @@ import warp as wp
 from .boundaries import GridBoundary, boundaries_of, node_constraints
 from .config import SolverConfig
 from .grid import Grid
+from .damping import Damping, KineticDamping
 from .loads import Load
 from .material import checked_wave_speed
 from .particles import Body
@@ -57,6 +58,7 @@ class Model:
         boundaries: further :class:`~warpmpm.boundaries.GridBoundary` objects, after those the
             grid's faces make (an open list: a new boundary kind needs no change here).
         loads: :class:`~warpmpm.loads.Load` objects (point loads, tractions, pressures).
+        damping: a :class:`~warpmpm.damping.Damping` for a quasi-static start, or None.
 
     Attributes:
         samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress).
@@ -73,7 +75,7 @@ class Model:
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config, boundaries: Sequence[GridBoundary] = (),
-                 loads: Sequence[Load] = ()):
+                 loads: Sequence[Load] = (), damping: Damping | None = None):
         if not isinstance(grid, Grid):
             raise TypeError(f"Simulation: grid must be a warpmpm.Grid, got {type(grid).__name__}")
         if not isinstance(config, SolverConfig):
@@ -148,7 +150,14 @@ class Model:
         self.packed = bool(packed)
 
         self.constraints = node_constraints(self.boundaries, grid.nodes, self.pad)
-        self.loads, self.load_forces = self._loads(loads)
+        self.loads, self.load_forces, self.load_offsets = self._loads(loads)
+        if damping is not None and not isinstance(damping, Damping):
+            raise TypeError(f"Simulation: damping must be a warpmpm.LocalDamping or KineticDamping (or None), "
+                            f"got {damping!r}")
+        if isinstance(damping, KineticDamping) and not config.energy:
+            raise ValueError("KineticDamping finds the kinetic-energy peaks in the energy ledger: build the "
+                             "Simulation with RunConfig(energy=True), or use LocalDamping, which needs no ledger")
+        self.damping = damping
         self.removing = config.out_of_grid == "remove"
         # per-particle energies (float64): Σ ΔSE_p, for removals; with particle_error also the
         # gather's share of each particle's error, in a second half
@@ -156,11 +165,12 @@ class Model:
                               else 2 if config.particle_error else 1)
 
     def _loads(self, loads):
-        """The loads and each one's base particle forces F_p over all particles (n, 3), float64."""
+        """The loads, each one's base particle forces F_p over all particles (n, 3), float64, and
+        each one's points of action relative to the particles (n, 3), or None (the centres)."""
         if isinstance(loads, Load):
             loads = [loads]
         loads = list(loads)
-        forces = []
+        forces, points = [], []
         offsets = np.cumsum([0] + [len(s["x"]) for s in self.samples])
         for i, load in enumerate(loads):
             if not isinstance(load, Load):
@@ -172,7 +182,19 @@ class Model:
             if not np.all(np.isfinite(f)):
                 raise ValueError(f"loads[{i}] ({type(load).__name__}) gives non-finite particle forces")
             forces.append(f)
-        return loads, forces
+            d = load.offsets(self.bodies[b], self.samples[b])
+            if d is not None:
+                d_all = np.zeros_like(f)
+                d_all[offsets[b]:offsets[b + 1]] = d
+                d = d_all
+            points.append(d)
+            if load.follower and getattr(self.bodies[b].material, "deformation_gradient", None) is None:
+                raise ValueError(f"loads[{i}]: a follower {type(load).__name__} turns with the deformation gradient F of "
+                                 f"its particles, and body {self.bodies[b].name!r}'s material "
+                                 f"{type(self.bodies[b].material).__name__} carries none: use a material that "
+                                 f"declares Material.deformation_gradient (e.g. materials.NeoHookean), or "
+                                 f"follower=False")
+        return loads, forces, points
 
     def has_free_surface(self) -> bool:
         """Whether a cell holding particles at the start borders an empty cell of the grid (a
@@ -236,9 +258,13 @@ class Model:
             out[f"physics.{name}"] = list(value) if isinstance(value, tuple) else value
         for name in ("energy", "particle_error", "out_of_grid"):
             out[f"run.{name}"] = getattr(cfg.run, name)
+        if self.damping is not None:
+            out["damping"] = repr(self.damping)
         for i, (load, f) in enumerate(zip(self.loads, self.load_forces)):
             out[f"load {i}"] = f"{type(load).__name__} on body {load.body!r}, {load.time}"
             out[f"load {i}.forces (sha256)"] = hashlib.sha256(np.ascontiguousarray(f).tobytes()).hexdigest()[:16]
+            if load.follower:
+                out[f"load {i}.follower"] = True
         return out
 
     def digest(self) -> str:

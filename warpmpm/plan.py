@@ -21,10 +21,11 @@ import warp as wp
 
 from . import energy as E
 from . import stages as S
+from .damping import KineticDamping
 from .energy import N_COLUMNS
 from .scheduler import Scheme, Stage
 
-__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "with_loads"]
+__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "with_loads", "with_kinetic_damping"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,14 @@ def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
     adds its forces."""
     i = next(k for k, ps in enumerate(stages) if ps.kind in ("p2g", "p2g_force"))
     return stages[:i + 1] + [PlannedStage("loads")] + stages[i + 1:]
+
+
+def with_kinetic_damping(stages: list[PlannedStage]) -> list[PlannedStage]:
+    """Kinetic-energy-peak relaxation (:mod:`warpmpm.damping`): the velocity reset first, before
+    the scatter reads the velocities, and the peak test after the ledger's row is summed, before
+    the clock adds the row to the totals."""
+    i = next(k for k, ps in enumerate(stages) if ps.kind == "clock")
+    return [PlannedStage("kinetic_reset")] + stages[:i] + [PlannedStage("kinetic_peak")] + stages[i:]
 
 
 @dataclass(frozen=True)
@@ -207,10 +216,12 @@ def build_force(step: StepBuilder, ps: PlannedStage):
 
 def build_grid_update(step: StepBuilder, ps: PlannedStage):
     state, cfg = step.state, step.model.config
+    damped = state.damping_alpha is not None
     step.launch(S.make_grid_update(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
-                                   with_loads=state.grid_fext is not None),
-                step.nodes, [step.bundles["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets],
-                "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)")
+                                   with_loads=bool(step.model.loads), with_damping=damped),
+                step.nodes, [step.bundles["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets,
+                             state.damping_alpha],
+                "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)" + (", local damping" if damped else ""))
     step.after_velocity(state.grid_v1)
 
 
@@ -261,12 +272,32 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
 def build_loads(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     step.memset(state.grid_fext, "clear the loads' node forces")
-    for load, force, (times, values) in zip(model.loads, state.load_forces, state.load_tables):
+    st = state.particles
+    for load, force, offset, (times, values) in zip(model.loads, state.load_forces, state.load_offsets,
+                                                    state.load_tables):
         tf = load.time
-        step.launch(S.make_load_scatter(P, model.shape, time_kind=tf.kind), state.particles.n,
-                    [step.particles, step.bundles["loads"], force, state.time, float(tf.duration), times, values],
-                    f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind})")
+        b = load.body_index(model.bodies)
+        start, count = st.ranges[b]
+        slot = model.bodies[b].material.deformation_gradient if load.follower else None
+        kernel = S.make_load_scatter(P, model.shape, time_kind=tf.kind, with_offset=offset is not None,
+                                     follower_slot=slot)
+        step.launch(kernel, count, [start, step.particles, step.bundles["loads"], force, offset, st.internal[b],
+                                    step.grid.m, step.m_tiny, state.time, float(tf.duration), times, values],
+                    f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
+                    + (", follower" if load.follower else "") + ")")
     step.after_scatter(None, state.grid_fext)
+
+
+def build_kinetic_reset(step: StepBuilder, ps: PlannedStage):
+    state = step.state
+    step.launch(S.make_kinetic_reset(step.P, affine=state.affine is not None), state.particles.n,
+                [state.particles.v, state.affine, state.kinetic], "v_p = 0 after a kinetic-energy peak")
+
+
+def build_kinetic_peak(step: StepBuilder, ps: PlannedStage):
+    state = step.state
+    step.launch(S.make_kinetic_peak(), 1, [state.ledger_rows, state.ledger_row, state.kinetic],
+                "kinetic-energy peak test, damping_kinetic")
 
 
 def build_ledger_reduce(step: StepBuilder, ps: PlannedStage):
@@ -296,6 +327,8 @@ BUILDERS = {
     "g2p_stress": build_g2p_stress,
     "remap": build_remap,
     "loads": build_loads,
+    "kinetic_reset": build_kinetic_reset,
+    "kinetic_peak": build_kinetic_peak,
     "ledger_reduce": build_ledger_reduce,
     "clock": build_clock,
 }
@@ -314,6 +347,8 @@ class Plan:
         self.stages = fuse_stages(model.scheme, model.config.fuse)
         if model.loads:
             self.stages = with_loads(self.stages)
+        if isinstance(model.damping, KineticDamping):
+            self.stages = with_kinetic_damping(self.stages)
         self.steps = [self._build(model, state, parity) for parity in (0, 1)]
         self._calls = [[launch.call for launch in launches] for launches in self.steps]  # built once, not per step
 

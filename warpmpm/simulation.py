@@ -42,6 +42,15 @@ class SimulationError(RuntimeError):
     """A run could not go on (particles left the grid, non-finite values...)."""
 
 
+def _time_function_end(tf) -> float:
+    """When a load's time function stops changing (time units)."""
+    if tf.kind in ("ramp", "smooth"):
+        return float(tf.duration)
+    if tf.kind == "table":
+        return float(tf.times[-1])
+    return 0.0
+
+
 class _InterruptAtStepBoundary:
     """While active (in the main thread, with Python's own Ctrl-C handler installed), an
     interrupt only sets ``requested``; the step loops look at it between steps. Elsewhere, or
@@ -76,6 +85,9 @@ class Simulation:
         boundaries: further :class:`~warpmpm.boundaries.GridBoundary` objects.
         loads: :class:`~warpmpm.loads.PointLoad`, :class:`~warpmpm.loads.Traction` or
             :class:`~warpmpm.loads.Pressure` objects (their work is booked in the ledger).
+        damping: :class:`~warpmpm.damping.LocalDamping` or :class:`~warpmpm.damping.KineticDamping`
+            for a quasi-static start (:meth:`settle`), or None. It acts from the first step
+            until :meth:`settle` or :meth:`damping_off` switches it off.
 
     Attributes:
         model, state, plan: the scene's static description, its changing state and the
@@ -86,8 +98,8 @@ class Simulation:
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig(), boundaries=(),
-                 loads=()):
-        self.model = Model(grid, bodies, config, boundaries, loads)
+                 loads=(), damping=None):
+        self.model = Model(grid, bodies, config, boundaries, loads, damping)
         for message in self.model.stability_risks():
             warnings.warn(message, StabilityWarning, stacklevel=2)
         self.state = State(self.model)
@@ -224,6 +236,87 @@ class Simulation:
             raise KeyboardInterrupt(f"Simulation.run interrupted at step {self.steps}, a step boundary: the state, "
                                     f"the ledger and the status checks are up to date there; run() again to go on")
         return self
+
+    # -- quasi-static start -------------------------------------------------------------------
+
+    @property
+    def damping_active(self) -> bool:
+        """Whether the scene's damping (:mod:`warpmpm.damping`) still acts."""
+        state = self.state
+        if state.damping_alpha is not None:
+            return bool(state.damping_alpha.numpy()[0] != 0)
+        if state.kinetic is not None:
+            return bool(state.kinetic.numpy()[S.ENABLED] != 0)
+        return False
+
+    def damping_off(self) -> "Simulation":
+        """Switch the damping off: the following steps are undamped (local damping's α becomes 0;
+        kinetic damping resets no more velocities, a pending reset included)."""
+        state = self.state
+        if state.damping_alpha is not None:
+            state.damping_alpha.zero_()
+        if state.kinetic is not None:
+            track = state.kinetic.numpy().copy()
+            track[S.RESET] = track[S.ENABLED] = 0.0
+            state.kinetic.assign(track)
+        return self
+
+    def _kinetic_energy(self, since_row: int) -> tuple[float, float]:
+        """(the particles' kinetic energy — with the ledger the largest ke_points1 of the steps
+        after row ``since_row``, so that a kinetic reset just before the check hides nothing —,
+        the energy scale: the largest kinetic energy of those rows, the work so far and the
+        strain energy)."""
+        if self.ledger is not None and self.ledger.steps > since_row:
+            t = self.ledger.terms()
+            ke = float(np.max(t["ke_points1"][since_row:]))
+            return ke, max(ke, abs(float(t["cum_work"][-1])), abs(float(t["strain"][-1])))
+        p = self.particles()
+        ke = 0.5 * float(np.sum(p["m"] * np.sum(p["v"] ** 2, axis=1)))
+        return ke, ke
+
+    def settle(self, tol: float = 1e-6, max_steps: int = 100_000, check_every: int = 100):
+        """Run the damped phase of a quasi-static start until the particles' kinetic energy is at
+        most ``tol`` × the scene's energy scale, then switch the damping off; the dynamic run
+        goes on from there with :meth:`run`, in the same simulated time.
+
+        The test is made every ``check_every`` steps, and not before every load's time function
+        has reached its end (a ramp's duration, a table's last time). The energy scale is the
+        largest of the kinetic energy seen, the work of the loads and gravity so far and the
+        strain energy (with the ledger; without it, the largest kinetic energy seen at the
+        checks). Returns a :class:`~warpmpm.damping.SettleReport`.
+
+        Raises ``ValueError`` without damping, and :class:`SimulationError` when ``max_steps``
+        pass first (the damping then stays on and the state is kept: call again to go on)."""
+        from .damping import SettleReport
+
+        if self.model.damping is None:
+            raise ValueError("Simulation.settle needs damping: build the Simulation with "
+                             "damping=warpmpm.LocalDamping(alpha=0.8) or warpmpm.KineticDamping()")
+        if not self.damping_active:
+            raise ValueError("Simulation.settle: the damping is off already (settle or damping_off ran): the scene "
+                             "is in its dynamic phase")
+        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not 0 < tol < 1:
+            raise ValueError(f"Simulation.settle: tol must be a number in (0, 1) (kinetic energy over the "
+                             f"energy scale), got tol={tol!r}")
+        for name, value in (("max_steps", max_steps), ("check_every", check_every)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"Simulation.settle: {name} must be an integer >= 1, got {name}={value!r}")
+        t_loads = max([_time_function_end(load.time) for load in self.model.loads] + [0.0])
+        done, peak, ke = 0, 0.0, float("inf")
+        while done < max_steps:
+            since = self.ledger.steps if self.ledger is not None else 0
+            k = min(int(check_every), int(max_steps) - done)
+            self.run(k)
+            done += k
+            ke, scale = self._kinetic_energy(since)
+            peak = max(peak, scale)
+            if self.time >= t_loads and ke <= tol * peak:
+                self.damping_off()
+                return SettleReport(steps=done, time=self.time, kinetic=ke, scale=peak)
+        raise SimulationError(f"Simulation.settle: after {done} steps the kinetic energy is {ke:.3e}, "
+                              f"{ke / max(peak, 1e-300):.2e} of the energy scale {peak:.3e} (tol {tol:g}): raise "
+                              f"max_steps, or damp harder (LocalDamping.alpha nearer 1); the damping is still on and "
+                              f"settle() can be called again to go on")
 
     # -- status checks ------------------------------------------------------------------------
 

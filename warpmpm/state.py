@@ -17,6 +17,7 @@ import warp as wp
 
 from . import stages as S
 from .energy import N_COLUMNS, EnergyLedger
+from .damping import KineticDamping, LocalDamping
 from .model import Model
 from .particles import ParticleState
 from .sorting import ParticleSorter
@@ -61,8 +62,15 @@ class State:
             self.grid_m, self.grid_v0, self.grid_v1 = self._packed_views(nodes, self.grid_packed.strides[:3])
         self.grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
         # the loads' node forces, and per load its base particle forces and time table
-        self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads else None
+        local = isinstance(model.damping, LocalDamping)
+        # (local damping writes its node force there too, for MUSL's ledger term)
+        self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads or local else None
+        # the damping's state: local damping's α; kinetic damping's tracker (stages.damping)
+        self.damping_alpha = wp.array([model.damping.alpha], dtype=P.scalar, device=dev) if local else None
+        self.kinetic = (wp.array([0.0, 0.0, 1.0], dtype=wp.float64, device=dev)
+                        if isinstance(model.damping, KineticDamping) else None)
         self.load_forces = [wp.array(f, dtype=P.vec3, device=dev) for f in model.load_forces]
+        self.load_offsets = [None if d is None else wp.array(d, dtype=P.vec3, device=dev) for d in model.load_offsets]
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
         if model.constraints is not None:
@@ -98,7 +106,8 @@ class State:
             self.ledger = EnergyLedger(model.scheme.name, self._initial_energy(), cfg.transfer, cfg.alpha)
         self.pending = 0
 
-        self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces)
+        self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces,
+                                                                   *self.load_offsets)
                                                        if a is not None])
                        if model.sort_interval > 0 else None)
         self.since_sort = 0
@@ -202,8 +211,8 @@ class State:
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         grid = [self.grid_packed] if self.grid_packed is not None else [self.grid_m, self.grid_v0, self.grid_v1]
-        arrays = grid + [self.grid_vt, self.grid_fext, *self.load_forces, *(a for t in self.load_tables for a in t),
-                         self.bc_mask, self.bc_vel, self.ledger_rows, self.ledger_buckets,
+        arrays = grid + [self.grid_vt, self.grid_fext, *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
+                         self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]
         extra = self.sorter.bytes() if self.sorter is not None else 0
@@ -248,6 +257,11 @@ class State:
         arrays += [(f"internal_{i}", q) for i, q in enumerate(st.internal)]
         # the loads' particle forces: sorting permutes them with the particles
         arrays += [(f"load_force_{i}", f) for i, f in enumerate(self.load_forces)]
+        arrays += [(f"load_offset_{i}", d) for i, d in enumerate(self.load_offsets) if d is not None]
+        if self.damping_alpha is not None:
+            arrays.append(("damping_alpha", self.damping_alpha))
+        if self.kinetic is not None:
+            arrays.append(("damping_kinetic", self.kinetic))
         if self.ledger is not None:
             arrays.append(("ledger_totals", self.ledger_totals))
         return arrays

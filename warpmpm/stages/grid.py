@@ -52,14 +52,19 @@ def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = Fal
 
 
 @functools.cache
-def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_loads: bool = False):
+def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_loads: bool = False,
+                     with_damping: bool = False):
     """Node update: a = f/m + g (Eq. 10, uniform body acceleration g), v¹ = v⁰ + aΔt (Eq. 11),
     written in place over the force array ``N.v1``; prescribed components keep their velocity
     and get zero acceleration. With ``ledger``, adds the grid terms of the energy ledger:
     kinetic energy before/after (Eq. 20), ½Σ m_v|Δv_v|² (Eq. 24, first sum), the work of the
     body force and of the boundary reactions, and Σ Δv_v·f_ext Δt. ``with_loads``: the loads'
-    node forces ``N.fext`` (:mod:`warpmpm.loads`) join the body force in a and in f_ext. Kernel
-    ``grid_update(N, dt_arr, gravity, m_tiny, ledger)`` over the padded grid's nodes."""
+    node forces ``N.fext`` (:mod:`warpmpm.loads`) join the body force in a and in f_ext.
+    ``with_damping``: Cundall's local damping force f_d = −α |f + f_ext| sign(v⁰) per free
+    component (α = ``damping[0]``, :mod:`warpmpm.damping`) joins them too; it is written to
+    ``N.fext`` (with the loads' force) for MUSL's ledger term, and its work is booked as
+    ``damping_local``. Kernel ``grid_update(N, dt_arr, gravity, m_tiny, ledger, damping)`` over
+    the padded grid's nodes."""
     scalar, vec3 = prec.scalar, prec.vec3
     _, impose_zero = constraint_funcs(prec)
     f64 = wp.float64
@@ -67,13 +72,18 @@ def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_l
 
     @wp.kernel(**KERNEL_OPTIONS)
     def grid_update(N: Nodes, dt_arr: wp.array(dtype=scalar), gravity: vec3, m_tiny: scalar,
-                    ledger: wp.array2d(dtype=wp.float64)):
+                    ledger: wp.array2d(dtype=wp.float64), damping: wp.array(dtype=scalar)):
         i, j, k = wp.tid()
         dt = dt_arr[0]
         m = N.m[i, j, k]
         v0 = N.v0[i, j, k]
         if m <= m_tiny:
             N.v1[i, j, k] = v0
+            if wp.static(with_damping):  # no damping force here: what MUSL's ledger term reads
+                if wp.static(with_loads):
+                    N.fext[i, j, k] = N.fext[i, j, k]
+                else:
+                    N.fext[i, j, k] = vec3()
             return
         f = N.v1[i, j, k]
         a = f / m + gravity
@@ -81,6 +91,20 @@ def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_l
         if wp.static(with_loads):
             load = N.fext[i, j, k]
             a = (f + load) / m + gravity
+        fd = vec3()
+        if wp.static(with_damping):
+            push = f + load + m * gravity
+            alpha = damping[0]
+            for c in range(3):
+                # sign(0) = 0: a node at rest gets no damping (Warp's sign(0) is 1)
+                if v0[c] > scalar(0.0):
+                    fd[c] = -alpha * wp.abs(push[c])
+                elif v0[c] < scalar(0.0):
+                    fd[c] = alpha * wp.abs(push[c])
+            if wp.static(has_bc):
+                fd = impose_zero(fd, N.bc_mask[i, j, k])
+            a = (f + load + fd) / m + gravity
+            N.fext[i, j, k] = load + fd
         if wp.static(has_bc):
             a = impose_zero(a, N.bc_mask[i, j, k])
         dv = a * dt
@@ -95,6 +119,12 @@ def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_l
             # reaction impulse of the constraints: what the node got beyond f + f_ext
             reac_dt = m * dv - dt * f - fext_dt
             half = f64(0.5)
+            if wp.static(with_damping):
+                fd_dt = dt * fd
+                reac_dt = reac_dt - fd_dt
+                ledger_add(ledger, r, E.DAMPING_LOCAL, -f64(wp.dot(fd_dt, vbar)))
+                # the tangent forms count every force but the internal one as f_ext
+                ledger_add(ledger, r, E.G_EXT, f64(wp.dot(dv, fd_dt)))
             ledger_add(ledger, r, E.KE_GRID0, half * f64(m) * f64(wp.dot(v0, v0)))
             ledger_add(ledger, r, E.KE_GRID1, half * f64(m) * f64(wp.dot(v1, v1)))
             ledger_add(ledger, r, E.GRID_DV2, half * f64(m) * f64(wp.dot(dv, dv)))

@@ -291,14 +291,21 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
 
 
 @functools.cache
-def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str):
-    """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp g(t) F_p
+def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, with_offset: bool = False,
+                      follower_slot: int | None = None):
+    """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp(x_p + d_p) g(t) F_p
     (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g(t) at the step's start
     time ``time[0]``: ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
     ``"smooth"`` (s²(3 − 2s), s = min(t/duration, 1)) or ``"table"`` (linear in ``times``,
-    ``values``, held outside them). Removed particles (mass 0) carry no load. Kernel
-    ``load_scatter(P, G, force, time, duration, times, values)`` over the particles."""
-    scalar, vec3 = prec.scalar, prec.vec3
+    ``values``, held outside them). ``with_offset``: the force acts at x_p + d_p (a surface
+    load's particle face), else at x_p. ``follower_slot``: the force turns and stretches with
+    the particle's deformation gradient F (internal variables ``q[t, slot:slot + 9]``, row-major):
+    J F⁻ᵀ F_p at x_p + F d_p (Nanson's formula). The weights are those of the nodes with mass
+    (``mass`` > ``m_tiny``, the flat node masses) scaled to sum to one, so that the whole load
+    reaches nodes that move. Removed particles (mass 0) carry no load. Kernel
+    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values)``
+    over the particles of the load's body, ``start`` its first."""
+    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, False)
@@ -307,6 +314,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str):
     if time_kind not in ("constant", "ramp", "smooth", "table"):
         raise ValueError(f"make_load_scatter: unknown time function kind {time_kind!r}")
     f64 = wp.float64
+    follower = follower_slot is not None
+    fs = int(follower_slot or 0)
 
     @wp.func
     def factor(t: f64, duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)) -> f64:
@@ -329,24 +338,47 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str):
         return g
 
     @wp.kernel(**KERNEL_OPTIONS)
-    def load_scatter(P: Particles, G: GridView, force: wp.array(dtype=vec3), time: wp.array(dtype=f64),
-                     duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)):
-        p = wp.tid()
+    def load_scatter(start: int, P: Particles, G: GridView, force: wp.array(dtype=vec3), offset: wp.array(dtype=vec3),
+                     q: wp.array2d(dtype=scalar), mass: wp.array(dtype=scalar), m_tiny: scalar,
+                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)):
+        t = wp.tid()
+        p = start + t
         fp = force[p]
         if fp[0] == scalar(0.0) and fp[1] == scalar(0.0) and fp[2] == scalar(0.0):
             return  # not a loaded particle: most of a body
         if P.m[p] <= scalar(0.0):
             return  # removed
-        xg, b = stencil_base(P.x[p], G.origin, G.inv_dx)
+        xp = P.x[p]
+        if wp.static(follower):
+            F = mat33(q[t, fs + 0], q[t, fs + 1], q[t, fs + 2], q[t, fs + 3], q[t, fs + 4], q[t, fs + 5],
+                      q[t, fs + 6], q[t, fs + 7], q[t, fs + 8])
+            fp = wp.determinant(F) * (wp.transpose(wp.inverse(F)) * fp)
+            if wp.static(with_offset):
+                xp = xp + F * offset[p]
+        elif wp.static(with_offset):
+            xp = xp + offset[p]
+        xg, b = stencil_base(xp, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
-        f = scalar(factor(time[0], duration, times, values)) * fp
         base = node_index(b, G.nodes)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        # only nodes with mass take a share: a node beyond the surface (where a surface load's
+        # point of action moves as the body deforms) would drop its share in the node update
+        wsum = scalar(0.0)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
-                    grid_add_vec3(G.v1, stencil_node(base, a, c, d, G.nodes), Wx[a] * Wy[c] * Wz[d] * f)
+                    if mass[stencil_node(base, a, c, d, G.nodes)] > m_tiny:
+                        wsum += Wx[a] * Wy[c] * Wz[d]
+        if wsum <= scalar(0.0):
+            return
+        f = (scalar(factor(time[0], duration, times, values)) / wsum) * fp
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    node = stencil_node(base, a, c, d, G.nodes)
+                    if mass[node] > m_tiny:
+                        grid_add_vec3(G.v1, node, Wx[a] * Wy[c] * Wz[d] * f)
 
     return load_scatter
 

@@ -1,0 +1,157 @@
+"""Quasi-static starts: damping brings a loaded body to its static state, the ledger books what
+the damping takes, and the dynamic run that follows is undamped. Static states are checked
+against closed forms: a bar under an end traction (u = T x / E), a laterally confined soil
+column under gravity (σ_zz = −ρ g (H − z), σ_xx = ν/(1 − ν) σ_zz); follower pressures against
+Nanson's formula."""
+
+import numpy as np
+import pytest
+
+import warpmpm as mpm
+from materials import Hypoelastic, NeoHookean
+
+E, L, RHO, T = 100.0, 20.0, 1.0, 0.5
+PERIOD = 4 * L / np.sqrt(E / RHO)  # the bar's first period
+
+
+def _config(device="cpu", energy=True, **physics):
+    return mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.5, **physics),
+                            run=mpm.RunConfig(energy=energy), device=device)
+
+
+def _bar(damping, device="cpu", scheme="MUSL", energy=True, load_time=mpm.TimeFunction("ramp", PERIOD), traction=T,
+         **physics):
+    """The paper's bar, fixed at x = 0 with rollers on its sides (ν = 0: uniaxial stress), pulled
+    at x = L by a traction ramped in over one period."""
+    grid = mpm.Grid(cell_size=1.0, cells=(int(L) + 4, 1, 1),
+                    boundaries={"x-": "fixed", "y-": "roller", "y+": "roller", "z-": "roller", "z+": "roller"})
+    bar = mpm.Body(mpm.Box((0, 0, 0), (L, 1, 1)), Hypoelastic(E=E, nu=0.0), density=RHO, ppc=2, name="bar")
+    load = mpm.Traction("bar", "x+", (traction, 0.0, 0.0), time=load_time)
+    return mpm.Simulation(grid, [bar], _config(device, energy, scheme=scheme, **physics), loads=[load],
+                          damping=damping)
+
+
+@pytest.mark.parametrize("damping", [mpm.LocalDamping(0.8), mpm.KineticDamping()], ids=["local", "kinetic"])
+def test_a_bar_settles_to_its_static_elongation_and_the_ledger_books_the_damping(damping, device):
+    sim = _bar(damping, device)
+    x0 = sim.particles()["x"][:, 0].copy()
+    report = sim.settle(tol=1e-8, check_every=200)
+    assert not sim.damping_active and report.kinetic <= 1e-8 * report.scale
+    u = sim.particles()["x"][:, 0] - x0
+    tip = int(np.argmax(x0))
+    # the static elongation F L / (E A) at the end particle, x = L − h/2
+    assert abs(u[tip] / (T * x0[tip] / E) - 1) < 5e-3
+    slope = np.polyfit(x0, u, 1)[0]
+    assert abs(slope / (T / E) - 1) < 5e-3
+    t = sim.ledger.terms()
+    work = t["cum_work"][-1]
+    assert t["damped"][-1] > 0.1 * work  # the damping took the waves' energy
+    # kinetic + strain + damped = E₀ + work + the paper's error terms, every step
+    assert np.max(np.abs(t["balance"])) < 1e-12 * work
+    # the dynamic run that follows starts at rest, undamped, and stays there
+    sim.run(400)
+    t = sim.ledger.terms()
+    assert t["damped"][-1] == t["damped"][-401]
+    u2 = sim.particles()["x"][:, 0] - x0
+    assert np.max(np.abs(u2 - u)) < 1e-3 * np.max(u)
+
+
+@pytest.mark.parametrize("scheme", ["USF", "USL", "MUSL", "USAVG"])
+def test_local_damping_keeps_the_ledger_identities(scheme):
+    """Local damping is a force of the node update: the paper's identities still hold to
+    round-off with it, Eq. 19's algorithm error against its tangent form (volumes fixed, so
+    that the two are equal for a hypoelastic material)."""
+    sim = _bar(mpm.LocalDamping(0.6), scheme=scheme, update_volume=False, load_time=mpm.TimeFunction("smooth", PERIOD))
+    sim.run(300)
+    t = sim.ledger.terms()
+    scale = t["cum_work"][-1]
+    assert t["damped"][-1] > 0
+    assert np.max(np.abs(t["algorithm"] - t["algorithm_tangent"])) < 1e-12 * scale
+    assert np.max(np.abs(t["interpolation"] - t["interpolation_eq24"])) < 1e-12 * scale
+    assert np.max(np.abs(t["balance"])) < 1e-12 * scale
+
+
+def test_zero_local_damping_is_bit_for_bit_no_damping():
+    a = _bar(None).run(200)
+    b = _bar(mpm.LocalDamping(0.0)).run(200)
+    for key, value in a.particles().items():
+        assert np.array_equal(value, b.particles()[key]), key
+    ra, rb = a.ledger.raw(), b.ledger.raw()
+    for key in ra:
+        assert np.array_equal(ra[key], rb[key]), key
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+def test_a_soil_column_settles_to_the_geostatic_stress(shape, device):
+    """A column on a fixed base between rollers (K₀ conditions) under gravity. Linear hats give
+    a stress constant in each cell, exact at the cell's centre; the quadratic B-spline's is
+    compared at the particles."""
+    E_soil, nu, g, H = 1e4, 0.3, 10.0, 10.0
+    grid = mpm.Grid(cell_size=1.0, cells=(1, 1, int(H) + 2),
+                    boundaries={"z-": "fixed", "x-": "roller", "x+": "roller", "y-": "roller", "y+": "roller"})
+    col = mpm.Body(mpm.Box((0, 0, 0), (1, 1, H)), Hypoelastic(E=E_soil, nu=nu), density=RHO, ppc=2, name="soil")
+    sim = mpm.Simulation(grid, [col], _config(device, gravity=(0.0, 0.0, -g), shape_function=shape),
+                         damping=mpm.LocalDamping(0.8))
+    z0 = sim.particles()["x"][:, 2].copy()
+    sim.settle(tol=1e-8)
+    s = sim.particles()["stress"]
+    depth_at = np.floor(z0) + 0.5 if shape == "linear" else z0
+    lower = z0 < 0.8 * H
+    vertical = -RHO * g * (H - depth_at[lower])
+    assert np.max(np.abs(s[lower, 2, 2] / vertical - 1)) < 0.02
+    k0 = nu / (1 - nu)
+    for axis in (0, 1):
+        assert np.max(np.abs(s[lower, axis, axis] / (k0 * s[lower, 2, 2]) - 1)) < 1e-10
+
+
+def test_follower_pressure_turns_and_stretches_with_the_surface():
+    """Nanson's formula: the force of a follower pressure on the x+ face is −p J F⁻ᵀ N A₀, its
+    sum over the face what reaches the nodes (the loads' node forces after one step)."""
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8))
+    p = 2.0
+    block = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)), NeoHookean(E=100.0, nu=0.3), density=1.0, ppc=2,
+                     name="block")
+    c, s = np.cos(0.4), np.sin(0.4)
+    cases = {"turned": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), "stretched along y": np.diag([1.0, 2.0, 1.0]),
+             "stretched along x": np.diag([2.0, 1.0, 1.0])}
+    area = 4.0  # the face's 2 × 2
+    for name, F in cases.items():
+        sim = mpm.Simulation(grid, [block], _config(energy=False, gravity=(0.0, 0.0, 0.0)),
+                             loads=[mpm.Pressure("block", "x+", pressure=p, follower=True)])
+        q = sim.state.internal[0]
+        q.assign(np.tile(F.reshape(1, 9), (q.shape[0], 1)))
+        sim.run(1)
+        total = sim.state.grid_fext.numpy().reshape(-1, 3).sum(axis=0)
+        want = -p * area * np.linalg.det(F) * np.linalg.inv(F).T @ np.array([1.0, 0.0, 0.0])
+        np.testing.assert_allclose(total, want, rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_a_follower_load_on_a_material_without_F_is_refused():
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0, name="b")
+    with pytest.raises(ValueError, match="deformation gradient"):
+        mpm.Simulation(grid, [body], _config(), loads=[mpm.Pressure("b", "x+", pressure=1.0, follower=True)])
+
+
+@pytest.mark.parametrize("make,match", [
+    (lambda: mpm.LocalDamping(1.0), "alpha"),
+    (lambda: mpm.LocalDamping(-0.1), "alpha"),
+    (lambda: mpm.LocalDamping("0.5"), "alpha"),
+    (lambda: _bar(mpm.KineticDamping(), energy=False), "RunConfig\\(energy=True\\)"),
+    (lambda: _bar("local"), "damping must be"),
+    (lambda: _bar(None).settle(), "needs damping"),
+    (lambda: _bar(mpm.LocalDamping(0.8)).settle(tol=0.0), "tol"),
+    (lambda: _bar(mpm.LocalDamping(0.8)).settle(max_steps=0), "max_steps"),
+    (lambda: _bar(mpm.LocalDamping(0.8)).damping_off().settle(), "off already"),
+    (lambda: mpm.Pressure("bar", "x+", pressure=1.0, follower="yes"), "follower"),
+])
+def test_bad_damping_input_is_refused_naming_what_is_wrong(make, match):
+    with pytest.raises((TypeError, ValueError), match=match):
+        make()
+
+
+def test_settle_that_runs_out_of_steps_says_so_and_keeps_the_state():
+    sim = _bar(mpm.LocalDamping(0.1))
+    with pytest.raises(mpm.SimulationError, match="still on"):
+        sim.settle(tol=1e-12, max_steps=300, check_every=100)
+    assert sim.steps == 300 and sim.damping_active
