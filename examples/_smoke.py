@@ -7,6 +7,7 @@ SMOKE_ARGS = {
     "cantilever.py": ["--tiny", "--no-progress", "--no-animation"],
     "cube.py": ["--tiny", "--no-progress", "--no-animation"],
     "cantilever_damped.py": ["--tiny", "--no-progress", "--no-animation"],
+    "cantilever_neo_hookean.py": ["--ramp", "0.05", "--hold", "0.05"],
     "cantilever_convergence.py": ["--cells", "2", "--periods", "0.6"],
     "cube_conservation.py": ["--cells", "4", "--periods", "0.5"],
     "bar_vibration.py": ["--mode", "1", "--cells", "8", "--ppc", "1", "--periods", "0.5", "--scheme", "usf"],

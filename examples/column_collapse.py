@@ -16,20 +16,34 @@ reported, not asserted: the default grid (8 cells across the column's smaller si
 Drucker-Prager column with no rate dependence is only a model of dry sand, and the front is
 taken as the outermost particle plus half a particle spacing (how L₀ is measured too).
 
-Units SI (m, kg, s, Pa). ``python examples/column_collapse.py [--aspect 0.5 2] [--cells 8]``.
+``--animate DIR`` also records a frame every ``--frame-interval`` √(H/g) of simulated time and
+writes, for each aspect ratio, a PyVista animation (``collapse_a<a>.gif``, and an ``.mp4`` beside
+it when an ffmpeg writer is installed) and a picture of the deposit at rest
+(``collapse_a<a>.png``), rendered off-screen (:mod:`warpmpm.viz`), the particles seen from
+the side and coloured by the Drucker-Prager equivalent plastic strain (the material's
+internal variable ``plastic_strain``). The colour scale is fixed over the animation, from
+0 to the 99th percentile of the deposit's plastic strain (it only grows, so the deposit
+bounds every frame): the few particles sheared most, along the base, would otherwise leave the
+rest of the column in the lowest colour.
+
+Units SI (m, kg, s, Pa). ``python examples/column_collapse.py [--aspect 0.5 2] [--cells 8]
+[--animate DIR]``.
 """
 
 import argparse
 import math
+import os
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
 import warpmpm as mpm
 from materials import DruckerPrager
+from warpmpm.io import Recorder
 
-__all__ = ["collapse", "lube_fit", "main"]
+__all__ = ["collapse", "lube_fit", "render_collapse", "main"]
 
 
 def lube_fit(a: float) -> float:
@@ -40,7 +54,8 @@ def lube_fit(a: float) -> float:
 def collapse(aspect: float, cells: int = 8, length: float = 0.2, ppc: int = 2, density: float = 1600.0,
              E: float = 2.0e6, nu: float = 0.3, friction_angle: float = 30.0, rest: float = 1e-3,
              t_max: float | None = None, precision: str = "float32", shape_function: str = "ugimp",
-             transfer: str = "APIC", quiet: bool = False, device: str | None = None) -> dict:
+             transfer: str = "APIC", quiet: bool = False, device: str | None = None,
+             frame_interval: float | None = None) -> dict:
     """Run one collapse; returns the run-out, the time it took to come to rest and the run's size.
 
     Args:
@@ -57,6 +72,9 @@ def collapse(aspect: float, cells: int = 8, length: float = 0.2, ppc: int = 2, d
             runs away (the runaway guard stops it), and FLIP's noise keeps the deposit
             creeping.
         t_max: time limit (s); default 10 √(H/g) (a column comes to rest in about 3 √(H/g)).
+        frame_interval: record a :class:`~warpmpm.io.Frame` every this many √(H/g) of
+            simulated time (and at the start and the end), returned as ``"frames"``, for
+            :func:`render_collapse`; None (default) records nothing.
     """
     g = 9.81
     H = aspect * length
@@ -87,11 +105,17 @@ def collapse(aspect: float, cells: int = 8, length: float = 0.2, ppc: int = 2, d
     chunk = max(1, int(0.01 * math.sqrt(H / g) / sim.dt))
     peak, start, fronts = 0.0, time.perf_counter(), []
     window = max(1, round(math.sqrt(H / g) / (chunk * sim.dt)))
+    recorder = None
+    if frame_interval is not None:
+        recorder = Recorder(sim, every=chunk)  # frames taken by hand below, on whole chunks
+        frame_chunks = max(1, round(frame_interval * math.sqrt(H / g) / (chunk * sim.dt)))
     while sim.time < t_max:
         sim.run(chunk)
         p = sim.particles()
         ke = 0.5 * float(np.sum(p["mass"] * np.sum(p["v"].astype(np.float64) ** 2, axis=1)))
         fronts.append(float(np.max(p["x"][:, 0])))
+        if recorder is not None and len(fronts) % frame_chunks == 0:
+            recorder.record()
         peak = max(peak, ke)
         settled = len(fronts) > window and fronts[-1] - fronts[-1 - window] < rest * length
         if sim.time > 2.0 * math.sqrt(H / g) and (ke < rest * peak or settled):
@@ -100,15 +124,40 @@ def collapse(aspect: float, cells: int = 8, length: float = 0.2, ppc: int = 2, d
     front = float(np.max(p["x"][:, 0])) + half
     height = float(np.max(p["x"][:, 2])) + half
     q = sim.internal(0)
-    out = {"aspect": aspect, "runout": (front - length) / length, "fit": lube_fit(aspect), "height": height / H,
-           "t_rest": sim.time / math.sqrt(H / g), "steps": sim.steps, "particles": len(p["x"]),
+    out = {"aspect": aspect, "friction_angle": friction_angle, "runout": (front - length) / length,
+           "fit": lube_fit(aspect), "height": height / H, "t_rest": sim.time / math.sqrt(H / g), "steps": sim.steps, "particles": len(p["x"]),
            "plastic_strain_max": float(np.max(q[:, 0])), "wall_s": time.perf_counter() - start}
+    if recorder is not None:
+        if recorder.frames[-1].step != sim.steps:
+            recorder.record()
+        out["frames"] = recorder.frames
     if not quiet:
         print(f"a = {aspect:4.2f}: (L∞ − L₀)/L₀ = {out['runout']:.2f}  (Lube et al. 2005 fit {out['fit']:.2f}), "
               f"H∞/H = {out['height']:.2f}, at rest after {out['t_rest']:.1f} √(H/g), {out['steps']} steps, "
               f"{out['particles']} particles, max plastic strain {out['plastic_strain_max']:.2f}, "
               f"{out['wall_s']:.1f} s", flush=True)
     return out
+
+
+def render_collapse(result: dict, directory: str, fps: float = 12.0) -> list[str]:
+    """Animate the frames of a :func:`collapse` run with ``frame_interval`` set, and picture
+    its last frame: the particles seen from the side (looking along +y), coloured by the
+    equivalent plastic strain. Writes ``collapse_a<a>.gif`` (and ``.mp4`` when ffmpeg is
+    installed) and ``collapse_a<a>.png`` in ``directory``; returns their paths."""
+    from warpmpm.viz import View, animate, render_frame
+
+    frames = result["frames"]
+    a = result["aspect"]
+    final = frames[-1].scalar("plastic_strain")
+    top = float(np.percentile(final, 99)) if final.size else 0.0
+    clim = (0.0, top if top > 0 else 1.0)
+    view = View(field="plastic_strain", view_vector=(0.0, -1.0, 0.0), view_up=(0.0, 0.0, 1.0),
+                window_size=(640, 320), zoom=1.35,
+                title=f"Drucker-Prager column collapse, a = {a:g}, friction angle {result['friction_angle']:g}°")
+    name = os.path.join(directory, f"collapse_a{a:.2f}")
+    files = animate(frames, name + ".gif", view, fps=fps, clim=clim, colors=64)
+    render_frame(frames[-1], replace(view, window_size=(960, 480)), path=name + ".png", clim=clim)
+    return [*files, name + ".png"]
 
 
 def main(argv=None) -> int:
@@ -119,9 +168,23 @@ def main(argv=None) -> int:
     ap.add_argument("--friction-angle", type=float, default=30.0, help="degrees (default 30)")
     ap.add_argument("--precision", choices=["float32", "float64"], default="float32")
     ap.add_argument("--device", default=None, help="Warp device (default: cuda:0 when present, else cpu)")
+    ap.add_argument("--animate", metavar="DIR", default=None,
+                    help="write a GIF animation and a final picture of each collapse, coloured by plastic "
+                         "strain, to DIR (rendered off-screen with PyVista; default: none)")
+    ap.add_argument("--frame-interval", type=float, default=0.1,
+                    help="with --animate: simulated time between frames, in √(H/g) (default 0.1)")
+    ap.add_argument("--fps", type=float, default=12.0, help="with --animate: frames per second (default 12)")
     args = ap.parse_args(argv)
-    rows = [collapse(a, cells=args.cells, ppc=args.ppc, friction_angle=args.friction_angle,
-                     precision=args.precision, device=args.device) for a in args.aspect]
+    if not (args.frame_interval > 0 and args.fps > 0):
+        ap.error("--frame-interval and --fps must be > 0")
+    rows = []
+    for a in args.aspect:
+        r = collapse(a, cells=args.cells, ppc=args.ppc, friction_angle=args.friction_angle, precision=args.precision,
+                     device=args.device, frame_interval=args.frame_interval if args.animate else None)
+        if args.animate:
+            files = render_collapse(r, args.animate, fps=args.fps)
+            print(f"  {len(r.pop('frames'))} frames: {', '.join(files)}", flush=True)
+        rows.append(r)
     print("\n   a   run-out  Lube fit")
     for r in rows:
         print(f"{r['aspect']:5.2f}  {r['runout']:7.2f}  {r['fit']:8.2f}")

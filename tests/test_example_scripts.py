@@ -19,13 +19,30 @@ def test_every_script_has_smoke_options():
     assert scripts == set(SMOKE_ARGS)
 
 
-@pytest.mark.parametrize("name", sorted(SMOKE_ARGS))
-def test_example_script_runs(name, tmp_path, monkeypatch, capsys):
+def _run_script(name, args, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the scripts' default output folders land here
     monkeypatch.syspath_prepend(str(EXAMPLES))  # as `python examples/NAME.py` does
-    monkeypatch.setattr(sys, "argv", [str(EXAMPLES / name), *SMOKE_ARGS[name], "--device", "cpu"])
+    monkeypatch.setattr(sys, "argv", [str(EXAMPLES / name), *args, "--device", "cpu"])
     try:
         runpy.run_path(str(EXAMPLES / name), run_name="__main__")
     except SystemExit as exc:
         assert exc.code in (0, None), f"{name} exited with {exc.code}"
+
+
+@pytest.mark.parametrize("name", sorted(SMOKE_ARGS))
+def test_example_script_runs(name, tmp_path, monkeypatch, capsys):
+    _run_script(name, SMOKE_ARGS[name], tmp_path, monkeypatch)
     assert capsys.readouterr().out.strip() or any(tmp_path.rglob("*")), f"{name} printed and wrote nothing"
+
+
+def test_column_collapse_animation(tmp_path, monkeypatch):
+    # the smoke run with its off-screen animation, a few frames far apart
+    from PIL import Image
+
+    _run_script("column_collapse.py", [*SMOKE_ARGS["column_collapse.py"], "--animate", "anim", "--frame-interval", "3"],
+                tmp_path, monkeypatch)
+    gif, png = tmp_path / "anim" / "collapse_a0.50.gif", tmp_path / "anim" / "collapse_a0.50.png"
+    with Image.open(gif) as im:
+        assert im.n_frames >= 3
+    with Image.open(png) as im:
+        assert im.size == (960, 480)
