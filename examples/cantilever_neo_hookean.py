@@ -25,7 +25,8 @@ under a vertical end load (Bisshopp & Drucker, Q. Appl. Math. 3, 272 (1945)), pr
 it: θ'' = −k cos θ along the arc, integrated here by shooting (:func:`elastica_tip`). The
 strains stay small (the largest bending strain is about k h / (2 L), 0.1 at k = 2), so the
 Neo-Hookean beam follows the elastica up to the error of the coarse grid (two cells across the
-thickness) and the small shear and axial compliance that the elastica leaves out.
+thickness: a few per cent, stiffer than the elastica under a small load and softer under a
+large one) and the small shear and axial compliance that the elastica leaves out.
 
 Units SI (m, kg, s, Pa): a soft solid, E = 1 MPa, ν = 0.3, ρ = 1000 kg/m³, L = 1 m (the number
 of time steps per period depends on the shape and the grid only, not on E).
@@ -86,7 +87,7 @@ def elastica_tip(k, steps: int = 100):
 
 
 def bend(k: float, cells: int = 2, ppc: int = 2, slenderness: float = 10.0, length: float = 1.0,
-         E: float = 1.0e6, nu: float = 0.3, density: float = 1000.0, ramp: float = 3.0, hold: float = 2.0,
+         E: float = 1.0e6, nu: float = 0.3, density: float = 1000.0, ramp: float = 3.0, hold: float = 1.0,
          shape_function: str = "ugimp", precision: str = "float64", device: str | None = None,
          quiet: bool = False) -> dict:
     """Bend the cantilever under the end load k = P L² / (E I); returns the tip history and its
@@ -167,8 +168,10 @@ def plot_tip(runs: list, path) -> str:
         g = mpm.TimeFunction("smooth", r["ramp"])
         share = np.array([g(t) for t in r["t"]])
         ax.plot(s, r["deflection"] / L, color=c, lw=1.8, label=f"MPM, Neo-Hookean, k = {r['k']:g}")
-        ax.plot(s, share * r["linear"] / L, color=c, ls="--", lw=1, label="linear P L³/(3EI)")
-        ax.plot(s, elastica_tip(r["k"] * share)[0], color=c, ls=":", lw=1.5, label="elastica")
+        ax.plot(s, share * r["linear"] / L, color=c, ls="--", lw=1)
+        ax.plot(s, elastica_tip(r["k"] * share)[0], color=c, ls=":", lw=1.5)
+    ax.plot([], [], color="gray", ls="--", lw=1, label="linear P L³/(3EI), quasi-static")
+    ax.plot([], [], color="gray", ls=":", lw=1.5, label="elastica, quasi-static")
     ax.axvline(runs[0]["ramp"] / runs[0]["period"], color="gray", lw=0.5)
     ax.set_xlabel("time / first-mode period (load ramped in, then held)")
     ax.set_ylabel("tip deflection δ / L")
@@ -203,8 +206,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ppc", type=_count, default=2, help="particles per cell per axis (default 2)")
     ap.add_argument("--ramp", type=_positive, default=3.0,
                     help="rise time of the load, in first-mode periods (default 3)")
-    ap.add_argument("--hold", type=_positive, default=2.0,
-                    help="hold after the rise, in first-mode periods (default 2)")
+    ap.add_argument("--hold", type=_positive, default=1.0,
+                    help="hold after the rise, in first-mode periods (default 1)")
     ap.add_argument("--shape-function", choices=["ugimp", "quadratic", "linear"], default="ugimp")
     ap.add_argument("--precision", choices=["float64", "float32"], default="float64")
     ap.add_argument("--device", default=None, help="Warp device (default: cuda:0 when present, else cpu)")
