@@ -112,8 +112,8 @@ def bend(k: float, cells: int = 2, ppc: int = 2, slenderness: float = 10.0, leng
     d_lin = P * L**3 / (3.0 * E * I)
     d_ela, _ = elastica_tip(k)
     d_ela *= L
-    # room below the beam for its deflection and a little overshoot; one free cell above and
-    # at each side (the section widens and narrows only by Poisson's ratio)
+    # room below the beam for its deflection and a little overshoot, two free cells above it and
+    # beyond its end, one at each side (the section widens and narrows only by Poisson's ratio)
     below = math.ceil((1.2 * d_ela + 0.1 * h) / dx) + 2
     grid = mpm.Grid(cell_size=dx, cells=(n_long + 2, cells + 2, below + cells + 2), origin=(0.0, -dx, -below * dx),
                     boundaries={"x-": "fixed"})
