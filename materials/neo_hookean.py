@@ -40,7 +40,10 @@ As Δε → 0 it tends to the Jaumann-consistent spatial modulus of the Cauchy s
 c/J + (geometric terms in σ) with c = λ I⊗I + 2(μ − λ ln J) 𝕀 the Truesdell modulus of the
 Kirchhoff stress; it is not symmetric in general (the term −σ⊗I of the volume change).
 
-Energy. :meth:`NeoHookean.strain_energy_density` returns W(F)/J, the stored energy per unit
+Energy. The kernel's ``stored_energy`` gives the ledger W(F), so it books the exact change
+Σ_p V⁰_p ΔW (``dse_exact``) beside the paper's strain-energy increment (Eqs. 30-31), which
+integrates the stress power with the trapezoid rule and so differs from it by O(Δt²) a step.
+:meth:`NeoHookean.strain_energy_density` returns W(F)/J, the stored energy per unit
 *current* volume (what the fields module's densities are: the kinetic one is ½ (m/V) |v|²), so
 Σ_p V_p W/J = Σ_p V⁰_p W(F_p) is the body's exact stored energy;
 :meth:`NeoHookean.stored_energy` returns W(F) per unit reference volume.
@@ -150,7 +153,14 @@ def _build(precision: Precision, midpoint: bool):
                 L[r, c] = ds[vi(r), vj(r)]
         return s1, L, scalar(0.0)
 
-    return NeoHookeanParams, nh_update
+    @wp.func
+    def nh_energy(p: NeoHookeanParams, q: wp.array2d(dtype=scalar), row: int) -> scalar:
+        # W(F) per unit reference volume, for the ledger's exact stored-energy column
+        F = mat33(q[row, 0], q[row, 1], q[row, 2], q[row, 3], q[row, 4], q[row, 5], q[row, 6], q[row, 7], q[row, 8])
+        lnJ = wp.log(wp.determinant(F))
+        return scalar(0.5) * p.mu * (wp.ddot(F, F) - scalar(3.0)) - p.mu * lnJ + scalar(0.5) * p.lam * lnJ * lnJ
+
+    return NeoHookeanParams, nh_update, nh_energy
 
 
 def neo_hookean_stress(F: np.ndarray, lam: float, mu: float) -> np.ndarray:
@@ -208,11 +218,11 @@ class NeoHookean(Material):
         return lame(self.E, self.nu)
 
     def kernel(self, precision: Precision) -> MaterialKernel:
-        params_type, update = _build(precision, self.f_update == "midpoint")
+        params_type, update, energy = _build(precision, self.f_update == "midpoint")
         p = params_type()
         lam, mu = self.lame
         p.lam, p.mu = precision.scalar(lam), precision.scalar(mu)
-        return MaterialKernel(params=p, update=update)
+        return MaterialKernel(params=p, update=update, stored_energy=energy)
 
     def initial_internal(self, n: int) -> np.ndarray:
         """F = I for every particle, shape (n, 9)."""
@@ -251,3 +261,6 @@ class NeoHookean(Material):
         """Cauchy stress (n, 3, 3) of internal variables (n, 9), closed form; float64."""
         lam, mu = self.lame
         return neo_hookean_stress(np.asarray(internal, dtype=np.float64).reshape(-1, 3, 3), lam, mu)
+
+    #: the stress a body given internal variables (``Body.internal``: a pre-stretched F) starts from
+    stress_of_internal = stress

@@ -502,3 +502,37 @@ def test_drucker_prager_interface():
     assert mat.wave_speed(2.0) == pytest.approx(math.sqrt((LAM + 2 * MU) / 2.0))
     from warpmpm.fields import elastic_constants
     assert elastic_constants(mat) == (E, NU)  # the fields module's strain energy: ½σ:C⁻¹:σ
+
+
+def _breathing_neo_hookean_block(cfl):
+    """A free Neo-Hookean block (E = 100, ν = 0.3, ρ = 1) set breathing by an expanding initial
+    velocity large enough to reach |J − 1| ≈ 0.1; MUSL, float64, with the ledger."""
+    import warpmpm as mpm
+
+    grid = mpm.Grid(cell_size=0.25, cells=(10, 10, 10))
+    centre = np.full(3, 1.25)
+    body = mpm.Body(mpm.Box(tuple(centre - 0.5), tuple(centre + 0.5)), NeoHookean(E=100.0, nu=0.3), density=1.0,
+                    ppc=2, velocity=lambda x: 1.5 * (x - centre), name="block")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=cfl, precision="float64", shape_function="ugimp"),
+                              run=mpm.RunConfig(energy=True), device="cpu")
+    sim = mpm.Simulation(grid, [body], config)
+    sim.run(round(0.3 / sim.dt))
+    return sim
+
+
+def test_the_ledger_books_the_exact_neo_hookean_stored_energy():
+    """The ledger's strain_exact is Σ_p V⁰_p W(F_p) of the particles' own F (to round-off), and the
+    paper's strain-energy increment (Eqs. 30-31, the trapezoid rule on the stress power) follows
+    it with a gap that shrinks as Δt shrinks."""
+    gaps = []
+    for cfl in (0.4, 0.2):
+        sim = _breathing_neo_hookean_block(cfl)
+        mat = sim.bodies[0].material
+        q, p = sim.internal(0), sim.particles()
+        exact = float(np.sum(mat.stored_energy(q) * p["mass"] / sim.bodies[0].density))
+        t = sim.ledger.terms()
+        assert np.max(np.abs(np.linalg.det(q.reshape(-1, 3, 3)) - 1)) > 0.05  # finite strain reached
+        assert t["strain_exact"][-1] == pytest.approx(exact, rel=1e-12)
+        gaps.append(float(np.max(np.abs(t["strain"] - t["strain_exact"])) / np.max(t["strain_exact"])))
+    print(f"max |ΣΔSE − Σ V⁰ ΔW| / max Σ V⁰ W: {gaps[0]:.2e} (cfl 0.4), {gaps[1]:.2e} (cfl 0.2)")
+    assert gaps[0] < 0.05 and gaps[1] < 0.75 * gaps[0], gaps

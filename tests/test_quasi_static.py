@@ -155,3 +155,55 @@ def test_settle_that_runs_out_of_steps_says_so_and_keeps_the_state():
     with pytest.raises(mpm.SimulationError, match="still on"):
         sim.settle(tol=1e-12, max_steps=300, check_every=100)
     assert sim.steps == 300 and sim.damping_active
+
+
+def test_settle_without_the_ledger_measures_the_kinetic_energy_itself():
+    sim = _bar(mpm.LocalDamping(0.8), energy=False)
+    x0 = sim.particles()["x"][:, 0].copy()
+    sim.settle(tol=1e-8, check_every=200)
+    u = sim.particles()["x"][:, 0] - x0
+    tip = int(np.argmax(x0))
+    assert abs(u[tip] / (T * x0[tip] / E) - 1) < 5e-3 and not sim.damping_active
+
+
+def test_a_sphere_under_external_pressure_settles_to_uniform_hydrostatic_stress():
+    """Lamé's solid sphere: a pressure p on the surface gives σ = −p I everywhere inside. The
+    surface's particles share its area 4πR² equally, their forces pointing inward. A residual
+    surface wave of ~10⁻³ of the work keeps going under local damping on this coarse sphere (8
+    cells across), so the test settles to tol 5·10⁻³ and allows the deviatoric stress it leaves."""
+    p, R = 1.0, 1.0
+    grid = mpm.Grid(cell_size=0.25, cells=(12, 12, 12))
+    ball = mpm.Body(mpm.Sphere((1.5, 1.5, 1.5), R), Hypoelastic(E=1e3, nu=0.25), density=1.0, ppc=2, name="ball")
+    load = mpm.Pressure("ball", "surface", pressure=p, time=mpm.TimeFunction("smooth", 0.5))
+    sim = mpm.Simulation(grid, [ball], _config(gravity=(0.0, 0.0, 0.0)), loads=[load], damping=mpm.LocalDamping(0.8))
+    f = sim.model.load_forces[0]
+    x0 = sim.particles()["x"]
+    r = x0 - 1.5
+    assert np.sum(np.linalg.norm(f, axis=1)) == pytest.approx(4 * np.pi * R**2 * p, rel=1e-12)
+    assert np.all(np.einsum("ij,ij->i", f, r) <= 0)  # inward
+    sim.settle(tol=5e-3)
+    s = sim.particles()["stress"]
+    inner = np.linalg.norm(r, axis=1) < 0.6 * R
+    mean = np.trace(s[inner], axis1=1, axis2=2) / 3
+    assert abs(np.mean(mean) / -p - 1) < 0.01
+    assert np.max(np.abs(mean / -p - 1)) < 0.05
+    dev = s[inner] - mean[:, None, None] * np.eye(3)
+    assert np.max(np.abs(dev)) < 0.1 * p
+
+
+def test_points_with_area_vectors_load_like_the_face_they_describe():
+    face = _bar(None, energy=False)
+    x = face.model.samples[0]["x"]
+    on = np.isclose(x[:, 0], x[:, 0].max())
+    pts = x[on] + [0.25, 0.0, 0.0]  # the particles' faces at x = L
+    explicit = _bar(None, energy=False)
+    load = mpm.Traction("bar", traction=(T, 0.0, 0.0), points=pts, areas=np.tile([0.25, 0.0, 0.0], (len(pts), 1)),
+                        time=mpm.TimeFunction("ramp", PERIOD))
+    explicit = mpm.Simulation(face.grid, face.bodies, face.config, loads=[load])
+    np.testing.assert_allclose(explicit.model.load_forces[0], face.model.load_forces[0], rtol=1e-14)
+    np.testing.assert_allclose(explicit.model.load_offsets[0], face.model.load_offsets[0], rtol=1e-14, atol=1e-15)
+    with pytest.raises(ValueError, match="nearest the same particle"):
+        mpm.Simulation(face.grid, face.bodies, face.config,
+                       loads=[mpm.Traction("bar", traction=(T, 0, 0), points=[pts[0], pts[0]], areas=[[1, 0, 0]] * 2)])
+    with pytest.raises(ValueError, match="Sphere or Cylinder"):
+        mpm.Simulation(face.grid, face.bodies, face.config, loads=[mpm.Pressure("bar", "surface", pressure=1.0)])

@@ -188,75 +188,144 @@ class PointLoad(Load):
         return out
 
 
-def _face_particles(body, sample, face: str, who: str):
-    """(mask of the particles on ``face`` of the body's bounding box, their areas V^(2/3), the
-    face's outward normal)."""
-    if face not in FACES:
-        raise ValueError(f"{who}.face must be one of {', '.join(FACES)}, got {face!r}")
+def _surface(body, sample, face, points, areas, who: str):
+    """The loaded particles of a surface load: (mask (n,), area vectors A_p = area × outward
+    normal (n, 3), points of action relative to the particles (n, 3))."""
+    from .geometry import Cylinder, Sphere
+
     x, vol = sample["x"], sample["volume"]
-    axis, sign = "xyz".index(face[0]), (1.0 if face[1] == "+" else -1.0)
+    n = len(x)
     h = vol ** (1.0 / 3.0)  # spacing of a cubic particle domain
-    coord = x[:, axis]
-    edge = coord.max() if sign > 0 else coord.min()
-    chosen = np.abs(coord - edge) < 0.5 * h
-    normal = np.zeros(3)
-    normal[axis] = sign
-    return chosen, h * h, normal
+    A, d = np.zeros((n, 3)), np.zeros((n, 3))
+    if points is not None:
+        pts = real_array(points, f"{who}.points", (None, 3))
+        av = real_array(areas, f"{who}.areas (area vectors: area × outward normal, one a point)", (len(pts), 3))
+        nearest = np.argmin(np.linalg.norm(x[None, :, :] - pts[:, None, :], axis=2), axis=1)
+        if len(np.unique(nearest)) < len(nearest):
+            raise ValueError(f"{who}: two of the points are nearest the same particle of body {body.name!r}: give at "
+                             f"most one point a particle (merge their area vectors)")
+        chosen = np.zeros(n, dtype=bool)
+        chosen[nearest] = True
+        A[nearest], d[nearest] = av, pts - x[nearest]
+        return chosen, A, d
+    if face in FACES:
+        axis, sign = "xyz".index(face[0]), (1.0 if face[1] == "+" else -1.0)
+        coord = x[:, axis]
+        edge = coord.max() if sign > 0 else coord.min()
+        chosen = np.abs(coord - edge) < 0.5 * h
+        A[chosen, axis] = sign * h[chosen] ** 2
+        d[chosen, axis] = sign * 0.5 * h[chosen]
+        return chosen, A, d
+    if face != "surface":
+        raise ValueError(f"{who}.face must be one of {', '.join(FACES)} (a face of the body's bounding box) or "
+                         f"'surface' (a Sphere's surface, a Cylinder's curved side), got {face!r}")
+    shape = body.shape
+    if isinstance(shape, Sphere):
+        r = x - np.asarray(shape.center, float)
+        dist = np.linalg.norm(r, axis=1)
+        area = 4.0 * math.pi * shape.radius**2
+    elif isinstance(shape, Cylinder):
+        a = shape._axis()
+        rel = x - np.asarray(shape.base, float)
+        r = rel - np.outer(rel @ a, a)
+        dist = np.linalg.norm(r, axis=1)
+        area = 2.0 * math.pi * shape.radius * shape.length
+    else:
+        raise ValueError(f"{who}: face 'surface' needs a body shaped as a Sphere or Cylinder, body {body.name!r} is a "
+                         f"{type(shape).__name__}: use a face of its bounding box ({', '.join(FACES)}) or points and "
+                         f"areas")
+    # the outermost shell of particles, one spacing deep, shares the surface's area equally
+    chosen = dist > shape.radius - h
+    if not np.any(chosen):
+        raise ValueError(f"{who}: no particle of body {body.name!r} lies within a particle spacing of its surface")
+    normal = r[chosen] / dist[chosen, None]
+    A[chosen] = (area / int(chosen.sum())) * normal
+    d[chosen] = (shape.radius - dist[chosen, None]) * normal
+    return chosen, A, d
 
 
 @dataclass(frozen=True)
 class Traction(Load):
-    """A traction (force per area, stress units) on a face of a body's bounding box.
+    """A traction (force per area, stress units) on part of a body's surface.
 
     Attributes:
         body: index or name of the body.
-        face: ``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``, ``"z-"`` or ``"z+"``.
+        face: where: ``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``, ``"z-"`` or ``"z+"`` (a face of the
+            body's bounding box, each particle on it carrying its face's area h², h = V_p^(1/3));
+            ``"surface"`` (a :class:`~warpmpm.geometry.Sphere` body's surface or a
+            :class:`~warpmpm.geometry.Cylinder`'s curved side, shared equally by the outermost
+            shell of particles); or None with ``points``.
         traction: the traction vector (3 numbers, stress units), fixed in space.
         time: the :class:`TimeFunction` (None: constant).
+        points, areas: an explicit surface: points (m, 3) (length) and their area vectors
+            (m, 3) (area × outward normal, length²); each point loads the particle nearest it,
+            acting at the point.
     """
 
     body: int | str
-    face: str
-    traction: tuple[float, float, float]
+    face: str | None = None
+    traction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     time: TimeFunction | None = None
+    points: object = None
+    areas: object = None
 
     def __post_init__(self):
         object.__setattr__(self, "traction", tuple(vec3(self.traction, "Traction.traction").tolist()))
         object.__setattr__(self, "time", _time(self.time))
-        if self.face not in FACES:
-            raise ValueError(f"Traction.face must be one of {', '.join(FACES)}, got {self.face!r}")
+        self._check_where()
 
-    def _vector(self, normal):
-        return np.asarray(self.traction)
+    def _check_where(self):
+        who = type(self).__name__
+        if (self.points is None) != (self.areas is None):
+            raise ValueError(f"{who}: give points and areas together (an explicit surface), or neither")
+        if self.points is not None:
+            if self.face is not None:
+                raise ValueError(f"{who}: give a face or points and areas, not both")
+            pts = real_array(self.points, f"{who}.points", (None, 3))
+            real_array(self.areas, f"{who}.areas (area vectors, one a point)", (len(pts), 3))
+        elif self.face not in FACES + ("surface",):
+            raise ValueError(f"{who}.face must be one of {', '.join(FACES)} or 'surface', or give points and areas; "
+                             f"got face={self.face!r}")
+
+    def _force(self, A):
+        return np.linalg.norm(A, axis=1)[:, None] * np.asarray(self.traction)[None, :]
 
     def forces(self, body, sample):
-        chosen, area, normal = _face_particles(body, sample, self.face, type(self).__name__)
+        chosen, A, _ = _surface(body, sample, self.face, self.points, self.areas, type(self).__name__)
         out = np.zeros((len(sample["x"]), 3))
-        out[chosen] = area[chosen, None] * self._vector(normal)[None, :]
+        out[chosen] = self._force(A[chosen])
         return out
 
     def offsets(self, body, sample):
-        chosen, area, normal = _face_particles(body, sample, self.face, type(self).__name__)
-        out = np.zeros((len(sample["x"]), 3))
-        out[chosen] = 0.5 * np.sqrt(area[chosen, None]) * normal[None, :]  # half the spacing h = √area
-        return out
+        return _surface(body, sample, self.face, self.points, self.areas, type(self).__name__)[2]
+
+    def __repr__(self):
+        where = f"face={self.face!r}" if self.points is None else f"{len(np.asarray(self.points))} points"
+        return f"{type(self).__name__}(body={self.body!r}, {where}, {self._what()}, time={self.time})"
+
+    def _what(self):
+        return f"traction={self.traction}"
 
 
 @dataclass(frozen=True)
 class Pressure(Traction):
-    """A pressure (stress units, > 0 pushes into the body) on a face of a body's bounding box:
-    the traction −p n, n the face's outward normal.
+    """A pressure (stress units, > 0 pushes into the body) on part of a body's surface (``face``
+    or ``points`` and ``areas``, as for :class:`Traction`): the force −p A_p, A_p a particle's
+    area vector (area × outward normal).
 
-    ``follower=True``: n turns and the area stretches with the surface (Nanson's formula with each
-    particle's deformation gradient; the body's material must carry F, see the module docstring).
+    ``follower=True``: the normal turns and the area stretches with the surface (Nanson's formula
+    with each particle's deformation gradient; the body's material must carry F, see the module
+    docstring).
     """
 
     body: int | str
-    face: str
+    face: str | None = None
     pressure: float = 0.0
     traction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     time: TimeFunction | None = None
     follower: bool = False
+    points: object = None
+    areas: object = None
 
     def __post_init__(self):
         if not isinstance(self.follower, (bool, np.bool_)):
@@ -267,5 +336,8 @@ class Pressure(Traction):
         object.__setattr__(self, "pressure", float(p))
         super().__post_init__()
 
-    def _vector(self, normal):
-        return -self.pressure * normal
+    def _force(self, A):
+        return -self.pressure * A
+
+    def _what(self):
+        return f"pressure={self.pressure}" + (", follower" if self.follower else "")

@@ -46,12 +46,17 @@ class MaterialKernel:
     Attributes:
         params: a ``wp.struct`` instance with the material's parameters.
         update: the ``wp.func`` of the fixed signature described in this module.
-    The same ``update`` object must be returned for the same precision (cache the factory),
-    so that kernels specialised to it are built once.
+        stored_energy: optional ``wp.func`` ``(params, q, row) -> scalar``, the stored energy W
+            per unit *reference* volume (stress units) of a hyperelastic material's state in
+            ``q[row]``; with it the ledger books the exact stored-energy change Σ_p V⁰_p ΔW
+            (``dse_exact``) beside the paper's increment ΔSE (Eqs. 30-31). None: not known.
+    The same ``update`` (and ``stored_energy``) object must be returned for the same precision
+    (cache the factory), so that kernels specialised to it are built once.
     """
 
     params: object
     update: object
+    stored_energy: object = None
 
 
 class Material(abc.ABC):

@@ -38,6 +38,12 @@ class Body:
         stress: initial Cauchy stress (stress units): None (zero), a 3x3 symmetric matrix,
             or a function mapping positions (n, 3) to stresses (n, 3, 3).
         name: label used in messages and outputs.
+        internal: initial internal variables of the material, in place of
+            ``material.initial_internal``: None, ``n_internal`` numbers for every particle, or a
+            function mapping positions (n, 3) to an array (n, n_internal) (e.g. a pre-stretched
+            deformation gradient of a :class:`~materials.NeoHookean` body). A material whose
+            stress is a function of its internal variables (``material.stress_of_internal``)
+            starts from that stress unless ``stress`` is given.
     """
 
     shape: object
@@ -47,6 +53,7 @@ class Body:
     velocity: VelocityField = (0.0, 0.0, 0.0)
     stress: object = None
     name: str = "body"
+    internal: object = None
 
     def __post_init__(self):
         if not isinstance(self.name, str):
@@ -96,7 +103,24 @@ class Body:
         if not np.allclose(s, np.swapaxes(s, 1, 2)):
             i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
             raise ValueError(f"{who}: the initial stress must be symmetric, particle {i} at {x[i].tolist()} has {s[i].tolist()}")
-        return {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
+        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
+        if self.internal is not None:
+            nq = checked_n_internal(self.material, self.name)
+            if nq == 0:
+                raise ValueError(f"{who}: internal variables given, but {type(self.material).__name__} has none "
+                                 f"(n_internal = 0): leave Body.internal None")
+            if callable(self.internal):
+                q = real_array(self.internal(x.copy()), f"{who}: internal(x) for the {n} particle positions x (n, 3)",
+                               (n, nq))
+            else:
+                q = np.broadcast_to(real_array(self.internal, f"{who}: internal ({nq} numbers, the material's "
+                                                              f"internal variables)", (nq,)), (n, nq))
+            out["internal"] = np.array(q)
+            stress_of = getattr(self.material, "stress_of_internal", None)
+            if self.stress is None and callable(stress_of):
+                out["stress"] = real_array(stress_of(out["internal"]), f"{who}: "
+                                           f"{type(self.material).__name__}.stress_of_internal", (n, 3, 3))
+        return out
 
 
 class ParticleState:
@@ -118,7 +142,7 @@ class ParticleState:
     def __init__(self, bodies, samples, precision: Precision, device):
         self.precision = precision
         self.device = device
-        cat = {k: np.concatenate([s[k] for s in samples]) for k in samples[0]}
+        cat = {k: np.concatenate([s[k] for s in samples]) for k in ("x", "v", "mass", "volume", "stress")}
         P = precision
         self.n = len(cat["x"])
         self.x = [wp.array(cat["x"], dtype=P.vec3, device=device), wp.array(cat["x"], dtype=P.vec3, device=device)]
@@ -134,7 +158,9 @@ class ParticleState:
             count = len(s["x"])
             self.ranges.append((start, count))
             nq = checked_n_internal(body.material, body.name)
-            if nq > 0:
+            if nq > 0 and "internal" in s:
+                self.internal.append(wp.array(s["internal"], dtype=P.scalar, device=device))
+            elif nq > 0:
                 hook = f"{type(body.material).__name__}.initial_internal({count}) of body {body.name!r}"
                 try:
                     q0 = real_array(body.material.initial_internal(count), hook, (count, nq))

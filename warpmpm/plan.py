@@ -189,7 +189,7 @@ def _stress_kernel(step: StepBuilder, mk):
     cfg = step.model.config
     return S.make_stress_update(step.P, step.model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                 with_ledger=step.ledger_on, track_energy=step.state.energy_p is not None,
-                                strain_limit=cfg.strain_increment_limit)
+                                strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy)
 
 
 _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)",
@@ -201,10 +201,10 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
     fields = {"v0": step.grid.v0, "v1": step.bundles["flat_v1"],
               "vt": step.bundles["remap"].v0 if "remap" in step.bundles else None}
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
-    for mk, q, (start, count) in step.for_each_body():
+    for (mk, q, (start, count)), body in zip(step.for_each_body(), step.model.bodies):
         step.launch(_stress_kernel(step, mk), count,
                     [start, step.particles, step.grid, fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
-                     q, mk.params, lform], _FIELD_EQ[ps.stage.field])
+                     q, mk.params, lform, P.scalar(1.0 / body.density)], _FIELD_EQ[ps.stage.field])
 
 
 def build_force(step: StepBuilder, ps: PlannedStage):
@@ -243,12 +243,13 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
     model, P = step.model, step.P
     cfg = model.config
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
-    for mk, q, (start, count) in step.for_each_body():
+    for (mk, q, (start, count)), body in zip(step.for_each_body(), model.bodies):
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
-                                   strain_limit=cfg.strain_increment_limit, **_gather_options(step))
+                                   strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
+                                   **_gather_options(step))
         step.launch(kernel, count,
                     [start, step.particles, step.grid, step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
-                     mk.params, lform], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
+                     mk.params, lform, P.scalar(1.0 / body.density)], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
     step.after_gather(step.particles.x_new)
 
 

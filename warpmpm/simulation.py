@@ -19,6 +19,7 @@ import warp as wp
 from . import stages as S
 from .config import SolverConfig
 from .grid import Grid
+from .material import checked_wave_speed
 from .model import Model
 from .particles import Body
 from .plan import Plan
@@ -271,8 +272,15 @@ class Simulation:
             ke = float(np.max(t["ke_points1"][since_row:]))
             return ke, max(ke, abs(float(t["cum_work"][-1])), abs(float(t["strain"][-1])))
         p = self.particles()
-        ke = 0.5 * float(np.sum(p["m"] * np.sum(p["v"] ** 2, axis=1)))
-        return ke, ke
+        ke = 0.5 * float(np.sum(p["mass"] * np.sum(p["v"] ** 2, axis=1)))
+        # without the ledger, the strain energy's size from the stresses: Σ V σ:σ / (2 ρc²), ρc²
+        # the body's P-wave modulus (an upper bound of its stiffness)
+        stress_energy = 0.0
+        for body, (start, count) in zip(self.model.bodies, self.state.particles.ranges):
+            s, vol = p["stress"][start:start + count], p["volume"][start:start + count]
+            modulus = body.density * checked_wave_speed(body.material, body.density, body.name) ** 2
+            stress_energy += float(np.sum(vol * np.sum(s * s, axis=(1, 2)))) / (2.0 * modulus)
+        return ke, max(ke, stress_energy)
 
     def settle(self, tol: float = 1e-6, max_steps: int = 100_000, check_every: int = 100):
         """Run the damped phase of a quasi-static start until the particles' kinetic energy is at
@@ -282,8 +290,8 @@ class Simulation:
         The test is made every ``check_every`` steps, and not before every load's time function
         has reached its end (a ramp's duration, a table's last time). The energy scale is the
         largest of the kinetic energy seen, the work of the loads and gravity so far and the
-        strain energy (with the ledger; without it, the largest kinetic energy seen at the
-        checks). Returns a :class:`~warpmpm.damping.SettleReport`.
+        strain energy (with the ledger; without it, the kinetic energy at the checks and the
+        stresses' Σ V σ:σ / (2ρc²)). Returns a :class:`~warpmpm.damping.SettleReport`.
 
         Raises ``ValueError`` without damping, and :class:`SimulationError` when ``max_steps``
         pass first (the damping then stays on and the state is kept: call again to go on)."""

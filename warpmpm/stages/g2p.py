@@ -292,22 +292,22 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                     strain_limit: float | None = None, track_error: bool = False,
-                    periodic: tuple = (False, False, False)):
+                    periodic: tuple = (False, False, False), stored_energy=None):
     """The gather (:func:`make_g2p`) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off.
-    Kernel ``g2p_stress(offset, P, G, ctx, alpha, fraction, q, params, lform_col)``, launched per
+    Kernel ``g2p_stress(offset, P, G, ctx, alpha, fraction, q, params, lform_col, inv_density)``, launched per
     body (as :func:`~warpmpm.stages.stress.make_stress_update`)."""
     scalar = prec.scalar
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
-                                     (remove_out or track_error) and with_ledger, strain_limit)
+                                     (remove_out or track_error) and with_ledger, strain_limit, stored_energy)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def g2p_stress(offset: int, P: Particles, G: GridView, ctx: Step, alpha: scalar, fraction: scalar,
-                   q: wp.array2d(dtype=scalar), params: params_type, lform_col: int):
+                   q: wp.array2d(dtype=scalar), params: params_type, lform_col: int, inv_density: scalar):
         t = wp.tid()
         dt = ctx.dt[0]
         p = offset + t
@@ -323,6 +323,6 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
         # Eq. 34 uses the force-making stress and the volume of the force scatter: before the update
         removed, grad1 = g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)
         if not removed:
-            apply_stress(p, t, grad1, dt * fraction, P, q, params, ctx, lform_col)
+            apply_stress(p, t, grad1, dt * fraction, P, q, params, ctx, lform_col, inv_density)
 
     return g2p_stress

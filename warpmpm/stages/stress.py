@@ -31,8 +31,8 @@ def _voigt(prec: Precision):
 
 
 def apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
-                      track_energy: bool = False, strain_limit: float | None = None):
-    """``wp.func`` ``apply_stress(p, t, grad, h, P, q, params, ctx, lform_col)`` applying one
+                      track_energy: bool = False, strain_limit: float | None = None, stored_energy=None):
+    """``wp.func`` ``apply_stress(p, t, grad, h, P, q, params, ctx, lform_col, inv_density)`` applying one
     material update at particle p from its velocity gradient: Δε = sym(∇v)h, ΔW = skew(∇v)h
     (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...) (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h)
     unless volumes are held fixed, and the ledger's stress terms: ½(σ⁰V¹ + σ¹V⁰):Δε (Eq. 30;
@@ -43,7 +43,10 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
     ``track_energy``: also accumulate each particle's strain-energy increments in ``P.energy_p``
     (needed to book the energy of particles removed from the grid). A non-finite new stress
     is flagged in ``ctx.status``; with ``strain_limit``, so is a strain increment with Frobenius
-    norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard)."""
+    norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard).
+    ``stored_energy``: the material's W per unit reference volume (``wp.func`` ``(params, q, row)``,
+    :class:`~warpmpm.material.MaterialKernel`); with the ledger, V⁰_p (W¹ − W⁰) goes into
+    ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀)."""
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
     is_finite = finite_func(prec)
@@ -52,11 +55,14 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
 
     @wp.func
     def apply_stress(p: int, t: int, grad: mat33, h: scalar, P: Particles, q: wp.array2d(dtype=scalar),
-                     params: params_type, ctx: Step, lform_col: int):
+                     params: params_type, ctx: Step, lform_col: int, inv_density: scalar):
         gt = wp.transpose(grad)
         deps = scalar(0.5) * (grad + gt) * h
         dspin = scalar(0.5) * (grad - gt) * h
         s0 = P.sigma[p]
+        w0 = scalar(0.0)
+        if wp.static(with_ledger and stored_energy is not None):
+            w0 = stored_energy(params, q, t)
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         P.sigma[p] = s1
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
@@ -84,28 +90,34 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
                 P.energy_p[p] = P.energy_p[p] + dse
             ledger_add(ledger, r, lform_col, half * f64(wp.dot(e6, L * e6)) * f64(v0))
             ledger_add(ledger, r, E.DISSIPATION, f64(diss) * half * (f64(v0) + f64(v1)))
+            if wp.static(stored_energy is not None):
+                w1 = stored_energy(params, q, t)
+                ledger_add(ledger, r, E.DSE_EXACT, (f64(w1) - f64(w0)) * f64(P.m[p]) * f64(inv_density))
 
     return apply_stress
 
 
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
-                       with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None):
+                       with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
+                       stored_energy=None):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see :func:`apply_stress_func`).
 
-    Kernel ``stress_update(offset, P, G, field, ctx, fraction, q, params, lform_col)``, launched
+    Kernel ``stress_update(offset, P, G, field, ctx, fraction, q, params, lform_col, inv_density)``, launched
     per body over its particle range ``[offset, offset + n)``: ``field`` the flat node
     velocities (the grid view's or MUSL's re-mapped ones), ``q`` that body's internal variables,
     ``fraction`` scales the increment (1, or ½ for split updates), ``lform_col`` the ledger
-    column of ½Δε:L:Δε V (``energy.LFORM_EARLY`` or ``LFORM_LATE``).
+    column of ½Δε:L:Δε V (``energy.LFORM_EARLY`` or ``LFORM_LATE``), ``inv_density`` the body's
+    1/ρ₀ (for ``stored_energy``'s column).
     """
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
-    apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit)
+    apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
+                                     stored_energy)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.func
@@ -123,7 +135,8 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
 
     @wp.kernel(**KERNEL_OPTIONS)
     def stress_update(offset: int, P: Particles, G: GridView, field: wp.array(dtype=vec3), ctx: Step,
-                      fraction: scalar, q: wp.array2d(dtype=scalar), params: params_type, lform_col: int):
+                      fraction: scalar, q: wp.array2d(dtype=scalar), params: params_type, lform_col: int,
+                      inv_density: scalar):
         t = wp.tid()
         dt = ctx.dt[0]
         p = offset + t
@@ -131,6 +144,6 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
         if not stencil_inside(xg, G.nodes):
             return
         grad = velocity_gradient(xg, b, G, field)
-        apply_stress(p, t, grad, dt * fraction, P, q, params, ctx, lform_col)
+        apply_stress(p, t, grad, dt * fraction, P, q, params, ctx, lform_col, inv_density)
 
     return stress_update
