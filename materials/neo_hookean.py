@@ -160,7 +160,14 @@ def _build(precision: Precision, midpoint: bool):
         lnJ = wp.log(wp.determinant(F))
         return scalar(0.5) * p.mu * (wp.ddot(F, F) - scalar(3.0)) - p.mu * lnJ + scalar(0.5) * p.lam * lnJ * lnJ
 
-    return NeoHookeanParams, nh_update, nh_energy
+    @wp.func
+    def nh_modulus(p: NeoHookeanParams, sigma: mat33, q: wp.array2d(dtype=scalar), row: int) -> scalar:
+        # P-wave modulus per reference density at the current J (see NeoHookean.wave_speed),
+        # never below the shear modulus (the shear wave's)
+        F = mat33(q[row, 0], q[row, 1], q[row, 2], q[row, 3], q[row, 4], q[row, 5], q[row, 6], q[row, 7], q[row, 8])
+        return wp.max(p.lam + scalar(2.0) * p.mu - scalar(2.0) * p.lam * wp.log(wp.determinant(F)), p.mu)
+
+    return NeoHookeanParams, nh_update, nh_energy, nh_modulus
 
 
 def neo_hookean_stress(F: np.ndarray, lam: float, mu: float) -> np.ndarray:
@@ -218,11 +225,11 @@ class NeoHookean(Material):
         return lame(self.E, self.nu)
 
     def kernel(self, precision: Precision) -> MaterialKernel:
-        params_type, update, energy = _build(precision, self.f_update == "midpoint")
+        params_type, update, energy, modulus = _build(precision, self.f_update == "midpoint")
         p = params_type()
         lam, mu = self.lame
         p.lam, p.mu = precision.scalar(lam), precision.scalar(mu)
-        return MaterialKernel(params=p, update=update, stored_energy=energy)
+        return MaterialKernel(params=p, update=update, stored_energy=energy, wave_modulus=modulus)
 
     def initial_internal(self, n: int) -> np.ndarray:
         """F = I for every particle, shape (n, 9)."""
@@ -236,7 +243,8 @@ class NeoHookean(Material):
         terms of the order of the stress, small against the moduli where the stress is):
         uniform compression (J < 1) stiffens the solid, tension softens it. With J_s = 0.5
         and ν = 0.3 the speed is 1.26 times the small-strain one; the solver's CFL fraction
-        covers the rest."""
+        covers the rest. With ``adaptive_dt`` the kernel's ``wave_modulus`` gives the speed at
+        each particle's own J every step instead, so Δt follows the stiffening wherever it goes."""
         lam, mu = self.lame
         return math.sqrt((lam + 2 * mu - 2 * lam * math.log(self.stable_down_to)) / density)
 

@@ -536,3 +536,27 @@ def test_the_ledger_books_the_exact_neo_hookean_stored_energy():
         gaps.append(float(np.max(np.abs(t["strain"] - t["strain_exact"])) / np.max(t["strain_exact"])))
     print(f"max |ΣΔSE − Σ V⁰ ΔW| / max Σ V⁰ W: {gaps[0]:.2e} (cfl 0.4), {gaps[1]:.2e} (cfl 0.2)")
     assert gaps[0] < 0.05 and gaps[1] < 0.75 * gaps[0], gaps
+
+
+def test_the_adaptive_time_step_follows_the_neo_hookean_stiffening():
+    """With adaptive Δt the next step's Δt = cfl Δx / (max_p c_p + max_p |v_p|), c_p the P-wave
+    speed at each particle's own J (sqrt((λ + 2μ − 2λ ln J)/ρ₀)), not the set-up bound."""
+    import warpmpm as mpm
+
+    grid = mpm.Grid(cell_size=0.25, cells=(10, 10, 10))
+    centre = np.full(3, 1.25)
+    mat = NeoHookean(E=100.0, nu=0.3)
+    body = mpm.Body(mpm.Box(tuple(centre - 0.5), tuple(centre + 0.5)), mat, density=2.0, ppc=2,
+                    velocity=lambda x: -2.0 * (x - centre), name="block")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.4, precision="float64", shape_function="ugimp",
+                                                        adaptive_dt=True), device="cpu")
+    sim = mpm.Simulation(grid, [body], config)
+    sim.run(40)
+    q, p = sim.internal(0), sim.particles()
+    J = np.linalg.det(q.reshape(-1, 3, 3))
+    lam, mu = mat.lame
+    c = np.sqrt(np.maximum(lam + 2 * mu - 2 * lam * np.log(J), mu) / 2.0)
+    vmax = np.max(np.linalg.norm(p["v"], axis=1))
+    assert J.min() < 0.95  # compressed: stiffer than at rest
+    assert sim.dt == pytest.approx(0.4 * 0.25 / (c.max() + vmax), rel=1e-12)
+    assert sim.dt < 0.4 * 0.25 / (np.sqrt((lam + 2 * mu) / 2.0) + vmax)

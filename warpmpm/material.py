@@ -50,13 +50,19 @@ class MaterialKernel:
             per unit *reference* volume (stress units) of a hyperelastic material's state in
             ``q[row]``; with it the ledger books the exact stored-energy change Σ_p V⁰_p ΔW
             (``dse_exact``) beside the paper's increment ΔSE (Eqs. 30-31). None: not known.
-    The same ``update`` (and ``stored_energy``) object must be returned for the same precision
-    (cache the factory), so that kernels specialised to it are built once.
+        wave_modulus: optional ``wp.func`` ``(params, sigma, q, row) -> scalar``, the P-wave
+            modulus M of the particle's current state per unit *reference* density (stress
+            units; the wave speed is sqrt(M / ρ₀)), for materials that stiffen as they deform.
+            With ``adaptive_dt`` the solver then sets each Δt from the largest current speed
+            instead of :meth:`Material.wave_speed` at set-up. None: the set-up speed holds.
+    The same ``update`` (and ``stored_energy``, ``wave_modulus``) object must be returned for the
+    same precision (cache the factory), so that kernels specialised to it are built once.
     """
 
     params: object
     update: object
     stored_energy: object = None
+    wave_modulus: object = None
 
 
 class Material(abc.ABC):

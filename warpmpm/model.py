@@ -119,6 +119,10 @@ class Model:
                 )
             self.dt0 = float(config.dt)
         self.materials = [b.material.kernel(P) for b in bodies]
+        # the adaptive Δt's fixed part: the set-up speeds of materials that give no current one
+        self.wave_speed_fixed = max([checked_wave_speed(b.material, b.density, b.name)
+                                     for b, mk in zip(bodies, self.materials)
+                                     if getattr(mk, "wave_modulus", None) is None] + [0.0])
 
         # grid arrays carry the shape function's ghost layers; origin of the padded arrays
         self.nodes = tuple(n + 2 * self.pad for n in grid.nodes)

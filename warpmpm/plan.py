@@ -189,7 +189,8 @@ def _stress_kernel(step: StepBuilder, mk):
     cfg = step.model.config
     return S.make_stress_update(step.P, step.model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                 with_ledger=step.ledger_on, track_energy=step.state.energy_p is not None,
-                                strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy)
+                                strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
+                                wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
 
 
 _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)",
@@ -246,7 +247,7 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
     for (mk, q, (start, count)), body in zip(step.for_each_body(), model.bodies):
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                    strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
-                                   **_gather_options(step))
+                                   wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, **_gather_options(step))
         step.launch(kernel, count,
                     [start, step.particles, step.grid, step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
                      mk.params, lform, P.scalar(1.0 / body.density)], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
@@ -312,7 +313,7 @@ def build_clock(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     cfg = model.config
     step.launch(S.make_clock(P, with_ledger=step.ledger_on, adaptive=cfg.adaptive_dt), 1,
-                [state.dt, state.vmax, P.scalar(cfg.cfl * model.grid.cell_size), P.scalar(model.wave_speed),
+                [state.dt, state.vmax, P.scalar(cfg.cfl * model.grid.cell_size), P.scalar(model.wave_speed_fixed),
                  state.step, state.time, state.ledger_rows, state.ledger_row, state.ledger_totals],
                 "step counter, time" + (", next Δt" if cfg.adaptive_dt else ""))
 

@@ -87,7 +87,8 @@ class State:
             status0[slot] = big
         self.status = wp.array(status0, dtype=wp.int32, device=dev)
         self.dt = wp.array([model.dt0], dtype=P.scalar, device=dev)
-        self.vmax = wp.zeros(1, dtype=P.scalar, device=dev) if cfg.adaptive_dt else None
+        # the step's largest particle speed, and largest current wave speed (materials with one)
+        self.vmax = wp.zeros(2, dtype=P.scalar, device=dev) if cfg.adaptive_dt else None
         self.step = wp.zeros(1, dtype=wp.int32, device=dev)
         self.time = wp.zeros(1, dtype=wp.float64, device=dev)
         self.energy_p = (wp.zeros(st.n * model.energy_halves, dtype=wp.float64, device=dev)

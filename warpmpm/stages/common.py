@@ -83,8 +83,8 @@ def particles_struct(prec: Precision):
 def step_struct(prec: Precision):
     """Per-step device context: ``dt`` the current Δt (1,), ``step`` the device step counter
     (1,), ``status`` the status slots (STATUS_SIZE,), ``ledger`` the ledger buckets (buckets,
-    columns) float64 (empty with the ledger off), ``vmax`` the step's largest particle speed
-    (1,) (empty unless Δt adapts)."""
+    columns) float64 (empty with the ledger off), ``vmax`` the step's largest particle speed and
+    largest current wave speed (2,) (empty unless Δt adapts)."""
     return _struct(f"StepContext_{prec.name}", {
         "dt": wp.array(dtype=prec.scalar), "step": wp.array(dtype=wp.int32), "status": wp.array(dtype=wp.int32),
         "ledger": wp.array2d(dtype=wp.float64), "vmax": wp.array(dtype=prec.scalar)}, step_struct.__doc__)

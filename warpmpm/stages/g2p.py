@@ -292,7 +292,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                     strain_limit: float | None = None, track_error: bool = False,
-                    periodic: tuple = (False, False, False), stored_energy=None):
+                    periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None):
     """The gather (:func:`make_g2p`) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off.
@@ -302,7 +302,8 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
-                                     (remove_out or track_error) and with_ledger, strain_limit, stored_energy)
+                                     (remove_out or track_error) and with_ledger, strain_limit, stored_energy,
+                                     wave_modulus)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

@@ -84,8 +84,10 @@ def make_ledger_reduce():
 def make_clock(prec: Precision, *, with_ledger: bool, adaptive: bool):
     """End of a step (one thread): record the step's Δt in the ledger, add the step's ledger row
     into the running totals and move to the next row; advance the device step counter and the
-    simulated time; with ``adaptive``, set the next Δt = cfl Δx / (c_max + max|v_p|) and reset
-    the velocity maximum."""
+    simulated time; with ``adaptive``, set the next Δt = cfl Δx / (max(c_max, vmax[1]) + vmax[0])
+    — c_max the set-up speed of the materials without a current one, vmax[1] the largest current
+    speed of those with one (``MaterialKernel.wave_modulus``), vmax[0] the largest |v_p| — and
+    reset the maxima."""
     scalar = prec.scalar
 
     @wp.kernel(**KERNEL_OPTIONS)
@@ -110,7 +112,8 @@ def make_clock(prec: Precision, *, with_ledger: bool, adaptive: bool):
         step[0] = step[0] + 1
         time[0] = time[0] + wp.float64(dt)
         if wp.static(adaptive):
-            dt_arr[0] = cfl_dx / (c_max + vmax[0])
+            dt_arr[0] = cfl_dx / (wp.max(c_max, vmax[1]) + vmax[0])
             vmax[0] = scalar(0.0)
+            vmax[1] = scalar(0.0)
 
     return clock

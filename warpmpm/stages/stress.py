@@ -31,7 +31,8 @@ def _voigt(prec: Precision):
 
 
 def apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
-                      track_energy: bool = False, strain_limit: float | None = None, stored_energy=None):
+                      track_energy: bool = False, strain_limit: float | None = None, stored_energy=None,
+                      wave_modulus=None):
     """``wp.func`` ``apply_stress(p, t, grad, h, P, q, params, ctx, lform_col, inv_density)`` applying one
     material update at particle p from its velocity gradient: Δε = sym(∇v)h, ΔW = skew(∇v)h
     (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...) (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h)
@@ -46,7 +47,9 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
     norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard).
     ``stored_energy``: the material's W per unit reference volume (``wp.func`` ``(params, q, row)``,
     :class:`~warpmpm.material.MaterialKernel`); with the ledger, V⁰_p (W¹ − W⁰) goes into
-    ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀)."""
+    ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀).
+    ``wave_modulus``: the material's current P-wave modulus M per reference density; the
+    particle's speed sqrt(M / ρ₀) goes into ``ctx.vmax[1]`` (a maximum) for the adaptive Δt."""
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
     is_finite = finite_func(prec)
@@ -65,6 +68,8 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
             w0 = stored_energy(params, q, t)
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         P.sigma[p] = s1
+        if wp.static(wave_modulus is not None):
+            wp.atomic_max(ctx.vmax, 1, wp.sqrt(wp.max(wave_modulus(params, s1, q, t), scalar(0.0)) * inv_density))
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
         if not is_finite(wp.ddot(s1, s1)):
             flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP, p, ctx.step[0])
@@ -100,7 +105,7 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                        with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
-                       stored_energy=None):
+                       stored_energy=None, wave_modulus=None):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see :func:`apply_stress_func`).
 
@@ -117,7 +122,7 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
-                                     stored_energy)
+                                     stored_energy, wave_modulus)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.func
