@@ -10,6 +10,11 @@ first 4 steps (module loading, CUDA-graph capture).
 
     python benchmarks/throughput.py --device cpu --sizes 15 16 17
     python benchmarks/throughput.py --device cuda:0 --sizes 15 18 21 24 --precision float32 float64 --energy off on
+
+``--contact``: the block cut in two halves along x (two bodies, half the particles each), in a
+slow squeeze so that the halves press on each other, timed twice: in one shared field (no
+contact) and with frictionless contact, one field per half (:mod:`warpmpm.contact`); the
+``variant`` column says which.
 """
 
 from __future__ import annotations
@@ -47,6 +52,18 @@ VARIANTS = {
 def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
                 variant: str = "optimised"):
     """Cube of k³ cells × 8 particles ≈ 2**log2_particles, in a grid with 2 cells of margin."""
+    grid, bodies, cfg, _ = _scene(log2_particles, scheme, precision, device, energy, material, variant, None)
+    return grid, bodies, cfg
+
+
+def halves_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
+                 variant: str = "optimised", halves: str = "contact"):
+    """The block as two bodies (halves along x) in a squeeze: (grid, bodies, config, contact),
+    ``halves`` ``"one-field"`` (contact None) or ``"contact"`` (frictionless)."""
+    return _scene(log2_particles, scheme, precision, device, energy, material, variant, halves)
+
+
+def _scene(log2_particles, scheme, precision, device, energy, material, variant, halves):
     cells = max(2, round((2**log2_particles / 8) ** (1 / 3)))
     margin = 2
     n = cells + 2 * margin
@@ -56,12 +73,21 @@ def block_scene(log2_particles: int, scheme: str, precision: str, device: str, e
     def velocity(x):
         return 1e-3 * (x - c)  # slow breathing: stays well inside its cells for the timing
 
-    body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), material or Hypoelastic(E=1e4, nu=0.3),
-                    density=1.0, ppc=2, velocity=velocity)
     cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision=precision),
                            run=mpm.RunConfig(energy=energy, ledger_chunk=256),
                            perf=mpm.PerfConfig(**VARIANTS[variant]), device=device)
-    return grid, [body], cfg
+    mat = material or Hypoelastic(E=1e4, nu=0.3)
+    if halves is not None:
+        def squeeze(x):
+            return -1e-3 * (x - c)
+
+        mid = margin + cells // 2
+        bodies = [mpm.Body(mpm.Box((lo, margin, margin), (hi, margin + cells, margin + cells)), mat, density=1.0,
+                           ppc=2, velocity=squeeze, name=name)
+                  for lo, hi, name in ((margin, mid, "left"), (mid, margin + cells, "right"))]
+        return grid, bodies, cfg, (mpm.Contact("frictionless") if halves == "contact" else None)
+    body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), mat, density=1.0, ppc=2, velocity=velocity)
+    return grid, [body], cfg, None
 
 
 def _short_name(name: str) -> str:
@@ -103,9 +129,10 @@ def kernel_times(sim, steps: int = 10) -> dict[str, float]:
 
 
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
-            with_kernel_times=False):
+            with_kernel_times=False, halves=None):
     t0 = time.perf_counter()
-    sim = mpm.Simulation(*block_scene(log2n, scheme, precision, device, energy, material, variant))
+    grid, bodies, cfg, contact = _scene(log2n, scheme, precision, device, energy, material, variant, halves)
+    sim = mpm.Simulation(grid, bodies, cfg, contact=contact)
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim.run(4)  # compile (cold cache), load, capture
@@ -126,7 +153,7 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None, vari
         "device": str(sim.device), "device_name": sim.device.name, "particles": n, "steps": steps,
         "scheme": scheme, "precision": precision, "energy": energy, "wall_s": wall, "wall_s_windows": walls,
         "setup_s": setup, "first_s": first,
-        "variant": variant, "material": material_name,
+        "variant": variant if halves is None else f"{variant}/{halves}", "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
         "kernel_ms": kernel_times(sim) if with_kernel_times else None,
     }
@@ -168,6 +195,8 @@ def main(argv=None):
     ap.add_argument("--variants", nargs="+", default=["optimised"], choices=list(VARIANTS))
     ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
                     help="hypoelastic, or any name from the materials package with default-constructible test parameters")
+    ap.add_argument("--contact", action="store_true",
+                    help="time the two-halves scene in one field and with contact instead of the block")
     ap.add_argument("--json", default=None)
     ap.add_argument("--kernel-times", action="store_true",
                     help="after each row's timing, print milliseconds a step per kernel (10 steps launched one by one)")
@@ -193,16 +222,17 @@ def main(argv=None):
         for variant in args.variants:
             for prec in args.precision:
                 for en in args.energy:
-                    for s in args.sizes:
+                    for s, halves in [(s, h) for s in args.sizes
+                                      for h in (("one-field", "contact") if args.contact else (None,))]:
                         steps = args.steps or default_steps(s, device)
                         try:
                             rows.append(measure(s, args.scheme, prec, device, en == "on", steps, material, variant, mat_name,
-                                                args.kernel_times))
+                                                args.kernel_times, halves))
                         except Exception as exc:  # out of memory at the largest sizes: report and go on
-                            print(f"  2^{s} {prec} ledger={en} {variant}: failed: {exc}", flush=True)
+                            print(f"  2^{s} {prec} ledger={en} {variant} {halves or ''}: failed: {exc}", flush=True)
                             continue
                         r = rows[-1]
-                        print(f"  {r['particles']:>9d} particles {mat_name} {variant} {prec} ledger={en}: "
+                        print(f"  {r['particles']:>9d} particles {mat_name} {r['variant']} {prec} ledger={en}: "
                               f"{r['updates_per_s']:.3e} /s", flush=True)
                         if r["kernel_ms"]:
                             total = sum(r["kernel_ms"].values())

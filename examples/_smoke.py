@@ -14,6 +14,9 @@ SMOKE_ARGS = {
     "paper_matrix.py": ["--scheme", "usf", "--periods", "0.5", "--no-csv", "--no-resolution"],
     "user_material.py": ["--periods", "1"],
     "column_collapse.py": ["--aspect", "0.5", "--cells", "3", "--ppc", "1"],
+    "contact_spheres.py": ["--tiny", "--no-animation"],
+    "contact_incline.py": ["--tiny", "--mu", "0.2", "--no-picture"],
+    "contact_granular.py": ["--tiny", "--no-animation"],
 }
 
 

@@ -16,6 +16,7 @@ from .particles import Body
 from .precision import Precision, get_precision
 from .scheduler import SCHEMES, Scheme, Stage, register_scheme
 from .boundaries import GridBoundary
+from .contact import Contact, ContactLaw, FrictionWall
 from .config import PerfConfig, PhysicsConfig, RunConfig, SolverConfig
 from .model import Model, default_device
 from .simulation import PerformanceWarning, Simulation, SimulationError, StabilityWarning
@@ -27,8 +28,11 @@ __all__ = [
     "Body",
     "BoundaryCondition",
     "Box",
+    "Contact",
+    "ContactLaw",
     "Cylinder",
     "EnergyLedger",
+    "FrictionWall",
     "Grid",
     "GridBoundary",
     "Material",

@@ -4,7 +4,7 @@ A :class:`GridBoundary` adds launches at three points of the plan: after every s
 the grid (``after_scatter``), after every node-velocity solve (``after_velocity``) and after
 the gather has moved the particles (``after_gather``). The model keeps an open list of them
 (:attr:`warpmpm.model.Model.boundaries`): the grid's faces give the built-ins below, and a new
-kind (a friction wall, a rigid surface) is one more class with its own kernels and its own
+kind (a friction wall, :class:`warpmpm.contact.FrictionWall`; a rigid surface) is one more class with its own kernels and its own
 ledger column, not an edit of the core.
 
 Built-ins:
@@ -53,6 +53,11 @@ class GridBoundary:
 
     def after_gather(self, plan, x_new) -> None:
         """After the gather wrote the new positions ``x_new``."""
+
+    def refresh_velocity(self, plan, grid_v) -> None:
+        """After a later stage changed node velocities ``grid_v`` that :meth:`after_velocity`
+        had already seen (the contact exchange): bring derived nodes (ghost layers, periodic
+        images) up to date again. Boundaries that correct velocities themselves do nothing."""
 
 
 class FaceConstraint(GridBoundary):
@@ -103,6 +108,8 @@ class FaceConstraint(GridBoundary):
             plan.launch(S.make_unfold(P), nodes, [a, nodes[a], *self.fold_masks, grid_v],
                         f"ghost velocities beyond {self.face} from their images")
 
+    refresh_velocity = after_velocity
+
 
 class PeriodicFaces(GridBoundary):
     """Periodic axes (linear hat only): the upper face's nodes are images of the lower face's,
@@ -128,6 +135,8 @@ class PeriodicFaces(GridBoundary):
         for a in self.axes:
             plan.launch(S.make_periodic_unfold(P), self._face(nodes, a), [a, nodes[a], grid_v],
                         "periodic images' velocities")
+
+    refresh_velocity = after_velocity
 
     def after_gather(self, plan, x_new):
         model = plan.model

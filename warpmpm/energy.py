@@ -36,6 +36,11 @@ Raw columns (per step, float64, energy units):
 ``dt``             the step's time step (time)
 ``removed_*``      mass, kinetic energy ½m|v¹|², strain energy and momentum of particles removed
                    this step on leaving the grid (``SolverConfig(out_of_grid="remove")``)
+``contact_work``   work of the body-body contact impulses J = m δ on the grid, Σ J·½(v⁰ + v¹) with
+                   v⁰ = p/m and v¹ the corrected end velocity (:mod:`warpmpm.contact`)
+``contact_friction`` the negated work of their Coulomb slip parts: frictional dissipation, ≥ 0
+``wall_work``      the same for friction walls (:class:`~warpmpm.contact.FrictionWall`)
+``wall_friction``  the negated work of the walls' slip impulses, ≥ 0
 =================  ==========================================================================
 
 Derived (per step):
@@ -44,7 +49,8 @@ Derived (per step):
 * interpolation error ΔE_interpolation = ΔKE_grid − ΔKE_points (Eq. 18), and the same from
   node velocities (``interpolation_eq24``): Eq. 24, ``grid_dv2 − point_dv2``, for FLIP, and
   the forms of :func:`interpolation_node_form` for PIC, blends and APIC; equal to round-off;
-* external work W = w_ext + w_bc; algorithm error
+* external work W = w_ext + w_bc + contact_work + wall_work (the contact corrections are
+  impulses on the grid, booked like the boundary reactions); algorithm error
   ΔE_algorithm = −ΔKE_grid + W − ΔSE (Eq. 19; W = 0 in free vibration);
 * total error ΔE_error = −ΔE_interpolation − ΔE_algorithm (Eq. 17) = ΔKE_points + ΔSE − W;
 * tangent-stiffness forms of the algorithm and total error (see :func:`tangent_algorithm_error`).
@@ -113,6 +119,10 @@ COLUMNS = (
     "removed_px",
     "removed_py",
     "removed_pz",
+    "contact_work",
+    "contact_friction",
+    "wall_work",
+    "wall_friction",
 )
 N_COLUMNS = len(COLUMNS)
 (
@@ -146,6 +156,10 @@ N_COLUMNS = len(COLUMNS)
     REMOVED_PX,
     REMOVED_PY,
     REMOVED_PZ,
+    CONTACT_WORK,
+    CONTACT_FRICTION,
+    WALL_WORK,
+    WALL_FRICTION,
 ) = range(N_COLUMNS)
 
 
@@ -299,6 +313,8 @@ class EnergyLedger:
         ``error_tangent`` (Eqs. 42-43 / 50-51 / USAVG / MUSL), ``kinetic`` and ``strain`` (energies
         after each step, of the particles present), ``total`` (kinetic + strain), ``stored``
         (strain − dissipated), ``removed`` (energy carried off by removed particles),
+        ``contact`` (work of the contact and wall corrections, part of ``work``), ``friction``
+        (its frictional part, ≥ 0, dissipated),
         and ``cum_*`` running sums of interpolation, algorithm, error, work, dissipation.
         """
         r = self.raw()
@@ -309,7 +325,9 @@ class EnergyLedger:
         t["dke_grid"] = r["ke_grid1"] - r["ke_grid0"]
         t["interpolation"] = t["dke_grid"] - t["dke_points"]
         t["interpolation_eq24"] = interpolation_node_form(self.transfer, self.flip_fraction, r)
-        t["work"] = r["w_ext"] + r["w_bc"]
+        t["work"] = r["w_ext"] + r["w_bc"] + (r["contact_work"] + r["wall_work"])
+        t["contact"] = r["contact_work"] + r["wall_work"]
+        t["friction"] = r["contact_friction"] + r["wall_friction"]
         t["algorithm"] = -t["dke_grid"] + t["work"] - r["dse"]
         t["error"] = -t["interpolation"] - t["algorithm"]
         try:
@@ -322,7 +340,7 @@ class EnergyLedger:
         t["total"] = t["kinetic"] + t["strain"]
         t["stored"] = t["strain"] - np.cumsum(r["dissipation"])
         t["removed"] = np.cumsum(r["removed_ke"] + r["removed_se"])
-        for name in ("interpolation", "algorithm", "error", "work", "dissipation"):
+        for name in ("interpolation", "algorithm", "error", "work", "dissipation", "contact", "friction"):
             t["cum_" + name] = np.cumsum(t[name])
         return t
 

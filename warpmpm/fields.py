@@ -30,6 +30,10 @@ name                                  definition                                
                                       energy error (Eq. 17), recorded with
                                       ``SolverConfig(particle_error=True)``; NaN
                                       otherwise
+``contact``                           1 where a node of the particle's stencil took  dimensionless
+                                      a contact or friction-wall correction in the
+                                      last step, else 0 (:mod:`warpmpm.contact`);
+                                      NaN in scenes without contact or walls
 ====================================  ============================================  ==============
 
 The elastic strain energy density needs the material's elasticity. A material may define
@@ -264,6 +268,16 @@ def _energy_error(frame) -> np.ndarray:
 register_field("energy_error", _energy_error, "energy",
                "each particle's share of the cumulative total energy error (Eq. 17; SolverConfig.particle_error)",
                "energy error")
+def _contact(frame) -> np.ndarray:
+    flags = getattr(frame, "contact", None)
+    if flags is None:
+        return np.full(frame.n, np.nan)
+    return flags
+
+
+register_field("contact", _contact, "dimensionless",
+               "1 where the particle took a contact or friction-wall correction in the last step (warpmpm.contact)",
+               "in contact")
 register_field("energy_density", _energy_density, "energy_density", "kinetic + elastic strain energy per volume",
                "energy density")
 register_field("plastic_strain", _plastic_strain, "strain", "equivalent plastic strain (materials that track it)",

@@ -85,6 +85,7 @@ class Frame:
     internal: list
     shared: _Shared
     energy_error: np.ndarray | None = None  # per-particle share of Σ ΔE_error (SolverConfig.particle_error)
+    contact: np.ndarray | None = None  # 1 where the particle took a contact or wall correction (contact on)
     _cache: dict = field(default_factory=dict, repr=False)
 
     n = property(lambda self: len(self.x))
@@ -152,8 +153,8 @@ def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
     """The energy books of ``sim`` now (needs ``SolverConfig(energy=True)``).
 
     Returns ``kinetic`` (½Σm|v|², from ``frame`` when given, else from the particles),
-    ``strain`` (Σ of the strain-energy increments, Eq. 30), ``work`` (external and boundary
-    work), ``dissipation``, ``initial`` and ``relative_error`` =
+    ``strain`` (Σ of the strain-energy increments, Eq. 30), ``work`` (external, boundary
+    and contact work), ``dissipation``, ``initial`` and ``relative_error`` =
     (kinetic + strain − work − initial) / initial, the cumulative total error of Eq. 17 over
     the initial energy (NaN when the initial energy is zero).
     """
@@ -165,7 +166,7 @@ def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
     else:
         kinetic = frame.kinetic_energy()
     strain = float(totals[E.DSE])
-    work = float(totals[E.W_EXT] + totals[E.W_BC])
+    work = float(totals[E.W_EXT] + totals[E.W_BC] + totals[E.CONTACT_WORK] + totals[E.WALL_WORK])
     e0 = sim.ledger.energy_initial
     rel = (kinetic + strain - work - e0) / e0 if e0 > 0 else float("nan")
     return {"kinetic": kinetic, "strain": strain, "work": work, "dissipation": float(totals[E.DISSIPATION]),
@@ -220,7 +221,8 @@ class Recorder:
         p = sim.particles()
         frame = Frame(step=sim.steps, time=sim.time, x=p["x"], v=p["v"], volume=p["volume"], stress=p["stress"],
                       internal=[sim.internal(i) for i in range(len(sim.bodies))], shared=self.shared,
-                      energy_error=sim.particle_energy_error() if sim.config.particle_error else None)
+                      energy_error=sim.particle_energy_error() if sim.config.particle_error else None,
+                      contact=sim.contact_flags())
         self.frames.append(frame)
         return frame
 

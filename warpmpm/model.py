@@ -16,6 +16,7 @@ import warp as wp
 
 from .boundaries import GridBoundary, boundaries_of, node_constraints
 from .config import SolverConfig
+from .contact import Contact, FrictionWall
 from .grid import Grid
 from .loads import Load
 from .material import checked_wave_speed
@@ -57,6 +58,8 @@ class Model:
         boundaries: further :class:`~warpmpm.boundaries.GridBoundary` objects, after those the
             grid's faces make (an open list: a new boundary kind needs no change here).
         loads: :class:`~warpmpm.loads.Load` objects (point loads, tractions, pressures).
+        contact: a :class:`~warpmpm.contact.Contact` (one velocity field a body or group, and
+            the laws between them), or None (one shared field).
 
     Attributes:
         samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress).
@@ -70,10 +73,13 @@ class Model:
             ``critical_dt`` = Δx / (c_max + |v|_max) at the start; ``dt0`` the first Δt.
         scatter: ``"atomic"`` or ``"warp"``; ``packed``: whether the grid is packed;
             ``sort_interval``: steps between sorts (0: never).
+        contact: the resolved :class:`~warpmpm.contact.ContactSetup` (None without contact);
+            ``walls`` the :class:`~warpmpm.contact.FrictionWall` objects; ``corrects``: whether
+            either is present (the plan then has its contact stages).
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config, boundaries: Sequence[GridBoundary] = (),
-                 loads: Sequence[Load] = ()):
+                 loads: Sequence[Load] = (), contact: Contact | None = None):
         if not isinstance(grid, Grid):
             raise TypeError(f"Simulation: grid must be a warpmpm.Grid, got {type(grid).__name__}")
         if not isinstance(config, SolverConfig):
@@ -102,6 +108,16 @@ class Model:
             raise ValueError(f"periodic faces work with shape_function='linear' for now (the "
                              f"{config.shape_function!r} stencil reaches beyond the faces): use shape_function='linear'")
         self.boundaries = boundaries_of(grid, self.pad, config.shape_function) + list(boundaries)
+        for i, bc in enumerate(self.boundaries):
+            if not isinstance(bc, GridBoundary):
+                raise TypeError(f"Simulation: boundaries[{i}] must be a warpmpm GridBoundary (FrictionWall, ...), "
+                                f"got {type(bc).__name__}")
+        self.walls = [bc for bc in self.boundaries if isinstance(bc, FrictionWall)]
+        if contact is not None and not isinstance(contact, Contact):
+            raise TypeError(f"Simulation: contact must be a warpmpm.Contact or None, got {type(contact).__name__}")
+        self.contact_config = contact
+        self.contact = contact.setup(bodies) if contact is not None else None
+        self.corrects = self.contact is not None or bool(self.walls)
         c_max = max(checked_wave_speed(b.material, b.density, b.name) for b in bodies)
         v_max = max(float(np.max(np.linalg.norm(s["v"], axis=1))) for s in self.samples)
         self.wave_speed = c_max
@@ -139,8 +155,11 @@ class Model:
         self.scatter = config.scatter or ("warp" if self.device.is_cuda and self.sort_interval > 0 else "atomic")
         packed_fits = plane * 32 < 2**31  # Warp's 32-bit strides, as above, at 32 B a node
         packed = config.packed_grid
-        if packed is None:  # the default: float32 wherever it fits
-            packed = P.name == "float32" and packed_fits
+        if self.contact is not None and packed:
+            raise ValueError("packed_grid=True: the packed grid holds one velocity field, contact needs one a body; "
+                             "leave packed_grid=None or set it False")
+        if packed is None:  # the default: float32 wherever it fits, one field
+            packed = P.name == "float32" and packed_fits and self.contact is None
         elif packed and not packed_fits:
             raise ValueError(f"packed_grid=True: a y-z plane of {plane:,} nodes takes more than "
                              f"Warp's 32-bit array strides reach at 32 B a node ({2**31 // 32:,} nodes): set "
@@ -149,6 +168,15 @@ class Model:
 
         self.constraints = node_constraints(self.boundaries, grid.nodes, self.pad)
         self.loads, self.load_forces = self._loads(loads)
+        for wall in self.walls:
+            wall.bind(self)
+        if self.contact is not None:
+            if self.loads:
+                raise ValueError("loads (PointLoad, Traction, Pressure) with contact are not available yet: "
+                                 "leave loads out, or contact=None")
+            if config.particle_error:
+                raise ValueError("particle_error=True with contact is not available yet: set particle_error=False, "
+                                 "or contact=None")
         self.removing = config.out_of_grid == "remove"
         # per-particle energies (float64): Σ ΔSE_p, for removals; with particle_error also the
         # gather's share of each particle's error, in a second half
@@ -236,6 +264,10 @@ class Model:
             out[f"physics.{name}"] = list(value) if isinstance(value, tuple) else value
         for name in ("energy", "particle_error", "out_of_grid"):
             out[f"run.{name}"] = getattr(cfg.run, name)
+        if self.contact_config is not None:
+            out["contact"] = self.contact_config.describe()
+        for i, wall in enumerate(self.walls):
+            out[f"wall {i}"] = wall.describe()
         for i, (load, f) in enumerate(zip(self.loads, self.load_forces)):
             out[f"load {i}"] = f"{type(load).__name__} on body {load.body!r}, {load.time}"
             out[f"load {i}.forces (sha256)"] = hashlib.sha256(np.ascontiguousarray(f).tobytes()).hexdigest()[:16]

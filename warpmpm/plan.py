@@ -24,7 +24,7 @@ from . import stages as S
 from .energy import N_COLUMNS
 from .scheduler import Scheme, Stage
 
-__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "with_loads"]
+__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "with_loads", "with_contact"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,21 @@ def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
     return stages[:i + 1] + [PlannedStage("loads")] + stages[i + 1:]
 
 
+def with_contact(stages: list[PlannedStage]) -> list[PlannedStage]:
+    """The contact and friction-wall stages (:mod:`warpmpm.contact`): ``contact_v0`` right after
+    the velocity solve (before any strain increment from v⁰: USF, USAVG) and ``contact_v1``
+    right after the node update (before the gather and any strain increment from v¹ or ṽ), in
+    every scheme."""
+    out = []
+    for ps in stages:
+        out.append(ps)
+        if ps.kind == "grid_velocity":
+            out.append(PlannedStage("contact_v0"))
+        if ps.kind == "grid_update":
+            out.append(PlannedStage("contact_v1"))
+    return out
+
+
 @dataclass(frozen=True)
 class Launch:
     """One call of a step: ``stage`` the planned stage it serves, ``name`` the kernel (or
@@ -110,6 +125,10 @@ class StepBuilder:
         # nodes lighter than this get zero velocity and acceleration (the guard of Eqs. 6, 10)
         self.m_tiny = P.scalar(model.config.mass_tolerance * float(np.mean(state.particles.mass.numpy())))
         self.ledger_on = state.ledger is not None
+        # the velocity fields (one, or one a body with contact) and the field the hooks serve now
+        self.fields = state.bundles["fields"]
+        self.field = 0
+        self.contact = model.contact
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
@@ -121,32 +140,60 @@ class StepBuilder:
         """Record the zeroing of ``array`` for the stage being built."""
         self.launches.append(Launch(self.current, "memset", what, array.zero_))
 
-    # the boundary objects' hooks, in order
-    def after_scatter(self, grid_m, grid_a, grid_b=None):
+    # the boundary objects' hooks, in order, for field ``field``
+    def after_scatter(self, grid_m, grid_a, grid_b=None, field: int = 0):
+        self.field = field
         for bc in self.model.boundaries:
             bc.after_scatter(self, grid_m, grid_a, grid_b)
 
-    def after_velocity(self, grid_v):
+    def after_velocity(self, grid_v, field: int = 0):
+        self.field = field
         for bc in self.model.boundaries:
             bc.after_velocity(self, grid_v)
+
+    def refresh_velocity(self, grid_v, field: int = 0):
+        self.field = field
+        for bc in self.model.boundaries:
+            bc.refresh_velocity(self, grid_v)
 
     def after_gather(self, x_new):
         for bc in self.model.boundaries:
             bc.after_gather(self, x_new)
 
-    def for_each_body(self):
-        """(material kernel, internal variables, (start, count)) of each body."""
+    def groups(self):
+        """(particle bundle, field index, thread count) of each launch over particles: all of
+        them into the one field, or with contact each body into its own field."""
+        if self.contact is None:
+            return [(self.particles, 0, self.state.particles.n)]
+        bodies = self.bundles["bodies"][self.parity]
         st = self.state.particles
-        return zip(self.model.materials, st.internal, st.ranges)
+        return [(bodies[b], self.contact.field_of[b], count) for b, (_, count) in enumerate(st.ranges)]
+
+    def for_each_body(self):
+        """(material kernel, internal variables, offset, count, particle bundle, field index)
+        of each body: with contact the bundle holds the body's particles alone (offset 0)."""
+        st = self.state.particles
+        out = []
+        for b, (mk, q, (start, count)) in enumerate(zip(self.model.materials, st.internal, st.ranges)):
+            if self.contact is None:
+                out.append((mk, q, start, count, self.particles, 0))
+            else:
+                out.append((mk, q, 0, count, self.bundles["bodies"][self.parity][b], self.contact.field_of[b]))
+        return out
 
 
 def _clear_grid(step: StepBuilder):
     state = step.state
-    if state.grid_packed is None:
+    if state.contact_m is not None:
+        for a in (state.contact_m, state.contact_v0, state.contact_v1):
+            step.memset(a, "clear the bodies' fields")
+    elif state.grid_packed is None:
         for a in (state.grid_m, state.grid_v0, state.grid_v1):
             step.memset(a, "clear the grid")
     else:
         step.memset(state.grid_packed, "clear the grid")
+    if state.contact_flag is not None:
+        step.memset(state.contact_flag, "clear the contact flags")
 
 
 def _scatter(step: StepBuilder, with_force: bool):
@@ -154,8 +201,10 @@ def _scatter(step: StepBuilder, with_force: bool):
     kernel = S.make_p2g(step.P, model.shape, with_mass=True, with_force=with_force, affine=state.affine is not None,
                         warp_sum=model.scatter == "warp", packed=model.packed)
     eq = "mass, momentum (Eqs. 4-5)" + (" and internal force (Eq. 9)" if with_force else "")
-    step.launch(kernel, state.particles.n, [step.particles, step.grid, step.ctx], eq)
-    step.after_scatter(state.grid_m, state.grid_v0, state.grid_v1 if with_force else None)
+    for P, f, n in step.groups():
+        step.launch(kernel, n, [P, step.fields[f]["grid"], step.ctx], eq)
+    for f, fld in enumerate(step.fields):
+        step.after_scatter(fld["m"], fld["v0"], fld["v1"] if with_force else None, field=f)
 
 
 def build_p2g(step: StepBuilder, ps: PlannedStage):
@@ -170,10 +219,11 @@ def build_p2g_force(step: StepBuilder, ps: PlannedStage):
 
 def build_grid_velocity(step: StepBuilder, ps: PlannedStage):
     state = step.state
-    step.launch(S.make_grid_velocity(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on),
-                step.nodes,
-                [step.bundles["nodes"], step.m_tiny, state.ledger_buckets], "v⁰ = p/m (Eq. 6), prescribed components")
-    step.after_velocity(state.grid_v0)
+    kernel = S.make_grid_velocity(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on)
+    for f, fld in enumerate(step.fields):
+        step.launch(kernel, step.nodes, [fld["nodes"], step.m_tiny, state.ledger_buckets],
+                    "v⁰ = p/m (Eq. 6), prescribed components")
+        step.after_velocity(fld["v0"], field=f)
 
 
 def _stress_kernel(step: StepBuilder, mk):
@@ -189,29 +239,32 @@ _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹
 
 def build_stress(step: StepBuilder, ps: PlannedStage):
     P = step.P
-    fields = {"v0": step.grid.v0, "v1": step.bundles["flat_v1"],
-              "vt": step.bundles["remap"].v0 if "remap" in step.bundles else None}
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
-    for mk, q, (start, count) in step.for_each_body():
+    for mk, q, start, count, particles, f in step.for_each_body():
+        fld = step.fields[f]
+        fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
         step.launch(_stress_kernel(step, mk), count,
-                    [start, step.particles, step.grid, fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
+                    [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
                      q, mk.params, lform], _FIELD_EQ[ps.stage.field])
 
 
 def build_force(step: StepBuilder, ps: PlannedStage):
-    state = step.state
-    step.launch(S.make_p2g_force(step.P, step.model.shape), state.particles.n, [step.particles, step.grid],
-                "internal force (Eq. 9)")
-    step.after_scatter(None, state.grid_v1)
+    kernel = S.make_p2g_force(step.P, step.model.shape)
+    for P, f, n in step.groups():
+        step.launch(kernel, n, [P, step.fields[f]["grid"]], "internal force (Eq. 9)")
+    for f, fld in enumerate(step.fields):
+        step.after_scatter(None, fld["v1"], field=f)
 
 
 def build_grid_update(step: StepBuilder, ps: PlannedStage):
     state, cfg = step.state, step.model.config
-    step.launch(S.make_grid_update(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
-                                   with_loads=state.grid_fext is not None),
-                step.nodes, [step.bundles["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets],
-                "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)")
-    step.after_velocity(state.grid_v1)
+    kernel = S.make_grid_update(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
+                                with_loads=state.grid_fext is not None)
+    for f, fld in enumerate(step.fields):
+        step.launch(kernel, step.nodes,
+                    [fld["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets],
+                    "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)")
+        step.after_velocity(fld["v1"], field=f)
 
 
 def _gather_options(step: StepBuilder):
@@ -221,10 +274,11 @@ def _gather_options(step: StepBuilder):
 
 
 def build_g2p(step: StepBuilder, ps: PlannedStage):
-    state, P = step.state, step.P
-    step.launch(S.make_g2p(P, step.model.shape, **_gather_options(step)), state.particles.n,
-                [step.particles, step.grid, step.ctx, P.scalar(step.model.config.alpha)],
-                "x¹, v¹_p (Eqs. 12-13)")
+    P = step.P
+    kernel = S.make_g2p(P, step.model.shape, **_gather_options(step))
+    for particles, f, n in step.groups():
+        step.launch(kernel, n, [particles, step.fields[f]["grid"], step.ctx, P.scalar(step.model.config.alpha)],
+                    "x¹, v¹_p (Eqs. 12-13)")
     step.after_gather(step.particles.x_new)
 
 
@@ -232,30 +286,32 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
     model, P = step.model, step.P
     cfg = model.config
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
-    for mk, q, (start, count) in step.for_each_body():
+    for mk, q, start, count, particles, f in step.for_each_body():
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                    strain_limit=cfg.strain_increment_limit, **_gather_options(step))
         step.launch(kernel, count,
-                    [start, step.particles, step.grid, step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
+                    [start, particles, step.fields[f]["grid"], step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
                      mk.params, lform], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
     step.after_gather(step.particles.x_new)
 
 
 def build_remap(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
-    step.memset(state.grid_vt, "clear ṽ")
+    step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
     kernel = S.make_p2g(P, model.shape, with_mass=False, with_force=False, affine=state.affine is not None,
                         warp_sum=model.scatter == "warp", packed=False)  # the re-mapped momentum is not packed
-    step.launch(kernel, state.particles.n, [step.particles, step.bundles["remap"], step.ctx],
-                "re-map m_p v¹_p (MUSL)")
-    step.after_scatter(None, state.grid_vt)
-    step.launch(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True), step.nodes,
-                [step.bundles["nodes"], step.m_tiny, None], "ṽ = p̃/m")
-    step.after_velocity(state.grid_vt)
-    if step.ledger_on:
-        step.launch(S.make_ledger_remap(P, with_loads=state.grid_fext is not None), step.nodes,
-                    [step.bundles["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
-                    "MUSL's ledger term D")
+    for particles, f, n in step.groups():
+        step.launch(kernel, n, [particles, step.fields[f]["remap"], step.ctx], "re-map m_p v¹_p (MUSL)")
+    for f, fld in enumerate(step.fields):
+        step.after_scatter(None, fld["vt"], field=f)
+    for f, fld in enumerate(step.fields):
+        step.launch(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True), step.nodes,
+                    [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
+        step.after_velocity(fld["vt"], field=f)
+        if step.ledger_on:
+            step.launch(S.make_ledger_remap(P, with_loads=state.grid_fext is not None), step.nodes,
+                        [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
+                        "MUSL's ledger term D")
 
 
 def build_loads(step: StepBuilder, ps: PlannedStage):
@@ -267,6 +323,48 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
                     [step.particles, step.bundles["loads"], force, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind})")
     step.after_scatter(None, state.grid_fext)
+
+
+def build_contact_v0(step: StepBuilder, ps: PlannedStage):
+    """The exchange between the bodies' fields on v⁰ (after the friction walls, which act in the
+    velocity solve's hooks), then the ghost and periodic images of the corrected velocities."""
+    model, state, P = step.model, step.state, step.P
+    if step.contact is not None:
+        step.memset(state.contact_grad, "clear the mass gradients")
+        kernel = S.make_mass_gradient(P, model.shape)
+        for particles, f, n in step.groups():
+            step.launch(kernel, n, [particles, step.fields[f]["gradient"]], "∇m_b = Σ m_p ∇S_vp (normals)")
+        step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None,
+                                   with_ledger=step.ledger_on), step.nodes,
+                    [step.bundles["contact"], step.m_tiny, state.ledger_buckets],
+                    "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
+    for f, fld in enumerate(step.fields):
+        step.refresh_velocity(fld["v0"], field=f)
+
+
+def build_contact_v1(step: StepBuilder, ps: PlannedStage):
+    """The exchange on v¹, the uncorrected v⁰ back for the gather, the images of both, and the
+    record of the step's contact forces."""
+    model, state, P = step.model, step.state, step.P
+    if step.contact is not None:
+        step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None,
+                                   with_ledger=step.ledger_on), step.nodes,
+                    [step.bundles["contact"], step.m_tiny, state.ledger_buckets], "contact on v¹")
+    kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,
+                               with_walls=bool(model.walls), with_loads=state.grid_fext is not None)
+    for f, fld in enumerate(step.fields):
+        step.launch(kernel, step.nodes,
+                    [fld["nodes"], fld["dv0"], fld["dvc"], fld["dvct"], fld["dvw"], fld["dvwt"], state.dt, P.vec3(*model.config.gravity),
+                     state.ledger_buckets], "v⁰ = p/m back for the gather's Δv; contact and wall work J·v̄")
+    for f, fld in enumerate(step.fields):
+        step.refresh_velocity(fld["v1"], field=f)
+        step.refresh_velocity(fld["v0"], field=f)
+    if step.contact is not None and step.ledger_on:
+        step.launch(S.make_contact_record(P), step.contact.n_fields,
+                    [state.contact_impulse, state.dt, state.contact_rows, state.ledger_row],
+                    "contact force on each body")
+    elif step.contact is not None:
+        step.memset(state.contact_impulse, "clear the contact impulses")
 
 
 def build_ledger_reduce(step: StepBuilder, ps: PlannedStage):
@@ -296,6 +394,8 @@ BUILDERS = {
     "g2p_stress": build_g2p_stress,
     "remap": build_remap,
     "loads": build_loads,
+    "contact_v0": build_contact_v0,
+    "contact_v1": build_contact_v1,
     "ledger_reduce": build_ledger_reduce,
     "clock": build_clock,
 }
@@ -314,6 +414,8 @@ class Plan:
         self.stages = fuse_stages(model.scheme, model.config.fuse)
         if model.loads:
             self.stages = with_loads(self.stages)
+        if model.corrects:
+            self.stages = with_contact(self.stages)
         self.steps = [self._build(model, state, parity) for parity in (0, 1)]
         self._calls = [[launch.call for launch in launches] for launches in self.steps]  # built once, not per step
 

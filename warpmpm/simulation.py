@@ -76,6 +76,8 @@ class Simulation:
         boundaries: further :class:`~warpmpm.boundaries.GridBoundary` objects.
         loads: :class:`~warpmpm.loads.PointLoad`, :class:`~warpmpm.loads.Traction` or
             :class:`~warpmpm.loads.Pressure` objects (their work is booked in the ledger).
+        contact: a :class:`~warpmpm.contact.Contact`: one velocity field a body (or group) and
+            frictional contact between them (:mod:`warpmpm.contact`); None: one shared field.
 
     Attributes:
         model, state, plan: the scene's static description, its changing state and the
@@ -86,8 +88,8 @@ class Simulation:
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig(), boundaries=(),
-                 loads=()):
-        self.model = Model(grid, bodies, config, boundaries, loads)
+                 loads=(), contact=None):
+        self.model = Model(grid, bodies, config, boundaries, loads, contact)
         for message in self.model.stability_risks():
             warnings.warn(message, StabilityWarning, stacklevel=2)
         self.state = State(self.model)
@@ -300,6 +302,39 @@ class Simulation:
             out = {k: a[order] for k, a in out.items()}
         out["body"] = body
         return out
+
+    def contact_forces(self) -> np.ndarray:
+        """The contact force on each body's field (or group's), per step: shape (steps, fields,
+        3), float64 (force units; Σ of the exchange's impulses m_b δ_b over the nodes, / Δt).
+        Opposite forces on two bodies in contact; zero in steps without contact. Needs contact
+        and the ledger (``SolverConfig(energy=True)``), which carries these rows."""
+        state = self.state
+        if self.model.contact is None:
+            raise RuntimeError("contact is off: build the Simulation with contact=Contact(...)")
+        if state.contact_rows is None:
+            raise RuntimeError("contact forces are recorded with the ledger: build the Simulation with "
+                               "SolverConfig(energy=True)")
+        state.flush_ledger()
+        chunks = state.contact_forces_host
+        n = self.model.contact.n_fields
+        return np.concatenate(chunks) if chunks else np.zeros((0, n, 3))
+
+    def contact_flags(self) -> np.ndarray | None:
+        """Each particle's contact flag (n,), int32, in the original order: 1 where a node of its
+        stencil took a contact or friction-wall correction in the last step. None when the
+        scene has neither contact nor walls."""
+        state, model = self.state, self.model
+        if state.contact_flag is None:
+            return None
+        st = state.particles
+        out = wp.zeros(st.n, dtype=wp.int32, device=model.device)
+        P = model.precision
+        wp.launch(S.make_contact_particles(P, model.shape), st.n,
+                  [st.positions, state.contact_flag.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
+                   wp.vec3i(*model.nodes), out], device=model.device)
+        flags = out.numpy()
+        order = state.original_order()
+        return flags if order is None else flags[order]
 
     def particle_energy_error(self) -> np.ndarray:
         """Each particle's share of the cumulative total energy error (Eq. 17), (n,), float64,

@@ -53,13 +53,38 @@ class State:
         self.mass_initial = st.mass.numpy().copy()  # original order: a checkpoint's fit check
         nodes = model.nodes
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
-        if self.grid_packed is None:
+        self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
+        self.contact_dv0 = self.contact_flag = self.contact_impulse = self.contact_rows = None
+        self.contact_dvc = self.contact_dvw = self.contact_dvct = self.contact_dvwt = None
+        self.contact_forces_host: list = []
+        setup = model.contact
+        if setup is not None:
+            # one field a body (or group), stacked: field b is the view [b] of each array
+            F = setup.n_fields
+            self.contact_m = wp.zeros((F, *nodes), dtype=P.scalar, device=dev)
+            self.contact_v0, self.contact_v1, self.contact_grad, self.contact_dv0, self.contact_dvc, self.contact_dvct = (
+                wp.zeros((F, *nodes), dtype=P.vec3, device=dev) for _ in range(6))
+            self.contact_vt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
+            self.contact_impulse = wp.zeros((F, 3), dtype=wp.float64, device=dev)
+            self.grid_m, self.grid_v0, self.grid_v1 = self.contact_m[0], self.contact_v0[0], self.contact_v1[0]
+            self.grid_vt = self.contact_vt[0] if self.contact_vt is not None else None
+        elif self.grid_packed is None:
             self.grid_m = wp.zeros(nodes, dtype=P.scalar, device=dev)
             self.grid_v0 = wp.zeros(nodes, dtype=P.vec3, device=dev)
             self.grid_v1 = wp.zeros(nodes, dtype=P.vec3, device=dev)
         else:
             self.grid_m, self.grid_v0, self.grid_v1 = self._packed_views(nodes, self.grid_packed.strides[:3])
-        self.grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
+        if setup is None:
+            self.grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
+        if model.corrects:
+            # nodes that took a correction in the last step (the particles' contact flag)
+            self.contact_flag = wp.zeros(nodes, dtype=wp.int32, device=dev)
+            if setup is None:  # friction walls on the one field: its corrections of v⁰
+                self.contact_dv0 = wp.zeros((1, *nodes), dtype=P.vec3, device=dev)
+            if model.walls:  # the walls' corrections of v⁰ and v¹, per field
+                F = setup.n_fields if setup is not None else 1
+                self.contact_dvw = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
+                self.contact_dvwt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
         # the loads' node forces, and per load its base particle forces and time table
         self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads else None
         self.load_forces = [wp.array(f, dtype=P.vec3, device=dev) for f in model.load_forces]
@@ -96,6 +121,8 @@ class State:
             self.ledger_row = wp.zeros(1, dtype=wp.int32, device=dev)
             self.ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
             self.ledger = EnergyLedger(model.scheme.name, self._initial_energy(), cfg.transfer, cfg.alpha)
+            if setup is not None:  # the contact force on each field, a row per step beside the ledger's
+                self.contact_rows = wp.zeros((int(cfg.ledger_chunk), setup.n_fields, 3), dtype=wp.float64, device=dev)
         self.pending = 0
 
         self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces)
@@ -178,7 +205,47 @@ class State:
             out["remap"] = view(flat[0], self.grid_vt.flatten(), None)
         if self.grid_fext is not None:
             out["loads"] = view(None, None, self.grid_fext.flatten())
+        out["fields"] = self._field_bundles(out, view)
+        if model.contact is not None:
+            def body_particles(parity, start, count):
+                sl = slice(start, start + count)
+                e = self.energy_p[sl] if self.energy_p is not None else None
+                aff = self.affine[sl] if self.affine is not None else None
+                return S.particles_bundle(P, st.x[parity][sl], st.v[sl], st.mass[sl], st.volume[sl], st.stress[sl],
+                                          aff, e, x_new=st.x[1 - parity][sl])
+
+            out["bodies"] = [[body_particles(parity, *r) for r in st.ranges] for parity in (0, 1)]
+            out["contact"] = S.contact_fields(P, self.contact_m, self.contact_v0, self.contact_v1, self.contact_grad,
+                                              self.contact_dv0, self.contact_dvc, self.contact_dvct, model.contact.kind, model.contact.mu,
+                                              self.contact_impulse, self.contact_flag, self.bc_mask)
         return out
+
+    def _field_bundles(self, out, view) -> list[dict]:
+        """Per velocity field (one without contact; one a body or group with it): its 3D arrays
+        ``m``, ``v0``, ``v1``, ``vt``, ``dv0``, ``grad`` and its kernels' bundles ``grid`` (flat
+        view), ``flat_v1``, ``remap``, ``nodes`` and ``gradient`` (the grid view of ``grad``)."""
+        model = self.model
+        P = model.precision
+        if model.contact is None:
+            dv0 = self.contact_dv0[0] if self.contact_dv0 is not None else None
+            dvw = self.contact_dvw[0] if self.contact_dvw is not None else None
+            dvwt = self.contact_dvwt[0] if self.contact_dvwt is not None else None
+            return [dict(m=self.grid_m, v0=self.grid_v0, v1=self.grid_v1, vt=self.grid_vt, dv0=dv0, dvc=None, dvct=None,
+                         dvw=dvw, dvwt=dvwt, grad=None,
+                         grid=out["grid"], flat_v1=out["flat_v1"], remap=out.get("remap"), nodes=out["nodes"])]
+        fields = []
+        for b in range(model.contact.n_fields):
+            m, v0, v1, grad = self.contact_m[b], self.contact_v0[b], self.contact_v1[b], self.contact_grad[b]
+            vt = self.contact_vt[b] if self.contact_vt is not None else None
+            flat = [a.flatten() for a in (m, v0, v1)]
+            fields.append(dict(
+                m=m, v0=v0, v1=v1, vt=vt, dv0=self.contact_dv0[b], dvc=self.contact_dvc[b], dvct=self.contact_dvct[b],
+                dvw=self.contact_dvw[b] if self.contact_dvw is not None else None,
+                dvwt=self.contact_dvwt[b] if self.contact_dvwt is not None else None, grad=grad, grid=view(*flat), flat_v1=flat[2],
+                remap=view(flat[0], vt.flatten(), None) if vt is not None else None,
+                nodes=S.grid_nodes(P, m, v0, v1, vt, self.bc_mask, self.bc_vel, None),
+                gradient=view(None, grad.flatten(), None)))
+        return fields
 
     def __getattr__(self, name):
         # the particle arrays read as the state's own (``state.n``, ``state.positions``,
@@ -202,7 +269,12 @@ class State:
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
         grid = [self.grid_packed] if self.grid_packed is not None else [self.grid_m, self.grid_v0, self.grid_v1]
-        arrays = grid + [self.grid_vt, self.grid_fext, *self.load_forces, *(a for t in self.load_tables for a in t),
+        grid.append(self.grid_vt)
+        if self.contact_m is not None:
+            grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
+        arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
+                         self.contact_flag, self.contact_impulse, self.contact_rows,
+                         self.grid_fext, *self.load_forces, *(a for t in self.load_tables for a in t),
                          self.bc_mask, self.bc_vel, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]
@@ -227,6 +299,8 @@ class State:
             return
         rows = self.ledger_rows.numpy()[: self.pending].copy()
         self.ledger.append(rows)
+        if self.contact_rows is not None:
+            self.contact_forces_host.append(self.contact_rows.numpy()[: self.pending].copy())
         self.ledger_rows.zero_()
         self.ledger_row.zero_()
         self.pending = 0

@@ -10,6 +10,7 @@ builds only the kernels its plan launches.
 :mod:`.stress`         strain increments (Eqs. 7, 14) and the material update (Eqs. 8, 15)
 :mod:`.boundaries`     ghost-layer folds, periodic faces, prescribed components
 :mod:`.ledger`         the ledger's reduction, MUSL's term and the end-of-step clock
+:mod:`.contact`        per-body fields' mass gradients, the contact exchange, friction walls
 :mod:`.common`         status slots, argument bundles (``wp.struct``), stencil helpers
 =====================  ==========================================================================
 
@@ -25,6 +26,8 @@ from .common import (STATUS_FIRST_NONFINITE, STATUS_FIRST_OUT, STATUS_FIRST_RUNA
                      STATUS_SIZE, TRANSFERS, fold_fields, fold_fields_struct, grid_nodes, grid_nodes_struct, grid_view,
                      grid_view_struct, particles_bundle, particles_struct,
                      step_context, step_struct)
+from .contact import (contact_fields, contact_fields_struct, make_contact, make_contact_particles,
+                      make_contact_record, make_mass_gradient, make_restore_v0, make_wall)
 from .g2p import make_g2p, make_g2p_stress
 from .grid import make_grid_update, make_grid_velocity
 from .ledger import make_clock, make_ledger_reduce, make_ledger_remap
@@ -38,5 +41,6 @@ __all__ = [
     "make_affine_from_gradient", "make_clock", "make_fold", "make_g2p", "make_g2p_stress", "make_grid_update",
     "make_grid_velocity", "make_ledger_reduce", "make_load_scatter", "make_ledger_remap", "make_p2g", "make_p2g_force",
     "make_periodic_fold", "make_periodic_unfold", "make_stress_update", "make_unfold", "make_wrap_positions",
-    "packed_views",
+    "packed_views", "contact_fields", "contact_fields_struct", "make_contact", "make_contact_particles",
+    "make_contact_record", "make_mass_gradient", "make_restore_v0", "make_wall",
 ]

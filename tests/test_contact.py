@@ -1,0 +1,211 @@
+"""Multi-body contact and friction walls (warpmpm.contact): closed-form sliding, momentum,
+separation, the energy ledger with contact on, and refused input."""
+
+import numpy as np
+import pytest
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.config import PhysicsConfig, RunConfig
+
+G = 9.81
+THETA = np.radians(30.0)
+
+
+def _config(device, scheme="MUSL", gravity=(0.0, 0.0, 0.0), energy=True, shape="linear"):
+    return mpm.SolverConfig(physics=PhysicsConfig(scheme=scheme, precision="float64", cfl=0.3, gravity=gravity,
+                                                  shape_function=shape),
+                            run=RunConfig(energy=energy), device=device)
+
+
+def _slab_stress(top, mu):
+    """The stress of a block sliding (or sticking) on a plane inclined at THETA, in the frame
+    of the plane (density 1): σ_yy = −g cosθ (top − y), σ_xy = g μ_eff cosθ (top − y), so the
+    block starts in the equilibrium of its steady motion and no settling wave perturbs the
+    normal force."""
+    mu_eff = min(mu, np.tan(THETA))
+
+    def stress(x):
+        h = top - x[:, 1]
+        out = np.zeros((len(x), 3, 3))
+        out[:, 1, 1] = -G * np.cos(THETA) * h
+        out[:, 0, 1] = out[:, 1, 0] = G * mu_eff * np.cos(THETA) * h
+        return out
+
+    return stress
+
+
+def _incline(device, mu, body_body, duration=0.3):
+    """Mean x displacement of the block after ``duration`` under tilted gravity, and ½ g
+    (sinθ − μ cosθ) t² at the simulated time (0 when it sticks)."""
+    mat = Hypoelastic(E=2e4, nu=0.3)
+    gravity = (G * np.sin(THETA), -G * np.cos(THETA), 0.0)
+    if body_body:
+        grid = mpm.Grid(0.1, (16, 6, 4), boundaries={"y-": "fixed"})
+        base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), mat, density=1.0, name="base")
+        block = mpm.Body(mpm.Box((0.2, 0.2, 0.1), (0.6, 0.4, 0.3)), mat, density=1.0, name="block",
+                         stress=_slab_stress(0.4, mu))
+        bodies, walls = [base, block], []
+        contact = mpm.Contact("coulomb", mu=mu) if mu > 0 else mpm.Contact("frictionless")
+    else:
+        grid = mpm.Grid(0.1, (16, 4, 4))
+        block = mpm.Body(mpm.Box((0.2, 0.0, 0.1), (0.6, 0.2, 0.3)), mat, density=1.0, name="block",
+                         stress=_slab_stress(0.2, mu))
+        bodies, walls, contact = [block], [mpm.FrictionWall("y-", mu=mu)], None
+    sim = mpm.Simulation(grid, bodies, _config(device, gravity=gravity), boundaries=walls, contact=contact)
+    p0 = sim.particles()
+    sel = p0["body"] == len(bodies) - 1
+    sim.run(int(round(duration / sim.dt)))
+    x = sim.particles()["x"]
+    t = sim.time
+    exact = 0.5 * G * max(np.sin(THETA) - mu * np.cos(THETA), 0.0) * t * t
+    return float(np.mean(x[sel, 0] - p0["x"][sel, 0])), exact, sim
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.2, 0.4])
+def test_a_block_slides_down_a_friction_wall_by_the_coulomb_law(device, mu):
+    got, exact, sim = _incline(device, mu, body_body=False)
+    assert got == pytest.approx(exact, rel=0.02)
+    t = sim.ledger.terms()
+    if mu == 0.0:
+        assert np.all(t["wall_friction"] == 0.0)
+    else:  # friction dissipates about μ N times the distance slid (measured at the contact nodes)
+        assert np.all(t["wall_friction"] >= -1e-9 * np.max(t["wall_friction"]))
+        work = mu * G * np.cos(THETA) * float(np.sum(sim.particles()["mass"])) * got
+        assert t["cum_friction"][-1] == pytest.approx(work, rel=0.1)
+
+
+def test_a_block_sticks_on_a_friction_wall_when_mu_exceeds_tan_theta(device):
+    sliding, _, _ = _incline(device, 0.0, body_body=False)
+    stuck, exact, _ = _incline(device, 0.7, body_body=False)
+    assert exact == 0.0
+    assert abs(stuck) < 0.01 * sliding
+
+
+@pytest.mark.parametrize("mu, rel", [(0.0, 0.02), (0.2, 0.02), (0.4, 0.05)])
+def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu, rel):
+    # body-body contact: the base's own elastic response perturbs the normal force a little more
+    # than a rigid wall does, most where friction is largest
+    got, exact, sim = _incline(device, mu, body_body=True)
+    assert got == pytest.approx(exact, rel=rel)
+    forces = sim.contact_forces()
+    np.testing.assert_allclose(forces[:, 0], -forces[:, 1], rtol=0, atol=1e-12 * np.max(np.abs(forces)))
+
+
+def _spheres(device, scheme="MUSL", contact=mpm.Contact("frictionless"), offset=0.0, steps=300, dx=0.1, gap=0.3):
+    r = 0.3
+    n = int(round(2.4 / dx))
+    grid = mpm.Grid(dx, (n, n // 2, n // 2))
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    c = 0.6
+    a = mpm.Body(mpm.Sphere((1.2 - r - gap / 2, c - offset, c), r), mat, density=1.0, velocity=(0.5, 0, 0), name="a")
+    b = mpm.Body(mpm.Sphere((1.2 + r + gap / 2, c + offset, c), r), mat, density=1.0, velocity=(-0.5, 0, 0), name="b")
+    # USL and USAVG take strain increments from v¹ straight off the nodes: with the linear hat
+    # they run away where nodes of tiny mass appear (paper, after Eq. 14), so they use uGIMP
+    shape = "linear" if scheme in ("USF", "MUSL") else "ugimp"
+    sim = mpm.Simulation(grid, [a, b], _config(device, scheme, shape=shape), contact=contact)
+    sim.run(steps)
+    return sim
+
+
+@pytest.mark.parametrize("scheme", ["USF", "USL", "MUSL", "USAVG"])
+def test_two_spheres_bounce_apart_conserving_momentum_and_closing_the_ledger(device, scheme):
+    sim = _spheres(device, scheme)
+    p = sim.particles()
+    a, b = p["body"] == 0, p["body"] == 1
+    va, vb = p["v"][a, 0].mean(), p["v"][b, 0].mean()
+    assert va < 0.0 < vb  # they separate: each has turned back
+    assert p["x"][b, 0].min() > p["x"][a, 0].max()  # and do not overlap
+    t = sim.ledger.terms()
+    e0 = sim.ledger.energy_initial
+    mom = np.stack([t["momentum_x"], t["momentum_y"], t["momentum_z"]], axis=1)
+    p_scale = 0.5 * float(np.sum(p["mass"][a]))
+    # zero total momentum, to round-off; uGIMP's far stencil tails make nodes of a body's field
+    # lighter than the tiny-mass guard (mass_tolerance), whose forces the node update drops
+    assert np.max(np.abs(mom)) < (1e-12 if scheme in ("USF", "MUSL") else 1e-7) * p_scale
+    balance = t["kinetic"] + t["strain"] - (e0 + t["cum_work"] + t["cum_error"])
+    assert np.max(np.abs(balance)) < 1e-10 * e0
+    assert np.max(np.abs(t["interpolation_eq24"] - t["interpolation"])) < 1e-10 * e0  # Eq. 24 per field
+    assert np.max(np.abs(t["dke_grid_eq34"] + t["work"] - t["dke_grid"])) < 1e-10 * e0  # Eq. 34 with J·v̄
+    assert np.all(t["contact_friction"] == 0.0)
+    assert t["cum_contact"][-1] < 0.0  # the exchange takes energy out
+    forces = sim.contact_forces()
+    assert forces.shape == (sim.steps, 2, 3) and np.max(np.abs(forces[:, 0, 0])) > 0.0
+    flags = sim.contact_flags()
+    assert flags.shape == (len(p["x"]),) and set(np.unique(flags)) <= {0, 1}
+
+
+def test_one_shared_field_welds_where_contact_lets_them_go(device):
+    # with contact off the spheres share one field; their relative velocity there is zero
+    sim = _spheres(device, contact=None, steps=60)
+    assert sim.model.contact is None and sim.state.contact_flag is None
+    assert "contact_v0" not in [ps.kind for ps in sim.plan.stages]
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.4])
+def test_an_oblique_impact_dissipates_by_friction_only_when_mu_is_positive(device, mu):
+    law = mpm.ContactLaw("coulomb", mu) if mu > 0 else "frictionless"
+    sim = _spheres(device, contact=mpm.Contact(law), offset=0.2, steps=200)
+    t = sim.ledger.terms()
+    if mu == 0.0:
+        assert t["cum_friction"][-1] == 0.0
+    else:
+        assert t["cum_friction"][-1] > 1e-3 * sim.ledger.energy_initial
+        # the slip impulse's work against the step's mean velocity: positive but where a slip
+        # turns round within a step (a few steps, a part in 10⁶ of the whole)
+        f = t["contact_friction"]
+        assert -np.sum(f[f < 0]) < 1e-6 * np.sum(f)
+    balance = t["kinetic"] + t["strain"] - (sim.ledger.energy_initial + t["cum_work"] + t["cum_error"])
+    assert np.max(np.abs(balance)) < 1e-10 * sim.ledger.energy_initial
+
+
+def test_bodies_that_never_touch_move_bit_for_bit_as_with_one_field(device):
+    off = _spheres(device, contact=None, gap=0.9, steps=40)
+    on = _spheres(device, gap=0.9, steps=40)
+    for key in ("x", "v", "stress", "volume"):
+        np.testing.assert_array_equal(on.particles()[key], off.particles()[key])
+    assert np.all(on.contact_forces() == 0.0)
+
+
+def test_a_friction_wall_inside_the_domain_on_a_node_plane(device):
+    mat = Hypoelastic(E=2e4, nu=0.3)
+    grid = mpm.Grid(0.1, (6, 8, 6))
+    block = mpm.Body(mpm.Box((0.2, 0.3, 0.2), (0.4, 0.5, 0.4)), mat, density=1.0, velocity=(0, -1.0, 0), name="b")
+    wall = mpm.FrictionWall(axis="y", at=0.3, side="+", mu=0.5)
+    sim = mpm.Simulation(grid, [block], _config(device), boundaries=[wall])
+    sim.run(100)
+    assert sim.particles()["x"][:, 1].min() > 0.25  # held at the plane (within half a cell)
+    t = sim.ledger.terms()
+    assert t["cum_contact"][-1] < 0.0
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: mpm.Contact("coulomb", mu=-0.1), "Contact.mu"),
+    (lambda: mpm.ContactLaw("coulomb", mu=float("nan")), "ContactLaw.mu"),
+    (lambda: mpm.Contact("sticky"), "unknown"),
+    (lambda: mpm.ContactLaw("glue"), "ContactLaw.kind"),
+    (lambda: mpm.Contact("frictionless", mu=0.3), "coulomb"),
+    (lambda: mpm.FrictionWall("y-", mu=-1.0), "FrictionWall.mu"),
+    (lambda: mpm.FrictionWall("w-"), "FrictionWall.face"),
+    (lambda: mpm.FrictionWall(axis="y", at=0.3, side="up"), "FrictionWall.side"),
+])
+def test_bad_contact_input_is_refused_naming_the_parameter(make, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        make()
+
+
+def test_contact_with_one_body_or_unknown_names_is_refused():
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    grid = mpm.Grid(0.1, (6, 6, 6))
+    one = [mpm.Body(mpm.Box((0.2, 0.2, 0.2), (0.4, 0.4, 0.4)), mat, density=1.0, name="a")]
+    with pytest.raises(ValueError, match="at least two bodies"):
+        mpm.Simulation(grid, one, _config("cpu"), contact=mpm.Contact())
+    two = one + [mpm.Body(mpm.Box((0.2, 0.2, 0.4), (0.4, 0.4, 0.5)), mat, density=1.0, name="b")]
+    with pytest.raises(ValueError, match="at least two bodies"):
+        mpm.Simulation(grid, two, _config("cpu"), contact=mpm.Contact(groups={"all": ["a", "b"]}))
+    with pytest.raises(ValueError, match="'c'"):
+        mpm.Simulation(grid, two, _config("cpu"), contact=mpm.Contact(pairs={("a", "c"): "no_slip"}))
+    with pytest.raises(ValueError, match="node plane"):
+        mpm.Simulation(grid, two, _config("cpu"), boundaries=[mpm.FrictionWall(axis="z", at=0.25, side="+")])
+    with pytest.raises(TypeError, match="Contact"):
+        mpm.Simulation(grid, two, _config("cpu"), contact="frictionless")

@@ -1,0 +1,407 @@
+"""Contact stages (Bardenhagen et al., CMAME 2000 and CMES 2001; :mod:`warpmpm.contact` has the
+algorithm and the energy derivation): the scatter of each field's mass gradient (the normals),
+the exchange between per-body fields at nodes shared by two or more, the friction wall, the
+restoration of the uncorrected v⁰ for the gather, the per-step record of the contact forces and
+the particles' contact flag.
+
+Per-body fields are stacked along a leading axis: ``m`` (fields, *nodes), ``v0``, ``v1``,
+``grad``, ``dv0`` (fields, *nodes) vec3, so one launch over the nodes sees every field there.
+"""
+
+import functools
+
+import warp as wp
+
+from .. import energy as E
+from ..precision import Precision
+from ..shape import ShapeFunction
+from .common import (KERNEL_OPTIONS, axis_weights_func, grid_nodes_struct, grid_view_struct, node_index,
+                     particles_struct, stencil_helpers, stencil_node, weight_gradient_func)
+from .ledger import ledger_add, node_bucket
+from .p2g import _grid_add_funcs
+
+__all__ = ["contact_fields_struct", "contact_fields", "make_mass_gradient", "make_contact", "make_restore_v0", "make_wall",
+           "make_contact_record", "make_contact_particles", "law_func"]
+
+NO_SLIP, FRICTIONLESS, COULOMB = 0, 1, 2
+
+
+@functools.cache
+def contact_fields_struct(prec: Precision):
+    """The stacked per-field node arrays of the exchange: ``m`` (fields, *nodes) masses, ``v0``
+    and ``v1`` velocities, ``grad`` mass gradients Σ_p m_p ∇S_vp (mass/length), ``dv0`` the
+    corrections of v⁰ so far this step, ``dvc`` the contact's corrections of v⁰ and v¹ and ``dvct`` their slip parts; ``kind`` and ``mu`` (fields, fields) the pair laws
+    (codes of :data:`warpmpm.contact.LAWS`) and friction coefficients; ``impulse`` (fields, 3)
+    float64 the step's contact impulse on each field (force × time); ``flag`` (*nodes) int32, 1
+    where a correction acted this step; ``bc_mask`` the prescribed components (empty without)."""
+    s, v = prec.scalar, prec.vec3
+    cls = type(f"ContactFields_{prec.name}", (), {"__annotations__": {
+        "m": wp.array4d(dtype=s), "v0": wp.array4d(dtype=v), "v1": wp.array4d(dtype=v),
+        "grad": wp.array4d(dtype=v), "dv0": wp.array4d(dtype=v), "dvc": wp.array4d(dtype=v), "dvct": wp.array4d(dtype=v), "kind": wp.array2d(dtype=wp.int32),
+        "mu": wp.array2d(dtype=s), "impulse": wp.array2d(dtype=wp.float64), "flag": wp.array3d(dtype=wp.int32),
+        "bc_mask": wp.array3d(dtype=wp.int32)}, "__module__": __name__, "__doc__": contact_fields_struct.__doc__})
+    return wp.struct(cls)
+
+
+def contact_fields(prec: Precision, m, v0, v1, grad, dv0, dvc, dvct, kind, mu, impulse, flag, bc_mask=None):
+    """A :func:`contact_fields_struct` of these arrays (``kind``, ``mu``: numpy (fields,
+    fields) tables, copied to the device of ``m``)."""
+    c = contact_fields_struct(prec)()
+    c.m, c.v0, c.v1, c.grad, c.dv0, c.dvc, c.dvct = m, v0, v1, grad, dv0, dvc, dvct
+    c.impulse, c.flag = impulse, flag
+    c.kind = wp.array(kind, dtype=wp.int32, device=m.device)
+    c.mu = wp.array(mu, dtype=prec.scalar, device=m.device)
+    if bc_mask is not None:
+        c.bc_mask = bc_mask
+    return c
+
+
+@functools.cache
+def law_func(prec: Precision):
+    """``wp.func`` law(w, n, kind, mu) -> (δ, δ_slip): the velocity correction δ of a body whose
+    velocity relative to the other side is ``w``, outward unit normal ``n``, and its tangential
+    part where the body slips (the Coulomb friction's; zero where it sticks, a sticking
+    exchange being inelastic like the normal one, and for the other laws). Zero unless the body
+    approaches (w·n > 0): separation is free."""
+    scalar, vec3 = prec.scalar, prec.vec3
+
+    @wp.func
+    def law(w: vec3, n: vec3, kind: int, mu: scalar):
+        wn = wp.dot(w, n)
+        delta = vec3()
+        tangential = vec3()
+        if wn > scalar(0.0):
+            wt = w - wn * n
+            dt = vec3()
+            if kind == NO_SLIP:
+                dt = -wt
+            if kind == COULOMB:
+                st = wp.length(wt)
+                if mu * wn >= st:
+                    dt = -wt  # stick
+                else:
+                    dt = -(mu * wn / st) * wt  # slip
+                    tangential = dt
+            delta = -wn * n + dt
+        return delta, tangential
+
+    return law
+
+
+@functools.cache
+def make_mass_gradient(prec: Precision, shape: ShapeFunction):
+    """Scatter of a body's mass gradient ∇m_v = Σ_p m_p ∇S_vp (mass/length) into ``G.v0`` (the
+    field's ``grad``, flat). Kernel ``mass_gradient(P, G)`` over the body's particles."""
+    S = shape.stencil
+    stencil_base, stencil_inside = stencil_helpers(prec, shape)
+    axis_weights = axis_weights_func(prec, shape, True)
+    weight_gradient = weight_gradient_func(prec, S)
+    _, grid_add_vec3 = _grid_add_funcs(prec)
+    Particles, GridView = particles_struct(prec), grid_view_struct(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def mass_gradient(P: Particles, G: GridView):
+        p = wp.tid()
+        xg, b = stencil_base(P.x[p], G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            return
+        mp = P.m[p]
+        base = node_index(b, G.nodes)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    grid_add_vec3(G.v0, stencil_node(base, a, c, d, G.nodes),
+                                  mp * weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d))
+
+    return mass_gradient
+
+
+@functools.cache
+def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, with_ledger: bool):
+    """The exchange between fields at every node where two or more have mass above ``m_tiny``
+    (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient, approach w_b·n_b > 0 with
+    w_b = v_b − v_cm, the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
+    accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
+    tangential parts to ``dvct``), from which :func:`make_restore_v0` books the contact work and
+    friction. Kernel ``contact(C, m_tiny, ledger)``
+    over the padded grid's nodes."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    F = int(n_fields)
+    law = law_func(prec)
+    f64 = wp.float64
+    Fields = contact_fields_struct(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def contact(C: Fields, m_tiny: scalar, ledger: wp.array2d(dtype=wp.float64)):
+        i, j, k = wp.tid()
+        mass = scalar(0.0)
+        mom = vec3()
+        count = int(0)
+        h1 = int(-1)  # heaviest field at the node, then the second
+        h2 = int(-1)
+        m1 = scalar(0.0)
+        m2 = scalar(0.0)
+        for b in range(F):
+            m = C.m[b, i, j, k]
+            if m > m_tiny:
+                count += 1
+                mass += m
+                if wp.static(level == 0):
+                    mom += m * C.v0[b, i, j, k]
+                else:
+                    mom += m * C.v1[b, i, j, k]
+                if m > m1:
+                    h2 = h1
+                    m2 = m1
+                    h1 = b
+                    m1 = m
+                elif m > m2:
+                    h2 = b
+                    m2 = m
+        if count < 2:
+            return
+        vcm = mom / mass
+        # the heaviest field's outward normal (its mass gradient is the best resolved at the
+        # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
+        gh = C.grad[h1, i, j, k]
+        lh = wp.length(gh)
+        if lh == scalar(0.0):
+            return
+        nh = gh / lh
+        mask = int(0)
+        if wp.static(has_bc):
+            mask = C.bc_mask[i, j, k]
+        # first pass: the node's residual impulse Σ m_b δ_b (zero to round-off for two fields)
+        resid = vec3()
+        acted = int(0)
+        for b in range(F):
+            m = C.m[b, i, j, k]
+            if m > m_tiny:
+                v = C.v0[b, i, j, k]
+                if wp.static(level == 1):
+                    v = C.v1[b, i, j, k]
+                other = h1
+                nb = -nh
+                if b == h1:
+                    other = h2
+                    nb = nh
+                d, dtan = law(v - vcm, nb, C.kind[b, other], C.mu[b, other])
+                for c in range(3):
+                    if (mask >> c) & 1:
+                        d[c] = scalar(0.0)
+                if wp.length_sq(d) > scalar(0.0):
+                    acted = 1
+                resid += m * d
+        if acted == 0:
+            return
+        C.flag[i, j, k] = 1
+        fix = resid / mass
+        for b in range(F):
+            m = C.m[b, i, j, k]
+            if m > m_tiny:
+                v = C.v0[b, i, j, k]
+                if wp.static(level == 1):
+                    v = C.v1[b, i, j, k]
+                other = h1
+                nb = -nh
+                if b == h1:
+                    other = h2
+                    nb = nh
+                d, dtan = law(v - vcm, nb, C.kind[b, other], C.mu[b, other])
+                for c in range(3):
+                    if (mask >> c) & 1:
+                        d[c] = scalar(0.0)
+                        dtan[c] = scalar(0.0)
+                d = d - fix
+                if wp.static(level == 0):
+                    C.v0[b, i, j, k] = v + d
+                    C.dv0[b, i, j, k] = C.dv0[b, i, j, k] + d
+                else:
+                    C.v1[b, i, j, k] = v + d
+                C.dvc[b, i, j, k] = C.dvc[b, i, j, k] + d
+                C.dvct[b, i, j, k] = C.dvct[b, i, j, k] + dtan
+                J = m * d
+                for c in range(3):
+                    wp.atomic_add(C.impulse, b, c, f64(J[c]))
+
+    return contact
+
+
+@functools.cache
+def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, with_walls: bool,
+                    with_loads: bool = False):
+    """After the step's last correction of v¹, on one field: the uncorrected v⁰ = v⁰_c − δ⁰
+    (``dv0``) back into ``N.v0``, so the gather's FLIP increment Δv = v¹ − v⁰ carries every
+    correction to the particles, and the corrections' arrays cleared for the next step.
+
+    Ledger (:mod:`warpmpm.contact`): with δ¹ = δ_c + δ_w − δ⁰ the corrections of v¹ (``dvc``
+    the contact's, ``dvw`` the walls', each of v⁰ and v¹), the grid terms that the node update
+    booked with v⁰_c and the uncorrected v¹ = v¹_c − δ¹ are moved to the velocities the gather
+    uses (``ke_grid0``, ``ke_grid1``, ``grid_dv2``, the body force's ``w_ext`` and ``g_ext``
+    with the mean velocity v̄ = ½(v⁰ + v¹_c)), and the impulses J = m δ do the work J·v̄
+    (``contact_work``, ``wall_work``). Then ΔKE_grid = Σ f·v̄ Δt + W exactly, which is Eq. 34's
+    form of the gather. The tangential parts' work, negated, is the friction (``contact_friction``
+    from ``dvct``, ``wall_friction`` from ``dvwt``): with two fields the tangential impulses are
+    opposite, so it is −Σ_b J_t,b·(v̄_b − v̄_cm), the friction force against the slip. Kernel
+    ``restore_v0(N, dv0, dvc, dvct, dvw, dvwt, dt_arr, gravity, ledger)`` over the padded
+    grid's nodes."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    f64 = wp.float64
+    Nodes = grid_nodes_struct(prec)
+
+    @wp.func
+    def ke(m: scalar, v: vec3):
+        return f64(0.5) * f64(m) * f64(wp.dot(v, v))
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def restore_v0(N: Nodes, dv0: wp.array3d(dtype=vec3), dvc: wp.array3d(dtype=vec3), dvct: wp.array3d(dtype=vec3),
+                   dvw: wp.array3d(dtype=vec3), dvwt: wp.array3d(dtype=vec3), dt_arr: wp.array(dtype=scalar),
+                   gravity: vec3, ledger: wp.array2d(dtype=wp.float64)):
+        i, j, k = wp.tid()
+        d0 = dv0[i, j, k]
+        dc = vec3()
+        dw = vec3()
+        tc = vec3()
+        tw = vec3()
+        if wp.static(with_contact):
+            dc = dvc[i, j, k]
+            tc = dvct[i, j, k]
+        if wp.static(with_walls):
+            dw = dvw[i, j, k]
+            tw = dvwt[i, j, k]
+        if wp.length_sq(d0) + wp.length_sq(dc) + wp.length_sq(dw) == scalar(0.0):
+            return
+        v0c = N.v0[i, j, k]
+        v0 = v0c - d0
+        N.v0[i, j, k] = v0
+        dv0[i, j, k] = vec3()
+        if wp.static(with_contact):
+            dvc[i, j, k] = vec3()
+            dvct[i, j, k] = vec3()
+        if wp.static(with_walls):
+            dvw[i, j, k] = vec3()
+            dvwt[i, j, k] = vec3()
+        if wp.static(with_ledger):
+            m = N.m[i, j, k]
+            dt = dt_arr[0]
+            v1c = N.v1[i, j, k]
+            d1 = dc + dw - d0
+            v1 = v1c - d1
+            fext_dt = (m * dt) * gravity
+            if wp.static(with_loads):
+                fext_dt = fext_dt + dt * N.fext[i, j, k]
+            vbar = scalar(0.5) * (v0 + v1c)
+            r = node_bucket(i, j, k, N.m.shape[1], N.m.shape[2], ledger.shape[0])
+            ledger_add(ledger, r, E.KE_GRID0, ke(m, v0) - ke(m, v0c))
+            ledger_add(ledger, r, E.KE_GRID1, ke(m, v1c) - ke(m, v1))
+            ledger_add(ledger, r, E.GRID_DV2, ke(m, v1c - v0) - ke(m, v1 - v0c))
+            ledger_add(ledger, r, E.W_EXT, f64(scalar(0.5) * wp.dot(fext_dt, d1 - d0)))
+            ledger_add(ledger, r, E.G_EXT, f64(wp.dot(fext_dt, d0 + d1)))
+            if wp.static(with_contact):
+                ledger_add(ledger, r, E.CONTACT_WORK, f64(m) * f64(wp.dot(dc, vbar)))
+                ledger_add(ledger, r, E.CONTACT_FRICTION, -f64(m) * f64(wp.dot(tc, vbar)))
+            if wp.static(with_walls):
+                ledger_add(ledger, r, E.WALL_WORK, f64(m) * f64(wp.dot(dw, vbar)))
+                ledger_add(ledger, r, E.WALL_FRICTION, -f64(m) * f64(wp.dot(tw, vbar)))
+
+    return restore_v0
+
+
+@functools.cache
+def make_wall(prec: Precision, *, level: int, has_bc: bool, with_ledger: bool):
+    """A friction wall at rest on one field's nodes (:class:`warpmpm.contact.FrictionWall`):
+    at each node of the slab (the wall's node plane and beyond it) with mass above ``m_tiny``
+    moving into the wall (v·n > 0, ``normal`` n from the bodies into the wall), the Coulomb
+    correction against v_cm = 0 with friction coefficient ``mu``. ``level`` 0 corrects v⁰ (and
+    adds the correction to ``dv0``), 1 corrects v¹; both add it to ``dvw`` and its tangential
+    part to ``dvwt``, whose work and friction :func:`make_restore_v0` books. Kernel ``wall(N,
+    dv0, dvw, dvwt, flag, axis, start, normal, mu, m_tiny, ledger)`` over the slab (the padded grid's node counts with ``axis`` cut to the
+    slab's layers, the first at ``start``)."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    law = law_func(prec)
+    Nodes = grid_nodes_struct(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def wall(N: Nodes, dv0: wp.array3d(dtype=vec3), dvw: wp.array3d(dtype=vec3), dvwt: wp.array3d(dtype=vec3),
+             flag: wp.array3d(dtype=wp.int32),
+             axis: int, start: int, normal: vec3, mu: scalar, m_tiny: scalar, ledger: wp.array2d(dtype=wp.float64)):
+        i0, j0, k0 = wp.tid()
+        t = wp.vec3i(i0, j0, k0)
+        t[axis] = t[axis] + start
+        i = t[0]
+        j = t[1]
+        k = t[2]
+        m = N.m[i, j, k]
+        if m <= m_tiny:
+            return
+        v = N.v0[i, j, k]
+        if wp.static(level == 1):
+            v = N.v1[i, j, k]
+        d, dtan = law(v, normal, COULOMB, mu)
+        if wp.static(has_bc):
+            mask = N.bc_mask[i, j, k]
+            for c in range(3):
+                if (mask >> c) & 1:
+                    d[c] = scalar(0.0)
+                    dtan[c] = scalar(0.0)
+        if wp.length_sq(d) == scalar(0.0):
+            return
+        flag[i, j, k] = 1
+        if wp.static(level == 0):
+            N.v0[i, j, k] = v + d
+            dv0[i, j, k] = dv0[i, j, k] + d
+        else:
+            N.v1[i, j, k] = v + d
+        dvw[i, j, k] = dvw[i, j, k] + d
+        dvwt[i, j, k] = dvwt[i, j, k] + dtan
+
+    return wall
+
+
+@functools.cache
+def make_contact_record(prec: Precision):
+    """End of a step with contact: the contact force on each field, impulse / Δt (force), into
+    row ``ledger_row[0]`` of ``rows`` (ledger rows, fields, 3), and the impulses cleared.
+    Kernel ``contact_record(impulse, dt_arr, rows, ledger_row)`` over the fields."""
+    scalar = prec.scalar
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def contact_record(impulse: wp.array2d(dtype=wp.float64), dt_arr: wp.array(dtype=scalar),
+                       rows: wp.array3d(dtype=wp.float64), ledger_row: wp.array(dtype=wp.int32)):
+        b = wp.tid()
+        inv_dt = wp.float64(1.0) / wp.float64(dt_arr[0])
+        r = ledger_row[0]
+        for c in range(3):
+            rows[r, b, c] = impulse[b, c] * inv_dt
+            impulse[b, c] = wp.float64(0.0)
+
+    return contact_record
+
+
+@functools.cache
+def make_contact_particles(prec: Precision, shape: ShapeFunction):
+    """Each particle's contact flag: 1 where a node of its stencil (at its current position)
+    took a contact or wall correction in the last step, else 0. Kernel
+    ``contact_particles(x, flag, origin, inv_dx, nodes, out)`` over the particles."""
+    S = shape.stencil
+    stencil_base, stencil_inside = stencil_helpers(prec, shape)
+    vec3, scalar = prec.vec3, prec.scalar
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def contact_particles(x: wp.array(dtype=vec3), flag: wp.array(dtype=wp.int32), origin: vec3, inv_dx: scalar,
+                          nodes: wp.vec3i, out: wp.array(dtype=wp.int32)):
+        p = wp.tid()
+        xg, b = stencil_base(x[p], origin, inv_dx)
+        out[p] = 0
+        if not stencil_inside(xg, nodes):
+            return
+        base = node_index(b, nodes)
+        hit = int(0)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    hit = wp.max(hit, flag[stencil_node(base, a, c, d, nodes)])
+        out[p] = hit
+
+    return contact_particles
