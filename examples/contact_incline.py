@@ -57,7 +57,9 @@ def slide(mu: float, theta_deg: float = 30.0, on_body: bool = False, duration: f
     nx, nz = int(round(1.6 / dx)), int(round(0.4 / dx))
     if on_body:
         grid = mpm.Grid(dx, (nx, int(round(0.6 / dx)), nz), boundaries={"y-": "fixed"})
-        base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), mat, density=1.0, name="base")
+        # ten times stiffer than the block: a "fixed" body whose settling leaves the normal force steady
+        base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), Hypoelastic(E=2e5, nu=0.3), density=1.0,
+                        name="base")
         block = mpm.Body(mpm.Box((0.2, 0.2, 0.1), (0.6, 0.4, 0.3)), mat, density=1.0, name="block",
                          stress=stress_below(0.4))
         bodies, walls = [base, block], []

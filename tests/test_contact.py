@@ -41,8 +41,12 @@ def _incline(device, mu, body_body, duration=0.3):
     mat = Hypoelastic(E=2e4, nu=0.3)
     gravity = (G * np.sin(THETA), -G * np.cos(THETA), 0.0)
     if body_body:
+        # the second body stands on the grid's fixed face, ten times stiffer than the block, so
+        # that its own elastic response (its settling under the block) leaves the normal force
+        # as steady as a wall's
         grid = mpm.Grid(0.1, (16, 6, 4), boundaries={"y-": "fixed"})
-        base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), mat, density=1.0, name="base")
+        base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), Hypoelastic(E=2e5, nu=0.3), density=1.0,
+                        name="base")
         block = mpm.Body(mpm.Box((0.2, 0.2, 0.1), (0.6, 0.4, 0.3)), mat, density=1.0, name="block",
                          stress=_slab_stress(0.4, mu))
         bodies, walls = [base, block], []
@@ -82,12 +86,13 @@ def test_a_block_sticks_on_a_friction_wall_when_mu_exceeds_tan_theta(device):
     assert abs(stuck) < 0.01 * sliding
 
 
-@pytest.mark.parametrize("mu, rel", [(0.0, 0.02), (0.2, 0.02), (0.4, 0.05)])
-def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu, rel):
-    # body-body contact: the base's own elastic response perturbs the normal force a little more
-    # than a rigid wall does, most where friction is largest
+@pytest.mark.parametrize("mu", [0.0, 0.2, 0.4, 0.7])
+def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu):
     got, exact, sim = _incline(device, mu, body_body=True)
-    assert got == pytest.approx(exact, rel=rel)
+    if exact > 0:
+        assert got == pytest.approx(exact, rel=0.02)
+    else:  # μ > tanθ: it sticks (the μ = 0 slide goes ½ g sinθ t²)
+        assert abs(got) < 0.01 * 0.5 * G * np.sin(THETA) * sim.time ** 2
     forces = sim.contact_forces()
     np.testing.assert_allclose(forces[:, 0], -forces[:, 1], rtol=0, atol=1e-12 * np.max(np.abs(forces)))
 
