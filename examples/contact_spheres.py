@@ -3,9 +3,13 @@
 
 Two equal elastic spheres (radius R, E = 100, ν = 0.3, ρ = 1) approach each other at ±v₀ = 0.5
 along x. With contact on (:class:`warpmpm.Contact`, frictionless; Bardenhagen et al. 2000,
-2001) each sphere has its own velocity field, and they separate after the impact; with one
-shared field (``--shared``, today's behaviour without contact) the nodes they share give them
-one velocity there.
+2001) each sphere has its own velocity field, and they separate after the impact. With one
+shared field (``--shared``, the behaviour without contact) the nodes they share give them one
+velocity while their stencils overlap: head-on they part too, since nothing holds the spheres
+together once no node is shared (the shared field is a no-slip contact with free separation),
+but they could not slide on each other (``contact_incline.py --on-body`` shows the difference).
+The contact's normal exchange is inelastic at each node and step, so its restitution is below
+the shared field's at coarse resolution and rises towards it as the grid is refined.
 
 Printed per resolution (cells across a radius): the total momentum error (it starts at zero),
 the time their fields stop sharing nodes after the first contact (the separation time), the

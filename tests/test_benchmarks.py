@@ -33,6 +33,16 @@ def test_throughput_rows_and_kernel_times(tmp_path):
     assert text.rstrip().splitlines()[-9].split()[:2] == ["material", "variant"]  # the table is printed last
 
 
+def test_throughput_contact_rows(tmp_path):
+    path = tmp_path / "c.json"
+    run("throughput.py", "--device", "cpu", "--sizes", "10", "--steps", "2", "--contact", "--kernel-times",
+        "--json", str(path), tmp_path=tmp_path)
+    rows = json.loads(path.read_text())
+    assert [r["variant"] for r in rows] == ["optimised/one-field", "optimised/contact"]
+    assert all(r["updates_per_s"] > 0 for r in rows)
+    assert any("contact" in k for k in rows[1]["kernel_ms"]) and not any("contact" in k for k in rows[0]["kernel_ms"])
+
+
 def test_speed_vs_error_sweep_writes_table_json_and_plot(tmp_path):
     text = run("speed_vs_error.py", "--device", "cpu", "--cells", "25", "--ppc", "1", "--dt-fractions", "0.4",
                "--periods", "2", "--schemes", "USF", "--out", str(tmp_path / "sve"), tmp_path=tmp_path)

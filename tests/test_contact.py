@@ -140,11 +140,20 @@ def test_two_spheres_bounce_apart_conserving_momentum_and_closing_the_ledger(dev
     assert flags.shape == (len(p["x"]),) and set(np.unique(flags)) <= {0, 1}
 
 
-def test_one_shared_field_welds_where_contact_lets_them_go(device):
-    # with contact off the spheres share one field; their relative velocity there is zero
-    sim = _spheres(device, contact=None, steps=60)
+def test_one_shared_field_holds_the_block_that_contact_lets_slide(device):
+    # without contact the block and the base share one field: no-slip at the nodes they share
+    mat = Hypoelastic(E=2e4, nu=0.3)
+    grid = mpm.Grid(0.1, (16, 6, 4), boundaries={"y-": "fixed"})
+    base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.6, 0.2, 0.4)), Hypoelastic(E=2e5, nu=0.3), density=1.0, name="base")
+    block = mpm.Body(mpm.Box((0.2, 0.2, 0.1), (0.6, 0.4, 0.3)), mat, density=1.0, name="block",
+                     stress=_slab_stress(0.4, 1.0))
+    sim = mpm.Simulation(grid, [base, block], _config(device, gravity=(G * np.sin(THETA), -G * np.cos(THETA), 0.0)))
     assert sim.model.contact is None and sim.state.contact_flag is None
     assert "contact_v0" not in [ps.kind for ps in sim.plan.stages]
+    p0 = sim.particles()
+    sim.run(int(round(0.3 / sim.dt)))
+    moved = np.mean(sim.particles()["x"][p0["body"] == 1, 0] - p0["x"][p0["body"] == 1, 0])
+    assert abs(moved) < 0.01 * 0.5 * G * np.sin(THETA) * sim.time ** 2
 
 
 @pytest.mark.parametrize("mu", [0.0, 0.4])

@@ -345,8 +345,8 @@ class FrictionWall(GridBoundary):
         state = plan.state
         dims = list(model.nodes)
         dims[self.axis] = self.count
-        kernel = S.make_wall(P, level=level, has_bc=state.bc_mask is not None, with_ledger=plan.ledger_on)
+        kernel = S.make_wall(P, level=level, has_bc=state.bc_mask is not None)
         plan.launch(kernel, tuple(dims),
                     [fld["nodes"], fld["dv0"], fld["dvw"], fld["dvwt"], state.contact_flag, self.axis, self.start, P.vec3(*self.normal),
-                     P.scalar(self.mu), plan.m_tiny, state.ledger_buckets],
+                     P.scalar(self.mu), plan.m_tiny],
                     f"friction wall: Coulomb μ={self.mu:g} on {'v⁰' if level == 0 else 'v¹'}")

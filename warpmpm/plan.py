@@ -334,9 +334,8 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
         kernel = S.make_mass_gradient(P, model.shape)
         for particles, f, n in step.groups():
             step.launch(kernel, n, [particles, step.fields[f]["gradient"]], "∇m_b = Σ m_p ∇S_vp (normals)")
-        step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None,
-                                   with_ledger=step.ledger_on), step.nodes,
-                    [step.bundles["contact"], step.m_tiny, state.ledger_buckets],
+        step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,
+                    [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v0"], field=f)
@@ -347,9 +346,8 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
     record of the step's contact forces."""
     model, state, P = step.model, step.state, step.P
     if step.contact is not None:
-        step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None,
-                                   with_ledger=step.ledger_on), step.nodes,
-                    [step.bundles["contact"], step.m_tiny, state.ledger_buckets], "contact on v¹")
+        step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None), step.nodes,
+                    [step.bundles["contact"], step.m_tiny], "contact on v¹")
     kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,
                                with_walls=bool(model.walls), with_loads=state.grid_fext is not None)
     for f, fld in enumerate(step.fields):

@@ -418,6 +418,8 @@ class State:
             cfg = model.config
             self.ledger = EnergyLedger(model.scheme.name, float(need("ledger_energy_initial")), cfg.transfer, cfg.alpha)
             self.ledger.append(need("ledger_rows"))
+            if self.contact_rows is not None:  # a checkpoint keeps no contact forces: zeros before it
+                self.contact_forces_host = [np.zeros((self.ledger.steps, model.contact.n_fields, 3))]
 
 
 def _scene_difference(saved: str, here: dict) -> str:

@@ -118,13 +118,13 @@ def make_mass_gradient(prec: Precision, shape: ShapeFunction):
 
 
 @functools.cache
-def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, with_ledger: bool):
+def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
     """The exchange between fields at every node where two or more have mass above ``m_tiny``
     (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient, approach w_b·n_b > 0 with
     w_b = v_b − v_cm, the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
     accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
     tangential parts to ``dvct``), from which :func:`make_restore_v0` books the contact work and
-    friction. Kernel ``contact(C, m_tiny, ledger)``
+    friction. Kernel ``contact(C, m_tiny)``
     over the padded grid's nodes."""
     scalar, vec3 = prec.scalar, prec.vec3
     F = int(n_fields)
@@ -133,7 +133,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, wi
     Fields = contact_fields_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
-    def contact(C: Fields, m_tiny: scalar, ledger: wp.array2d(dtype=wp.float64)):
+    def contact(C: Fields, m_tiny: scalar):
         i, j, k = wp.tid()
         mass = scalar(0.0)
         mom = vec3()
@@ -309,14 +309,14 @@ def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, w
 
 
 @functools.cache
-def make_wall(prec: Precision, *, level: int, has_bc: bool, with_ledger: bool):
+def make_wall(prec: Precision, *, level: int, has_bc: bool):
     """A friction wall at rest on one field's nodes (:class:`warpmpm.contact.FrictionWall`):
     at each node of the slab (the wall's node plane and beyond it) with mass above ``m_tiny``
     moving into the wall (v·n > 0, ``normal`` n from the bodies into the wall), the Coulomb
     correction against v_cm = 0 with friction coefficient ``mu``. ``level`` 0 corrects v⁰ (and
     adds the correction to ``dv0``), 1 corrects v¹; both add it to ``dvw`` and its tangential
     part to ``dvwt``, whose work and friction :func:`make_restore_v0` books. Kernel ``wall(N,
-    dv0, dvw, dvwt, flag, axis, start, normal, mu, m_tiny, ledger)`` over the slab (the padded grid's node counts with ``axis`` cut to the
+    dv0, dvw, dvwt, flag, axis, start, normal, mu, m_tiny)`` over the slab (the padded grid's node counts with ``axis`` cut to the
     slab's layers, the first at ``start``)."""
     scalar, vec3 = prec.scalar, prec.vec3
     law = law_func(prec)
@@ -325,7 +325,7 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool, with_ledger: bool):
     @wp.kernel(**KERNEL_OPTIONS)
     def wall(N: Nodes, dv0: wp.array3d(dtype=vec3), dvw: wp.array3d(dtype=vec3), dvwt: wp.array3d(dtype=vec3),
              flag: wp.array3d(dtype=wp.int32),
-             axis: int, start: int, normal: vec3, mu: scalar, m_tiny: scalar, ledger: wp.array2d(dtype=wp.float64)):
+             axis: int, start: int, normal: vec3, mu: scalar, m_tiny: scalar):
         i0, j0, k0 = wp.tid()
         t = wp.vec3i(i0, j0, k0)
         t[axis] = t[axis] + start
