@@ -223,3 +223,54 @@ def test_contact_with_one_body_or_unknown_names_is_refused():
         mpm.Simulation(grid, two, _config("cpu"), boundaries=[mpm.FrictionWall(axis="z", at=0.25, side="+")])
     with pytest.raises(TypeError, match="Contact"):
         mpm.Simulation(grid, two, _config("cpu"), contact="frictionless")
+
+
+def test_groups_share_a_field_and_pairs_take_their_own_law():
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    bodies = [mpm.Body(mpm.Box((0.1 * i, 0.0, 0.0), (0.1 * i + 0.1, 0.1, 0.1)), mat, density=1.0, name=n)
+              for i, n in enumerate("abc")]
+    setup = mpm.Contact("coulomb", mu=0.3, groups={"ab": ["a", "b"]},
+                        pairs={("ab", "c"): mpm.ContactLaw("no_slip")}).setup(bodies)
+    assert setup.fields == ("ab", "c") and setup.field_of == (0, 0, 1)
+    assert setup.kind.tolist() == [[2, 0], [0, 2]] and setup.mu[0, 0] == 0.3 and setup.mu[0, 1] == 0.0
+    with pytest.raises(ValueError, match="two groups"):
+        mpm.Contact(groups={"x": ["a"], "y": ["a", "b"]}).setup(bodies)
+
+
+def test_three_bodies_meeting_at_a_point_keep_their_momentum(device):
+    # nodes shared by three fields: the mean impulse taken back keeps each node's momentum
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    grid = mpm.Grid(0.1, (16, 16, 8))
+    c = np.array([0.8, 0.8, 0.4])
+    bodies = []
+    for k in range(3):
+        a = 2 * np.pi * k / 3
+        u = np.array([np.cos(a), np.sin(a), 0.0])
+        bodies.append(mpm.Body(mpm.Sphere(tuple(c + 0.32 * u), 0.2), mat, density=1.0 + 0.5 * k,
+                               velocity=tuple(-0.5 * u), name=f"s{k}"))
+    sim = mpm.Simulation(grid, bodies, _config(device), contact=mpm.Contact("coulomb", mu=0.2))
+    p0 = sim.particles()
+    sim.run(150)
+    t = sim.ledger.terms()
+    mom0 = np.sum(p0["mass"][:, None] * p0["v"], axis=0)
+    mom = np.stack([t["momentum_x"], t["momentum_y"], t["momentum_z"]], axis=1)
+    scale = float(np.sum(p0["mass"])) * 0.5
+    assert np.max(np.abs(mom - mom0)) < 1e-12 * scale
+    assert t["cum_contact"][-1] < 0.0
+    e0 = sim.ledger.energy_initial
+    assert np.max(np.abs(t["kinetic"] + t["strain"] - (e0 + t["cum_work"] + t["cum_error"]))) < 1e-10 * e0
+
+
+def test_the_contact_field_reaches_the_frames_and_vtp_files(tmp_path):
+    pytest.importorskip("pyvista")
+    from warpmpm.io import Recorder, write_vtp
+
+    sim = _spheres("cpu", gap=0.0, steps=0)
+    rec = Recorder(sim, every=5)
+    rec.run(10)
+    frame = rec.frames[-1]
+    assert "contact" in frame.available() and frame.field("contact").max() == 1.0
+    import pyvista as pv
+
+    cloud = pv.read(write_vtp(frame, tmp_path / "f.vtp"))
+    assert np.array_equal(cloud.point_data["contact"], frame.field("contact"))
