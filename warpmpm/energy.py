@@ -42,6 +42,11 @@ Raw columns (per step, float64, energy units):
                    which zeroes the particle velocities before the step's scatter
 ``dse_exact``      Σ_p V⁰_p (W(F¹_p) − W(F⁰_p)), the exact stored-energy change of materials
                    with a stored-energy function W (hyperelastic; zero for the others)
+``contact_work``   work of the body-body contact impulses J = m δ on the grid, Σ J·½(v⁰ + v¹) with
+                   v⁰ = p/m and v¹ the corrected end velocity (:mod:`warpmpm.contact`)
+``contact_friction`` the negated work of their Coulomb slip parts: frictional dissipation, ≥ 0
+``wall_work``      the same for friction walls (:class:`~warpmpm.contact.FrictionWall`)
+``wall_friction``  the negated work of the walls' slip impulses, ≥ 0
 =================  ==========================================================================
 
 Derived (per step):
@@ -50,7 +55,8 @@ Derived (per step):
 * interpolation error ΔE_interpolation = ΔKE_grid − ΔKE_points (Eq. 18), and the same from
   node velocities (``interpolation_eq24``): Eq. 24, ``grid_dv2 − point_dv2``, for FLIP, and
   the forms of :func:`interpolation_node_form` for PIC, blends and APIC; equal to round-off;
-* external work W = w_ext + w_bc; algorithm error
+* external work W = w_ext + w_bc + contact_work + wall_work (the contact corrections are
+  impulses on the grid, booked like the boundary reactions); algorithm error
   ΔE_algorithm = −ΔKE_grid + W − D_local − ΔSE (Eq. 19; W = 0 in free vibration; D_local the
   energy local damping takes out of the grid, a work term of the node update like W);
 * total error ΔE_error = −ΔE_interpolation − ΔE_algorithm (Eq. 17) = ΔKE_points + ΔSE − W;
@@ -126,6 +132,10 @@ COLUMNS = (
     "damping_local",
     "damping_kinetic",
     "dse_exact",
+    "contact_work",
+    "contact_friction",
+    "wall_work",
+    "wall_friction",
 )
 N_COLUMNS = len(COLUMNS)
 (
@@ -162,6 +172,10 @@ N_COLUMNS = len(COLUMNS)
     DAMPING_LOCAL,
     DAMPING_KINETIC,
     DSE_EXACT,
+    CONTACT_WORK,
+    CONTACT_FRICTION,
+    WALL_WORK,
+    WALL_FRICTION,
 ) = range(N_COLUMNS)
 
 
@@ -316,9 +330,10 @@ class EnergyLedger:
         after each step, of the particles present), ``total`` (kinetic + strain), ``stored``
         (strain − dissipated), ``removed`` (energy carried off by removed particles), ``damped``
         (energy taken out by damping), ``strain_exact`` (Σ V⁰ W(F) − its start, for materials with
-        a stored-energy function), ``cum_*`` running sums of interpolation, algorithm, error,
-        work, dissipation, and ``balance`` = total + removed + damped − E₀ − cum_work − cum_error
-        (zero to round-off).
+        a stored-energy function), ``contact`` (work of the contact and wall corrections, part of
+        ``work``), ``friction`` (its frictional part, ≥ 0, dissipated), ``cum_*`` running sums of
+        interpolation, algorithm, error, work, dissipation, contact, friction, and ``balance`` =
+        total + removed + damped − E₀ − cum_work − cum_error (zero to round-off).
         """
         r = self.raw()
         n = len(r["dse"])
@@ -328,7 +343,9 @@ class EnergyLedger:
         t["dke_grid"] = r["ke_grid1"] - r["ke_grid0"]
         t["interpolation"] = t["dke_grid"] - t["dke_points"]
         t["interpolation_eq24"] = interpolation_node_form(self.transfer, self.flip_fraction, r)
-        t["work"] = r["w_ext"] + r["w_bc"]
+        t["work"] = r["w_ext"] + r["w_bc"] + (r["contact_work"] + r["wall_work"])
+        t["contact"] = r["contact_work"] + r["wall_work"]
+        t["friction"] = r["contact_friction"] + r["wall_friction"]
         t["algorithm"] = -t["dke_grid"] + t["work"] - r["damping_local"] - r["dse"]
         t["error"] = -t["interpolation"] - t["algorithm"]
         try:
@@ -343,7 +360,7 @@ class EnergyLedger:
         t["removed"] = np.cumsum(r["removed_ke"] + r["removed_se"])
         t["damped"] = np.cumsum(r["damping_local"] + r["damping_kinetic"])
         t["strain_exact"] = np.cumsum(r["dse_exact"])
-        for name in ("interpolation", "algorithm", "error", "work", "dissipation"):
+        for name in ("interpolation", "algorithm", "error", "work", "dissipation", "contact", "friction"):
             t["cum_" + name] = np.cumsum(t[name])
         t["balance"] = (t["total"] + t["removed"] + t["damped"] - self.energy_initial - t["cum_work"]
                         - t["cum_error"])
