@@ -13,8 +13,9 @@ the shared field's at coarse resolution and rises towards it as the grid is refi
 
 Printed per resolution (cells across a radius): the total momentum error (it starts at zero),
 the time their fields stop sharing nodes after the first contact (the separation time), the
-coefficient of restitution e = (v_b − v_a)/(2 v₀) after the impact, and the ledger's balance
-kinetic + strain − (E₀ + W + cumulative error) over E₀ (round-off) with the contact's work.
+coefficient of restitution e = (v_b − v_a)/(2 v₀) after the impact, the ledger's balance
+kinetic + strain − (E₀ + W + cumulative error) over E₀ (round-off), the contact's work and the
+total and interpolation errors (Eqs. 17, 18) over E₀.
 Writes ``contact_spheres.png`` (and an animation unless ``--no-animation``) in ``--out``.
 
 ``python examples/contact_spheres.py [--cells 3 5 7] [--shared]``
@@ -71,7 +72,8 @@ def collide(cells: int = 3, shared: bool = False, duration: float = 1.2, device=
     out = {"cells": cells, "particles": len(p["x"]), "steps": sim.steps, "restitution": (vb - va) / (2 * v0),
            "momentum_error": float(np.max(np.abs(mom))) / (mass * v0),
            "balance": float(np.max(np.abs(t["kinetic"] + t["strain"] - (e0 + t["cum_work"] + t["cum_error"])))) / e0,
-           "contact_work": float(t["cum_contact"][-1]) / e0, "error": float(t["cum_error"][-1]) / e0}
+           "contact_work": float(t["cum_contact"][-1]) / e0, "error": float(t["cum_error"][-1]) / e0,
+           "interpolation": float(t["cum_interpolation"][-1]) / e0}
     if not shared:
         f = np.abs(sim.contact_forces()[:, 0, 0])
         on = np.flatnonzero(f > 0)
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
         line = (f"{cells} cells/R, {out['particles']} particles, {out['steps']} steps: restitution "
                 f"{out['restitution']:.3f}, momentum error {out['momentum_error']:.1e} (of m v0), "
                 f"ledger balance {out['balance']:.1e} E0, contact work {out['contact_work']:+.3f} E0, "
-                f"total error {out['error']:+.3f} E0")
+                f"total error {out['error']:+.3f} E0 (interpolation {out['interpolation']:+.3f} E0)")
         if "t_contact" in out:
             line += f", contact from t = {out['t_contact']:.3f} to {out['t_separation']:.3f}"
         print(line, flush=True)

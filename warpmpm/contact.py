@@ -80,12 +80,23 @@ Energy
     Eq. 24 exactly, field by field, because each field's scatter and gather are transposes of
     each other (Σ_p∈b m_p v⁰_p·Δv_p = Σ_v p_b·Δv_b). The algorithm error (Eq. 19) with
     W = w_ext + w_bc + contact work is −Σ f·v̄ Δt − ΔSE, the paper's form, so the balance
-    kinetic + strain = E₀ + Σ W + Σ ΔE_error closes to round-off with contact on and the
-    contact's energy goes to ``contact_work``, not to the error. (The tangent-stiffness forms,
-    Eqs. 42-51, assume that the node velocity change is the internal and external forces'
-    alone, m Δv = (f + f_ext) Δt; with the exchange they differ from Eq. 19 by the impulses'
-    terms J·Δv, and for USF and USAVG, whose strain increments take the corrected v⁰, by
-    ½Σσ:(Δε(v⁰) − Δε(v⁰_c))V.)
+    kinetic + strain = E₀ + Σ W + Σ ΔE_error closes to round-off with contact on, the
+    impulses' work in ``contact_work``. (The tangent-stiffness forms, Eqs. 42-51, assume that
+    the node velocity change is the internal and external forces' alone, m Δv = (f + f_ext) Δt;
+    with the exchange they differ from Eq. 19 by the impulses' terms J·Δv, and for USF and
+    USAVG, whose strain increments take the corrected v⁰, by ½Σσ:(Δε(v⁰) − Δε(v⁰_c))V.)
+
+    What this measure leaves open. An impulse that acts during the step is given the step's
+    mean velocity; another convention (the corrections of v⁰ at their instant, those of v¹ and
+    the internal forces on ½(v⁰_c + v¹)) closes as exactly and gives the same friction for a
+    sliding block, but in impacts it moves energy between ``contact_work`` and the error. The
+    one here gives the smaller error for the default scheme (MUSL): two spheres colliding
+    head-on lose 0.10 E₀ to contact work against a total error of −0.08 E₀ at 7 cells a radius
+    (the other: +0.03 and −0.21), the error falling with refinement; with USF at coarse
+    resolution the other is the smaller. In an impact the exchange's sharp velocity jump also
+    loses energy in the transfer to the particles, booked as interpolation error (Eq. 24), and
+    at a wall or contact that vibrates the normal impulses' work can be positive, so the rest
+    of the work (``contact_work`` + ``contact_friction``) has no sign.
 
 Friction walls
     :class:`FrictionWall` is a rigid obstacle at rest: a grid face, or an axis-aligned plane of
