@@ -71,7 +71,8 @@ Energy
     −Σ_b J_slip,b·(v̄_b − v̄_cm): the friction force against the sliding velocity, ≥ 0 but where a
     slip turns round within a step (parts in 10⁶ of the total in the oblique-impact test). The
     rest of the contact's work, ``contact_work`` + ``contact_friction``, is the inelastic normal
-    (and sticking) exchange, ≤ 0 in a collision.
+    (and sticking) exchange: negative in the head-on collisions of the tests, though not of one
+    sign in general (below).
 
     What the paper's identities become, per field b (fields share nothing but the exchange):
     the ledger's grid kinetic energies are those of the velocities the gather uses,
