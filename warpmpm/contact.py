@@ -99,6 +99,16 @@ Energy
     at a wall or contact that vibrates the normal impulses' work can be positive, so the rest
     of the work (``contact_work`` + ``contact_friction``) has no sign.
 
+    The split of the total error into interpolation (Eq. 18) and algorithm (Eq. 19) errors
+    stays exact but loses its size in a sustained contact: each step the particles' velocities
+    near the contact, re-projected, carry an approach that the correction of v⁰ removes, and
+    since the gather's Δv is measured from the uncorrected v⁰ (so that the particles receive
+    it), ½Σ m|Δv|² carries that correction every step. The two terms then grow together and
+    cancel (cumulatively about ±4 E₀ in the sphere collision at 5-7 cells a radius), while their
+    sum, the total error, stays at the figures above. Measuring the gather's Δv from v⁰_c
+    instead (the particles then miss δ⁰) would keep them apart at the price of a further term
+    in Eq. 24, as ``bc_p2g`` is for prescribed velocities.
+
 Friction walls
     :class:`FrictionWall` is a rigid obstacle at rest: a grid face, or an axis-aligned plane of
     nodes inside the domain, the body on one side. At the nodes of the plane and beyond it the
