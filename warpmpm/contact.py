@@ -106,8 +106,9 @@ Energy
     it), ½Σ m|Δv|² carries that correction every step. The two terms then grow together and
     cancel (cumulatively about ±4 E₀ in the sphere collision at 5-7 cells a radius), while their
     sum, the total error, stays at the figures above. Measuring the gather's Δv from v⁰_c
-    instead (the particles then miss δ⁰) would keep them apart at the price of a further term
-    in Eq. 24, as ``bc_p2g`` is for prescribed velocities.
+    instead is no way out: with FLIP increments the particles would never lose the approach
+    velocity that the correction of v⁰ removes at the nodes (tried: the two spheres keep
+    ±v₀ and pass through each other's velocity field).
 
 Friction walls
     :class:`FrictionWall` is a rigid obstacle at rest: a grid face, or an axis-aligned plane of
