@@ -107,8 +107,8 @@ Energy
     cancel (cumulatively about ±4 E₀ in the sphere collision at 5-7 cells a radius), while their
     sum, the total error, stays at the figures above. Measuring the gather's Δv from v⁰_c
     instead is no way out: with FLIP increments the particles would never lose the approach
-    velocity that the correction of v⁰ removes at the nodes (tried: the two spheres keep
-    ±v₀ and pass through each other's velocity field).
+    velocity that the correction of v⁰ removes at the nodes (tried: the particles of the two
+    spheres keep ±v₀ through the impact).
 
 Friction walls
     :class:`FrictionWall` is a rigid obstacle at rest: a grid face, or an axis-aligned plane of
