@@ -93,6 +93,15 @@ def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu):
         assert got == pytest.approx(exact, rel=0.02)
     else:  # μ > tanθ: it sticks (the μ = 0 slide goes ½ g sinθ t²)
         assert abs(got) < 0.01 * 0.5 * G * np.sin(THETA) * sim.time ** 2
+    # the recorded contact force on the block: its weight's normal part, and μ times it against
+    # the slide (the second half of the run, past the start's transient)
+    forces = sim.contact_forces()
+    p = sim.particles()
+    weight = float(np.sum(p["mass"][p["body"] == 1])) * G
+    mean = forces[len(forces) // 2:, 1].mean(axis=0)
+    assert mean[1] == pytest.approx(weight * np.cos(THETA), rel=0.03)
+    if 0 < mu < np.tan(THETA):
+        assert mean[0] == pytest.approx(-mu * mean[1], rel=0.03)
     forces = sim.contact_forces()
     np.testing.assert_allclose(forces[:, 0], -forces[:, 1], rtol=0, atol=1e-12 * np.max(np.abs(forces)))
 
