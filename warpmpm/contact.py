@@ -71,7 +71,8 @@ Energy
     −Σ_b J_slip,b·(v̄_b − v̄_cm): the friction force against the sliding velocity, ≥ 0 but where a
     slip turns round within a step (parts in 10⁶ of the total in the oblique-impact test). The
     rest of the contact's work, ``contact_work`` + ``contact_friction``, is the inelastic normal
-    (and sticking) exchange, ≤ 0 in a collision.
+    (and sticking) exchange: negative in the head-on collisions of the tests, though not of one
+    sign in general (below).
 
     What the paper's identities become, per field b (fields share nothing but the exchange):
     the ledger's grid kinetic energies are those of the velocities the gather uses,
@@ -80,12 +81,34 @@ Energy
     Eq. 24 exactly, field by field, because each field's scatter and gather are transposes of
     each other (Σ_p∈b m_p v⁰_p·Δv_p = Σ_v p_b·Δv_b). The algorithm error (Eq. 19) with
     W = w_ext + w_bc + contact work is −Σ f·v̄ Δt − ΔSE, the paper's form, so the balance
-    kinetic + strain = E₀ + Σ W + Σ ΔE_error closes to round-off with contact on and the
-    contact's energy goes to ``contact_work``, not to the error. (The tangent-stiffness forms,
-    Eqs. 42-51, assume that the node velocity change is the internal and external forces'
-    alone, m Δv = (f + f_ext) Δt; with the exchange they differ from Eq. 19 by the impulses'
-    terms J·Δv, and for USF and USAVG, whose strain increments take the corrected v⁰, by
-    ½Σσ:(Δε(v⁰) − Δε(v⁰_c))V.)
+    kinetic + strain = E₀ + Σ W + Σ ΔE_error closes to round-off with contact on, the
+    impulses' work in ``contact_work``. (The tangent-stiffness forms, Eqs. 42-51, assume that
+    the node velocity change is the internal and external forces' alone, m Δv = (f + f_ext) Δt;
+    with the exchange they differ from Eq. 19 by the impulses' terms J·Δv, and for USF and
+    USAVG, whose strain increments take the corrected v⁰, by ½Σσ:(Δε(v⁰) − Δε(v⁰_c))V.)
+
+    What this measure leaves open. An impulse that acts during the step is given the step's
+    mean velocity; another convention (the corrections of v⁰ at their instant, those of v¹ and
+    the internal forces on ½(v⁰_c + v¹)) closes as exactly and gives the same friction for a
+    sliding block, but in impacts it moves energy between ``contact_work`` and the error. The
+    one here gives the smaller error for the default scheme (MUSL): two spheres colliding
+    head-on lose 0.10 E₀ to contact work against a total error of −0.08 E₀ at 7 cells a radius
+    (the other: +0.03 and −0.21), the error falling with refinement; with USF at coarse
+    resolution the other is the smaller. In an impact the exchange's sharp velocity jump also
+    loses energy in the transfer to the particles, booked as interpolation error (Eq. 24), and
+    at a wall or contact that vibrates the normal impulses' work can be positive, so the rest
+    of the work (``contact_work`` + ``contact_friction``) has no sign.
+
+    The split of the total error into interpolation (Eq. 18) and algorithm (Eq. 19) errors
+    stays exact but loses its size in a sustained contact: each step the particles' velocities
+    near the contact, re-projected, carry an approach that the correction of v⁰ removes, and
+    since the gather's Δv is measured from the uncorrected v⁰ (so that the particles receive
+    it), ½Σ m|Δv|² carries that correction every step. The two terms then grow together and
+    cancel (cumulatively about ±4 E₀ in the sphere collision at 5-7 cells a radius), while their
+    sum, the total error, stays at the figures above. Measuring the gather's Δv from v⁰_c
+    instead is no way out: with FLIP increments the particles would never lose the approach
+    velocity that the correction of v⁰ removes at the nodes (tried: the particles of the two
+    spheres keep ±v₀ through the impact).
 
 Friction walls
     :class:`FrictionWall` is a rigid obstacle at rest: a grid face, or an axis-aligned plane of
