@@ -14,21 +14,21 @@ E, L, RHO, T = 100.0, 20.0, 1.0, 0.5
 PERIOD = 4 * L / np.sqrt(E / RHO)  # the bar's first period
 
 
-def _config(device="cpu", energy=True, **physics):
+def _config(device="cpu", energy=True, particle_error=False, **physics):
     return mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.5, **physics),
-                            run=mpm.RunConfig(energy=energy), device=device)
+                            run=mpm.RunConfig(energy=energy, particle_error=particle_error), device=device)
 
 
 def _bar(damping, device="cpu", scheme="MUSL", energy=True, load_time=mpm.TimeFunction("ramp", PERIOD), traction=T,
-         **physics):
+         particle_error=False, **physics):
     """The paper's bar, fixed at x = 0 with rollers on its sides (ν = 0: uniaxial stress), pulled
     at x = L by a traction ramped in over one period."""
     grid = mpm.Grid(cell_size=1.0, cells=(int(L) + 4, 1, 1),
                     boundaries={"x-": "fixed", "y-": "roller", "y+": "roller", "z-": "roller", "z+": "roller"})
     bar = mpm.Body(mpm.Box((0, 0, 0), (L, 1, 1)), Hypoelastic(E=E, nu=0.0), density=RHO, ppc=2, name="bar")
     load = mpm.Traction("bar", "x+", (traction, 0.0, 0.0), time=load_time)
-    return mpm.Simulation(grid, [bar], _config(device, energy, scheme=scheme, **physics), loads=[load],
-                          damping=damping)
+    return mpm.Simulation(grid, [bar], _config(device, energy, particle_error, scheme=scheme, **physics),
+                          loads=[load], damping=damping)
 
 
 @pytest.mark.parametrize("damping", [mpm.LocalDamping(0.8), mpm.KineticDamping()], ids=["local", "kinetic"])
@@ -138,6 +138,7 @@ def test_a_follower_load_on_a_material_without_F_is_refused():
     (lambda: mpm.LocalDamping(-0.1), "alpha"),
     (lambda: mpm.LocalDamping("0.5"), "alpha"),
     (lambda: _bar(mpm.KineticDamping(), energy=False), "RunConfig\\(energy=True\\)"),
+    (lambda: _bar(mpm.LocalDamping(0.5), particle_error=True), "particle_error"),
     (lambda: _bar("local"), "damping must be"),
     (lambda: _bar(None).settle(), "needs damping"),
     (lambda: _bar(mpm.LocalDamping(0.8)).settle(tol=0.0), "tol"),

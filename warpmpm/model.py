@@ -161,6 +161,9 @@ class Model:
         if isinstance(damping, KineticDamping) and not config.energy:
             raise ValueError("KineticDamping finds the kinetic-energy peaks in the energy ledger: build the "
                              "Simulation with RunConfig(energy=True), or use LocalDamping, which needs no ledger")
+        if damping is not None and config.particle_error:
+            raise ValueError("particle_error=True with damping is not available: the per-particle errors do not "
+                             "share out the damping's work; set particle_error=False, or damping=None")
         self.damping = damping
         self.removing = config.out_of_grid == "remove"
         # per-particle energies (float64): Σ ΔSE_p, for removals; with particle_error also the
