@@ -136,3 +136,39 @@ def test_loaded_particles_follow_the_sort_and_restart(tmp_path):
         np.testing.assert_array_equal(whole.particles()[key], second.particles()[key])
     unsorted = _bar(mpm.Traction("bar", "x+", (0.3, 0.1, 0.0), time=mpm.TimeFunction("ramp", 5.0))).run(60)
     np.testing.assert_allclose(unsorted.particles()["x"], whole.particles()["x"], rtol=0, atol=1e-12)
+
+
+def _block_with_point_load(boundaries, shape, at, cells=(4, 4, 4), hi=3.0):
+    grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries=boundaries)
+    body = mpm.Body(mpm.Box((0, 1, 1), (hi, 3, 3)), Hypoelastic(E=1.0, nu=0.0), density=1.0, ppc=2, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-3, shape_function=shape,
+                                                        gravity=(0.0, 0.0, 0.0)), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, loads=[mpm.PointLoad("b", (0.0, 0.0, 1.0), at=at)])
+    sim.run(1)
+    return sim.state.grid_fext.numpy()[..., 2].sum(axis=(1, 2))  # z force per x node plane (padded)
+
+
+def test_loads_reach_the_nodes_the_shape_functions_give_across_periodic_and_folded_faces():
+    """The load's share of an image node (periodic) or a ghost node (the quadratic spline's
+    method of images at a roller face) reaches the node it folds onto, as mass and force do."""
+    periodic = _block_with_point_load({"x-": "periodic", "x+": "periodic"}, "linear", (3.75, 1.75, 1.75), hi=4.0)
+    np.testing.assert_allclose(periodic[[0, 3]], [0.75, 0.25], rtol=1e-12)
+    roller = _block_with_point_load({"x-": "roller"}, "quadratic", (0.25, 1.75, 1.75))
+    np.testing.assert_allclose(roller[1:3], [0.6875, 0.3125], rtol=1e-12)  # padded index 1 is node 0
+
+
+def test_loads_that_would_reach_no_node_are_refused():
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((0, 1, 1), (4, 3, 3)), Hypoelastic(E=1.0, nu=0.0), density=1.0, ppc=2, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-3), device="cpu")
+    with pytest.raises(ValueError, match="on or beyond the grid's faces"):
+        mpm.Simulation(grid, [body], config, loads=[mpm.Traction("b", "x+", (1.0, 0.0, 0.0))])
+    with pytest.raises(ValueError, match="from the nearest particle"):
+        mpm.Simulation(grid, [body], config, loads=[mpm.Traction("b", traction=(1.0, 0.0, 0.0), points=[[3.9, 2.0, 6.0]],
+                                                                 areas=[[1.0, 0.0, 0.0]])])
+
+
+def test_loads_that_act_at_different_points_are_different_scenes():
+    sims = [_bar(mpm.Traction("bar", traction=(0.5, 0.0, 0.0), points=[[x, 0.5, 0.5]], areas=[[1.0, 0.0, 0.0]]),
+                 energy=False) for x in (L - 0.25, L)]
+    assert sims[0].model.digest() != sims[1].model.digest()

@@ -208,3 +208,37 @@ def test_points_with_area_vectors_load_like_the_face_they_describe():
                        loads=[mpm.Traction("bar", traction=(T, 0, 0), points=[pts[0], pts[0]], areas=[[1, 0, 0]] * 2)])
     with pytest.raises(ValueError, match="Sphere or Cylinder"):
         mpm.Simulation(face.grid, face.bodies, face.config, loads=[mpm.Pressure("bar", "surface", pressure=1.0)])
+
+
+def test_kinetic_damping_does_not_book_a_removed_particles_energy_again():
+    """A block leaving the grid under a body force: particles removed the step before a reset
+    carry their energy off in removed_ke, not also in damping_kinetic."""
+    grid = mpm.Grid(cell_size=1.0, cells=(7, 6, 6))
+    body = mpm.Body(mpm.Box((4.0, 2.0, 2.0), (7.0, 4.0, 4.0)), Hypoelastic(E=80.0, nu=0.3), density=1.5,
+                    velocity=(9.0, 0.0, 0.0), ppc=2)
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", scheme="USL", dt=0.02,
+                                                        gravity=(-20.0, 0.0, 0.0)),
+                              run=mpm.RunConfig(energy=True, out_of_grid="remove"), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, damping=mpm.KineticDamping())
+    sim.run(30)
+    t = sim.ledger.terms()
+    assert t["removed"][-1] > 0 and t["damped"][-1] > 0
+    assert np.max(np.abs(t["balance"])) < 1e-12 * np.max(np.abs(t["cum_work"]))
+
+
+def test_a_prestretched_neo_hookean_body_starts_deformed_from_its_reference_volume():
+    """Body(internal=F₀): mass ρ₀ V⁰, volume det F₀ V⁰, stress σ(F₀); the exact stored-energy
+    column then follows the paper's increment (to a few per cent through this violent release;
+    with the reference volume taken for the current one they would differ by det F₀ = 1.2)."""
+    F0 = np.diag([1.2, 1.0, 1.0])
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8))
+    mat = NeoHookean(E=100.0, nu=0.3)
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)), mat, density=2.0, ppc=2, name="block",
+                    internal=F0.reshape(9))
+    sim = mpm.Simulation(grid, [body], _config(gravity=(0.0, 0.0, 0.0), shape_function="ugimp"))
+    p = sim.particles()
+    np.testing.assert_allclose(p["volume"], 1.2 * p["mass"] / 2.0, rtol=1e-14)
+    np.testing.assert_allclose(p["stress"], np.broadcast_to(mat.stress(F0.reshape(1, 9)), p["stress"].shape), rtol=1e-14)
+    sim.run(40)
+    t = sim.ledger.terms()
+    assert abs(t["strain_exact"][-1] / t["strain"][-1] - 1) < 0.05

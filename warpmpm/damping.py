@@ -12,7 +12,7 @@ end load) by letting the waves of the loading die out. Two standard ways of maki
 * :class:`KineticDamping` (kinetic-energy-peak dynamic relaxation): the undamped run goes on
   until the particles' kinetic energy passes a peak, then every particle velocity (and APIC's
   affine velocity) is set to zero, and so on. It needs the energy ledger (its peak test reads
-  the ledger's ke_points1) and adds three one-line launches a step.
+  the ledger's ke_points1) and adds two small launches a step.
 
 Energy. The damping's work is booked in the ledger (:mod:`warpmpm.energy`): local damping's
 −Σ_v f_d·½(v⁰+v¹)Δt in ``damping_local`` (a force of the node update, so it enters the

@@ -87,6 +87,7 @@ import numpy as np
 __all__ = [
     "COLUMNS",
     "N_COLUMNS",
+    "WORK_COLUMNS",
     "EnergyLedger",
     "interpolation_node_form",
     "tangent_algorithm_error",
@@ -128,6 +129,8 @@ COLUMNS = (
     "dse_exact",
 )
 N_COLUMNS = len(COLUMNS)
+#: the columns whose sum is the step's external work W (Eq. 19)
+WORK_COLUMNS = ("w_ext", "w_bc")
 (
     KE_POINTS0,
     KE_POINTS1,
@@ -300,9 +303,16 @@ class EnergyLedger:
     def steps(self) -> int:
         return sum(len(c) for c in self._chunks)
 
-    def raw(self) -> dict[str, np.ndarray]:
-        """Raw per-step columns, each shape (steps,)."""
-        data = np.concatenate(self._chunks) if self._chunks else np.zeros((0, N_COLUMNS))
+    def raw(self, since: int = 0) -> dict[str, np.ndarray]:
+        """Raw per-step columns, each shape (steps − since,): the steps after the first ``since``
+        (read from the chunks that hold them only)."""
+        chunks, first = [], self.steps
+        for c in reversed(self._chunks):
+            if first <= since:
+                break
+            first -= len(c)
+            chunks.insert(0, c)
+        data = np.concatenate(chunks)[max(since - first, 0):] if chunks else np.zeros((0, N_COLUMNS))
         return {name: data[:, j] for j, name in enumerate(COLUMNS)}
 
     def terms(self) -> dict[str, np.ndarray]:
@@ -328,7 +338,7 @@ class EnergyLedger:
         t["dke_grid"] = r["ke_grid1"] - r["ke_grid0"]
         t["interpolation"] = t["dke_grid"] - t["dke_points"]
         t["interpolation_eq24"] = interpolation_node_form(self.transfer, self.flip_fraction, r)
-        t["work"] = r["w_ext"] + r["w_bc"]
+        t["work"] = sum(r[c] for c in WORK_COLUMNS)
         t["algorithm"] = -t["dke_grid"] + t["work"] - r["damping_local"] - r["dse"]
         t["error"] = -t["interpolation"] - t["algorithm"]
         try:

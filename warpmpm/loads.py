@@ -200,7 +200,16 @@ def _surface(body, sample, face, points, areas, who: str):
     if points is not None:
         pts = real_array(points, f"{who}.points", (None, 3))
         av = real_array(areas, f"{who}.areas (area vectors: area × outward normal, one a point)", (len(pts), 3))
-        nearest = np.argmin(np.linalg.norm(x[None, :, :] - pts[:, None, :], axis=2), axis=1)
+        nearest = np.empty(len(pts), dtype=np.int64)
+        for i in range(0, len(pts), 256):  # in blocks: the distance table of all points at once can be huge
+            block = pts[i:i + 256]
+            nearest[i:i + 256] = np.argmin(np.sum((x[None, :, :] - block[:, None, :]) ** 2, axis=2), axis=1)
+        far = np.linalg.norm(pts - x[nearest], axis=1) > h[nearest]
+        if np.any(far):
+            k = int(np.argmax(far))
+            raise ValueError(f"{who}: point {k} at {pts[k].tolist()} is {np.linalg.norm(pts[k] - x[nearest[k]]):.3g} "
+                             f"from the nearest particle of body {body.name!r}, more than its spacing "
+                             f"{h[nearest[k]]:.3g}: give points on the body's surface")
         if len(np.unique(nearest)) < len(nearest):
             raise ValueError(f"{who}: two of the points are nearest the same particle of body {body.name!r}: give at "
                              f"most one point a particle (merge their area vectors)")

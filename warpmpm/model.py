@@ -191,6 +191,16 @@ class Model:
             forces.append(f)
             d = load.offsets(self.bodies[b], self.samples[b])
             if d is not None:
+                at = self.samples[b]["x"] + d
+                loaded = np.any(f[offsets[b]:offsets[b + 1]] != 0, axis=1)
+                lo, hi = self.grid.lower, self.grid.upper
+                outside = loaded & np.any((at < lo) | (at >= hi), axis=1)
+                if np.any(outside):
+                    k = int(np.argmax(outside))
+                    raise ValueError(f"loads[{i}] ({type(load).__name__}): {int(outside.sum())} of its points of action "
+                                     f"lie on or beyond the grid's faces [{lo.tolist()}, {hi.tolist()}), the first at "
+                                     f"{at[k].tolist()}: the load would reach no node; enlarge Grid.cells so that the "
+                                     f"loaded surface lies inside the grid")
                 d_all = np.zeros_like(f)
                 d_all[offsets[b]:offsets[b + 1]] = d
                 d = d_all
@@ -270,6 +280,9 @@ class Model:
         for i, (load, f) in enumerate(zip(self.loads, self.load_forces)):
             out[f"load {i}"] = f"{type(load).__name__} on body {load.body!r}, {load.time}"
             out[f"load {i}.forces (sha256)"] = hashlib.sha256(np.ascontiguousarray(f).tobytes()).hexdigest()[:16]
+            if self.load_offsets[i] is not None:
+                out[f"load {i}.points (sha256)"] = hashlib.sha256(
+                    np.ascontiguousarray(self.load_offsets[i]).tobytes()).hexdigest()[:16]
             if load.follower:
                 out[f"load {i}.follower"] = True
         return out

@@ -43,7 +43,9 @@ class Body:
             function mapping positions (n, 3) to an array (n, n_internal) (e.g. a pre-stretched
             deformation gradient of a :class:`~materials.NeoHookean` body). A material whose
             stress is a function of its internal variables (``material.stress_of_internal``)
-            starts from that stress unless ``stress`` is given.
+            starts from that stress unless ``stress`` is given. For a material that carries F
+            (``material.deformation_gradient``), ``shape`` and ``density`` describe the reference
+            configuration: a particle's mass is ρ₀ V⁰ and its volume starts at det F₀ V⁰.
     """
 
     shape: object
@@ -116,6 +118,16 @@ class Body:
                 q = np.broadcast_to(real_array(self.internal, f"{who}: internal ({nq} numbers, the material's "
                                                               f"internal variables)", (nq,)), (n, nq))
             out["internal"] = np.array(q)
+            slot = getattr(self.material, "deformation_gradient", None)
+            if slot is not None:
+                # shape and density describe the reference configuration (m_p = ρ₀ V⁰_p); the
+                # particle's volume starts deformed, V_p = det F₀ V⁰_p
+                J0 = np.linalg.det(out["internal"][:, slot:slot + 9].reshape(-1, 3, 3))
+                if not np.all(J0 > 0):
+                    k = int(np.argmin(J0))
+                    raise ValueError(f"{who}: the deformation gradient given in internal has det F = {J0[k]!r} at particle "
+                                     f"{k} ({x[k].tolist()}): it must be > 0")
+                out["volume"] = vol * J0
             stress_of = getattr(self.material, "stress_of_internal", None)
             if self.stress is None and callable(stress_of):
                 out["stress"] = real_array(stress_of(out["internal"]), f"{who}: "

@@ -76,7 +76,9 @@ def fuse_stages(scheme: Scheme, fuse: bool) -> list[PlannedStage]:
 def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
     """The loads' scatter (:mod:`warpmpm.loads`) right after the mass and momentum scatter: it
     reads the positions at the start of the step, as every scatter does, and the node update
-    adds its forces."""
+    adds its forces. It shares each force among the stencil's nodes with mass, so it runs before
+    the boundary objects fold the scatter's ghost and periodic images (the mass scatter's folds
+    wait for it), and its own node forces are folded the same way after it."""
     i = next(k for k, ps in enumerate(stages) if ps.kind in ("p2g", "p2g_force"))
     return stages[:i + 1] + [PlannedStage("loads")] + stages[i + 1:]
 
@@ -119,6 +121,7 @@ class StepBuilder:
         # nodes lighter than this get zero velocity and acceleration (the guard of Eqs. 6, 10)
         self.m_tiny = P.scalar(model.config.mass_tolerance * float(np.mean(state.particles.mass.numpy())))
         self.ledger_on = state.ledger is not None
+        self.deferred_fold = None  # the mass scatter's folds, while the loads' scatter runs
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
@@ -164,7 +167,11 @@ def _scatter(step: StepBuilder, with_force: bool):
                         warp_sum=model.scatter == "warp", packed=model.packed)
     eq = "mass, momentum (Eqs. 4-5)" + (" and internal force (Eq. 9)" if with_force else "")
     step.launch(kernel, state.particles.n, [step.particles, step.grid, step.ctx], eq)
-    step.after_scatter(state.grid_m, state.grid_v0, state.grid_v1 if with_force else None)
+    folded = (state.grid_m, state.grid_v0, state.grid_v1 if with_force else None)
+    if model.loads:  # the loads' scatter, next, shares its force by the node masses before the folds
+        step.deferred_fold = folded
+    else:
+        step.after_scatter(*folded)
 
 
 def build_p2g(step: StepBuilder, ps: PlannedStage):
@@ -287,6 +294,8 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
                                     step.grid.m, step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
+    step.after_scatter(*step.deferred_fold)
+    step.deferred_fold = None
     step.after_scatter(None, state.grid_fext)
 
 

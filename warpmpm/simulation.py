@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 import warp as wp
 
+from . import energy as E
 from . import stages as S
 from .config import SolverConfig
 from .grid import Grid
@@ -263,14 +264,16 @@ class Simulation:
         return self
 
     def _kinetic_energy(self, since_row: int) -> tuple[float, float]:
-        """(the particles' kinetic energy — with the ledger the largest ke_points1 of the steps
-        after row ``since_row``, so that a kinetic reset just before the check hides nothing —,
-        the energy scale: the largest kinetic energy of those rows, the work so far and the
-        strain energy)."""
+        """(the particles' kinetic energy — with the ledger the largest of the steps after row
+        ``since_row``, so that a kinetic reset just before the check hides nothing —, the energy
+        scale: the largest kinetic energy of those rows, the work so far and the strain energy)."""
         if self.ledger is not None and self.ledger.steps > since_row:
-            t = self.ledger.terms()
-            ke = float(np.max(t["ke_points1"][since_row:]))
-            return ke, max(ke, abs(float(t["cum_work"][-1])), abs(float(t["strain"][-1])))
+            r = self.ledger.raw(since_row)
+            ke = float(np.max(r["ke_points1"] - r["removed_ke"]))
+            totals = dict(zip(E.COLUMNS, self.ledger_totals()))
+            work = sum(totals[c] for c in E.WORK_COLUMNS)
+            strain = totals["dse"] - totals["removed_se"]
+            return ke, max(ke, abs(work), abs(strain))
         p = self.particles()
         ke = 0.5 * float(np.sum(p["mass"] * np.sum(p["v"] ** 2, axis=1)))
         # without the ledger, the strain energy's size from the stresses: Σ V σ:σ / (2 ρc²), ρc²

@@ -50,7 +50,9 @@ def make_kinetic_peak():
     @wp.kernel(**KERNEL_OPTIONS)
     def kinetic_peak(rows: wp.array2d(dtype=f64), ledger_row: wp.array(dtype=wp.int32), track: wp.array(dtype=f64)):
         r = ledger_row[0]
-        ke = rows[r, E.KE_POINTS1]
+        # the kinetic energy of the particles still present: a particle removed this step has
+        # its energy booked in removed_ke, and its leaving is no peak
+        ke = rows[r, E.KE_POINTS1] - rows[r, E.REMOVED_KE]
         if track[RESET] != f64(0.0):
             rows[r, E.DAMPING_KINETIC] = track[KE_LAST] - rows[r, E.KE_POINTS0]
             track[RESET] = f64(0.0)
