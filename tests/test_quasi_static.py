@@ -14,21 +14,21 @@ E, L, RHO, T = 100.0, 20.0, 1.0, 0.5
 PERIOD = 4 * L / np.sqrt(E / RHO)  # the bar's first period
 
 
-def _config(device="cpu", energy=True, **physics):
+def _config(device="cpu", energy=True, particle_error=False, **physics):
     return mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.5, **physics),
-                            run=mpm.RunConfig(energy=energy), device=device)
+                            run=mpm.RunConfig(energy=energy, particle_error=particle_error), device=device)
 
 
 def _bar(damping, device="cpu", scheme="MUSL", energy=True, load_time=mpm.TimeFunction("ramp", PERIOD), traction=T,
-         **physics):
+         particle_error=False, **physics):
     """The paper's bar, fixed at x = 0 with rollers on its sides (ν = 0: uniaxial stress), pulled
     at x = L by a traction ramped in over one period."""
     grid = mpm.Grid(cell_size=1.0, cells=(int(L) + 4, 1, 1),
                     boundaries={"x-": "fixed", "y-": "roller", "y+": "roller", "z-": "roller", "z+": "roller"})
     bar = mpm.Body(mpm.Box((0, 0, 0), (L, 1, 1)), Hypoelastic(E=E, nu=0.0), density=RHO, ppc=2, name="bar")
     load = mpm.Traction("bar", "x+", (traction, 0.0, 0.0), time=load_time)
-    return mpm.Simulation(grid, [bar], _config(device, energy, scheme=scheme, **physics), loads=[load],
-                          damping=damping)
+    return mpm.Simulation(grid, [bar], _config(device, energy, particle_error, scheme=scheme, **physics),
+                          loads=[load], damping=damping)
 
 
 @pytest.mark.parametrize("damping", [mpm.LocalDamping(0.8), mpm.KineticDamping()], ids=["local", "kinetic"])
@@ -138,6 +138,7 @@ def test_a_follower_load_on_a_material_without_F_is_refused():
     (lambda: mpm.LocalDamping(-0.1), "alpha"),
     (lambda: mpm.LocalDamping("0.5"), "alpha"),
     (lambda: _bar(mpm.KineticDamping(), energy=False), "RunConfig\\(energy=True\\)"),
+    (lambda: _bar(mpm.LocalDamping(0.5), particle_error=True), "particle_error"),
     (lambda: _bar("local"), "damping must be"),
     (lambda: _bar(None).settle(), "needs damping"),
     (lambda: _bar(mpm.LocalDamping(0.8)).settle(tol=0.0), "tol"),
@@ -207,3 +208,37 @@ def test_points_with_area_vectors_load_like_the_face_they_describe():
                        loads=[mpm.Traction("bar", traction=(T, 0, 0), points=[pts[0], pts[0]], areas=[[1, 0, 0]] * 2)])
     with pytest.raises(ValueError, match="Sphere or Cylinder"):
         mpm.Simulation(face.grid, face.bodies, face.config, loads=[mpm.Pressure("bar", "surface", pressure=1.0)])
+
+
+def test_kinetic_damping_does_not_book_a_removed_particles_energy_again():
+    """A block leaving the grid under a body force: particles removed the step before a reset
+    carry their energy off in removed_ke, not also in damping_kinetic."""
+    grid = mpm.Grid(cell_size=1.0, cells=(7, 6, 6))
+    body = mpm.Body(mpm.Box((4.0, 2.0, 2.0), (7.0, 4.0, 4.0)), Hypoelastic(E=80.0, nu=0.3), density=1.5,
+                    velocity=(9.0, 0.0, 0.0), ppc=2)
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", scheme="USL", dt=0.02,
+                                                        gravity=(-20.0, 0.0, 0.0)),
+                              run=mpm.RunConfig(energy=True, out_of_grid="remove"), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, damping=mpm.KineticDamping())
+    sim.run(30)
+    t = sim.ledger.terms()
+    assert t["removed"][-1] > 0 and t["damped"][-1] > 0
+    assert np.max(np.abs(t["balance"])) < 1e-12 * np.max(np.abs(t["cum_work"]))
+
+
+def test_a_prestretched_neo_hookean_body_starts_deformed_from_its_reference_volume():
+    """Body(internal=F₀): mass ρ₀ V⁰, volume det F₀ V⁰, stress σ(F₀); the exact stored-energy
+    column then follows the paper's increment (to a few per cent through this violent release;
+    with the reference volume taken for the current one they would differ by det F₀ = 1.2)."""
+    F0 = np.diag([1.2, 1.0, 1.0])
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8))
+    mat = NeoHookean(E=100.0, nu=0.3)
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)), mat, density=2.0, ppc=2, name="block",
+                    internal=F0.reshape(9))
+    sim = mpm.Simulation(grid, [body], _config(gravity=(0.0, 0.0, 0.0), shape_function="ugimp"))
+    p = sim.particles()
+    np.testing.assert_allclose(p["volume"], 1.2 * p["mass"] / 2.0, rtol=1e-14)
+    np.testing.assert_allclose(p["stress"], np.broadcast_to(mat.stress(F0.reshape(1, 9)), p["stress"].shape), rtol=1e-14)
+    sim.run(40)
+    t = sim.ledger.terms()
+    assert abs(t["strain_exact"][-1] / t["strain"][-1] - 1) < 0.05

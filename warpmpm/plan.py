@@ -77,7 +77,9 @@ def fuse_stages(scheme: Scheme, fuse: bool) -> list[PlannedStage]:
 def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
     """The loads' scatter (:mod:`warpmpm.loads`) right after the mass and momentum scatter: it
     reads the positions at the start of the step, as every scatter does, and the node update
-    adds its forces."""
+    adds its forces. It shares each force among the stencil's nodes with mass, so it runs before
+    the boundary objects fold the scatter's ghost and periodic images (the mass scatter's folds
+    wait for it), and its own node forces are folded the same way after it."""
     i = next(k for k, ps in enumerate(stages) if ps.kind in ("p2g", "p2g_force"))
     return stages[:i + 1] + [PlannedStage("loads")] + stages[i + 1:]
 
@@ -139,6 +141,7 @@ class StepBuilder:
         self.fields = state.bundles["fields"]
         self.field = 0
         self.contact = model.contact
+        self.deferred_fold = None  # the mass scatter's folds, while the loads' scatter runs
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
@@ -213,8 +216,12 @@ def _scatter(step: StepBuilder, with_force: bool):
     eq = "mass, momentum (Eqs. 4-5)" + (" and internal force (Eq. 9)" if with_force else "")
     for P, f, n in step.groups():
         step.launch(kernel, n, [P, step.fields[f]["grid"], step.ctx], eq)
-    for f, fld in enumerate(step.fields):
-        step.after_scatter(fld["m"], fld["v0"], fld["v1"] if with_force else None, field=f)
+    if model.loads:  # the loads' scatter, next, shares its force by the node masses before the folds
+        fld = step.fields[0]  # one field: loads with contact are refused
+        step.deferred_fold = (fld["m"], fld["v0"], fld["v1"] if with_force else None)
+    else:
+        for f, fld in enumerate(step.fields):
+            step.after_scatter(fld["m"], fld["v0"], fld["v1"] if with_force else None, field=f)
 
 
 def build_p2g(step: StepBuilder, ps: PlannedStage):
@@ -344,6 +351,8 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
                                     step.grid.m, step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
+    step.after_scatter(*step.deferred_fold)
+    step.deferred_fold = None
     step.after_scatter(None, state.grid_fext)
 
 
