@@ -61,6 +61,8 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
         path += ".npz"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     state = sim.state_dict()
+    if getattr(sim, "rank", 0) != 0:  # a decomposed run: every rank has the whole state, rank 0 writes it
+        return path
     state["format_version"] = np.int64(FORMAT_VERSION)
     state["n_bodies"] = np.int64(len(sim.bodies))
     if options is not None:

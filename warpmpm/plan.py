@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import warp as wp
 
 from . import energy as E
@@ -106,27 +105,40 @@ class StepBuilder:
         self.particles = state.bundles["particles"][parity]
         self.grid = state.bundles["grid"]
         self.ctx = state.bundles["step"]
-        self.nodes = model.nodes
+        # the grid kernels' launch: the padded grid's nodes, or a rank's block and ghosts
+        self.nodes = state.bundles.get("node_dims", model.nodes)
         # nodes lighter than this get zero velocity and acceleration (the guard of Eqs. 6, 10)
-        self.m_tiny = P.scalar(model.config.mass_tolerance * float(np.mean(state.particles.mass.numpy())))
+        self.m_tiny = P.scalar(model.config.mass_tolerance * state.mass_mean)
         self.ledger_on = state.ledger is not None
+        self.exchange = state.exchange
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
         being built; ``equations`` says what it computes."""
         cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
-        self.launches.append(Launch(self.current, kernel.key, equations, cmd.launch, kernel))
+        # no command for an empty launch (a rank holding none of a body's particles)
+        call = cmd.launch if cmd is not None else _nothing
+        self.launches.append(Launch(self.current, kernel.key, equations, call, kernel))
 
     def memset(self, array, what: str):
         """Record the zeroing of ``array`` for the stage being built."""
         self.launches.append(Launch(self.current, "memset", what, array.zero_))
 
+    def host(self, call, name: str, what: str):
+        """Record a host call (no arguments) for the stage being built: an exchange between
+        ranks (:mod:`warpmpm.halo`)."""
+        self.launches.append(Launch(self.current, name, what, call))
+
     # the boundary objects' hooks, in order
     def after_scatter(self, grid_m, grid_a, grid_b=None):
         for bc in self.model.boundaries:
             bc.after_scatter(self, grid_m, grid_a, grid_b)
+        if self.exchange is not None:  # the ghosts' partial sums to their owners
+            self.exchange.after_scatter(self, grid_m, grid_a, grid_b)
 
     def after_velocity(self, grid_v):
+        if self.exchange is not None:  # the owners' velocities to the ghosts, before any unfold reads them
+            self.exchange.after_velocity(self, grid_v)
         for bc in self.model.boundaries:
             bc.after_velocity(self, grid_v)
 
@@ -138,6 +150,10 @@ class StepBuilder:
         """(material kernel, internal variables, (start, count)) of each body."""
         st = self.state.particles
         return zip(self.model.materials, st.internal, st.ranges)
+
+
+def _nothing():
+    pass
 
 
 def _clear_grid(step: StepBuilder):
@@ -279,6 +295,8 @@ def build_ledger_reduce(step: StepBuilder, ps: PlannedStage):
 def build_clock(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     cfg = model.config
+    if step.exchange is not None and cfg.adaptive_dt:  # the next Δt from the largest speed on any rank
+        step.exchange.before_clock(step)
     step.launch(S.make_clock(P, with_ledger=step.ledger_on, adaptive=cfg.adaptive_dt), 1,
                 [state.dt, state.vmax, P.scalar(cfg.cfl * model.grid.cell_size), P.scalar(model.wave_speed),
                  state.step, state.time, state.ledger_rows, state.ledger_row, state.ledger_totals],

@@ -76,30 +76,99 @@ class Simulation:
         boundaries: further :class:`~warpmpm.boundaries.GridBoundary` objects.
         loads: :class:`~warpmpm.loads.PointLoad`, :class:`~warpmpm.loads.Traction` or
             :class:`~warpmpm.loads.Pressure` objects (their work is booked in the ledger).
+        comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD``) to split the run over its ranks
+            (domain decomposition, :mod:`warpmpm.decomposition`), or a
+            :class:`~warpmpm.decomposition.Decomposition`; None (or a communicator of one
+            rank): one process, exactly as without it. Every rank builds the same scene.
+        ranks: blocks along x, y, z (their product the communicator's size); None chooses them.
 
     Attributes:
         model, state, plan: the scene's static description, its changing state and the
             launches of one step (``print(sim.plan)`` lists them).
+        rank, size: this process's MPI rank and the rank count (0 and 1 in one process);
+            ``domain`` the :class:`~warpmpm.decomposition.Domain` (None in one process).
         dt: the current time step (time). ``critical_dt``: Δx / (c_max + |v|_max) at the start.
         steps: steps taken so far; ``time``: simulated time (read from the device).
         ledger: the :class:`~warpmpm.energy.EnergyLedger` (None when ``config.energy`` is off).
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig(), boundaries=(),
-                 loads=()):
+                 loads=(), comm=None, ranks=None):
         self.model = Model(grid, bodies, config, boundaries, loads)
-        for message in self.model.stability_risks():
-            warnings.warn(message, StabilityWarning, stacklevel=2)
+        if self._setup_ranks(comm, ranks):  # one process, or rank 0, warns
+            for message in self.model.stability_risks():
+                warnings.warn(message, StabilityWarning, stacklevel=2)
         self.state = State(self.model)
+        if self.domain is not None:
+            self._attach_ranks()
         self.plan = Plan(self.model, self.state)
         self._graph = None
-        self._use_graph = self.model.config.cuda_graph and self.model.device.is_cuda
+        self._use_graph = self.model.config.cuda_graph and self.model.device.is_cuda and self.domain is None
         self._last_good_path, self._last_good_step = None, None
         try:
             self._save_last_good()  # also proves the path writable before any step runs
         except OSError as e:
             raise ValueError(f"SolverConfig.last_good {config.last_good!r} cannot be written ({e}): "
                              f"give a path in a writable folder") from None
+
+    def _setup_ranks(self, comm, ranks) -> bool:
+        """Set up the decomposition over ``comm`` (None: one process); True on rank 0 (the
+        rank that warns)."""
+        self.domain, self.comm, self.rank, self.size = None, None, 0, 1
+        self._particles_x = self._halo = None
+        if comm is None and ranks is None:
+            return True
+        from .decomposition import Decomposition, Domain
+
+        if isinstance(comm, Decomposition):
+            comm, ranks = comm.comm, (comm.ranks if ranks is None else ranks)
+        if comm is None:
+            raise ValueError("Simulation(ranks=...) needs comm=, an mpi4py communicator (MPI.COMM_WORLD)")
+        try:
+            from mpi4py import MPI
+        except ImportError:
+            raise ImportError("a decomposed run (Simulation(comm=...)) needs mpi4py and an MPI library: "
+                              "pip install 'warpmpm[mpi]' (mpi4py and mpich)") from None
+        if not isinstance(comm, MPI.Comm):
+            raise TypeError(f"Simulation: comm must be an mpi4py communicator (MPI.COMM_WORLD), got {type(comm).__name__}")
+        if comm.Get_size() == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]):
+            return True
+        model, cfg = self.model, self.model.config
+        if cfg.packed_grid:
+            raise ValueError("packed_grid=True is not available in a decomposed run: leave it None")
+        if cfg.sort_interval:
+            raise ValueError("sort_interval > 0 is not available in a decomposed run (particles move between "
+                             "ranks every step): leave it None or 0")
+        if cfg.scatter == "warp":
+            raise ValueError("scatter='warp' needs sorted particles, which a decomposed run does not keep: "
+                             "leave it None")
+        model.packed, model.sort_interval, model.scatter = False, 0, "atomic"
+        self.domain = Domain(model, comm.Get_size(), comm.Get_rank(), ranks)
+        self.comm = comm.Dup()  # the run's own messages never meet the caller's
+        self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
+        if model.device.is_cuda and cfg.device in (None, "cuda"):  # one GPU per rank of a node
+            local = self.comm.Split_type(MPI.COMM_TYPE_SHARED).Get_rank()
+            model.device = wp.get_device(f"cuda:{local % wp.get_cuda_device_count()}")
+        return self.rank == 0
+
+    def _attach_ranks(self):
+        """Keep this rank's particles, and give the plan the halo exchanges and the grid
+        kernels this rank's box (owned nodes and ghosts) of the grid arrays."""
+        from .halo import HaloExchange
+        from .migration import ParticleExchange
+
+        state, dom = self.state, self.domain
+        self._halo = state.exchange = HaloExchange(dom, self.comm)
+        self._particles_x = ParticleExchange(dom, self.comm, state)
+        state.reduce_rows = self._particles_x.reduce_rows
+        sl = dom.box_slices()
+
+        def box(a):
+            return None if a is None else a[sl]
+
+        state.bundles["nodes"] = S.grid_nodes(self.model.precision, *(box(a) for a in (
+            state.grid_m, state.grid_v0, state.grid_v1, state.grid_vt, state.bc_mask, state.bc_vel, state.grid_fext)))
+        state.bundles["node_dims"] = tuple(hi - lo for lo, hi in dom.my_box)
 
     # -- the scene, as built --------------------------------------------------------------------
 
@@ -134,7 +203,9 @@ class Simulation:
 
     @property
     def removed(self) -> int:
-        """Number of particles removed on leaving the grid (``out_of_grid="remove"``)."""
+        """Number of particles removed on leaving the grid (``out_of_grid="remove"``), over all ranks."""
+        if self._particles_x is not None:
+            return int(self._particles_x.status()["slots"][S.STATUS_REMOVED])
         return int(self.state.status.numpy()[S.STATUS_REMOVED])
 
     # -- running --------------------------------------------------------------------------
@@ -152,6 +223,8 @@ class Simulation:
             call()
         state.particles.parity ^= 1
         self._book(1)
+        if self._particles_x is not None and self._particles_x.migrate():
+            self.plan = Plan(self.model, state)  # this rank's particle counts changed
 
     def _advance(self, n: int, stop) -> int:
         """Advance up to n steps, sorting the particles every ``sort_interval`` steps; fewer
@@ -241,6 +314,8 @@ class Simulation:
         return f"; the last good state, at step {self._last_good_step}, is in {self._last_good_path}"
 
     def _check_status(self):
+        if self._particles_x is not None:
+            return self._check_status_ranks()
         state = self.state
         s = state.status.numpy()
         if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID]:
@@ -280,6 +355,46 @@ class Simulation:
                 f"the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}" + self._last_good_hint()
             )
 
+    def _check_status_ranks(self):
+        """The status check of a decomposed run: every rank gets the same summary (a
+        collective), so all stop together with the same error, naming the rank and the
+        particle's global index."""
+        state = self.state
+        summary = self._particles_x.status()
+        s, first = summary["slots"], summary["first"]
+        if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID] or summary["strays"]:
+            state.flush_ledger()
+        unstable = "the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
+        if s[S.STATUS_NONFINITE] > 0:
+            i, r, _, _ = first["nonfinite"]
+            raise SimulationError(
+                f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
+                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), first particle {i} "
+                f"(on rank {r} of {self.size}): " + unstable + self._last_good_hint())
+        if s[S.STATUS_RUNAWAY] > 0:
+            i, r, _, _ = first["runaway"]
+            limit = self.model.config.strain_increment_limit
+            raise SimulationError(
+                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} "
+                f"(on rank {r} of {self.size}) took a strain increment above {limit:g} in one step, or its volume "
+                f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, "
+                f"or try scheme 'MUSL'; SolverConfig.strain_increment_limit sets the guard" + self._last_good_hint())
+        if s[S.STATUS_OUT_OF_GRID] > 0:
+            i, r, x, speed = first["out"]
+            grid = self.model.grid
+            hint = "enlarge Grid.cells, or use SolverConfig(out_of_grid='remove') to remove such particles"
+            if speed > self.wave_speed:
+                hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
+                        f"likely gone unstable: lower dt, or try scheme 'MUSL'")
+            raise SimulationError(
+                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: first particle {i} (on rank {r} "
+                f"of {self.size}) at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
+                + self._last_good_hint())
+        if summary["strays"]:
+            raise SimulationError(
+                f"{summary['strays']} particle(s) moved past a neighbouring rank's block in one step by step "
+                f"{self.steps}: " + unstable + self._last_good_hint())
+
     # -- reading results -------------------------------------------------------------------
 
     def particles(self) -> dict[str, np.ndarray]:
@@ -287,9 +402,11 @@ class Simulation:
         ``volume`` (n,), ``stress`` (n, 3, 3), ``body`` (n,) index of each particle's body, and
         with APIC ``affine`` (n, 3, 3), the matrices B_p = Σ_v S_vp v_v ⊗ (x_v − x_p) (velocity ×
         length; the particle's velocity field is v_p + B_p D_p⁻¹(x − x_p)). Copies: later
-        steps do not change them."""
+        steps do not change them. In a decomposed run, gathered on rank 0 (None on the others)."""
         state = self.state
         st = state.particles
+        if self._particles_x is not None:
+            return self._gather_particles()
         body = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])
         out = {"x": st.positions.numpy().copy(), "v": st.v.numpy().copy(), "mass": st.mass.numpy().copy(),
                "volume": st.volume.numpy().copy(), "stress": st.stress.numpy().copy()}
@@ -301,6 +418,13 @@ class Simulation:
         out["body"] = body
         return out
 
+    def _gather_particles(self):
+        px, st = self._particles_x, self.state.particles
+        n = st.n
+        local = {k: v for k, v in px.local_fields().items() if k in ("x", "v", "mass", "volume", "stress", "affine")}
+        local["body"] = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])[:n]
+        return px.gather(local)
+
     def particle_energy_error(self) -> np.ndarray:
         """Each particle's share of the cumulative total energy error (Eq. 17), (n,), float64,
         in the original particle order; the shares sum to ``ledger.terms()["cum_error"][-1]``.
@@ -308,6 +432,10 @@ class Simulation:
         if not self.model.config.particle_error:
             raise RuntimeError("per-particle energy errors are off: build the Simulation with "
                                "SolverConfig(energy=True, particle_error=True)")
+        if self._particles_x is not None:  # gathered on rank 0
+            f = self._particles_x.local_fields()
+            out = self._particles_x.gather({"e": f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64)})
+            return None if out is None else out["e"]
         e = self.state.energy_p.numpy().astype(np.float64)
         n = self.state.particles.n
         share = e[:n] + e[n:]
@@ -319,6 +447,8 @@ class Simulation:
         n = len(self.model.bodies)
         if isinstance(body, (bool, np.bool_)) or not isinstance(body, (int, np.integer)) or not 0 <= body < n:
             raise ValueError(f"Simulation.internal: body must be an index 0..{n - 1}, got {body!r}")
+        if self._particles_x is not None:  # gathered on rank 0
+            return self._particles_x.gather_internal(body)
         st = self.state.particles
         q = st.internal[body].numpy().copy()
         order = self.state.original_order()
@@ -331,7 +461,10 @@ class Simulation:
         """Running sums of the raw ledger columns, read from the device (float64)."""
         if self.state.ledger is None:
             raise RuntimeError("the energy ledger is off: build the Simulation with SolverConfig(energy=True)")
-        return self.state.ledger_totals.numpy().copy()
+        totals = self.state.ledger_totals.numpy().copy()
+        if self._particles_x is not None:  # summed over ranks, on every rank
+            totals = self._particles_x.reduce_rows(totals[None, :])[0]
+        return totals
 
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
@@ -340,7 +473,11 @@ class Simulation:
     # -- checkpoints ------------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """The full mutable state as numpy copies (:meth:`warpmpm.state.State.state_dict`)."""
+        """The full mutable state as numpy copies (:meth:`warpmpm.state.State.state_dict`). In a
+        decomposed run, the whole run's (every rank gets it; a collective), in the layout of
+        one process: it restores on any number of ranks."""
+        if self._particles_x is not None:
+            return self._particles_x.state_dict(self.state.state_dict())
         return self.state.state_dict()
 
     def load_state_dict(self, state) -> "Simulation":
@@ -348,6 +485,11 @@ class Simulation:
 
         Continuing then gives bit-for-bit the results of the run that was saved, on the same
         device (where the kernels' atomic sums are deterministic: always on the CPU).
-        Raises ``ValueError`` when the state does not fit this scene."""
+        Raises ``ValueError`` when the state does not fit this scene. A decomposed run takes a
+        whole run's state (written by any number of ranks) and keeps each rank's particles."""
+        if self._particles_x is not None:
+            self._particles_x.load(self.state.load_state_dict, state)
+            self.plan = Plan(self.model, self.state)
+            return self
         self.state.load_state_dict(state)
         return self

@@ -51,6 +51,9 @@ class State:
         self.particles = ParticleState(model.bodies, model.samples, P, dev)
         st = self.particles
         self.mass_initial = st.mass.numpy().copy()  # original order: a checkpoint's fit check
+        # the mean particle mass scales the tiny-node-mass guard; kept here because a
+        # decomposed run's arrays hold only the rank's particles
+        self.mass_mean = float(np.mean(self.mass_initial))
         nodes = model.nodes
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
         if self.grid_packed is None:
@@ -97,6 +100,10 @@ class State:
             self.ledger_totals = wp.zeros(N_COLUMNS, dtype=wp.float64, device=dev)
             self.ledger = EnergyLedger(model.scheme.name, self._initial_energy(), cfg.transfer, cfg.alpha)
         self.pending = 0
+        # decomposed runs (:mod:`warpmpm.migration`): the sum of the ranks' ledger rows, and
+        # the grid exchange between ranks that the plan's steps call (None: one process)
+        self.reduce_rows = None
+        self.exchange = None
 
         self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces)
                                                        if a is not None])
@@ -226,6 +233,8 @@ class State:
             self.pending = 0
             return
         rows = self.ledger_rows.numpy()[: self.pending].copy()
+        if self.reduce_rows is not None:
+            rows = self.reduce_rows(rows)
         self.ledger.append(rows)
         self.ledger_rows.zero_()
         self.ledger_row.zero_()

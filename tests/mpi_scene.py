@@ -1,0 +1,145 @@
+"""Small decomposed scenes for ``tests/test_mpi.py``, run under ``mpiexec -n N``: every rank
+runs a scene split over ``MPI.COMM_WORLD``, rank 0 runs it again in one process and prints one
+JSON line per case with the largest differences. Modes:
+
+* ``compare CASE...``: CASE is ``scene:scheme:shape[:transfer]:steps`` (scenes below);
+* ``write PATH STEPS`` / ``resume PATH STEPS TOTAL``: a checkpoint written after STEPS steps,
+  and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
+* ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
+  rank prints the error it stopped with.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+
+import numpy as np
+
+
+def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP"):
+    import warpmpm as mpm
+    from materials import Hypoelastic
+
+    cfg = dict(precision="float64", device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
+    if transfer != "FLIP":
+        cfg["transfer"] = transfer
+    if scene in ("translate", "exit"):  # a block moving along x through the ranks, under gravity
+        cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene == "translate" else \
+            ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
+        grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"y-": "roller"})
+
+        def velocity(x):
+            return np.stack([speed + 0.05 * np.sin(x[:, 1]), 0.02 * x[:, 0], 0.01 * x[:, 1]], axis=1)
+
+        body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
+        cfg["gravity"] = (0.0, -0.5, 0.0)
+        return grid, [body], mpm.SolverConfig(**cfg)
+    if scene == "bar":  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
+        from warpmpm.scenes import bar_scene
+
+        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu")
+        return sc.grid, sc.bodies, sc.config
+    if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
+        from warpmpm.scenes.cube import cube_scene
+
+        sc = cube_scene(cells=4, ppc=2, scheme=scheme, device="cpu")
+        return sc.grid, sc.bodies, sc.config
+    raise ValueError(f"unknown scene {scene!r}")
+
+
+def compare(sim, ref) -> dict:
+    """Largest differences of the decomposed run ``sim`` from the one-process ``ref`` (rank 0;
+    None elsewhere). Collective: every rank calls it."""
+    totals = sim.ledger_totals()
+    got = sim.particles()
+    if got is None:
+        return None
+    want = ref.particles()
+    out = {"n": int(len(got["x"])), "n_ref": int(len(want["x"]))}
+    for k in ("x", "v", "stress"):
+        out[k] = float(np.max(np.abs(got[k] - want[k])) / max(float(np.max(np.abs(want[k]))), 1e-300))
+    ref_totals = ref.ledger_totals()
+    out["ledger_totals"] = float(np.max(np.abs(totals - ref_totals)) / np.max(np.abs(ref_totals)))
+    t, t_ref = sim.ledger.terms(), ref.ledger.terms()
+    scale = float(np.max(np.abs(t_ref["total"])))  # the run's energy
+    out["ledger_terms"] = max(float(np.max(np.abs(t[k] - t_ref[k]))) / scale for k in
+                              ("kinetic", "strain", "cum_error", "cum_work", "cum_interpolation", "cum_algorithm",
+                               "ke_grid1", "grid_dv2", "point_dv2"))
+    # the ledger closes over the ranks: kinetic + strain = E₀ + Σ W + Σ ΔE_error at every step
+    out["balance"] = float(np.max(np.abs(t["total"] - sim.ledger.energy_initial - t["cum_work"]
+                                         - t["cum_error"])) / scale)
+    mom = np.sum(got["mass"][:, None] * got["v"], axis=0)
+    mom_ref = np.sum(want["mass"][:, None] * want["v"], axis=0)
+    out["momentum"] = float(np.max(np.abs(mom - mom_ref)) / max(float(np.max(np.abs(mom_ref))), 1e-300))
+    out["mass"] = float(abs(np.sum(got["mass"]) - np.sum(want["mass"])) / np.sum(want["mass"]))
+    return out
+
+
+def main(argv):
+    from mpi4py import MPI
+
+    import warpmpm as mpm
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+
+    warnings.simplefilter("ignore")
+    comm = MPI.COMM_WORLD
+    mode, args = argv[0], argv[1:]
+    if mode == "compare":
+        for case in args:
+            scene, scheme, shape, *rest = case.split(":")
+            transfer = rest[0] if len(rest) == 2 else "FLIP"
+            steps = int(rest[-1])
+            grid, bodies, cfg = build(scene, scheme, shape, transfer)
+            sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(steps)
+            migrated = comm.allreduce(sim._particles_x.migrated)
+            ref = mpm.Simulation(grid, bodies, cfg).run(steps) if comm.rank == 0 else None
+            out = compare(sim, ref)
+            if out is not None:
+                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated)
+                print(json.dumps(out), flush=True)
+    elif mode in ("write", "resume"):
+        path, steps = args[0], int(args[1])
+        grid, bodies, cfg = build("translate", "MUSL", "quadratic")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm if comm.size > 1 else None)
+        if mode == "write":
+            save_checkpoint(sim.run(steps), path)
+        else:
+            total = int(args[2])
+            load_checkpoint(sim, path).run(total - steps)
+            ref = mpm.Simulation(grid, bodies, cfg).run(total) if comm.rank == 0 else None
+            out = compare(sim, ref) if comm.size > 1 else _compare_one(sim, ref)
+            if out is not None:
+                out.update(case=f"resume on {comm.size}", steps=sim.steps)
+                print(json.dumps(out), flush=True)
+    elif mode == "fail":
+        grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        try:
+            if args[0] == "nan":
+                sim.run(5)
+                if comm.rank == comm.size - 1:
+                    sim.state.particles.v.numpy()[0] = np.nan  # a CPU view: the rank's first particle
+            sim.run(200)
+            message = "no error"
+        except mpm.SimulationError as e:
+            message = str(e)
+        print(json.dumps({"rank": comm.rank, "error": message, "steps": sim.steps}), flush=True)
+    else:
+        raise SystemExit(f"unknown mode {mode!r}")
+    return 0
+
+
+def _compare_one(sim, ref):
+    got, want = sim.particles(), ref.particles()
+    out = {"n": int(len(got["x"])), "n_ref": int(len(want["x"]))}
+    for k in ("x", "v", "stress"):
+        out[k] = float(np.max(np.abs(got[k] - want[k])) / max(float(np.max(np.abs(want[k]))), 1e-300))
+    out["ledger_totals"] = float(np.max(np.abs(sim.ledger_totals() - ref.ledger_totals()))
+                                 / np.max(np.abs(ref.ledger_totals())))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

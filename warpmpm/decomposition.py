@@ -1,0 +1,188 @@
+"""Domain decomposition of the uniform grid over MPI ranks: which cells, nodes and particles
+each rank owns, and which nodes it holds as ghosts.
+
+The grid's cells are split into ``ranks = (px, py, pz)`` blocks (as even as the cell counts
+allow); rank r sits at block coordinates ``np.unravel_index(r, ranks)`` (C order). A rank
+owns the particles whose cell lies in its block and the nodes of the padded grid
+(:attr:`warpmpm.model.Model.nodes`) between its block's lower corner and the next block's
+(the first and last blocks along an axis also own the ghost layers outside the grid's faces),
+so that the owned node ranges partition the padded grid. Its *box* is the owned nodes widened
+by ``halo`` = stencil − 1 nodes on every side (1 for the linear hat, 2 for the 3-node stencils of
+uGIMP and the quadratic B-spline): every node a particle of the block reaches at the start of
+a step lies in the box.
+
+Particles are assigned with the particle kernels' own arithmetic (``(x − origin)·(1/Δx)`` in
+the run's precision, then the floor), so the host's owner and the kernels' stencil never
+disagree about a particle on a cell face.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Decomposition", "Domain", "choose_ranks"]
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """How a run is split over MPI ranks.
+
+    Attributes:
+        comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD``); its size is the rank count.
+        ranks: blocks along x, y, z (their product is the communicator's size), or None to
+            choose them from the rank count and the bodies' extent (:func:`choose_ranks`).
+    """
+
+    comm: object
+    ranks: tuple[int, int, int] | None = None
+
+
+def choose_ranks(size: int, cells, extent=None) -> tuple[int, int, int]:
+    """Blocks (px, py, pz) with px·py·pz = ``size`` that cut the fewest nodes: the smallest
+    total area of the cuts through the cells the bodies occupy (``extent``: cells along each
+    axis, default the grid's ``cells``), each block at least two cells thick. Ties go to cuts
+    across the longest axis."""
+    cells = np.asarray(cells, dtype=np.int64)
+    ext = cells if extent is None else np.maximum(np.asarray(extent, dtype=np.int64), 1)
+    best, best_key = None, None
+    for px in range(1, size + 1):
+        if size % px:
+            continue
+        for py in range(1, size // px + 1):
+            if (size // px) % py:
+                continue
+            p = np.array([px, py, size // (px * py)])
+            if np.any((p > 1) & (cells < 2 * p)):
+                continue
+            area = sum(int(p[a] - 1) * int(np.prod(np.delete(ext, a))) for a in range(3))
+            key = (area, tuple(-int(p[a]) for a in np.argsort(-ext, kind="stable")))
+            if best_key is None or key < best_key:
+                best, best_key = tuple(int(q) for q in p), key
+    if best is None:
+        raise ValueError(f"{size} ranks cannot split a grid of {cells.tolist()} cells into blocks of at least "
+                         f"2 cells along each axis: use fewer ranks or more cells")
+    return best
+
+
+def _split(n: int, parts: int) -> np.ndarray:
+    """Cell bounds of ``parts`` blocks as even as ``n`` cells allow, shape (parts + 1,)."""
+    return np.array([(k * n) // parts for k in range(parts + 1)], dtype=np.int64)
+
+
+def _intersect(a, b):
+    """The intersection of two boxes ((lo, hi) per axis), or None when it is empty."""
+    out = tuple((max(a[d][0], b[d][0]), min(a[d][1], b[d][1])) for d in range(3))
+    return None if any(lo >= hi for lo, hi in out) else out
+
+
+class Domain:
+    """The decomposition of a :class:`~warpmpm.model.Model`'s grid over ``size`` ranks seen from
+    ``rank``.
+
+    Attributes:
+        ranks: blocks along each axis; ``coords`` this rank's block coordinates.
+        bounds: per axis, the blocks' cell bounds (px + 1,) on the grid without ghost layers.
+        halo: ghost node layers around each block (stencil − 1).
+        owned, box: per rank, its owned nodes and its box (owned + ghosts) on the padded grid,
+            ((lo, hi) per axis), node indices.
+        neighbours: ranks sharing nodes with this one, ascending; ``ghosts_of[s]`` the nodes
+            this rank holds as ghosts that s owns, ``shared_with[s]`` the nodes this rank owns
+            that s holds as ghosts (boxes, or None when empty).
+    """
+
+    def __init__(self, model, size: int, rank: int, ranks=None):
+        grid = model.grid
+        cells = tuple(int(c) for c in grid.cells)
+        if ranks is None:
+            ranks = choose_ranks(size, cells, _extent_cells(model))
+        try:
+            ranks = tuple(int(r) for r in ranks)
+        except (TypeError, ValueError):
+            raise ValueError(f"ranks must be three positive integers (blocks along x, y, z), got {ranks!r}") from None
+        if len(ranks) != 3 or min(ranks) < 1:
+            raise ValueError(f"ranks must be three positive integers (blocks along x, y, z), got {ranks!r}")
+        if int(np.prod(ranks)) != size:
+            raise ValueError(f"ranks={ranks} makes {int(np.prod(ranks))} blocks, the communicator has {size} ranks: "
+                             f"their product must equal the number of MPI processes (mpiexec -n)")
+        self.halo = int(model.shape.stencil) - 1
+        for a in range(3):
+            if ranks[a] > 1 and grid.periodic[a]:
+                raise ValueError(f"periodic axis {'xyz'[a]} cannot be split over ranks yet: "
+                                 f"keep ranks[{a}] = 1")
+            thin = cells[a] // ranks[a]
+            if ranks[a] > 1 and thin < max(2, self.halo):
+                raise ValueError(f"ranks={ranks}: blocks of {thin} cell(s) along {'xyz'[a]} are thinner than the "
+                                 f"{max(2, self.halo)} cells the shape function's ghost layers need: use fewer "
+                                 f"ranks along {'xyz'[a]} or more cells")
+        self.ranks, self.size, self.rank = ranks, size, rank
+        self.coords = tuple(int(c) for c in np.unravel_index(rank, ranks))
+        self.bounds = [_split(cells[a], ranks[a]) for a in range(3)]
+        self.pad = int(model.pad)
+        self.nodes = tuple(int(n) for n in model.nodes)
+        self.owned = [self._owned(tuple(int(c) for c in np.unravel_index(r, ranks))) for r in range(size)]
+        self.box = [tuple((max(0, lo - self.halo), min(n, hi + self.halo)) for (lo, hi), n in zip(own, self.nodes))
+                    for own in self.owned]
+        self.ghosts_of, self.shared_with = {}, {}
+        for s in range(size):
+            if s == rank:
+                continue
+            g = _intersect(self.box[rank], self.owned[s])
+            o = _intersect(self.owned[rank], self.box[s])
+            if g is not None or o is not None:
+                self.ghosts_of[s], self.shared_with[s] = g, o
+        self.neighbours = sorted(self.ghosts_of)
+        P = model.precision
+        self._dtype = np.float32 if P.name == "float32" else np.float64
+        self._origin = np.asarray(model.origin, dtype=self._dtype)
+        self._inv_dx = self._dtype(model.inv_dx)
+
+    def _owned(self, coords):
+        out = []
+        for a in range(3):
+            k, b = coords[a], self.bounds[a]
+            lo = 0 if k == 0 else int(b[k]) + self.pad
+            hi = self.nodes[a] if k == self.ranks[a] - 1 else int(b[k + 1]) + self.pad
+            out.append((lo, hi))
+        return tuple(out)
+
+    @property
+    def my_box(self):
+        return self.box[self.rank]
+
+    def box_slices(self, box=None) -> tuple[slice, slice, slice]:
+        """Index slices of a box (default this rank's) on the padded grid's 3D arrays."""
+        box = self.my_box if box is None else box
+        return tuple(slice(lo, hi) for lo, hi in box)
+
+    def owner(self, x: np.ndarray) -> np.ndarray:
+        """The rank owning each position (n, 3): the block of its cell, by the particle
+        kernels' arithmetic; positions outside the grid go to the nearest block along each
+        axis, and non-finite ones get −1 (they stay where they are)."""
+        x = np.asarray(x)
+        with np.errstate(invalid="ignore", over="ignore"):
+            xg = (x.astype(self._dtype, copy=False) - self._origin) * self._inv_dx
+            finite = np.all(np.isfinite(xg), axis=1)
+            xg = np.where(finite[:, None], xg, 0)
+            cell = np.floor(xg).astype(np.int64) - self.pad
+        coord = np.empty_like(cell)
+        for a in range(3):
+            coord[:, a] = np.clip(np.searchsorted(self.bounds[a][1:-1], cell[:, a], side="right"), 0,
+                                  self.ranks[a] - 1)
+        r = np.ravel_multi_index(tuple(coord.T), self.ranks)
+        return np.where(finite, r, -1)
+
+    def describe(self) -> str:
+        """A line saying how the grid is split and what this rank holds."""
+        own = " × ".join(f"[{lo}, {hi})" for lo, hi in self.owned[self.rank])
+        return (f"rank {self.rank} of {self.size} (blocks {self.ranks[0]}×{self.ranks[1]}×{self.ranks[2]}, "
+                f"block {self.coords}): owns nodes {own} of the padded grid, {self.halo} ghost layer(s), "
+                f"neighbours {self.neighbours}")
+
+
+def _extent_cells(model) -> np.ndarray:
+    """Cells along each axis spanned by the bodies' initial particles."""
+    x = np.concatenate([s["x"] for s in model.samples])
+    return np.ceil((x.max(axis=0) - x.min(axis=0)) / model.grid.cell_size + 1.0)
+

@@ -1,0 +1,306 @@
+"""Particles across ranks in a decomposed run: which particles a rank holds, their migration
+to the rank that owns them after every step, and the reads that gather or reduce over ranks
+(particle fields on rank 0, status slots, ledger rows, a full state for checkpoints).
+
+Layout. Every rank's particle arrays have the whole scene's capacity (the single-process
+layout: body b's slots ``[start_b, start_b + n_b)``), but a rank keeps its own particles packed
+at the front, body after body, and the plan launches over those only
+(:attr:`ParticleState.n`, :attr:`ParticleState.ranges`). ``gid`` (host, int64) holds each
+slot's global particle index: its place in the single-process run.
+
+Migration policy: every step, after the clock. All stencil evaluations of a step happen at
+the positions x⁰ of its start (the grid moves with the material), so with particles on their
+owners at every step start the ghost layers need only the shape function's stencil, not the
+distance particles travel in k steps; a step moves a particle by less than a cell (Δt ≤ the
+CFL limit), so it can only cross into a neighbouring block. The cost is one message to each
+neighbour a step (empty when nobody crosses); the plan's launches are rebuilt only when the
+rank's particle counts change. Leavers take their whole state: position, velocity, mass,
+volume, stress, internal variables, APIC's affine matrix, per-particle energies and load
+forces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import energy as E
+from . import stages as S
+from .halo import _HostArray
+
+__all__ = ["ParticleExchange"]
+
+_TAG_MIGRATE = 73
+
+
+class ParticleExchange:
+    """The particles of ``state`` over the ranks of ``domain`` (:class:`~warpmpm.decomposition.Domain`)
+    and ``comm``; built on a state holding the whole scene, it keeps this rank's particles.
+
+    Attributes:
+        gid: (n,) global index of each of this rank's particles.
+        migrated: particles this rank has sent so far; ``strays`` particles that moved
+            beyond a neighbouring block in one step (a run gone unstable; the status check
+            stops the run).
+    """
+
+    def __init__(self, domain, comm, state):
+        from mpi4py import MPI
+
+        self._mpi = MPI
+        self.domain, self.comm, self.state = domain, comm, state
+        st = state.particles
+        self.n_global = st.n
+        self.global_ranges = list(st.ranges)
+        self._hosts: dict[int, _HostArray] = {}
+        self.migrated = self.strays = 0
+        self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
+        self.gid = np.arange(st.n, dtype=np.int64)
+        self._keep_own()
+
+    def _keep_own(self):
+        """From the whole scene in its single-process layout, keep this rank's particles."""
+        owner = self.domain.owner(self.state.particles.positions.numpy())
+        owner[owner < 0] = 0  # a non-finite position: rank 0 keeps it, for the status check to name
+        keep = [np.flatnonzero(owner[s:s + c] == self.domain.rank) + s for s, c in self.global_ranges]
+        self._rebuild(keep, None)
+
+    # -- the arrays -----------------------------------------------------------------------------
+
+    def _host(self, arr) -> _HostArray:
+        h = self._hosts.get(id(arr))
+        if h is None or h.arr is not arr:
+            h = self._hosts[id(arr)] = _HostArray(arr)
+        return h
+
+    def _fields(self):
+        """(name, device array) of every per-particle array over all bodies."""
+        state = self.state
+        st = state.particles
+        out = [("x", st.positions), ("v", st.v), ("mass", st.mass), ("volume", st.volume), ("stress", st.stress)]
+        if state.affine is not None:
+            out.append(("affine", state.affine))
+        out += [(f"energy_{k}", e) for k, e in enumerate(self.energy_halves)]
+        out += [(f"load_force_{k}", f) for k, f in enumerate(state.load_forces)]
+        return out
+
+    def _internals(self):
+        """Per body, its internal variables' device array, or None for a body without any."""
+        return [q if q.size else None for q in self.state.particles.internal]
+
+    def _rebuild(self, keep, arrivals):
+        """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
+        of arrays) at the front of the arrays, body after body."""
+        st = self.state.particles
+        ranges = list(st.ranges)
+        counts = [len(k) + (0 if arrivals is None else len(arrivals[b]["gid"])) for b, k in enumerate(keep)]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        for name, arr in self._fields():
+            h = self._host(arr)
+            data = h.get()
+            parts = []
+            for b, k in enumerate(keep):
+                parts.append(data[k])
+                if arrivals is not None:
+                    parts.append(arrivals[b][name])
+            new = np.concatenate(parts)
+            data[:len(new)] = new
+            h.put(data)
+        for b, q in enumerate(self._internals()):
+            if q is None:
+                continue
+            h = self._host(q)
+            data = h.get()
+            parts = [data[keep[b] - ranges[b][0]]]
+            if arrivals is not None:
+                parts.append(arrivals[b]["internal"])
+            new = np.concatenate(parts)
+            data[:len(new)] = new
+            h.put(data)
+        gids = []
+        for b, k in enumerate(keep):
+            gids.append(self.gid[k])
+            if arrivals is not None:
+                gids.append(arrivals[b]["gid"])
+        self.gid = np.concatenate(gids)
+        st.n = int(sum(counts))
+        st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
+
+    # -- migration ------------------------------------------------------------------------------
+
+    def migrate(self) -> bool:
+        """Send the particles that left this rank's block to their owners and take in those
+        that arrived. Returns whether this rank's particle counts or order changed (then
+        the plan's launches must be rebuilt)."""
+        dom, st = self.domain, self.state.particles
+        n = st.n
+        owner = dom.owner(self._host(st.positions).get()[:n])
+        owner[owner < 0] = dom.rank  # non-finite: left where it is, for the status check to name
+        stray = (owner != dom.rank) & ~np.isin(owner, dom.neighbours)
+        if np.any(stray):
+            self.strays += int(stray.sum())
+            owner[stray] = dom.rank
+        leave = owner != dom.rank
+        fields = self._fields()
+        internals = self._internals()
+        data = {name: self._host(arr).get() for name, arr in fields}
+        qdata = [None if q is None else self._host(q).get() for q in internals]
+        outgoing = {}
+        for s in dom.neighbours:
+            sel = np.flatnonzero(owner == s)
+            msg = None
+            if len(sel):
+                msg = []
+                for b, (start, count) in enumerate(st.ranges):
+                    idx = sel[(sel >= start) & (sel < start + count)]
+                    part = {name: d[idx].copy() for name, d in data.items()}
+                    part["gid"] = self.gid[idx]
+                    if qdata[b] is not None:
+                        part["internal"] = qdata[b][idx - start].copy()
+                    msg.append(part)
+            outgoing[s] = msg
+        requests = [self.comm.isend(outgoing[s], dest=s, tag=_TAG_MIGRATE) for s in dom.neighbours]
+        incoming = {s: self.comm.recv(source=s, tag=_TAG_MIGRATE) for s in dom.neighbours}
+        self._mpi.Request.waitall(requests)
+        arrived = [m for s, m in sorted(incoming.items()) if m is not None]
+        if not np.any(leave) and not arrived:
+            return False
+        self.migrated += int(leave.sum())
+        keep = [np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges]
+        arrivals = []
+        for b in range(len(st.ranges)):
+            parts = [m[b] for m in arrived]
+            a = {name: np.concatenate([p[name] for p in parts]) if parts else data[name][:0]
+                 for name in data}
+            a["gid"] = np.concatenate([p["gid"] for p in parts]) if parts else self.gid[:0]
+            if qdata[b] is not None:
+                a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
+            arrivals.append(a)
+        self._rebuild(keep, arrivals)
+        return True
+
+    # -- reads over all ranks -------------------------------------------------------------------
+
+    def gather(self, local: dict[str, np.ndarray], root: int | None = 0):
+        """Per-particle arrays of this rank's particles (first axis n) put together over all
+        ranks in the global particle order: on ``root`` (None: on every rank); other ranks get
+        None."""
+        parts = (self.comm.allgather if root is None else lambda obj: self.comm.gather(obj, root=root))(
+            (self.gid, local))
+        if parts is None:
+            return None
+        gid = np.concatenate([g for g, _ in parts])
+        order = np.argsort(gid, kind="stable")
+        return {k: np.concatenate([d[k] for _, d in parts])[order] for k in local}
+
+    def local_fields(self) -> dict[str, np.ndarray]:
+        """Copies of this rank's particle arrays (``x``, ``v``, ...; ``internal_<b>`` per body,
+        rows by global index within the body)."""
+        st = self.state.particles
+        n = st.n
+        out = {name: self._host(arr).get()[:n].copy() for name, arr in self._fields()}
+        return out
+
+    def gather_internal(self, body: int, root: int | None = 0):
+        """Internal variables of ``body`` over all ranks, (n_body, n_internal), on ``root``."""
+        st = self.state.particles
+        start, count = st.ranges[body]
+        q = st.internal[body]
+        data = self._host(q).get()[:count].copy() if q.size else np.zeros((count, 0))
+        gid = self.gid[start:start + count]
+        get = self.comm.allgather if root is None else (lambda obj: self.comm.gather(obj, root=root))
+        parts = get((gid, data))
+        if parts is None:
+            return None
+        g = np.concatenate([p[0] for p in parts])
+        order = np.argsort(g, kind="stable")
+        out = np.concatenate([p[1] for p in parts])[order]
+        return out if q.size else np.zeros((len(out),) + tuple(q.shape[1:]), dtype=q.numpy().dtype)
+
+    def reduce_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The sum over ranks of each rank's ledger rows (steps, columns), the same on every
+        rank (summed in rank order); the time-step column is every rank's own (all equal)."""
+        parts = self.comm.allgather(np.ascontiguousarray(rows))
+        total = np.zeros_like(rows)
+        for p in parts:
+            total += p
+        total[:, E.DT] = rows[:, E.DT]
+        return total
+
+    def status(self) -> dict:
+        """The status slots over all ranks (counts summed, earliest steps the minimum) and,
+        for each kind of failure, the first particle: (global index, rank, position, speed)."""
+        st = self.state.particles
+        s = self.state.status.numpy().copy()
+        x = self._host(st.positions).get()
+        v = self._host(st.v).get()
+        firsts = {}
+        for kind, count, first in (("nonfinite", S.STATUS_NONFINITE, S.STATUS_FIRST_NONFINITE),
+                                   ("runaway", S.STATUS_RUNAWAY, S.STATUS_FIRST_RUNAWAY),
+                                   ("out", S.STATUS_OUT_OF_GRID, S.STATUS_FIRST_OUT)):
+            if s[count] > 0:
+                i = int(s[first])
+                firsts[kind] = (int(self.gid[i]), self.domain.rank, x[i].tolist(),
+                                float(np.linalg.norm(v[i].astype(np.float64))))
+        n_out = 0
+        if s[S.STATUS_OUT_OF_GRID] > 0:
+            lo, hi = self.state.model.grid.lower, self.state.model.grid.upper
+            xs = x[:st.n].astype(np.float64)
+            n_out = int(np.sum(~np.all((xs >= lo) & (xs < hi), axis=1)))
+        parts = self.comm.allgather((s, firsts, n_out, self.strays))
+        total = np.zeros_like(s)
+        for slot in range(len(s)):
+            values = [p[0][slot] for p in parts]
+            total[slot] = min(values) if slot in _MIN_SLOTS else sum(values)
+        first = {}
+        for _, f, _, _ in parts:
+            for kind, item in f.items():
+                if kind not in first or item[0] < first[kind][0]:
+                    first[kind] = item
+        return {"slots": total, "first": first, "n_out": sum(p[2] for p in parts),
+                "strays": sum(p[3] for p in parts)}
+
+    def state_dict(self, local: dict) -> dict:
+        """A single-process :meth:`~warpmpm.state.State.state_dict` of the whole run, on every
+        rank, from this rank's own (``local``, whose particle arrays have the whole scene's
+        capacity but hold this rank's particles first): the particle arrays in global order
+        (both position buffers the current positions), the status slots and the ledger's
+        running totals summed over ranks."""
+        st = self.state.particles
+        n, cap = st.n, self.n_global
+        per = {k: local[k][:n] for k in ("v", "mass", "volume", "stress", "affine") if k in local}
+        per["x"] = local["x1" if st.parity else "x0"][:n]
+        per.update({k: local[k][:n] for k in local if k.startswith("load_force_")})
+        if "energy_p" in local:
+            halves = len(local["energy_p"]) // cap
+            per["energy_p"] = np.stack([local["energy_p"][h * cap:h * cap + n] for h in range(halves)], axis=1)
+        full = self.gather(per, root=None)
+        out = dict(local)
+        out["x0"], out["x1"] = full["x"].copy(), full.pop("x").copy()
+        if "energy_p" in full:
+            full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)
+        out.update(full)
+        for b in range(len(st.ranges)):
+            if f"internal_{b}" in local:
+                out[f"internal_{b}"] = self.gather_internal(b, root=None).astype(local[f"internal_{b}"].dtype)
+        out["status"] = self.status()["slots"].astype(local["status"].dtype)
+        if "ledger_totals" in local:
+            parts = self.comm.allgather(local["ledger_totals"])
+            total = np.zeros_like(local["ledger_totals"])
+            for p in parts:
+                total += p
+            total[E.DT] = local["ledger_totals"][E.DT]
+            out["ledger_totals"] = total
+        return out
+
+    def load(self, load_state_dict, state: dict) -> None:
+        """Restore a whole-run ``state`` (a single-process state dict, from any number of
+        ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
+        st = self.state.particles
+        st.n, st.ranges = self.n_global, list(self.global_ranges)
+        self.gid = np.arange(self.n_global, dtype=np.int64)
+        load_state_dict(state)
+        self._keep_own()
+
+
+_MIN_SLOTS = (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_NONFINITE_STEP, S.STATUS_FIRST_RUNAWAY,
+              S.STATUS_RUNAWAY_STEP)
