@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 
 
-def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP"):
+def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     import warpmpm as mpm
     from materials import Hypoelastic
 
@@ -35,7 +35,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP"):
 
         body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
-        return grid, [body], mpm.SolverConfig(**cfg)
+        return grid, [body], mpm.SolverConfig(**cfg, **extra)
     if scene == "bar":  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 
@@ -114,18 +114,21 @@ def main(argv):
                 out.update(case=f"resume on {comm.size}", steps=sim.steps)
                 print(json.dumps(out), flush=True)
     elif mode == "fail":
-        grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear")
+        grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
         try:
             if args[0] == "nan":
-                sim.run(5)
-                if comm.rank == comm.size - 1:
+                sim.run(60)
+                target = max(r for r, n in enumerate(comm.allgather(sim.state.particles.n)) if n > 0)
+                if comm.rank == target:
                     sim.state.particles.v.numpy()[0] = np.nan  # a CPU view: the rank's first particle
             sim.run(200)
             message = "no error"
         except mpm.SimulationError as e:
             message = str(e)
-        print(json.dumps({"rank": comm.rank, "error": message, "steps": sim.steps}), flush=True)
+        rows = comm.gather({"rank": comm.rank, "error": message, "steps": sim.steps}, root=0)
+        for row in rows or ():  # one writer: the ranks' lines would interleave
+            print(json.dumps(row), flush=True)
     else:
         raise SystemExit(f"unknown mode {mode!r}")
     return 0

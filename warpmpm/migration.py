@@ -218,12 +218,13 @@ class ParticleExchange:
 
     def reduce_rows(self, rows: np.ndarray) -> np.ndarray:
         """The sum over ranks of each rank's ledger rows (steps, columns), the same on every
-        rank (summed in rank order); the time-step column is every rank's own (all equal)."""
+        rank (summed in rank order); the time-step column is rank 0's (every rank steps with the
+        same Δt)."""
         parts = self.comm.allgather(np.ascontiguousarray(rows))
         total = np.zeros_like(rows)
         for p in parts:
             total += p
-        total[:, E.DT] = rows[:, E.DT]
+        total[:, E.DT] = parts[0][:, E.DT]
         return total
 
     def status(self) -> dict:
@@ -280,16 +281,11 @@ class ParticleExchange:
             full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)
         out.update(full)
         for b in range(len(st.ranges)):
-            if f"internal_{b}" in local:
+            if st.internal[b].size:  # bodies without internal variables keep their empty array
                 out[f"internal_{b}"] = self.gather_internal(b, root=None).astype(local[f"internal_{b}"].dtype)
         out["status"] = self.status()["slots"].astype(local["status"].dtype)
         if "ledger_totals" in local:
-            parts = self.comm.allgather(local["ledger_totals"])
-            total = np.zeros_like(local["ledger_totals"])
-            for p in parts:
-                total += p
-            total[E.DT] = local["ledger_totals"][E.DT]
-            out["ledger_totals"] = total
+            out["ledger_totals"] = self.reduce_rows(local["ledger_totals"][None, :])[0]
         return out
 
     def load(self, load_state_dict, state: dict) -> None:
@@ -299,6 +295,13 @@ class ParticleExchange:
         st.n, st.ranges = self.n_global, list(self.global_ranges)
         self.gid = np.arange(self.n_global, dtype=np.int64)
         load_state_dict(state)
+        if self.domain.rank != 0:  # the run's sums so far live on rank 0; the others add from zero
+            status = self.state.status.numpy()
+            for slot in (S.STATUS_OUT_OF_GRID, S.STATUS_NONFINITE, S.STATUS_REMOVED, S.STATUS_RUNAWAY):
+                status[slot] = 0
+            self.state.status.assign(status)
+            if self.state.ledger_totals is not None:
+                self.state.ledger_totals.zero_()
         self._keep_own()
 
 

@@ -1,0 +1,136 @@
+"""Decomposed runs over MPI on the CPU: 2 and 3 ranks (``mpiexec`` from the ``mpich`` wheel)
+against the one-process run, checkpoints moving between rank counts, failures stopping every
+rank. Each test spawns ``mpiexec -n N python tests/mpi_scene.py ...`` with a timeout, so a
+hang fails instead of blocking the suite. The decomposition's geometry is tested in-process."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import warpmpm as mpm
+from materials import Hypoelastic
+from warpmpm.decomposition import Domain, choose_ranks
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCENE = ROOT / "tests" / "mpi_scene.py"
+MPIEXEC = shutil.which("mpiexec")
+needs_mpi = pytest.mark.skipif(importlib.util.find_spec("mpi4py") is None or MPIEXEC is None,
+                               reason="mpi4py or mpiexec missing: pip install 'warpmpm[mpi]' (mpi4py, mpich)")
+
+TOL = 1e-12  # float64; halo sums add a node's partial sums in another order than one process
+
+
+def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [MPIEXEC, "-n", str(n), sys.executable, str(SCENE), *args]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+    except subprocess.TimeoutExpired as e:
+        pytest.fail(f"{' '.join(cmd[1:4])} {' '.join(args)} did not finish in {timeout} s (a rank hangs?)\n"
+                    f"{(e.stderr or b'')[-3000:]}")
+    assert done.returncode == 0, f"mpiexec -n {n} {' '.join(args)} failed:\n{done.stderr[-4000:]}"
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+
+
+CASES = {
+    2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
+        "cube:MUSL:linear:60"],
+    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60"],
+}
+
+
+@needs_mpi
+@pytest.mark.parametrize("n", [2, 3])
+def test_decomposed_run_matches_one_process(n):
+    rows = run_mpi(n, "compare", *CASES[n])
+    assert [r["case"] for r in rows] == CASES[n]
+    for r in rows:
+        what = f"{r['case']} on {n} ranks {r['ranks']}"
+        assert r["n"] == r["n_ref"], what
+        for key in ("x", "v", "stress", "ledger_totals", "ledger_terms", "momentum"):
+            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+        assert r["balance"] <= TOL, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
+        assert r["mass"] == 0.0, what
+        if r["case"].startswith("translate"):
+            assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+
+
+@needs_mpi
+def test_checkpoint_written_on_3_ranks_resumes_on_2_and_1(tmp_path):
+    path = str(tmp_path / "run.npz")
+    run_mpi(3, "write", path, "30")
+    rows = run_mpi(2, "resume", path, "30", "60") + run_mpi(1, "resume", path, "30", "60")
+    assert [r["case"] for r in rows] == ["resume on 2", "resume on 1"]
+    for r in rows:
+        assert r["steps"] == 60 and r["n"] == r["n_ref"]
+        for key in ("x", "v", "stress", "ledger_totals"):
+            assert r[key] <= TOL, f"{r['case']}: {key} differs by {r[key]:.3g} from 60 steps in one process"
+
+
+@needs_mpi
+@pytest.mark.parametrize("n, failure, words", [(2, "out", "left the grid"), (3, "nan", "non-finite")])
+def test_failure_on_one_rank_stops_every_rank(n, failure, words):
+    rows = run_mpi(n, "fail", failure, timeout=120)
+    assert sorted(r["rank"] for r in rows) == list(range(n))
+    messages = {r["error"] for r in rows}
+    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
+    message = messages.pop()
+    assert words in message and f"of {n})" in message and "first particle" in message, message
+    assert len({r["steps"] for r in rows}) == 1
+
+
+# -- the decomposition's geometry, in one process ----------------------------------------------
+
+
+def _model(cells=(12, 6, 6), shape="linear"):
+    grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"x-": "fixed"})
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (9.0, 4.0, 4.0)), Hypoelastic(E=10.0, nu=0.3), density=1.0)
+    return mpm.Model(grid, [body], mpm.SolverConfig(precision="float64", device="cpu", shape_function=shape))
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+def test_owned_nodes_partition_the_grid_and_boxes_hold_the_stencils(shape):
+    model = _model(shape=shape)
+    size = 4
+    doms = [Domain(model, size, r, (2, 2, 1)) for r in range(size)]
+    count = np.zeros(model.nodes, dtype=int)
+    for d in doms:
+        count[d.box_slices(d.owned[d.rank])] += 1
+    assert np.all(count == 1)
+    x = np.concatenate([s["x"] for s in model.samples])
+    owner = doms[0].owner(x)
+    reach = (0, 1) if shape == "linear" else (-1, 2)
+    for r, d in enumerate(doms):
+        xg = (x[owner == r] - model.origin) * model.inv_dx
+        base = np.floor(xg - (0.0 if shape == "linear" else 0.5)).astype(int)
+        for a in range(3):
+            lo, hi = d.my_box[a]
+            assert np.all(base[:, a] + (0 if shape == "linear" else 0) >= lo)
+            assert np.all(base[:, a] + (1 if shape == "linear" else 2) < hi), (r, a, reach)
+        for s in d.neighbours:  # ghosts and shared nodes are each other's
+            assert doms[s].shared_with[r] == d.ghosts_of[s]
+
+
+def test_decomposition_is_validated():
+    model = _model()
+    with pytest.raises(ValueError, match="product must equal"):
+        Domain(model, 2, 0, (3, 1, 1))
+    with pytest.raises(ValueError, match="thinner"):
+        Domain(model, 6, 0, (1, 6, 1))
+    with pytest.raises(ValueError, match="three positive integers"):
+        Domain(model, 2, 0, (2, 1))
+    with pytest.raises(ValueError, match="needs comm"):
+        mpm.Simulation(model.grid, model.bodies, model.config, ranks=(2, 1, 1))
+    assert choose_ranks(2, (12, 6, 6)) == (2, 1, 1)
+    assert choose_ranks(4, (12, 12, 2)) == (2, 2, 1)
+    with pytest.raises(ValueError, match="cannot split"):
+        choose_ranks(8, (4, 2, 2))
