@@ -36,6 +36,17 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
         return grid, [body], mpm.SolverConfig(**cfg, **extra)
+    if scene == "pair":  # two bodies crossing the ranks in opposite directions; one carries internal variables
+        from materials import J2Plasticity
+
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        a = mpm.Body(mpm.Box((1.0, 0.5, 1.0), (4.0, 2.5, 4.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                     velocity=(1.5, 0.0, 0.1), ppc=2, name="right")
+        b = mpm.Body(mpm.Box((7.0, 3.0, 1.0), (10.0, 5.0, 4.0)),
+                     J2Plasticity(E=80.0, nu=0.25, yield_stress=0.02, isotropic_hardening=5.0, kinematic_hardening=2.0),
+                     density=1.0, velocity=lambda x: np.stack([-1.5 + 0.1 * (x[:, 0] - 8.5), 0.0 * x[:, 1],
+                                                               0.05 * x[:, 1]], axis=1), ppc=2, name="left")
+        return grid, [a, b], mpm.SolverConfig(**cfg, **extra)
     if scene == "bar":  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 
@@ -54,10 +65,17 @@ def compare(sim, ref) -> dict:
     None elsewhere). Collective: every rank calls it."""
     totals = sim.ledger_totals()
     got = sim.particles()
+    internal = [sim.internal(b) for b in range(len(sim.bodies))]
     if got is None:
         return None
     want = ref.particles()
     out = {"n": int(len(got["x"])), "n_ref": int(len(want["x"]))}
+    out["internal"] = 0.0
+    for b, q in enumerate(internal):
+        q_ref = ref.internal(b)
+        assert q.shape == q_ref.shape, (q.shape, q_ref.shape)
+        if q.size:
+            out["internal"] = max(out["internal"], float(np.max(np.abs(q - q_ref)) / max(np.max(np.abs(q_ref)), 1e-300)))
     for k in ("x", "v", "stress"):
         out[k] = float(np.max(np.abs(got[k] - want[k])) / max(float(np.max(np.abs(want[k]))), 1e-300))
     ref_totals = ref.ledger_totals()

@@ -44,7 +44,8 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cube:MUSL:linear:60"],
-    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60"],
+    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60",
+        "pair:MUSL:linear:60"],
 }
 
 
@@ -56,11 +57,11 @@ def test_decomposed_run_matches_one_process(n):
     for r in rows:
         what = f"{r['case']} on {n} ranks {r['ranks']}"
         assert r["n"] == r["n_ref"], what
-        for key in ("x", "v", "stress", "ledger_totals", "ledger_terms", "momentum"):
+        for key in ("x", "v", "stress", "internal", "ledger_totals", "ledger_terms", "momentum"):
             assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
         assert r["balance"] <= TOL, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
-        if r["case"].startswith("translate"):
+        if r["case"].startswith(("translate", "pair")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 

@@ -173,6 +173,23 @@ class Domain:
         r = np.ravel_multi_index(tuple(coord.T), self.ranks)
         return np.where(finite, r, -1)
 
+    def leaving(self, x: np.ndarray) -> np.ndarray:
+        """Whether each position (n, 3) lies outside this rank's block (by the owner's
+        arithmetic, along the split axes only: one pass over the particles a step);
+        non-finite positions do not leave."""
+        out = np.zeros(len(x), dtype=bool)
+        for a in range(3):
+            if self.ranks[a] == 1:
+                continue
+            k, b = self.coords[a], self.bounds[a]
+            with np.errstate(invalid="ignore", over="ignore"):
+                cell = np.floor((x[:, a] - self._origin[a]) * self._inv_dx) - self.pad
+                if k > 0:
+                    out |= cell < b[k]
+                if k < self.ranks[a] - 1:
+                    out |= cell >= b[k + 1]
+        return out
+
     def describe(self) -> str:
         """A line saying how the grid is split and what this rank holds."""
         own = " × ".join(f"[{lo}, {hi})" for lo, hi in self.owned[self.rank])

@@ -21,6 +21,8 @@ forces.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from . import energy as E
@@ -40,7 +42,7 @@ class ParticleExchange:
         gid: (n,) global index of each of this rank's particles.
         migrated: particles this rank has sent so far; ``strays`` particles that moved
             beyond a neighbouring block in one step (a run gone unstable; the status check
-            stops the run).
+            stops the run); ``seconds`` host time spent migrating (s).
     """
 
     def __init__(self, domain, comm, state):
@@ -53,6 +55,7 @@ class ParticleExchange:
         self.global_ranges = list(st.ranges)
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
+        self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.gid = np.arange(st.n, dtype=np.int64)
         self._keep_own()
@@ -131,24 +134,27 @@ class ParticleExchange:
         """Send the particles that left this rank's block to their owners and take in those
         that arrived. Returns whether this rank's particle counts or order changed (then
         the plan's launches must be rebuilt)."""
+        t0 = time.perf_counter()
         dom, st = self.domain, self.state.particles
         n = st.n
-        owner = dom.owner(self._host(st.positions).get()[:n])
-        owner[owner < 0] = dom.rank  # non-finite: left where it is, for the status check to name
-        stray = (owner != dom.rank) & ~np.isin(owner, dom.neighbours)
+        x = self._host(st.positions).get()[:n]
+        out = np.flatnonzero(dom.leaving(x))  # one pass over all; the rest over the leavers only
+        dest = dom.owner(x[out])
+        dest[dest < 0] = dom.rank  # non-finite: left where it is, for the status check to name
+        stray = (dest != dom.rank) & ~np.isin(dest, dom.neighbours)
         if np.any(stray):
             self.strays += int(stray.sum())
-            owner[stray] = dom.rank
-        leave = owner != dom.rank
-        fields = self._fields()
-        internals = self._internals()
-        data = {name: self._host(arr).get() for name, arr in fields}
-        qdata = [None if q is None else self._host(q).get() for q in internals]
-        outgoing = {}
-        for s in dom.neighbours:
-            sel = np.flatnonzero(owner == s)
-            msg = None
-            if len(sel):
+            dest[stray] = dom.rank
+        moving = dest != dom.rank
+        out, dest = out[moving], dest[moving]
+        outgoing = {s: None for s in dom.neighbours}
+        if len(out):
+            data = {name: self._host(arr).get() for name, arr in self._fields()}
+            qdata = [None if q is None else self._host(q).get() for q in self._internals()]
+            for s in dom.neighbours:
+                sel = out[dest == s]
+                if not len(sel):
+                    continue
                 msg = []
                 for b, (start, count) in enumerate(st.ranges):
                     idx = sel[(sel >= start) & (sel < start + count)]
@@ -157,15 +163,19 @@ class ParticleExchange:
                     if qdata[b] is not None:
                         part["internal"] = qdata[b][idx - start].copy()
                     msg.append(part)
-            outgoing[s] = msg
+                outgoing[s] = msg
         requests = [self.comm.isend(outgoing[s], dest=s, tag=_TAG_MIGRATE) for s in dom.neighbours]
         incoming = {s: self.comm.recv(source=s, tag=_TAG_MIGRATE) for s in dom.neighbours}
         self._mpi.Request.waitall(requests)
         arrived = [m for s, m in sorted(incoming.items()) if m is not None]
-        if not np.any(leave) and not arrived:
+        if not len(out) and not arrived:
+            self.seconds += time.perf_counter() - t0
             return False
-        self.migrated += int(leave.sum())
-        keep = [np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges]
+        self.migrated += len(out)
+        leave = np.zeros(n, dtype=bool)
+        leave[out] = True
+        data = {name: self._host(arr).get() for name, arr in self._fields()}
+        qdata = [None if q is None else self._host(q).get() for q in self._internals()]
         arrivals = []
         for b in range(len(st.ranges)):
             parts = [m[b] for m in arrived]
@@ -175,8 +185,38 @@ class ParticleExchange:
             if qdata[b] is not None:
                 a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
             arrivals.append(a)
-        self._rebuild(keep, arrivals)
+        if len(st.ranges) == 1:
+            self._swap_fill(leave, out, arrivals[0])
+        else:
+            self._rebuild([np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges],
+                          arrivals)
+        self.seconds += time.perf_counter() - t0
         return True
+
+    def _swap_fill(self, leave, out, arrivals):
+        """One body: the leavers' slots below the new end filled by the last particles that
+        stay, then the arrivals appended; moves only as many particles as cross."""
+        st = self.state.particles
+        n = st.n
+        n_keep = n - len(out)
+        holes = out[out < n_keep]
+        tail = np.arange(n_keep, n)
+        fillers = tail[~leave[n_keep:]]
+        n_new = n_keep + len(arrivals["gid"])
+        q = self._internals()[0]
+        for name, arr in self._fields() + ([("internal", q)] if q is not None else []):
+            h = self._host(arr)
+            data = h.get()
+            data[holes] = data[fillers]
+            data[n_keep:n_new] = arrivals[name]
+            h.put(data)
+        gid = np.empty(n_new, dtype=np.int64)
+        gid[:n_keep] = self.gid[:n_keep]
+        gid[holes] = self.gid[fillers]
+        gid[n_keep:] = arrivals["gid"]
+        self.gid = gid
+        st.n = n_new
+        st.ranges = [(0, n_new)]
 
     # -- reads over all ranks -------------------------------------------------------------------
 
@@ -205,7 +245,9 @@ class ParticleExchange:
         st = self.state.particles
         start, count = st.ranges[body]
         q = st.internal[body]
-        data = self._host(q).get()[:count].copy() if q.size else np.zeros((count, 0))
+        if not q.size:  # no internal variables: the empty array one process gives
+            return q.numpy().copy() if root is None or self.domain.rank == root else None
+        data = self._host(q).get()[:count].copy()
         gid = self.gid[start:start + count]
         get = self.comm.allgather if root is None else (lambda obj: self.comm.gather(obj, root=root))
         parts = get((gid, data))
@@ -213,8 +255,7 @@ class ParticleExchange:
             return None
         g = np.concatenate([p[0] for p in parts])
         order = np.argsort(g, kind="stable")
-        out = np.concatenate([p[1] for p in parts])[order]
-        return out if q.size else np.zeros((len(out),) + tuple(q.shape[1:]), dtype=q.numpy().dtype)
+        return np.concatenate([p[1] for p in parts])[order]
 
     def reduce_rows(self, rows: np.ndarray) -> np.ndarray:
         """The sum over ranks of each rank's ledger rows (steps, columns), the same on every
