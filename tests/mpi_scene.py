@@ -25,9 +25,13 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     cfg = dict(precision="float64", device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
     if transfer != "FLIP":
         cfg["transfer"] = transfer
-    if scene in ("translate", "exit"):  # a block moving along x through the ranks, under gravity
-        cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene == "translate" else \
-            ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
+    if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
+        cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
+            else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
+        if scene == "translate_adaptive":  # Δt from the largest speed on any rank, every step
+            cfg["adaptive_dt"] = True
+        if scene == "exit_remove":  # particles leaving through x+ removed, their energy booked
+            cfg["out_of_grid"] = "remove"
         grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"y-": "roller"})
 
         def velocity(x):
@@ -64,6 +68,7 @@ def compare(sim, ref) -> dict:
     """Largest differences of the decomposed run ``sim`` from the one-process ``ref`` (rank 0;
     None elsewhere). Collective: every rank calls it."""
     totals = sim.ledger_totals()
+    removed = sim.removed
     got = sim.particles()
     internal = [sim.internal(b) for b in range(len(sim.bodies))]
     if got is None:
@@ -81,17 +86,18 @@ def compare(sim, ref) -> dict:
     ref_totals = ref.ledger_totals()
     out["ledger_totals"] = float(np.max(np.abs(totals - ref_totals)) / np.max(np.abs(ref_totals)))
     t, t_ref = sim.ledger.terms(), ref.ledger.terms()
-    scale = float(np.max(np.abs(t_ref["total"])))  # the run's energy
+    scale = float(np.max(np.abs(t_ref["total"] + t_ref["removed"])))  # the run's energy
     out["ledger_terms"] = max(float(np.max(np.abs(t[k] - t_ref[k]))) / scale for k in
                               ("kinetic", "strain", "cum_error", "cum_work", "cum_interpolation", "cum_algorithm",
                                "ke_grid1", "grid_dv2", "point_dv2"))
-    # the ledger closes over the ranks: kinetic + strain = E₀ + Σ W + Σ ΔE_error at every step
-    out["balance"] = float(np.max(np.abs(t["total"] - sim.ledger.energy_initial - t["cum_work"]
+    # the ledger closes over the ranks: kinetic + strain + removed = E₀ + Σ W + Σ ΔE_error at every step
+    out["balance"] = float(np.max(np.abs(t["total"] + t["removed"] - sim.ledger.energy_initial - t["cum_work"]
                                          - t["cum_error"])) / scale)
     mom = np.sum(got["mass"][:, None] * got["v"], axis=0)
     mom_ref = np.sum(want["mass"][:, None] * want["v"], axis=0)
     out["momentum"] = float(np.max(np.abs(mom - mom_ref)) / max(float(np.max(np.abs(mom_ref))), 1e-300))
     out["mass"] = float(abs(np.sum(got["mass"]) - np.sum(want["mass"])) / np.sum(want["mass"]))
+    out["removed"] = [removed, ref.removed]
     return out
 
 

@@ -41,11 +41,15 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
 
 
+# scene:scheme:shape[:transfer]:steps (tests/mpi_scene.py): the block crossing every rank under
+# gravity with a roller face; two bodies crossing in opposite ways (one plastic, with internal
+# variables); the paper's bar in mode 5 (fixed face, 200 steps); the free cube (spinning, every
+# axis); particles removed on leaving the grid; adaptive Δt
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
-        "cube:MUSL:linear:60"],
+        "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60",
-        "pair:MUSL:linear:60"],
+        "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
 }
 
 
@@ -61,6 +65,7 @@ def test_decomposed_run_matches_one_process(n):
             assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
         assert r["balance"] <= TOL, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
+        assert r["removed"][0] == r["removed"][1], what
         if r["case"].startswith(("translate", "pair")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
