@@ -140,3 +140,20 @@ def test_decomposition_is_validated():
     assert choose_ranks(4, (12, 12, 2)) == (2, 2, 1)
     with pytest.raises(ValueError, match="cannot split"):
         choose_ranks(8, (4, 2, 2))
+
+
+@needs_mpi
+def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--no-pictures",
+            "--no-progress"]
+    summaries = []
+    for n, out in ((2, tmp_path / "two"), (1, tmp_path / "one")):
+        cmd = ([MPIEXEC, "-n", "2"] if n == 2 else []) + [sys.executable, *args, "--out", str(out)]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr[-3000:]
+        summaries.append(json.loads((out / "bar" / "summary.json").read_text()))
+    two, one = summaries
+    assert two["particles"] == one["particles"] == 128
+    for key in ("period", "energy_relative_error", "energy_ratio", "time"):
+        assert abs(two[key] - one[key]) <= TOL * max(abs(one[key]), 1.0), (key, two[key], one[key])

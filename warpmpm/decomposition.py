@@ -22,7 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Decomposition", "Domain", "choose_ranks"]
+__all__ = ["Decomposition", "Domain", "choose_ranks", "launched_world"]
+
+# the process counts that MPI launchers (MPICH's and Intel's hydra, Open MPI, PMIx, MVAPICH) put
+# in each process's environment: read before importing mpi4py, which one process never needs
+_LAUNCHER_SIZE = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MV2_COMM_WORLD_SIZE")
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,22 @@ class Decomposition:
 
     comm: object
     ranks: tuple[int, int, int] | None = None
+
+
+def launched_world():
+    """``MPI.COMM_WORLD`` when this process was started by ``mpiexec -n N`` with N > 1 (the
+    launcher's environment says so), else None, without importing mpi4py."""
+    import os
+
+    sizes = [int(os.environ[k]) for k in _LAUNCHER_SIZE if os.environ.get(k, "").isdigit()]
+    if not sizes or max(sizes) < 2:
+        return None
+    try:
+        from mpi4py import MPI
+    except ImportError:
+        raise ImportError("started by mpiexec with several processes, but mpi4py is missing: "
+                          "pip install 'warpmpm[mpi]' (mpi4py and mpich)") from None
+    return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else None
 
 
 def choose_ranks(size: int, cells, extent=None) -> tuple[int, int, int]:

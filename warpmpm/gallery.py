@@ -246,7 +246,7 @@ def _cantilever_analysis(sc, sim, rec):
     f = 1.0 / period
     f_t = sc.omega / (2 * math.pi)
     f_eb = sc.omega_euler_bernoulli / (2 * math.pi)
-    return {"cells": int(round(sc.thickness / sim.grid.cell_size)), "particles": sim.state.n,
+    return {"cells": int(round(sc.thickness / sim.grid.cell_size)), "particles": sim.n_particles,
             "length": sc.length, "thickness": sc.thickness,
             "frequency": f, "frequency_timoshenko": f_t, "frequency_euler_bernoulli": f_eb,
             "frequency_error": f / f_t - 1.0, "energy_ratio": float(sim.ledger.terms()["total"][-1]
@@ -697,6 +697,21 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
     Everything that can be checked without running is checked first (output folder,
     checkpoint path, the ``--resume`` file and its options, the shown field), so that a bad
     option fails in seconds with a ``ValueError``, not after the run."""
+    from .decomposition import launched_world
+
+    # under mpiexec -n N the run is split over the ranks; every rank does all the rest alike
+    # (the reads gather on every rank), and only rank 0 logs and writes into --out
+    comm = launched_world()
+    if comm is None or comm.Get_rank() == 0:
+        return _run_example(example, args, log, comm)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="warpmpm-rank-") as scratch:
+        quiet = argparse.Namespace(**{**vars(args), "out": scratch, "show": False, "progress": False})
+        return _run_example(example, quiet, lambda *a, **k: None, comm)
+
+
+def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
     from .checkpoint import load_state, read_checkpoint, save_checkpoint
     from .io import Recorder, energy_balance, plot_energy
     from .report import json_ready, prepare_output_folder, write_json
@@ -717,7 +732,8 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
     if args.steps is None and setup.period is None:
         raise ValueError(f"{example.name!r} has no characteristic period (its Setup's period is None): "
                          f"give --steps N")
-    sim = Simulation(setup.grid, setup.bodies, setup.config)
+    sim = Simulation(setup.grid, setup.bodies, setup.config, comm=comm)
+    sim.gather_root = None  # frames, analyses and pictures read the whole run on every rank
     if args.resume:
         load_state(sim, state, args.resume)
     if args.steps is not None:
@@ -732,15 +748,18 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
 
     log(f"warpmpm: {setup.headline or example.summary}")
     dt_unit = f" {setup.units.time}" if setup.units.time not in ("", "-") else ""
-    log(f"  {sim.state.n} particles, {steps} steps of dt = {sim.dt:.4g}{dt_unit} "
-        f"({sim.scheme.name}, {sim.precision.name}, {sim.device})" + (f", resumed at step {sim.steps}{note}"
+    log(f"  {sim.n_particles} particles, {steps} steps of dt = {sim.dt:.4g}{dt_unit} "
+        f"({sim.scheme.name}, {sim.precision.name}, {sim.device}"
+        + (f", {sim.size} MPI ranks, blocks {'×'.join(map(str, sim.domain.ranks))}" if sim.domain is not None else "")
+        + ")" + (f", resumed at step {sim.steps}{note}"
                                                                       if args.resume else ""))
     bar = _progress_bar(steps, args.progress)
 
     def progress(s, frame):
+        # the energy balance reads the ledger over all ranks: every rank reads it when one shows it
+        error = energy_balance(s, frame)["relative_error"] if bar is not None or comm is not None else None
         if bar is not None:
-            bar.set_postfix_str(f"energy error {100 * energy_balance(s, frame)['relative_error']:+.3f}%",
-                                refresh=False)
+            bar.set_postfix_str(f"energy error {100 * error:+.3f}%", refresh=False)
             bar.update(s.steps - progress.last)
             progress.last = s.steps
 
@@ -754,7 +773,7 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
     wall = time.perf_counter() - t0
 
     numbers = {"example": example.name, "scheme": sim.scheme.name, "precision": sim.precision.name,
-               "device": str(sim.device), "particles": sim.state.n, "steps": steps, "dt": sim.dt,
+               "device": str(sim.device), "particles": sim.n_particles, "steps": steps, "dt": sim.dt,
                "time": sim.time, "wall_seconds": wall, "steps_per_second": steps / wall if wall > 0 else float("nan"),
                "energy_relative_error": energy_balance(sim)["relative_error"]}
     if setup.analyse is not None:

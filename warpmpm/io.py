@@ -193,7 +193,7 @@ class Recorder:
         p = sim.particles()
         samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
         bodies = []
-        for b, (start, count) in zip(sim.bodies, sim.state.ranges):
+        for b, (start, count) in zip(sim.bodies, sim.body_ranges):
             names = tuple(getattr(b.material, "internal_names", ()) or ())
             nq = int(b.material.n_internal)
             if names and len(names) != nq:

@@ -167,7 +167,7 @@ def summarize(sim: Simulation, scene, run: Run, wall_seconds: float, setup_secon
         "mode": info.get("mode"),
         "cells": info.get("cells"),
         "ppc": info.get("ppc"),
-        "particles": int(sim.state.n),
+        "particles": int(sim.n_particles),
         "dx": float(sim.grid.cell_size),
         "dt": float(sim.dt),
         "dt_fraction": info.get("dt_fraction"),

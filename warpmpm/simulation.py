@@ -86,7 +86,9 @@ class Simulation:
         model, state, plan: the scene's static description, its changing state and the
             launches of one step (``print(sim.plan)`` lists them).
         rank, size: this process's MPI rank and the rank count (0 and 1 in one process);
-            ``domain`` the :class:`~warpmpm.decomposition.Domain` (None in one process).
+            ``domain`` the :class:`~warpmpm.decomposition.Domain` (None in one process);
+            ``gather_root`` the rank that :meth:`particles`, :meth:`internal` and
+            :meth:`particle_energy_error` gather on in a decomposed run (0; None: every rank).
         dt: the current time step (time). ``critical_dt``: Δx / (c_max + |v|_max) at the start.
         steps: steps taken so far; ``time``: simulated time (read from the device).
         ledger: the :class:`~warpmpm.energy.EnergyLedger` (None when ``config.energy`` is off).
@@ -115,6 +117,7 @@ class Simulation:
         """Set up the decomposition over ``comm`` (None: one process); True on rank 0 (the
         rank that warns)."""
         self.domain, self.comm, self.rank, self.size = None, None, 0, 1
+        self.gather_root = 0
         self._particles_x = self._halo = None
         if comm is None and ranks is None:
             return True
@@ -183,6 +186,18 @@ class Simulation:
     wave_speed = property(lambda self: self.model.wave_speed)
     kernels = property(lambda self: self.plan.kernels, doc="The kernels one step launches, in order.")
     ledger = property(lambda self: self.state.ledger)
+
+    @property
+    def n_particles(self) -> int:
+        """Particles of the whole scene (on all ranks)."""
+        return self.model.n_particles
+
+    @property
+    def body_ranges(self) -> list[tuple[int, int]]:
+        """Per body, its (start, count) in the particle order of :meth:`particles`."""
+        if self._particles_x is not None:
+            return list(self._particles_x.global_ranges)
+        return list(self.state.particles.ranges)
 
     @property
     def steps(self) -> int:
@@ -402,7 +417,8 @@ class Simulation:
         ``volume`` (n,), ``stress`` (n, 3, 3), ``body`` (n,) index of each particle's body, and
         with APIC ``affine`` (n, 3, 3), the matrices B_p = Σ_v S_vp v_v ⊗ (x_v − x_p) (velocity ×
         length; the particle's velocity field is v_p + B_p D_p⁻¹(x − x_p)). Copies: later
-        steps do not change them. In a decomposed run, gathered on rank 0 (None on the others)."""
+        steps do not change them. In a decomposed run, gathered on rank ``gather_root`` (None on
+        the others)."""
         state = self.state
         st = state.particles
         if self._particles_x is not None:
@@ -423,7 +439,7 @@ class Simulation:
         n = st.n
         local = {k: v for k, v in px.local_fields().items() if k in ("x", "v", "mass", "volume", "stress", "affine")}
         local["body"] = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])[:n]
-        return px.gather(local)
+        return px.gather(local, root=self.gather_root)
 
     def particle_energy_error(self) -> np.ndarray:
         """Each particle's share of the cumulative total energy error (Eq. 17), (n,), float64,
@@ -434,7 +450,8 @@ class Simulation:
                                "SolverConfig(energy=True, particle_error=True)")
         if self._particles_x is not None:  # gathered on rank 0
             f = self._particles_x.local_fields()
-            out = self._particles_x.gather({"e": f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64)})
+            out = self._particles_x.gather({"e": f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64)},
+                                           root=self.gather_root)
             return None if out is None else out["e"]
         e = self.state.energy_p.numpy().astype(np.float64)
         n = self.state.particles.n
@@ -448,7 +465,7 @@ class Simulation:
         if isinstance(body, (bool, np.bool_)) or not isinstance(body, (int, np.integer)) or not 0 <= body < n:
             raise ValueError(f"Simulation.internal: body must be an index 0..{n - 1}, got {body!r}")
         if self._particles_x is not None:  # gathered on rank 0
-            return self._particles_x.gather_internal(body)
+            return self._particles_x.gather_internal(body, root=self.gather_root)
         st = self.state.particles
         q = st.internal[body].numpy().copy()
         order = self.state.original_order()
