@@ -12,13 +12,18 @@ JSON line per case with the largest differences. Modes:
 from __future__ import annotations
 
 import json
+import os
 import sys
 import warnings
 
 import numpy as np
 
+LOADS: list = []
+
 
 def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
+    """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
+    LOADS.clear()
     import warpmpm as mpm
     from materials import Hypoelastic
 
@@ -32,6 +37,9 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
             cfg["adaptive_dt"] = True
         if scene == "exit_remove":  # particles leaving through x+ removed, their energy booked
             cfg["out_of_grid"] = "remove"
+        if scene == "translate_loaded":  # a point load on particles crossing ranks; per-particle errors
+            cfg["particle_error"] = True
+            LOADS.append(mpm.PointLoad(body=0, force=(0.5, 0.2, 0.0), particles=lambda x: x[:, 0] > 4.0))
         grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"y-": "roller"})
 
         def velocity(x):
@@ -40,6 +48,12 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
         return grid, [body], mpm.SolverConfig(**cfg, **extra)
+    if scene == "periodic":  # periodic along z (not split), a roller floor, moving across x and z
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 5), boundaries={"z-": "periodic", "z+": "periodic", "y-": "roller"})
+        body = mpm.Body(mpm.Box((1.0, 0.0, 0.0), (5.0, 3.0, 5.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                        velocity=lambda x: np.stack([1.2 + 0.02 * x[:, 2], 0.0 * x[:, 0], 0.8 + 0.05 * x[:, 0]],
+                                                    axis=1), ppc=2)
+        return grid, [body], mpm.SolverConfig(**cfg, gravity=(0.0, -0.3, 0.0), **extra)
     if scene == "pair":  # two bodies crossing the ranks in opposite directions; one carries internal variables
         from materials import J2Plasticity
 
@@ -71,6 +85,7 @@ def compare(sim, ref) -> dict:
     removed = sim.removed
     got = sim.particles()
     internal = [sim.internal(b) for b in range(len(sim.bodies))]
+    shares = sim.particle_energy_error() if sim.config.particle_error else None
     if got is None:
         return None
     want = ref.particles()
@@ -98,6 +113,10 @@ def compare(sim, ref) -> dict:
     out["momentum"] = float(np.max(np.abs(mom - mom_ref)) / max(float(np.max(np.abs(mom_ref))), 1e-300))
     out["mass"] = float(abs(np.sum(got["mass"]) - np.sum(want["mass"])) / np.sum(want["mass"]))
     out["removed"] = [removed, ref.removed]
+    out["particle_error"] = 0.0
+    if shares is not None:  # each particle's share of the error, against its one-process share
+        want_shares = ref.particle_energy_error()
+        out["particle_error"] = float(np.max(np.abs(shares - want_shares)) / scale)
     return out
 
 
@@ -116,9 +135,9 @@ def main(argv):
             transfer = rest[0] if len(rest) == 2 else "FLIP"
             steps = int(rest[-1])
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
-            sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(steps)
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
             migrated = comm.allreduce(sim._particles_x.migrated)
-            ref = mpm.Simulation(grid, bodies, cfg).run(steps) if comm.rank == 0 else None
+            ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
                 out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated)
@@ -137,6 +156,36 @@ def main(argv):
             if out is not None:
                 out.update(case=f"resume on {comm.size}", steps=sim.steps)
                 print(json.dumps(out), flush=True)
+    elif mode == "pieces":  # each rank writes its piece; the index reads back as the whole run
+        from warpmpm.pieces import PieceWriter
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        writer = PieceWriter(sim, args[0], "block")
+        for _ in range(3):
+            writer.write()
+            sim.run(20)
+        path = writer.write()
+        x = sim.particles()
+        if comm.rank == 0:
+            import vtk
+            from vtk.util.numpy_support import vtk_to_numpy
+
+            frames = []
+            for _, frame_path in writer.paths:  # every frame is the whole run, whichever ranks wrote it
+                reader = vtk.vtkXMLPPolyDataReader()
+                reader.SetFileName(frame_path)
+                reader.Update()
+                poly = reader.GetOutput()
+                ids = vtk_to_numpy(poly.GetPointData().GetArray("id"))
+                ranks = vtk_to_numpy(poly.GetPointData().GetArray("rank"))
+                frames.append((ids, sorted(set(ranks.tolist())), vtk_to_numpy(poly.GetPoints().GetData())))
+            ids, _, pts = frames[-1]
+            order = np.argsort(ids)
+            print(json.dumps({"points": [len(f[0]) for f in frames],
+                              "ids": all(np.array_equal(np.sort(f[0]), np.arange(len(x["x"]))) for f in frames),
+                              "x": float(np.max(np.abs(pts[order] - x["x"]))), "ranks": [f[1] for f in frames],
+                              "pvd": os.path.exists(os.path.join(args[0], "block.pvd"))}), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

@@ -44,10 +44,12 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # scene:scheme:shape[:transfer]:steps (tests/mpi_scene.py): the block crossing every rank under
 # gravity with a roller face; two bodies crossing in opposite ways (one plastic, with internal
 # variables); the paper's bar in mode 5 (fixed face, 200 steps); the free cube (spinning, every
-# axis); particles removed on leaving the grid; adaptive Δt
+# axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
+# load on particles that cross, with per-particle errors
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
-        "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15"],
+        "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
+        "translate_loaded:MUSL:linear:60"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
 }
@@ -61,12 +63,12 @@ def test_decomposed_run_matches_one_process(n):
     for r in rows:
         what = f"{r['case']} on {n} ranks {r['ranks']}"
         assert r["n"] == r["n_ref"], what
-        for key in ("x", "v", "stress", "internal", "ledger_totals", "ledger_terms", "momentum"):
+        for key in ("x", "v", "stress", "internal", "ledger_totals", "ledger_terms", "momentum", "particle_error"):
             assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
         assert r["balance"] <= TOL, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
         assert r["removed"][0] == r["removed"][1], what
-        if r["case"].startswith(("translate", "pair")):
+        if r["case"].startswith(("translate", "pair", "periodic")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
@@ -92,6 +94,13 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     message = messages.pop()
     assert words in message and f"of {n})" in message and "first particle" in message, message
     assert len({r["steps"] for r in rows}) == 1
+
+
+@needs_mpi
+def test_each_rank_writes_its_piece_and_the_index_reads_as_the_whole_run(tmp_path):
+    (row,) = run_mpi(3, "pieces", str(tmp_path))
+    assert row["points"] == [288] * 4 and row["ids"] and row["x"] == 0.0 and row["pvd"], row
+    assert row["ranks"][0] == [0, 1], row  # the first frame has pieces of two ranks
 
 
 # -- the decomposition's geometry, in one process ----------------------------------------------

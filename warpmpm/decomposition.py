@@ -59,11 +59,11 @@ def launched_world():
     return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else None
 
 
-def choose_ranks(size: int, cells, extent=None) -> tuple[int, int, int]:
+def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False)) -> tuple[int, int, int]:
     """Blocks (px, py, pz) with px·py·pz = ``size`` that cut the fewest nodes: the smallest
     total area of the cuts through the cells the bodies occupy (``extent``: cells along each
-    axis, default the grid's ``cells``), each block at least two cells thick. Ties go to cuts
-    across the longest axis."""
+    axis, default the grid's ``cells``), each block at least two cells thick, no periodic axis
+    split. Ties go to cuts across the longest axis."""
     cells = np.asarray(cells, dtype=np.int64)
     ext = cells if extent is None else np.maximum(np.asarray(extent, dtype=np.int64), 1)
     best, best_key = None, None
@@ -74,7 +74,7 @@ def choose_ranks(size: int, cells, extent=None) -> tuple[int, int, int]:
             if (size // px) % py:
                 continue
             p = np.array([px, py, size // (px * py)])
-            if np.any((p > 1) & (cells < 2 * p)):
+            if np.any((p > 1) & ((cells < 2 * p) | np.asarray(periodic, dtype=bool))):
                 continue
             area = sum(int(p[a] - 1) * int(np.prod(np.delete(ext, a))) for a in range(3))
             key = (area, tuple(-int(p[a]) for a in np.argsort(-ext, kind="stable")))
@@ -82,7 +82,7 @@ def choose_ranks(size: int, cells, extent=None) -> tuple[int, int, int]:
                 best, best_key = tuple(int(q) for q in p), key
     if best is None:
         raise ValueError(f"{size} ranks cannot split a grid of {cells.tolist()} cells into blocks of at least "
-                         f"2 cells along each axis: use fewer ranks or more cells")
+                         f"2 cells along each non-periodic axis: use fewer ranks or more cells")
     return best
 
 
@@ -116,7 +116,7 @@ class Domain:
         grid = model.grid
         cells = tuple(int(c) for c in grid.cells)
         if ranks is None:
-            ranks = choose_ranks(size, cells, _extent_cells(model))
+            ranks = choose_ranks(size, cells, _extent_cells(model), grid.periodic)
         try:
             ranks = tuple(int(r) for r in ranks)
         except (TypeError, ValueError):
