@@ -24,10 +24,13 @@ LOADS: list = []
 def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
     LOADS.clear()
+    precision = "float64"
+    if scene.endswith("_f32"):  # float32 with the packed grid (its default)
+        scene, precision = scene[:-4], "float32"
     import warpmpm as mpm
     from materials import Hypoelastic
 
-    cfg = dict(precision="float64", device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
+    cfg = dict(precision=precision, device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
     if transfer != "FLIP":
         cfg["transfer"] = transfer
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity

@@ -27,6 +27,7 @@ needs_mpi = pytest.mark.skipif(importlib.util.find_spec("mpi4py") is None or MPI
                                reason="mpi4py or mpiexec missing: pip install 'warpmpm[mpi]' (mpi4py, mpich)")
 
 TOL = 1e-12  # float64; halo sums add a node's partial sums in another order than one process
+TOL_F32 = 2e-5  # float32 (the ledger's sums are float64 either way)
 
 
 def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
@@ -45,11 +46,11 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # gravity with a roller face; two bodies crossing in opposite ways (one plastic, with internal
 # variables); the paper's bar in mode 5 (fixed face, 200 steps); the free cube (spinning, every
 # axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
-# load on particles that cross, with per-particle errors
+# load on particles that cross, with per-particle errors; float32 with the packed grid
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
-        "translate_loaded:MUSL:linear:60"],
+        "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
 }
@@ -62,10 +63,11 @@ def test_decomposed_run_matches_one_process(n):
     assert [r["case"] for r in rows] == CASES[n]
     for r in rows:
         what = f"{r['case']} on {n} ranks {r['ranks']}"
+        tol = TOL_F32 if "_f32" in r["case"] else TOL
         assert r["n"] == r["n_ref"], what
         for key in ("x", "v", "stress", "internal", "ledger_totals", "ledger_terms", "momentum", "particle_error"):
-            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
-        assert r["balance"] <= TOL, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
+            assert r[key] <= tol, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+        assert r["balance"] <= tol, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
         assert r["removed"][0] == r["removed"][1], what
         if r["case"].startswith(("translate", "pair", "periodic")):

@@ -137,15 +137,18 @@ class Simulation:
         if comm.Get_size() == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]):
             return True
         model, cfg = self.model, self.model.config
-        if cfg.packed_grid:
-            raise ValueError("packed_grid=True is not available in a decomposed run: leave it None")
         if cfg.sort_interval:
             raise ValueError("sort_interval > 0 is not available in a decomposed run (particles move between "
                              "ranks every step): leave it None or 0")
         if cfg.scatter == "warp":
             raise ValueError("scatter='warp' needs sorted particles, which a decomposed run does not keep: "
                              "leave it None")
-        model.packed, model.sort_interval, model.scatter = False, 0, "atomic"
+        if cfg.packed_grid and model.device.is_cuda:
+            raise ValueError("packed_grid=True is not available in a decomposed run on CUDA (its halo exchanges "
+                             "stage whole arrays): leave it None")
+        # the packed grid's strided views go to MPI as numpy views on the CPU; on CUDA, separate arrays
+        model.packed = model.packed and not model.device.is_cuda
+        model.sort_interval, model.scatter = 0, "atomic"
         self.domain = Domain(model, comm.Get_size(), comm.Get_rank(), ranks)
         self.comm = comm.Dup()  # the run's own messages never meet the caller's
         self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
