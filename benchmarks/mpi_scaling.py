@@ -2,8 +2,9 @@
 of the standard block (:func:`throughput.block_scene`: a free hypoelastic block in a slow
 breathing motion, 2×2×2 particles per cell, linear hat, USL) split over the ranks of
 ``mpiexec``, with the share of the step spent in halo exchanges and migration (rank 0's host
-time in them over the timed window). Timing is after warm-up (kernels built, the first
-steps run), between barriers: the faster of two windows of ``--steps`` steps.
+time in them over the timed window), and the busiest rank's own CPU time (on a machine shared
+with other work, wall time counts theirs too). Timing is after warm-up (kernels built, the
+first steps run), between barriers: the faster of two windows of ``--steps`` steps.
 
     python benchmarks/mpi_scaling.py --size 16                  # one process, no MPI
     mpiexec -n 2 python benchmarks/mpi_scaling.py --size 16     # two ranks
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import time
@@ -25,6 +27,12 @@ from throughput import block_scene  # noqa: E402
 
 import warpmpm as mpm  # noqa: E402
 from warpmpm.warp_setup import quiet_warp  # noqa: E402
+
+
+def _max_op():
+    from mpi4py import MPI
+
+    return MPI.MAX
 
 
 def measure(log2n: int, scheme: str, precision: str, energy: bool, steps: int, comm) -> dict:
@@ -38,20 +46,23 @@ def measure(log2n: int, scheme: str, precision: str, energy: bool, steps: int, c
         mig0 = sim._particles_x.seconds if sim._particles_x is not None else 0.0
         if comm is not None:
             comm.Barrier()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim.run(steps)
+        cpu = time.process_time() - c0  # this rank's own CPU time: what it computed (and polled)
         if comm is not None:
             comm.Barrier()
+            cpu = comm.allreduce(cpu, op=_max_op())
         dt = time.perf_counter() - t0
         halo = (sim._halo.seconds - halo0) if sim._halo is not None else 0.0
         mig = (sim._particles_x.seconds - mig0) if sim._particles_x is not None else 0.0
         if best is None or dt < best[0]:
-            best = (dt, halo, mig)
-    dt, halo, mig = best
+            best = (dt, halo, mig, cpu)
+    dt, halo, mig, cpu = best
     return {"log2_particles": log2n, "particles": n, "ranks": 1 if comm is None else comm.size,
             "blocks": list(sim.domain.ranks) if sim.domain is not None else [1, 1, 1], "scheme": scheme,
             "precision": precision, "energy": energy, "steps": steps, "seconds": dt,
-            "particle_updates_per_s": n * steps / dt, "halo_share": halo / dt, "migration_share": mig / dt,
+            "particle_updates_per_s": n * steps / dt,
+            "cpu_seconds_max_rank": cpu, "load_average": os.getloadavg()[0], "halo_share": halo / dt, "migration_share": mig / dt,
             "migrated": sim._particles_x.migrated if sim._particles_x is not None else 0}
 
 
@@ -78,7 +89,9 @@ def main(argv=None):
             print(f"2^{r['log2_particles']} particles ({r['particles']}), {r['ranks']} rank(s) {r['blocks']}, "
                   f"{r['precision']}, {r['scheme']}, ledger {'on' if r['energy'] else 'off'}: "
                   f"{r['particle_updates_per_s']:.3e} particle-updates/s; halo {100 * r['halo_share']:.1f}%, "
-                  f"migration {100 * r['migration_share']:.1f}% of the step", flush=True)
+                  f"migration {100 * r['migration_share']:.1f}% of the step; busiest rank's CPU time "
+                  f"{r['cpu_seconds_max_rank']:.2f} s of {r['seconds']:.2f} s wall; load average "
+                  f"{r['load_average']:.1f}", flush=True)
         if a.json:
             pathlib.Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0

@@ -68,10 +68,11 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                      density=1.0, velocity=lambda x: np.stack([-1.5 + 0.1 * (x[:, 0] - 8.5), 0.0 * x[:, 1],
                                                                0.05 * x[:, 1]], axis=1), ppc=2, name="left")
         return grid, [a, b], mpm.SolverConfig(**cfg, **extra)
-    if scene == "bar":  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
+    if scene.startswith("bar"):  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 
-        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu")
+        # bar_big: an amplitude of about a cell, so that particles cross the faces back and forth
+        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu", v0=3.0 if scene == "bar_big" else 0.1)
         return sc.grid, sc.bodies, sc.config
     if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
         from warpmpm.scenes.cube import cube_scene
@@ -148,7 +149,7 @@ def main(argv):
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])
         grid, bodies, cfg = build("translate", "MUSL", "quadratic")
-        sim = mpm.Simulation(grid, bodies, cfg, comm=comm if comm.size > 1 else None)
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)  # a communicator of one rank: one process
         if mode == "write":
             save_checkpoint(sim.run(steps), path)
         else:
@@ -156,6 +157,8 @@ def main(argv):
             load_checkpoint(sim, path).run(total - steps)
             ref = mpm.Simulation(grid, bodies, cfg).run(total) if comm.rank == 0 else None
             out = compare(sim, ref) if comm.size > 1 else _compare_one(sim, ref)
+            if out is not None:
+                out["domain"] = sim.domain is not None
             if out is not None:
                 out.update(case=f"resume on {comm.size}", steps=sim.steps)
                 print(json.dumps(out), flush=True)

@@ -44,14 +44,15 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 
 # scene:scheme:shape[:transfer]:steps (tests/mpi_scene.py): the block crossing every rank under
 # gravity with a roller face; two bodies crossing in opposite ways (one plastic, with internal
-# variables); the paper's bar in mode 5 (fixed face, 200 steps); the free cube (spinning, every
+# variables); the paper's bar in mode 5 (fixed face, 200 steps; bar_big: vibrating across the
+# ranks' faces, an amplitude of a cell); the free cube (spinning, every
 # axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
 # load on particles that cross, with per-particle errors; float32 with the packed grid
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
         "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
-    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar:USL:linear:200", "cube:USF:linear:60",
+    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
 }
 
@@ -70,7 +71,7 @@ def test_decomposed_run_matches_one_process(n):
         assert r["balance"] <= tol, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
         assert r["removed"][0] == r["removed"][1], what
-        if r["case"].startswith(("translate", "pair", "periodic")):
+        if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
@@ -80,6 +81,7 @@ def test_checkpoint_written_on_3_ranks_resumes_on_2_and_1(tmp_path):
     run_mpi(3, "write", path, "30")
     rows = run_mpi(2, "resume", path, "30", "60") + run_mpi(1, "resume", path, "30", "60")
     assert [r["case"] for r in rows] == ["resume on 2", "resume on 1"]
+    assert not rows[1]["domain"]  # a communicator of one rank is the one-process run
     for r in rows:
         assert r["steps"] == 60 and r["n"] == r["n_ref"]
         for key in ("x", "v", "stress", "ledger_totals"):
@@ -158,12 +160,14 @@ def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--no-pictures",
             "--no-progress"]
-    summaries = []
-    for n, out in ((2, tmp_path / "two"), (1, tmp_path / "one")):
-        cmd = ([MPIEXEC, "-n", "2"] if n == 2 else []) + [sys.executable, *args, "--out", str(out)]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
-        assert done.returncode == 0, done.stderr[-3000:]
-        summaries.append(json.loads((out / "bar" / "summary.json").read_text()))
+    done = subprocess.run([MPIEXEC, "-n", "2", sys.executable, *args, "--out", str(tmp_path / "two")],
+                          capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "2 MPI ranks, blocks 2×1×1" in done.stdout, done.stdout
+    from warpmpm.cli import main  # the one-process reference, here
+
+    assert main(args[2:] + ["--out", str(tmp_path / "one")]) == 0
+    summaries = [json.loads((tmp_path / k / "bar" / "summary.json").read_text()) for k in ("two", "one")]
     two, one = summaries
     assert two["particles"] == one["particles"] == 128
     for key in ("period", "energy_relative_error", "energy_ratio", "time"):
