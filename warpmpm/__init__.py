@@ -17,6 +17,7 @@ from .precision import Precision, get_precision
 from .scheduler import SCHEMES, Scheme, Stage, register_scheme
 from .boundaries import GridBoundary
 from .config import PerfConfig, PhysicsConfig, RunConfig, SolverConfig
+from .decomposition import Decomposition
 from .model import Model, default_device
 from .simulation import PerformanceWarning, Simulation, SimulationError, StabilityWarning
 from .state import State
@@ -28,6 +29,7 @@ __all__ = [
     "BoundaryCondition",
     "Box",
     "Cylinder",
+    "Decomposition",
     "EnergyLedger",
     "Grid",
     "GridBoundary",

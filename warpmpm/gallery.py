@@ -702,13 +702,24 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
     # under mpiexec -n N the run is split over the ranks; every rank does all the rest alike
     # (the reads gather on every rank), and only rank 0 logs and writes into --out
     comm = launched_world()
-    if comm is None or comm.Get_rank() == 0:
+    if comm is None:
         return _run_example(example, args, log, comm)
-    import tempfile
+    try:
+        if comm.Get_rank() == 0:
+            return _run_example(example, args, log, comm)
+        import tempfile
 
-    with tempfile.TemporaryDirectory(prefix="warpmpm-rank-") as scratch:
-        quiet = argparse.Namespace(**{**vars(args), "out": scratch, "show": False, "progress": False})
-        return _run_example(example, quiet, lambda *a, **k: None, comm)
+        with tempfile.TemporaryDirectory(prefix="warpmpm-rank-") as scratch:
+            quiet = argparse.Namespace(**{**vars(args), "out": scratch, "show": False, "progress": False})
+            return _run_example(example, quiet, lambda *a, **k: None, comm)
+    except BaseException as exc:
+        # a rank that stops while the others go on would leave them waiting in an exchange:
+        # say why, then end every rank
+        import sys
+
+        print(f"warpmpm: error on rank {comm.Get_rank()} of {comm.Get_size()}: {exc}", file=sys.stderr, flush=True)
+        comm.Abort(1)
+        raise
 
 
 def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
