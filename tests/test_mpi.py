@@ -54,11 +54,13 @@ CASES = {
         "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
+    # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
+    4: ["cube:MUSL:linear:60", "cube:USF:quadratic:40"],
 }
 
 
 @needs_mpi
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [2, 3, 4])
 def test_decomposed_run_matches_one_process(n):
     rows = run_mpi(n, "compare", *CASES[n])
     assert [r["case"] for r in rows] == CASES[n]
@@ -71,6 +73,8 @@ def test_decomposed_run_matches_one_process(n):
         assert r["balance"] <= tol, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
         assert r["removed"][0] == r["removed"][1], what
+        if n == 4:
+            assert sorted(r["ranks"]) == [1, 2, 2], what
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
@@ -96,7 +100,7 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     messages = {r["error"] for r in rows}
     assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
     message = messages.pop()
-    assert words in message and f"of {n})" in message and "first particle" in message, message
+    assert words in message and f"of {n})" in message and "among them particle" in message, message
     assert len({r["steps"] for r in rows}) == 1
 
 

@@ -387,8 +387,8 @@ class Simulation:
             i, r, _, _ = first["nonfinite"]
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
-                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), first particle {i} "
-                f"(on rank {r} of {self.size}): " + unstable + self._last_good_hint())
+                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), among them particle "
+                f"{i} (on rank {r} of {self.size}): " + unstable + self._last_good_hint())
         if s[S.STATUS_RUNAWAY] > 0:
             i, r, _, _ = first["runaway"]
             limit = self.model.config.strain_increment_limit
@@ -405,8 +405,8 @@ class Simulation:
                 hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
                         f"likely gone unstable: lower dt, or try scheme 'MUSL'")
             raise SimulationError(
-                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: first particle {i} (on rank {r} "
-                f"of {self.size}) at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
+                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them particle {i} (on "
+                f"rank {r} of {self.size}) at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
                 + self._last_good_hint())
         if summary["strays"]:
             raise SimulationError(
