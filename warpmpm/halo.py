@@ -59,6 +59,7 @@ class HaloExchange:
         self._hosts: dict[int, _HostArray] = {}
         self.sums = self.copies = 0
         self.seconds = 0.0
+        self._mass_copy = None
 
     def _host(self, arr) -> _HostArray:
         h = self._hosts.get(id(arr))
@@ -160,6 +161,26 @@ class HaloExchange:
     def after_velocity(self, step, grid_v) -> None:
         step.host(functools.partial(self.copy_to_ghosts, [grid_v]), "halo_copy",
                   "owners' node velocities to their ghosts (MPI)")
+
+    def masses_with_ghosts(self, step, grid_m):
+        """A copy of the node masses ``grid_m`` whose ghosts hold their owners' sums, refreshed by
+        a host call recorded now; returns its flat view. For kernels that read node masses
+        after a scatter's halo sum zeroed the ghosts' (the loads' weights)."""
+        import warp as wp
+
+        if self._mass_copy is None:
+            self._mass_copy = wp.zeros(grid_m.shape, dtype=grid_m.dtype, device=grid_m.device)
+        copy = self._mass_copy
+
+        def refresh():
+            h = self._host(copy)
+            data = h.get()
+            data[...] = self._host(grid_m).get()
+            h.put(data)
+            self.copy_to_ghosts([copy])
+
+        step.host(refresh, "halo_copy", "node masses with their ghosts, for the loads' weights (MPI)")
+        return copy.flatten()
 
     def before_clock(self, step) -> None:
         step.host(functools.partial(self.max_to_all, step.state.vmax), "allreduce",

@@ -16,7 +16,7 @@ CFL limit), so it can only cross into a neighbouring block. The cost is one mess
 neighbour a step (empty when nobody crosses); the plan's launches are rebuilt only when the
 rank's particle counts change. Leavers take their whole state: position, velocity, mass,
 volume, stress, internal variables, APIC's affine matrix, per-particle energies and load
-forces.
+forces and offsets.
 """
 
 from __future__ import annotations
@@ -84,6 +84,7 @@ class ParticleExchange:
             out.append(("affine", state.affine))
         out += [(f"energy_{k}", e) for k, e in enumerate(self.energy_halves)]
         out += [(f"load_force_{k}", f) for k, f in enumerate(state.load_forces)]
+        out += [(f"load_offset_{k}", d) for k, d in enumerate(getattr(state, "load_offsets", ())) if d is not None]
         return out
 
     def _internals(self):
@@ -311,7 +312,7 @@ class ParticleExchange:
         n, cap = st.n, self.n_global
         per = {k: local[k][:n] for k in ("v", "mass", "volume", "stress", "affine") if k in local}
         per["x"] = local["x1" if st.parity else "x0"][:n]
-        per.update({k: local[k][:n] for k in local if k.startswith("load_force_")})
+        per.update({k: local[k][:n] for k in local if k.startswith(("load_force_", "load_offset_"))})
         if "energy_p" in local:
             halves = len(local["energy_p"]) // cap
             per["energy_p"] = np.stack([local["energy_p"][h * cap:h * cap + n] for h in range(halves)], axis=1)
