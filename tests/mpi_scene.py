@@ -141,10 +141,11 @@ def main(argv):
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
             sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
             migrated = comm.allreduce(sim._particles_x.migrated)
+            capacity = comm.allgather(sim._particles_x.capacity)
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
-                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated)
+                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity)
                 print(json.dumps(out), flush=True)
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])

@@ -75,6 +75,7 @@ def test_decomposed_run_matches_one_process(n):
         assert r["removed"][0] == r["removed"][1], what
         if n == 4:
             assert sorted(r["ranks"]) == [1, 2, 2], what
+            assert max(r["capacity"]) < r["n_ref"], f"{what}: a rank holds arrays for the whole scene"
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 

@@ -2,11 +2,12 @@
 to the rank that owns them after every step, and the reads that gather or reduce over ranks
 (particle fields on rank 0, status slots, ledger rows, a full state for checkpoints).
 
-Layout. Every rank's particle arrays have the whole scene's capacity (the single-process
-layout: body b's slots ``[start_b, start_b + n_b)``), but a rank keeps its own particles packed
-at the front, body after body, and the plan launches over those only
-(:attr:`ParticleState.n`, :attr:`ParticleState.ranges`). ``gid`` (host, int64) holds each
-slot's global particle index: its place in the single-process run.
+Layout. A rank keeps its own particles packed at the front of its particle arrays, body after
+body, and the plan launches over those only (:attr:`ParticleState.n`,
+:attr:`ParticleState.ranges`). The arrays hold ``capacity`` particles: twice the rank's count
+when it takes its particles (at least 64, at most the whole scene), reallocated at twice the
+count needed when arrivals would overflow them. ``gid`` (host, int64) holds each slot's global
+particle index: its place in the single-process run.
 
 Migration policy: every step, after the clock. All stencil evaluations of a step happen at
 the positions x⁰ of its start (the grid moves with the material), so with particles on their
@@ -57,8 +58,52 @@ class ParticleExchange:
         self.migrated = self.strays = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
+        self.capacity = st.n
+        self.rebundle = None  # called after a reallocation, once the state's bundles are rebuilt
         self.gid = np.arange(st.n, dtype=np.int64)
         self._keep_own()
+        self._reallocate(self._capacity_for(st.n))
+
+    def _capacity_for(self, n: int) -> int:
+        return int(min(self.n_global, max(2 * n, 64)))
+
+    def _reallocate(self, capacity: int) -> None:
+        """Particle arrays of ``capacity`` slots with this rank's particles kept at the front;
+        the state's argument bundles rebuilt on them (the plan must be rebuilt after)."""
+        import warp as wp
+
+        state, st = self.state, self.state.particles
+        if capacity == self.capacity:
+            return
+        n, old = st.n, self.capacity
+
+        def moved(a, rows, valid):
+            data = a.numpy()
+            new = np.zeros((rows,) + data.shape[1:], dtype=data.dtype)
+            new[:valid] = data[:valid]
+            return wp.array(new, dtype=a.dtype, device=a.device)
+
+        st.x = [moved(a, capacity, n) for a in st.x]
+        st.v, st.mass, st.volume, st.stress = (moved(a, capacity, n) for a in (st.v, st.mass, st.volume, st.stress))
+        st.internal = [moved(q, capacity, c) if q.size else q for q, (_, c) in zip(st.internal, st.ranges)]
+        if state.affine is not None:
+            state.affine = moved(state.affine, capacity, n)
+        state.load_forces = [moved(f, capacity, n) for f in state.load_forces]
+        if hasattr(state, "load_offsets"):
+            state.load_offsets = [None if d is None else moved(d, capacity, n) for d in state.load_offsets]
+        if state.energy_p is not None:
+            halves = state.energy_p.shape[0] // old
+            data = state.energy_p.numpy()
+            new = np.zeros(halves * capacity, dtype=np.float64)
+            for h in range(halves):
+                new[h * capacity:h * capacity + n] = data[h * old:h * old + n]
+            state.energy_p = wp.array(new, dtype=wp.float64, device=state.energy_p.device)
+            self.energy_halves = [wp.array(ptr=state.energy_p.ptr + h * capacity * 8, dtype=wp.float64,
+                                           shape=(capacity,), device=state.energy_p.device) for h in range(halves)]
+        self.capacity = capacity
+        state.bundles = state._bundles()
+        if self.rebundle is not None:
+            self.rebundle()
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
@@ -186,6 +231,9 @@ class ParticleExchange:
             if qdata[b] is not None:
                 a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
             arrivals.append(a)
+        n_new = n - len(out) + sum(len(a["gid"]) for a in arrivals)
+        if n_new > self.capacity:
+            self._reallocate(self._capacity_for(n_new))
         if len(st.ranges) == 1:
             self._swap_fill(leave, out, arrivals[0])
         else:
@@ -309,7 +357,7 @@ class ParticleExchange:
         (both position buffers the current positions), the status slots and the ledger's
         running totals summed over ranks."""
         st = self.state.particles
-        n, cap = st.n, self.n_global
+        n, cap = st.n, self.capacity
         per = {k: local[k][:n] for k in ("v", "mass", "volume", "stress", "affine") if k in local}
         per["x"] = local["x1" if st.parity else "x0"][:n]
         per.update({k: local[k][:n] for k in local if k.startswith(("load_force_", "load_offset_"))})
@@ -334,6 +382,7 @@ class ParticleExchange:
         """Restore a whole-run ``state`` (a single-process state dict, from any number of
         ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
         st = self.state.particles
+        self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
         st.n, st.ranges = self.n_global, list(self.global_ranges)
         self.gid = np.arange(self.n_global, dtype=np.int64)
         load_state_dict(state)
@@ -345,6 +394,7 @@ class ParticleExchange:
             if self.state.ledger_totals is not None:
                 self.state.ledger_totals.zero_()
         self._keep_own()
+        self._reallocate(self._capacity_for(st.n))
 
 
 _MIN_SLOTS = (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_NONFINITE_STEP, S.STATUS_FIRST_RUNAWAY,

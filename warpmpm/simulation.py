@@ -183,14 +183,19 @@ class Simulation:
         self._halo = state.exchange = HaloExchange(dom, self.comm)
         self._particles_x = ParticleExchange(dom, self.comm, state)
         state.reduce_rows = self._particles_x.reduce_rows
-        sl = dom.box_slices()
+        self._particles_x.rebundle = self._box_bundles
+        self._box_bundles()
+
+    def _box_bundles(self):
+        """The grid kernels' bundle on this rank's box of the grid arrays (views)."""
+        state, sl = self.state, self.domain.box_slices()
 
         def box(a):
             return None if a is None else a[sl]
 
         state.bundles["nodes"] = S.grid_nodes(self.model.precision, *(box(a) for a in (
             state.grid_m, state.grid_v0, state.grid_v1, state.grid_vt, state.bc_mask, state.bc_vel, state.grid_fext)))
-        state.bundles["node_dims"] = tuple(hi - lo for lo, hi in dom.my_box)
+        state.bundles["node_dims"] = tuple(hi - lo for lo, hi in self.domain.my_box)
 
     # -- the scene, as built --------------------------------------------------------------------
 
