@@ -42,19 +42,19 @@ def measure(log2n: int, scheme: str, precision: str, energy: bool, steps: int, c
     sim.run(4)  # warm-up: modules loaded, first steps
     best = None
     for _ in range(2):
-        halo0 = sim._halo.seconds if sim._halo is not None else 0.0
-        mig0 = sim._particles_x.seconds if sim._particles_x is not None else 0.0
+        c0 = sim.communication
         if comm is not None:
             comm.Barrier()
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, p0 = time.perf_counter(), time.process_time()
         sim.run(steps)
-        cpu = time.process_time() - c0  # this rank's own CPU time: what it computed (and polled)
+        cpu = time.process_time() - p0  # this rank's own CPU time: what it computed (and polled)
         if comm is not None:
             comm.Barrier()
             cpu = comm.allreduce(cpu, op=_max_op())
         dt = time.perf_counter() - t0
-        halo = (sim._halo.seconds - halo0) if sim._halo is not None else 0.0
-        mig = (sim._particles_x.seconds - mig0) if sim._particles_x is not None else 0.0
+        c1 = sim.communication
+        halo = c1["halo_seconds"] - c0["halo_seconds"]
+        mig = c1["migration_seconds"] - c0["migration_seconds"]
         if best is None or dt < best[0]:
             best = (dt, halo, mig, cpu)
     dt, halo, mig, cpu = best
@@ -63,7 +63,7 @@ def measure(log2n: int, scheme: str, precision: str, energy: bool, steps: int, c
             "precision": precision, "energy": energy, "steps": steps, "seconds": dt,
             "particle_updates_per_s": n * steps / dt,
             "cpu_seconds_max_rank": cpu, "load_average": os.getloadavg()[0], "halo_share": halo / dt, "migration_share": mig / dt,
-            "migrated": sim._particles_x.migrated if sim._particles_x is not None else 0}
+            "migrated": sim.communication["migrated"]}
 
 
 def main(argv=None):

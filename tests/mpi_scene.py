@@ -140,7 +140,7 @@ def main(argv):
             steps = int(rest[-1])
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
             sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
-            migrated = comm.allreduce(sim._particles_x.migrated)
+            migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
@@ -193,6 +193,20 @@ def main(argv):
                               "ids": all(np.array_equal(np.sort(f[0]), np.arange(len(x["x"]))) for f in frames),
                               "x": float(np.max(np.abs(pts[order] - x["x"]))), "ranks": [f[1] for f in frames],
                               "pvd": os.path.exists(os.path.join(args[0], "block.pvd"))}), flush=True)
+    elif mode == "refuse":  # what a decomposed run refuses, with the same message on every rank
+        from warpmpm.damping import LocalDamping
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        messages = []
+        for kwargs in (dict(damping=LocalDamping(alpha=0.5)), dict(ranks=(1, 1, comm.size + 1))):
+            try:
+                mpm.Simulation(grid, bodies, cfg, comm=comm, **kwargs)
+                messages.append("accepted")
+            except ValueError as e:
+                messages.append(str(e))
+        rows = comm.gather(messages, root=0)
+        if comm.rank == 0:
+            print(json.dumps({"messages": rows}), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

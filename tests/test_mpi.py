@@ -112,6 +112,14 @@ def test_each_rank_writes_its_piece_and_the_index_reads_as_the_whole_run(tmp_pat
     assert row["ranks"][0] == [0, 1], row  # the first frame has pieces of two ranks
 
 
+@needs_mpi
+def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
+    (row,) = run_mpi(2, "refuse")
+    first, second = row["messages"]
+    assert first == second
+    assert "damping" in first[0] and "product must equal" in first[1], first
+
+
 # -- the decomposition's geometry, in one process ----------------------------------------------
 
 

@@ -212,6 +212,15 @@ class Simulation:
     ledger = property(lambda self: self.state.ledger)
 
     @property
+    def communication(self) -> dict:
+        """This rank's host time in halo exchanges and in migration (s), the exchanges made and
+        the particles it sent to other ranks so far (zeros in one process)."""
+        h, px = self._halo, self._particles_x
+        return {"halo_seconds": h.seconds if h else 0.0, "halo_sums": h.sums if h else 0,
+                "halo_copies": h.copies if h else 0, "migration_seconds": px.seconds if px else 0.0,
+                "migrated": px.migrated if px else 0}
+
+    @property
     def n_particles(self) -> int:
         """Particles of the whole scene (on all ranks)."""
         return self.model.n_particles
