@@ -282,8 +282,10 @@ class ParticleExchange:
         return {k: np.concatenate([d[k] for _, d in parts])[order] for k in local}
 
     def local_fields(self) -> dict[str, np.ndarray]:
-        """Copies of this rank's particle arrays (``x``, ``v``, ...; ``internal_<b>`` per body,
-        rows by global index within the body)."""
+        """Copies of this rank's per-particle arrays over all its bodies, first axis n (``x`` the
+        current positions, ``v``, ``mass``, ``volume``, ``stress``, ``affine``, ``energy_<h>``,
+        ``load_force_<k>``, ``load_offset_<k>``: those the scene has), in this rank's order
+        (:attr:`gid`)."""
         st = self.state.particles
         n = st.n
         out = {name: self._host(arr).get()[:n].copy() for name, arr in self._fields()}
