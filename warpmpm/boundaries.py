@@ -132,7 +132,8 @@ class PeriodicFaces(GridBoundary):
     def after_gather(self, plan, x_new):
         model = plan.model
         P, grid = model.precision, model.grid
-        plan.launch(S.make_wrap_positions(P, self.periodic), model.n_particles,
+        # the state's particles: in a decomposed run, this rank's (its arrays hold no more)
+        plan.launch(S.make_wrap_positions(P, self.periodic), plan.state.particles.n,
                     [x_new, P.vec3(*grid.lower), P.vec3(*(grid.upper - grid.lower)), P.scalar(model.inv_dx),
                      P.vec3(*grid.cells)], "positions back through periodic faces")
 
