@@ -19,6 +19,7 @@ from .scheduler import SCHEMES, Scheme, Stage, register_scheme
 from .boundaries import GridBoundary
 from .contact import Contact, ContactLaw, FrictionWall
 from .config import PerfConfig, PhysicsConfig, RunConfig, SolverConfig
+from .decomposition import Decomposition
 from .model import Model, default_device
 from .simulation import PerformanceWarning, Simulation, SimulationError, StabilityWarning
 from .state import State
@@ -32,6 +33,7 @@ __all__ = [
     "Contact",
     "ContactLaw",
     "Cylinder",
+    "Decomposition",
     "EnergyLedger",
     "FrictionWall",
     "Grid",

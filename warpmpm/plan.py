@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import warp as wp
 
 from . import energy as E
@@ -133,34 +132,47 @@ class StepBuilder:
         self.particles = state.bundles["particles"][parity]
         self.grid = state.bundles["grid"]
         self.ctx = state.bundles["step"]
-        self.nodes = model.nodes
+        # the grid kernels' launch: the padded grid's nodes, or a rank's block and ghosts
+        self.nodes = state.bundles.get("node_dims", model.nodes)
         # nodes lighter than this get zero velocity and acceleration (the guard of Eqs. 6, 10)
-        self.m_tiny = P.scalar(model.config.mass_tolerance * float(np.mean(state.particles.mass.numpy())))
+        self.m_tiny = P.scalar(model.config.mass_tolerance * state.mass_mean)
         self.ledger_on = state.ledger is not None
         # the velocity fields (one, or one a body with contact) and the field the hooks serve now
         self.fields = state.bundles["fields"]
         self.field = 0
         self.contact = model.contact
         self.deferred_fold = None  # the mass scatter's folds, while the loads' scatter runs
+        self.exchange = state.exchange
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
         being built; ``equations`` says what it computes."""
         cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
-        self.launches.append(Launch(self.current, kernel.key, equations, cmd.launch, kernel))
+        # no command for an empty launch (a rank holding none of a body's particles)
+        call = cmd.launch if cmd is not None else _nothing
+        self.launches.append(Launch(self.current, kernel.key, equations, call, kernel))
 
     def memset(self, array, what: str):
         """Record the zeroing of ``array`` for the stage being built."""
         self.launches.append(Launch(self.current, "memset", what, array.zero_))
+
+    def host(self, call, name: str, what: str):
+        """Record a host call (no arguments) for the stage being built: an exchange between
+        ranks (:mod:`warpmpm.halo`)."""
+        self.launches.append(Launch(self.current, name, what, call))
 
     # the boundary objects' hooks, in order, for field ``field``
     def after_scatter(self, grid_m, grid_a, grid_b=None, field: int = 0):
         self.field = field
         for bc in self.model.boundaries:
             bc.after_scatter(self, grid_m, grid_a, grid_b)
+        if self.exchange is not None:  # the ghosts' partial sums to their owners
+            self.exchange.after_scatter(self, grid_m, grid_a, grid_b)
 
     def after_velocity(self, grid_v, field: int = 0):
         self.field = field
+        if self.exchange is not None:  # the owners' velocities to the ghosts, before any unfold reads them
+            self.exchange.after_velocity(self, grid_v)
         for bc in self.model.boundaries:
             bc.after_velocity(self, grid_v)
 
@@ -195,6 +207,10 @@ class StepBuilder:
         return out
 
 
+def _nothing():
+    pass
+
+
 def _clear_grid(step: StepBuilder):
     state = step.state
     if state.contact_m is not None:
@@ -216,7 +232,9 @@ def _scatter(step: StepBuilder, with_force: bool):
     eq = "mass, momentum (Eqs. 4-5)" + (" and internal force (Eq. 9)" if with_force else "")
     for P, f, n in step.groups():
         step.launch(kernel, n, [P, step.fields[f]["grid"], step.ctx], eq)
-    if model.loads:  # the loads' scatter, next, shares its force by the node masses before the folds
+    # the loads' scatter, next, shares its force by the node masses before the folds (a decomposed
+    # run sums the ranks' shares first, and the loads then read the masses with their ghosts)
+    if model.loads and step.exchange is None:
         fld = step.fields[0]  # one field: loads with contact are refused
         step.deferred_fold = (fld["m"], fld["v0"], fld["v1"] if with_force else None)
     else:
@@ -339,6 +357,9 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     step.memset(state.grid_fext, "clear the loads' node forces")
     st = state.particles
+    mass = step.grid.m
+    if step.exchange is not None:  # the weights need the ghosts' masses, which the halo sum zeroed
+        mass = step.exchange.masses_with_ghosts(step, state.grid_m)
     for load, force, offset, (times, values) in zip(model.loads, state.load_forces, state.load_offsets,
                                                     state.load_tables):
         tf = load.time
@@ -348,11 +369,12 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
         kernel = S.make_load_scatter(P, model.shape, time_kind=tf.kind, with_offset=offset is not None,
                                      follower_slot=slot)
         step.launch(kernel, count, [start, step.particles, step.bundles["loads"], force, offset, st.internal[b],
-                                    step.grid.m, step.m_tiny, state.time, float(tf.duration), times, values],
+                                    mass, step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
-    step.after_scatter(*step.deferred_fold)
-    step.deferred_fold = None
+    if step.deferred_fold is not None:
+        step.after_scatter(*step.deferred_fold)
+        step.deferred_fold = None
     step.after_scatter(None, state.grid_fext)
 
 
@@ -418,6 +440,8 @@ def build_ledger_reduce(step: StepBuilder, ps: PlannedStage):
 def build_clock(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     cfg = model.config
+    if step.exchange is not None and cfg.adaptive_dt:  # the next Δt from the largest speed on any rank
+        step.exchange.before_clock(step)
     step.launch(S.make_clock(P, with_ledger=step.ledger_on, adaptive=cfg.adaptive_dt), 1,
                 [state.dt, state.vmax, P.scalar(cfg.cfl * model.grid.cell_size), P.scalar(model.wave_speed_fixed),
                  state.step, state.time, state.ledger_rows, state.ledger_row, state.ledger_totals],

@@ -52,6 +52,9 @@ class State:
         self.particles = ParticleState(model.bodies, model.samples, P, dev)
         st = self.particles
         self.mass_initial = st.mass.numpy().copy()  # original order: a checkpoint's fit check
+        # the mean particle mass scales the tiny-node-mass guard; kept here because a
+        # decomposed run's arrays hold only the rank's particles
+        self.mass_mean = float(np.mean(self.mass_initial))
         nodes = model.nodes
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
         self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
@@ -133,6 +136,10 @@ class State:
             if setup is not None:  # the contact force on each field, a row per step beside the ledger's
                 self.contact_rows = wp.zeros((int(cfg.ledger_chunk), setup.n_fields, 3), dtype=wp.float64, device=dev)
         self.pending = 0
+        # decomposed runs (:mod:`warpmpm.migration`): the sum of the ranks' ledger rows, and
+        # the grid exchange between ranks that the plan's steps call (None: one process)
+        self.reduce_rows = None
+        self.exchange = None
 
         self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces,
                                                                    *self.load_offsets)
@@ -308,6 +315,8 @@ class State:
             self.pending = 0
             return
         rows = self.ledger_rows.numpy()[: self.pending].copy()
+        if self.reduce_rows is not None:
+            rows = self.reduce_rows(rows)
         self.ledger.append(rows)
         if self.contact_rows is not None:
             self.contact_forces_host.append(self.contact_rows.numpy()[: self.pending].copy())

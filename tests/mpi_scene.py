@@ -1,0 +1,242 @@
+"""Small decomposed scenes for ``tests/test_mpi.py``, run under ``mpiexec -n N``: every rank
+runs a scene split over ``MPI.COMM_WORLD``, rank 0 runs it again in one process and prints one
+JSON line per case with the largest differences. Modes:
+
+* ``compare CASE...``: CASE is ``scene:scheme:shape[:transfer]:steps`` (scenes below);
+* ``write PATH STEPS`` / ``resume PATH STEPS TOTAL``: a checkpoint written after STEPS steps,
+  and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
+* ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
+  rank prints the error it stopped with.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import warnings
+
+import numpy as np
+
+LOADS: list = []
+
+
+def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
+    """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
+    LOADS.clear()
+    precision = "float64"
+    if scene.endswith("_f32"):  # float32 with the packed grid (its default)
+        scene, precision = scene[:-4], "float32"
+    import warpmpm as mpm
+    from materials import Hypoelastic
+
+    cfg = dict(precision=precision, device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
+    if transfer != "FLIP":
+        cfg["transfer"] = transfer
+    if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
+        cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
+            else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
+        if scene == "translate_adaptive":  # Δt from the largest speed on any rank, every step
+            cfg["adaptive_dt"] = True
+        if scene == "exit_remove":  # particles leaving through x+ removed, their energy booked
+            cfg["out_of_grid"] = "remove"
+        if scene == "translate_loaded":  # a point load on particles crossing ranks; per-particle errors
+            cfg["particle_error"] = True
+            LOADS.append(mpm.PointLoad(body=0, force=(0.5, 0.2, 0.0), particles=lambda x: x[:, 0] > 4.0))
+        grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"y-": "roller"})
+
+        def velocity(x):
+            return np.stack([speed + 0.05 * np.sin(x[:, 1]), 0.02 * x[:, 0], 0.01 * x[:, 1]], axis=1)
+
+        body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
+        cfg["gravity"] = (0.0, -0.5, 0.0)
+        return grid, [body], mpm.SolverConfig(**cfg, **extra)
+    if scene == "periodic":  # periodic along z (not split), a roller floor, moving across x and z
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 5), boundaries={"z-": "periodic", "z+": "periodic", "y-": "roller"})
+        body = mpm.Body(mpm.Box((1.0, 0.0, 0.0), (5.0, 3.0, 5.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                        velocity=lambda x: np.stack([1.2 + 0.02 * x[:, 2], 0.0 * x[:, 0], 0.8 + 0.05 * x[:, 0]],
+                                                    axis=1), ppc=2)
+        return grid, [body], mpm.SolverConfig(**cfg, gravity=(0.0, -0.3, 0.0), **extra)
+    if scene == "pair":  # two bodies crossing the ranks in opposite directions; one carries internal variables
+        from materials import J2Plasticity
+
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        a = mpm.Body(mpm.Box((1.0, 0.5, 1.0), (4.0, 2.5, 4.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                     velocity=(1.5, 0.0, 0.1), ppc=2, name="right")
+        b = mpm.Body(mpm.Box((7.0, 3.0, 1.0), (10.0, 5.0, 4.0)),
+                     J2Plasticity(E=80.0, nu=0.25, yield_stress=0.02, isotropic_hardening=5.0, kinematic_hardening=2.0),
+                     density=1.0, velocity=lambda x: np.stack([-1.5 + 0.1 * (x[:, 0] - 8.5), 0.0 * x[:, 1],
+                                                               0.05 * x[:, 1]], axis=1), ppc=2, name="left")
+        return grid, [a, b], mpm.SolverConfig(**cfg, **extra)
+    if scene.startswith("bar"):  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
+        from warpmpm.scenes import bar_scene
+
+        # bar_big: an amplitude of about a cell, so that particles cross the faces back and forth
+        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu", v0=3.0 if scene == "bar_big" else 0.1)
+        return sc.grid, sc.bodies, sc.config
+    if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
+        from warpmpm.scenes.cube import cube_scene
+
+        sc = cube_scene(cells=4, ppc=2, scheme=scheme, device="cpu")
+        return sc.grid, sc.bodies, sc.config
+    raise ValueError(f"unknown scene {scene!r}")
+
+
+def compare(sim, ref) -> dict:
+    """Largest differences of the decomposed run ``sim`` from the one-process ``ref`` (rank 0;
+    None elsewhere). Collective: every rank calls it."""
+    totals = sim.ledger_totals()
+    removed = sim.removed
+    got = sim.particles()
+    internal = [sim.internal(b) for b in range(len(sim.bodies))]
+    shares = sim.particle_energy_error() if sim.config.particle_error else None
+    if got is None:
+        return None
+    want = ref.particles()
+    out = {"n": int(len(got["x"])), "n_ref": int(len(want["x"]))}
+    out["internal"] = 0.0
+    for b, q in enumerate(internal):
+        q_ref = ref.internal(b)
+        assert q.shape == q_ref.shape, (q.shape, q_ref.shape)
+        if q.size:
+            out["internal"] = max(out["internal"], float(np.max(np.abs(q - q_ref)) / max(np.max(np.abs(q_ref)), 1e-300)))
+    for k in ("x", "v", "stress"):
+        out[k] = float(np.max(np.abs(got[k] - want[k])) / max(float(np.max(np.abs(want[k]))), 1e-300))
+    ref_totals = ref.ledger_totals()
+    out["ledger_totals"] = float(np.max(np.abs(totals - ref_totals)) / np.max(np.abs(ref_totals)))
+    t, t_ref = sim.ledger.terms(), ref.ledger.terms()
+    scale = float(np.max(np.abs(t_ref["total"] + t_ref["removed"])))  # the run's energy
+    out["ledger_terms"] = max(float(np.max(np.abs(t[k] - t_ref[k]))) / scale for k in
+                              ("kinetic", "strain", "cum_error", "cum_work", "cum_interpolation", "cum_algorithm",
+                               "ke_grid1", "grid_dv2", "point_dv2"))
+    # the ledger closes over the ranks: kinetic + strain + removed = E₀ + Σ W + Σ ΔE_error at every step
+    out["balance"] = float(np.max(np.abs(t["total"] + t["removed"] - sim.ledger.energy_initial - t["cum_work"]
+                                         - t["cum_error"])) / scale)
+    mom = np.sum(got["mass"][:, None] * got["v"], axis=0)
+    mom_ref = np.sum(want["mass"][:, None] * want["v"], axis=0)
+    out["momentum"] = float(np.max(np.abs(mom - mom_ref)) / max(float(np.max(np.abs(mom_ref))), 1e-300))
+    out["mass"] = float(abs(np.sum(got["mass"]) - np.sum(want["mass"])) / np.sum(want["mass"]))
+    out["removed"] = [removed, ref.removed]
+    out["particle_error"] = 0.0
+    if shares is not None:  # each particle's share of the error, against its one-process share
+        want_shares = ref.particle_energy_error()
+        out["particle_error"] = float(np.max(np.abs(shares - want_shares)) / scale)
+    return out
+
+
+def main(argv):
+    from mpi4py import MPI
+
+    import warpmpm as mpm
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+
+    warnings.simplefilter("ignore")
+    comm = MPI.COMM_WORLD
+    mode, args = argv[0], argv[1:]
+    if mode == "compare":
+        for case in args:
+            scene, scheme, shape, *rest = case.split(":")
+            transfer = rest[0] if len(rest) == 2 else "FLIP"
+            steps = int(rest[-1])
+            grid, bodies, cfg = build(scene, scheme, shape, transfer)
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
+            migrated = comm.allreduce(sim.communication["migrated"])
+            capacity = comm.allgather(sim._particles_x.capacity)
+            ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
+            out = compare(sim, ref)
+            if out is not None:
+                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity)
+                print(json.dumps(out), flush=True)
+    elif mode in ("write", "resume"):
+        path, steps = args[0], int(args[1])
+        grid, bodies, cfg = build("translate", "MUSL", "quadratic")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)  # a communicator of one rank: one process
+        if mode == "write":
+            save_checkpoint(sim.run(steps), path)
+        else:
+            total = int(args[2])
+            load_checkpoint(sim, path).run(total - steps)
+            ref = mpm.Simulation(grid, bodies, cfg).run(total) if comm.rank == 0 else None
+            out = compare(sim, ref) if comm.size > 1 else _compare_one(sim, ref)
+            if out is not None:
+                out["domain"] = sim.domain is not None
+            if out is not None:
+                out.update(case=f"resume on {comm.size}", steps=sim.steps)
+                print(json.dumps(out), flush=True)
+    elif mode == "pieces":  # each rank writes its piece; the index reads back as the whole run
+        from warpmpm.pieces import PieceWriter
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        writer = PieceWriter(sim, args[0], "block")
+        for _ in range(3):
+            writer.write()
+            sim.run(20)
+        path = writer.write()
+        x = sim.particles()
+        if comm.rank == 0:
+            import vtk
+            from vtk.util.numpy_support import vtk_to_numpy
+
+            frames = []
+            for _, frame_path in writer.paths:  # every frame is the whole run, whichever ranks wrote it
+                reader = vtk.vtkXMLPPolyDataReader()
+                reader.SetFileName(frame_path)
+                reader.Update()
+                poly = reader.GetOutput()
+                ids = vtk_to_numpy(poly.GetPointData().GetArray("id"))
+                ranks = vtk_to_numpy(poly.GetPointData().GetArray("rank"))
+                frames.append((ids, sorted(set(ranks.tolist())), vtk_to_numpy(poly.GetPoints().GetData())))
+            ids, _, pts = frames[-1]
+            order = np.argsort(ids)
+            print(json.dumps({"points": [len(f[0]) for f in frames],
+                              "ids": all(np.array_equal(np.sort(f[0]), np.arange(len(x["x"]))) for f in frames),
+                              "x": float(np.max(np.abs(pts[order] - x["x"]))), "ranks": [f[1] for f in frames],
+                              "pvd": os.path.exists(os.path.join(args[0], "block.pvd"))}), flush=True)
+    elif mode == "refuse":  # what a decomposed run refuses, with the same message on every rank
+        from warpmpm.damping import LocalDamping
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        messages = []
+        for kwargs in (dict(damping=LocalDamping(alpha=0.5)), dict(ranks=(1, 1, comm.size + 1))):
+            try:
+                mpm.Simulation(grid, bodies, cfg, comm=comm, **kwargs)
+                messages.append("accepted")
+            except ValueError as e:
+                messages.append(str(e))
+        rows = comm.gather(messages, root=0)
+        if comm.rank == 0:
+            print(json.dumps({"messages": rows}), flush=True)
+    elif mode == "fail":
+        grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        try:
+            if args[0] == "nan":
+                sim.run(60)
+                target = max(r for r, n in enumerate(comm.allgather(sim.state.particles.n)) if n > 0)
+                if comm.rank == target:
+                    sim.state.particles.v.numpy()[0] = np.nan  # a CPU view: the rank's first particle
+            sim.run(200)
+            message = "no error"
+        except mpm.SimulationError as e:
+            message = str(e)
+        rows = comm.gather({"rank": comm.rank, "error": message, "steps": sim.steps}, root=0)
+        for row in rows or ():  # one writer: the ranks' lines would interleave
+            print(json.dumps(row), flush=True)
+    else:
+        raise SystemExit(f"unknown mode {mode!r}")
+    return 0
+
+
+def _compare_one(sim, ref):
+    got, want = sim.particles(), ref.particles()
+    out = {"n": int(len(got["x"])), "n_ref": int(len(want["x"]))}
+    for k in ("x", "v", "stress"):
+        out[k] = float(np.max(np.abs(got[k] - want[k])) / max(float(np.max(np.abs(want[k]))), 1e-300))
+    out["ledger_totals"] = float(np.max(np.abs(sim.ledger_totals() - ref.ledger_totals()))
+                                 / np.max(np.abs(ref.ledger_totals())))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

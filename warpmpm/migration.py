@@ -1,0 +1,403 @@
+"""Particles across ranks in a decomposed run: which particles a rank holds, their migration
+to the rank that owns them after every step, and the reads that gather or reduce over ranks
+(particle fields on rank 0, status slots, ledger rows, a full state for checkpoints).
+
+Layout. A rank keeps its own particles packed at the front of its particle arrays, body after
+body, and the plan launches over those only (:attr:`ParticleState.n`,
+:attr:`ParticleState.ranges`). The arrays hold ``capacity`` particles: twice the rank's count
+when it takes its particles (at least 64, at most the whole scene), reallocated at twice the
+count needed when arrivals would overflow them. ``gid`` (host, int64) holds each slot's global
+particle index: its place in the single-process run.
+
+Migration policy: every step, after the clock. All stencil evaluations of a step happen at
+the positions x⁰ of its start (the grid moves with the material), so with particles on their
+owners at every step start the ghost layers need only the shape function's stencil, not the
+distance particles travel in k steps; a step moves a particle by less than a cell (Δt ≤ the
+CFL limit), so it can only cross into a neighbouring block. The cost is one message to each
+neighbour a step (empty when nobody crosses); the plan's launches are rebuilt only when the
+rank's particle counts change. Leavers take their whole state: position, velocity, mass,
+volume, stress, internal variables, APIC's affine matrix, per-particle energies and load
+forces and offsets.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import energy as E
+from . import stages as S
+from .halo import _HostArray
+
+__all__ = ["ParticleExchange"]
+
+_TAG_MIGRATE = 73
+
+
+class ParticleExchange:
+    """The particles of ``state`` over the ranks of ``domain`` (:class:`~warpmpm.decomposition.Domain`)
+    and ``comm``; built on a state holding the whole scene, it keeps this rank's particles.
+
+    Attributes:
+        gid: (n,) global index of each of this rank's particles.
+        migrated: particles this rank has sent so far; ``strays`` particles that moved
+            beyond a neighbouring block in one step (a run gone unstable; the status check
+            stops the run); ``seconds`` host time spent migrating (s).
+    """
+
+    def __init__(self, domain, comm, state):
+        from mpi4py import MPI
+
+        self._mpi = MPI
+        self.domain, self.comm, self.state = domain, comm, state
+        st = state.particles
+        self.n_global = st.n
+        self.global_ranges = list(st.ranges)
+        self._hosts: dict[int, _HostArray] = {}
+        self.migrated = self.strays = 0
+        self.seconds = 0.0
+        self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
+        self.capacity = st.n
+        self.rebundle = None  # called after a reallocation, once the state's bundles are rebuilt
+        self.gid = np.arange(st.n, dtype=np.int64)
+        self._keep_own()
+        self._reallocate(self._capacity_for(st.n))
+
+    def _capacity_for(self, n: int) -> int:
+        return int(min(self.n_global, max(2 * n, 64)))
+
+    def _reallocate(self, capacity: int) -> None:
+        """Particle arrays of ``capacity`` slots with this rank's particles kept at the front;
+        the state's argument bundles rebuilt on them (the plan must be rebuilt after)."""
+        import warp as wp
+
+        state, st = self.state, self.state.particles
+        if capacity == self.capacity:
+            return
+        n, old = st.n, self.capacity
+
+        def moved(a, rows, valid):
+            data = a.numpy()
+            new = np.zeros((rows,) + data.shape[1:], dtype=data.dtype)
+            new[:valid] = data[:valid]
+            return wp.array(new, dtype=a.dtype, device=a.device)
+
+        st.x = [moved(a, capacity, n) for a in st.x]
+        st.v, st.mass, st.volume, st.stress = (moved(a, capacity, n) for a in (st.v, st.mass, st.volume, st.stress))
+        st.internal = [moved(q, capacity, c) if q.size else q for q, (_, c) in zip(st.internal, st.ranges)]
+        if state.affine is not None:
+            state.affine = moved(state.affine, capacity, n)
+        state.load_forces = [moved(f, capacity, n) for f in state.load_forces]
+        if hasattr(state, "load_offsets"):
+            state.load_offsets = [None if d is None else moved(d, capacity, n) for d in state.load_offsets]
+        if state.energy_p is not None:
+            halves = state.energy_p.shape[0] // old
+            data = state.energy_p.numpy()
+            new = np.zeros(halves * capacity, dtype=np.float64)
+            for h in range(halves):
+                new[h * capacity:h * capacity + n] = data[h * old:h * old + n]
+            state.energy_p = wp.array(new, dtype=wp.float64, device=state.energy_p.device)
+            self.energy_halves = [wp.array(ptr=state.energy_p.ptr + h * capacity * 8, dtype=wp.float64,
+                                           shape=(capacity,), device=state.energy_p.device) for h in range(halves)]
+        self.capacity = capacity
+        state.bundles = state._bundles()
+        if self.rebundle is not None:
+            self.rebundle()
+
+    def _keep_own(self):
+        """From the whole scene in its single-process layout, keep this rank's particles."""
+        owner = self.domain.owner(self.state.particles.positions.numpy())
+        owner[owner < 0] = 0  # a non-finite position: rank 0 keeps it, for the status check to name
+        keep = [np.flatnonzero(owner[s:s + c] == self.domain.rank) + s for s, c in self.global_ranges]
+        self._rebuild(keep, None)
+
+    # -- the arrays -----------------------------------------------------------------------------
+
+    def _host(self, arr) -> _HostArray:
+        h = self._hosts.get(id(arr))
+        if h is None or h.arr is not arr:
+            h = self._hosts[id(arr)] = _HostArray(arr)
+        return h
+
+    def _fields(self):
+        """(name, device array) of every per-particle array over all bodies."""
+        state = self.state
+        st = state.particles
+        out = [("x", st.positions), ("v", st.v), ("mass", st.mass), ("volume", st.volume), ("stress", st.stress)]
+        if state.affine is not None:
+            out.append(("affine", state.affine))
+        out += [(f"energy_{k}", e) for k, e in enumerate(self.energy_halves)]
+        out += [(f"load_force_{k}", f) for k, f in enumerate(state.load_forces)]
+        out += [(f"load_offset_{k}", d) for k, d in enumerate(getattr(state, "load_offsets", ())) if d is not None]
+        return out
+
+    def _internals(self):
+        """Per body, its internal variables' device array, or None for a body without any."""
+        return [q if q.size else None for q in self.state.particles.internal]
+
+    def _rebuild(self, keep, arrivals):
+        """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
+        of arrays) at the front of the arrays, body after body."""
+        st = self.state.particles
+        ranges = list(st.ranges)
+        counts = [len(k) + (0 if arrivals is None else len(arrivals[b]["gid"])) for b, k in enumerate(keep)]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        for name, arr in self._fields():
+            h = self._host(arr)
+            data = h.get()
+            parts = []
+            for b, k in enumerate(keep):
+                parts.append(data[k])
+                if arrivals is not None:
+                    parts.append(arrivals[b][name])
+            new = np.concatenate(parts)
+            data[:len(new)] = new
+            h.put(data)
+        for b, q in enumerate(self._internals()):
+            if q is None:
+                continue
+            h = self._host(q)
+            data = h.get()
+            parts = [data[keep[b] - ranges[b][0]]]
+            if arrivals is not None:
+                parts.append(arrivals[b]["internal"])
+            new = np.concatenate(parts)
+            data[:len(new)] = new
+            h.put(data)
+        gids = []
+        for b, k in enumerate(keep):
+            gids.append(self.gid[k])
+            if arrivals is not None:
+                gids.append(arrivals[b]["gid"])
+        self.gid = np.concatenate(gids)
+        st.n = int(sum(counts))
+        st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
+
+    # -- migration ------------------------------------------------------------------------------
+
+    def migrate(self) -> bool:
+        """Send the particles that left this rank's block to their owners and take in those
+        that arrived. Returns whether this rank's particle counts or order changed (then
+        the plan's launches must be rebuilt)."""
+        t0 = time.perf_counter()
+        dom, st = self.domain, self.state.particles
+        n = st.n
+        x = self._host(st.positions).get()[:n]
+        out = np.flatnonzero(dom.leaving(x))  # one pass over all; the rest over the leavers only
+        dest = dom.owner(x[out])
+        dest[dest < 0] = dom.rank  # non-finite: left where it is, for the status check to name
+        stray = (dest != dom.rank) & ~np.isin(dest, dom.neighbours)
+        if np.any(stray):
+            self.strays += int(stray.sum())
+            dest[stray] = dom.rank
+        moving = dest != dom.rank
+        out, dest = out[moving], dest[moving]
+        outgoing = {s: None for s in dom.neighbours}
+        if len(out):
+            data = {name: self._host(arr).get() for name, arr in self._fields()}
+            qdata = [None if q is None else self._host(q).get() for q in self._internals()]
+            for s in dom.neighbours:
+                sel = out[dest == s]
+                if not len(sel):
+                    continue
+                msg = []
+                for b, (start, count) in enumerate(st.ranges):
+                    idx = sel[(sel >= start) & (sel < start + count)]
+                    part = {name: d[idx].copy() for name, d in data.items()}
+                    part["gid"] = self.gid[idx]
+                    if qdata[b] is not None:
+                        part["internal"] = qdata[b][idx - start].copy()
+                    msg.append(part)
+                outgoing[s] = msg
+        requests = [self.comm.isend(outgoing[s], dest=s, tag=_TAG_MIGRATE) for s in dom.neighbours]
+        incoming = {s: self.comm.recv(source=s, tag=_TAG_MIGRATE) for s in dom.neighbours}
+        self._mpi.Request.waitall(requests)
+        arrived = [m for s, m in sorted(incoming.items()) if m is not None]
+        if not len(out) and not arrived:
+            self.seconds += time.perf_counter() - t0
+            return False
+        self.migrated += len(out)
+        leave = np.zeros(n, dtype=bool)
+        leave[out] = True
+        data = {name: self._host(arr).get() for name, arr in self._fields()}
+        qdata = [None if q is None else self._host(q).get() for q in self._internals()]
+        arrivals = []
+        for b in range(len(st.ranges)):
+            parts = [m[b] for m in arrived]
+            a = {name: np.concatenate([p[name] for p in parts]) if parts else data[name][:0]
+                 for name in data}
+            a["gid"] = np.concatenate([p["gid"] for p in parts]) if parts else self.gid[:0]
+            if qdata[b] is not None:
+                a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
+            arrivals.append(a)
+        n_new = n - len(out) + sum(len(a["gid"]) for a in arrivals)
+        if n_new > self.capacity:
+            self._reallocate(self._capacity_for(n_new))
+        if len(st.ranges) == 1:
+            self._swap_fill(leave, out, arrivals[0])
+        else:
+            self._rebuild([np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges],
+                          arrivals)
+        self.seconds += time.perf_counter() - t0
+        return True
+
+    def _swap_fill(self, leave, out, arrivals):
+        """One body: the leavers' slots below the new end filled by the last particles that
+        stay, then the arrivals appended; moves only as many particles as cross."""
+        st = self.state.particles
+        n = st.n
+        n_keep = n - len(out)
+        holes = out[out < n_keep]
+        tail = np.arange(n_keep, n)
+        fillers = tail[~leave[n_keep:]]
+        n_new = n_keep + len(arrivals["gid"])
+        q = self._internals()[0]
+        for name, arr in self._fields() + ([("internal", q)] if q is not None else []):
+            h = self._host(arr)
+            data = h.get()
+            data[holes] = data[fillers]
+            data[n_keep:n_new] = arrivals[name]
+            h.put(data)
+        gid = np.empty(n_new, dtype=np.int64)
+        gid[:n_keep] = self.gid[:n_keep]
+        gid[holes] = self.gid[fillers]
+        gid[n_keep:] = arrivals["gid"]
+        self.gid = gid
+        st.n = n_new
+        st.ranges = [(0, n_new)]
+
+    # -- reads over all ranks -------------------------------------------------------------------
+
+    def gather(self, local: dict[str, np.ndarray], root: int | None = 0):
+        """Per-particle arrays of this rank's particles (first axis n) put together over all
+        ranks in the global particle order: on ``root`` (None: on every rank); other ranks get
+        None."""
+        parts = (self.comm.allgather if root is None else lambda obj: self.comm.gather(obj, root=root))(
+            (self.gid, local))
+        if parts is None:
+            return None
+        gid = np.concatenate([g for g, _ in parts])
+        order = np.argsort(gid, kind="stable")
+        return {k: np.concatenate([d[k] for _, d in parts])[order] for k in local}
+
+    def local_fields(self) -> dict[str, np.ndarray]:
+        """Copies of this rank's per-particle arrays over all its bodies, first axis n (``x`` the
+        current positions, ``v``, ``mass``, ``volume``, ``stress``, ``affine``, ``energy_<h>``,
+        ``load_force_<k>``, ``load_offset_<k>``: those the scene has), in this rank's order
+        (:attr:`gid`)."""
+        st = self.state.particles
+        n = st.n
+        out = {name: self._host(arr).get()[:n].copy() for name, arr in self._fields()}
+        return out
+
+    def gather_internal(self, body: int, root: int | None = 0):
+        """Internal variables of ``body`` over all ranks, (n_body, n_internal), on ``root``."""
+        st = self.state.particles
+        start, count = st.ranges[body]
+        q = st.internal[body]
+        if not q.size:  # no internal variables: the empty array one process gives
+            return q.numpy().copy() if root is None or self.domain.rank == root else None
+        data = self._host(q).get()[:count].copy()
+        gid = self.gid[start:start + count]
+        get = self.comm.allgather if root is None else (lambda obj: self.comm.gather(obj, root=root))
+        parts = get((gid, data))
+        if parts is None:
+            return None
+        g = np.concatenate([p[0] for p in parts])
+        order = np.argsort(g, kind="stable")
+        return np.concatenate([p[1] for p in parts])[order]
+
+    def reduce_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The sum over ranks of each rank's ledger rows (steps, columns), the same on every
+        rank (summed in rank order); the time-step column is rank 0's (every rank steps with the
+        same Δt)."""
+        parts = self.comm.allgather(np.ascontiguousarray(rows))
+        total = np.zeros_like(rows)
+        for p in parts:
+            total += p
+        total[:, E.DT] = parts[0][:, E.DT]
+        return total
+
+    def status(self) -> dict:
+        """The status slots over all ranks (counts summed, earliest steps the minimum) and,
+        for each kind of failure, the first particle: (global index, rank, position, speed)."""
+        st = self.state.particles
+        s = self.state.status.numpy().copy()
+        x = self._host(st.positions).get()
+        v = self._host(st.v).get()
+        firsts = {}
+        for kind, count, first in (("nonfinite", S.STATUS_NONFINITE, S.STATUS_FIRST_NONFINITE),
+                                   ("runaway", S.STATUS_RUNAWAY, S.STATUS_FIRST_RUNAWAY),
+                                   ("out", S.STATUS_OUT_OF_GRID, S.STATUS_FIRST_OUT)):
+            if s[count] > 0:
+                i = int(s[first])
+                firsts[kind] = (int(self.gid[i]), self.domain.rank, x[i].tolist(),
+                                float(np.linalg.norm(v[i].astype(np.float64))))
+        n_out = 0
+        if s[S.STATUS_OUT_OF_GRID] > 0:
+            lo, hi = self.state.model.grid.lower, self.state.model.grid.upper
+            xs = x[:st.n].astype(np.float64)
+            n_out = int(np.sum(~np.all((xs >= lo) & (xs < hi), axis=1)))
+        parts = self.comm.allgather((s, firsts, n_out, self.strays))
+        total = np.zeros_like(s)
+        for slot in range(len(s)):
+            values = [p[0][slot] for p in parts]
+            total[slot] = min(values) if slot in _MIN_SLOTS else sum(values)
+        first = {}
+        for _, f, _, _ in parts:
+            for kind, item in f.items():
+                if kind not in first or item[0] < first[kind][0]:
+                    first[kind] = item
+        return {"slots": total, "first": first, "n_out": sum(p[2] for p in parts),
+                "strays": sum(p[3] for p in parts)}
+
+    def state_dict(self, local: dict) -> dict:
+        """A single-process :meth:`~warpmpm.state.State.state_dict` of the whole run, on every
+        rank, from this rank's own (``local``, whose particle arrays have the whole scene's
+        capacity but hold this rank's particles first): the particle arrays in global order
+        (both position buffers the current positions), the status slots and the ledger's
+        running totals summed over ranks."""
+        st = self.state.particles
+        n, cap = st.n, self.capacity
+        per = {k: local[k][:n] for k in ("v", "mass", "volume", "stress", "affine") if k in local}
+        per["x"] = local["x1" if st.parity else "x0"][:n]
+        per.update({k: local[k][:n] for k in local if k.startswith(("load_force_", "load_offset_"))})
+        if "energy_p" in local:
+            halves = len(local["energy_p"]) // cap
+            per["energy_p"] = np.stack([local["energy_p"][h * cap:h * cap + n] for h in range(halves)], axis=1)
+        full = self.gather(per, root=None)
+        out = dict(local)
+        out["x0"], out["x1"] = full["x"].copy(), full.pop("x").copy()
+        if "energy_p" in full:
+            full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)
+        out.update(full)
+        for b in range(len(st.ranges)):
+            if st.internal[b].size:  # bodies without internal variables keep their empty array
+                out[f"internal_{b}"] = self.gather_internal(b, root=None).astype(local[f"internal_{b}"].dtype)
+        out["status"] = self.status()["slots"].astype(local["status"].dtype)
+        if "ledger_totals" in local:
+            out["ledger_totals"] = self.reduce_rows(local["ledger_totals"][None, :])[0]
+        return out
+
+    def load(self, load_state_dict, state: dict) -> None:
+        """Restore a whole-run ``state`` (a single-process state dict, from any number of
+        ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
+        st = self.state.particles
+        self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
+        st.n, st.ranges = self.n_global, list(self.global_ranges)
+        self.gid = np.arange(self.n_global, dtype=np.int64)
+        load_state_dict(state)
+        if self.domain.rank != 0:  # the run's sums so far live on rank 0; the others add from zero
+            status = self.state.status.numpy()
+            for slot in (S.STATUS_OUT_OF_GRID, S.STATUS_NONFINITE, S.STATUS_REMOVED, S.STATUS_RUNAWAY):
+                status[slot] = 0
+            self.state.status.assign(status)
+            if self.state.ledger_totals is not None:
+                self.state.ledger_totals.zero_()
+        self._keep_own()
+        self._reallocate(self._capacity_for(st.n))
+
+
+_MIN_SLOTS = (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_NONFINITE_STEP, S.STATUS_FIRST_RUNAWAY,
+              S.STATUS_RUNAWAY_STEP)
