@@ -202,6 +202,7 @@ class Simulation:
         state.bundles["nodes"] = S.grid_nodes(self.model.precision, *(box(a) for a in (
             state.grid_m, state.grid_v0, state.grid_v1, state.grid_vt, state.bc_mask, state.bc_vel, state.grid_fext)))
         state.bundles["node_dims"] = tuple(hi - lo for lo, hi in self.domain.my_box)
+        state.bundles["fields"][0]["nodes"] = state.bundles["nodes"]  # one field: contact is refused here
 
     # -- the scene, as built --------------------------------------------------------------------
 
