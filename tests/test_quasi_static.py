@@ -242,3 +242,23 @@ def test_a_prestretched_neo_hookean_body_starts_deformed_from_its_reference_volu
     sim.run(40)
     t = sim.ledger.terms()
     assert abs(t["strain_exact"][-1] / t["strain"][-1] - 1) < 0.05
+
+
+def test_gravity_ramped_in_as_a_body_force_settles_the_column_as_gravity_does():
+    """A BodyForce m_p g ramped in over a smooth step gives the soil column the geostatic stress
+    that a suddenly applied gravity gives it, and books its work as external work."""
+    E_soil, nu, g, H = 1e4, 0.3, 10.0, 10.0
+    grid = mpm.Grid(cell_size=1.0, cells=(1, 1, int(H) + 2),
+                    boundaries={"z-": "fixed", "x-": "roller", "x+": "roller", "y-": "roller", "y+": "roller"})
+    col = mpm.Body(mpm.Box((0, 0, 0), (1, 1, H)), Hypoelastic(E=E_soil, nu=nu), density=RHO, ppc=2, name="soil")
+    ramp = mpm.BodyForce("soil", (0.0, 0.0, -g), time=mpm.TimeFunction("smooth", 1.0))
+    sim = mpm.Simulation(grid, [col], _config(gravity=(0.0, 0.0, 0.0)), loads=[ramp], damping=mpm.LocalDamping(0.8))
+    z0 = sim.particles()["x"][:, 2].copy()
+    sim.settle(tol=1e-8)
+    assert sim.time >= 1.0
+    s = sim.particles()["stress"]
+    lower = z0 < 0.8 * H
+    vertical = -RHO * g * (H - (np.floor(z0[lower]) + 0.5))
+    assert np.max(np.abs(s[lower, 2, 2] / vertical - 1)) < 0.02
+    t = sim.ledger.terms()
+    assert t["cum_work"][-1] > 0 and np.max(np.abs(t["balance"])) < 1e-12 * t["cum_work"][-1]

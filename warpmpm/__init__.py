@@ -11,7 +11,7 @@ from .damping import KineticDamping, LocalDamping, SettleReport
 from .energy import EnergyLedger
 from .geometry import Box, Cylinder, Points, Sphere
 from .grid import BoundaryCondition, Grid
-from .loads import PointLoad, Pressure, TimeFunction, Traction
+from .loads import BodyForce, PointLoad, Pressure, TimeFunction, Traction
 from .material import Material, MaterialKernel
 from .particles import Body
 from .precision import Precision, get_precision
@@ -28,6 +28,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Body",
+    "BodyForce",
     "BoundaryCondition",
     "Box",
     "Contact",

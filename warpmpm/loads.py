@@ -31,7 +31,7 @@ import numpy as np
 
 from .checks import positive, real_array, vec3
 
-__all__ = ["TimeFunction", "Load", "PointLoad", "Traction", "Pressure", "FACES"]
+__all__ = ["TimeFunction", "Load", "PointLoad", "BodyForce", "Traction", "Pressure", "FACES"]
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 
@@ -186,6 +186,31 @@ class PointLoad(Load):
         out = np.zeros((n, 3))
         out[chosen] = np.asarray(self.force) / count
         return out
+
+
+@dataclass(frozen=True)
+class BodyForce(Load):
+    """A body force m_p a on every particle of a body, with a time function: gravity ramped in
+    for a quasi-static start (``PhysicsConfig(gravity=(0, 0, 0))`` and
+    ``BodyForce(body, (0, 0, -9.81), time=TimeFunction("smooth", t_ramp))``), or any other
+    acceleration field that is uniform over the body.
+
+    Attributes:
+        body: index or name of the body.
+        acceleration: the acceleration a (3 numbers, length/time²).
+        time: the :class:`TimeFunction` (None: constant).
+    """
+
+    body: int | str
+    acceleration: tuple[float, float, float]
+    time: TimeFunction | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "acceleration", tuple(vec3(self.acceleration, "BodyForce.acceleration").tolist()))
+        object.__setattr__(self, "time", _time(self.time))
+
+    def forces(self, body, sample):
+        return sample["mass"][:, None] * np.asarray(self.acceleration)[None, :]
 
 
 def _surface(body, sample, face, points, areas, who: str):

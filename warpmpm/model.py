@@ -212,7 +212,7 @@ class Model:
         offsets = np.cumsum([0] + [len(s["x"]) for s in self.samples])
         for i, load in enumerate(loads):
             if not isinstance(load, Load):
-                raise TypeError(f"Simulation: loads[{i}] must be a warpmpm load (PointLoad, Traction, Pressure), "
+                raise TypeError(f"Simulation: loads[{i}] must be a warpmpm load (PointLoad, BodyForce, Traction, Pressure), "
                                 f"got {type(load).__name__}")
             b = load.body_index(self.bodies)
             f = np.zeros((int(offsets[-1]), 3))
