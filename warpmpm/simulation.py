@@ -437,7 +437,7 @@ class Simulation:
             peak = max(peak, scale)
             if self.time >= t_loads and ke <= tol * peak:
                 self.damping_off()
-                return SettleReport(steps=done, time=self.time, kinetic=ke, scale=peak)
+                return SettleReport(steps=done, time=self.time, kinetic=float(ke), scale=float(peak))
         raise SimulationError(f"Simulation.settle: after {done} steps the kinetic energy is {ke:.3e}, "
                               f"{ke / max(peak, 1e-300):.2e} of the energy scale {peak:.3e} (tol {tol:g}): raise "
                               f"max_steps, or damp harder (LocalDamping.alpha nearer 1); the damping is still on and "
