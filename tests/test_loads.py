@@ -172,3 +172,24 @@ def test_loads_that_act_at_different_points_are_different_scenes():
     sims = [_bar(mpm.Traction("bar", traction=(0.5, 0.0, 0.0), points=[[x, 0.5, 0.5]], areas=[[1.0, 0.0, 0.0]]),
                  energy=False) for x in (L - 0.25, L)]
     assert sims[0].model.digest() != sims[1].model.digest()
+
+
+def test_a_ugimp_bar_pulled_by_an_end_traction_books_only_the_work_it_receives():
+    """uGIMP, the traction ramped in over one period of the bar's first mode and held: the
+    face nodes take the hat's weights at the point of action (the traction of GIMP's surface
+    integral, for which the uniform stress σ_xx = T is in equilibrium), so the node beyond the
+    face, whose mass is only the face particle's far tail, gets no excess force. The loads' work
+    is then what the bar holds (kinetic + strain, to a few per cent: the particle domains do not
+    stretch), the ledger closes to round-off, and the stress is T along the whole bar, the face
+    particles included (the particle weights at the face booked 170 times the strain energy as
+    work, lost to interpolation error, and left the last cell's stresses at 0.26 and 0.76 T)."""
+    T = 0.5
+    period = 4 * L / np.sqrt(E / RHO)
+    sim = _bar(mpm.Traction("bar", "x+", (T, 0.0, 0.0), time=mpm.TimeFunction("ramp", period)), shape="ugimp")
+    sim.run(1000)
+    t = sim.ledger.terms()
+    work, held = t["cum_work"][-1], t["total"][-1]
+    assert held == pytest.approx(T * T * L / (2 * E), rel=0.05)  # the static strain energy, ½ T² L A / E
+    assert work == pytest.approx(held, rel=0.05)
+    assert abs(t["balance"][-1]) < 1e-12 * work
+    np.testing.assert_allclose(sim.particles()["stress"][:, 0, 0], T, rtol=0.05)

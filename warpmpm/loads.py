@@ -14,7 +14,11 @@ so that a face sampled on the body's lattice carries traction × the face's area
 Each acts at its particle's face, x_p + ½ h n (h = V_p^(1/3), n the outward normal), not at
 its centre: the shape functions then hand the whole load to the nodes of the body's surface
 instead of a share of it to the nodes half a particle inside (with linear hats a quarter of
-it, which the last cell's stress then misses). A traction's direction is fixed in space; a
+it, which the last cell's stress then misses). With uGIMP the face is a surface, not a particle
+domain: along the axes it faces it takes the hat's weights N_v(x_f) (GIMP's ∮ t N_v dS), for
+which the uniform stress σ·n = t is in equilibrium; uGIMP's own weights at x_f would give the
+node beyond the face, whose mass is the face particle's far tail, an excess force that
+accelerates it far beyond the body (booked as work, lost as interpolation error). A traction's direction is fixed in space; a
 :class:`Pressure` with ``follower=True`` turns and stretches with the surface instead: its
 force is Nanson's −p J F⁻ᵀ N A₀ and its point of action x_p + F d₀, with F the particle's
 deformation gradient, so it needs a material that carries F

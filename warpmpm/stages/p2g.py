@@ -304,7 +304,9 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     (``mass`` > ``m_tiny``, the flat node masses) scaled to sum to one, so that the whole load
     reaches nodes that move. Removed particles (mass 0) carry no load. Kernel
     ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values)``
-    over the particles of the load's body, ``start`` its first."""
+    over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
+    weights along the axes of d_p are the hat's at the point of action (a face, not a particle
+    domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
@@ -316,6 +318,7 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     f64 = wp.float64
     follower = follower_slot is not None
     fs = int(follower_slot or 0)
+    face_hat = with_offset and shape.name == "ugimp"
 
     @wp.func
     def factor(t: f64, duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)) -> f64:
@@ -349,19 +352,38 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
         if P.m[p] <= scalar(0.0):
             return  # removed
         xp = P.x[p]
+        d0 = vec3()  # the particle's centre to its point of action in the reference state
+        if wp.static(with_offset):
+            d0 = offset[p]
         if wp.static(follower):
             F = mat33(q[t, fs + 0], q[t, fs + 1], q[t, fs + 2], q[t, fs + 3], q[t, fs + 4], q[t, fs + 5],
                       q[t, fs + 6], q[t, fs + 7], q[t, fs + 8])
             fp = wp.determinant(F) * (wp.transpose(wp.inverse(F)) * fp)
             if wp.static(with_offset):
-                xp = xp + F * offset[p]
+                xp = xp + F * d0
         elif wp.static(with_offset):
-            xp = xp + offset[p]
+            xp = xp + d0
         xg, b = stencil_base(xp, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
         base = node_index(b, G.nodes)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        if wp.static(face_hat):
+            # uGIMP: the face is a surface, not a particle domain; along the axes it faces, its
+            # nodes take the hat's weights N_v(x_f) (Bardenhagen & Kober 2004: f_v = ∮ t N_v dS),
+            # the weights of the traction for which the uniform stress σ·n = t is in equilibrium
+            # (Σ_p V_p ∇S_vp = ∫ ∇N_v dV = ∮ N_v n dS over the particle domains). The particle
+            # weights at x_f overweight the node beyond the face, whose mass is the particle's
+            # far tail, and the excess accelerates it by any multiple of the load over its mass.
+            # The axes are those of the reference offset d₀ (a follower's face turns with F, but
+            # its weights do not switch as it does)
+            for j in range(S):
+                if d0[0] != scalar(0.0):
+                    Wx[j] = wp.max(scalar(1.0) - wp.abs(xg[0] - scalar(float(b[0] + j))), scalar(0.0))
+                if d0[1] != scalar(0.0):
+                    Wy[j] = wp.max(scalar(1.0) - wp.abs(xg[1] - scalar(float(b[1] + j))), scalar(0.0))
+                if d0[2] != scalar(0.0):
+                    Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update
         wsum = scalar(0.0)
