@@ -56,7 +56,9 @@ def block_scene(material, log2n: int, precision: str, device: str, scheme: str):
         return v
 
     body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), material, density=1.0, ppc=2, velocity=velocity)
-    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=False)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision=precision),
+                           run=mpm.RunConfig(energy=False),
+                           device=device)
     return mpm.Simulation(grid, [body], cfg)
 
 

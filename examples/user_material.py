@@ -159,7 +159,9 @@ def run_bar(eta: float = 6.0, periods: float = 3.0, mode: int = 1, scheme: str =
                     boundaries={"x-": "fixed", "y-": "roller", "y+": "roller", "z-": "roller", "z+": "roller"})
     body = mpm.Body(mpm.Box((0, 0, 0), (length, dx, dx)), material, density=rho, ppc=2,
                     velocity=lambda x: np.c_[v0 * np.sin(beta * x[:, 0]), np.zeros((len(x), 2))], name="kv-bar")
-    cfg = mpm.SolverConfig(scheme=scheme, dt=dt, precision="float64", device=device, energy=True, update_volume=False)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, dt=dt, precision="float64", update_volume=False),
+                           run=mpm.RunConfig(energy=True),
+                           device=device)
     sim = mpm.Simulation(grid, [body], cfg)
     omega = beta * c
     sim.run(int(round(periods * 2 * math.pi / omega / sim.dt)))

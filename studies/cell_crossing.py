@@ -37,9 +37,9 @@ from warpmpm.scenes import bar_scene
 
 def run_bar(scheme: str, cells: int, v0: float, periods: float, device=None, mass_tolerance=None) -> dict:
     sc = bar_scene(mode=1, scheme=scheme, cells=cells, ppc=2, length=25.0, v0=v0, device=device)
-    cfg = dataclasses.replace(sc.config, check_interval=100)
+    cfg = dataclasses.replace(sc.config, run=dataclasses.replace(sc.config.run, check_interval=100))
     if mass_tolerance is not None:
-        cfg = dataclasses.replace(cfg, mass_tolerance=mass_tolerance)
+        cfg = dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, mass_tolerance=mass_tolerance))
     sim = Simulation(sc.grid, sc.bodies, cfg)
     vol0 = sim.particles()["volume"].copy()
     steps = int(round(periods * sc.period / sim.dt))

@@ -30,6 +30,7 @@ combination and scene), ``pivot.md`` (a row per combination, the scenes side by 
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -96,11 +97,11 @@ def sphere_xi(lam: float, mu: float) -> float:
 
 
 def scene(name, scheme, device):
-    """(grid, bodies, base config dict, exact period, periods to run, signal kind)."""
+    """(grid, bodies, base SolverConfig, exact period, periods to run, signal kind)."""
     if name in ("bar5", "bar10", "hard"):
         mode, cells, periods = {"bar5": (5, 25, 10.0), "bar10": (10, 25, 10.0), "hard": (1, 100, 1.3)}[name]
         sc = bar_scene(mode=mode, cells=cells, scheme=scheme, device=device)
-        return sc.grid, sc.bodies, dict(sc.config.__dict__), sc.period, periods, "com"
+        return sc.grid, sc.bodies, sc.config, sc.period, periods, "com"
     # the free sphere's breathing mode
     E, nu, rho, R, dx, v0 = 100.0, 0.25, 1.0, 2.0, 0.5, 0.1
     mat = Hypoelastic(E=E, nu=nu)
@@ -122,7 +123,8 @@ def scene(name, scheme, device):
 
     body = mpm.Body(shape, mat, density=rho, ppc=2, velocity=velocity, name="sphere")
     grid = mpm.Grid(cell_size=dx, cells=(12, 12, 12))
-    cfg = dict(scheme=scheme, dt=0.1 * dx / c, precision="float64", device=device, energy=True)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, dt=0.1 * dx / c, precision="float64"),
+                           run=mpm.RunConfig(energy=True), device=device)
     return grid, [body], cfg, 2 * math.pi / (k * c), 3.0, "radial"
 
 
@@ -137,9 +139,10 @@ def signal(sim, kind, centre=np.array([3.0, 3.0, 3.0])):
 
 def run_one(name, scheme, shape, transfer, device, quick=False):
     grid, bodies, cfg, period, periods, kind = scene(name, scheme, device)
-    cfg.update({"shape_function": shape, "flip_fraction": None, **TRANSFERS[transfer]})
+    cfg = dataclasses.replace(cfg, physics=dataclasses.replace(
+        cfg.physics, **{"shape_function": shape, "flip_fraction": None, **TRANSFERS[transfer]}))
     row = dict(scene=name, scheme=scheme, shape=shape, transfer=transfer, exact_period=period)
-    sim = mpm.Simulation(grid, bodies, mpm.SolverConfig(**cfg))
+    sim = mpm.Simulation(grid, bodies, cfg)
     n = sim.state.n
     steps = int(round(periods * period / sim.dt))
     if quick:
@@ -183,7 +186,7 @@ def run_one(name, scheme, shape, transfer, device, quick=False):
 
 def timing(grid, bodies, cfg, steps):
     """Particle-updates per second with the ledger off, after compilation and two warm-up steps."""
-    sim = mpm.Simulation(grid, bodies, mpm.SolverConfig(**{**cfg, "energy": False}))
+    sim = mpm.Simulation(grid, bodies, dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, energy=False)))
     try:
         sim.run(2)
         wp.synchronize_device(sim.device)

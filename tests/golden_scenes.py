@@ -22,6 +22,7 @@ import pathlib
 import numpy as np
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic, J2Plasticity, Viscoelastic
 
 GOLDEN_DIR = pathlib.Path(__file__).with_name("golden")
@@ -56,7 +57,7 @@ def _hypo():
 def _config(**kw):
     base = dict(precision="float64", device="cpu", energy=True, cfl=0.4)
     base.update(kw)
-    return mpm.SolverConfig(**base)
+    return solver_config(**base)
 
 
 def _combination(scheme, shape, transfer):

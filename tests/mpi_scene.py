@@ -28,6 +28,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     if scene.endswith("_f32"):  # float32 with the packed grid (its default)
         scene, precision = scene[:-4], "float32"
     import warpmpm as mpm
+    from helpers import solver_config
     from materials import Hypoelastic
 
     cfg = dict(precision=precision, device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
@@ -50,13 +51,13 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
 
         body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
-        return grid, [body], mpm.SolverConfig(**cfg, **extra)
+        return grid, [body], solver_config(**cfg, **extra)
     if scene == "periodic":  # periodic along z (not split), a roller floor, moving across x and z
         grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 5), boundaries={"z-": "periodic", "z+": "periodic", "y-": "roller"})
         body = mpm.Body(mpm.Box((1.0, 0.0, 0.0), (5.0, 3.0, 5.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
                         velocity=lambda x: np.stack([1.2 + 0.02 * x[:, 2], 0.0 * x[:, 0], 0.8 + 0.05 * x[:, 0]],
                                                     axis=1), ppc=2)
-        return grid, [body], mpm.SolverConfig(**cfg, gravity=(0.0, -0.3, 0.0), **extra)
+        return grid, [body], solver_config(**cfg, gravity=(0.0, -0.3, 0.0), **extra)
     if scene == "pair":  # two bodies crossing the ranks in opposite directions; one carries internal variables
         from materials import J2Plasticity
 
@@ -67,7 +68,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                      J2Plasticity(E=80.0, nu=0.25, yield_stress=0.02, isotropic_hardening=5.0, kinematic_hardening=2.0),
                      density=1.0, velocity=lambda x: np.stack([-1.5 + 0.1 * (x[:, 0] - 8.5), 0.0 * x[:, 1],
                                                                0.05 * x[:, 1]], axis=1), ppc=2, name="left")
-        return grid, [a, b], mpm.SolverConfig(**cfg, **extra)
+        return grid, [a, b], solver_config(**cfg, **extra)
     if scene.startswith("bar"):  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 

@@ -13,6 +13,7 @@ import pytest
 import warp as wp
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.report import prepare_output_folder
 
@@ -34,7 +35,7 @@ def body(**kw):
 def simulation(bodies=None, g=None, **cfg):
     cfg.setdefault("device", "cpu")
     return mpm.Simulation(g if g is not None else grid(), bodies if bodies is not None else [body()],
-                          mpm.SolverConfig(**cfg))
+                          solver_config(**cfg))
 
 
 def points(x, vol=1.0):
@@ -47,7 +48,7 @@ CASES = [
     ("density negative", lambda: body(density=-2.0), ValueError, r"density", r"> 0"),
     ("E zero", lambda: Hypoelastic(E=0.0), ValueError, r"modulus E", r"> 0"),
     ("cell_size negative", lambda: grid(cell_size=-0.5), ValueError, r"Grid\.cell_size", r"positive"),
-    ("dt zero", lambda: mpm.SolverConfig(dt=0.0), ValueError, r"PhysicsConfig\.dt", r"positive time step or None"),
+    ("dt zero", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=0.0)), ValueError, r"PhysicsConfig\.dt", r"positive time step or None"),
     ("steps negative", lambda: simulation().run(-1), ValueError, r"steps", r"integer >= 0"),
     ("steps fractional", lambda: simulation().run(2.5), ValueError, r"steps", r"integer >= 0"),
     ("volume zero", lambda: points([[1.0, 1.0, 1.0]], 0.0), ValueError, r"Points\.volumes", r"> 0"),
@@ -114,12 +115,12 @@ CASES = [
     ("nu NaN", lambda: Hypoelastic(E=1.0, nu=NAN), ValueError, r"Poisson's ratio nu", r"\(-1, 0\.5\)"),
     ("density NaN", lambda: body(density=NAN), ValueError, r"density", r"> 0"),
     ("density Inf", lambda: body(density=INF), ValueError, r"density", r"finite"),
-    ("dt NaN", lambda: mpm.SolverConfig(dt=NAN), ValueError, r"PhysicsConfig\.dt", r"positive time step"),
-    ("dt Inf", lambda: mpm.SolverConfig(dt=INF), ValueError, r"PhysicsConfig\.dt", r"positive time step"),
-    ("gravity NaN", lambda: mpm.SolverConfig(gravity=(0.0, 0.0, NAN)), ValueError, r"PhysicsConfig\.gravity",
+    ("dt NaN", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=NAN)), ValueError, r"PhysicsConfig\.dt", r"positive time step"),
+    ("dt Inf", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=INF)), ValueError, r"PhysicsConfig\.dt", r"positive time step"),
+    ("gravity NaN", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(gravity=(0.0, 0.0, NAN))), ValueError, r"PhysicsConfig\.gravity",
      r"three finite numbers"),
-    ("cfl NaN", lambda: mpm.SolverConfig(cfl=NAN), ValueError, r"PhysicsConfig\.cfl", r"\(0, 1\]"),
-    ("mass_tolerance NaN", lambda: mpm.SolverConfig(mass_tolerance=NAN), ValueError,
+    ("cfl NaN", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=NAN)), ValueError, r"PhysicsConfig\.cfl", r"\(0, 1\]"),
+    ("mass_tolerance NaN", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(mass_tolerance=NAN)), ValueError,
      r"PhysicsConfig\.mass_tolerance", r"\[0, 1\)"),
     ("origin Inf", lambda: grid(origin=(0.0, INF, 0.0)), ValueError, r"Grid\.origin", r"three finite numbers"),
     ("cell_size NaN", lambda: grid(cell_size=NAN), ValueError, r"Grid\.cell_size", r"positive length"),
@@ -130,7 +131,7 @@ CASES = [
     ("cylinder radius Inf", lambda: mpm.Cylinder((0, 0, 0), (0, 0, 1), INF, 1.0), ValueError,
      r"Cylinder\.radius", r"finite number > 0"),
     # -- unknown names ---------------------------------------------------------------------
-    ("scheme of another type", lambda: mpm.SolverConfig(scheme=None), ValueError, r"unknown scheme None",
+    ("scheme of another type", lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=None)), ValueError, r"unknown scheme None",
      r"USF, USL, MUSL"),
     ("stress rate unknown", lambda: Hypoelastic(E=1.0, rate="truesdell"), ValueError, r"rate",
      r"'none' or 'jaumann'"),
@@ -264,24 +265,24 @@ def test_config_that_is_not_a_config():
 
 def test_dt_as_a_string():
     with pytest.raises(TypeError, match=r"PhysicsConfig\.dt"):
-        mpm.SolverConfig(dt="0.01")
+        mpm.SolverConfig(physics=mpm.PhysicsConfig(dt="0.01"))
 
 
 def test_cfl_as_a_string():
     with pytest.raises(TypeError, match=r"PhysicsConfig\.cfl"):
-        mpm.SolverConfig(cfl="0.5")
+        mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl="0.5"))
 
 
 def test_gravity_as_a_string():
     with pytest.raises((TypeError, ValueError), match=r"PhysicsConfig\.gravity"):
-        mpm.SolverConfig(gravity="down")
+        mpm.SolverConfig(physics=mpm.PhysicsConfig(gravity="down"))
 
 
 def test_check_interval_fractional():
     with pytest.raises((TypeError, ValueError), match=r"RunConfig\.check_interval.*integer"):
-        mpm.SolverConfig(check_interval=1.5)
+        mpm.SolverConfig(run=mpm.RunConfig(check_interval=1.5))
 
 
 def test_energy_flag_as_a_string():
     with pytest.raises(TypeError, match=r"RunConfig\.energy.*True or False"):
-        mpm.SolverConfig(energy="no")
+        mpm.SolverConfig(run=mpm.RunConfig(energy="no"))

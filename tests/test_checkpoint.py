@@ -8,6 +8,7 @@ import pytest
 import warp as wp
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.checkpoint import load_checkpoint, save_checkpoint
 from warpmpm.scenes.cube import cube_scene
@@ -131,7 +132,8 @@ def test_restart_is_bit_for_bit_with_run_control(tmp_path, options):
         body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), StrainTracking(E=50.0, nu=0.3), density=2.0,
                         velocity=lambda x: np.c_[drift + 0.03 * (x[:, 0] - 2.5), 0.01 * (x[:, 2] - 1.0), np.zeros(len(x))])
         cfg = {"scheme": "MUSL", **options}
-        return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", precision="float64", cfl=0.4, **cfg))
+        return mpm.Simulation(grid, [body], solver_config(mpm.SolverConfig(
+            physics=mpm.PhysicsConfig(precision="float64", cfl=0.4), device="cpu"), **cfg))
 
     whole = build().run(300)
     first = build().run(130)

@@ -9,7 +9,7 @@ import warpmpm as mpm
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene, single_point_scene
 
-from helpers import com_period, com_velocity
+from helpers import com_period, com_velocity, solver_config
 
 SCHEMES = ["USF", "USL", "MUSL", "USAVG"]
 
@@ -32,7 +32,8 @@ def random_block(device, scheme, precision, seed=0, energy=False, **cfg):
 
     body = mpm.Body(mpm.Points(x, 4.0**3 / n), Hypoelastic(E=50.0, nu=0.3), density=2.0, velocity=velocity)
     grid = mpm.Grid(cell_size=1.0, cells=(8, 8, 8))
-    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.2, precision=precision, device=device, energy=energy, **cfg)
+    cfg = solver_config(mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision=precision),
+                                         run=mpm.RunConfig(energy=energy), device=device), **cfg)
     return mpm.Simulation(grid, [body], cfg)
 
 
@@ -114,7 +115,7 @@ def test_cpu_and_cuda_agree(scheme):
 
 def test_cfl_time_step():
     sc = bar_scene(mode=1, device="cpu", energy=False)
-    cfg = mpm.SolverConfig(scheme="USL", cfl=0.5, device="cpu")
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USL", cfl=0.5), device="cpu")
     sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
     c = 10.0
     v_max = np.max(np.linalg.norm(sim.particles()["v"], axis=1))
@@ -128,7 +129,7 @@ def test_fused_stages_match_separate_stages(device, scheme):
     out = []
     for fuse in (True, False):
         sc = bar_scene(mode=5, scheme=scheme, device=device, energy=True)
-        cfg = mpm.SolverConfig(**{**sc.config.__dict__, "fuse": fuse})
+        cfg = solver_config(sc.config, fuse=fuse)
         sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
         sim.run(300)
         out.append((sim.particles(), sim.ledger.terms(), len(sim.plan.steps[0])))
@@ -147,7 +148,7 @@ def test_sorting_by_cell_changes_only_round_off(device, scheme):
     out = []
     for interval in (0, 3):
         sim = random_block(device, scheme, "float64")
-        sim = mpm.Simulation(sim.grid, sim.bodies, mpm.SolverConfig(**{**sim.config.__dict__, "sort_interval": interval}))
+        sim = mpm.Simulation(sim.grid, sim.bodies, solver_config(sim.config, sort_interval=interval))
         sim.run(50)
         out.append(sim.particles())
     assert not np.array_equal(sim.state.ids.numpy(), np.arange(sim.state.n))  # it did reorder

@@ -21,6 +21,7 @@ import warp as wp
 
 import materials
 import warpmpm as mpm
+from helpers import solver_config
 from warpmpm.cuda_codegen import compile_for_cuda, nvrtc_available, recording_launches
 from warpmpm.scenes import bar_scene, simple_shear_scene
 
@@ -50,19 +51,19 @@ def _two_materials(precision, **cfg):
                  materials.Viscoelastic(E=1e3, nu=0.3, weights=(0.3, 0.2), times=(0.1, 1.0)),
                  density=1.0, ppc=2, velocity=velocity),
     ]
-    return mpm.Simulation(grid, bodies, mpm.SolverConfig(precision=precision, device="cpu", cfl=0.2, **cfg))
+    return mpm.Simulation(grid, bodies, solver_config(mpm.SolverConfig(
+        physics=mpm.PhysicsConfig(precision=precision, cfl=0.2), device="cpu"), **cfg))
 
 
 def _bar(**cfg):
     """The paper's bar: a fixed end and roller sides (ghost-layer folds for the wide stencils)."""
     sc = bar_scene(mode=1, cells=8, device="cpu")
-    return mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, **cfg}))
+    return mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, **cfg))
 
 
 def _shear(**cfg):
     sc = simple_shear_scene(device="cpu")
-    from dataclasses import replace
-    return mpm.Simulation(sc.grid, sc.bodies, replace(sc.config, **cfg))
+    return mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, **cfg))
 
 
 SCENES = {

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene, single_point_scene
 
@@ -16,7 +17,7 @@ TRANSFERS = {"FLIP": {}, "blend": {"transfer": "FLIP", "flip_fraction": 0.95}, "
 
 def run_bar(device, scheme, steps=1000, shape="linear", transfer="FLIP", **kw):
     sc = bar_scene(mode=kw.pop("mode", 5), scheme=scheme, device=device, **kw)
-    cfg = mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape, **TRANSFERS[transfer]})
+    cfg = solver_config(sc.config, shape_function=shape, **TRANSFERS[transfer])
     sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
     sim.run(steps)
     return sc, sim
@@ -106,8 +107,9 @@ def block(device, scheme, gravity=(0.0, 0.0, 0.0), boundaries=None, velocity=(0.
     grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8), boundaries=boundaries or {})
     body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (2.5, 2.5, 2.5)), Hypoelastic(E=200.0, nu=0.25), density=1.0,
                     velocity=velocity)
-    cfg = mpm.SolverConfig(scheme=scheme, cfl=0.3, precision="float64", device=device, energy=True,
-                           gravity=gravity)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.3, precision="float64", gravity=gravity),
+                           run=mpm.RunConfig(energy=True),
+                           device=device)
     return mpm.Simulation(grid, [body], cfg)
 
 
@@ -133,9 +135,9 @@ def test_prescribed_velocity_boundary_work(device, scheme):
     bcs = {"x-": mpm.BoundaryCondition("fixed", velocity=(0.05, 0.0, 0.0)), "z-": "roller"}
     grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8), boundaries=bcs)
     body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.5, 1.5, 1.5)), Hypoelastic(E=200.0, nu=0.25), density=1.0)
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(scheme=scheme, cfl=0.3, precision="float64",
-                                                       device=device, energy=True, gravity=(0.0, 0.0, -0.5),
-                                                       update_volume=False))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.3, precision="float64", gravity=(0.0, 0.0, -0.5), update_volume=False),
+                                                        run=mpm.RunConfig(energy=True),
+                                                        device=device))
     sim.run(200)
     t = sim.ledger.terms()
     scale = np.max(t["kinetic"]) + np.max(np.abs(t["strain"]))
@@ -162,7 +164,7 @@ def test_ledger_buckets_do_not_change_the_sums(device):
     out = []
     for buckets in (1, 64):
         sc = bar_scene(mode=5, scheme="USL", device=device)
-        sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "ledger_buckets": buckets}))
+        sim = mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, ledger_buckets=buckets))
         sim.run(100)
         out.append(sim.ledger.raw())
     for name in mpm.energy.COLUMNS:
@@ -174,7 +176,7 @@ def test_particle_error_shares_sum_to_the_ledger(device, scheme):
     """Each particle's share of the total error (interpolation share ≥ 0 plus algorithm share)
     sums to the ledger's cumulative Eq. 17, also with particles sorted by cell."""
     sc = bar_scene(mode=5, scheme=scheme, device=device)
-    cfg = mpm.SolverConfig(**{**sc.config.__dict__, "particle_error": True, "sort_interval": 50})
+    cfg = solver_config(sc.config, particle_error=True, sort_interval=50)
     sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
     sim.run(400)
     e = sim.particle_energy_error()
@@ -188,6 +190,7 @@ def test_particle_error_shares_sum_to_the_ledger(device, scheme):
 
 def test_particle_error_needs_ledger_and_flip():
     with pytest.raises(ValueError, match="particle_error needs the energy ledger"):
-        mpm.SolverConfig(particle_error=True)
+        mpm.SolverConfig(run=mpm.RunConfig(particle_error=True))
     with pytest.raises(ValueError, match="particle_error needs"):
-        mpm.SolverConfig(particle_error=True, energy=True, transfer="APIC")
+        mpm.SolverConfig(physics=mpm.PhysicsConfig(transfer="APIC"),
+                         run=mpm.RunConfig(particle_error=True, energy=True))

@@ -3,6 +3,7 @@
 import pytest
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene
 
@@ -10,16 +11,16 @@ from warpmpm.scenes import bar_scene
 def small_scene(**cfg):
     grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
     body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0)
-    return grid, [body], mpm.SolverConfig(device="cpu", **cfg)
+    return grid, [body], solver_config(device="cpu", **cfg)
 
 
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda: mpm.SolverConfig(scheme="XYZ"), "unknown scheme"),
-        (lambda: mpm.SolverConfig(precision="float16"), "unknown precision"),
-        (lambda: mpm.SolverConfig(dt=-1.0), "dt must be a positive"),
-        (lambda: mpm.SolverConfig(cfl=2.0), "cfl must lie"),
+        (lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="XYZ")), "unknown scheme"),
+        (lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float16")), "unknown precision"),
+        (lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=-1.0)), "dt must be a positive"),
+        (lambda: mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=2.0)), "cfl must lie"),
         (lambda: mpm.Grid(cell_size=0.0, cells=(1, 1, 1)), "cell_size"),
         (lambda: mpm.Grid(cell_size=1.0, cells=(0, 1, 1)), "cells"),
         (lambda: mpm.Grid(cell_size=1.0, cells=(1, 1, 1), boundaries={"w+": "fixed"}), "unknown grid face"),
@@ -39,7 +40,7 @@ def test_bad_parameters_raise(make, match):
 def test_time_step_above_limit_raises():
     grid, bodies, _ = small_scene()
     with pytest.raises(ValueError, match="exceeds the stable limit"):
-        mpm.Simulation(grid, bodies, mpm.SolverConfig(dt=10.0, device="cpu"))
+        mpm.Simulation(grid, bodies, mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=10.0), device="cpu"))
 
 
 def test_body_outside_grid_raises():
@@ -52,7 +53,7 @@ def test_body_outside_grid_raises():
 def test_particles_leaving_grid_stop_the_run():
     grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
     body = mpm.Body(mpm.Box((2, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0), density=1.0, velocity=(0.5, 0, 0))
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", cfl=0.9))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.9), device="cpu"))
     with pytest.raises(mpm.SimulationError, match="left the grid"):
         sim.run(100)
 

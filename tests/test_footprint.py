@@ -2,6 +2,7 @@
 
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic, J2Plasticity
 from warpmpm import stages as K
 
@@ -9,7 +10,7 @@ from warpmpm import stages as K
 def scene(device, bodies, **cfg):
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     # USL: its stage list adds no grid array (MUSL's re-map keeps one more)
-    return mpm.Simulation(grid, bodies, mpm.SolverConfig(device=device, **{"scheme": "USL", **cfg}))
+    return mpm.Simulation(grid, bodies, solver_config(device=device, **{"scheme": "USL", **cfg}))
 
 
 def block(lo, material):
@@ -59,8 +60,10 @@ def test_standard_scene_memory_per_particle_with_cuda_defaults(device):
     grid = mpm.Grid(cell_size=1.0, cells=(n_nodes,) * 3)
     body = mpm.Body(mpm.Box((margin,) * 3, (margin + cells,) * 3), Hypoelastic(E=1e4, nu=0.3), density=1.0, ppc=2)
     for energy in (False, True):
-        sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, precision="float32", energy=energy,
-                                                            sort_interval=20, ledger_buckets=256))
+        sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float32"),
+                                                            run=mpm.RunConfig(energy=energy),
+                                                            perf=mpm.PerfConfig(sort_interval=20, ledger_buckets=256),
+                                                            device=device))
         n = sim.state.n
         assert n == 2**18
         assert sim.state.sorter is not None  # the sort scratch is counted

@@ -5,7 +5,6 @@ Runs go in chunks (``check_interval``) so that a blow-up is stopped within a bou
 of steps by :class:`warpmpm.SimulationError`.
 """
 
-import dataclasses
 import math
 
 import numpy as np
@@ -24,13 +23,13 @@ from warpmpm.scenes import (
     stacked_blocks_scene,
 )
 
-from helpers import com_velocity
+from helpers import com_velocity, solver_config
 
 
 def bar(scheme, cells, v0=0.1, device="cpu", check_interval=100, precision="float64"):
     sc = bar_scene(mode=1, scheme=scheme, cells=cells, ppc=2, length=25.0, v0=v0, device=device,
                    precision=precision)
-    return sc, mpm.Simulation(sc.grid, sc.bodies, dataclasses.replace(sc.config, check_interval=check_interval))
+    return sc, mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, check_interval=check_interval))
 
 
 # -- cell crossing with tiny node masses -----------------------------------------------------
@@ -271,7 +270,7 @@ def test_stiffness_contrast_refuses_the_soft_time_step():
     sc = stacked_blocks_scene(soft_on_top=True, contrast=1000.0, device="cpu")
     soft_dt = 0.5 * sc.grid.cell_size / min(sc.wave_speeds)
     with pytest.raises(ValueError, match="exceeds the stable limit"):
-        mpm.Simulation(sc.grid, sc.bodies, dataclasses.replace(sc.config, dt=soft_dt))
+        mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, dt=soft_dt))
 
 
 # -- long runs (slow) -----------------------------------------------------------------------------

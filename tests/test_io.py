@@ -8,6 +8,7 @@ import pytest
 import pyvista as pv
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.fields import FIELDS, SI, register_field
 from warpmpm.io import BodyInfo, Frame, Recorder, _Shared, energy_balance, plot_energy, read_pvd, write_pvd
@@ -158,7 +159,7 @@ def test_energy_error_field_is_recorded_and_written(tmp_path):
     """The per-particle energy-error field: recorded frames carry it (NaN when it is off), it
     sums to the ledger's cumulative error, and it reaches the VTP files."""
     sc = bar_scene(mode=5, scheme="USL", device="cpu")
-    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "particle_error": True}))
+    sim = mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, particle_error=True))
     rec = Recorder(sim, every=50)
     rec.run(200)
     e = rec.frames[-1].field("energy_error")

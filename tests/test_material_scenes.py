@@ -37,8 +37,9 @@ def bar_sim(material, device, scheme="USL", periods=2.0, dt_fraction=0.1, mode=1
     ``material``; volumes held fixed (Eq. 31) so that the ledger's strain energy is exactly
     the stress work the material sees."""
     grid = mpm.Grid(cell_size=1.0, cells=(27, 1, 1), boundaries={"x-": "fixed", **_SIDES})
-    cfg = mpm.SolverConfig(scheme=scheme, dt=dt_fraction / C_BAR, precision="float64", device=device,
-                           energy=True, update_volume=False)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, dt=dt_fraction / C_BAR, precision="float64", update_volume=False),
+                           run=mpm.RunConfig(energy=True),
+                           device=device)
     sim = mpm.Simulation(grid, [bar_body(material, mode=mode, v0=v0)], cfg)
     period = 2 * math.pi / ((2 * mode - 1) * math.pi / (2 * LENGTH) * C_BAR)
     sim.run(int(round(periods * period / sim.dt)))
@@ -157,7 +158,9 @@ def lanes_sim(device, which):
     grid = mpm.Grid(cell_size=1.0, cells=(27, 2 * len(LANE_MATERIALS) - 1, 1),
                     boundaries={"x-": "fixed", **_SIDES})
     bodies = [bar_body(LANE_MATERIALS[k], mode=3, y0=2.0 * k, name=f"lane{k}") for k in which]
-    cfg = mpm.SolverConfig(scheme="USF", dt=0.1 / C_BAR, precision="float64", device=device, energy=True)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USF", dt=0.1 / C_BAR, precision="float64"),
+                           run=mpm.RunConfig(energy=True),
+                           device=device)
     sim = mpm.Simulation(grid, bodies, cfg)
     sim.run(600)
     return sim
@@ -195,8 +198,9 @@ def test_elastic_block_hits_j2_block(device, scheme):
     hard = Hypoelastic(E=100.0, nu=0.3)
     bodies = [mpm.Body(mpm.Box((2, 2, 2), (6, 4, 4)), hard, density=1.0, velocity=(0.5, 0, 0), name="elastic"),
               mpm.Body(mpm.Box((7, 2, 2), (11, 4, 4)), soft, density=1.0, velocity=(-0.5, 0, 0), name="j2")]
-    sim = mpm.Simulation(grid, bodies, mpm.SolverConfig(scheme=scheme, cfl=0.2, precision="float64", device=device,
-                                                        energy=True, update_volume=False))
+    sim = mpm.Simulation(grid, bodies, mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision="float64", update_volume=False),
+                                                        run=mpm.RunConfig(energy=True),
+                                                        device=device))
     sim.run(600)
     t = sim.ledger.terms()
     p = sim.particles()
@@ -218,7 +222,8 @@ def test_float32_follows_float64(device, material):
     out = {}
     for precision in ("float32", "float64"):
         grid = mpm.Grid(cell_size=1.0, cells=(27, 1, 1), boundaries={"x-": "fixed", **_SIDES})
-        cfg = mpm.SolverConfig(scheme="USL", dt=0.1 / C_BAR, precision=precision, device=device)
+        cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USL", dt=0.1 / C_BAR, precision=precision),
+                               device=device)
         sim = mpm.Simulation(grid, [bar_body(material)], cfg)
         sim.run(700)
         out[precision] = (sim.particles(), sim.internal(0))

@@ -79,9 +79,9 @@ def test_packed_p2g_adds_mass_and_momentum_to_their_views(device):
 
 def test_packed_grid_refuses_float64_and_momentum_only_scatters():
     with pytest.raises(ValueError, match="packed_grid packs float32"):
-        mpm.SolverConfig(precision="float64", packed_grid=True)
+        mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), perf=mpm.PerfConfig(packed_grid=True))
     with pytest.raises(TypeError, match="packed_grid must be True, False or None"):
-        mpm.SolverConfig(packed_grid="yes")
+        mpm.SolverConfig(perf=mpm.PerfConfig(packed_grid="yes"))
     for prec, with_mass in (("float64", True), ("float32", False)):
         P = get_precision(prec)
         with pytest.raises(ValueError, match="packed grid holds float32"):
@@ -102,8 +102,10 @@ def test_packed_grid_under_constraints_folds_and_gravity(device, shape, boundari
         grid = mpm.Grid(0.25, (8, 4, 4), boundaries=boundaries)
         body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (2.0, 0.75, 0.75)), Hypoelastic(E=200.0, nu=0.3), 1.0, ppc=2,
                         velocity=lambda x: np.c_[0.05 * np.sin(x[:, 0]), 0.02 * x[:, 2], np.zeros(len(x))])
-        cfg = mpm.SolverConfig(scheme="USF", precision="float32", device=device, energy=True, shape_function=shape,
-                               gravity=(0.0, -0.5, 0.0), packed_grid=packed)
+        cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USF", precision="float32", shape_function=shape, gravity=(0.0, -0.5, 0.0)),
+                               run=mpm.RunConfig(energy=True),
+                               perf=mpm.PerfConfig(packed_grid=packed),
+                               device=device)
         sim = mpm.Simulation(grid, [body], cfg)
         sim.run(25)
         out.append(sim.particles())
@@ -130,4 +132,4 @@ def test_packed_grid_keeps_within_warps_32_bit_strides():
     grid = mpm.Grid(1.0, (1, 8191, 8191))
     body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), Hypoelastic(E=1.0), 1.0, ppc=1)
     with pytest.raises(ValueError, match="packed_grid=True: a y-z plane of 67,108,864 nodes"):
-        mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", packed_grid=True))
+        mpm.Simulation(grid, [body], mpm.SolverConfig(perf=mpm.PerfConfig(packed_grid=True), device="cpu"))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 
 L = 4.0
@@ -25,7 +26,8 @@ def periodic_bar(device, scheme, v_mean=0.3, amplitude=0.01, cells=16, **cfg):
 
     body = mpm.Body(mpm.Box((0, 0, 0), (L, 2 * L / cells, 2 * L / cells)), Hypoelastic(E=100.0, nu=0.0), 1.0, ppc=2,
                     velocity=velocity)
-    config = mpm.SolverConfig(scheme=scheme, precision="float64", energy=True, device=device, **cfg)
+    config = solver_config(mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, precision="float64"),
+                                            run=mpm.RunConfig(energy=True), device=device), **cfg)
     return mpm.Simulation(grid, [body], config)
 
 
@@ -184,7 +186,9 @@ def test_periodic_box_is_invariant_under_a_shift_by_whole_cells(axes, scheme):
             faces[name + "-"] = faces[name + "+"] = "periodic" if axes[a] else "roller"
         body = mpm.Body(mpm.Box((0, 0, 0), tuple(Lv)), Hypoelastic(E=10.0, nu=0.3), 1.0, ppc=2, velocity=v)
         sim = mpm.Simulation(mpm.Grid(dx, n, boundaries=faces), [body],
-                             mpm.SolverConfig(scheme=scheme, precision="float64", energy=True, device="cpu"))
+                             mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, precision="float64"),
+                                              run=mpm.RunConfig(energy=True),
+                                              device="cpu"))
         X0 = sim.particles()["x"]
         p0 = sim.particles()
         sim.run(150)

@@ -20,7 +20,7 @@ from warpmpm.report import json_ready, write_json
 def tiny_sim():
     grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
     body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0)
-    return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", precision="float64"))
+    return mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu"))
 
 
 @pytest.fixture(scope="module")

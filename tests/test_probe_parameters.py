@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic, J2Plasticity, Viscoelastic
 
 NAN, INF = math.nan, math.inf
@@ -251,7 +252,7 @@ SOLVER_GAPS = [
                          ids=[f"{c[0]}={c[1]!r}" for c in SOLVER_CASES])
 def test_solver_config_field_refused_naming_it(field, value, exc, pattern):
     with pytest.raises((TypeError, ValueError)) as err:
-        mpm.SolverConfig(**{field: value})
+        solver_config(**{field: value})
     assert err.type is exc, f"{err.type.__name__} instead of {exc.__name__}: {err.value}"
     assert re.search(pattern, str(err.value)), f"the message does not name the parameter: {err.value}"
 
@@ -259,7 +260,7 @@ def test_solver_config_field_refused_naming_it(field, value, exc, pattern):
 @pytest.mark.parametrize("field, value, exc, pattern", SOLVER_GAPS, ids=[f"{c[0]}={c[1]!r}" for c in SOLVER_GAPS])
 def test_flip_fraction_must_be_a_real_number(field, value, exc, pattern):
     with pytest.raises((TypeError, ValueError)) as err:
-        mpm.SolverConfig(**{field: value})
+        solver_config(**{field: value})
     assert err.type is exc and re.search(pattern, str(err.value))
 
 
@@ -289,7 +290,7 @@ def test_every_real_number_type_is_a_length_or_density(value):
 def test_numpy_integers_are_counts():
     assert grid(cells=(np.int64(4), np.int32(4), np.uint16(4))).cells == (4, 4, 4)
     assert body(ppc=np.int64(3)).ppc == 3
-    assert mpm.SolverConfig(check_interval=np.int64(10), ledger_chunk=np.int32(64)).check_interval == 10
+    assert mpm.SolverConfig(run=mpm.RunConfig(check_interval=np.int64(10), ledger_chunk=np.int32(64))).check_interval == 10
 
 
 def test_float32_arrays_are_coordinates():

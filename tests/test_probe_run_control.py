@@ -19,8 +19,9 @@ def sims():
             grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
             body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0,
                             velocity=(0.01, 0.0, 0.0))
-            made[device] = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, energy=True,
-                                                                         precision="float64"))
+            made[device] = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"),
+                                                                         run=mpm.RunConfig(energy=True),
+                                                                         device=device))
         return made[device]
 
     return get
@@ -60,4 +61,4 @@ def test_dt_above_the_stable_limit_is_refused_naming_both():
     grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
     body = mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.2), density=1.0)
     with pytest.raises(ValueError, match=r"time step dt=10 exceeds the stable limit"):
-        mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", dt=10.0))
+        mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(dt=10.0), device="cpu"))

@@ -7,13 +7,15 @@ import pytest
 import warp as wp
 
 import warpmpm as mpm
+from helpers import solver_config
 from materials import Hypoelastic
 
 
 def falling_block(device, **cfg):
     grid = mpm.Grid(cell_size=0.5, cells=(6, 6, 12))
     body = mpm.Body(mpm.Box((1.0, 1.0, 4.0), (2.0, 2.0, 5.0)), Hypoelastic(E=100.0, nu=0.2), density=1.0)
-    return mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, precision="float64", gravity=(0, 0, -5.0), **cfg))
+    return mpm.Simulation(grid, [body], solver_config(mpm.SolverConfig(
+        physics=mpm.PhysicsConfig(precision="float64", gravity=(0, 0, -5.0)), device=device), **cfg))
 
 
 def test_adaptive_dt_follows_the_velocity(device):
@@ -43,7 +45,9 @@ def test_removed_particles_are_accounted(device):
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0, nu=0.3), density=2.0,
                     velocity=lambda x: np.c_[0.8 + 0.1 * (x[:, 0] - 2.5), np.zeros((len(x), 2))])
-    cfg = mpm.SolverConfig(device=device, precision="float64", cfl=0.4, energy=True, out_of_grid="remove")
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.4),
+                           run=mpm.RunConfig(energy=True, out_of_grid="remove"),
+                           device=device)
     sim = mpm.Simulation(grid, [body], cfg)
     p0 = sim.particles()
     m0 = np.sum(p0["mass"])
@@ -67,7 +71,9 @@ def test_removed_particles_are_accounted(device):
 def test_default_policy_stops_with_the_particle_named(device):
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0), density=2.0, velocity=(1.0, 0, 0))
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, cfl=0.4, check_interval=10))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.4),
+                                                        run=mpm.RunConfig(check_interval=10),
+                                                        device=device))
     with pytest.raises(mpm.SimulationError, match=r"particle\(s\) left the grid by step \d+: first particle \d+ at"):
         sim.run(1000)
     assert sim.steps < 1000  # stopped within check_interval steps of the event
@@ -119,7 +125,9 @@ def test_non_finite_stress_is_caught_and_named(device):
     grid = mpm.Grid(cell_size=0.5, cells=(6, 4, 4), boundaries={"x-": "fixed"})
     body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (2.0, 1.5, 1.5)), NaNAfter(), density=1.0,
                     velocity=lambda x: np.c_[0.5 * x[:, 0], np.zeros((len(x), 2))])
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(device=device, cfl=0.3, check_interval=7))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3),
+                                                        run=mpm.RunConfig(check_interval=7),
+                                                        device=device))
     with pytest.raises(mpm.SimulationError, match=r"non-finite position, velocity or stress at step (\d+)") as err:
         sim.run(500)
     step = int(err.value.args[0].split("at step ")[1].split()[0])
@@ -132,7 +140,7 @@ def test_a_stopped_run_keeps_its_ledger_up_to_the_stop(device):
     from warpmpm.scenes import bar_scene
 
     sc = bar_scene(mode=1, scheme="USL", cells=100, v0=0.1, device=device)
-    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "check_interval": 100}))
+    sim = mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, check_interval=100))
     with pytest.raises(mpm.SimulationError, match="runaway"):
         sim.run(1000)
     t = sim.ledger.terms()
@@ -151,8 +159,9 @@ def test_last_good_state_is_kept_on_disk(tmp_path):
         grid = mpm.Grid(cell_size=0.5, cells=(6, 4, 4), boundaries={"x-": "fixed"})
         body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (2.0, 1.5, 1.5)), NaNAfter(), density=1.0,
                         velocity=lambda x: np.c_[0.5 * x[:, 0], np.zeros((len(x), 2))])
-        return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu", cfl=0.3, check_interval=5,
-                                                             last_good=str(path)))
+        return mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3),
+                                                             run=mpm.RunConfig(check_interval=5, last_good=str(path)),
+                                                             device="cpu"))
 
     sim = build()
     with pytest.raises(mpm.SimulationError, match=r"last good state, at step (\d+), is in .*last_good.npz") as err:

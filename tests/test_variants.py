@@ -8,7 +8,7 @@ import warpmpm as mpm
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene
 
-from helpers import com_period, com_velocity
+from helpers import com_period, com_velocity, solver_config
 from test_core import random_block
 
 SCHEMES = ["USF", "USL", "MUSL", "USAVG"]
@@ -70,8 +70,7 @@ def hard_case(device, scheme, shape, steps=600):
     end moves ±0.64 cells and first crosses a node at step ~260. Returns E/E₀ per step and
     whether the run stopped with a SimulationError."""
     sc = bar_scene(mode=1, cells=100, scheme=scheme, device=device)
-    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape,
-                                                                 "check_interval": 50}))
+    sim = mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, shape_function=shape, check_interval=50))
     stopped = False
     try:
         sim.run(steps)
@@ -100,7 +99,7 @@ def test_bar_mode1_with_wide_stencils(device, shape):
     stencils: the fixed end folds as an odd image (v = 0 on the face) and the rollers as
     mirror planes, so mode 1 keeps its period (0.5%) and Eq. 68, and stays one-dimensional."""
     sc = bar_scene(mode=1, scheme="USF", device=device)
-    sim = mpm.Simulation(sc.grid, sc.bodies, mpm.SolverConfig(**{**sc.config.__dict__, "shape_function": shape}))
+    sim = mpm.Simulation(sc.grid, sc.bodies, solver_config(sc.config, shape_function=shape))
     sim.run(int(round(2 * sc.period / sim.dt)))
     assert abs(com_period(sim) / sc.period - 1.0) < 0.005
     t, v = com_velocity(sim)
@@ -133,8 +132,7 @@ def test_fused_usavg_apic_quadratic_matches_separate_stages(device):
     out = []
     for fuse in (True, False):
         sc = bar_scene(mode=5, scheme="USAVG", device=device)
-        cfg = mpm.SolverConfig(**{**sc.config.__dict__, "fuse": fuse, "shape_function": "quadratic",
-                                  "transfer": "APIC"})
+        cfg = solver_config(sc.config, fuse=fuse, shape_function="quadratic", transfer="APIC")
         sim = mpm.Simulation(sc.grid, sc.bodies, cfg)
         sim.run(200)
         out.append((sim.particles(), sim.ledger.terms()))
@@ -161,8 +159,9 @@ def test_removal_at_the_domain_with_wide_stencil(device):
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0, nu=0.3), density=2.0,
                     velocity=lambda x: np.c_[0.8 + 0.1 * (x[:, 0] - 2.5), np.zeros((len(x), 2))])
-    cfg = mpm.SolverConfig(device=device, precision="float64", cfl=0.4, energy=True, out_of_grid="remove",
-                           shape_function="quadratic", transfer="APIC")
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.4, shape_function="quadratic", transfer="APIC"),
+                           run=mpm.RunConfig(energy=True, out_of_grid="remove"),
+                           device=device)
     sim = mpm.Simulation(grid, [body], cfg)
     p0 = sim.particles()
     m0 = np.sum(p0["mass"])
@@ -190,7 +189,7 @@ def test_removal_at_the_domain_with_wide_stencil(device):
 )
 def test_bad_variant_options_raise(cfg, match):
     with pytest.raises(ValueError, match=match):
-        mpm.SolverConfig(**cfg)
+        solver_config(**cfg)
 
 
 def test_ugimp_needs_one_particle_size_and_wide_stencils_no_moving_face():
@@ -198,12 +197,13 @@ def test_ugimp_needs_one_particle_size_and_wide_stencils_no_moving_face():
     a = mpm.Body(mpm.Box((1, 1, 1), (2, 2, 2)), Hypoelastic(E=1.0), density=1.0, ppc=2)
     b = mpm.Body(mpm.Box((3, 1, 1), (4, 2, 2)), Hypoelastic(E=1.0), density=1.0, ppc=3)
     with pytest.raises(ValueError, match="same ppc"):
-        mpm.Simulation(grid, [a, b], mpm.SolverConfig(device="cpu", shape_function="ugimp"))
+        mpm.Simulation(grid, [a, b], mpm.SolverConfig(physics=mpm.PhysicsConfig(shape_function="ugimp"), device="cpu"))
     moving = mpm.Grid(cell_size=1.0, cells=(6, 4, 4), boundaries={"x-": mpm.BoundaryCondition("fixed", (0.1, 0, 0))})
     with pytest.raises(ValueError, match="non-zero velocity"):
-        mpm.Simulation(moving, [a], mpm.SolverConfig(device="cpu", shape_function="quadratic"))
+        mpm.Simulation(moving, [a], mpm.SolverConfig(physics=mpm.PhysicsConfig(shape_function="quadratic"),
+                                                     device="cpu"))
     # uGIMP's particle half-width: half the particle size, in cells
-    sim = mpm.Simulation(grid, [a], mpm.SolverConfig(device="cpu", shape_function="ugimp"))
+    sim = mpm.Simulation(grid, [a], mpm.SolverConfig(physics=mpm.PhysicsConfig(shape_function="ugimp"), device="cpu"))
     assert sim.shape.half_width == pytest.approx(0.25)
 
 

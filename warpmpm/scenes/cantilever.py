@@ -25,6 +25,7 @@ from ..fields import SI, Units
 from ..geometry import Box
 from ..grid import Grid
 from ..particles import Body
+from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
 from .beams import cantilever_mode_shape, euler_bernoulli_cantilever_omega, timoshenko_cantilever_omega
 
@@ -99,7 +100,9 @@ def cantilever_scene(cells: int = 4, ppc: int = 2, slenderness: float = 10.0, th
     mat = material if material is not None else Hypoelastic(E=E, nu=nu)
     body = Body(Box((0.0, y0, z0), (L, y0 + h, z0 + h)), mat, density=density, ppc=ppc, velocity=velocity,
                 name="cantilever")
-    config = SolverConfig(scheme=scheme, dt=None, cfl=cfl, precision=precision, device=device, energy=energy)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=None, cfl=cfl, precision=precision),
+                          run=RunConfig(energy=energy),
+                          device=device)
     return CantileverScene(grid, [body], config, SI, L, h, E, nu, density, v_tip, omega, omega_eb,
                            2 * math.pi / omega)
 

@@ -28,6 +28,7 @@ from ..fields import SI, Units
 from ..geometry import Box
 from ..grid import Grid
 from ..particles import Body
+from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
 
 __all__ = ["CubeScene", "cube_scene", "momentum_drift"]
@@ -84,7 +85,9 @@ def cube_scene(cells: int = 8, ppc: int = 2, side: float = 0.2, E: float = 1e6, 
     P = np.sum(s["mass"][:, None] * s["v"], axis=0)
     G = E / (2 * (1 + nu))
     period = 2 * side / np.sqrt(G / density)
-    config = SolverConfig(scheme=scheme, dt=None, cfl=cfl, precision=precision, device=device, energy=energy)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=None, cfl=cfl, precision=precision),
+                          run=RunConfig(energy=energy),
+                          device=device)
     return CubeScene(grid, [body], config, SI, side, c, tau, omega, V, float(period), P)
 
 

@@ -34,6 +34,7 @@ from materials import Hypoelastic
 from ..geometry import Box, Sphere
 from ..grid import BoundaryCondition, Grid
 from ..particles import Body
+from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
 
 __all__ = [
@@ -100,8 +101,9 @@ def spinning_cube_scene(rate: str = "jaumann", scheme: str = "MUSL", cells: int 
 
     body = Body(Box(tuple(centre - side / 2), tuple(centre + side / 2)), Hypoelastic(E=E, nu=nu, rate=rate),
                 density=density, ppc=ppc, velocity=velocity, name="cube")
-    config = SolverConfig(scheme=scheme, cfl=cfl, precision=precision, device=device, energy=energy,
-                          check_interval=check_interval)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision),
+                          run=RunConfig(energy=energy, check_interval=check_interval),
+                          device=device)
     return SpinningCubeScene(grid, [body], config, centre, float(omega), float(side), 2 * math.pi / omega)
 
 
@@ -190,8 +192,9 @@ def simple_shear_scene(rate: str = "jaumann", scheme: str = "MUSL", cells: int =
 
     body = Body(Box((0.0, 0.0, 0.0), (length, height, dx)), material, density=density, ppc=ppc,
                 velocity=velocity, name="layer")
-    config = SolverConfig(scheme=scheme, cfl=cfl, precision=precision, device=device, energy=energy,
-                          check_interval=check_interval)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision),
+                          run=RunConfig(energy=energy, check_interval=check_interval),
+                          device=device)
     return SimpleShearScene(grid, [body], config, float(height), float(length), float(lid_speed),
                             E / (2 * (1 + nu)))
 
@@ -234,8 +237,9 @@ def colliding_spheres_scene(scheme: str = "USF", cell_size: float = 0.05, ppc: i
     mat = Hypoelastic(E=E, nu=nu)
     bodies = [Body(Sphere(c, radius), mat, density, ppc=ppc, velocity=(v, 0.0, 0.0), name=name)
               for c, v, name in zip(centres, (v_left, v_right), ("left", "right"))]
-    config = SolverConfig(scheme=scheme, cfl=cfl, precision=precision, device=device, energy=energy,
-                          check_interval=check_interval)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision),
+                          run=RunConfig(energy=energy, check_interval=check_interval),
+                          device=device)
     return CollidingSpheresScene(grid, bodies, config, float(radius), (float(v_left), float(v_right)), float(gap),
                                  mat.wave_speed(density))
 
@@ -292,7 +296,8 @@ def stacked_blocks_scene(soft_on_top: bool = True, contrast: float = 1000.0, E_s
         Body(Box((*lo, 0.0), (*hi, height)), lower_mat, density, ppc=ppc, name="lower"),
         Body(Box((*lo, height), (*hi, 2 * height)), upper_mat, density, ppc=ppc, name="upper"),
     ]
-    config = SolverConfig(scheme=scheme, cfl=cfl, precision=precision, device=device, energy=energy,
-                          gravity=(0.0, 0.0, -gravity), check_interval=check_interval)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision, gravity=(0.0, 0.0, -gravity)),
+                          run=RunConfig(energy=energy, check_interval=check_interval),
+                          device=device)
     return StackedBlocksScene(grid, bodies, config, E_lower, E_upper, density, height, gravity,
                               (lower_mat.wave_speed(density), upper_mat.wave_speed(density)))

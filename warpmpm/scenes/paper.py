@@ -21,6 +21,7 @@ from materials import Hypoelastic
 from ..geometry import Box, Points
 from ..grid import Grid
 from ..particles import Body
+from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
 
 __all__ = ["SinglePointScene", "BarScene", "single_point_scene", "bar_scene"]
@@ -64,8 +65,9 @@ def single_point_scene(scheme: str = "USL", dt_fraction: float = 0.1, precision:
     body = Body(Points(np.array([[x0, 0.5, 0.5]]), V), Hypoelastic(E=E, nu=0.0), density=m / V,
                 velocity=(v0, 0.0, 0.0), name="point")
     c = math.sqrt(E * V / m)
-    config = SolverConfig(scheme=scheme, dt=dt_fraction * L / c, precision=precision, device=device,
-                          energy=energy, update_volume=update_volume)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * L / c, precision=precision, update_volume=update_volume),
+                          run=RunConfig(energy=energy),
+                          device=device)
     omega = c / L
     return SinglePointScene(grid, [body], config, omega, 2 * math.pi / omega, 0.5 * m * v0**2, v0, E, x0)
 
@@ -124,8 +126,9 @@ def bar_scene(mode: int = 1, scheme: str = "USL", cells: int = 25, ppc: int = 2,
     body = Body(Box((0.0, 0.0, 0.0), (length, dx, dx)), Hypoelastic(E=E, nu=0.0), density=density,
                 ppc=ppc, velocity=velocity, name="bar")
     c = math.sqrt(E / density)
-    config = SolverConfig(scheme=scheme, dt=dt_fraction * dx / c, precision=precision, device=device,
-                          energy=energy, update_volume=update_volume)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * dx / c, precision=precision, update_volume=update_volume),
+                          run=RunConfig(energy=energy),
+                          device=device)
     omega = beta * c
     return BarScene(grid, [body], config, int(mode), length, v0, beta, omega, 2 * math.pi / omega,
                     int(cells), int(ppc), E, density)

@@ -17,6 +17,7 @@ from materials import J2Plasticity
 from ..geometry import Box
 from ..grid import Grid
 from ..particles import Body
+from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
 
 __all__ = ["TaylorScene", "taylor_scene"]
@@ -46,6 +47,8 @@ def taylor_scene(speed: float = 0.45, cell_size: float = 0.05, length: float = 1
     bar = Body(Box((0.0, -side / 2, -side / 2), (length, side / 2, side / 2)),
                J2Plasticity(E=E, nu=nu, yield_stress=yield_stress), density=density, ppc=ppc,
                velocity=(-speed, 0.0, 0.0), name="taylor bar")
-    config = SolverConfig(scheme=scheme, cfl=0.4, precision=precision, device=device, energy=True)
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=0.4, precision=precision),
+                          run=RunConfig(energy=True),
+                          device=device)
     ratio = math.exp(-density * speed**2 / (2 * yield_stress))
     return TaylorScene(grid, [bar], config, length, speed, ratio)
