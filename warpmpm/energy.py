@@ -35,7 +35,7 @@ Raw columns (per step, float64, energy units):
 ``momentum_x/y/z`` Σ_p m_p v¹_p after the step over the particles still present (not energy)
 ``dt``             the step's time step (time)
 ``removed_*``      mass, kinetic energy ½m|v¹|², strain energy and momentum of particles removed
-                   this step on leaving the grid (``SolverConfig(out_of_grid="remove")``)
+                   this step on leaving the grid (``RunConfig(out_of_grid="remove")``)
 ``damping_local``  energy taken out by local (Cundall) damping forces f_d on the grid,
                    −Σ_v f_d·½(v⁰+v¹)Δt (:mod:`warpmpm.damping`; zero without it)
 ``damping_kinetic`` kinetic energy ½Σ_p m_p|v_p|² removed by kinetic-peak dynamic relaxation,

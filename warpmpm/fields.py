@@ -28,7 +28,7 @@ name                                  definition                                
 ``volume_ratio``                      V_p / V_p(t=0)                                dimensionless
 ``energy_error``                      the particle's share of the cumulative total  energy
                                       energy error (Eq. 17), recorded with
-                                      ``SolverConfig(particle_error=True)``; NaN
+                                      ``RunConfig(particle_error=True)``; NaN
                                       otherwise
 ``contact``                           1 where a node of the particle's stencil took  dimensionless
                                       a contact or friction-wall correction in the

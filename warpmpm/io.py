@@ -150,7 +150,7 @@ class Frame:
 
 
 def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
-    """The energy books of ``sim`` now (needs ``SolverConfig(energy=True)``).
+    """The energy books of ``sim`` now (needs ``SolverConfig(run=RunConfig(energy=True))``).
 
     Returns ``kinetic`` (½Σm|v|², from ``frame`` when given, else from the particles),
     ``strain`` (Σ of the strain-energy increments, Eq. 30), ``work`` (external, boundary

@@ -491,7 +491,7 @@ class Simulation:
             i = state.original_index(i)
             n_out = int(np.sum(~self.model.inside(positions)))
             grid = self.model.grid
-            hint = "enlarge Grid.cells, or use SolverConfig(out_of_grid='remove') to remove such particles"
+            hint = "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
             if speed > self.wave_speed:
                 hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
                         f"likely gone unstable: lower dt, or try scheme 'MUSL'")
@@ -527,7 +527,7 @@ class Simulation:
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i, r, x, speed = first["out"]
             grid = self.model.grid
-            hint = "enlarge Grid.cells, or use SolverConfig(out_of_grid='remove') to remove such particles"
+            hint = "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
             if speed > self.wave_speed:
                 hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
                         f"likely gone unstable: lower dt, or try scheme 'MUSL'")
@@ -568,14 +568,14 @@ class Simulation:
         """The contact force on each body's field (or group's), per step: shape (steps, fields,
         3), float64 (force units; Σ of the exchange's impulses m_b δ_b over the nodes, / Δt).
         Opposite forces on two bodies in contact; zero in steps without contact. Needs contact
-        and the ledger (``SolverConfig(energy=True)``), which carries these rows; a checkpoint
+        and the ledger (``SolverConfig(run=RunConfig(energy=True))``), which carries these rows; a checkpoint
         does not keep them (the steps before a restore read zero)."""
         state = self.state
         if self.model.contact is None:
             raise RuntimeError("contact is off: build the Simulation with contact=Contact(...)")
         if state.contact_rows is None:
             raise RuntimeError("contact forces are recorded with the ledger: build the Simulation with "
-                               "SolverConfig(energy=True)")
+                               "SolverConfig(run=RunConfig(energy=True))")
         state.flush_ledger()
         chunks = state.contact_forces_host
         n = self.model.contact.n_fields
@@ -608,10 +608,10 @@ class Simulation:
     def particle_energy_error(self) -> np.ndarray:
         """Each particle's share of the cumulative total energy error (Eq. 17), (n,), float64,
         in the original particle order; the shares sum to ``ledger.terms()["cum_error"][-1]``.
-        Needs ``SolverConfig(particle_error=True)``."""
+        Needs ``SolverConfig(run=RunConfig(energy=True, particle_error=True))``."""
         if not self.model.config.particle_error:
             raise RuntimeError("per-particle energy errors are off: build the Simulation with "
-                               "SolverConfig(energy=True, particle_error=True)")
+                               "SolverConfig(run=RunConfig(energy=True, particle_error=True))")
         if self._particles_x is not None:  # gathered on rank 0
             f = self._particles_x.local_fields()
             out = self._particles_x.gather({"e": f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64)},
@@ -641,7 +641,7 @@ class Simulation:
     def ledger_totals(self) -> np.ndarray:
         """Running sums of the raw ledger columns, read from the device (float64)."""
         if self.state.ledger is None:
-            raise RuntimeError("the energy ledger is off: build the Simulation with SolverConfig(energy=True)")
+            raise RuntimeError("the energy ledger is off: build the Simulation with SolverConfig(run=RunConfig(energy=True))")
         totals = self.state.ledger_totals.numpy().copy()
         if self._particles_x is not None:  # summed over ranks, on every rank
             totals = self._particles_x.reduce_rows(totals[None, :])[0]
