@@ -135,9 +135,10 @@ def test_prescribed_velocity_boundary_work(device, scheme):
     bcs = {"x-": mpm.BoundaryCondition("fixed", velocity=(0.05, 0.0, 0.0)), "z-": "roller"}
     grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8), boundaries=bcs)
     body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (1.5, 1.5, 1.5)), Hypoelastic(E=200.0, nu=0.25), density=1.0)
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.3, precision="float64", gravity=(0.0, 0.0, -0.5), update_volume=False),
-                                                        run=mpm.RunConfig(energy=True),
-                                                        device=device))
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.3, precision="float64",
+                                                     gravity=(0.0, 0.0, -0.5), update_volume=False),
+                           run=mpm.RunConfig(energy=True), device=device)
+    sim = mpm.Simulation(grid, [body], cfg)
     sim.run(200)
     t = sim.ledger.terms()
     scale = np.max(t["kinetic"]) + np.max(np.abs(t["strain"]))

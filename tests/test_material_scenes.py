@@ -37,7 +37,8 @@ def bar_sim(material, device, scheme="USL", periods=2.0, dt_fraction=0.1, mode=1
     ``material``; volumes held fixed (Eq. 31) so that the ledger's strain energy is exactly
     the stress work the material sees."""
     grid = mpm.Grid(cell_size=1.0, cells=(27, 1, 1), boundaries={"x-": "fixed", **_SIDES})
-    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, dt=dt_fraction / C_BAR, precision="float64", update_volume=False),
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, dt=dt_fraction / C_BAR, precision="float64",
+                                                     update_volume=False),
                            run=mpm.RunConfig(energy=True),
                            device=device)
     sim = mpm.Simulation(grid, [bar_body(material, mode=mode, v0=v0)], cfg)
@@ -198,9 +199,9 @@ def test_elastic_block_hits_j2_block(device, scheme):
     hard = Hypoelastic(E=100.0, nu=0.3)
     bodies = [mpm.Body(mpm.Box((2, 2, 2), (6, 4, 4)), hard, density=1.0, velocity=(0.5, 0, 0), name="elastic"),
               mpm.Body(mpm.Box((7, 2, 2), (11, 4, 4)), soft, density=1.0, velocity=(-0.5, 0, 0), name="j2")]
-    sim = mpm.Simulation(grid, bodies, mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision="float64", update_volume=False),
-                                                        run=mpm.RunConfig(energy=True),
-                                                        device=device))
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, cfl=0.2, precision="float64", update_volume=False),
+                           run=mpm.RunConfig(energy=True), device=device)
+    sim = mpm.Simulation(grid, bodies, cfg)
     sim.run(600)
     t = sim.ledger.terms()
     p = sim.particles()

@@ -126,8 +126,8 @@ def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
 def _model(cells=(12, 6, 6), shape="linear"):
     grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"x-": "fixed"})
     body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (9.0, 4.0, 4.0)), Hypoelastic(E=10.0, nu=0.3), density=1.0)
-    return mpm.Model(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", shape_function=shape),
-                                                    device="cpu"))
+    return mpm.Model(grid, [body], mpm.SolverConfig(
+        physics=mpm.PhysicsConfig(precision="float64", shape_function=shape), device="cpu"))
 
 
 @pytest.mark.parametrize("shape", ["linear", "quadratic"])

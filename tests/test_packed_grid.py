@@ -102,7 +102,8 @@ def test_packed_grid_under_constraints_folds_and_gravity(device, shape, boundari
         grid = mpm.Grid(0.25, (8, 4, 4), boundaries=boundaries)
         body = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (2.0, 0.75, 0.75)), Hypoelastic(E=200.0, nu=0.3), 1.0, ppc=2,
                         velocity=lambda x: np.c_[0.05 * np.sin(x[:, 0]), 0.02 * x[:, 2], np.zeros(len(x))])
-        cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USF", precision="float32", shape_function=shape, gravity=(0.0, -0.5, 0.0)),
+        cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USF", precision="float32", shape_function=shape,
+                                                         gravity=(0.0, -0.5, 0.0)),
                                run=mpm.RunConfig(energy=True),
                                perf=mpm.PerfConfig(packed_grid=packed),
                                device=device)

@@ -290,7 +290,8 @@ def test_every_real_number_type_is_a_length_or_density(value):
 def test_numpy_integers_are_counts():
     assert grid(cells=(np.int64(4), np.int32(4), np.uint16(4))).cells == (4, 4, 4)
     assert body(ppc=np.int64(3)).ppc == 3
-    assert mpm.SolverConfig(run=mpm.RunConfig(check_interval=np.int64(10), ledger_chunk=np.int32(64))).check_interval == 10
+    cfg = mpm.SolverConfig(run=mpm.RunConfig(check_interval=np.int64(10), ledger_chunk=np.int32(64)))
+    assert cfg.check_interval == 10
 
 
 def test_float32_arrays_are_coordinates():

@@ -64,8 +64,8 @@ def test_partition_of_unity_and_consistent_gradients(device, shape, boundaries):
     cells, bcs = BOUNDARIES[boundaries]
     grid = mpm.Grid(cell_size=0.5, cells=cells, origin=(-0.3, 0.2, 0.1), boundaries=bcs)
     body = mpm.Body(mpm.Points(np.array([[0.01, 0.21, 0.11]]) , 0.125 ** 3 * 8), Hypoelastic(E=1.0), density=1.0)
-    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", shape_function=shape),
-                                                        device=device))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(
+        physics=mpm.PhysicsConfig(precision="float64", shape_function=shape), device=device))
     rng = np.random.default_rng(3)
     sigma = rng.normal(size=(3, 3))
     pad = sim.model.pad

@@ -159,7 +159,8 @@ def test_removal_at_the_domain_with_wide_stencil(device):
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     body = mpm.Body(mpm.Box((2.0, 0.5, 0.5), (3.0, 1.5, 1.5)), Hypoelastic(E=50.0, nu=0.3), density=2.0,
                     velocity=lambda x: np.c_[0.8 + 0.1 * (x[:, 0] - 2.5), np.zeros((len(x), 2))])
-    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.4, shape_function="quadratic", transfer="APIC"),
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", cfl=0.4, shape_function="quadratic",
+                                                     transfer="APIC"),
                            run=mpm.RunConfig(energy=True, out_of_grid="remove"),
                            device=device)
     sim = mpm.Simulation(grid, [body], cfg)

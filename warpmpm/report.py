@@ -97,7 +97,8 @@ def com_velocity(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
     """(time, centre-of-mass x-velocity) after each step, from the ledger's momentum
     column divided by the total particle mass. Needs ``SolverConfig(run=RunConfig(energy=True))``."""
     if sim.ledger is None:
-        raise RuntimeError("the centre-of-mass history needs the energy ledger: SolverConfig(run=RunConfig(energy=True))")
+        raise RuntimeError("the centre-of-mass history needs the energy ledger: "
+                           "SolverConfig(run=RunConfig(energy=True))")
     t = sim.ledger.terms()
     mass = float(np.sum(sim.particles()["mass"], dtype=np.float64))
     return t["time"], t["momentum_x"] / mass

@@ -491,7 +491,8 @@ class Simulation:
             i = state.original_index(i)
             n_out = int(np.sum(~self.model.inside(positions)))
             grid = self.model.grid
-            hint = "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
+            hint = ("enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such "
+                    "particles")
             if speed > self.wave_speed:
                 hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
                         f"likely gone unstable: lower dt, or try scheme 'MUSL'")
@@ -527,7 +528,8 @@ class Simulation:
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i, r, x, speed = first["out"]
             grid = self.model.grid
-            hint = "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
+            hint = ("enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such "
+                    "particles")
             if speed > self.wave_speed:
                 hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
                         f"likely gone unstable: lower dt, or try scheme 'MUSL'")
@@ -641,7 +643,8 @@ class Simulation:
     def ledger_totals(self) -> np.ndarray:
         """Running sums of the raw ledger columns, read from the device (float64)."""
         if self.state.ledger is None:
-            raise RuntimeError("the energy ledger is off: build the Simulation with SolverConfig(run=RunConfig(energy=True))")
+            raise RuntimeError("the energy ledger is off: build the Simulation with "
+                               "SolverConfig(run=RunConfig(energy=True))")
         totals = self.state.ledger_totals.numpy().copy()
         if self._particles_x is not None:  # summed over ranks, on every rank
             totals = self._particles_x.reduce_rows(totals[None, :])[0]

@@ -296,7 +296,8 @@ def stacked_blocks_scene(soft_on_top: bool = True, contrast: float = 1000.0, E_s
         Body(Box((*lo, 0.0), (*hi, height)), lower_mat, density, ppc=ppc, name="lower"),
         Body(Box((*lo, height), (*hi, 2 * height)), upper_mat, density, ppc=ppc, name="upper"),
     ]
-    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision, gravity=(0.0, 0.0, -gravity)),
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, cfl=cfl, precision=precision,
+                                                gravity=(0.0, 0.0, -gravity)),
                           run=RunConfig(energy=energy, check_interval=check_interval),
                           device=device)
     return StackedBlocksScene(grid, bodies, config, E_lower, E_upper, density, height, gravity,

@@ -65,7 +65,8 @@ def single_point_scene(scheme: str = "USL", dt_fraction: float = 0.1, precision:
     body = Body(Points(np.array([[x0, 0.5, 0.5]]), V), Hypoelastic(E=E, nu=0.0), density=m / V,
                 velocity=(v0, 0.0, 0.0), name="point")
     c = math.sqrt(E * V / m)
-    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * L / c, precision=precision, update_volume=update_volume),
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * L / c, precision=precision,
+                                                update_volume=update_volume),
                           run=RunConfig(energy=energy),
                           device=device)
     omega = c / L
@@ -126,7 +127,8 @@ def bar_scene(mode: int = 1, scheme: str = "USL", cells: int = 25, ppc: int = 2,
     body = Body(Box((0.0, 0.0, 0.0), (length, dx, dx)), Hypoelastic(E=E, nu=0.0), density=density,
                 ppc=ppc, velocity=velocity, name="bar")
     c = math.sqrt(E / density)
-    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * dx / c, precision=precision, update_volume=update_volume),
+    config = SolverConfig(physics=PhysicsConfig(scheme=scheme, dt=dt_fraction * dx / c, precision=precision,
+                                                update_volume=update_volume),
                           run=RunConfig(energy=energy),
                           device=device)
     omega = beta * c
