@@ -132,6 +132,30 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
     f64 = wp.float64
     Fields = contact_fields_struct(prec)
 
+    @wp.func
+    def field_velocity(C: Fields, b: int, i: int, j: int, k: int):
+        # the velocity this level corrects: v⁰ or v¹
+        v = C.v0[b, i, j, k]
+        if wp.static(level == 1):
+            v = C.v1[b, i, j, k]
+        return v
+
+    @wp.func
+    def correction(C: Fields, b: int, i: int, j: int, k: int, h1: int, h2: int, nh: vec3, vcm: vec3, mask: int):
+        # field b's correction δ_b (and its tangential part) by the law of its pair with the
+        # other of the two heaviest fields, along its outward normal; constrained components none
+        other = h1
+        nb = -nh
+        if b == h1:
+            other = h2
+            nb = nh
+        d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
+        for c in range(3):
+            if (mask >> c) & 1:
+                d[c] = scalar(0.0)
+                dtan[c] = scalar(0.0)
+        return d, dtan
+
     @wp.kernel(**KERNEL_OPTIONS)
     def contact(C: Fields, m_tiny: scalar):
         i, j, k = wp.tid()
@@ -178,18 +202,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
         for b in range(F):
             m = C.m[b, i, j, k]
             if m > m_tiny:
-                v = C.v0[b, i, j, k]
-                if wp.static(level == 1):
-                    v = C.v1[b, i, j, k]
-                other = h1
-                nb = -nh
-                if b == h1:
-                    other = h2
-                    nb = nh
-                d, dtan = law(v - vcm, nb, C.kind[b, other], C.mu[b, other])
-                for c in range(3):
-                    if (mask >> c) & 1:
-                        d[c] = scalar(0.0)
+                d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 if wp.length_sq(d) > scalar(0.0):
                     acted = 1
                 resid += m * d
@@ -200,19 +213,8 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
         for b in range(F):
             m = C.m[b, i, j, k]
             if m > m_tiny:
-                v = C.v0[b, i, j, k]
-                if wp.static(level == 1):
-                    v = C.v1[b, i, j, k]
-                other = h1
-                nb = -nh
-                if b == h1:
-                    other = h2
-                    nb = nh
-                d, dtan = law(v - vcm, nb, C.kind[b, other], C.mu[b, other])
-                for c in range(3):
-                    if (mask >> c) & 1:
-                        d[c] = scalar(0.0)
-                        dtan[c] = scalar(0.0)
+                v = field_velocity(C, b, i, j, k)
+                d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 d = d - fix
                 if wp.static(level == 0):
                     C.v0[b, i, j, k] = v + d
