@@ -491,15 +491,18 @@ class Simulation:
             i = state.original_index(i)
             n_out = int(np.sum(~self.model.inside(positions)))
             grid = self.model.grid
-            hint = ("enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such "
-                    "particles")
-            if speed > self.wave_speed:
-                hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
-                        f"likely gone unstable: lower dt, or try scheme 'MUSL'")
+            hint = self._out_of_grid_hint(speed)
             raise SimulationError(
                 f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
                 f"the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}" + self._last_good_hint()
             )
+
+    def _out_of_grid_hint(self, speed: float) -> str:
+        """What to do about a particle that left the grid at ``speed`` (length/time)."""
+        if speed > self.wave_speed:
+            return (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
+                    f"likely gone unstable: lower dt, or try scheme 'MUSL'")
+        return "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
 
     def _check_status_ranks(self):
         """The status check of a decomposed run: every rank gets the same summary (a
@@ -528,11 +531,7 @@ class Simulation:
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i, r, x, speed = first["out"]
             grid = self.model.grid
-            hint = ("enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such "
-                    "particles")
-            if speed > self.wave_speed:
-                hint = (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
-                        f"likely gone unstable: lower dt, or try scheme 'MUSL'")
+            hint = self._out_of_grid_hint(speed)
             raise SimulationError(
                 f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them particle {i} (on "
                 f"rank {r} of {self.size}) at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
