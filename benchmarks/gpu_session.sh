@@ -8,7 +8,10 @@
 #     compare BASE: the same rows for this tree and for the tree at BASE (another checkout of the
 #                   project, e.g. the commit before a change), alternating, then the CUDA tests (~7 min)
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
-#     tests:        the CUDA tests only
+#     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
+#                   materials (2^23, float32), no tests (~6 min)
+#     tests:        the CUDA tests of the core files only
+#     suite:        every CUDA test of the suite (-k cuda, ~9 min at most)
 set -u -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -33,6 +36,13 @@ tests() {
       tests/test_packed_grid.py tests/test_energy.py -k cuda 2>&1 | tail -6 || echo "!! the CUDA tests failed or timed out (exit $?)"
 }
 
+extra() {  # the contact and material rows, printed by throughput.py's own table
+  timeout 150 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --contact --json "$OUT/contact.json" 2>&1 | tail -4 \
+    || echo "!! the contact rows failed or timed out (exit $?)"
+  timeout 150 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --materials hypoelastic neo-hookean drucker-prager \
+      --json "$OUT/materials.json" 2>&1 | tail -5 || echo "!! the material rows failed or timed out (exit $?)"
+}
+
 {
   echo "== device"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__, [str(d) for d in wp.get_devices()])"
@@ -43,9 +53,13 @@ tests() {
         echo "== round $round: $base"; rows "$base" "base$round"
         echo "== round $round: this tree"; rows "$here" "new$round"
       done ;;
-    once) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
+    once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
+    suite) echo "== every CUDA test"
+      timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \
+        || echo "!! some CUDA tests failed or timed out (exit $?)" ;;
   esac
-  [ "$mode" = once ] || { echo "== CUDA tests"; tests; }
+  [ "$mode" = full ] && { echo "== contact and materials"; extra; }
+  case "$mode" in rows|compare|tests) echo "== CUDA tests"; tests ;; esac
   echo "== table (particle-updates/s, 2^23, USL, hypoelastic; the faster of each row's two windows)"
   python3 - "$OUT" <<'PY'
 import glob, json, os, sys

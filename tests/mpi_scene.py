@@ -44,6 +44,8 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         if scene == "translate_loaded":  # a point load on particles crossing ranks; per-particle errors
             cfg["particle_error"] = True
             LOADS.append(mpm.PointLoad(body=0, force=(0.5, 0.2, 0.0), particles=lambda x: x[:, 0] > 4.0))
+        if scene == "translate_traction":  # a surface load, acting at the particles' faces, crossing ranks
+            LOADS.append(mpm.Traction(body=0, face="x+", traction=(0.4, 0.1, 0.0)))
         grid = mpm.Grid(cell_size=1.0, cells=cells, boundaries={"y-": "roller"})
 
         def velocity(x):
@@ -58,6 +60,12 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                         velocity=lambda x: np.stack([1.2 + 0.02 * x[:, 2], 0.0 * x[:, 0], 0.8 + 0.05 * x[:, 0]],
                                                     axis=1), ppc=2)
         return grid, [body], solver_config(**cfg, gravity=(0.0, -0.3, 0.0), **extra)
+    if scene == "walls":  # a block between a fixed x- face and a roller x+ face: the split axis' folds
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 5, 5), boundaries={"x-": "fixed", "x+": "roller", "y-": "roller"})
+        body = mpm.Body(mpm.Box((0.0, 0.0, 1.0), (12.0, 3.0, 4.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                        velocity=lambda x: np.stack([0.3 * np.sin(np.pi * x[:, 0] / 12.0), 0.02 * x[:, 0],
+                                                     0.01 * x[:, 1]], axis=1), ppc=2)
+        return grid, [body], solver_config(**cfg, gravity=(0.0, -0.5, 0.0), **extra)
     if scene == "pair":  # two bodies crossing the ranks in opposite directions; one carries internal variables
         from materials import J2Plasticity
 
@@ -143,10 +151,12 @@ def main(argv):
             sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
+            grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
-                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity)
+                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity,
+                           grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)))
                 print(json.dumps(out), flush=True)
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])

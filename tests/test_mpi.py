@@ -47,13 +47,17 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # variables); the paper's bar in mode 5 (fixed face, 200 steps; bar_big: vibrating across the
 # ranks' faces, an amplitude of a cell); the free cube (spinning, every
 # axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
-# load on particles that cross, with per-particle errors; float32 with the packed grid
+# load on particles that cross, with per-particle errors; float32 with the packed grid; fixed and
+# roller faces across the split axis (3-node stencils fold their ghost layers on the end ranks); a
+# traction on a face crossing the ranks (acting at the particles' faces)
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
-        "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
+        "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60", "walls:MUSL:quadratic:60",
+        "translate_traction:USL:linear:60"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
-        "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
+        "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60", "walls:USL:ugimp:40",
+        "translate_traction:MUSL:ugimp:40"],
     # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
     4: ["cube:MUSL:linear:60", "cube:USF:quadratic:40"],
 }
@@ -76,6 +80,9 @@ def test_decomposed_run_matches_one_process(n):
         if n == 4:
             assert sorted(r["ranks"]) == [1, 2, 2], what
             assert max(r["capacity"]) < r["n_ref"], f"{what}: a rank holds arrays for the whole scene"
+        # each rank's grid arrays hold its box (owned nodes and ghosts), not the whole grid
+        assert max(r["grid_nodes"]) < r["grid_nodes_ref"], f"{what}: a rank holds the whole grid"
+        assert sum(r["grid_nodes"]) < r["grid_nodes_ref"] * (1 + 0.5 * n), what
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 

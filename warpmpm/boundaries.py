@@ -95,17 +95,30 @@ class FaceConstraint(GridBoundary):
         components on this face's side, −1 (ghosts left alone) on the other."""
         return (-1, self.components) if self.upper else (self.components, -1)
 
+    def _masks_in(self, plan):
+        """:attr:`fold_masks` for the node arrays of ``plan``'s state: a rank's box holds a
+        face's ghost layer only where it reaches the grid's edge (its lower or upper end along
+        the axis is the padded grid's); None when it holds neither."""
+        a = self.axis
+        lo, hi = plan.state.box[a]
+        lo_mask, hi_mask = self.fold_masks
+        lo_mask = lo_mask if lo == 0 else -1
+        hi_mask = hi_mask if hi == plan.model.nodes[a] else -1
+        return None if lo_mask < 0 and hi_mask < 0 else (lo_mask, hi_mask)
+
     def after_scatter(self, plan, grid_m, grid_a, grid_b=None):
-        if self.pad:
-            P, nodes, a = plan.model.precision, plan.model.nodes, self.axis
+        masks = self._masks_in(plan) if self.pad else None
+        if masks is not None:
+            P, nodes, a = plan.model.precision, plan.nodes, self.axis
             plan.launch(S.make_fold(P, with_mass=grid_m is not None, with_second=grid_b is not None), nodes,
-                        [a, nodes[a], *self.fold_masks, S.fold_fields(P, grid_m, grid_a, grid_b)],
+                        [a, nodes[a], *masks, S.fold_fields(P, grid_m, grid_a, grid_b)],
                         f"images of the ghost layer beyond {self.face} (shape.py)")
 
     def after_velocity(self, plan, grid_v):
-        if self.pad:
-            P, nodes, a = plan.model.precision, plan.model.nodes, self.axis
-            plan.launch(S.make_unfold(P), nodes, [a, nodes[a], *self.fold_masks, grid_v],
+        masks = self._masks_in(plan) if self.pad else None
+        if masks is not None:
+            P, nodes, a = plan.model.precision, plan.nodes, self.axis
+            plan.launch(S.make_unfold(P), nodes, [a, nodes[a], *masks, grid_v],
                         f"ghost velocities beyond {self.face} from their images")
 
     refresh_velocity = after_velocity
@@ -123,15 +136,17 @@ class PeriodicFaces(GridBoundary):
     def _face(nodes, a):
         return tuple(1 if b == a else nodes[b] for b in range(3))
 
+    # the node arrays' extent: a periodic axis is never split over ranks, so along it a rank's
+    # box is the whole axis
     def after_scatter(self, plan, grid_m, grid_a, grid_b=None):
-        P, nodes = plan.model.precision, plan.model.nodes
+        P, nodes = plan.model.precision, plan.nodes
         for a in self.axes:
             plan.launch(S.make_periodic_fold(P, with_mass=grid_m is not None, with_second=grid_b is not None),
                         self._face(nodes, a), [a, nodes[a], S.fold_fields(P, grid_m, grid_a, grid_b)],
                         "periodic images onto their nodes")
 
     def after_velocity(self, plan, grid_v):
-        P, nodes = plan.model.precision, plan.model.nodes
+        P, nodes = plan.model.precision, plan.nodes
         for a in self.axes:
             plan.launch(S.make_periodic_unfold(P), self._face(nodes, a), [a, nodes[a], grid_v],
                         "periodic images' velocities")

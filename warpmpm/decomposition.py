@@ -8,8 +8,9 @@ owns the particles whose cell lies in its block and the nodes of the padded grid
 (the first and last blocks along an axis also own the ghost layers outside the grid's faces),
 so that the owned node ranges partition the padded grid. Its *box* is the owned nodes widened
 by ``halo`` = stencil − 1 nodes on every side (1 for the linear hat, 2 for the 3-node stencils of
-uGIMP and the quadratic B-spline): every node a particle of the block reaches at the start of
-a step lies in the box.
+uGIMP and the quadratic B-spline; one more with surface loads, which act at the particles'
+faces): every node a particle of the block reaches at the start of a step lies in the box. A
+rank allocates its grid arrays for its box only (:class:`~warpmpm.state.State`).
 
 Particles are assigned with the particle kernels' own arithmetic (``(x − origin)·(1/Δx)`` in
 the run's precision, then the floor), so the host's owner and the kernels' stencil never
@@ -126,7 +127,10 @@ class Domain:
         if int(np.prod(ranks)) != size:
             raise ValueError(f"ranks={ranks} makes {int(np.prod(ranks))} blocks, the communicator has {size} ranks: "
                              f"their product must equal the number of MPI processes (mpiexec -n)")
-        self.halo = int(model.shape.stencil) - 1
+        # a surface load acts off its particle, at the particle's face: up to half a cell
+        # further, so its stencil may start a node beyond the particle's
+        offset_loads = any(d is not None for d in getattr(model, "load_offsets", ()))
+        self.halo = int(model.shape.stencil) - 1 + int(offset_loads)
         for a in range(3):
             if ranks[a] > 1 and grid.periodic[a]:
                 raise ValueError(f"periodic axis {'xyz'[a]} cannot be split over ranks yet: "

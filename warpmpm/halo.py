@@ -60,6 +60,14 @@ class HaloExchange:
         self.sums = self.copies = 0
         self.seconds = 0.0
         self._mass_copy = None
+        # the exchanged boxes in the indices of this rank's node arrays (its box's, not the grid's)
+        lo = [a for a, _ in domain.my_box]
+
+        def local(box):
+            return None if box is None else tuple((b0 - o, b1 - o) for (b0, b1), o in zip(box, lo))
+
+        self._ghosts_of = {s: local(b) for s, b in domain.ghosts_of.items()}
+        self._shared_with = {s: local(b) for s, b in domain.shared_with.items()}
 
     def _host(self, arr) -> _HostArray:
         h = self._hosts.get(id(arr))
@@ -109,19 +117,19 @@ class HaloExchange:
         return out
 
     def sum_to_owners(self, arrays) -> None:
-        """Ghost partial sums of ``arrays`` (padded 3D grid arrays) added into their owners'
+        """Ghost partial sums of ``arrays`` (this rank's 3D node arrays) added into their owners'
         nodes; the ghosts zeroed."""
         t0 = time.perf_counter()
         dom = self.domain
-        hosts, data, received = self._exchange(arrays, dom.ghosts_of, dom.shared_with, _TAG_SUM)
+        hosts, data, received = self._exchange(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
         for s in dom.neighbours:
-            if dom.ghosts_of[s] is not None:
-                sl = self._slices(dom.ghosts_of[s])
+            if self._ghosts_of[s] is not None:
+                sl = self._slices(self._ghosts_of[s])
                 for d in data:
                     d[sl] = 0
         for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
             if s in received:
-                sl = self._slices(dom.shared_with[s])
+                sl = self._slices(self._shared_with[s])
                 for d, part in zip(data, self._unpack(received[s], data, sl)):
                     d[sl] += part
         for h, d in zip(hosts, data):
@@ -133,10 +141,10 @@ class HaloExchange:
         """The owners' values of ``arrays`` written into the ghost nodes that hold them."""
         t0 = time.perf_counter()
         dom = self.domain
-        hosts, data, received = self._exchange(arrays, dom.shared_with, dom.ghosts_of, _TAG_COPY)
+        hosts, data, received = self._exchange(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
         for s in dom.neighbours:
             if s in received:
-                sl = self._slices(dom.ghosts_of[s])
+                sl = self._slices(self._ghosts_of[s])
                 for d, part in zip(data, self._unpack(received[s], data, sl)):
                     d[sl] = part
         for h, d in zip(hosts, data):

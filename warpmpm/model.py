@@ -265,6 +265,14 @@ class Model:
                 return True
         return False
 
+    def constraints_in(self, box):
+        """(mask, velocity) of :attr:`constraints` in ``box`` ((lo, hi) per axis, padded-grid
+        node indices), C-contiguous, or None when no boundary constrains any component."""
+        if self.constraints is None:
+            return None
+        sl = tuple(slice(lo, hi) for lo, hi in box)
+        return tuple(np.ascontiguousarray(a[sl]) for a in self.constraints)
+
     def stability_risks(self) -> list[str]:
         """What is known to make this scene's runs go unstable, one message each (none: empty)."""
         cfg = self.config

@@ -132,8 +132,8 @@ class StepBuilder:
         self.particles = state.bundles["particles"][parity]
         self.grid = state.bundles["grid"]
         self.ctx = state.bundles["step"]
-        # the grid kernels' launch: the padded grid's nodes, or a rank's block and ghosts
-        self.nodes = state.bundles.get("node_dims", model.nodes)
+        # the grid kernels' launch: the node arrays' extent (the padded grid, or a rank's box)
+        self.nodes = state.dims
         # nodes lighter than this get zero velocity and acceleration (the guard of Eqs. 6, 10)
         self.m_tiny = P.scalar(model.config.mass_tolerance * state.mass_mean)
         self.ledger_on = state.ledger is not None
@@ -162,11 +162,11 @@ class StepBuilder:
         self.launches.append(Launch(self.current, name, what, call))
 
     # the boundary objects' hooks, in order, for field ``field``
-    def after_scatter(self, grid_m, grid_a, grid_b=None, field: int = 0):
+    def after_scatter(self, grid_m, grid_a, grid_b=None, field: int = 0, exchange: bool = True):
         self.field = field
         for bc in self.model.boundaries:
             bc.after_scatter(self, grid_m, grid_a, grid_b)
-        if self.exchange is not None:  # the ghosts' partial sums to their owners
+        if exchange and self.exchange is not None:  # the ghosts' partial sums to their owners
             self.exchange.after_scatter(self, grid_m, grid_a, grid_b)
 
     def after_velocity(self, grid_v, field: int = 0):
@@ -234,9 +234,12 @@ def _scatter(step: StepBuilder, with_force: bool):
         step.launch(kernel, n, [P, step.fields[f]["grid"], step.ctx], eq)
     # the loads' scatter, next, shares its force by the node masses before the folds (a decomposed
     # run sums the ranks' shares first, and the loads then read the masses with their ghosts)
-    if model.loads and step.exchange is None:
+    if model.loads:
         fld = step.fields[0]  # one field: loads with contact are refused
-        step.deferred_fold = (fld["m"], fld["v0"], fld["v1"] if with_force else None)
+        sums = (fld["m"], fld["v0"], fld["v1"] if with_force else None)
+        if step.exchange is not None:
+            step.exchange.after_scatter(step, *sums)
+        step.deferred_fold = sums
     else:
         for f, fld in enumerate(step.fields):
             step.after_scatter(fld["m"], fld["v0"], fld["v1"] if with_force else None, field=f)
@@ -372,8 +375,8 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
                                     mass, step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
-    if step.deferred_fold is not None:
-        step.after_scatter(*step.deferred_fold)
+    if step.deferred_fold is not None:  # (summed over the ranks already)
+        step.after_scatter(*step.deferred_fold, exchange=False)
         step.deferred_fold = None
     step.after_scatter(None, state.grid_fext)
 

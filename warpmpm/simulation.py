@@ -116,7 +116,7 @@ class Simulation:
         if self._setup_ranks(comm, ranks):  # one process, or rank 0, warns
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
-        self.state = State(self.model)
+        self.state = State(self.model, box=self.domain.my_box if self.domain is not None else None)
         if self.domain is not None:
             self._attach_ranks()
         self.plan = Plan(self.model, self.state)
@@ -180,8 +180,8 @@ class Simulation:
         return self.rank == 0
 
     def _attach_ranks(self):
-        """Keep this rank's particles, and give the plan the halo exchanges and the grid
-        kernels this rank's box (owned nodes and ghosts) of the grid arrays."""
+        """Keep this rank's particles and give the plan the halo exchanges (the state's grid
+        arrays hold this rank's box of owned and ghost nodes)."""
         from .halo import HaloExchange
         from .migration import ParticleExchange
 
@@ -189,20 +189,6 @@ class Simulation:
         self._halo = state.exchange = HaloExchange(dom, self.comm)
         self._particles_x = ParticleExchange(dom, self.comm, state)
         state.reduce_rows = self._particles_x.reduce_rows
-        self._particles_x.rebundle = self._box_bundles
-        self._box_bundles()
-
-    def _box_bundles(self):
-        """The grid kernels' bundle on this rank's box of the grid arrays (views)."""
-        state, sl = self.state, self.domain.box_slices()
-
-        def box(a):
-            return None if a is None else a[sl]
-
-        state.bundles["nodes"] = S.grid_nodes(self.model.precision, *(box(a) for a in (
-            state.grid_m, state.grid_v0, state.grid_v1, state.grid_vt, state.bc_mask, state.bc_vel, state.grid_fext)))
-        state.bundles["node_dims"] = tuple(hi - lo for lo, hi in self.domain.my_box)
-        state.bundles["fields"][0]["nodes"] = state.bundles["nodes"]  # one field: contact is refused here
 
     # -- the scene, as built --------------------------------------------------------------------
 

@@ -31,7 +31,9 @@ class State:
     Attributes:
         particles: the :class:`~warpmpm.particles.ParticleState`; ``parity`` which position
             buffer is current.
-        grid_m, grid_v0, grid_v1: padded 3D node arrays (mass; momentum then v⁰; force then v¹),
+        box, box_lo, dims: the padded-grid nodes the grid arrays hold ((lo, hi) per axis): all of
+            them in one process, a rank's owned and ghost nodes in a decomposed run.
+        grid_m, grid_v0, grid_v1: 3D node arrays of ``dims`` (mass; momentum then v⁰; force then v¹),
             views of ``grid_packed`` (nodes, 2) vec4 when the grid is packed; ``grid_vt``
             MUSL's re-mapped velocities (None unless the scheme re-maps).
         affine: APIC's B_p (None unless APIC); ``energy_p``: per-particle energies (None
@@ -46,8 +48,15 @@ class State:
             and ``step`` context structs.
     """
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, box=None):
         self.model = model
+        # the nodes this process holds: the whole padded grid, or in a decomposed run its rank's
+        # box of owned and ghost nodes ((lo, hi) per axis, padded-grid indices), so that the grid
+        # arrays of each rank are its share of the grid, not the whole grid
+        self.box = tuple((0, int(n)) for n in model.nodes) if box is None else tuple(
+            (int(lo), int(hi)) for lo, hi in box)
+        self.box_lo = tuple(lo for lo, _ in self.box)
+        self.dims = tuple(hi - lo for lo, hi in self.box)
         P, dev, cfg = model.precision, model.device, model.config
         self.particles = ParticleState(model.bodies, model.samples, P, dev)
         st = self.particles
@@ -55,7 +64,7 @@ class State:
         # the mean particle mass scales the tiny-node-mass guard; kept here because a
         # decomposed run's arrays hold only the rank's particles
         self.mass_mean = float(np.mean(self.mass_initial))
-        nodes = model.nodes
+        nodes = self.dims
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
         self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
         self.contact_dv0 = self.contact_flag = self.contact_impulse = self.contact_rows = None
@@ -101,8 +110,9 @@ class State:
         self.load_offsets = [None if d is None else wp.array(d, dtype=P.vec3, device=dev) for d in model.load_offsets]
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
-        if model.constraints is not None:
-            mask, vel = model.constraints
+        constraints = model.constraints_in(self.box)
+        if constraints is not None:
+            mask, vel = constraints
             self.bc_mask = wp.array(mask, dtype=wp.int32, device=dev)
             self.bc_vel = wp.array(vel, dtype=P.vec3, device=dev)
         else:
@@ -204,14 +214,14 @@ class State:
         if self.grid_packed is None:
             flat = [a.flatten() for a in (self.grid_m, self.grid_v0, self.grid_v1)]
         else:  # strided views do not flatten: flat views of the packed storage
-            flat = list(self._packed_views((int(np.prod(model.nodes)),), (32,)))
+            flat = list(self._packed_views((int(np.prod(self.dims)),), (32,)))
 
         def particles(parity):
             return S.particles_bundle(P, st.x[parity], st.v, st.mass, st.volume, st.stress, self.affine,
                                       self.energy_p, x_new=st.x[1 - parity])
 
         def view(m, v0, v1):
-            return S.grid_view(P, m, v0, v1, model.origin, model.inv_dx, model.nodes)
+            return S.grid_view(P, m, v0, v1, model.origin, model.inv_dx, model.nodes, self.box_lo, self.dims)
 
         ctx = S.step_context(P, self.status, self.dt, self.step, self.ledger_buckets, self.vmax)
         nodes = S.grid_nodes(P, self.grid_m, self.grid_v0, self.grid_v1, self.grid_vt, self.bc_mask, self.bc_vel,

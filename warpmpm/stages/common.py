@@ -20,7 +20,7 @@ __all__ = [
     "KERNEL_OPTIONS", "STATUS_OUT_OF_GRID", "STATUS_FIRST_OUT", "STATUS_NONFINITE", "STATUS_FIRST_NONFINITE",
     "STATUS_NONFINITE_STEP", "STATUS_REMOVED", "STATUS_RUNAWAY", "STATUS_FIRST_RUNAWAY", "STATUS_RUNAWAY_STEP",
     "STATUS_SIZE", "TRANSFERS", "grid_view_struct", "particles_struct", "step_struct", "stencil_helpers",
-    "finite_func", "axis_weights_func", "weight_gradient_func", "node_index", "stencil_node", "moment_func", "affine_funcs", "axis_bits",
+    "finite_func", "axis_weights_func", "weight_gradient_func", "node_index", "stencil_node", "in_box", "moment_func", "affine_funcs", "axis_bits",
     "flag_status", "particles_bundle", "grid_view", "step_context", "grid_nodes_struct", "grid_nodes",
     "fold_fields_struct", "fold_fields",
 ]
@@ -59,12 +59,17 @@ def _struct(name: str, fields: dict, doc: str):
 def grid_view_struct(prec: Precision):
     """The grid as particle kernels see it. Fields: ``m`` node masses (n_nodes,), ``v0``
     momentum then v⁰ (n_nodes, vec3), ``v1`` force then v¹ (n_nodes, vec3): flat C-order views
-    of the padded grid (:func:`node_index`), strided for the packed grid; ``origin`` the padded
+    of the node arrays (:func:`node_index`), strided for the packed grid; ``origin`` the padded
     grid's node (0, 0, 0) (length), ``inv_dx`` 1/Δx (1/length), ``nodes`` the padded node
-    counts."""
+    counts (the in-grid test), ``lo`` the padded-grid index of the arrays' node (0, 0, 0) and
+    ``dims`` their node counts: the whole padded grid (0 and ``nodes``) in one process, a rank's
+    box of owned and ghost nodes in a decomposed run (:mod:`warpmpm.decomposition`). Stencils
+    are found with the whole grid's arithmetic and shifted by the integer ``lo``, so a rank
+    and one process agree on every particle's nodes bit for bit."""
     return _struct(f"GridView_{prec.name}", {
         "m": wp.array(dtype=prec.scalar), "v0": wp.array(dtype=prec.vec3), "v1": wp.array(dtype=prec.vec3),
-        "origin": prec.vec3, "inv_dx": prec.scalar, "nodes": wp.vec3i}, grid_view_struct.__doc__)
+        "origin": prec.vec3, "inv_dx": prec.scalar, "nodes": wp.vec3i, "lo": wp.vec3i, "dims": wp.vec3i},
+        grid_view_struct.__doc__)
 
 
 @functools.cache
@@ -240,6 +245,16 @@ def stencil_node(base: int, a: int, c: int, d: int, nodes: wp.vec3i) -> int:
     return base + (a * nodes[1] + c) * nodes[2] + d
 
 
+@wp.func
+def in_box(rel: wp.vec3i, a: int, c: int, d: int, dims: wp.vec3i) -> bool:
+    """Whether stencil node (a, c, d) from base ``rel`` (relative to the node arrays' first
+    node) lies in arrays of ``dims`` nodes."""
+    i = rel[0] + a
+    j = rel[1] + c
+    k = rel[2] + d
+    return i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]
+
+
 def moment_func(prec: Precision, shape: ShapeFunction):
     """``wp.func`` giving APIC's D_p⁻¹ (diagonal, 1/length²) at grid coordinate ``xg``:
     D_aa = Σ_j S(t_j) t_j² Δx² over the axis stencil (¼Δx² for the quadratic B-spline,
@@ -299,11 +314,13 @@ def particles_bundle(prec: Precision, x, v=None, m=None, vol=None, sigma=None, a
                  energy_p=energy_p)
 
 
-def grid_view(prec: Precision, m, v0, v1, origin, inv_dx: float, nodes):
+def grid_view(prec: Precision, m, v0, v1, origin, inv_dx: float, nodes, lo=(0, 0, 0), dims=None):
     """A :func:`grid_view_struct` of flat node arrays ``m``, ``v0``, ``v1`` (None: left empty),
-    the padded grid's ``origin`` (3 numbers), 1/Δx and padded node counts."""
+    the padded grid's ``origin`` (3 numbers), 1/Δx and padded node counts; the arrays hold the
+    box of ``dims`` nodes (default ``nodes``) from padded-grid node ``lo``."""
     g = _fill(grid_view_struct(prec)(), m=m, v0=v0, v1=v1)
     g.origin, g.inv_dx, g.nodes = prec.vec3(*origin), prec.scalar(inv_dx), wp.vec3i(*nodes)
+    g.lo, g.dims = wp.vec3i(*lo), wp.vec3i(*(nodes if dims is None else dims))
     return g
 
 

@@ -106,12 +106,12 @@ def make_mass_gradient(prec: Precision, shape: ShapeFunction):
         if not stencil_inside(xg, G.nodes):
             return
         mp = P.m[p]
-        base = node_index(b, G.nodes)
+        base = node_index(b - G.lo, G.dims)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
-                    grid_add_vec3(G.v0, stencil_node(base, a, c, d, G.nodes),
+                    grid_add_vec3(G.v0, stencil_node(base, a, c, d, G.dims),
                                   mp * weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d))
 
     return mass_gradient

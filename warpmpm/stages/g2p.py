@@ -36,7 +36,7 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0b
     @wp.func
     def gather(xg: vec3, b: wp.vec3i, G: GridView, u_v: vec3, u_c: mat33):
         dx = scalar(1.0) / G.inv_dx
-        base = node_index(b, G.nodes)
+        base = node_index(b - G.lo, G.dims)
         vsum = vec3()
         dvp = vec3()
         v0bar = vec3()
@@ -49,7 +49,7 @@ def _gather_func(prec: Precision, shape: ShapeFunction, want_dvp: bool, want_v0b
             for c in range(S):
                 for d in range(S):
                     w = Wx[a] * Wy[c] * Wz[d]
-                    g = stencil_node(base, a, c, d, G.nodes)
+                    g = stencil_node(base, a, c, d, G.dims)
                     nv0 = G.v0[g]
                     nv1 = G.v1[g]
                     vsum += w * nv1
@@ -86,14 +86,14 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
     @wp.func
     def residual(xg: vec3, b: wp.vec3i, G: GridView, u_v: vec3, u_c: mat33):
         dx = scalar(1.0) / G.inv_dx
-        base = node_index(b, G.nodes)
+        base = node_index(b - G.lo, G.dims)
         res = scalar(0.0)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
                     rv = (vec3(scalar(b[0] + a), scalar(b[1] + c), scalar(b[2] + d)) - xg) * dx  # x_v − x_p
-                    du = G.v1[stencil_node(base, a, c, d, G.nodes)] - u_v - u_c * rv
+                    du = G.v1[stencil_node(base, a, c, d, G.dims)] - u_v - u_c * rv
                     res += Wx[a] * Wy[c] * Wz[d] * wp.dot(du, du)
         return res
 
@@ -151,6 +151,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                   ctx: Step):
         inv_dx = G.inv_dx
         nodes = G.nodes
+        dims = G.dims
         vp0 = P.v[p]
         B0 = mat33()
         C0 = mat33()
@@ -213,13 +214,13 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             if wp.static(track_error):
                 s2 = scalar(0.0)
                 Wx, Wy, Wz, Gx, Gy, Gz = err_weights(xg, b, inv_dx)
-                base_e = node_index(b, nodes)
+                base_e = node_index(b - G.lo, dims)
                 for a in range(S_ERR):
                     for c in range(S_ERR):
                         wxy = Wx[a] * Wy[c]
                         for d in range(S_ERR):
                             w = wxy * Wz[d]
-                            gn = stencil_node(base_e, a, c, d, nodes)
+                            gn = stencil_node(base_e, a, c, d, dims)
                             dvn = G.v1[gn] - G.v0[gn]
                             s2 += w * wp.dot(dvn, dvn)
                 iota = half * mp * (f64(s2) - f64(wp.dot(dvp, dvp)))

@@ -18,7 +18,7 @@ from ..native import ADD_F64, ADD_VEC3_F64, SEGMENT, packed_add_source, segment_
 from ..precision import Precision
 from ..shape import ShapeFunction
 from .common import (KERNEL_OPTIONS, STATUS_FIRST_OUT, STATUS_OUT_OF_GRID, axis_weights_func, grid_view_struct,
-                     moment_func, node_index, particles_struct, stencil_helpers, stencil_node, step_struct,
+                     in_box, moment_func, node_index, particles_struct, stencil_helpers, stencil_node, step_struct,
                      weight_gradient_func)
 
 __all__ = ["make_p2g", "make_p2g_force", "make_load_scatter", "make_affine_from_gradient", "packed_views", "grid_add_packed",
@@ -190,6 +190,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
         p = wp.tid()
         inv_dx = G.inv_dx
         nodes = G.nodes
+        dims = G.dims
         active = True
         xg, b = stencil_base(P.x[p], G.origin, inv_dx)
         if not stencil_inside(xg, nodes):
@@ -207,7 +208,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
         sv = mat33()
         mc = mat33()
         dx = scalar(1.0) / inv_dx
-        base = node_index(b, nodes)
+        base = node_index(b - G.lo, dims)
         if active:
             mp = P.m[p]
             mv = mp * P.v[p]
@@ -243,7 +244,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
                         s.m = w * mp
                     if wp.static(with_force):
                         s.f = sv * weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    g = stencil_node(base, a, c, d, nodes)
+                    g = stencil_node(base, a, c, d, dims)
                     to_grid = active
                     if wp.static(warp_sum):
                         s.p = segment_sum_vec3(s.p, info)
@@ -275,17 +276,18 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
         p = wp.tid()
         inv_dx = G.inv_dx
         nodes = G.nodes
+        dims = G.dims
         xg, b = stencil_base(P.x[p], G.origin, inv_dx)
         if not stencil_inside(xg, nodes):
             return
         sv = -P.vol[p] * P.sigma[p]
-        base = node_index(b, nodes)
+        base = node_index(b - G.lo, dims)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
                     grad = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    grid_add_vec3(G.v1, stencil_node(base, a, c, d, nodes), sv * grad)
+                    grid_add_vec3(G.v1, stencil_node(base, a, c, d, dims), sv * grad)
 
     return p2g_force
 
@@ -366,7 +368,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
         xg, b = stencil_base(xp, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
-        base = node_index(b, G.nodes)
+        rel = b - G.lo
+        base = node_index(rel, G.dims)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
         if wp.static(face_hat):
             # uGIMP: the face is a surface, not a particle domain; along the axes it faces, its
@@ -385,22 +388,27 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                 if d0[2] != scalar(0.0):
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
-        # point of action moves as the body deforms) would drop its share in the node update
+        # point of action moves as the body deforms) would drop its share in the node update.
+        # In a decomposed run a point of action (off its particle) may reach past the rank's box
+        # of nodes: the nodes outside count as massless (the box is widened by a layer for
+        # surface loads, so this takes a deformation of more than a cell)
         wsum = scalar(0.0)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
-                    if mass[stencil_node(base, a, c, d, G.nodes)] > m_tiny:
-                        wsum += Wx[a] * Wy[c] * Wz[d]
+                    if in_box(rel, a, c, d, G.dims):
+                        if mass[stencil_node(base, a, c, d, G.dims)] > m_tiny:
+                            wsum += Wx[a] * Wy[c] * Wz[d]
         if wsum <= scalar(0.0):
             return
         f = (scalar(factor(time[0], duration, times, values)) / wsum) * fp
         for a in range(S):
             for c in range(S):
                 for d in range(S):
-                    node = stencil_node(base, a, c, d, G.nodes)
-                    if mass[node] > m_tiny:
-                        grid_add_vec3(G.v1, node, Wx[a] * Wy[c] * Wz[d] * f)
+                    if in_box(rel, a, c, d, G.dims):
+                        node = stencil_node(base, a, c, d, G.dims)
+                        if mass[node] > m_tiny:
+                            grid_add_vec3(G.v1, node, Wx[a] * Wy[c] * Wz[d] * f)
 
     return load_scatter
 

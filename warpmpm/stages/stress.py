@@ -129,13 +129,13 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     def velocity_gradient(xg: vec3, b: wp.vec3i, G: GridView, field: wp.array(dtype=vec3)):
         # Σ_v v_v ⊗ ∇S_vp at x⁰ (the increment of Eq. 7 or 14 before the step's h)
         grad = mat33()
-        base = node_index(b, G.nodes)
+        base = node_index(b - G.lo, G.dims)
         Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
                     gw = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    grad += wp.outer(field[stencil_node(base, a, c, d, G.nodes)], gw)
+                    grad += wp.outer(field[stencil_node(base, a, c, d, G.dims)], gw)
         return grad
 
     @wp.kernel(**KERNEL_OPTIONS)
