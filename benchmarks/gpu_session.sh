@@ -12,6 +12,8 @@
 #                   materials (2^23, float32), no tests (~6 min)
 #     tests:        the CUDA tests of the core files only
 #     suite:        every CUDA test of the suite (-k cuda, ~9 min at most)
+#     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/):
+#                   agreement with one process, the halo transport chosen, staged against device (~3 min)
 set -u -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -54,6 +56,15 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
         echo "== round $round: this tree"; rows "$here" "new$round"
       done ;;
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
+    mpi) echo "== decomposed runs on CUDA"
+      python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
+      export PATH=/tmp/site/bin:$PATH
+      python3 -c 'from warpmpm.halo import cuda_aware_mpi; print("CUDA-aware MPI:", cuda_aware_mpi())'
+      cases="bar:USL:linear:200 bar:MUSL:linear:200 cube:MUSL:linear:60 translate:MUSL:quadratic:60 translate_f32:USL:quadratic:60 translate_traction:MUSL:ugimp:40"
+      (cd tests && WARPMPM_TEST_DEVICE=cuda:0 timeout 300 mpiexec -n 2 python3 mpi_scene.py compare $cases 2>&1 | tail -8) \
+        || echo "!! the decomposed CUDA runs failed or timed out (exit $?)"
+      (cd tests && WARPMPM_TEST_DEVICE=cuda:0 timeout 200 mpiexec -n 2 python3 mpi_scene.py transports translate:MUSL:quadratic:40 \
+        translate_f32:USL:quadratic:40 2>&1 | tail -3) || echo "!! the transport comparison failed (exit $?)" ;;
     suite) echo "== every CUDA test"
       timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \
         || echo "!! some CUDA tests failed or timed out (exit $?)" ;;

@@ -21,6 +21,10 @@ import numpy as np
 LOADS: list = []
 
 
+# the device of every run (the GPU session runs the same cases on CUDA, one GPU per rank)
+DEVICE = os.environ.get("WARPMPM_TEST_DEVICE", "cpu")
+
+
 def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
     LOADS.clear()
@@ -31,7 +35,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     from helpers import solver_config
     from materials import Hypoelastic
 
-    cfg = dict(precision=precision, device="cpu", energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
+    cfg = dict(precision=precision, device=DEVICE, energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
     if transfer != "FLIP":
         cfg["transfer"] = transfer
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
@@ -51,7 +55,12 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         def velocity(x):
             return np.stack([speed + 0.05 * np.sin(x[:, 1]), 0.02 * x[:, 0], 0.01 * x[:, 1]], axis=1)
 
-        body = mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=60.0, nu=0.3), density=1.0, velocity=velocity, ppc=2)
+        material = Hypoelastic(E=60.0, nu=0.3)
+        if scene == "translate_neo":  # Δt from each rank's current wave speed too (a hyperelastic material)
+            from materials import NeoHookean
+
+            material, cfg["adaptive_dt"] = NeoHookean(E=60.0, nu=0.3), True
+        body = mpm.Body(mpm.Box(lo, hi), material, density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
         return grid, [body], solver_config(**cfg, **extra)
     if scene == "periodic":  # periodic along z (not split), a roller floor, moving across x and z
@@ -81,12 +90,12 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         from warpmpm.scenes import bar_scene
 
         # bar_big: an amplitude of about a cell, so that particles cross the faces back and forth
-        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu", v0=3.0 if scene == "bar_big" else 0.1)
+        sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device=DEVICE, v0=3.0 if scene == "bar_big" else 0.1)
         return sc.grid, sc.bodies, sc.config
     if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
         from warpmpm.scenes.cube import cube_scene
 
-        sc = cube_scene(cells=4, ppc=2, scheme=scheme, device="cpu")
+        sc = cube_scene(cells=4, ppc=2, scheme=scheme, device=DEVICE)
         return sc.grid, sc.bodies, sc.config
     raise ValueError(f"unknown scene {scene!r}")
 
@@ -158,6 +167,29 @@ def main(argv):
                 out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity,
                            grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)))
                 print(json.dumps(out), flush=True)
+    elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
+        from warpmpm.decomposition import Decomposition
+
+        for case in args:
+            scene, scheme, shape, *rest = case.split(":")
+            grid, bodies, cfg = build(scene, scheme, shape, rest[0] if len(rest) == 2 else "FLIP")
+            pair = ("views", "staged")
+            if DEVICE != "cpu":  # CUDA: staged against a CUDA-aware MPI's device buffers, if it is one
+                from warpmpm.halo import cuda_aware_mpi
+
+                pair = ("staged", "device") if cuda_aware_mpi()[0] else ("staged", "auto")
+            runs = [mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=Decomposition(comm, halo=h)).run(int(rest[-1]))
+                    for h in pair]
+            got = [(r.particles(), r.ledger_totals(), r.communication) for r in runs]
+            if comm.rank == 0:
+                (a, ta, ca), (b, tb, cb) = got
+                same = all(np.array_equal(a[k], b[k]) for k in ("x", "v", "stress")) and np.array_equal(ta, tb)
+                diff = max(float(np.max(np.abs(a[k] - b[k])) / max(float(np.max(np.abs(a[k]))), 1e-300))
+                           for k in ("x", "v", "stress"))
+                print(json.dumps({"case": case, "bitwise": bool(same), "max_relative_difference": diff,
+                                  "transports": [ca["transport"], cb["transport"]],
+                                  "reason": cb["transport_reason"], "sums": [ca["halo_sums"], cb["halo_sums"]]}),
+                      flush=True)
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])
         grid, bodies, cfg = build("translate", "MUSL", "quadratic")

@@ -49,7 +49,8 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
 # load on particles that cross, with per-particle errors; float32 with the packed grid; fixed and
 # roller faces across the split axis (3-node stencils fold their ghost layers on the end ranks); a
-# traction on a face crossing the ranks (acting at the particles' faces)
+# traction on a face crossing the ranks (acting at the particles' faces); adaptive Δt from a
+# hyperelastic material's current wave speed
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
@@ -57,7 +58,7 @@ CASES = {
         "translate_traction:USL:linear:60"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60", "walls:USL:ugimp:40",
-        "translate_traction:MUSL:ugimp:40"],
+        "translate_traction:MUSL:ugimp:40", "translate_neo:MUSL:linear:40"],
     # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
     4: ["cube:MUSL:linear:60", "cube:USF:quadratic:40"],
 }
@@ -85,6 +86,46 @@ def test_decomposed_run_matches_one_process(n):
         assert sum(r["grid_nodes"]) < r["grid_nodes_ref"] * (1 + 0.5 * n), what
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+
+
+# the staged transport (what a GPU without a CUDA-aware MPI uses: slabs packed on the device,
+# through host buffers, added by a kernel) run on the CPU: the same bits as numpy views
+TRANSPORT_CASES = ["walls:USL:ugimp:40", "translate_traction:MUSL:ugimp:40", "translate_adaptive:MUSL:linear:30",
+                   "translate_f32:USL:quadratic:30"]
+
+
+@needs_mpi
+def test_staged_halo_transport_gives_the_bits_of_numpy_views():
+    rows = run_mpi(3, "transports", *TRANSPORT_CASES)
+    assert [r["case"] for r in rows] == TRANSPORT_CASES
+    for r in rows:
+        assert r["transports"] == ["views", "staged"], r
+        assert r["sums"][0] == r["sums"][1] > 0, r
+        assert r["bitwise"], f"{r['case']}: the staged transport changed the results"
+
+
+@needs_mpi
+def test_halo_transport_is_chosen_validated_and_overridable(monkeypatch):
+    import warp as wp
+    from warpmpm.decomposition import Decomposition
+    from warpmpm.halo import choose_transport, cuda_aware_mpi
+
+    ok, how = cuda_aware_mpi()
+    assert isinstance(ok, bool) and how
+    cpu = wp.get_device("cpu")
+    monkeypatch.delenv("WARPMPM_HALO", raising=False)
+    assert choose_transport(None, cpu)[0] == "views"
+    assert choose_transport("staged", cpu) == ("staged", "requested")
+    monkeypatch.setenv("WARPMPM_HALO", "staged")
+    assert choose_transport(None, cpu) == ("staged", "WARPMPM_HALO")
+    with pytest.raises(ValueError, match="needs the CPU"):
+        choose_transport("views", type("Dev", (), {"is_cpu": False})())
+    with pytest.raises(ValueError, match="CUDA buffers"):
+        choose_transport("device", cpu)
+    with pytest.raises(ValueError, match="must be one of"):
+        choose_transport("pigeon", cpu)
+    with pytest.raises(ValueError, match="Decomposition.halo"):
+        Decomposition(comm=None, halo="pigeon")
 
 
 @needs_mpi

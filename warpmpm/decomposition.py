@@ -38,10 +38,23 @@ class Decomposition:
         comm: an ``mpi4py`` communicator (``MPI.COMM_WORLD``); its size is the rank count.
         ranks: blocks along x, y, z (their product is the communicator's size), or None to
             choose them from the rank count and the bodies' extent (:func:`choose_ranks`).
+        halo: how grid slabs travel between ranks (:data:`warpmpm.halo.TRANSPORTS`):
+            ``"views"`` (CPU: numpy views), ``"staged"`` (packed on the device, through pinned
+            host buffers), ``"device"`` (packed device buffers handed to a CUDA-aware MPI) or
+            ``"auto"``; None reads the environment's ``WARPMPM_HALO``, else ``"auto"``.
+            ``sim.communication["transport"]`` says which was taken and why.
     """
 
     comm: object
     ranks: tuple[int, int, int] | None = None
+    halo: str | None = None
+
+    def __post_init__(self):
+        from .halo import TRANSPORTS
+
+        if self.halo is not None and self.halo not in TRANSPORTS:
+            raise ValueError(f"Decomposition.halo must be one of {', '.join(map(repr, TRANSPORTS))} or None, "
+                             f"got {self.halo!r}")
 
 
 def launched_world():

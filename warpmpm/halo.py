@@ -9,27 +9,101 @@ on its owner only (a node of zero mass adds nothing). After every node-velocity 
 With adaptive Δt the step's largest particle speed becomes the maximum over all ranks before
 the clock sets the next Δt.
 
-Buffers are numpy views of the grid arrays on the CPU (no copies); on CUDA each exchanged
-array is staged through host memory whole (a CUDA-aware MPI could take device pointers and
-pinned slabs would move less: not done yet). Sends and receives are non-blocking
-(``Isend``/``Irecv``) and all of one exchange are in flight together; received sums are
-added in ascending rank order, so a run is deterministic for a given decomposition.
+Transports (:data:`TRANSPORTS`), chosen at start and reported by :attr:`HaloExchange.transport`:
+
+* ``"views"`` (the CPU's): MPI reads and writes numpy views of the grid arrays, no copies;
+* ``"staged"`` (CUDA with an MPI that cannot read device memory): each slab a neighbour needs
+  is packed into a contiguous device buffer, copied to a pinned host buffer for MPI, and the
+  received slabs go back the same way and are added (or written) on the device by a kernel;
+  only the slabs travel, never a whole array;
+* ``"device"`` (a CUDA-aware MPI): the same packed device buffers handed to MPI directly.
+
+``"auto"`` takes ``"views"`` on the CPU and, on CUDA, ``"device"`` when the MPI library says it
+is CUDA-aware (:func:`cuda_aware_mpi`), else ``"staged"``. ``Decomposition(halo=...)`` or the
+environment variable ``WARPMPM_HALO`` overrides it (``"staged"`` also runs on the CPU, which is
+how the tests check it). Sends and receives are non-blocking (``Isend``/``Irecv``) and all of
+one exchange are in flight together; received sums are added in ascending rank order, so a run
+is deterministic for a given decomposition, and every transport gives the same bits.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import time
+from typing import Any
 
 import numpy as np
+import warp as wp
 
-__all__ = ["HaloExchange"]
+__all__ = ["HaloExchange", "TRANSPORTS", "cuda_aware_mpi", "choose_transport"]
 
 _TAG_SUM, _TAG_COPY = 71, 72
+TRANSPORTS = ("auto", "views", "staged", "device")
+
+
+def cuda_aware_mpi() -> tuple[bool, str]:
+    """Whether the MPI library under mpi4py takes CUDA device buffers, and how that was found:
+    Open MPI's ``MPIX_Query_cuda_support()`` or MPICH's ``MPIX_GPU_query_support`` (which
+    MPICH answers yes only when its GPU support is on, ``MPIR_CVAR_ENABLE_GPU=1``); a library
+    with neither is taken as not CUDA-aware."""
+    import ctypes
+
+    from mpi4py import MPI
+
+    try:
+        lib = ctypes.CDLL(MPI.__file__)  # its symbol lookup reaches the MPI library it links
+    except OSError as e:
+        return False, f"the MPI library could not be opened ({e})"
+    fn = getattr(lib, "MPIX_Query_cuda_support", None)
+    if fn is not None:
+        fn.restype = ctypes.c_int
+        ok = bool(fn())
+        return ok, f"MPIX_Query_cuda_support() = {int(ok)}"
+    fn = getattr(lib, "MPIX_GPU_query_support", None)
+    if fn is not None:
+        out = ctypes.c_int(0)
+        fn.argtypes = (ctypes.c_int, ctypes.POINTER(ctypes.c_int))
+        fn.restype = ctypes.c_int
+        rc = fn(0, ctypes.byref(out))  # MPIX_GPU_SUPPORT_CUDA = 0
+        ok = rc == 0 and bool(out.value)
+        return ok, f"MPIX_GPU_query_support(CUDA) = {out.value}"
+    return False, "the MPI library has no CUDA query (taken as not CUDA-aware)"
+
+
+def choose_transport(requested: str | None, device) -> tuple[str, str]:
+    """(transport, why) for ``requested`` (one of :data:`TRANSPORTS`, None: the environment's
+    ``WARPMPM_HALO``, else ``"auto"``) on ``device``."""
+    why = "requested"
+    if requested is None:
+        requested = os.environ.get("WARPMPM_HALO") or "auto"
+        why = "WARPMPM_HALO" if "WARPMPM_HALO" in os.environ else "auto"
+    if requested not in TRANSPORTS:
+        raise ValueError(f"halo transport must be one of {', '.join(map(repr, TRANSPORTS))}, got {requested!r} "
+                         f"(Decomposition(halo=...) or WARPMPM_HALO)")
+    if requested == "views" and not device.is_cpu:
+        raise ValueError("halo='views' needs the CPU device (numpy views of the grid arrays): on CUDA use "
+                         "'staged', 'device' (a CUDA-aware MPI) or 'auto'")
+    if requested == "device" and device.is_cpu:
+        raise ValueError("halo='device' hands CUDA buffers to MPI: on the CPU use 'views', 'staged' or 'auto'")
+    if requested != "auto":
+        return requested, why
+    if device.is_cpu:
+        return "views", "the CPU: numpy views"
+    ok, how = cuda_aware_mpi()
+    return ("device" if ok else "staged"), how
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def _add_slab(dst: wp.array3d(dtype=Any), src: wp.array3d(dtype=Any)):
+    """A contiguous received slab ``src`` added into the strided view ``dst`` of a grid array."""
+    i, j, k = wp.tid()
+    dst[i, j, k] = dst[i, j, k] + src[i, j, k]
 
 
 class _HostArray:
-    """A device array as numpy: a view on the CPU, a staged copy (written back) on CUDA."""
+    """A device array as numpy: a view on the CPU (no copy), a staged copy (written back by
+    :meth:`put`) on CUDA."""
 
     def __init__(self, arr):
         self.arr = arr
@@ -43,20 +117,42 @@ class _HostArray:
             self.arr.assign(data)
 
 
+class _Slab:
+    """One array's part in one box: the strided device view, its contiguous device buffer and,
+    staged, its host buffer (pinned on CUDA)."""
+
+    def __init__(self, arr, box, staged: bool):
+        self.view = arr[tuple(slice(lo, hi) for lo, hi in box)]
+        self.dev = wp.empty(self.view.shape, dtype=arr.dtype, device=arr.device)
+        self.host = None
+        if staged:
+            self.host = wp.empty(self.view.shape, dtype=arr.dtype, device="cpu", pinned=arr.device.is_cuda)
+        self.np = self.host.numpy() if staged else None
+
+    def buffer(self):
+        """What MPI reads or writes: the host buffer (numpy), or the device buffer itself."""
+        return self.np if self.np is not None else self.dev
+
+
 class HaloExchange:
-    """The grid exchanges between ``domain``'s rank and its neighbours over ``comm`` (mpi4py).
+    """The grid exchanges between ``domain``'s rank and its neighbours over ``comm`` (mpi4py),
+    through ``transport`` (:data:`TRANSPORTS`; None: ``WARPMPM_HALO`` or ``"auto"``).
 
     Attributes:
+        transport: the transport in use; ``transport_reason`` how it was chosen.
         sums, copies: exchanges done so far (each one call with all neighbours);
         seconds: host time spent in them (s).
     """
 
-    def __init__(self, domain, comm):
+    def __init__(self, domain, comm, device=None, transport: str | None = None):
         from mpi4py import MPI  # only decomposed runs need it
 
         self._mpi = MPI
         self.domain, self.comm = domain, comm
+        self.device = wp.get_device(device) if device is not None else wp.get_device("cpu")
+        self.transport, self.transport_reason = choose_transport(transport, self.device)
         self._hosts: dict[int, _HostArray] = {}
+        self._slabs: dict[tuple, _Slab] = {}
         self.sums = self.copies = 0
         self.seconds = 0.0
         self._mass_copy = None
@@ -75,16 +171,24 @@ class HaloExchange:
             h = self._hosts[id(arr)] = _HostArray(arr)
         return h
 
+    def _slab(self, arr, box) -> _Slab:
+        key = (id(arr), box)
+        s = self._slabs.get(key)
+        if s is None or s.view.ptr != arr.ptr + sum(lo * st for (lo, _), st in zip(box, arr.strides)):
+            s = self._slabs[key] = _Slab(arr, box, self.transport == "staged")
+        return s
+
     @staticmethod
     def _slices(box):
         return tuple(slice(lo, hi) for lo, hi in box)
 
-    def _exchange(self, arrays, send_boxes, recv_boxes, tag):
+    # -- the "views" transport (CPU): numpy views, no copies -----------------------------------
+
+    def _exchange_views(self, arrays, send_boxes, recv_boxes, tag):
         """Send each neighbour s the values of ``arrays`` in ``send_boxes[s]`` and receive its
-        values for ``recv_boxes[s]``; returns (host arrays, data, received buffers by rank)."""
+        values for ``recv_boxes[s]``; returns (data, received buffers by rank)."""
         MPI = self._mpi
-        hosts = [self._host(a) for a in arrays]
-        data = [h.get() for h in hosts]
+        data = [self._host(a).get() for a in arrays]
         dtype = data[0].dtype
         requests, received, outgoing = [], {}, []
         for s in self.domain.neighbours:
@@ -104,7 +208,7 @@ class HaloExchange:
             outgoing.append(buf)  # alive until the send completes
             requests.append(self.comm.Isend(buf, dest=s, tag=tag))
         MPI.Request.Waitall(requests)
-        return hosts, data, received
+        return data, received
 
     @staticmethod
     def _unpack(buf, data, sl):
@@ -116,24 +220,66 @@ class HaloExchange:
             k += n
         return out
 
+    # -- the "staged" and "device" transports: slabs packed on the device ---------------------
+
+    def _exchange_slabs(self, arrays, send_boxes, recv_boxes, tag):
+        """As :meth:`_exchange_views` with one message a neighbour and array, through packed
+        slabs; returns the received slabs by rank (their device buffers hold the data)."""
+        MPI = self._mpi
+        staged = self.transport == "staged"
+        received = {s: [self._slab(a, recv_boxes[s]) for a in arrays]
+                    for s in self.domain.neighbours if recv_boxes[s] is not None}
+        sending = {s: [self._slab(a, send_boxes[s]) for a in arrays]
+                   for s in self.domain.neighbours if send_boxes[s] is not None}
+        for slabs in sending.values():
+            for sl in slabs:
+                wp.copy(sl.dev, sl.view)
+                if staged:
+                    wp.copy(sl.host, sl.dev)
+        wp.synchronize_device(self.device)  # the packed buffers complete before MPI reads them
+        requests = []
+        for s, slabs in received.items():
+            for k, sl in enumerate(slabs):
+                requests.append(self.comm.Irecv(sl.buffer(), source=s, tag=tag * 64 + k))
+        for s, slabs in sending.items():
+            for k, sl in enumerate(slabs):
+                requests.append(self.comm.Isend(sl.buffer(), dest=s, tag=tag * 64 + k))
+        MPI.Request.Waitall(requests)
+        if staged:
+            for slabs in received.values():
+                for sl in slabs:
+                    wp.copy(sl.dev, sl.host)
+        return received
+
+    # -- the exchanges ---------------------------------------------------------------------------
+
     def sum_to_owners(self, arrays) -> None:
         """Ghost partial sums of ``arrays`` (this rank's 3D node arrays) added into their owners'
         nodes; the ghosts zeroed."""
         t0 = time.perf_counter()
         dom = self.domain
-        hosts, data, received = self._exchange(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
-        for s in dom.neighbours:
-            if self._ghosts_of[s] is not None:
-                sl = self._slices(self._ghosts_of[s])
-                for d in data:
-                    d[sl] = 0
-        for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
-            if s in received:
-                sl = self._slices(self._shared_with[s])
-                for d, part in zip(data, self._unpack(received[s], data, sl)):
-                    d[sl] += part
-        for h, d in zip(hosts, data):
-            h.put(d)
+        if self.transport == "views":
+            data, received = self._exchange_views(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
+            for s in dom.neighbours:
+                if self._ghosts_of[s] is not None:
+                    sl = self._slices(self._ghosts_of[s])
+                    for d in data:
+                        d[sl] = 0
+            for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
+                if s in received:
+                    sl = self._slices(self._shared_with[s])
+                    for d, part in zip(data, self._unpack(received[s], data, sl)):
+                        d[sl] += part
+        else:
+            received = self._exchange_slabs(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
+            for s in dom.neighbours:
+                if self._ghosts_of[s] is not None:
+                    for a in arrays:
+                        self._slab(a, self._ghosts_of[s]).view.zero_()
+            for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
+                for sl in received.get(s, ()):
+                    wp.launch(_add_slab, sl.dev.shape, [sl.view, sl.dev], device=self.device)
+            wp.synchronize_device(self.device)
         self.sums += 1
         self.seconds += time.perf_counter() - t0
 
@@ -141,23 +287,29 @@ class HaloExchange:
         """The owners' values of ``arrays`` written into the ghost nodes that hold them."""
         t0 = time.perf_counter()
         dom = self.domain
-        hosts, data, received = self._exchange(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
-        for s in dom.neighbours:
-            if s in received:
-                sl = self._slices(self._ghosts_of[s])
-                for d, part in zip(data, self._unpack(received[s], data, sl)):
-                    d[sl] = part
-        for h, d in zip(hosts, data):
-            h.put(d)
+        if self.transport == "views":
+            data, received = self._exchange_views(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
+            for s in dom.neighbours:
+                if s in received:
+                    sl = self._slices(self._ghosts_of[s])
+                    for d, part in zip(data, self._unpack(received[s], data, sl)):
+                        d[sl] = part
+        else:
+            received = self._exchange_slabs(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
+            for s in dom.neighbours:
+                for sl in received.get(s, ()):
+                    wp.copy(sl.view, sl.dev)
+            wp.synchronize_device(self.device)
         self.copies += 1
         self.seconds += time.perf_counter() - t0
 
     def max_to_all(self, arr) -> None:
-        """``arr`` (a device array of one value) set to its maximum over all ranks."""
-        h = self._host(arr)
-        d = h.get()
-        d[...] = self.comm.allreduce(float(d[0]), op=self._mpi.MAX)
-        h.put(d)
+        """Each entry of ``arr`` (a small device array: the step's largest particle speed and
+        largest current wave speed) set to its maximum over all ranks."""
+        mine = arr.numpy().astype(np.float64)
+        out = np.empty_like(mine)
+        self.comm.Allreduce(mine, out, op=self._mpi.MAX)
+        arr.assign(out.astype(mine.dtype if arr.dtype is wp.float64 else np.float32))
 
     # -- the plan's hooks (:class:`~warpmpm.plan.StepBuilder`) ---------------------------------
 
@@ -174,17 +326,12 @@ class HaloExchange:
         """A copy of the node masses ``grid_m`` whose ghosts hold their owners' sums, refreshed by
         a host call recorded now; returns its flat view. For kernels that read node masses
         after a scatter's halo sum zeroed the ghosts' (the loads' weights)."""
-        import warp as wp
-
         if self._mass_copy is None:
             self._mass_copy = wp.zeros(grid_m.shape, dtype=grid_m.dtype, device=grid_m.device)
         copy = self._mass_copy
 
         def refresh():
-            h = self._host(copy)
-            data = h.get()
-            data[...] = self._host(grid_m).get()
-            h.put(data)
+            wp.copy(copy, grid_m)
             self.copy_to_ghosts([copy])
 
         step.host(refresh, "halo_copy", "node masses with their ghosts, for the loads' weights (MPI)")

@@ -139,8 +139,9 @@ class Simulation:
             return True
         from .decomposition import Decomposition, Domain
 
+        self._halo_transport = None
         if isinstance(comm, Decomposition):
-            comm, ranks = comm.comm, (comm.ranks if ranks is None else ranks)
+            comm, ranks, self._halo_transport = comm.comm, (comm.ranks if ranks is None else ranks), comm.halo
         if comm is None:
             raise ValueError("Simulation(ranks=...) needs comm=, an mpi4py communicator (MPI.COMM_WORLD)")
         try:
@@ -165,11 +166,6 @@ class Simulation:
         if cfg.scatter == "warp":
             raise ValueError("scatter='warp' needs sorted particles, which a decomposed run does not keep: "
                              "leave it None")
-        if cfg.packed_grid and model.device.is_cuda:
-            raise ValueError("packed_grid=True is not available in a decomposed run on CUDA (its halo exchanges "
-                             "stage whole arrays): leave it None")
-        # the packed grid's strided views go to MPI as numpy views on the CPU; on CUDA, separate arrays
-        model.packed = model.packed and not model.device.is_cuda
         model.sort_interval, model.scatter = 0, "atomic"
         self.domain = Domain(model, comm.Get_size(), comm.Get_rank(), ranks)
         self.comm = comm.Dup()  # the run's own messages never meet the caller's
@@ -186,7 +182,7 @@ class Simulation:
         from .migration import ParticleExchange
 
         state, dom = self.state, self.domain
-        self._halo = state.exchange = HaloExchange(dom, self.comm)
+        self._halo = state.exchange = HaloExchange(dom, self.comm, self.model.device, self._halo_transport)
         self._particles_x = ParticleExchange(dom, self.comm, state)
         state.reduce_rows = self._particles_x.reduce_rows
 
@@ -206,12 +202,14 @@ class Simulation:
 
     @property
     def communication(self) -> dict:
-        """This rank's host time in halo exchanges and in migration (s), the exchanges made and
-        the particles it sent to other ranks so far (zeros in one process)."""
+        """This rank's host time in halo exchanges and in migration (s), the exchanges made, the
+        particles it sent to other ranks so far (zeros in one process), and the halo transport
+        with how it was chosen (:mod:`warpmpm.halo`; None in one process)."""
         h, px = self._halo, self._particles_x
         return {"halo_seconds": h.seconds if h else 0.0, "halo_sums": h.sums if h else 0,
                 "halo_copies": h.copies if h else 0, "migration_seconds": px.seconds if px else 0.0,
-                "migrated": px.migrated if px else 0}
+                "migrated": px.migrated if px else 0, "transport": h.transport if h else None,
+                "transport_reason": h.transport_reason if h else None}
 
     @property
     def n_particles(self) -> int:
