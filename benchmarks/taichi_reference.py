@@ -1,4 +1,4 @@
-"""The standard scene's step written in Taichi, as the yardstick issue 7 names for the CPU.
+"""The standard scene's step written in Taichi: the yardstick for the CPU step.
 
     pip install taichi && python3 benchmarks/taichi_reference.py [--log2n 18] [--threads 1]
 

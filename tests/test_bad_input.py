@@ -1,5 +1,5 @@
 """Bad input raises an exception of a clear type whose message names the offending parameter
-and says what is allowed (issue 8). Complements tests/test_errors.py (not repeated here).
+and says what is allowed. Complements tests/test_errors.py (not repeated here).
 
 Each case gives the exception type and two patterns the message must contain: the
 parameter's name and what is allowed.

@@ -1,4 +1,4 @@
-"""Core solver (issue 2): conservation, the paper's single point and mode-1 bar."""
+"""Core solver: conservation, the paper's single point and mode-1 bar."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Energy ledger (issue 3): the paper's identities hold step by step, signs, tangent forms, O(Δt)."""
+"""Energy ledger: the paper's identities hold step by step, signs, tangent forms, O(Δt)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""A scene compiles and allocates only what it uses (issue 7: model only what a scene needs)."""
+"""A scene compiles and allocates only what it uses (model only what a scene needs)."""
 
 
 import warpmpm as mpm

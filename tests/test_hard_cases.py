@@ -1,4 +1,4 @@
-"""Hard cases for stability (issue 8): cell crossing, large rotation, impact, stiffness contrast,
+"""Hard cases for stability: cell crossing, large rotation, impact, stiffness contrast,
 long runs. Cheap versions here; the full studies (with their tables) are in studies/.
 
 Runs go in chunks (``check_interval``) so that a blow-up is stopped within a bounded number

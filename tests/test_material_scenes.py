@@ -1,4 +1,4 @@
-"""Materials in simulations (issue 4): vibrating bars that yield or relax, the energy ledger
+"""Materials in simulations: vibrating bars that yield or relax, the energy ledger
 closing with the dissipation, the hypoelastic limits, and scenes of several bodies made of
 different materials (one specialised stress kernel per body)."""
 

@@ -1,4 +1,4 @@
-"""Materials at a single point (issue 4): closed-form stress paths, tangents L against
+"""Materials at a single point: closed-form stress paths, tangents L against
 central finite differences, objectivity of the Jaumann rate, dissipation signs, and
 parameter checks. Every update runs through :class:`materials.driver.PointDriver`, a kernel
 that calls ``update(params, σ, Δε, ΔW, Δt, q, row)`` exactly as the solver does."""

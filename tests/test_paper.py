@@ -1,4 +1,4 @@
-"""The paper's Sec. 4 claims (issue 5), in 3D and float64, and the examples as smoke tests.
+"""The paper's Sec. 4 claims, in 3D and float64, and the examples as smoke tests.
 
 Every run is the paper's set-up (bar: L = 25, Δx = 1, 2 points per cell per axis, E = 100,
 ρ = 1, v₀ = 0.1, Δt = 0.1Δx/c; single point: m = V = 1, E = 4π², L = 1, x₀ = 0.5,

@@ -1,4 +1,4 @@
-"""Shape functions (issue 9): partition of unity, consistent gradients and linear reproduction
+"""Shape functions: partition of unity, consistent gradients and linear reproduction
 everywhere in the grid, next to free, roller and fixed faces (ghost layers, method of images)."""
 
 import numpy as np

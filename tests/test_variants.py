@@ -1,4 +1,4 @@
-"""Beyond the paper (issue 9): USAVG, uGIMP and quadratic B-splines, PIC/FLIP blends and APIC —
+"""Beyond the paper: USAVG, uGIMP and quadratic B-splines, PIC/FLIP blends and APIC —
 conservation for every combination, the hard cell-crossing case, the bar with wide stencils."""
 
 import numpy as np
