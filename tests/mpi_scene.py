@@ -19,11 +19,13 @@ import warnings
 import numpy as np
 
 LOADS: list = []
+SPLIT: list = []  # the one axis a scene asks to split (0, 1, 2); empty: blocks chosen automatically
 
 
 def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
     LOADS.clear()
+    SPLIT.clear()
     precision = "float64"
     if scene.endswith("_f32"):  # float32 with the packed grid (its default)
         scene, precision = scene[:-4], "float32"
@@ -75,6 +77,19 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         # bar_big: an amplitude of about a cell, so that particles cross the faces back and forth
         sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device="cpu", v0=3.0 if scene == "bar_big" else 0.1)
         return sc.grid, sc.bodies, sc.config
+    if scene.startswith("cantilever"):  # the gallery's cantilever: clamped on the grid's x- face, bending in y
+        from helpers import solver_config as with_fields
+        from warpmpm.scenes.cantilever import cantilever_scene
+
+        # 12 cells along the beam, 2 across; its first bending mode plus gravity, so that it sags
+        # while it vibrates. cantilever: blocks across the beam (the clamped face on rank 0 only);
+        # cantilever_y: blocks along y, so that every rank holds part of the clamped face and the
+        # beam's particles cross the cuts as it bends (a tip amplitude of 0.6 cells)
+        if scene == "cantilever_y":
+            SPLIT.append(1)
+        sc = cantilever_scene(cells=2, ppc=2, slenderness=6.0, tip_amplitude=0.03 if scene == "cantilever_y" else 0.01,
+                              scheme=scheme, device="cpu")
+        return sc.grid, sc.bodies, with_fields(sc.config, gravity=(0.0, -9.81, 0.0), shape_function=shape)
     if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
         from warpmpm.scenes.cube import cube_scene
 
@@ -140,7 +155,8 @@ def main(argv):
             transfer = rest[0] if len(rest) == 2 else "FLIP"
             steps = int(rest[-1])
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
-            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
+            ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm, ranks=ranks).run(steps)
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None

@@ -45,14 +45,17 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # scene:scheme:shape[:transfer]:steps (tests/mpi_scene.py): the block crossing every rank under
 # gravity with a roller face; two bodies crossing in opposite ways (one plastic, with internal
 # variables); the paper's bar in mode 5 (fixed face, 200 steps; bar_big: vibrating across the
-# ranks' faces, an amplitude of a cell); the free cube (spinning, every
-# axis); particles removed on leaving the grid; adaptive Δt; a periodic axis (not split); a point
-# load on particles that cross, with per-particle errors; float32 with the packed grid
+# ranks' faces, an amplitude of a cell); the gallery's cantilever (clamped on the x- face, bending
+# under gravity: cut across the beam, and cut along y so that every rank holds part of the clamped
+# face and particles cross the cuts); the free cube (spinning, every axis); particles removed on
+# leaving the grid; adaptive Δt; a periodic axis (not split); a point load on particles that
+# cross, with per-particle errors; float32 with the packed grid
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
-        "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
-        "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
-    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
+        "cantilever:USL:linear:200", "cantilever_y:MUSL:linear:200", "cube:MUSL:linear:60",
+        "exit_remove:MUSL:linear:15", "periodic:USF:linear:60", "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60"],
+    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300",
+        "cantilever:MUSL:quadratic:200", "cantilever_y:USF:ugimp:200", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60"],
     # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
     4: ["cube:MUSL:linear:60", "cube:USF:quadratic:40"],
@@ -76,7 +79,7 @@ def test_decomposed_run_matches_one_process(n):
         if n == 4:
             assert sorted(r["ranks"]) == [1, 2, 2], what
             assert max(r["capacity"]) < r["n_ref"], f"{what}: a rank holds arrays for the whole scene"
-        if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
+        if r["case"].startswith(("translate", "pair", "periodic", "bar_big", "cantilever_y")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
