@@ -96,3 +96,30 @@ def test_sass_counts_parses_a_listing_and_counts_the_scatter_ops(tmp_path):
     text = run("sass_counts.py", "--variants", "atomic", "atomic-packed", tmp_path=tmp_path)
     plain, packed = (line.split() for line in text.splitlines()[-2:])
     assert packed[0] == "atomic-packed" and int(plain[5]) - int(packed[5]) == 40
+
+
+def test_scaling_driver_launches_each_rank_count_and_prints_one_table(tmp_path):
+    import importlib.util
+    import shutil
+
+    import pytest
+
+    if importlib.util.find_spec("mpi4py") is None or shutil.which("mpiexec") is None:
+        pytest.skip("mpi4py or mpiexec missing: pip install 'warpmpm[mpi]' (mpi4py, mpich)")
+    path, md = tmp_path / "s.json", tmp_path / "s.md"
+    # the driver bounds each launch (--timeout) so that a hung rank fails instead of blocking
+    text = run("scaling.py", "--ranks", "2", "--mode", "both", "--log2n", "12", "--log2n-per-rank", "11", "--steps",
+               "2", "--repeats", "1", "--timeout", "300", "--json", str(path), "--markdown", str(md), tmp_path=tmp_path)
+    rows = json.loads(path.read_text())["rows"]
+    assert [(r["mode"], r["ranks"]) for r in rows] == [("strong", 1), ("strong", 2), ("weak", 1), ("weak", 2)]
+    strong1, strong2, weak1, weak2 = rows
+    assert strong1["particles"] == strong2["particles"] == 4096 and strong2["blocks"] == [2, 1, 1]
+    assert weak2["particles"] == 2 * weak1["particles"] and weak2["particles_per_rank"] == weak1["particles"]
+    for r in rows:
+        assert r["particle_updates_per_s"] > 0 and r["steps"] == 2 and r["rss_mib_max_rank"] > 0
+        assert abs(r["efficiency"] - r["speedup"] / r["ranks"]) < 1e-12
+    assert strong1["speedup"] == weak1["speedup"] == 1.0 and strong1["halo_share"] == 0.0
+    assert strong2["halo_share"] > 0 and 0 <= strong2["migration_share"] < 1
+    lines = text.rstrip().splitlines()
+    assert lines[-5].split()[:3] == ["mode", "ranks", "blocks"]  # the table is printed last
+    assert md.read_text().count("\n| strong |") == 2
