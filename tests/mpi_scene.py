@@ -5,6 +5,7 @@ JSON line per case with the largest differences. Modes:
 * ``compare CASE...``: CASE is ``scene:scheme:shape[:transfer]:steps`` (scenes below);
 * ``write PATH STEPS`` / ``resume PATH STEPS TOTAL``: a checkpoint written after STEPS steps,
   and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
+* ``pieces DIR`` / ``fields DIR``: each rank writes its ParaView piece (with the output fields);
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
   rank prints the error it stopped with.
 """
@@ -210,6 +211,28 @@ def main(argv):
                               "ids": all(np.array_equal(np.sort(f[0]), np.arange(len(x["x"]))) for f in frames),
                               "x": float(np.max(np.abs(pts[order] - x["x"]))), "ranks": [f[1] for f in frames],
                               "pvd": os.path.exists(os.path.join(args[0], "block.pvd"))}), flush=True)
+    elif mode == "fields":  # the pieces' output fields, each rank's own, against the gathered frames
+        from warpmpm.io import Recorder, read_pvd
+        from warpmpm.pieces import PieceWriter
+
+        grid, bodies, cfg = build("pair", "MUSL", "linear")  # two bodies, one with internal variables
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        sim.gather_root = None
+        rec = Recorder(sim, every=20)
+        names = rec.frames[-1].available()
+        writer = PieceWriter(sim, args[0], "pair", fields=names)
+        writer.write()
+        rec.run(60, lambda s, frame: writer.write())
+        if comm.rank == 0:
+            worst, counts = 0.0, []
+            for (_, cloud), frame in zip(read_pvd(os.path.join(args[0], "pair.pvd")), rec.frames, strict=True):
+                ids = np.asarray(cloud.point_data["id"])
+                counts.append(np.array_equal(np.sort(ids), np.arange(frame.n)))
+                order = np.argsort(ids)
+                for k in names:
+                    worst = max(worst, float(np.max(np.abs(np.asarray(cloud.point_data[k])[order] - frame.field(k)))))
+            print(json.dumps({"frames": len(counts), "once": all(counts), "worst": worst,
+                              "internal": sum(k.startswith("internal:") for k in names)}), flush=True)
     elif mode == "refuse":  # what a decomposed run refuses, with the same message on every rank
         from warpmpm.damping import LocalDamping
 

@@ -116,6 +116,13 @@ def test_each_rank_writes_its_piece_and_the_index_reads_as_the_whole_run(tmp_pat
 
 
 @needs_mpi
+def test_each_rank_computes_the_output_fields_of_its_piece(tmp_path):
+    (row,) = run_mpi(3, "fields", str(tmp_path))
+    # every field of the gathered frames, internal variables included, from the ranks' own particles
+    assert row["frames"] == 4 and row["once"] and row["internal"] > 0 and row["worst"] == 0.0, row
+
+
+@needs_mpi
 def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
     (row,) = run_mpi(2, "refuse")
     first, second = row["messages"]
@@ -175,8 +182,8 @@ def test_decomposition_is_validated():
 @needs_mpi
 def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--no-pictures",
-            "--no-progress"]
+    args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--frames", "4",
+            "--no-pictures", "--no-progress"]
     done = subprocess.run([MPIEXEC, "-n", "2", sys.executable, *args, "--out", str(tmp_path / "two")],
                           capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -189,3 +196,24 @@ def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
     assert two["particles"] == one["particles"] == 128
     for key in ("period", "energy_relative_error", "energy_ratio", "time"):
         assert abs(two[key] - one[key]) <= TOL * max(abs(one[key]), 1.0), (key, two[key], one[key])
+
+    # the ParaView files: one piece a rank a frame, written by that rank, nothing gathered; the
+    # .pvd lists every frame, and each frame holds every particle exactly once, as one process has it
+    from warpmpm.io import read_pvd
+
+    folder = tmp_path / "two" / "bar" / "bar"
+    steps = [0, 50, 100, 150, 200]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        [f"bar_{k:07d}.pvtp" for k in steps] + [f"bar_{k:07d}_{r}.vtp" for k in steps for r in (0, 1)])
+    pieces, gathered = (read_pvd(tmp_path / k / "bar" / "bar.pvd") for k in ("two", "one"))
+    assert [t for t, _ in pieces] == [t for t, _ in gathered] and len(pieces) == len(steps)
+    for (t, cloud), (_, ref) in zip(pieces, gathered):
+        ids = np.asarray(cloud.point_data["id"])
+        assert np.array_equal(np.sort(ids), np.arange(128)), f"t = {t}: not every particle exactly once"
+        assert set(np.asarray(cloud.point_data["rank"]).tolist()) == {0, 1}, t
+        order = np.argsort(ids)
+        scale = np.max(np.abs(ref.points))
+        assert np.max(np.abs(np.asarray(cloud.points)[order] - ref.points)) <= TOL * scale, t
+        for name in ("velocity", "stress", "displacement", "von_mises", "body"):
+            got, want = np.asarray(cloud.point_data[name])[order], np.asarray(ref.point_data[name])
+            assert np.max(np.abs(got - want)) <= TOL * max(np.max(np.abs(want)), 1e-300), (t, name)

@@ -5,7 +5,9 @@
 
 * ``NAME.png``: a still of the frame where the shown field peaks; ``NAME.gif`` (and
   ``NAME.mp4`` when an ffmpeg writer is installed): the animation of all frames;
-* ``NAME.pvd`` + ``NAME/NAME_NNNN.vtp``: the frames for ParaView;
+* ``NAME.pvd`` + ``NAME/NAME_NNNN.vtp``: the frames for ParaView (under ``mpiexec -n N``:
+  ``NAME/NAME_<step>_<rank>.vtp``, one piece a rank a frame, each written by its rank, and
+  ``NAME/NAME_<step>.pvtp``, which makes a frame's pieces one dataset; see :mod:`warpmpm.pieces`);
 * ``ledger.csv``: the energy ledger per step; ``energy.png``: its plot; ``signal.png``: the
   example's own plot (centre-of-mass velocity against theory, momenta...);
 * ``summary.json``: the example's numbers (frequencies and errors, drifts, decay) and the
@@ -700,7 +702,8 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
     from .decomposition import launched_world
 
     # under mpiexec -n N the run is split over the ranks; every rank does all the rest alike
-    # (the reads gather on every rank), and only rank 0 logs and writes into --out
+    # (the reads gather on every rank), and only rank 0 logs and writes into --out, except for
+    # the ParaView files: each rank writes its own particles there
     comm = launched_world()
     if comm is None:
         return _run_example(example, args, log, comm)
@@ -756,6 +759,16 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     rec = Recorder(sim, every=every, units=setup.units)
     view = _view(setup, args)
     _check_view(view, rec.frames[-1])
+    pieces = None
+    if comm is not None and not args.no_vtk:
+        # decomposed: every rank writes its own particles as one piece a frame into rank 0's
+        # folder (one file system), rank 0 the .pvtp of each frame and the .pvd; nothing is
+        # gathered for the files. The fields are those the one-process .vtp files carry.
+        from .pieces import PieceWriter
+
+        pieces = PieceWriter(sim, comm.bcast(os.path.abspath(directory), root=0), example.name, fields=rec.frames[-1].available(),
+                             units=setup.units)
+        pieces.write()
 
     log(f"warpmpm: {setup.headline or example.summary}")
     dt_unit = f" {setup.units.time}" if setup.units.time not in ("", "-") else ""
@@ -767,6 +780,8 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     bar = _progress_bar(steps, args.progress)
 
     def progress(s, frame):
+        if pieces is not None:  # the frame the Recorder has just taken, in pieces
+            pieces.write()
         # the energy balance reads the ledger over all ranks: every rank reads it when one shows it
         error = energy_balance(s, frame)["relative_error"] if bar is not None or comm is not None else None
         if bar is not None:
@@ -792,7 +807,9 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     numbers.update(reproduction_record(example, args, setup.config, sim))
     numbers = json_ready(numbers)
     files = []
-    if not args.no_vtk:
+    if pieces is not None:
+        files.append(os.path.join(directory, example.name + ".pvd"))
+    elif not args.no_vtk:
         files.append(rec.write_pvd(directory, example.name))
     csv = os.path.join(directory, "ledger.csv")
     sim.ledger.to_csv(csv)

@@ -312,15 +312,31 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
 
 
 def read_pvd(path) -> list[tuple[float, object]]:
-    """The (time, ``pyvista.PolyData``) pairs of a ``.pvd`` collection written by :func:`write_pvd`."""
+    """The (time, ``pyvista.PolyData``) pairs of a ``.pvd`` collection written by :func:`write_pvd`
+    or by :class:`warpmpm.pieces.PieceWriter` (whose steps are ``.pvtp`` indexes of one piece a
+    rank: each is read as one dataset, the pieces' points one after the other)."""
     import pyvista as pv
 
     path = os.fspath(path)
     base = os.path.dirname(os.path.abspath(path))
     out = []
     for ds in ET.parse(path).getroot().iter("DataSet"):
-        out.append((float(ds.get("timestep")), pv.read(os.path.join(base, ds.get("file")))))
+        file = os.path.join(base, ds.get("file"))
+        out.append((float(ds.get("timestep")), _read_pvtp(file) if file.endswith(".pvtp") else pv.read(file)))
     return out
+
+
+def _read_pvtp(path: str):
+    """A ``.pvtp`` index and its pieces as one ``pyvista.PolyData`` (pyvista reads no ``.pvtp``)."""
+    import pyvista as pv
+    import vtk
+
+    if not os.path.exists(path):
+        raise FileNotFoundError(path)
+    reader = vtk.vtkXMLPPolyDataReader()
+    reader.SetFileName(path)
+    reader.Update()
+    return pv.wrap(reader.GetOutput())
 
 
 # -- energy plots -------------------------------------------------------------------------------

@@ -291,6 +291,15 @@ class ParticleExchange:
         out = {name: self._host(arr).get()[:n].copy() for name, arr in self._fields()}
         return out
 
+    def local_internal(self, body: int) -> np.ndarray:
+        """A copy of this rank's internal variables of ``body``, (its count here, n_internal),
+        in this rank's order (the body's slice of :attr:`gid`)."""
+        st = self.state.particles
+        q = st.internal[body]
+        if not q.size:
+            return q.numpy().copy()
+        return self._host(q).get()[:st.ranges[body][1]].copy()
+
     def gather_internal(self, body: int, root: int | None = 0):
         """Internal variables of ``body`` over all ranks, (n_body, n_internal), on ``root``."""
         st = self.state.particles

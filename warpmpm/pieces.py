@@ -5,8 +5,10 @@ and a ``.pvd`` lists the steps in time (ParaView opens the ``.pvd`` as one time 
 Files, under ``directory``: ``name/name_<step>_<rank>.vtp`` (a piece), ``name/name_<step>.pvtp``
 and ``name.pvd``. Point data (float64): ``velocity`` (length/time), ``stress`` (the Cauchy
 stress, 9 components, stress units), ``mass``, ``volume``; ``id`` (int64) the particle's global
-index and ``rank`` (int32) the rank that wrote it. In one process the same files come out with
-one piece a step.
+index, ``body`` (int32) its body and ``rank`` (int32) the rank that wrote it; with ``fields``,
+the named output fields of :mod:`warpmpm.fields` too (``von_mises``, ``displacement``, ...),
+each rank computing them on its own particles. In one process the same files come out with one
+piece a step. :func:`warpmpm.io.read_pvd` reads the ``.pvd`` back, a step as one dataset.
 """
 
 from __future__ import annotations
@@ -26,12 +28,21 @@ class PieceWriter:
 
     ``write()`` is a collective in a decomposed run (every rank calls it at the same step);
     it returns the step's ``.pvtp`` path (on every rank). ``paths`` (time, pvtp path) so far.
+
+    ``fields``: names of output fields (:data:`warpmpm.fields.FIELDS`, ``internal:NAME``) to add
+    to every piece, in the scene's ``units`` (labels only). Fields that refer to the start
+    (``displacement``, ``volume_ratio``) use the bodies' initial particles, re-sampled here on
+    every rank (three positions and a volume a particle of the scene). The names must be the same
+    on every rank, so that the pieces of a step carry the same arrays.
     """
 
-    def __init__(self, sim, directory, name: str = "particles"):
+    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None):
         self.sim, self.name = sim, name
         self.directory = os.fspath(directory)
         self.folder = os.path.join(self.directory, name)
+        self.fields = list(fields or ())
+        self.units = units
+        self._initial = None
         if sim.rank == 0:
             os.makedirs(self.folder, exist_ok=True)
         if sim.comm is not None:
@@ -44,16 +55,53 @@ class PieceWriter:
         if px is not None:
             f = px.local_fields()
             ids = px.gid
+            ranges = sim.state.particles.ranges  # this rank's particles, body by body
         else:
             p = sim.particles()
             f = {k: p[k] for k in ("x", "v", "stress", "mass", "volume")}
             ids = np.arange(len(p["x"]), dtype=np.int64)
+            ranges = sim.body_ranges
         n = len(ids)
-        return {"points": f["x"].astype(np.float64).reshape(n, 3),
-                "velocity": f["v"].astype(np.float64).reshape(n, 3),
-                "stress": f["stress"].astype(np.float64).reshape(n, 9),
-                "mass": f["mass"].astype(np.float64), "volume": f["volume"].astype(np.float64),
-                "id": ids.astype(np.int64), "rank": np.full(n, sim.rank, dtype=np.int32)}
+        body = np.concatenate([np.full(c, b, dtype=np.int32) for b, (_, c) in enumerate(ranges)] or
+                              [np.zeros(0, dtype=np.int32)])[:n]
+        out = {"points": f["x"].astype(np.float64).reshape(n, 3),
+               "velocity": f["v"].astype(np.float64).reshape(n, 3),
+               "stress": f["stress"].astype(np.float64).reshape(n, 9),
+               "mass": f["mass"].astype(np.float64), "volume": f["volume"].astype(np.float64),
+               "id": ids.astype(np.int64), "body": body, "rank": np.full(n, sim.rank, dtype=np.int32)}
+        if self.fields:
+            frame = self._frame(f, ids, body, ranges)
+            for key in self.fields:
+                out[key] = frame.field(key)
+        return out
+
+    def _frame(self, f: dict, ids: np.ndarray, body: np.ndarray, ranges):
+        """A :class:`~warpmpm.io.Frame` of this rank's particles, for the output fields."""
+        from .fields import SI
+        from .io import BodyInfo, Frame, _Shared
+
+        sim = self.sim
+        px = sim._particles_x
+        if self._initial is None:
+            samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
+            self._initial = (np.concatenate([s["x"] for s in samples]), np.concatenate([s["volume"] for s in samples]))
+        x0, vol0 = self._initial
+        n = len(ids)
+        bodies = [BodyInfo(b.name, b.material, b.density, slice(start, start + count),
+                           tuple(getattr(b.material, "internal_names", ()) or ()))
+                  for b, (start, count) in zip(sim.bodies, ranges)]
+        shared = _Shared(mass=f["mass"].astype(np.float64), body=body, x_initial=x0[ids], volume_initial=vol0[ids],
+                         bodies=bodies, bounds=(np.asarray(sim.grid.lower, float), np.asarray(sim.grid.upper, float)),
+                         units=self.units or SI,
+                         faces={k: (bc if isinstance(bc, str) else bc.kind) for k, bc in sim.grid.boundaries.items()})
+        internal = [px.local_internal(b) if px is not None else sim.internal(b) for b in range(len(sim.bodies))]
+        error = None
+        if sim.config.particle_error:
+            error = (f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64) if px is not None
+                     else sim.particle_energy_error())
+        return Frame(step=sim.steps, time=sim.time, x=f["x"].reshape(n, 3), v=f["v"].reshape(n, 3),
+                     volume=f["volume"], stress=f["stress"].reshape(n, 3, 3), internal=internal, shared=shared,
+                     energy_error=error)
 
     def write(self) -> str:
         """Write this step's pieces and (rank 0) its ``.pvtp`` and the ``.pvd`` so far."""
@@ -90,17 +138,16 @@ def _write_vtp(path: str, data: dict) -> None:
     """One piece: the points as vertices and their point arrays (an empty piece keeps every
     array, with no values, so that the index's arrays are in every piece)."""
     import vtk
-    from vtk.util.numpy_support import numpy_to_vtk
+    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
 
     n = len(data["points"])
     poly = vtk.vtkPolyData()
     points = vtk.vtkPoints()
     points.SetData(numpy_to_vtk(np.ascontiguousarray(data["points"]), deep=True))
     poly.SetPoints(points)
-    verts = vtk.vtkCellArray()
-    for i in range(n):
-        verts.InsertNextCell(1)
-        verts.InsertCellPoint(i)
+    verts = vtk.vtkCellArray()  # one vertex a point: offsets 0..n, connectivity 0..n-1
+    verts.SetData(numpy_to_vtkIdTypeArray(np.arange(n + 1, dtype=np.int64), deep=True),
+                  numpy_to_vtkIdTypeArray(np.arange(n, dtype=np.int64), deep=True))
     poly.SetVerts(verts)
     for key, value in data.items():
         if key == "points":
