@@ -10,7 +10,10 @@ as :func:`throughput.block_scene`: a free hypoelastic block in a slow breathing 
 * ``weak``: ``2^--log2n-per-rank`` particles a rank (default 2^18: 32³ cells), a block N
   times as long along x as it is wide, so that each of the N blocks (cut across x) is the
   one-rank cube and every cut has the same area; efficiency rate(N) / (N rate(1)), which is
-  the one-rank step time over the N-rank step time.
+  the one-rank step time over the N-rank step time. The grid is cut evenly, its 2 cells of
+  margin at either end included, so with more than 2 ranks the end blocks hold about 1/k
+  fewer particles and the inner ones 1/k more (k = 32 cells); ``particles_max_rank`` in the
+  JSON is the busiest rank's count.
 
 Timing is after warm-up (kernels built, 4 steps run), between barriers: the faster of
 ``--repeats`` windows of ``--steps`` steps. ``halo`` and ``migration`` are the mean over the
@@ -124,9 +127,10 @@ def measure(mode: str, a, comm) -> dict:
         cpu = comm.allreduce(cpu, op=MPI.MAX)
         rss = comm.allreduce(rss, op=MPI.MAX)
         migrated = comm.allreduce(sim.communication["migrated"])
+        most = comm.allreduce(sim.state.particles.n, op=MPI.MAX)
     else:
-        halo_all, mig_all, migrated = [0.0], [0.0], 0
-    return {"mode": mode, "particles": n, "particles_per_rank": n / size, "ranks": size,
+        halo_all, mig_all, migrated, most = [0.0], [0.0], 0, n
+    return {"mode": mode, "particles": n, "particles_per_rank": n / size, "particles_max_rank": most, "ranks": size,
             "blocks": list(sim.domain.ranks) if sim.domain is not None else [1, 1, 1],
             "log2n": a.log2n if mode == "strong" else a.log2n_per_rank, "scheme": a.scheme,
             "precision": a.precision, "energy": a.energy == "on", "steps": a.steps, "seconds": dt,
