@@ -27,8 +27,9 @@ One measurement, one rank count (rank 0 prints one line a mode):
     python3 benchmarks/scaling.py --mode strong --log2n 16                # one process
     mpiexec -n 2 python3 benchmarks/scaling.py --mode both --log2n 16 --log2n-per-rank 14
 
-The driver: launches itself for each rank count (``mpiexec -n N``; one process for 1, which
-is always measured, as the baseline), then prints one table:
+The driver: launches itself for each mode and rank count (``mpiexec -n N``; one process for
+1, which is always measured, as the baseline; a launch that runs past ``--timeout`` seconds is
+ended with its ranks), then prints one table:
 
     python3 benchmarks/scaling.py --ranks 1 2 --mode both --json scaling.json --markdown scaling.md
 """
@@ -43,6 +44,7 @@ import pathlib
 import platform
 import resource
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
@@ -238,28 +240,42 @@ def _commit() -> str:
         return "unknown"
 
 
+def _launch(cmd: list[str], timeout: float) -> int | None:
+    """Run ``cmd`` in its own process group; its exit status, or None when it ran past
+    ``timeout`` seconds (the launcher and every rank it started are then ended)."""
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the group this launch made: mpiexec and its ranks
+        proc.wait()
+        return None
+
+
 def driver(a, argv: list[str]) -> int:
-    """Launch :func:`worker` once per rank count (one process for 1), then print the table."""
+    """Launch :func:`worker` once per mode and rank count (one process for 1), then print the
+    table. One launch a mode, so that each row's memory peak is its own run's."""
     counts = sorted(set([1] + a.ranks))  # one process is the baseline of the speed-ups
-    passed = ["--mode", a.mode, "--log2n", str(a.log2n), "--log2n-per-rank", str(a.log2n_per_rank), "--scheme",
-              a.scheme, "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats",
-              str(a.repeats)]
+    passed = ["--log2n", str(a.log2n), "--log2n-per-rank", str(a.log2n_per_rank), "--scheme", a.scheme,
+              "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats", str(a.repeats)]
     rows = []
     with tempfile.TemporaryDirectory(prefix="warpmpm-scaling-") as tmp:
-        for n in counts:
-            out = os.path.join(tmp, f"ranks{n}.json")
-            launch = [] if n == 1 else [*shlex.split(a.mpiexec), "-n", str(n)]
-            cmd = [*launch, sys.executable, str(pathlib.Path(__file__).resolve()), *passed, "--json", out]
-            print(f"$ {' '.join(cmd[:-2])}", flush=True)
-            try:
-                done = subprocess.run(cmd, timeout=a.timeout)
-            except subprocess.TimeoutExpired:
-                print(f"scaling: {n} rank(s) did not finish in {a.timeout:g} s (--timeout)", file=sys.stderr)
-                return 1
-            if done.returncode != 0:
-                print(f"scaling: {n} rank(s) failed (exit status {done.returncode})", file=sys.stderr)
-                return 1
-            rows += json.loads(pathlib.Path(out).read_text())
+        for mode in _modes(a.mode):
+            for n in counts:
+                out = os.path.join(tmp, f"{mode}{n}.json")
+                launch = [] if n == 1 else [*shlex.split(a.mpiexec), "-n", str(n)]
+                cmd = [*launch, sys.executable, str(pathlib.Path(__file__).resolve()), "--mode", mode, *passed,
+                       "--json", out]
+                print(f"$ {' '.join(cmd[:-2])}", flush=True)
+                status = _launch(cmd, a.timeout)
+                if status is None:
+                    print(f"scaling: {mode}, {n} rank(s) did not finish in {a.timeout:g} s (--timeout)",
+                          file=sys.stderr)
+                    return 1
+                if status != 0:
+                    print(f"scaling: {mode}, {n} rank(s) failed (exit status {status})", file=sys.stderr)
+                    return 1
+                rows += json.loads(pathlib.Path(out).read_text())
     rows.sort(key=lambda r: (MODES.index(r["mode"]), r["ranks"]))
     add_speedups(rows)
     meta = {"command": " ".join(["python3", "benchmarks/scaling.py", *argv]), "commit": _commit(),
