@@ -5,6 +5,7 @@ JSON line per case with the largest differences. Modes:
 * ``compare CASE...``: CASE is ``scene:scheme:shape[:transfer]:steps`` (scenes below);
 * ``write PATH STEPS`` / ``resume PATH STEPS TOTAL``: a checkpoint written after STEPS steps,
   and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
+* ``pieces DIR`` / ``fields DIR``: each rank writes its ParaView piece (with the output fields);
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
   rank prints the error it stopped with.
 """
@@ -19,6 +20,7 @@ import warnings
 import numpy as np
 
 LOADS: list = []
+SPLIT: list = []  # the one axis a scene asks to split (0, 1, 2); empty: blocks chosen automatically
 
 
 # the device of every run (the GPU session runs the same cases on CUDA, one GPU per rank)
@@ -28,6 +30,7 @@ DEVICE = os.environ.get("WARPMPM_TEST_DEVICE", "cpu")
 def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
     LOADS.clear()
+    SPLIT.clear()
     precision = "float64"
     if scene.endswith("_f32"):  # float32 with the packed grid (its default)
         scene, precision = scene[:-4], "float32"
@@ -92,6 +95,19 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         # bar_big: an amplitude of about a cell, so that particles cross the faces back and forth
         sc = bar_scene(mode=5, scheme=scheme, cells=16, ppc=2, device=DEVICE, v0=3.0 if scene == "bar_big" else 0.1)
         return sc.grid, sc.bodies, sc.config
+    if scene.startswith("cantilever"):  # the gallery's cantilever: clamped on the grid's x- face, bending in y
+        from helpers import solver_config as with_fields
+        from warpmpm.scenes.cantilever import cantilever_scene
+
+        # 12 cells along the beam, 2 across; its first bending mode plus gravity, so that it sags
+        # while it vibrates. cantilever: blocks across the beam (the clamped face on rank 0 only);
+        # cantilever_y: blocks along y, so that every rank holds part of the clamped face and the
+        # beam's particles cross the cuts as it bends (a tip amplitude of 0.6 cells)
+        if scene == "cantilever_y":
+            SPLIT.append(1)
+        sc = cantilever_scene(cells=2, ppc=2, slenderness=6.0, tip_amplitude=0.03 if scene == "cantilever_y" else 0.01,
+                              scheme=scheme, device="cpu")
+        return sc.grid, sc.bodies, with_fields(sc.config, gravity=(0.0, -9.81, 0.0), shape_function=shape)
     if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
         from warpmpm.scenes.cube import cube_scene
 
@@ -157,7 +173,8 @@ def main(argv):
             transfer = rest[0] if len(rest) == 2 else "FLIP"
             steps = int(rest[-1])
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
-            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm).run(steps)
+            ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm, ranks=ranks).run(steps)
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
@@ -236,6 +253,28 @@ def main(argv):
                               "ids": all(np.array_equal(np.sort(f[0]), np.arange(len(x["x"]))) for f in frames),
                               "x": float(np.max(np.abs(pts[order] - x["x"]))), "ranks": [f[1] for f in frames],
                               "pvd": os.path.exists(os.path.join(args[0], "block.pvd"))}), flush=True)
+    elif mode == "fields":  # the pieces' output fields, each rank's own, against the gathered frames
+        from warpmpm.io import Recorder, read_pvd
+        from warpmpm.pieces import PieceWriter
+
+        grid, bodies, cfg = build("pair", "MUSL", "linear")  # two bodies, one with internal variables
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        sim.gather_root = None
+        rec = Recorder(sim, every=20)
+        names = rec.frames[-1].available()
+        writer = PieceWriter(sim, args[0], "pair", fields=names)
+        writer.write()
+        rec.run(60, lambda s, frame: writer.write())
+        if comm.rank == 0:
+            worst, counts = 0.0, []
+            for (_, cloud), frame in zip(read_pvd(os.path.join(args[0], "pair.pvd")), rec.frames, strict=True):
+                ids = np.asarray(cloud.point_data["id"])
+                counts.append(np.array_equal(np.sort(ids), np.arange(frame.n)))
+                order = np.argsort(ids)
+                for k in names:
+                    worst = max(worst, float(np.max(np.abs(np.asarray(cloud.point_data[k])[order] - frame.field(k)))))
+            print(json.dumps({"frames": len(counts), "once": all(counts), "worst": worst,
+                              "internal": sum(k.startswith("internal:") for k in names)}), flush=True)
     elif mode == "refuse":  # what a decomposed run refuses, with the same message on every rank
         from warpmpm.damping import LocalDamping
 

@@ -50,13 +50,14 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # load on particles that cross, with per-particle errors; float32 with the packed grid; fixed and
 # roller faces across the split axis (3-node stencils fold their ghost layers on the end ranks); a
 # traction on a face crossing the ranks (acting at the particles' faces); adaptive Δt from a
-# hyperelastic material's current wave speed
+# hyperelastic material's current wave speed; the gallery's cantilever, cut across and along it
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
-        "cube:MUSL:linear:60", "exit_remove:MUSL:linear:15", "periodic:USF:linear:60",
-        "translate_loaded:MUSL:linear:60", "translate_f32:USL:quadratic:60", "walls:MUSL:quadratic:60",
-        "translate_traction:USL:linear:60"],
-    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300", "cube:USF:linear:60",
+        "cantilever:USL:linear:200", "cantilever_y:MUSL:linear:200", "cube:MUSL:linear:60",
+        "exit_remove:MUSL:linear:15", "periodic:USF:linear:60", "translate_loaded:MUSL:linear:60",
+        "translate_f32:USL:quadratic:60", "walls:MUSL:quadratic:60", "translate_traction:USL:linear:60"],
+    3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300",
+        "cantilever:MUSL:quadratic:200", "cantilever_y:USF:ugimp:200", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60", "walls:USL:ugimp:40",
         "translate_traction:MUSL:ugimp:40", "translate_neo:MUSL:linear:40"],
     # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
@@ -84,7 +85,7 @@ def test_decomposed_run_matches_one_process(n):
         # each rank's grid arrays hold its box (owned nodes and ghosts), not the whole grid
         assert max(r["grid_nodes"]) < r["grid_nodes_ref"], f"{what}: a rank holds the whole grid"
         assert sum(r["grid_nodes"]) < r["grid_nodes_ref"] * (1 + 0.5 * n), what
-        if r["case"].startswith(("translate", "pair", "periodic", "bar_big")):
+        if r["case"].startswith(("translate", "pair", "periodic", "bar_big", "cantilever_y")):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
@@ -161,6 +162,13 @@ def test_each_rank_writes_its_piece_and_the_index_reads_as_the_whole_run(tmp_pat
 
 
 @needs_mpi
+def test_each_rank_computes_the_output_fields_of_its_piece(tmp_path):
+    (row,) = run_mpi(3, "fields", str(tmp_path))
+    # every field of the gathered frames, internal variables included, from the ranks' own particles
+    assert row["frames"] == 4 and row["once"] and row["internal"] > 0 and row["worst"] == 0.0, row
+
+
+@needs_mpi
 def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
     (row,) = run_mpi(2, "refuse")
     first, second = row["messages"]
@@ -220,8 +228,8 @@ def test_decomposition_is_validated():
 @needs_mpi
 def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--no-pictures",
-            "--no-progress"]
+    args = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--steps", "200", "--frames", "4",
+            "--no-pictures", "--no-progress"]
     done = subprocess.run([MPIEXEC, "-n", "2", sys.executable, *args, "--out", str(tmp_path / "two")],
                           capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -234,3 +242,24 @@ def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
     assert two["particles"] == one["particles"] == 128
     for key in ("period", "energy_relative_error", "energy_ratio", "time"):
         assert abs(two[key] - one[key]) <= TOL * max(abs(one[key]), 1.0), (key, two[key], one[key])
+
+    # the ParaView files: one piece a rank a frame, written by that rank, nothing gathered; the
+    # .pvd lists every frame, and each frame holds every particle exactly once, as one process has it
+    from warpmpm.io import read_pvd
+
+    folder = tmp_path / "two" / "bar" / "bar"
+    steps = [0, 50, 100, 150, 200]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        [f"bar_{k:07d}.pvtp" for k in steps] + [f"bar_{k:07d}_{r}.vtp" for k in steps for r in (0, 1)])
+    pieces, gathered = (read_pvd(tmp_path / k / "bar" / "bar.pvd") for k in ("two", "one"))
+    assert [t for t, _ in pieces] == [t for t, _ in gathered] and len(pieces) == len(steps)
+    for (t, cloud), (_, ref) in zip(pieces, gathered):
+        ids = np.asarray(cloud.point_data["id"])
+        assert np.array_equal(np.sort(ids), np.arange(128)), f"t = {t}: not every particle exactly once"
+        assert set(np.asarray(cloud.point_data["rank"]).tolist()) == {0, 1}, t
+        order = np.argsort(ids)
+        scale = np.max(np.abs(ref.points))
+        assert np.max(np.abs(np.asarray(cloud.points)[order] - ref.points)) <= TOL * scale, t
+        for name in ("velocity", "stress", "displacement", "von_mises", "body"):
+            got, want = np.asarray(cloud.point_data[name])[order], np.asarray(ref.point_data[name])
+            assert np.max(np.abs(got - want)) <= TOL * max(np.max(np.abs(want)), 1e-300), (t, name)
