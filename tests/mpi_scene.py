@@ -187,16 +187,18 @@ def main(argv):
     elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
         from warpmpm.decomposition import Decomposition
 
-        for case in args:
-            scene, scheme, shape, *rest = case.split(":")
+        for case in args:  # scene:scheme:shape[:transfer]:steps[@px,py,pz]
+            spec, _, blocks = case.partition("@")
+            ranks = tuple(int(r) for r in blocks.split(",")) if blocks else None
+            scene, scheme, shape, *rest = spec.split(":")
             grid, bodies, cfg = build(scene, scheme, shape, rest[0] if len(rest) == 2 else "FLIP")
             pair = ("views", "staged")
             if DEVICE != "cpu":  # CUDA: staged against a CUDA-aware MPI's device buffers, if it is one
                 from warpmpm.halo import cuda_aware_mpi
 
                 pair = ("staged", "device") if cuda_aware_mpi()[0] else ("staged", "auto")
-            runs = [mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=Decomposition(comm, halo=h)).run(int(rest[-1]))
-                    for h in pair]
+            runs = [mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=Decomposition(comm, ranks, halo=h))
+                    .run(int(rest[-1])) for h in pair]
             got = [(r.particles(), r.ledger_totals(), r.communication) for r in runs]
             if comm.rank == 0:
                 (a, ta, ca), (b, tb, cb) = got

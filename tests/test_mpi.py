@@ -95,10 +95,17 @@ TRANSPORT_CASES = ["walls:USL:ugimp:40", "translate_traction:MUSL:ugimp:40", "tr
                    "translate_f32:USL:quadratic:30"]
 
 
+# blocks as thin as the ghost layers (3 cells for uGIMP with a surface load; the cube's 2 × 2
+# blocks of 2 cells for the quadratic B-spline), where two neighbours exchange the same box and
+# diagonal neighbours share edges: every neighbour needs a receive buffer of its own
+THIN_CASES = ["translate_traction:MUSL:ugimp:20@4,1,1", "cube:USF:quadratic:30"]
+
+
 @needs_mpi
-def test_staged_halo_transport_gives_the_bits_of_numpy_views():
-    rows = run_mpi(3, "transports", *TRANSPORT_CASES)
-    assert [r["case"] for r in rows] == TRANSPORT_CASES
+@pytest.mark.parametrize("n, cases", [(3, TRANSPORT_CASES), (4, THIN_CASES)])
+def test_staged_halo_transport_gives_the_bits_of_numpy_views(n, cases):
+    rows = run_mpi(n, "transports", *cases)
+    assert [r["case"] for r in rows] == cases
     for r in rows:
         assert r["transports"] == ["views", "staged"], r
         assert r["sums"][0] == r["sums"][1] > 0, r

@@ -73,11 +73,13 @@ def launched_world():
     return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else None
 
 
-def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False)) -> tuple[int, int, int]:
+def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False),
+                 min_cells: int = 2) -> tuple[int, int, int]:
     """Blocks (px, py, pz) with px·py·pz = ``size`` that cut the fewest nodes: the smallest
     total area of the cuts through the cells the bodies occupy (``extent``: cells along each
-    axis, default the grid's ``cells``), each block at least two cells thick, no periodic axis
-    split. Ties go to cuts across the longest axis."""
+    axis, default the grid's ``cells``), each block at least ``min_cells`` cells thick (2, or
+    the ghost layers' width if wider), no periodic axis split. Ties go to cuts across the
+    longest axis."""
     cells = np.asarray(cells, dtype=np.int64)
     ext = cells if extent is None else np.maximum(np.asarray(extent, dtype=np.int64), 1)
     best, best_key = None, None
@@ -88,7 +90,7 @@ def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False)) 
             if (size // px) % py:
                 continue
             p = np.array([px, py, size // (px * py)])
-            if np.any((p > 1) & ((cells < 2 * p) | np.asarray(periodic, dtype=bool))):
+            if np.any((p > 1) & ((cells < min_cells * p) | np.asarray(periodic, dtype=bool))):
                 continue
             area = sum(int(p[a] - 1) * int(np.prod(np.delete(ext, a))) for a in range(3))
             key = (area, tuple(-int(p[a]) for a in np.argsort(-ext, kind="stable")))
@@ -96,7 +98,7 @@ def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False)) 
                 best, best_key = tuple(int(q) for q in p), key
     if best is None:
         raise ValueError(f"{size} ranks cannot split a grid of {cells.tolist()} cells into blocks of at least "
-                         f"2 cells along each non-periodic axis: use fewer ranks or more cells")
+                         f"{min_cells} cells along each non-periodic axis: use fewer ranks or more cells")
     return best
 
 
@@ -129,8 +131,12 @@ class Domain:
     def __init__(self, model, size: int, rank: int, ranks=None):
         grid = model.grid
         cells = tuple(int(c) for c in grid.cells)
+        # a surface load acts off its particle, at the particle's face: up to half a cell
+        # further, so its stencil may start a node beyond the particle's
+        offset_loads = any(d is not None for d in getattr(model, "load_offsets", ()))
+        self.halo = int(model.shape.stencil) - 1 + int(offset_loads)
         if ranks is None:
-            ranks = choose_ranks(size, cells, _extent_cells(model), grid.periodic)
+            ranks = choose_ranks(size, cells, _extent_cells(model), grid.periodic, min_cells=max(2, self.halo))
         try:
             ranks = tuple(int(r) for r in ranks)
         except (TypeError, ValueError):
@@ -140,19 +146,16 @@ class Domain:
         if int(np.prod(ranks)) != size:
             raise ValueError(f"ranks={ranks} makes {int(np.prod(ranks))} blocks, the communicator has {size} ranks: "
                              f"their product must equal the number of MPI processes (mpiexec -n)")
-        # a surface load acts off its particle, at the particle's face: up to half a cell
-        # further, so its stencil may start a node beyond the particle's
-        offset_loads = any(d is not None for d in getattr(model, "load_offsets", ()))
-        self.halo = int(model.shape.stencil) - 1 + int(offset_loads)
         for a in range(3):
             if ranks[a] > 1 and grid.periodic[a]:
                 raise ValueError(f"periodic axis {'xyz'[a]} cannot be split over ranks yet: "
                                  f"keep ranks[{a}] = 1")
             thin = cells[a] // ranks[a]
             if ranks[a] > 1 and thin < max(2, self.halo):
+                why = "the shape function's ghost layers" + (" (one more for surface loads)" if offset_loads else "")
                 raise ValueError(f"ranks={ranks}: blocks of {thin} cell(s) along {'xyz'[a]} are thinner than the "
-                                 f"{max(2, self.halo)} cells the shape function's ghost layers need: use fewer "
-                                 f"ranks along {'xyz'[a]} or more cells")
+                                 f"{max(2, self.halo)} cells {why} need: use fewer ranks along {'xyz'[a]} or more "
+                                 f"cells")
         self.ranks, self.size, self.rank = ranks, size, rank
         self.coords = tuple(int(c) for c in np.unravel_index(rank, ranks))
         self.bounds = [_split(cells[a], ranks[a]) for a in range(3)]
@@ -189,7 +192,8 @@ class Domain:
         return self.box[self.rank]
 
     def box_slices(self, box=None) -> tuple[slice, slice, slice]:
-        """Index slices of a box (default this rank's) on the padded grid's 3D arrays."""
+        """Index slices of a box (default this rank's) on arrays of the whole padded grid (a
+        rank's own arrays hold its box only: subtract its lower corner)."""
         box = self.my_box if box is None else box
         return tuple(slice(lo, hi) for lo, hi in box)
 

@@ -19,7 +19,8 @@ Transports (:data:`TRANSPORTS`), chosen at start and reported by :attr:`HaloExch
 * ``"device"`` (a CUDA-aware MPI): the same packed device buffers handed to MPI directly.
 
 ``"auto"`` takes ``"views"`` on the CPU and, on CUDA, ``"device"`` when the MPI library says it
-is CUDA-aware (:func:`cuda_aware_mpi`), else ``"staged"``. ``Decomposition(halo=...)`` or the
+is CUDA-aware (:func:`cuda_aware_mpi`), else ``"staged"``; ``"device"`` asked for by name is
+refused when the library does not say so, unless ``WARPMPM_CUDA_AWARE=1``. ``Decomposition(halo=...)`` or the
 environment variable ``WARPMPM_HALO`` overrides it (``"staged"`` also runs on the CPU, which is
 how the tests check it). Sends and receives are non-blocking (``Isend``/``Irecv``) and all of
 one exchange are in flight together; received sums are added in ascending rank order, so a run
@@ -86,6 +87,11 @@ def choose_transport(requested: str | None, device) -> tuple[str, str]:
                          "'staged', 'device' (a CUDA-aware MPI) or 'auto'")
     if requested == "device" and device.is_cpu:
         raise ValueError("halo='device' hands CUDA buffers to MPI: on the CPU use 'views', 'staged' or 'auto'")
+    if requested == "device" and os.environ.get("WARPMPM_CUDA_AWARE") != "1":
+        ok, how = cuda_aware_mpi()
+        if not ok:  # device pointers to an MPI that reads them as host memory crash or corrupt
+            raise ValueError(f"halo='device' needs a CUDA-aware MPI, and this one does not say it is ({how}): use "
+                             f"'staged' or 'auto', or set WARPMPM_CUDA_AWARE=1 if you know it is")
     if requested != "auto":
         return requested, why
     if device.is_cpu:
@@ -171,10 +177,12 @@ class HaloExchange:
             h = self._hosts[id(arr)] = _HostArray(arr)
         return h
 
-    def _slab(self, arr, box) -> _Slab:
-        key = (id(arr), box)
+    def _slab(self, arr, box, peer) -> _Slab:
+        # one buffer a neighbour and direction: two neighbours may exchange the same box (a block
+        # as thin as the ghost layers, diagonal neighbours), and their receives must not share one
+        key = (id(arr), box, peer)
         s = self._slabs.get(key)
-        if s is None or s.view.ptr != arr.ptr + sum(lo * st for (lo, _), st in zip(box, arr.strides)):
+        if s is None:
             s = self._slabs[key] = _Slab(arr, box, self.transport == "staged")
         return s
 
@@ -227,9 +235,9 @@ class HaloExchange:
         slabs; returns the received slabs by rank (their device buffers hold the data)."""
         MPI = self._mpi
         staged = self.transport == "staged"
-        received = {s: [self._slab(a, recv_boxes[s]) for a in arrays]
+        received = {s: [self._slab(a, recv_boxes[s], ("from", s)) for a in arrays]
                     for s in self.domain.neighbours if recv_boxes[s] is not None}
-        sending = {s: [self._slab(a, send_boxes[s]) for a in arrays]
+        sending = {s: [self._slab(a, send_boxes[s], ("to", s)) for a in arrays]
                    for s in self.domain.neighbours if send_boxes[s] is not None}
         for slabs in sending.values():
             for sl in slabs:
@@ -275,7 +283,7 @@ class HaloExchange:
             for s in dom.neighbours:
                 if self._ghosts_of[s] is not None:
                     for a in arrays:
-                        self._slab(a, self._ghosts_of[s]).view.zero_()
+                        self._slab(a, self._ghosts_of[s], ("to", s)).view.zero_()
             for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
                 for sl in received.get(s, ()):
                     wp.launch(_add_slab, sl.dev.shape, [sl.view, sl.dev], device=self.device)
@@ -306,10 +314,10 @@ class HaloExchange:
     def max_to_all(self, arr) -> None:
         """Each entry of ``arr`` (a small device array: the step's largest particle speed and
         largest current wave speed) set to its maximum over all ranks."""
-        mine = arr.numpy().astype(np.float64)
+        mine = arr.numpy()
         out = np.empty_like(mine)
         self.comm.Allreduce(mine, out, op=self._mpi.MAX)
-        arr.assign(out.astype(mine.dtype if arr.dtype is wp.float64 else np.float32))
+        arr.assign(out)
 
     # -- the plan's hooks (:class:`~warpmpm.plan.StepBuilder`) ---------------------------------
 

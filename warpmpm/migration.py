@@ -59,7 +59,6 @@ class ParticleExchange:
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
-        self.rebundle = None  # called after a reallocation, once the state's bundles are rebuilt
         self.gid = np.arange(st.n, dtype=np.int64)
         self._keep_own()
         self._reallocate(self._capacity_for(st.n))
@@ -102,8 +101,6 @@ class ParticleExchange:
                                            shape=(capacity,), device=state.energy_p.device) for h in range(halves)]
         self.capacity = capacity
         state.bundles = state._bundles()
-        if self.rebundle is not None:
-            self.rebundle()
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
