@@ -8,6 +8,8 @@
 #     compare BASE: the same rows for this tree and for the tree at BASE (another checkout of the
 #                   project, e.g. the commit before a change), alternating, then the CUDA tests (~7 min)
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
+#     new:          this tree's rows, the fused step's rows (fuse_steps), the contact rows and the
+#                   material rows, no tests (~6 min)
 #     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
 #                   materials (2^23, float32), no tests (~6 min)
 #     tests:        the CUDA tests of the core files only
@@ -38,6 +40,14 @@ tests() {
       tests/test_packed_grid.py tests/test_energy.py -k cuda 2>&1 | tail -6 || echo "!! the CUDA tests failed or timed out (exit $?)"
 }
 
+fused() {  # the standard rows with the fused step, labelled "fused"
+  for spec in "float32 off" "float32 on" "float64 off"; do
+    set -- $spec
+    timeout 120 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --variants fused-steps --precision "$1" \
+        --energy "$2" --json "$OUT/fused-$1-$2.json" 2>&1 | tail -2 || echo "!! fused $1 ledger $2 failed (exit $?)"
+  done
+}
+
 extra() {  # the contact and material rows, printed by throughput.py's own table
   timeout 150 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --contact --json "$OUT/contact.json" 2>&1 | tail -4 \
     || echo "!! the contact rows failed or timed out (exit $?)"
@@ -56,6 +66,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
         echo "== round $round: this tree"; rows "$here" "new$round"
       done ;;
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
+    new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
     mpi) echo "== decomposed runs on CUDA"
       python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
       export PATH=/tmp/site/bin:$PATH
@@ -69,7 +80,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \
         || echo "!! some CUDA tests failed or timed out (exit $?)" ;;
   esac
-  [ "$mode" = full ] && { echo "== contact and materials"; extra; }
+  case "$mode" in full|new) echo "== contact and materials"; extra ;; esac
   case "$mode" in rows|compare|tests) echo "== CUDA tests"; tests ;; esac
   echo "== table (particle-updates/s, 2^23, USL, hypoelastic; the faster of each row's two windows)"
   python3 - "$OUT" <<'PY'

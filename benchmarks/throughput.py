@@ -48,6 +48,8 @@ VARIANTS = {
     "unpacked": dict(packed_grid=False),  # the defaults with separate grid arrays
     "atomic-packed": dict(scatter="atomic", packed_grid=True),
     "warp-packed": dict(scatter="warp", packed_grid=True),
+    # the defaults with each step's gather and stress update fused with the next step's scatter
+    "fused-steps": dict(fuse_steps=True),
 }
 def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
                 variant: str = "optimised"):

@@ -46,9 +46,16 @@ NON_DEFAULT = {
 COMPANION = {"particle_error": {"energy": True}}
 
 
+# Fields added since the split, which never had a flat keyword of their own.
+NEW_FIELDS = {"fuse_steps": ("perf", PerfConfig)}
+
+
 def test_parts_cover_the_old_fields():
     fields = {f.name for cls in (PhysicsConfig, RunConfig, PerfConfig) for f in dataclasses.fields(cls)}
-    assert fields == set(PART_OF) == set(OLD_DEFAULTS) - {"device"}
+    assert fields == set(PART_OF) | set(NEW_FIELDS)
+    assert set(PART_OF) == set(OLD_DEFAULTS) - {"device"}
+    for name, (part, cls) in NEW_FIELDS.items():
+        assert name in {f.name for f in dataclasses.fields(cls)}, (name, part)
     assert [f.name for f in dataclasses.fields(SolverConfig)] == ["physics", "run", "perf", "device"]
 
 

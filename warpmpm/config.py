@@ -272,6 +272,12 @@ class PerfConfig:
         ledger_buckets: partial sums the ledger's atomics are spread over before each step's
             reduction, so that many threads adding to one ledger entry do not wait on each other
             (an integer ≥ 1; None: 1 on the CPU, 256 on CUDA).
+        fuse_steps: USL only: the gather and stress update of each step fused with the next
+            step's scatter (:mod:`warpmpm.stages.fused`): one pass over the particles a step
+            instead of two, for a second set of grid arrays. Same results (bit for bit on the
+            CPU). Not yet with contact, walls, loads, damping, periodic axes, particle removal or
+            decomposed runs (refused, saying so). Default False: it has not been timed against
+            the unfused step on a GPU yet.
     """
 
     sort_interval: int | None = None
@@ -280,11 +286,12 @@ class PerfConfig:
     scatter: Literal["atomic", "warp"] | None = None
     packed_grid: bool | None = None
     ledger_buckets: int | None = None
+    fuse_steps: bool = False
 
     def __post_init__(self):
         if self.sort_interval is not None:
             checks.integer(self.sort_interval, "PerfConfig.sort_interval (or None)", 0)
-        for flag in ("cuda_graph", "fuse"):
+        for flag in ("cuda_graph", "fuse", "fuse_steps"):
             _flag(self, flag)
         if self.scatter == "block":
             raise ValueError(f"PerfConfig.scatter='block': {_BLOCK_REMOVED}")

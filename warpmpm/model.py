@@ -197,6 +197,18 @@ class Model:
             raise ValueError("damping (a quasi-static start) with contact or friction walls is not available yet: "
                              "leave damping out, or contact=None and no FrictionWall")
         self.removing = config.out_of_grid == "remove"
+        self.fuse_steps = bool(config.fuse_steps)
+        if self.fuse_steps:
+            needs = [what for bad, what in (
+                (self.scheme.name != "USL", f"the USL scheme (not {self.scheme.name}): its step ends with the gather "
+                                            f"and stress update that the next scatter joins"),
+                (not config.fuse, "fuse=True (the fused stages it joins)"),
+                (self.corrects, "no contact or friction walls"), (bool(self.loads), "no loads"),
+                (damping is not None, "no damping"), (any(grid.periodic), "no periodic axes"),
+                (self.removing, "out_of_grid other than 'remove'")) if bad]
+            if needs:
+                raise ValueError("PerfConfig(fuse_steps=True) needs " + "; ".join(needs)
+                                 + ": set fuse_steps=False for this scene")
         # per-particle energies (float64): Σ ΔSE_p, for removals; with particle_error also the
         # gather's share of each particle's error, in a second half
         self.energy_halves = (0 if not (config.energy and (self.removing or config.particle_error))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import warp as wp
 
 from . import energy as E
@@ -24,7 +25,7 @@ from .damping import KineticDamping
 from .energy import N_COLUMNS
 from .scheduler import Scheme, Stage
 
-__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "with_loads",
+__all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "fuse_across_steps", "with_loads",
            "with_kinetic_damping", "with_contact"]
 
 
@@ -71,6 +72,24 @@ def fuse_stages(scheme: Scheme, fuse: bool) -> list[PlannedStage]:
     out.append(PlannedStage("ledger_reduce"))
     out.append(PlannedStage("clock"))
     return out
+
+
+def fuse_across_steps(stages: list[PlannedStage]) -> tuple[list[PlannedStage], list[PlannedStage]]:
+    """The fused step's pass (:mod:`warpmpm.stages.fused`): a step that begins with the mass,
+    momentum and force scatter and ends its particle work with the gather and stress update
+    (USL after :func:`fuse_stages`) becomes (prologue, step): the prologue is the first step's
+    scatter, run once before stepping, and each step's gather and stress update scatter the next
+    step's particles in the same pass (kind ``g2p2g``), into the other set of grid arrays."""
+    kinds = [ps.kind for ps in stages]
+    if kinds[0] != "p2g_force" or "g2p_stress" not in kinds or kinds.count("g2p_stress") != 1:
+        raise ValueError(f"fuse_steps needs a step that starts with the fused force scatter and has one fused "
+                         f"gather and stress update (USL); this one's stages are {kinds}")
+    i = kinds.index("g2p_stress")
+    if any(k not in ("ledger_reduce", "clock") for k in kinds[i + 1:]):
+        raise ValueError(f"fuse_steps: only the ledger's reduction and the clock may follow the gather, not {kinds[i + 1:]}")
+    g = stages[i]
+    fused = PlannedStage("g2p2g", g.stage, g.fused + (stages[0].stage,) + stages[0].fused, g.before_force)
+    return [stages[0]], stages[1:i] + [fused] + stages[i + 1:]
 
 
 def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
@@ -337,6 +356,36 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
     step.after_gather(step.particles.x_new)
 
 
+def build_g2p2g(step: StepBuilder, ps: PlannedStage):
+    model, state, P = step.model, step.state, step.P
+    cfg = model.config
+    lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
+    # the next step's grid: the other set of arrays, cleared, then scattered into by every body
+    packed, m, v0, v1 = state.grid_sets[1 - step.parity]
+    if packed is not None:
+        step.memset(packed, "clear the next step's grid")
+        flat = state._packed_views((int(np.prod(state.dims)),), (32,), packed)
+    else:
+        for a in (m, v0, v1):
+            step.memset(a, "clear the next step's grid")
+        flat = [a.flatten() for a in (m, v0, v1)]
+    grid_next = S.grid_view(P, *flat, model.origin, model.inv_dx, model.nodes, state.box_lo, state.dims)
+    step.bundles.setdefault("keep", []).append(grid_next)  # alive while the recorded launches are
+    for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
+        kernel = S.make_g2p2g(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
+                              strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
+                              wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, with_ledger=step.ledger_on,
+                              track_vmax=cfg.adaptive_dt, transfer=cfg.transfer_kind, track_error=cfg.particle_error,
+                              affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed)
+        step.launch(kernel, count,
+                    [start, particles, step.fields[f]["grid"], grid_next, step.ctx, P.scalar(cfg.alpha),
+                     P.scalar(ps.stage.fraction), q, mk.params, lform, P.scalar(1.0 / body.density)],
+                    "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15); then at x¹ the next step's "
+                    "mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
+    step.after_gather(step.particles.x_new)
+    step.after_scatter(m, v0, v1)
+
+
 def build_remap(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
@@ -460,6 +509,7 @@ BUILDERS = {
     "grid_update": build_grid_update,
     "g2p": build_g2p,
     "g2p_stress": build_g2p_stress,
+    "g2p2g": build_g2p2g,
     "remap": build_remap,
     "loads": build_loads,
     "kinetic_reset": build_kinetic_reset,
@@ -488,12 +538,26 @@ class Plan:
             self.stages = with_kinetic_damping(self.stages)
         if model.corrects:
             self.stages = with_contact(self.stages)
-        self.steps = [self._build(model, state, parity) for parity in (0, 1)]
+        self.prologue_stages = []
+        if model.fuse_steps:
+            self.prologue_stages, self.stages = fuse_across_steps(self.stages)
+        state.prescattered = False
+        self.steps = [self._build(model, state, parity, self.stages) for parity in (0, 1)]
+        self.prologues = [self._build(model, state, parity, self.prologue_stages) for parity in (0, 1)]
+        if model.fuse_steps:
+            state.use_grid(0)
         self._calls = [[launch.call for launch in launches] for launches in self.steps]  # built once, not per step
 
-    def _build(self, model, state, parity):
+    def prologue(self, parity: int) -> list:
+        """The recorded calls to run once before stepping from buffer ``parity`` (the fused
+        step's first scatter; none otherwise)."""
+        return [launch.call for launch in self.prologues[parity]]
+
+    def _build(self, model, state, parity, stages):
+        if model.fuse_steps:  # step n reads grid set n mod 2 and scatters into the other
+            state.use_grid(parity)
         step = StepBuilder(model, state, parity)
-        for ps in self.stages:
+        for ps in stages:
             step.current = ps.kind if ps.kind != "stress" else f"stress({ps.stage.field})"
             try:
                 builder = BUILDERS[ps.kind]
@@ -512,9 +576,12 @@ class Plan:
         return [launch.kernel for launch in self.steps[0] if launch.kernel is not None]
 
     def describe(self) -> str:
-        """A table of what one step launches, in order: stage, kernel and what it computes."""
-        rows = [(str(i + 1), la.stage, la.name.split("_locals__")[-1] if la.kernel is not None else la.name,
-                 la.equations) for i, la in enumerate(self.steps[0])]
+        """A table of what one step launches, in order: stage, kernel and what it computes (and
+        what runs once before the first step, numbered 0)."""
+        rows = [("0", la.stage, la.name.split("_locals__")[-1] if la.kernel is not None else la.name,
+                 la.equations + " (once, before stepping)") for la in self.prologues[0]]
+        rows += [(str(i + 1), la.stage, la.name.split("_locals__")[-1] if la.kernel is not None else la.name,
+                  la.equations) for i, la in enumerate(self.steps[0])]
         w = [max(len(r[k]) for r in rows + [("#", "stage", "kernel", "")]) for k in range(3)]
         head = f"{'#':>{w[0]}}  {'stage':<{w[1]}}  {'kernel':<{w[2]}}  computes"
         lines = [head] + [f"{a:>{w[0]}}  {b:<{w[1]}}  {c:<{w[2]}}  {d}" for a, b, c, d in rows]

@@ -160,6 +160,9 @@ class Simulation:
         if model.damping is not None:
             raise ValueError("damping (a quasi-static start) is not available in a decomposed run yet: settle in "
                              "one process, save a checkpoint and resume it on N ranks")
+        if model.fuse_steps:
+            raise ValueError("PerfConfig(fuse_steps=True) is not available in a decomposed run (particles move between "
+                             "ranks after the step that scattered them): set fuse_steps=False")
         if cfg.sort_interval:
             raise ValueError("sort_interval > 0 is not available in a decomposed run (particles move between "
                              "ranks every step): leave it None or 0")
@@ -269,6 +272,11 @@ class Simulation:
         """Advance up to n steps, sorting the particles every ``sort_interval`` steps; fewer
         when ``stop`` is requested (an interrupt). Returns the steps taken."""
         state, interval = self.state, self.model.sort_interval
+        if self.model.fuse_steps and not state.prescattered and n > 0:
+            # the fused step's first scatter: each step then scatters the next one's particles
+            for call in self.plan.prologue(state.particles.parity):
+                call()
+            state.prescattered = True
         done = 0
         while done < n and not stop.requested:
             k = n - done if state.sorter is None else min(n - done, interval - state.since_sort)

@@ -89,6 +89,16 @@ class State:
             self.grid_m, self.grid_v0, self.grid_v1 = self._packed_views(nodes, self.grid_packed.strides[:3])
         if setup is None:
             self.grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
+        # the fused step (PerfConfig.fuse_steps): a second set of grid arrays, scattered into while
+        # the gather reads the first; step n uses set n mod 2 (with the position buffers' parity)
+        self.grid_sets = [(self.grid_packed, self.grid_m, self.grid_v0, self.grid_v1)]
+        if model.fuse_steps:
+            if model.packed:
+                pk = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev)
+                self.grid_sets.append((pk, *self._packed_views(nodes, pk.strides[:3], pk)))
+            else:
+                self.grid_sets.append((None, *(wp.zeros(nodes, dtype=t, device=dev) for t in (P.scalar, P.vec3, P.vec3))))
+        self.prescattered = False  # the fused step: whether the current grid set holds this step's scatter
         if model.corrects:
             # nodes that took a correction in the last step (the particles' contact flag)
             self.contact_flag = wp.zeros(nodes, dtype=wp.int32, device=dev)
@@ -161,11 +171,17 @@ class State:
 
     # -- set-up ------------------------------------------------------------------------------
 
-    def _packed_views(self, shape, strides):
-        """(mass, momentum/v⁰, force/v¹) views of the packed grid's storage, of ``shape`` and
-        byte ``strides`` (the 3D grid's, or a flat one's (32,)): the nodes' two vec4 halves,
-        split by :func:`warpmpm.stages.packed_views`."""
-        pk = self.grid_packed
+    def use_grid(self, k: int) -> None:
+        """Make grid set ``k`` (0, or 1 for the fused step's second) the state's grid arrays and
+        rebuild the argument bundles on them (a plan records its launches with the set in use)."""
+        self.grid_packed, self.grid_m, self.grid_v0, self.grid_v1 = self.grid_sets[k]
+        self.bundles = self._bundles()
+
+    def _packed_views(self, shape, strides, packed=None):
+        """(mass, momentum/v⁰, force/v¹) views of the packed grid's storage (``packed``, default
+        the state's), of ``shape`` and byte ``strides`` (the 3D grid's, or a flat one's (32,)):
+        the nodes' two vec4 halves, split by :func:`warpmpm.stages.packed_views`."""
+        pk = self.grid_packed if packed is None else packed
         half0, half1 = (wp.array(ptr=pk.ptr + 16 * h, shape=tuple(shape), strides=tuple(strides), dtype=wp.vec4,
                                  device=pk.device) for h in (0, 1))
         v0, m = S.packed_views(half0)
@@ -295,7 +311,7 @@ class State:
 
     def device_bytes(self) -> int:
         """Device memory held by particle, grid and ledger arrays (bytes)."""
-        grid = [self.grid_packed] if self.grid_packed is not None else [self.grid_m, self.grid_v0, self.grid_v1]
+        grid = [a for gs in self.grid_sets for a in ((gs[0],) if gs[0] is not None else gs[1:])]
         grid.append(self.grid_vt)
         if self.contact_m is not None:
             grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
@@ -409,6 +425,7 @@ class State:
         Raises ``ValueError`` when the state does not fit this scene (particle count, time
         step, scheme, precision, masses, internal variables, ledger on or off)."""
         model = self.model
+        self.prescattered = False  # the fused step scatters the restored particles afresh
 
         def need(key):
             if key not in state:

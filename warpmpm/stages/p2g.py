@@ -21,7 +21,7 @@ from .common import (KERNEL_OPTIONS, STATUS_FIRST_OUT, STATUS_OUT_OF_GRID, axis_
                      in_box, moment_func, node_index, particles_struct, stencil_helpers, stencil_node, step_struct,
                      weight_gradient_func)
 
-__all__ = ["make_p2g", "make_p2g_force", "make_load_scatter", "make_affine_from_gradient", "packed_views", "grid_add_packed",
+__all__ = ["make_p2g", "p2g_point_func", "make_p2g_force", "make_load_scatter", "make_affine_from_gradient", "packed_views", "grid_add_packed",
            "grid_add_packed_xyz", "warp_segment_funcs", "segment_tail"]
 
 
@@ -131,9 +131,13 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 
 @functools.cache
-def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_force: bool = False,
-             affine: bool = False, warp_sum: bool = False, packed: bool = False):
-    """Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
+def p2g_point_func(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_force: bool = False,
+                   affine: bool = False, warp_sum: bool = False, packed: bool = False):
+    """``wp.func`` ``scatter_point(p, xp, P, G, ctx)``: one particle's part of :func:`make_p2g`'s
+    scatter, from position ``xp`` (the kernel's ``P.x[p]``; the fused step's x¹), the other
+    particle values read from ``P`` (every lane of a warp must call it when ``warp_sum``).
+
+    Scatter of mass (Eq. 4, when ``with_mass``) and momentum (Eq. 5) to the nodes and,
     when ``with_force``, of the internal force −Σ_p ∇S_vp·σ_p V_p (Eq. 9) in the same pass
     (allowed when no stress update comes between the two scatters, as in USL and MUSL).
     Without ``with_mass`` it re-scatters momentum only (MUSL's re-mapping).
@@ -185,14 +189,13 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
             if wp.static(with_force):
                 grid_add_vec3(G.v1, g, s.f)
 
-    @wp.kernel(**KERNEL_OPTIONS)
-    def p2g(P: Particles, G: GridView, ctx: Step):
-        p = wp.tid()
+    @wp.func
+    def scatter_point(p: int, xp: vec3, P: Particles, G: GridView, ctx: Step):
         inv_dx = G.inv_dx
         nodes = G.nodes
         dims = G.dims
         active = True
-        xg, b = stencil_base(P.x[p], G.origin, inv_dx)
+        xg, b = stencil_base(xp, G.origin, inv_dx)
         if not stencil_inside(xg, nodes):
             wp.atomic_add(ctx.status, STATUS_OUT_OF_GRID, 1)
             wp.atomic_min(ctx.status, STATUS_FIRST_OUT, p)
@@ -255,6 +258,23 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
                         to_grid = active and segment_tail(info)  # the segment's sum, from its last lane
                     if to_grid:
                         add_to_grid(G, g, s)
+
+    return scatter_point
+
+
+@functools.cache
+def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_force: bool = False,
+             affine: bool = False, warp_sum: bool = False, packed: bool = False):
+    """The scatter kernel ``p2g(P, G, ctx)`` over the particles, at ``P.x``: see
+    :func:`p2g_point_func` for what it adds to the grid and the options."""
+    scatter_point = p2g_point_func(prec, shape, with_mass=with_mass, with_force=with_force, affine=affine,
+                                   warp_sum=warp_sum, packed=packed)
+    Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def p2g(P: Particles, G: GridView, ctx: Step):
+        p = wp.tid()
+        scatter_point(p, P.x[p], P, G, ctx)
 
     return p2g
 
