@@ -182,7 +182,9 @@ class RunConfig:
             over the steps (needs ``energy=True`` and the pure FLIP transfer; default False):
             the interpolation share ½m_p(Σ_v S_vp|Δv_v|² − |Δv_p|²) ≥ 0 of Eq. 24 and the
             algorithm share ½σ:(Δε⁰+Δε¹)V − ΔSE_p of Eq. 35; the shares sum to the ledger's
-            ``cum_error``. Read with ``Simulation.particle_energy_error``; 16 bytes per particle.
+            ``cum_error``, with contact too (each body's particles take their shares of their
+            own field, whose node masses they alone make). Read with
+            ``Simulation.particle_energy_error``; 16 bytes per particle.
         ledger_chunk: steps of ledger rows kept on the device between read-backs (an integer
             ≥ 1; default 4096).
         check_interval: steps between device-status checks (particles out of the grid,

@@ -12,6 +12,17 @@ Per-body velocity fields
     where two or more fields have mass, the centre-of-mass velocity is
     v_cm = Σ_b m_b v_b / Σ_b m_b, what a single shared field would give there.
 
+Loads
+    A load (:mod:`warpmpm.loads`) acts on one body, so its node forces f_ext,b go into that
+    body's field alone, shared among the nodes where that field has mass, and the field's node
+    update adds them: a_b = (f_b + f_ext,b)/m_b + g. The exchange on v¹ then corrects velocities
+    that already carry every load, and v_cm is the velocity the summed forces of all fields
+    give a shared node. A body held by another at rest therefore feels impulses J_b = m_b δ_b
+    that cancel its loads and weight: the recorded contact force (impulse / Δt) is the reaction.
+    The loads' work is booked with the velocities the gather uses, ``w_ext`` =
+    Σ_b f_ext,b·½(v⁰_b + v¹_b) Δt (v⁰_b uncorrected, v¹_b corrected), so the balance and Eq. 34
+    hold with loads as without.
+
 Normals
     The normal at a node is that of the field with the most mass there: n = g_h / |g_h|,
     g_h = Σ_p∈h m_p ∇S_vp the mass gradient scattered with the shape function's gradients (as in

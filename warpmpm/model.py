@@ -186,13 +186,6 @@ class Model:
         self.damping = damping
         for wall in self.walls:
             wall.bind(self)
-        if self.contact is not None:
-            if self.loads:
-                raise ValueError("loads (PointLoad, Traction, Pressure) with contact are not available yet: "
-                                 "leave loads out, or contact=None")
-            if config.particle_error:
-                raise ValueError("particle_error=True with contact is not available yet: set particle_error=False, "
-                                 "or contact=None")
         if damping is not None and self.corrects:
             raise ValueError("damping (a quasi-static start) with contact or friction walls is not available yet: "
                              "leave damping out, or contact=None and no FrictionWall")

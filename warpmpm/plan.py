@@ -235,8 +235,8 @@ def _scatter(step: StepBuilder, with_force: bool):
     # the loads' scatter, next, shares its force by the node masses before the folds (a decomposed
     # run sums the ranks' shares first, and the loads then read the masses with their ghosts)
     if model.loads and step.exchange is None:
-        fld = step.fields[0]  # one field: loads with contact are refused
-        step.deferred_fold = (fld["m"], fld["v0"], fld["v1"] if with_force else None)
+        step.deferred_fold = [((fld["m"], fld["v0"], fld["v1"] if with_force else None), f)
+                              for f, fld in enumerate(step.fields)]
     else:
         for f, fld in enumerate(step.fields):
             step.after_scatter(fld["m"], fld["v0"], fld["v1"] if with_force else None, field=f)
@@ -354,28 +354,36 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
 
 
 def build_loads(step: StepBuilder, ps: PlannedStage):
+    """Each load's node forces into the field of the body it acts on (the one field without
+    contact), shared by that field's node masses: with contact the node update of the body's
+    own field adds them, so that v¹ and the centre-of-mass velocity the exchange corrects
+    toward include them, and the exchange's impulses then balance them at rest."""
     model, state, P = step.model, step.state, step.P
-    step.memset(state.grid_fext, "clear the loads' node forces")
+    step.memset(state.contact_fext if state.contact_fext is not None else state.grid_fext,
+                "clear the loads' node forces")
     st = state.particles
-    mass = step.grid.m
+    masses = [fld["grid"].m for fld in step.fields]
     if step.exchange is not None:  # the weights need the ghosts' masses, which the halo sum zeroed
-        mass = step.exchange.masses_with_ghosts(step, state.grid_m)
+        masses = [step.exchange.masses_with_ghosts(step, state.grid_m)]
     for load, force, offset, (times, values) in zip(model.loads, state.load_forces, state.load_offsets,
                                                     state.load_tables):
         tf = load.time
         b = load.body_index(model.bodies)
+        f = step.contact.field_of[b] if step.contact is not None else 0
         start, count = st.ranges[b]
         slot = model.bodies[b].material.deformation_gradient if load.follower else None
         kernel = S.make_load_scatter(P, model.shape, time_kind=tf.kind, with_offset=offset is not None,
                                      follower_slot=slot)
-        step.launch(kernel, count, [start, step.particles, step.bundles["loads"], force, offset, st.internal[b],
-                                    mass, step.m_tiny, state.time, float(tf.duration), times, values],
+        step.launch(kernel, count, [start, step.particles, step.fields[f]["loads"], force, offset, st.internal[b],
+                                    masses[f], step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
     if step.deferred_fold is not None:
-        step.after_scatter(*step.deferred_fold)
+        for args, f in step.deferred_fold:
+            step.after_scatter(*args, field=f)
         step.deferred_fold = None
-    step.after_scatter(None, state.grid_fext)
+    for f, fld in enumerate(step.fields):
+        step.after_scatter(None, fld["fext"], field=f)
 
 
 def build_kinetic_reset(step: StepBuilder, ps: PlannedStage):

@@ -91,8 +91,15 @@ class State:
                 self.contact_dvwt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
         # the loads' node forces, and per load its base particle forces and time table
         local = isinstance(model.damping, LocalDamping)
-        # (local damping writes its node force there too, for MUSL's ledger term)
-        self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads or local else None
+        # (local damping writes its node force there too, for MUSL's ledger term). With contact
+        # each field has its own: a load acts on one body, so its force belongs to that body's
+        # field, whose node update and contact exchange then see it
+        self.contact_fext = None
+        if setup is not None and model.loads:
+            self.contact_fext = wp.zeros((setup.n_fields, *nodes), dtype=P.vec3, device=dev)
+            self.grid_fext = self.contact_fext[0]
+        else:
+            self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads or local else None
         # the damping's state: local damping's α; kinetic damping's tracker (stages.damping)
         self.damping_alpha = wp.array([model.damping.alpha], dtype=P.scalar, device=dev) if local else None
         self.kinetic = (wp.array([0.0, 0.0, 1.0], dtype=wp.float64, device=dev)
@@ -239,8 +246,10 @@ class State:
 
     def _field_bundles(self, out, view) -> list[dict]:
         """Per velocity field (one without contact; one a body or group with it): its 3D arrays
-        ``m``, ``v0``, ``v1``, ``vt``, ``dv0``, ``grad`` and its kernels' bundles ``grid`` (flat
-        view), ``flat_v1``, ``remap``, ``nodes`` and ``gradient`` (the grid view of ``grad``)."""
+        ``m``, ``v0``, ``v1``, ``vt``, ``dv0``, ``grad``, ``fext`` (the loads' node forces on the
+        field, force units; None without loads) and its kernels' bundles ``grid`` (flat view),
+        ``flat_v1``, ``remap``, ``nodes``, ``loads`` (the grid view the loads' scatter adds
+        ``fext`` through) and ``gradient`` (the grid view of ``grad``)."""
         model = self.model
         P = model.precision
         if model.contact is None:
@@ -248,19 +257,21 @@ class State:
             dvw = self.contact_dvw[0] if self.contact_dvw is not None else None
             dvwt = self.contact_dvwt[0] if self.contact_dvwt is not None else None
             return [dict(m=self.grid_m, v0=self.grid_v0, v1=self.grid_v1, vt=self.grid_vt, dv0=dv0, dvc=None, dvct=None,
-                         dvw=dvw, dvwt=dvwt, grad=None,
+                         dvw=dvw, dvwt=dvwt, grad=None, fext=self.grid_fext, loads=out.get("loads"),
                          grid=out["grid"], flat_v1=out["flat_v1"], remap=out.get("remap"), nodes=out["nodes"])]
         fields = []
         for b in range(model.contact.n_fields):
             m, v0, v1, grad = self.contact_m[b], self.contact_v0[b], self.contact_v1[b], self.contact_grad[b]
             vt = self.contact_vt[b] if self.contact_vt is not None else None
             flat = [a.flatten() for a in (m, v0, v1)]
+            fext = self.contact_fext[b] if self.contact_fext is not None else None
             fields.append(dict(
                 m=m, v0=v0, v1=v1, vt=vt, dv0=self.contact_dv0[b], dvc=self.contact_dvc[b], dvct=self.contact_dvct[b],
                 dvw=self.contact_dvw[b] if self.contact_dvw is not None else None,
                 dvwt=self.contact_dvwt[b] if self.contact_dvwt is not None else None, grad=grad, grid=view(*flat), flat_v1=flat[2],
                 remap=view(flat[0], vt.flatten(), None) if vt is not None else None,
-                nodes=S.grid_nodes(P, m, v0, v1, vt, self.bc_mask, self.bc_vel, None),
+                nodes=S.grid_nodes(P, m, v0, v1, vt, self.bc_mask, self.bc_vel, fext), fext=fext,
+                loads=view(None, None, fext.flatten()) if fext is not None else None,
                 gradient=view(None, grad.flatten(), None)))
         return fields
 
@@ -291,7 +302,8 @@ class State:
             grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
                          self.contact_flag, self.contact_impulse, self.contact_rows,
-                         self.grid_fext, *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
+                         self.contact_fext if self.contact_fext is not None else self.grid_fext,
+                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]

@@ -123,7 +123,12 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     accumulates in ``P.energy_p[n + p]`` (``energy_p`` then holds 2n values; its first half is
     Σ ΔSE_p from the stress update). With m_v = Σ_p S_vp m_p, Eq. 24 splits into the shares
     ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
-    α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly."""
+    α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly.
+    With contact the same holds field by field: a body's particles gather from their own field
+    b, whose masses m_v,b = Σ_p∈b S_vp m_p they alone make, and its Δv_v,b = v¹_b − v⁰_b (the
+    exchange's corrections in v¹_b, v⁰_b the uncorrected p_b/m_b) is the one the ledger's
+    ``grid_dv2`` books; Eq. 34 with the contact work in W (:mod:`warpmpm.contact`) makes the
+    algorithm shares sum to Eq. 19's error, the impulses' work J·v̄ being part of W, not of it."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     PERIODIC = axis_bits(periodic)  # a periodic axis has no outside
     S_ERR = shape.stencil
