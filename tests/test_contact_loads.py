@@ -8,6 +8,7 @@ import pytest
 
 import warpmpm as mpm
 from materials import Hypoelastic
+from warpmpm.checkpoint import load_checkpoint, save_checkpoint
 from warpmpm.config import PhysicsConfig, RunConfig
 
 G = 9.81
@@ -184,3 +185,33 @@ def test_the_particles_error_shares_sum_to_the_ledgers_error_with_contact(device
         assert shares.shape == (len(sim.particles()["x"]),)
         assert abs(t["cum_error"][-1]) > 1e-6 * scale  # a total error worth sharing out
         assert float(np.sum(shares)) == pytest.approx(t["cum_error"][-1], abs=1e-12 * scale)
+
+
+def test_a_resumed_run_with_contact_continues_bit_for_bit_with_its_whole_contact_force_history(tmp_path):
+    # the CPU's kernels are deterministic (CUDA's float atomics are not ordered): CPU only
+    whole = _pressed("cpu", "coulomb").run(250)
+    first = _pressed("cpu", "coulomb").run(150)
+    path = save_checkpoint(first, tmp_path / "half.npz")
+    resumed = load_checkpoint(_pressed("cpu", "coulomb"), path)
+    np.testing.assert_array_equal(resumed.contact_forces(), first.contact_forces())
+    resumed.run(100)
+    for key in ("x", "v", "stress", "volume"):
+        np.testing.assert_array_equal(resumed.particles()[key], whole.particles()[key])
+    forces = resumed.contact_forces()
+    assert forces.shape == (250, 2, 3) and np.max(np.abs(forces[:150])) > 0.0
+    np.testing.assert_array_equal(forces, whole.contact_forces())
+    raw_r, raw_w = resumed.ledger.raw(), whole.ledger.raw()
+    for key in raw_w:
+        np.testing.assert_array_equal(raw_r[key], raw_w[key])
+
+
+def test_a_checkpoint_without_its_contact_force_history_is_refused():
+    sim = _pressed("cpu").run(5)
+    state = sim.state_dict()
+    assert state["contact_forces"].shape == (5, 2, 3)
+    fresh = _pressed("cpu")
+    with pytest.raises(ValueError, match="contact_forces"):
+        fresh.load_state_dict({k: v for k, v in state.items() if k != "contact_forces"})
+    with pytest.raises(ValueError, match=r"contact_forces.*shape \(4, 2, 3\)"):
+        fresh.load_state_dict(dict(state, contact_forces=state["contact_forces"][:4]))
+    assert fresh.steps == 0  # nothing restored from a refused state

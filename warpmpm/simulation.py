@@ -569,8 +569,8 @@ class Simulation:
         """The contact force on each body's field (or group's), per step: shape (steps, fields,
         3), float64 (force units; Σ of the exchange's impulses m_b δ_b over the nodes, / Δt).
         Opposite forces on two bodies in contact; zero in steps without contact. Needs contact
-        and the ledger (``SolverConfig(run=RunConfig(energy=True))``), which carries these rows; a checkpoint
-        does not keep them (the steps before a restore read zero)."""
+        and the ledger (``SolverConfig(run=RunConfig(energy=True))``), which carries these rows. A
+        checkpoint keeps them: after a restore the rows cover the steps before it too."""
         state = self.state
         if self.model.contact is None:
             raise RuntimeError("contact is off: build the Simulation with contact=Contact(...)")

@@ -369,8 +369,10 @@ class State:
         ``precision``, ``x0`` and ``x1`` (both position buffers), ``v``, ``mass``, ``volume``,
         ``stress``, ``internal_<i>`` per body, ``status``; with the ledger on also
         ``ledger_rows`` (every per-step row so far), ``ledger_energy_initial`` and
-        ``ledger_totals`` (the device-side running sums). Grid arrays are not part of the
-        state: every step rebuilds them from the particles.
+        ``ledger_totals`` (the device-side running sums), and with contact ``contact_forces``
+        (the contact force on each field every step so far, (steps, fields, 3), force units),
+        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run.
+        Grid arrays are not part of the state: every step rebuilds them from the particles.
         """
         self.flush_ledger()
         model = self.model
@@ -387,7 +389,15 @@ class State:
             d["ledger_rows"] = np.stack([raw[name] for name in raw], axis=1)
             d["ledger_energy_initial"] = np.float64(self.ledger.energy_initial)
             d["ledger_totals"] = self.ledger_totals.numpy().copy()
+            if self.contact_rows is not None:
+                d["contact_forces"] = self._contact_forces()
         return d
+
+    def _contact_forces(self) -> np.ndarray:
+        """The contact force on each field per step read back so far, (steps, fields, 3), float64
+        (force units)."""
+        chunks = self.contact_forces_host
+        return np.concatenate(chunks) if chunks else np.zeros((0, self.model.contact.n_fields, 3))
 
     def _check_masses(self, mass, volume, ids):
         """A checkpoint's particles keep their scene's masses and positive volumes; only a
@@ -442,6 +452,9 @@ class State:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
                                  f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
         self._check_masses(need("mass"), need("volume"), state.get("ids"))
+        forces = None
+        if has_ledger and self.contact_rows is not None:
+            forces = self._restored_contact_forces(state, len(need("ledger_rows")))
         for key, arr in arrays:
             arr.assign(need(key))
         self.particles.parity = int(need("parity"))
@@ -454,8 +467,21 @@ class State:
             cfg = model.config
             self.ledger = EnergyLedger(model.scheme.name, float(need("ledger_energy_initial")), cfg.transfer, cfg.alpha)
             self.ledger.append(need("ledger_rows"))
-            if self.contact_rows is not None:  # a checkpoint keeps no contact forces: zeros before it
-                self.contact_forces_host = [np.zeros((self.ledger.steps, model.contact.n_fields, 3))]
+            if forces is not None:
+                self.contact_forces_host = [forces]
+
+    def _restored_contact_forces(self, state, steps: int) -> np.ndarray:
+        """A checkpoint's contact-force history, checked against its ledger's step count
+        ``steps`` and this scene's fields."""
+        want = (steps, self.model.contact.n_fields, 3)
+        if "contact_forces" not in state:
+            raise ValueError("checkpoint state lacks 'contact_forces', which a scene with contact and the ledger "
+                             "keeps: it was not written by Simulation.state_dict of this scene")
+        forces = np.asarray(state["contact_forces"])
+        if forces.shape != want or forces.dtype != np.float64:
+            raise ValueError(f"checkpoint array 'contact_forces' has shape {forces.shape} and dtype {forces.dtype}, "
+                             f"this scene needs {want} and float64 (one row of fields × 3 forces a ledger step)")
+        return forces.copy()
 
 
 def _scene_difference(saved: str, here: dict) -> str:
