@@ -148,7 +148,7 @@ def test_the_ledger_closes_every_step_with_contact_and_loads(device, scheme, law
     assert np.max(np.abs(t["interpolation_eq24"] - t["interpolation"])) < 1e-10 * scale  # Eq. 24 per field
 
 
-def _apart(device, contact, scheme):
+def _apart(device, contact, scheme, particle_error=False):
     grid = mpm.Grid(0.1, (10, 4, 4))
     mat = Hypoelastic(E=100.0, nu=0.3)
     a = mpm.Body(mpm.Box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), mat, density=1.0, name="a")
@@ -157,7 +157,8 @@ def _apart(device, contact, scheme):
              mpm.Pressure("b", "x+", pressure=0.3),
              mpm.PointLoad("b", (0.0, 0.01, 0.02), at=(0.8, 0.2, 0.2), time=mpm.TimeFunction("smooth", 0.3)),
              mpm.BodyForce("a", (0.3, 0.0, 0.0))]
-    sim = mpm.Simulation(grid, [a, b], _config(device, scheme, gravity=(0.0, -1.0, 0.0)), loads=loads, contact=contact)
+    sim = mpm.Simulation(grid, [a, b], _config(device, scheme, gravity=(0.0, -1.0, 0.0), particle_error=particle_error),
+                         loads=loads, contact=contact)
     return sim.run(150)
 
 
@@ -172,6 +173,15 @@ def test_loaded_bodies_that_never_touch_move_and_book_their_work_as_with_one_fie
     for key in ("w_ext", "g_ext", "ke_grid1", "grid_dv2", "dke_grid_eq34"):
         np.testing.assert_allclose(t_on[key], t_off[key], rtol=1e-12, atol=1e-15 * np.max(np.abs(t_off[key])))
     assert np.all(on.contact_forces() == 0.0)
+
+
+def test_each_particles_error_share_with_contact_is_its_share_with_one_field(device):
+    # bodies apart: every particle's share, not only their sum, is the one-field run's
+    off = _apart(device, None, "MUSL", particle_error=True)
+    on = _apart(device, mpm.Contact("frictionless"), "MUSL", particle_error=True)
+    shares = off.particle_energy_error()
+    assert np.max(np.abs(shares)) > 0.0
+    np.testing.assert_array_equal(on.particle_energy_error(), shares)
 
 
 @pytest.mark.parametrize("law", ["frictionless", "coulomb"])

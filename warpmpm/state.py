@@ -213,6 +213,9 @@ class State:
         else:  # strided views do not flatten: flat views of the packed storage
             flat = list(self._packed_views((int(np.prod(model.nodes)),), (32,)))
 
+        # the per-particle errors' half of energy_p starts after the strain energies' (capacity)
+        half = self.energy_p.shape[0] // 2 if model.energy_halves == 2 else 0
+
         def particles(parity):
             return S.particles_bundle(P, st.x[parity], st.v, st.mass, st.volume, st.stress, self.affine,
                                       self.energy_p, x_new=st.x[1 - parity])
@@ -233,7 +236,9 @@ class State:
         if model.contact is not None:
             def body_particles(parity, start, count):
                 sl = slice(start, start + count)
-                e = self.energy_p[sl] if self.energy_p is not None else None
+                # the body's strain energies from its first particle on, and with per-particle
+                # errors on up to the end of its error shares, which lie ``half`` further on
+                e = self.energy_p[start:half + start + count] if self.energy_p is not None else None
                 aff = self.affine[sl] if self.affine is not None else None
                 return S.particles_bundle(P, st.x[parity][sl], st.v[sl], st.mass[sl], st.volume[sl], st.stress[sl],
                                           aff, e, x_new=st.x[1 - parity][sl])

@@ -120,8 +120,10 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     kinetic and strain energy booked in the ledger's ``removed_*`` columns.
 
     ``track_error`` (FLIP, with the ledger): each particle's share of the total error (Eq. 17)
-    accumulates in ``P.energy_p[n + p]`` (``energy_p`` then holds 2n values; its first half is
-    Σ ΔSE_p from the stress update). With m_v = Σ_p S_vp m_p, Eq. 24 splits into the shares
+    accumulates in ``P.energy_p[n + p]`` (``energy_p`` then holds 2n values, n the state's
+    capacity; its first half is Σ ΔSE_p from the stress update; a body's bundle under contact
+    views it from the body's first particle to the end of the body's shares, so that n is the
+    view's length less the body's particle count there too). With m_v = Σ_p S_vp m_p, Eq. 24 splits into the shares
     ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
     α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly.
     With contact the same holds field by field: a body's particles gather from their own field
@@ -228,7 +230,10 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                             dvn = G.v1[gn] - G.v0[gn]
                             s2 += w * wp.dot(dvn, dvn)
                 iota = half * mp * (f64(s2) - f64(wp.dot(dvp, dvp)))
-                n_half = P.energy_p.shape[0] // 2
+                # the error shares' half starts after the strain energies': at the state's
+                # capacity, the view's length less its particle count (a body's view under
+                # contact starts at its first particle and runs to the end of its shares)
+                n_half = P.energy_p.shape[0] - P.m.shape[0]
                 P.energy_p[n_half + p] = P.energy_p[n_half + p] - iota - eq34_share
             if wp.static(non_flip):
                 C1 = mat33()
