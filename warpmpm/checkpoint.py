@@ -3,9 +3,10 @@
 A checkpoint holds what :meth:`warpmpm.Simulation.state_dict` returns: both particle
 position buffers and which one is current, velocities, volumes, stresses, internal
 variables, the step count, the energy ledger's per-step history and its device-side
-running sums. Restoring it into a Simulation freshly built from the same scene and
-:class:`~warpmpm.SolverConfig` and continuing gives bit-for-bit the results of never
-stopping, on the same device (the CPU's kernels are deterministic; on CUDA the float
+running sums, and with contact the contact force on each field every step (so that a
+resumed run's ``contact_forces()`` covers the whole run). Restoring it into a Simulation
+freshly built from the same scene and :class:`~warpmpm.SolverConfig` and continuing gives
+bit-for-bit the results of never stopping, on the same device (the CPU's kernels are deterministic; on CUDA the float
 atomics of the particle-to-grid scatter are not ordered, unless Warp's deterministic mode
 is on, so there results agree to round-off only).
 

@@ -123,8 +123,8 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     accumulates in ``P.energy_p[n + p]`` (``energy_p`` then holds 2n values, n the state's
     capacity; its first half is Σ ΔSE_p from the stress update; a body's bundle under contact
     views it from the body's first particle to the end of the body's shares, so that n is the
-    view's length less the body's particle count there too). With m_v = Σ_p S_vp m_p, Eq. 24 splits into the shares
-    ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
+    view's length less the body's particle count there too). With m_v = Σ_p S_vp m_p, Eq. 24
+    splits into the shares ι_p = ½ m_p (Σ_v S_vp |Δv_v|² − |Σ_v S_vp Δv_v|²) ≥ 0 (Jensen), and Eq. 35 into
     α_p = ½ σ_f:(Δε⁰+Δε¹) V_p − ΔSE_p; e_p = −ι_p − α_p sums over p to ΔE_error exactly.
     With contact the same holds field by field: a body's particles gather from their own field
     b, whose masses m_v,b = Σ_p∈b S_vp m_p they alone make, and its Δv_v,b = v¹_b − v⁰_b (the
