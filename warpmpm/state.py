@@ -110,8 +110,15 @@ class State:
                 self.contact_dvwt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
         # the loads' node forces, and per load its base particle forces and time table
         local = isinstance(model.damping, LocalDamping)
-        # (local damping writes its node force there too, for MUSL's ledger term)
-        self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads or local else None
+        # (local damping writes its node force there too, for MUSL's ledger term). With contact
+        # each field has its own: a load acts on one body, so its force belongs to that body's
+        # field, whose node update and contact exchange then see it
+        self.contact_fext = None
+        if setup is not None and model.loads:
+            self.contact_fext = wp.zeros((setup.n_fields, *nodes), dtype=P.vec3, device=dev)
+            self.grid_fext = self.contact_fext[0]
+        else:
+            self.grid_fext = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.loads or local else None
         # the damping's state: local damping's α; kinetic damping's tracker (stages.damping)
         self.damping_alpha = wp.array([model.damping.alpha], dtype=P.scalar, device=dev) if local else None
         self.kinetic = (wp.array([0.0, 0.0, 1.0], dtype=wp.float64, device=dev)
@@ -232,6 +239,9 @@ class State:
         else:  # strided views do not flatten: flat views of the packed storage
             flat = list(self._packed_views((int(np.prod(self.dims)),), (32,)))
 
+        # the per-particle errors' half of energy_p starts after the strain energies' (capacity)
+        half = self.energy_p.shape[0] // 2 if model.energy_halves == 2 else 0
+
         def particles(parity):
             return S.particles_bundle(P, st.x[parity], st.v, st.mass, st.volume, st.stress, self.affine,
                                       self.energy_p, x_new=st.x[1 - parity])
@@ -252,7 +262,9 @@ class State:
         if model.contact is not None:
             def body_particles(parity, start, count):
                 sl = slice(start, start + count)
-                e = self.energy_p[sl] if self.energy_p is not None else None
+                # the body's strain energies from its first particle on, and with per-particle
+                # errors on up to the end of its error shares, which lie ``half`` further on
+                e = self.energy_p[start:half + start + count] if self.energy_p is not None else None
                 aff = self.affine[sl] if self.affine is not None else None
                 return S.particles_bundle(P, st.x[parity][sl], st.v[sl], st.mass[sl], st.volume[sl], st.stress[sl],
                                           aff, e, x_new=st.x[1 - parity][sl])
@@ -265,8 +277,10 @@ class State:
 
     def _field_bundles(self, out, view) -> list[dict]:
         """Per velocity field (one without contact; one a body or group with it): its 3D arrays
-        ``m``, ``v0``, ``v1``, ``vt``, ``dv0``, ``grad`` and its kernels' bundles ``grid`` (flat
-        view), ``flat_v1``, ``remap``, ``nodes`` and ``gradient`` (the grid view of ``grad``)."""
+        ``m``, ``v0``, ``v1``, ``vt``, ``dv0``, ``grad``, ``fext`` (the loads' node forces on the
+        field, force units; None without loads) and its kernels' bundles ``grid`` (flat view),
+        ``flat_v1``, ``remap``, ``nodes``, ``loads`` (the grid view the loads' scatter adds
+        ``fext`` through) and ``gradient`` (the grid view of ``grad``)."""
         model = self.model
         P = model.precision
         if model.contact is None:
@@ -274,19 +288,21 @@ class State:
             dvw = self.contact_dvw[0] if self.contact_dvw is not None else None
             dvwt = self.contact_dvwt[0] if self.contact_dvwt is not None else None
             return [dict(m=self.grid_m, v0=self.grid_v0, v1=self.grid_v1, vt=self.grid_vt, dv0=dv0, dvc=None, dvct=None,
-                         dvw=dvw, dvwt=dvwt, grad=None,
+                         dvw=dvw, dvwt=dvwt, grad=None, fext=self.grid_fext, loads=out.get("loads"),
                          grid=out["grid"], flat_v1=out["flat_v1"], remap=out.get("remap"), nodes=out["nodes"])]
         fields = []
         for b in range(model.contact.n_fields):
             m, v0, v1, grad = self.contact_m[b], self.contact_v0[b], self.contact_v1[b], self.contact_grad[b]
             vt = self.contact_vt[b] if self.contact_vt is not None else None
             flat = [a.flatten() for a in (m, v0, v1)]
+            fext = self.contact_fext[b] if self.contact_fext is not None else None
             fields.append(dict(
                 m=m, v0=v0, v1=v1, vt=vt, dv0=self.contact_dv0[b], dvc=self.contact_dvc[b], dvct=self.contact_dvct[b],
                 dvw=self.contact_dvw[b] if self.contact_dvw is not None else None,
                 dvwt=self.contact_dvwt[b] if self.contact_dvwt is not None else None, grad=grad, grid=view(*flat), flat_v1=flat[2],
                 remap=view(flat[0], vt.flatten(), None) if vt is not None else None,
-                nodes=S.grid_nodes(P, m, v0, v1, vt, self.bc_mask, self.bc_vel, None),
+                nodes=S.grid_nodes(P, m, v0, v1, vt, self.bc_mask, self.bc_vel, fext), fext=fext,
+                loads=view(None, None, fext.flatten()) if fext is not None else None,
                 gradient=view(None, grad.flatten(), None)))
         return fields
 
@@ -317,7 +333,8 @@ class State:
             grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
                          self.contact_flag, self.contact_impulse, self.contact_rows,
-                         self.grid_fext, *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
+                         self.contact_fext if self.contact_fext is not None else self.grid_fext,
+                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]
@@ -383,8 +400,10 @@ class State:
         ``precision``, ``x0`` and ``x1`` (both position buffers), ``v``, ``mass``, ``volume``,
         ``stress``, ``internal_<i>`` per body, ``status``; with the ledger on also
         ``ledger_rows`` (every per-step row so far), ``ledger_energy_initial`` and
-        ``ledger_totals`` (the device-side running sums). Grid arrays are not part of the
-        state: every step rebuilds them from the particles.
+        ``ledger_totals`` (the device-side running sums), and with contact ``contact_forces``
+        (the contact force on each field every step so far, (steps, fields, 3), force units),
+        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run.
+        Grid arrays are not part of the state: every step rebuilds them from the particles.
         """
         self.flush_ledger()
         model = self.model
@@ -401,7 +420,15 @@ class State:
             d["ledger_rows"] = np.stack([raw[name] for name in raw], axis=1)
             d["ledger_energy_initial"] = np.float64(self.ledger.energy_initial)
             d["ledger_totals"] = self.ledger_totals.numpy().copy()
+            if self.contact_rows is not None:
+                d["contact_forces"] = self._contact_forces()
         return d
+
+    def _contact_forces(self) -> np.ndarray:
+        """The contact force on each field per step read back so far, (steps, fields, 3), float64
+        (force units)."""
+        chunks = self.contact_forces_host
+        return np.concatenate(chunks) if chunks else np.zeros((0, self.model.contact.n_fields, 3))
 
     def _check_masses(self, mass, volume, ids):
         """A checkpoint's particles keep their scene's masses and positive volumes; only a
@@ -457,6 +484,9 @@ class State:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
                                  f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
         self._check_masses(need("mass"), need("volume"), state.get("ids"))
+        forces = None
+        if has_ledger and self.contact_rows is not None:
+            forces = self._restored_contact_forces(state, len(need("ledger_rows")))
         for key, arr in arrays:
             arr.assign(need(key))
         self.particles.parity = int(need("parity"))
@@ -469,8 +499,21 @@ class State:
             cfg = model.config
             self.ledger = EnergyLedger(model.scheme.name, float(need("ledger_energy_initial")), cfg.transfer, cfg.alpha)
             self.ledger.append(need("ledger_rows"))
-            if self.contact_rows is not None:  # a checkpoint keeps no contact forces: zeros before it
-                self.contact_forces_host = [np.zeros((self.ledger.steps, model.contact.n_fields, 3))]
+            if forces is not None:
+                self.contact_forces_host = [forces]
+
+    def _restored_contact_forces(self, state, steps: int) -> np.ndarray:
+        """A checkpoint's contact-force history, checked against its ledger's step count
+        ``steps`` and this scene's fields."""
+        want = (steps, self.model.contact.n_fields, 3)
+        if "contact_forces" not in state:
+            raise ValueError("checkpoint state lacks 'contact_forces', which a scene with contact and the ledger "
+                             "keeps: it was not written by Simulation.state_dict of this scene")
+        forces = np.asarray(state["contact_forces"])
+        if forces.shape != want or forces.dtype != np.float64:
+            raise ValueError(f"checkpoint array 'contact_forces' has shape {forces.shape} and dtype {forces.dtype}, "
+                             f"this scene needs {want} and float64 (one row of fields × 3 forces a ledger step)")
+        return forces.copy()
 
 
 def _scene_difference(saved: str, here: dict) -> str:
