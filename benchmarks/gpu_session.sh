@@ -8,8 +8,8 @@
 #     compare BASE: the same rows for this tree and for the tree at BASE (another checkout of the
 #                   project, e.g. the commit before a change), alternating, then the CUDA tests (~7 min)
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
-#     new:          this tree's rows, the fused step's rows (fuse_steps), the contact rows and the
-#                   material rows, no tests (~6 min)
+#     new:          this tree's rows, the fused step's rows (fuse_steps), the deterministic mode's,
+#                   the contact rows and the material rows, no tests (~7 min)
 #     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
 #                   materials (2^23, float32), no tests (~6 min)
 #     tests:        the CUDA tests of the core files only
@@ -45,6 +45,10 @@ fused() {  # the standard rows with the fused step, labelled "fused"
     set -- $spec
     timeout 120 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --variants fused-steps --precision "$1" \
         --energy "$2" --json "$OUT/fused-$1-$2.json" 2>&1 | tail -2 || echo "!! fused $1 ledger $2 failed (exit $?)"
+  done
+  for energy in off on; do  # Warp's deterministic mode: its cost
+    timeout 120 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --variants deterministic --precision float32 \
+        --energy $energy --json "$OUT/determ-float32-$energy.json" 2>&1 | tail -2 || echo "!! deterministic failed (exit $?)"
   done
 }
 

@@ -50,6 +50,8 @@ VARIANTS = {
     "warp-packed": dict(scatter="warp", packed_grid=True),
     # the defaults with each step's gather and stress update fused with the next step's scatter
     "fused-steps": dict(fuse_steps=True),
+    # Warp's deterministic mode for every kernel: the same bits run to run on CUDA
+    "deterministic": dict(deterministic=True),
 }
 def block_scene(log2_particles: int, scheme: str, precision: str, device: str, energy: bool, material=None,
                 variant: str = "optimised"):

@@ -280,6 +280,14 @@ class PerfConfig:
             CPU). Not yet with contact, walls, loads, damping, periodic axes, particle removal or
             decomposed runs (refused, saying so). Default False: it has not been timed against
             the unfused step on a GPU yet.
+        deterministic: bit-for-bit the same results from run to run and across a checkpoint
+            restart on CUDA, where float atomics add in no fixed order: every kernel is compiled
+            with Warp's deterministic mode (``wp.DeterministicMode.RUN_TO_RUN``: the atomic sums
+            are recorded and reduced in a fixed order), on the same GPU model. It takes the
+            atomic scatter and separate grid arrays (the warp-summed scatter and the packed
+            grid add through native CUDA code that the mode cannot reorder); asking for either
+            with it is refused. On the CPU, whose launches add in order anyway, the same
+            lowering runs. Default False.
     """
 
     sort_interval: int | None = None
@@ -289,11 +297,12 @@ class PerfConfig:
     packed_grid: bool | None = None
     ledger_buckets: int | None = None
     fuse_steps: bool = False
+    deterministic: bool = False
 
     def __post_init__(self):
         if self.sort_interval is not None:
             checks.integer(self.sort_interval, "PerfConfig.sort_interval (or None)", 0)
-        for flag in ("cuda_graph", "fuse", "fuse_steps"):
+        for flag in ("cuda_graph", "fuse", "fuse_steps", "deterministic"):
             _flag(self, flag)
         if self.scatter == "block":
             raise ValueError(f"PerfConfig.scatter='block': {_BLOCK_REMOVED}")
@@ -304,6 +313,12 @@ class PerfConfig:
                             f"got {self.packed_grid!r}")
         if self.ledger_buckets is not None:
             checks.integer(self.ledger_buckets, "PerfConfig.ledger_buckets", 1)
+        if self.deterministic and self.scatter == "warp":
+            raise ValueError("PerfConfig(deterministic=True, scatter='warp'): the warp-summed scatter adds through "
+                             "native CUDA code in no fixed order; leave scatter None (the atomic scatter)")
+        if self.deterministic and self.packed_grid:
+            raise ValueError("PerfConfig(deterministic=True, packed_grid=True): the packed grid adds through native "
+                             "vector reductions in no fixed order; leave packed_grid None (separate arrays)")
 
 
 def _refuse_block_dim(cls):

@@ -158,14 +158,16 @@ class Model:
         interval = config.sort_interval
         self.sort_interval = int(20 if interval is None and self.device.is_cuda else interval or 0)
         # the warp-summed scatter pays where a warp's lanes share nodes: CUDA, particles sorted
-        self.scatter = config.scatter or ("warp" if self.device.is_cuda and self.sort_interval > 0 else "atomic")
+        self.deterministic = bool(config.deterministic)
+        self.scatter = config.scatter or ("warp" if self.device.is_cuda and self.sort_interval > 0
+                                          and not self.deterministic else "atomic")
         packed_fits = plane * 32 < 2**31  # Warp's 32-bit strides, as above, at 32 B a node
         packed = config.packed_grid
         if self.contact is not None and packed:
             raise ValueError("packed_grid=True: the packed grid holds one velocity field, contact needs one a body; "
                              "leave packed_grid=None or set it False")
-        if packed is None:  # the default: float32 wherever it fits, one field
-            packed = P.name == "float32" and packed_fits and self.contact is None
+        if packed is None:  # the default: float32 wherever it fits, one field, atomics in any order
+            packed = P.name == "float32" and packed_fits and self.contact is None and not self.deterministic
         elif packed and not packed_fits:
             raise ValueError(f"packed_grid=True: a y-z plane of {plane:,} nodes takes more than "
                              f"Warp's 32-bit array strides reach at 32 B a node ({2**31 // 32:,} nodes): set "

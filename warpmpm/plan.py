@@ -166,6 +166,8 @@ class StepBuilder:
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
         being built; ``equations`` says what it computes."""
+        if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
+            kernel = S.deterministic_kernel(kernel)
         cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
         # no command for an empty launch (a rank holding none of a body's particles)
         call = cmd.launch if cmd is not None else _nothing

@@ -22,7 +22,7 @@ __all__ = [
     "STATUS_SIZE", "TRANSFERS", "grid_view_struct", "particles_struct", "step_struct", "stencil_helpers",
     "finite_func", "axis_weights_func", "weight_gradient_func", "node_index", "stencil_node", "in_box", "moment_func", "affine_funcs", "axis_bits",
     "flag_status", "particles_bundle", "grid_view", "step_context", "grid_nodes_struct", "grid_nodes",
-    "fold_fields_struct", "fold_fields",
+    "fold_fields_struct", "fold_fields", "deterministic_kernel",
 ]
 
 # slots of the int32 status array shared by the kernels
@@ -48,6 +48,15 @@ TRANSFERS = ("flip", "pic", "blend", "apic")
 # smallest second moment D_aa/Δx² of a stencil used in APIC's D⁻¹ (a linear-hat particle
 # exactly on a node plane has D_aa = 0 there)
 _MOMENT_FLOOR = 1e-6
+
+
+@functools.cache
+def deterministic_kernel(kernel):
+    """``kernel`` compiled again with Warp's deterministic mode (``RUN_TO_RUN``): its float
+    atomics are recorded and reduced in a fixed order, so a launch gives the same bits every
+    time on one GPU model (``PerfConfig.deterministic``). One twin a kernel, built on first use."""
+    return wp.kernel(kernel.func, enable_backward=False, module="unique",
+                     module_options={"deterministic": wp.DeterministicMode.RUN_TO_RUN})
 
 
 def _struct(name: str, fields: dict, doc: str):
