@@ -36,8 +36,9 @@ rows() {  # rows TREE LABEL: the three standard rows of the tree's throughput be
 }
 
 tests() {
-  timeout 150 python3 -m pytest -q -x -p no:cacheprovider tests/test_core.py tests/test_warp_scatter.py \
-      tests/test_packed_grid.py tests/test_energy.py -k cuda 2>&1 | tail -6 || echo "!! the CUDA tests failed or timed out (exit $?)"
+  timeout 300 python3 -m pytest -q -p no:cacheprovider tests/test_core.py tests/test_warp_scatter.py \
+      tests/test_packed_grid.py tests/test_energy.py tests/test_deterministic.py tests/test_fused_step.py \
+      tests/test_contact.py -k cuda 2>&1 | tail -8 || echo "!! the CUDA tests failed or timed out (exit $?)"
 }
 
 fused() {  # the standard rows with the fused step, labelled "fused"
