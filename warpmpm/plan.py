@@ -249,7 +249,7 @@ def _clear_grid(step: StepBuilder):
 def _scatter(step: StepBuilder, with_force: bool):
     model, state = step.model, step.state
     kernel = S.make_p2g(step.P, model.shape, with_mass=True, with_force=with_force, affine=state.affine is not None,
-                        warp_sum=model.scatter == "warp", packed=model.packed)
+                        warp_sum=model.scatter == "warp", packed=model.packed, plain_atomics=model.deterministic)
     eq = "mass, momentum (Eqs. 4-5)" + (" and internal force (Eq. 9)" if with_force else "")
     for P, f, n in step.groups():
         step.launch(kernel, n, [P, step.fields[f]["grid"], step.ctx], eq)
@@ -309,7 +309,7 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
 
 
 def build_force(step: StepBuilder, ps: PlannedStage):
-    kernel = S.make_p2g_force(step.P, step.model.shape)
+    kernel = S.make_p2g_force(step.P, step.model.shape, plain_atomics=step.model.deterministic)
     for P, f, n in step.groups():
         step.launch(kernel, n, [P, step.fields[f]["grid"]], "internal force (Eq. 9)")
     for f, fld in enumerate(step.fields):
@@ -378,7 +378,8 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
                               strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
                               wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, with_ledger=step.ledger_on,
                               track_vmax=cfg.adaptive_dt, transfer=cfg.transfer_kind, track_error=cfg.particle_error,
-                              affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed)
+                              affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed,
+                              plain_atomics=model.deterministic)
         step.launch(kernel, count,
                     [start, particles, step.fields[f]["grid"], grid_next, step.ctx, P.scalar(cfg.alpha),
                      P.scalar(ps.stage.fraction), q, mk.params, lform, P.scalar(1.0 / body.density)],
@@ -392,7 +393,7 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
     kernel = S.make_p2g(P, model.shape, with_mass=False, with_force=False, affine=state.affine is not None,
-                        warp_sum=model.scatter == "warp", packed=False)  # the re-mapped momentum is not packed
+                        warp_sum=model.scatter == "warp", packed=False, plain_atomics=model.deterministic)  # the re-mapped momentum is not packed
     for particles, f, n in step.groups():
         step.launch(kernel, n, [particles, step.fields[f]["remap"], step.ctx], "re-map m_p v¹_p (MUSL)")
     for f, fld in enumerate(step.fields):
@@ -427,7 +428,7 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
         start, count = st.ranges[b]
         slot = model.bodies[b].material.deformation_gradient if load.follower else None
         kernel = S.make_load_scatter(P, model.shape, time_kind=tf.kind, with_offset=offset is not None,
-                                     follower_slot=slot)
+                                     follower_slot=slot, plain_atomics=model.deterministic)
         step.launch(kernel, count, [start, step.particles, step.fields[f]["loads"], force, offset, st.internal[b],
                                     masses[f], step.m_tiny, state.time, float(tf.duration), times, values],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
@@ -458,7 +459,7 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     if step.contact is not None:
         step.memset(state.contact_grad, "clear the mass gradients")
-        kernel = S.make_mass_gradient(P, model.shape)
+        kernel = S.make_mass_gradient(P, model.shape, plain_atomics=model.deterministic)
         for particles, f, n in step.groups():
             step.launch(kernel, n, [particles, step.fields[f]["gradient"]], "∇m_b = Σ m_p ∇S_vp (normals)")
         step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,

@@ -89,14 +89,14 @@ def law_func(prec: Precision):
 
 
 @functools.cache
-def make_mass_gradient(prec: Precision, shape: ShapeFunction):
+def make_mass_gradient(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
     """Scatter of a body's mass gradient ∇m_v = Σ_p m_p ∇S_vp (mass/length) into ``G.v0`` (the
     field's ``grad``, flat). Kernel ``mass_gradient(P, G)`` over the body's particles."""
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
-    _, grid_add_vec3 = _grid_add_funcs(prec)
+    _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

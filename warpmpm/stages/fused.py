@@ -29,7 +29,7 @@ __all__ = ["make_g2p2g"]
 def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                with_ledger: bool, track_vmax: bool = False, transfer: str = "flip", strain_limit: float | None = None,
                track_error: bool = False, stored_energy=None, wave_modulus=None, affine: bool = False,
-               warp_sum: bool = False, packed: bool = False):
+               warp_sum: bool = False, packed: bool = False, plain_atomics: bool = False):
     """Kernel ``g2p2g(offset, P, G, G_next, ctx, alpha, fraction, q, params, lform_col, inv_density)``
     over one body's particles: :func:`~warpmpm.stages.g2p.make_g2p_stress` from the grid view
     ``G``, then the scatter (mass, momentum, force; ``affine``, ``warp_sum``, ``packed`` as in
@@ -44,7 +44,7 @@ def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, up
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_error and with_ledger,
                                      strain_limit, stored_energy, wave_modulus)
     scatter_point = p2g_point_func(prec, shape, with_mass=True, with_force=True, affine=affine, warp_sum=warp_sum,
-                                   packed=packed)
+                                   packed=packed, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

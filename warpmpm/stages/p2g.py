@@ -54,11 +54,13 @@ def packed_views(packed: wp.array, with_w: bool = True):
 
 
 @functools.cache
-def _grid_add_funcs(prec: Precision):
+def _grid_add_funcs(prec: Precision, plain: bool = False):
     """``wp.func``s (grid_add, grid_add_vec3): atomically add a scalar or vec3 to element ``i``
-    of a flat grid array, as one global reduction a component on CUDA (:data:`warpmpm.native.ADD_F64`)."""
+    of a flat grid array, as one global reduction a component on CUDA (:data:`warpmpm.native.ADD_F64`).
+    ``plain``: Warp's own atomic add in every precision, which Warp's deterministic mode can
+    reorder (native code it cannot)."""
     scalar, vec3 = prec.scalar, prec.vec3
-    if prec.name != "float64":
+    if prec.name != "float64" or plain:
         @wp.func
         def grid_add(a: wp.array(dtype=scalar), i: int, v: scalar):
             wp.atomic_add(a, i, v)
@@ -132,7 +134,7 @@ def _node_sum_struct(prec: Precision, with_mass: bool, with_force: bool):
 
 @functools.cache
 def p2g_point_func(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_force: bool = False,
-                   affine: bool = False, warp_sum: bool = False, packed: bool = False):
+                   affine: bool = False, warp_sum: bool = False, packed: bool = False, plain_atomics: bool = False):
     """``wp.func`` ``scatter_point(p, xp, P, G, ctx)``: one particle's part of :func:`make_p2g`'s
     scatter, from position ``xp`` (the kernel's ``P.x[p]``; the fused step's x¹), the other
     particle values read from ``P`` (every lane of a warp must call it when ``warp_sum``).
@@ -172,8 +174,10 @@ def p2g_point_func(prec: Precision, shape: ShapeFunction, *, with_mass: bool, wi
     if packed and (prec.name != "float32" or not with_mass):
         raise ValueError("make_p2g: a packed grid holds float32 mass and momentum together; "
                          "pass packed=False for float64 or a momentum-only scatter")
+    if plain_atomics and (warp_sum or packed):
+        raise ValueError("make_p2g: plain atomics (for Warp's deterministic mode) need warp_sum=False and packed=False")
     segment, segment_sum, segment_sum_vec3 = warp_segment_funcs(prec)
-    grid_add, grid_add_vec3 = _grid_add_funcs(prec)
+    grid_add, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
 
     @wp.func
     def add_to_grid(G: GridView, g: int, s: NodeSum):
@@ -264,11 +268,11 @@ def p2g_point_func(prec: Precision, shape: ShapeFunction, *, with_mass: bool, wi
 
 @functools.cache
 def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_force: bool = False,
-             affine: bool = False, warp_sum: bool = False, packed: bool = False):
+             affine: bool = False, warp_sum: bool = False, packed: bool = False, plain_atomics: bool = False):
     """The scatter kernel ``p2g(P, G, ctx)`` over the particles, at ``P.x``: see
     :func:`p2g_point_func` for what it adds to the grid and the options."""
     scatter_point = p2g_point_func(prec, shape, with_mass=with_mass, with_force=with_force, affine=affine,
-                                   warp_sum=warp_sum, packed=packed)
+                                   warp_sum=warp_sum, packed=packed, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
@@ -280,7 +284,7 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
 
 
 @functools.cache
-def make_p2g_force(prec: Precision, shape: ShapeFunction):
+def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
     """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9) into ``G.v1``, for schemes
     with a stress update between the mass/momentum scatter and the force (USF, USAVG).
     Kernel ``p2g_force(P, G)``, launched over the particles."""
@@ -288,7 +292,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
-    _, grid_add_vec3 = _grid_add_funcs(prec)
+    _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
@@ -314,7 +318,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction):
 
 @functools.cache
 def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, with_offset: bool = False,
-                      follower_slot: int | None = None):
+                      follower_slot: int | None = None, plain_atomics: bool = False):
     """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp(x_p + d_p) g(t) F_p
     (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g(t) at the step's start
     time ``time[0]``: ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
@@ -333,7 +337,7 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, False)
-    _, grid_add_vec3 = _grid_add_funcs(prec)
+    _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
     if time_kind not in ("constant", "ramp", "smooth", "table"):
         raise ValueError(f"make_load_scatter: unknown time function kind {time_kind!r}")
