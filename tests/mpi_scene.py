@@ -178,11 +178,12 @@ def main(argv):
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
+            built = comm.allgather(len(sim.state.gid))  # the particles each rank built at start
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
                 out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity,
-                           grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)))
+                           grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)), built=built)
                 print(json.dumps(out), flush=True)
     elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
         from warpmpm.decomposition import Decomposition

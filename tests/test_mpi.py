@@ -82,7 +82,9 @@ def test_decomposed_run_matches_one_process(n):
         if n == 4:
             assert sorted(r["ranks"]) == [1, 2, 2], what
             assert max(r["capacity"]) < r["n_ref"], f"{what}: a rank holds arrays for the whole scene"
-        # each rank's grid arrays hold its box (owned nodes and ghosts), not the whole grid
+        # each rank built its own particles only at start, and its grid arrays hold its box
+        # (owned nodes and ghosts), not the whole grid
+        assert sum(r["built"]) == r["n_ref"], f"{what}: ranks built {r['built']} particles"
         assert max(r["grid_nodes"]) < r["grid_nodes_ref"], f"{what}: a rank holds the whole grid"
         assert sum(r["grid_nodes"]) < r["grid_nodes_ref"] * (1 + 0.5 * n), what
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big", "cantilever_y")):

@@ -30,9 +30,24 @@ from . import energy as E
 from . import stages as S
 from .halo import _HostArray
 
-__all__ = ["ParticleExchange"]
+__all__ = ["ParticleExchange", "select_own"]
 
 _TAG_MIGRATE = 73
+
+
+def _has_internal(q) -> bool:
+    """Whether a body's internal-variable array belongs to a material with some: (n, n_internal)
+    with n_internal > 0, even where this rank holds none of the body's particles (n = 0)."""
+    return len(q.shape) == 2 and q.shape[1] > 0
+
+
+def select_own(domain, x, ranges) -> list[np.ndarray]:
+    """Per body (``ranges``: its (start, count) in ``x``), the indices within the body of the
+    particles whose position lies in ``domain``'s rank's block; a non-finite position goes to
+    rank 0, for the status check to name."""
+    owner = domain.owner(np.asarray(x))
+    owner[owner < 0] = 0
+    return [np.flatnonzero(owner[s:s + c] == domain.rank) for s, c in ranges]
 
 
 class ParticleExchange:
@@ -52,15 +67,19 @@ class ParticleExchange:
         self._mpi = MPI
         self.domain, self.comm, self.state = domain, comm, state
         st = state.particles
-        self.n_global = st.n
-        self.global_ranges = list(st.ranges)
+        counts = [len(s["x"]) for s in state.model.samples]
+        self.n_global = int(sum(counts))
+        self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
-        self.gid = np.arange(st.n, dtype=np.int64)
-        self._keep_own()
+        if state.gid is not None:  # the state holds this rank's particles already (select_own)
+            self.gid = state.gid.copy()
+        else:  # a state of the whole scene: keep this rank's
+            self.gid = np.arange(st.n, dtype=np.int64)
+            self._keep_own()
         self._reallocate(self._capacity_for(st.n))
 
     def _capacity_for(self, n: int) -> int:
@@ -84,14 +103,14 @@ class ParticleExchange:
 
         st.x = [moved(a, capacity, n) for a in st.x]
         st.v, st.mass, st.volume, st.stress = (moved(a, capacity, n) for a in (st.v, st.mass, st.volume, st.stress))
-        st.internal = [moved(q, capacity, c) if q.size else q for q, (_, c) in zip(st.internal, st.ranges)]
+        st.internal = [moved(q, capacity, c) if _has_internal(q) else q for q, (_, c) in zip(st.internal, st.ranges)]
         if state.affine is not None:
             state.affine = moved(state.affine, capacity, n)
         state.load_forces = [moved(f, capacity, n) for f in state.load_forces]
         if hasattr(state, "load_offsets"):
             state.load_offsets = [None if d is None else moved(d, capacity, n) for d in state.load_offsets]
         if state.energy_p is not None:
-            halves = state.energy_p.shape[0] // old
+            halves = state.model.energy_halves  # (a rank may start with no particles: old = 0)
             data = state.energy_p.numpy()
             new = np.zeros(halves * capacity, dtype=np.float64)
             for h in range(halves):
@@ -104,9 +123,8 @@ class ParticleExchange:
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
-        owner = self.domain.owner(self.state.particles.positions.numpy())
-        owner[owner < 0] = 0  # a non-finite position: rank 0 keeps it, for the status check to name
-        keep = [np.flatnonzero(owner[s:s + c] == self.domain.rank) + s for s, c in self.global_ranges]
+        keep = [idx + s for idx, (s, _) in zip(select_own(self.domain, self.state.particles.positions.numpy(),
+                                                          self.global_ranges), self.global_ranges)]
         self._rebuild(keep, None)
 
     # -- the arrays -----------------------------------------------------------------------------
@@ -131,7 +149,7 @@ class ParticleExchange:
 
     def _internals(self):
         """Per body, its internal variables' device array, or None for a body without any."""
-        return [q if q.size else None for q in self.state.particles.internal]
+        return [q if _has_internal(q) else None for q in self.state.particles.internal]
 
     def _rebuild(self, keep, arrivals):
         """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
@@ -293,7 +311,7 @@ class ParticleExchange:
         in this rank's order (the body's slice of :attr:`gid`)."""
         st = self.state.particles
         q = st.internal[body]
-        if not q.size:
+        if not _has_internal(q):
             return q.numpy().copy()
         return self._host(q).get()[:st.ranges[body][1]].copy()
 
@@ -302,7 +320,7 @@ class ParticleExchange:
         st = self.state.particles
         start, count = st.ranges[body]
         q = st.internal[body]
-        if not q.size:  # no internal variables: the empty array one process gives
+        if not _has_internal(q):  # no internal variables: the empty array one process gives
             return q.numpy().copy() if root is None or self.domain.rank == root else None
         data = self._host(q).get()[:count].copy()
         gid = self.gid[start:start + count]
@@ -379,7 +397,7 @@ class ParticleExchange:
             full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)
         out.update(full)
         for b in range(len(st.ranges)):
-            if st.internal[b].size:  # bodies without internal variables keep their empty array
+            if _has_internal(st.internal[b]):  # bodies without internal variables keep their empty array
                 out[f"internal_{b}"] = self.gather_internal(b, root=None).astype(local[f"internal_{b}"].dtype)
         out["status"] = self.status()["slots"].astype(local["status"].dtype)
         if "ledger_totals" in local:

@@ -116,7 +116,16 @@ class Simulation:
         if self._setup_ranks(comm, ranks):  # one process, or rank 0, warns
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
-        self.state = State(self.model, box=self.domain.my_box if self.domain is not None else None)
+        if self.domain is not None:  # a rank allocates its box of the grid and its own particles only
+            from .migration import select_own
+
+            counts = [len(smp["x"]) for smp in self.model.samples]
+            ranges = list(zip(np.cumsum([0] + counts)[:-1], counts))
+            own = select_own(self.domain, np.concatenate([smp["x"] for smp in self.model.samples])
+                             .astype(self.model.precision.numpy), ranges)
+            self.state = State(self.model, box=self.domain.my_box, select=own)
+        else:
+            self.state = State(self.model)
         if self.domain is not None:
             self._attach_ranks()
         self.plan = Plan(self.model, self.state)

@@ -48,7 +48,7 @@ class State:
             and ``step`` context structs.
     """
 
-    def __init__(self, model: Model, box=None):
+    def __init__(self, model: Model, box=None, select=None):
         self.model = model
         # the nodes this process holds: the whole padded grid, or in a decomposed run its rank's
         # box of owned and ghost nodes ((lo, hi) per axis, padded-grid indices), so that the grid
@@ -58,9 +58,17 @@ class State:
         self.box_lo = tuple(lo for lo, _ in self.box)
         self.dims = tuple(hi - lo for lo, hi in self.box)
         P, dev, cfg = model.precision, model.device, model.config
-        self.particles = ParticleState(model.bodies, model.samples, P, dev)
+        # ``select``: per body, the indices of the particles this process holds (a rank's own, so
+        # that no device ever allocates the whole scene's particles), None for all of them;
+        # ``gid`` their indices in the whole scene
+        self.select = select
+        self.particles = ParticleState(model.bodies, model.samples, P, dev, select)
         st = self.particles
-        self.mass_initial = st.mass.numpy().copy()  # original order: a checkpoint's fit check
+        starts = np.cumsum([0] + [len(s["x"]) for s in model.samples])[:-1]
+        self.gid = None if select is None else np.concatenate(
+            [np.asarray(idx, dtype=np.int64) + s0 for idx, s0 in zip(select, starts)]).astype(np.int64)
+        # the whole scene's masses, as the device holds them: a checkpoint's fit check
+        self.mass_initial = np.concatenate([s["mass"] for s in model.samples]).astype(P.numpy)
         # the mean particle mass scales the tiny-node-mass guard; kept here because a
         # decomposed run's arrays hold only the rank's particles
         self.mass_mean = float(np.mean(self.mass_initial))
@@ -123,8 +131,9 @@ class State:
         self.damping_alpha = wp.array([model.damping.alpha], dtype=P.scalar, device=dev) if local else None
         self.kinetic = (wp.array([0.0, 0.0, 1.0], dtype=wp.float64, device=dev)
                         if isinstance(model.damping, KineticDamping) else None)
-        self.load_forces = [wp.array(f, dtype=P.vec3, device=dev) for f in model.load_forces]
-        self.load_offsets = [None if d is None else wp.array(d, dtype=P.vec3, device=dev) for d in model.load_offsets]
+        self.load_forces = [wp.array(self._own(f), dtype=P.vec3, device=dev) for f in model.load_forces]
+        self.load_offsets = [None if d is None else wp.array(self._own(d), dtype=P.vec3, device=dev)
+                             for d in model.load_offsets]
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
         constraints = model.constraints_in(self.box)
@@ -195,6 +204,10 @@ class State:
         v1, _ = S.packed_views(half1, with_w=False)
         return m, v0, v1
 
+    def _own(self, a):
+        """The rows of a whole-scene per-particle array (n, ...) this process holds."""
+        return a if self.gid is None else np.asarray(a)[self.gid]
+
     def _initial_affine(self):
         """APIC's B⁰_p = C_p D_p with C_p = ∇v(x_p) the initial velocity gradient (central
         differences of a body's velocity function, step 1e-4 Δx; zero for a uniform velocity),
@@ -216,17 +229,30 @@ class State:
         if not np.all(np.isfinite(grad)):
             raise ValueError("APIC: the initial velocity field has a non-finite gradient at some particle")
         self._initial_gradient = grad
-        aff = wp.array(grad, dtype=P.mat33, device=dev)
-        wp.launch(S.make_affine_from_gradient(P, model.shape), self.particles.n,
-                  [self.particles.positions, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device=dev)
-        return aff
+        if self.gid is None:
+            aff = wp.array(grad, dtype=P.mat33, device=dev)
+            wp.launch(S.make_affine_from_gradient(P, model.shape), self.particles.n,
+                      [self.particles.positions, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device=dev)
+            self._initial_affine_all = aff.numpy()
+            return aff
+        # a rank: B⁰ of the whole scene on the CPU (the initial energy needs every particle's),
+        # this rank's rows on its device
+        x = wp.array(np.concatenate([s["x"] for s in model.samples]), dtype=P.vec3, device="cpu")
+        aff = wp.array(grad, dtype=P.mat33, device="cpu")
+        wp.launch(S.make_affine_from_gradient(P, model.shape), len(grad),
+                  [x, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device="cpu")
+        self._initial_affine_all = aff.numpy()
+        return wp.array(self._initial_affine_all[self.gid], dtype=P.mat33, device=dev)
 
     def _initial_energy(self) -> float:
-        m = self.particles.mass.numpy().astype(np.float64)
-        v = self.particles.v.numpy().astype(np.float64)
+        """E₀ of the whole scene (every rank the same), from its particles as the device holds
+        them (in the run's precision)."""
+        model = self.model
+        m = self.mass_initial.astype(np.float64)
+        v = np.concatenate([s["v"] for s in model.samples]).astype(self.mass_initial.dtype).astype(np.float64)
         e0 = 0.5 * float(np.sum(m[:, None] * v * v))
         if self.affine is not None:  # + ½m tr(C D Cᵀ) = ½m B:C, the affine field's kinetic energy
-            e0 += 0.5 * float(np.sum(m * np.einsum("pij,pij->p", self.affine.numpy().astype(np.float64),
+            e0 += 0.5 * float(np.sum(m * np.einsum("pij,pij->p", self._initial_affine_all.astype(np.float64),
                                                    self._initial_gradient)))
         return e0
 
