@@ -42,14 +42,17 @@ def _same(a, b, what, device="cpu"):
             assert np.array_equal(a[k], b[k]), f"{what}: {k} differs"
 
 
-@pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_deterministic_runs_repeat_bit_for_bit(device, precision):
+@pytest.mark.parametrize("precision, shape", [("float32", "linear"), ("float64", "linear"), ("float32", "quadratic"),
+                                              ("float64", "ugimp")])
+def test_deterministic_runs_repeat_bit_for_bit(device, precision, shape):
+    # the 3-node stencils fold their ghost layers at the fixed and roller faces
     grid, bodies = _scene()
-    runs = [_bits(mpm.Simulation(grid, bodies, _config(device, precision=precision)).run(40)) for _ in range(2)]
+    runs = [_bits(mpm.Simulation(grid, bodies, _config(device, precision=precision, shape_function=shape)).run(40))
+            for _ in range(2)]
     _same(runs[0], runs[1], "two deterministic runs", device)
     if device == "cpu":  # the CPU's default is deterministic already: the same bits
-        _same(runs[0], _bits(mpm.Simulation(grid, bodies, _config(device, False, precision)).run(40)),
-              "deterministic vs default")
+        default = mpm.Simulation(grid, bodies, _config(device, False, precision, shape_function=shape)).run(40)
+        _same(runs[0], _bits(default), "deterministic vs default")
 
 
 def test_deterministic_restart_continues_bit_for_bit(device, tmp_path):

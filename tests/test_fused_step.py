@@ -113,6 +113,19 @@ def test_fused_step_refuses_what_it_cannot_fuse(change, words):
         mpm.Simulation(grid, bodies, solver_config(**options))
 
 
+def test_fused_step_refuses_a_boundary_that_moves_particles_after_the_gather():
+    from warpmpm.boundaries import GridBoundary
+
+    class Nudge(GridBoundary):  # a user boundary acting on x¹, which the fused scatter reads first
+        def after_gather(self, plan, x_new):
+            pass
+
+    grid, bodies = _scene()
+    cfg = solver_config(precision="float64", device="cpu", scheme="USL", fuse_steps=True)
+    with pytest.raises(ValueError, match="after the gather"):
+        mpm.Simulation(grid, bodies, cfg, boundaries=[Nudge()])
+
+
 def test_fused_step_refuses_loads_periodic_and_contact():
     grid, bodies = _scene()
     cfg = solver_config(precision="float64", device="cpu", scheme="USL", fuse_steps=True)

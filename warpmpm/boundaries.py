@@ -110,7 +110,8 @@ class FaceConstraint(GridBoundary):
         masks = self._masks_in(plan) if self.pad else None
         if masks is not None:
             P, nodes, a = plan.model.precision, plan.nodes, self.axis
-            plan.launch(S.make_fold(P, with_mass=grid_m is not None, with_second=grid_b is not None), nodes,
+            plane = tuple(1 if b == a else nodes[b] for b in range(3))  # a thread a line along the axis
+            plan.launch(S.make_fold(P, with_mass=grid_m is not None, with_second=grid_b is not None), plane,
                         [a, nodes[a], *masks, S.fold_fields(P, grid_m, grid_a, grid_b)],
                         f"images of the ghost layer beyond {self.face} (shape.py)")
 

@@ -277,9 +277,10 @@ class PerfConfig:
         fuse_steps: USL only: the gather and stress update of each step fused with the next
             step's scatter (:mod:`warpmpm.stages.fused`): one pass over the particles a step
             instead of two, for a second set of grid arrays. Same results (bit for bit on the
-            CPU). Not yet with contact, walls, loads, damping, periodic axes, particle removal or
-            decomposed runs (refused, saying so). Default False: it has not been timed against
-            the unfused step on a GPU yet.
+            CPU without sorting); a particle leaving the grid is reported a step earlier. Not
+            yet with contact, walls, loads, damping, periodic axes, particle removal, boundaries
+            that move particles after the gather, or decomposed runs (refused, saying so).
+            Default False: it has not been timed against the unfused step on a GPU yet.
         deterministic: the particle state bit for bit the same from run to run and across a
             checkpoint restart on CUDA, where float atomics add in no fixed order: every kernel
             is compiled with Warp's deterministic mode (``wp.DeterministicMode.RUN_TO_RUN``: the

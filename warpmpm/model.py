@@ -200,6 +200,8 @@ class Model:
                 (not config.fuse, "fuse=True (the fused stages it joins)"),
                 (self.corrects, "no contact or friction walls"), (bool(self.loads), "no loads"),
                 (damping is not None, "no damping"), (any(grid.periodic), "no periodic axes"),
+                (any(type(bc).after_gather is not GridBoundary.after_gather for bc in self.boundaries),
+                 "no boundary that moves particles after the gather (the next scatter reads x¹ first)"),
                 (self.removing, "out_of_grid other than 'remove'")) if bad]
             if needs:
                 raise ValueError("PerfConfig(fuse_steps=True) needs " + "; ".join(needs)

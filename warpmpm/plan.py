@@ -372,7 +372,6 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
             step.memset(a, "clear the next step's grid")
         flat = [a.flatten() for a in (m, v0, v1)]
     grid_next = S.grid_view(P, *flat, model.origin, model.inv_dx, model.nodes, state.box_lo, state.dims)
-    step.bundles.setdefault("keep", []).append(grid_next)  # alive while the recorded launches are
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
         kernel = S.make_g2p2g(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                               strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,

@@ -49,16 +49,18 @@ def ghost_images(g: wp.vec3i, axis: int, n_axis: int, lo_mask: int, hi_mask: int
 def make_fold(prec: Precision, *, with_mass: bool, with_second: bool = False):
     """Fold the ghost layer of one axis onto the grid (method of images, :mod:`warpmpm.shape`).
 
-    Launched over the padded grid for ``axis`` (0, 1, 2) with ``lo_mask``/``hi_mask`` the
-    velocity components constrained by the lower/upper face (bits 1, 2, 4; −1: a free face,
-    whose ghost nodes stay ordinary nodes). The ghost node g mirrors node k across the face
-    node f: mass goes to k (even); a vector component goes to k with sign +1 (even, a free
-    component) or −1 (odd, a constrained one), and an odd component also puts 2× its value on
-    f, so that every component's folded functions stay a partition of unity with
-    Σ∇S = 0 (f is constrained in that component, so this only shows in its reaction).
-    The ghost is zeroed. Scattered quantities fold this way: mass, momentum, internal force.
-    Axes are folded one after another (x, y, z), which composes the tensor-product images.
-    """
+    Launched over the face plane of ``axis`` (0, 1, 2: the node counts with that axis set to
+    1), one thread a grid line along the axis, with ``lo_mask``/``hi_mask`` the velocity
+    components constrained by the lower/upper face (bits 1, 2, 4; −1: a free face, whose ghost
+    nodes stay ordinary nodes). The ghost node g mirrors node k across the face node f: mass
+    goes to k (even); a vector component goes to k with sign +1 (even, a free component) or −1
+    (odd, a constrained one), and an odd component also puts 2× its value on f, so that every
+    component's folded functions stay a partition of unity with Σ∇S = 0 (f is constrained in
+    that component, so this only shows in its reaction). The ghost is zeroed. Scattered
+    quantities fold this way: mass, momentum, internal force. Axes are folded one after
+    another (x, y, z), which composes the tensor-product images. A line's thread folds its
+    lower ghost, then its upper one, with plain adds: no two threads touch a node, so the fold
+    needs no atomics and adds in one order (which Warp's deterministic mode requires)."""
     scalar, vec3 = prec.scalar, prec.vec3
     Fields = fold_fields_struct(prec)
 
@@ -73,22 +75,29 @@ def make_fold(prec: Precision, *, with_mass: bool, with_second: bool = False):
             if (mask >> d) & 1:
                 to_r[d] = -vg[d]
                 to_f[d] = scalar(2.0) * vg[d]
-        wp.atomic_add(grid, r[0], r[1], r[2], to_r)
-        wp.atomic_add(grid, f[0], f[1], f[2], to_f)
+        grid[r[0], r[1], r[2]] = grid[r[0], r[1], r[2]] + to_r
+        grid[f[0], f[1], f[2]] = grid[f[0], f[1], f[2]] + to_f
         grid[g[0], g[1], g[2]] = vec3()
+
+    @wp.func
+    def fold_ghost(F: Fields, g: wp.vec3i, axis: int, n_axis: int, lo_mask: int, hi_mask: int):
+        mask, f, r = ghost_images(g, axis, n_axis, lo_mask, hi_mask)
+        if mask >= 0:
+            if wp.static(with_mass):
+                F.m[r[0], r[1], r[2]] = F.m[r[0], r[1], r[2]] + F.m[g[0], g[1], g[2]]
+                F.m[g[0], g[1], g[2]] = scalar(0.0)
+            fold_vector(F.a, g, mask, f, r)
+            if wp.static(with_second):
+                fold_vector(F.b, g, mask, f, r)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def fold(axis: int, n_axis: int, lo_mask: int, hi_mask: int, F: Fields):
         i, j, k = wp.tid()
-        mask, f, r = ghost_images(wp.vec3i(i, j, k), axis, n_axis, lo_mask, hi_mask)
-        if mask < 0:
-            return
-        if wp.static(with_mass):
-            wp.atomic_add(F.m, r[0], r[1], r[2], F.m[i, j, k])
-            F.m[i, j, k] = scalar(0.0)
-        fold_vector(F.a, wp.vec3i(i, j, k), mask, f, r)
-        if wp.static(with_second):
-            fold_vector(F.b, wp.vec3i(i, j, k), mask, f, r)
+        g = wp.vec3i(i, j, k)
+        g[axis] = 0
+        fold_ghost(F, g, axis, n_axis, lo_mask, hi_mask)
+        g[axis] = n_axis - 1
+        fold_ghost(F, g, axis, n_axis, lo_mask, hi_mask)
 
     return fold
 
