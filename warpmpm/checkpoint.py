@@ -61,8 +61,8 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
     if not path.endswith(".npz"):
         path += ".npz"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    state = sim.state_dict()
-    if getattr(sim, "rank", 0) != 0:  # a decomposed run: every rank has the whole state, rank 0 writes it
+    state = sim.state_dict(root=0)  # a decomposed run: gathered on rank 0 only, which writes it
+    if state is None:
         return path
     state["format_version"] = np.int64(FORMAT_VERSION)
     state["n_bodies"] = np.int64(len(sim.bodies))

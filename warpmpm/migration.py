@@ -376,12 +376,12 @@ class ParticleExchange:
         return {"slots": total, "first": first, "n_out": sum(p[2] for p in parts),
                 "strays": sum(p[3] for p in parts)}
 
-    def state_dict(self, local: dict) -> dict:
-        """A single-process :meth:`~warpmpm.state.State.state_dict` of the whole run, on every
-        rank, from this rank's own (``local``, whose particle arrays have the whole scene's
-        capacity but hold this rank's particles first): the particle arrays in global order
+    def state_dict(self, local: dict, root: int | None = None) -> dict | None:
+        """A single-process :meth:`~warpmpm.state.State.state_dict` of the whole run, on ``root``
+        (None: on every rank; the other ranks get None), from this rank's own (``local``, whose
+        particle arrays hold this rank's particles first): the particle arrays in global order
         (both position buffers the current positions), the status slots and the ledger's
-        running totals summed over ranks."""
+        running totals summed over ranks. A collective."""
         st = self.state.particles
         n, cap = st.n, self.capacity
         per = {k: local[k][:n] for k in ("v", "mass", "volume", "stress", "affine") if k in local}
@@ -390,18 +390,24 @@ class ParticleExchange:
         if "energy_p" in local:
             halves = len(local["energy_p"]) // cap
             per["energy_p"] = np.stack([local["energy_p"][h * cap:h * cap + n] for h in range(halves)], axis=1)
-        full = self.gather(per, root=None)
+        full = self.gather(per, root=root)
+        internals = [self.gather_internal(b, root=root) if _has_internal(st.internal[b]) else None
+                     for b in range(len(st.ranges))]
+        status = self.status()["slots"]
+        totals = self.reduce_rows(local["ledger_totals"][None, :])[0] if "ledger_totals" in local else None
+        if full is None:  # not the root
+            return None
         out = dict(local)
         out["x0"], out["x1"] = full["x"].copy(), full.pop("x").copy()
         if "energy_p" in full:
             full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)
         out.update(full)
-        for b in range(len(st.ranges)):
-            if _has_internal(st.internal[b]):  # bodies without internal variables keep their empty array
-                out[f"internal_{b}"] = self.gather_internal(b, root=None).astype(local[f"internal_{b}"].dtype)
-        out["status"] = self.status()["slots"].astype(local["status"].dtype)
-        if "ledger_totals" in local:
-            out["ledger_totals"] = self.reduce_rows(local["ledger_totals"][None, :])[0]
+        for b, q in enumerate(internals):
+            if q is not None:  # bodies without internal variables keep their empty array
+                out[f"internal_{b}"] = q.astype(local[f"internal_{b}"].dtype)
+        out["status"] = status.astype(local["status"].dtype)
+        if totals is not None:
+            out["ledger_totals"] = totals
         return out
 
     def load(self, load_state_dict, state: dict) -> None:

@@ -656,12 +656,12 @@ class Simulation:
 
     # -- checkpoints ------------------------------------------------------------------------
 
-    def state_dict(self) -> dict[str, np.ndarray]:
+    def state_dict(self, root: int | None = None) -> dict[str, np.ndarray] | None:
         """The full mutable state as numpy copies (:meth:`warpmpm.state.State.state_dict`). In a
-        decomposed run, the whole run's (every rank gets it; a collective), in the layout of
-        one process: it restores on any number of ranks."""
+        decomposed run, the whole run's in the layout of one process (it restores on any number
+        of ranks), on rank ``root`` (None: on every rank; the others get None); a collective."""
         if self._particles_x is not None:
-            return self._particles_x.state_dict(self.state.state_dict())
+            return self._particles_x.state_dict(self.state.state_dict(), root)
         return self.state.state_dict()
 
     def load_state_dict(self, state) -> "Simulation":
