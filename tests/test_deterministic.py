@@ -1,7 +1,7 @@
 """``PerfConfig(deterministic=True)``: every kernel compiled with Warp's deterministic mode, so a
-run's particle state is the same bits from run to run and across a checkpoint restart on CUDA
-too (where the default float atomics add in no fixed order); its ledger to round-off there. On
-the CPU, whose launches add in order anyway, everything must also be the default run's bits."""
+run (its particle state and every ledger row) is the same bits from run to run and across a
+checkpoint restart on CUDA too, where the default float atomics add in no fixed order. On the
+CPU, whose launches add in order anyway, it must also be the default run's bits."""
 
 import numpy as np
 import pytest
@@ -34,12 +34,7 @@ def _bits(sim):
 
 def _same(a, b, what, device="cpu"):
     for k in a:
-        if k.startswith("ledger") and device != "cpu":
-            # the ledger's sums go through native warp reductions, which the mode does not reorder
-            scale = max(float(np.max(np.abs(a[k]))), 1e-300)
-            assert np.max(np.abs(a[k] - b[k])) <= 1e-12 * scale, f"{what}: {k} differs beyond round-off"
-        else:
-            assert np.array_equal(a[k], b[k]), f"{what}: {k} differs"
+        assert np.array_equal(a[k], b[k]), f"{what} on {device}: {k} differs"
 
 
 @pytest.mark.parametrize("precision, shape", [("float32", "linear"), ("float64", "linear"), ("float32", "quadratic"),

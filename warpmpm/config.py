@@ -281,16 +281,16 @@ class PerfConfig:
             yet with contact, walls, loads, damping, periodic axes, particle removal, boundaries
             that move particles after the gather, or decomposed runs (refused, saying so).
             Default False: it has not been timed against the unfused step on a GPU yet.
-        deterministic: the particle state bit for bit the same from run to run and across a
-            checkpoint restart on CUDA, where float atomics add in no fixed order: every kernel
-            is compiled with Warp's deterministic mode (``wp.DeterministicMode.RUN_TO_RUN``: the
-            atomic sums are recorded and reduced in a fixed order), on the same GPU model. It
-            takes the atomic scatter, separate grid arrays and Warp's own float64 atomics (the
-            warp-summed scatter, the packed grid and the float64 reductions add through native
-            CUDA code that the mode cannot reorder); asking for the first two with it is refused.
-            The ledger's terms still add through native warp reductions: on CUDA its columns
-            agree to round-off, not bit for bit. On the CPU, whose launches add in order anyway,
-            the same lowering runs and everything is the default run's bits. Default False.
+        deterministic: results (the particle state and every ledger row) bit for bit the same
+            from run to run and across a checkpoint restart on CUDA, where float atomics add in
+            no fixed order: every kernel is compiled with Warp's deterministic mode
+            (``wp.DeterministicMode.RUN_TO_RUN``: the atomic sums are recorded and reduced in a
+            fixed order), on the same GPU model. It takes the atomic scatter, separate grid
+            arrays and Warp's own atomic adds for the float64 scatters and the ledger (the
+            warp-summed scatter, the packed grid and those adds otherwise go through native CUDA
+            code that the mode cannot reorder); asking for the first two with it is refused. On
+            the CPU, whose launches add in order anyway, the same lowering runs and everything
+            is the default run's bits. Default False.
     """
 
     sort_interval: int | None = None

@@ -278,7 +278,8 @@ def build_p2g_force(step: StepBuilder, ps: PlannedStage):
 
 def build_grid_velocity(step: StepBuilder, ps: PlannedStage):
     state = step.state
-    kernel = S.make_grid_velocity(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on)
+    kernel = S.make_grid_velocity(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
+                                  plain_atomics=step.model.deterministic)
     for f, fld in enumerate(step.fields):
         step.launch(kernel, step.nodes, [fld["nodes"], step.m_tiny, state.ledger_buckets],
                     "v⁰ = p/m (Eq. 6), prescribed components")
@@ -288,6 +289,7 @@ def build_grid_velocity(step: StepBuilder, ps: PlannedStage):
 def _stress_kernel(step: StepBuilder, mk):
     cfg = step.model.config
     return S.make_stress_update(step.P, step.model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
+                                plain_atomics=step.model.deterministic,
                                 with_ledger=step.ledger_on, track_energy=step.state.energy_p is not None,
                                 strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
                                 wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
@@ -320,6 +322,7 @@ def build_grid_update(step: StepBuilder, ps: PlannedStage):
     state, cfg = step.state, step.model.config
     damped = state.damping_alpha is not None
     kernel = S.make_grid_update(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
+                                plain_atomics=step.model.deterministic,
                                 with_loads=bool(step.model.loads), with_damping=damped)
     for f, fld in enumerate(step.fields):
         step.launch(kernel, step.nodes,
@@ -332,6 +335,7 @@ def build_grid_update(step: StepBuilder, ps: PlannedStage):
 def _gather_options(step: StepBuilder):
     model, cfg = step.model, step.model.config
     return dict(with_ledger=step.ledger_on, track_vmax=cfg.adaptive_dt, remove_out=model.removing,
+                plain_atomics=model.deterministic,
                 transfer=cfg.transfer_kind, track_error=cfg.particle_error, periodic=tuple(model.grid.periodic))
 
 
@@ -391,8 +395,9 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
 def build_remap(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
+    # the re-mapped momentum is not packed
     kernel = S.make_p2g(P, model.shape, with_mass=False, with_force=False, affine=state.affine is not None,
-                        warp_sum=model.scatter == "warp", packed=False, plain_atomics=model.deterministic)  # the re-mapped momentum is not packed
+                        warp_sum=model.scatter == "warp", packed=False, plain_atomics=model.deterministic)
     for particles, f, n in step.groups():
         step.launch(kernel, n, [particles, step.fields[f]["remap"], step.ctx], "re-map m_p v¹_p (MUSL)")
     for f, fld in enumerate(step.fields):
@@ -402,7 +407,8 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
                     [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
         step.after_velocity(fld["vt"], field=f)
         if step.ledger_on:
-            step.launch(S.make_ledger_remap(P, with_loads=state.grid_fext is not None), step.nodes,
+            step.launch(S.make_ledger_remap(P, with_loads=state.grid_fext is not None, plain_atomics=model.deterministic),
+                        step.nodes,
                         [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
                         "MUSL's ledger term D")
 
@@ -476,6 +482,7 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
         step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None), step.nodes,
                     [step.bundles["contact"], step.m_tiny], "contact on v¹")
     kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,
+                               plain_atomics=step.model.deterministic,
                                with_walls=bool(model.walls), with_loads=state.grid_fext is not None)
     for f, fld in enumerate(step.fields):
         step.launch(kernel, step.nodes,

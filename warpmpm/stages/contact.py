@@ -17,7 +17,7 @@ from ..precision import Precision
 from ..shape import ShapeFunction
 from .common import (KERNEL_OPTIONS, axis_weights_func, grid_nodes_struct, grid_view_struct, node_index,
                      particles_struct, stencil_helpers, stencil_node, weight_gradient_func)
-from .ledger import ledger_add, node_bucket
+from .ledger import ledger_add_func, node_bucket
 from .p2g import _grid_add_funcs
 
 __all__ = ["contact_fields_struct", "contact_fields", "make_mass_gradient", "make_contact", "make_restore_v0", "make_wall",
@@ -232,7 +232,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
 
 @functools.cache
 def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, with_walls: bool,
-                    with_loads: bool = False):
+                    with_loads: bool = False, plain_atomics: bool = False):
     """After the step's last correction of v¹, on one field: the uncorrected v⁰ = v⁰_c − δ⁰
     (``dv0``) back into ``N.v0``, so the gather's FLIP increment Δv = v¹ − v⁰ carries every
     correction to the particles, and the corrections' arrays cleared for the next step.
@@ -248,6 +248,7 @@ def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, w
     opposite, so it is −Σ_b J_t,b·(v̄_b − v̄_cm), the friction force against the slip. Kernel
     ``restore_v0(N, dv0, dvc, dvct, dvw, dvwt, dt_arr, gravity, ledger)`` over the padded
     grid's nodes."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, vec3 = prec.scalar, prec.vec3
     f64 = wp.float64
     Nodes = grid_nodes_struct(prec)

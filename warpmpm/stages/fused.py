@@ -40,9 +40,9 @@ def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, up
     scalar = prec.scalar
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, False, track_error,
-                                (False, False, False))
+                                (False, False, False), plain_atomics=plain_atomics)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_error and with_ledger,
-                                     strain_limit, stored_energy, wave_modulus)
+                                     strain_limit, stored_energy, wave_modulus, plain_atomics=plain_atomics)
     scatter_point = p2g_point_func(prec, shape, with_mass=True, with_force=True, affine=affine, warp_sum=warp_sum,
                                    packed=packed, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)

@@ -13,7 +13,7 @@ from .common import (KERNEL_OPTIONS, STATUS_FIRST_NONFINITE, STATUS_NONFINITE, S
                      STATUS_REMOVED, TRANSFERS, affine_funcs, axis_bits, axis_weights_func, finite_func, flag_status,
                      grid_view_struct, moment_func, node_index, particles_struct, stencil_helpers, stencil_node,
                      step_struct, weight_gradient_func)
-from .ledger import ledger_add
+from .ledger import ledger_add_func
 from .stress import apply_stress_func
 
 __all__ = ["make_g2p", "make_g2p_stress"]
@@ -101,7 +101,7 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
 
 
 def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_ledger: bool, want_grad1: bool,
-                    track_vmax: bool, remove_out: bool, track_error: bool, periodic: tuple):
+                    track_vmax: bool, remove_out: bool, track_error: bool, periodic: tuple, plain_atomics: bool = False):
     """``wp.func`` ``g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)`` doing the gather at one
     particle: the transfer's new velocity, x¹, the ledger's point terms and the removal of a
     particle leaving the grid. Returns (removed, ∇v¹).
@@ -131,6 +131,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     exchange's corrections in v¹_b, v⁰_b the uncorrected p_b/m_b) is the one the ledger's
     ``grid_dv2`` books; Eq. 34 with the contact work in W (:mod:`warpmpm.contact`) makes the
     algorithm shares sum to Eq. 19's error, the impulses' work J·v̄ being part of W, not of it."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     PERIODIC = axis_bits(periodic)  # a periodic axis has no outside
     S_ERR = shape.stencil
@@ -269,7 +270,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
 @functools.cache
 def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_vmax: bool = False,
              remove_out: bool = False, transfer: str = "flip", track_error: bool = False,
-             periodic: tuple = (False, False, False)):
+             periodic: tuple = (False, False, False), plain_atomics: bool = False):
     """Gather: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12) and the particle velocity by the ``transfer``
     (FLIP increments of Eq. 13 by default; see ``_g2p_point_func``). With ``with_ledger``:
     point kinetic energies (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum),
@@ -278,7 +279,8 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
     (``alpha`` the FLIP fraction of a blend), launched over the particles."""
     scalar = prec.scalar
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error, periodic)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error, periodic,
+                                plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
@@ -303,7 +305,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                     strain_limit: float | None = None, track_error: bool = False,
-                    periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None):
+                    periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None, plain_atomics: bool = False):
     """The gather (:func:`make_g2p`) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off.
@@ -311,10 +313,11 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
     body (as :func:`~warpmpm.stages.stress.make_stress_update`)."""
     scalar = prec.scalar
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic,
+                                plain_atomics=plain_atomics)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
                                      (remove_out or track_error) and with_ledger, strain_limit, stored_energy,
-                                     wave_modulus)
+                                     wave_modulus, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

@@ -10,19 +10,20 @@ from .. import energy as E
 from ..precision import Precision
 from .boundaries import constraint_funcs
 from .common import KERNEL_OPTIONS, grid_nodes_struct
-from .ledger import ledger_add, node_bucket
+from .ledger import ledger_add_func, node_bucket
 
 __all__ = ["make_grid_velocity", "make_grid_update"]
 
 
 @functools.cache
-def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = False, into_vt: bool = False):
+def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = False, into_vt: bool = False, plain_atomics: bool = False):
     """Node velocity v = p / m (Eq. 6), in place over the momentum array (``N.v0``, or
     ``N.vt`` for MUSL's re-map with ``into_vt``), then the prescribed components. Nodes with
     m ≤ ``m_tiny`` get v = 0 (guard for tiny node mass: such a node is touched only by the far
     tail of a shape function). With ``with_ledger``, books ``bc_p2g`` = Σ v·(p − m v) over
     constrained nodes (see :mod:`warpmpm.energy`). Kernel ``grid_velocity(N, m_tiny, ledger)``
     over the padded grid's nodes (``N``: :func:`~warpmpm.stages.common.grid_nodes_struct`)."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, vec3 = prec.scalar, prec.vec3
     impose_velocity, _ = constraint_funcs(prec)
     f64 = wp.float64
@@ -53,7 +54,7 @@ def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = Fal
 
 @functools.cache
 def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_loads: bool = False,
-                     with_damping: bool = False):
+                     with_damping: bool = False, plain_atomics: bool = False):
     """Node update: a = f/m + g (Eq. 10, uniform body acceleration g), v¹ = v⁰ + aΔt (Eq. 11),
     written in place over the force array ``N.v1``; prescribed components keep their velocity
     and get zero acceleration. With ``ledger``, adds the grid terms of the energy ledger:
@@ -65,6 +66,7 @@ def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_l
     ``N.fext`` (with the loads' force) for MUSL's ledger term, and its work is booked as
     ``damping_local``. Kernel ``grid_update(N, dt_arr, gravity, m_tiny, ledger, damping)`` over
     the padded grid's nodes."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, vec3 = prec.scalar, prec.vec3
     _, impose_zero = constraint_funcs(prec)
     f64 = wp.float64

@@ -16,7 +16,7 @@ from ..native import LEDGER_ADD
 from ..precision import Precision
 from .common import KERNEL_OPTIONS, grid_nodes_struct
 
-__all__ = ["ledger_add", "make_ledger_remap", "make_ledger_reduce", "make_clock"]
+__all__ = ["ledger_add", "ledger_add_plain", "ledger_add_func", "make_ledger_remap", "make_ledger_reduce", "make_clock"]
 
 
 @wp.func_native(LEDGER_ADD)
@@ -29,17 +29,30 @@ def ledger_add(ledger: wp.array2d(dtype=wp.float64), r: int, col: int, value: wp
 
 
 @wp.func
+def ledger_add_plain(ledger: wp.array2d(dtype=wp.float64), r: int, col: int, value: wp.float64):
+    """:func:`ledger_add` as one Warp atomic add a thread, which Warp's deterministic mode can
+    put in a fixed order (the native warp sum it cannot)."""
+    wp.atomic_add(ledger, r, col, value)
+
+
+def ledger_add_func(plain: bool):
+    """The ledger's add: :func:`ledger_add_plain` for Warp's deterministic mode, else :func:`ledger_add`."""
+    return ledger_add_plain if plain else ledger_add
+
+
+@wp.func
 def node_bucket(i: int, j: int, k: int, shape1: int, shape2: int, buckets: int) -> int:
     """The ledger bucket of grid node (i, j, k) of a grid with ``shape1`` × ``shape2`` nodes in a y-z plane."""
     return (i * shape1 * shape2 + j * shape2 + k) % buckets
 
 
 @functools.cache
-def make_ledger_remap(prec: Precision, *, with_loads: bool = False):
+def make_ledger_remap(prec: Precision, *, with_loads: bool = False, plain_atomics: bool = False):
     """MUSL ledger term D = Σ_v (v¹_v − ṽ_v)·(m_v Δv_v − f_ext Δt), with ṽ the re-mapped node
     velocities (see :mod:`warpmpm.energy` for where it enters the tangent form). Kernel
     ``ledger_remap(N, dt_arr, gravity, ledger)`` over the padded grid's nodes; ``with_loads``: the
     loads' node forces ``N.fext`` are part of f_ext."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, vec3 = prec.scalar, prec.vec3
     f64 = wp.float64
     Nodes = grid_nodes_struct(prec)

@@ -13,7 +13,7 @@ from .common import (KERNEL_OPTIONS, STATUS_FIRST_NONFINITE, STATUS_FIRST_RUNAWA
                      STATUS_NONFINITE_STEP, STATUS_RUNAWAY, STATUS_RUNAWAY_STEP, axis_weights_func, finite_func,
                      flag_status, grid_view_struct, node_index, particles_struct, stencil_helpers, stencil_node,
                      step_struct, weight_gradient_func)
-from .ledger import ledger_add
+from .ledger import ledger_add_func
 
 __all__ = ["apply_stress_func", "make_stress_update"]
 
@@ -32,7 +32,7 @@ def _voigt(prec: Precision):
 
 def apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
                       track_energy: bool = False, strain_limit: float | None = None, stored_energy=None,
-                      wave_modulus=None):
+                      wave_modulus=None, plain_atomics: bool = False):
     """``wp.func`` ``apply_stress(p, t, grad, h, P, q, params, ctx, lform_col, inv_density)`` applying one
     material update at particle p from its velocity gradient: Δε = sym(∇v)h, ΔW = skew(∇v)h
     (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...) (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h)
@@ -50,6 +50,7 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
     ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀).
     ``wave_modulus``: the material's current P-wave modulus M per reference density; the
     particle's speed sqrt(M / ρ₀) goes into ``ctx.vmax[1]`` (a maximum) for the adaptive Δt."""
+    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
     is_finite = finite_func(prec)
@@ -105,7 +106,7 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                        with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
-                       stored_energy=None, wave_modulus=None):
+                       stored_energy=None, wave_modulus=None, plain_atomics: bool = False):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see :func:`apply_stress_func`).
 
@@ -122,7 +123,7 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
-                                     stored_energy, wave_modulus)
+                                     stored_energy, wave_modulus, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.func
