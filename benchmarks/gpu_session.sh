@@ -8,8 +8,9 @@
 #     compare BASE: the same rows for this tree and for the tree at BASE (another checkout of the
 #                   project, e.g. the commit before a change), alternating, then the CUDA tests (~7 min)
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
-#     new:          this tree's rows, the fused step's rows (fuse_steps), the deterministic mode's,
-#                   the contact rows and the material rows, no tests (~7 min)
+#     new:          this tree's rows, the fused step's rows (fuse_steps) and the deterministic mode's,
+#                   no tests (~6 min)
+#     extra:        the contact rows and the material rows (~4 min)
 #     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
 #                   materials (2^23, float32), no tests (~6 min)
 #     tests:        the CUDA tests of the core files only
@@ -85,7 +86,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \
         || echo "!! some CUDA tests failed or timed out (exit $?)" ;;
   esac
-  case "$mode" in full|new) echo "== contact and materials"; extra ;; esac
+  case "$mode" in full|extra) echo "== contact and materials"; extra ;; esac
   case "$mode" in rows|compare|tests) echo "== CUDA tests"; tests ;; esac
   echo "== table (particle-updates/s, 2^23, USL, hypoelastic; the faster of each row's two windows)"
   python3 - "$OUT" <<'PY'
