@@ -61,7 +61,6 @@ class State:
         # ``select``: per body, the indices of the particles this process holds (a rank's own, so
         # that no device ever allocates the whole scene's particles), None for all of them;
         # ``gid`` their indices in the whole scene
-        self.select = select
         self.particles = ParticleState(model.bodies, model.samples, P, dev, select)
         st = self.particles
         starts = np.cumsum([0] + [len(s["x"]) for s in model.samples])[:-1]
