@@ -15,7 +15,7 @@ from .common import (KERNEL_OPTIONS, STATUS_FIRST_NONFINITE, STATUS_FIRST_RUNAWA
                      step_struct, weight_gradient_func)
 from .ledger import ledger_add_func
 
-__all__ = ["apply_stress_func", "make_stress_update"]
+__all__ = ["apply_stress_func", "velocity_gradient_func", "make_stress_update"]
 
 
 def _voigt(prec: Precision):
@@ -104,6 +104,32 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
 
 
 @functools.cache
+def velocity_gradient_func(prec: Precision, shape: ShapeFunction):
+    """``wp.func`` ``velocity_gradient(xg, b, G, field)``: Σ_v v_v ⊗ ∇S_vp at the particle of
+    grid coordinate ``xg`` and stencil base ``b`` (x⁰), ``field`` the flat node velocities on
+    the nodes of the grid view ``G`` (the increment of Eq. 7 or 14 before the step's h)."""
+    vec3, mat33 = prec.vec3, prec.mat33
+    S = shape.stencil
+    axis_weights = axis_weights_func(prec, shape, True)
+    weight_gradient = weight_gradient_func(prec, S)
+    GridView = grid_view_struct(prec)
+
+    @wp.func
+    def velocity_gradient(xg: vec3, b: wp.vec3i, G: GridView, field: wp.array(dtype=vec3)):
+        grad = mat33()
+        base = node_index(b - G.lo, G.dims)
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    gw = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
+                    grad += wp.outer(field[stencil_node(base, a, c, d, G.dims)], gw)
+        return grad
+
+    return velocity_gradient
+
+
+@functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                        with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
                        stored_energy=None, wave_modulus=None, plain_atomics: bool = False):
@@ -117,27 +143,12 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     column of ½Δε:L:Δε V (``energy.LFORM_EARLY`` or ``LFORM_LATE``), ``inv_density`` the body's
     1/ρ₀ (for ``stored_energy``'s column).
     """
-    scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
-    S = shape.stencil
+    scalar, vec3 = prec.scalar, prec.vec3
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    axis_weights = axis_weights_func(prec, shape, True)
-    weight_gradient = weight_gradient_func(prec, S)
+    velocity_gradient = velocity_gradient_func(prec, shape)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
                                      stored_energy, wave_modulus, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
-
-    @wp.func
-    def velocity_gradient(xg: vec3, b: wp.vec3i, G: GridView, field: wp.array(dtype=vec3)):
-        # Σ_v v_v ⊗ ∇S_vp at x⁰ (the increment of Eq. 7 or 14 before the step's h)
-        grad = mat33()
-        base = node_index(b - G.lo, G.dims)
-        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
-        for a in range(S):
-            for c in range(S):
-                for d in range(S):
-                    gw = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    grad += wp.outer(field[stencil_node(base, a, c, d, G.dims)], gw)
-        return grad
 
     @wp.kernel(**KERNEL_OPTIONS)
     def stress_update(offset: int, P: Particles, G: GridView, field: wp.array(dtype=vec3), ctx: Step,
