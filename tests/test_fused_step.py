@@ -101,7 +101,8 @@ def test_fused_step_resumes_from_a_checkpoint_bit_for_bit(tmp_path):
 
 
 @pytest.mark.parametrize("change, words", [
-    (dict(scheme="MUSL"), "USL scheme"),
+    (dict(scheme="USF"), "USL or MUSL scheme"),
+    (dict(scheme="USAVG"), "USL or MUSL scheme"),
     (dict(out_of_grid="remove"), "out_of_grid"),
     (dict(fuse=False), "fuse=True"),
 ])

@@ -195,8 +195,9 @@ class Model:
         self.fuse_steps = bool(config.fuse_steps)
         if self.fuse_steps:
             needs = [what for bad, what in (
-                (self.scheme.name != "USL", f"the USL scheme (not {self.scheme.name}): its step ends with the gather "
-                                            f"and stress update that the next scatter joins"),
+                (self.scheme.name not in ("USL", "MUSL"),
+                 f"the USL or MUSL scheme (not {self.scheme.name}: a stress update between its mass and force "
+                 f"scatters keeps the next step's scatter apart)"),
                 (not config.fuse, "fuse=True (the fused stages it joins)"),
                 (self.corrects, "no contact or friction walls"), (bool(self.loads), "no loads"),
                 (damping is not None, "no damping"), (any(grid.periodic), "no periodic axes"),

@@ -76,20 +76,36 @@ def fuse_stages(scheme: Scheme, fuse: bool) -> list[PlannedStage]:
 
 def fuse_across_steps(stages: list[PlannedStage]) -> tuple[list[PlannedStage], list[PlannedStage]]:
     """The fused step's pass (:mod:`warpmpm.stages.fused`): a step that begins with the mass,
-    momentum and force scatter and ends its particle work with the gather and stress update
-    (USL after :func:`fuse_stages`) becomes (prologue, step): the prologue is the first step's
-    scatter, run once before stepping, and each step's gather and stress update scatter the next
-    step's particles in the same pass (kind ``g2p2g``), into the other set of grid arrays."""
+    momentum and force scatter becomes (prologue, step), the prologue the first step's scatter,
+    run once before stepping, and the step's last particle pass scattering the next step's
+    particles at x¹ as well. The step's particle work after :func:`fuse_stages` must end as
+
+    * USL: the fused gather and stress update from v¹, which becomes kind ``g2p2g``, scattering
+      into the other set of grid arrays (it still reads this step's);
+    * MUSL: the gather, the re-map and the stress update from ṽ: the gather and the re-map
+      scatter become one pass (kind ``g2p_remap``, then ṽ's node stages), and the stress update
+      scatters the next step's particles (kind ``stress_p2g``) into this step's grid arrays,
+      which nothing reads after ṽ is made.
+
+    Only the ledger's reduction and the clock may follow."""
     kinds = [ps.kind for ps in stages]
-    if kinds[0] != "p2g_force" or "g2p_stress" not in kinds or kinds.count("g2p_stress") != 1:
-        raise ValueError(f"fuse_steps needs a step that starts with the fused force scatter and has one fused "
-                         f"gather and stress update (USL); this one's stages are {kinds}")
-    i = kinds.index("g2p_stress")
-    if any(k not in ("ledger_reduce", "clock") for k in kinds[i + 1:]):
-        raise ValueError(f"fuse_steps: only the ledger's reduction and the clock may follow the gather, not {kinds[i + 1:]}")
-    g = stages[i]
-    fused = PlannedStage("g2p2g", g.stage, g.fused + (stages[0].stage,) + stages[0].fused, g.before_force)
-    return [stages[0]], stages[1:i] + [fused] + stages[i + 1:]
+    i = max(k for k, kind in enumerate(kinds) if kind not in ("ledger_reduce", "clock"))  # the last particle pass
+    usl = kinds[i] == "g2p_stress" and kinds.count("g2p_stress") == 1 and "g2p" not in kinds
+    musl = (kinds[i - 2:i + 1] == ["g2p", "remap", "stress"] and stages[i].stage.field == "vt"
+            and kinds.count("stress") == 1 and "g2p_stress" not in kinds)
+    if kinds[0] != "p2g_force" or not (usl or musl):
+        raise ValueError(f"fuse_steps needs a step that starts with the fused force scatter and ends its particle work "
+                         f"with the fused gather and stress update (USL) or with the gather, the re-map and the "
+                         f"stress update from ṽ (MUSL), followed only by the ledger's reduction and the clock; "
+                         f"this one's stages are {kinds}")
+    scatter = (stages[0].stage,) + stages[0].fused
+    if usl:
+        g = stages[i]
+        return [stages[0]], stages[1:i] + [PlannedStage("g2p2g", g.stage, g.fused + scatter, g.before_force)] + stages[i + 1:]
+    gather, remap, stress = stages[i - 2:i + 1]
+    return [stages[0]], stages[1:i - 2] + [
+        PlannedStage("g2p_remap", remap.stage, (gather.stage, remap.stage), gather.before_force),
+        PlannedStage("stress_p2g", stress.stage, (stress.stage,) + scatter, stress.before_force)] + stages[i + 1:]
 
 
 def with_loads(stages: list[PlannedStage]) -> list[PlannedStage]:
@@ -286,13 +302,11 @@ def build_grid_velocity(step: StepBuilder, ps: PlannedStage):
         step.after_velocity(fld["v0"], field=f)
 
 
-def _stress_kernel(step: StepBuilder, mk):
+def _stress_options(step: StepBuilder, mk):
     cfg = step.model.config
-    return S.make_stress_update(step.P, step.model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
-                                plain_atomics=step.model.deterministic,
-                                with_ledger=step.ledger_on, track_energy=step.state.energy_p is not None,
-                                strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
-                                wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
+    return dict(update_volume=cfg.update_volume, plain_atomics=step.model.deterministic, with_ledger=step.ledger_on,
+                track_energy=step.state.energy_p is not None, strain_limit=cfg.strain_increment_limit,
+                stored_energy=mk.stored_energy, wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
 
 
 _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)",
@@ -305,7 +319,8 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), step.model.bodies):
         fld = step.fields[f]
         fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
-        step.launch(_stress_kernel(step, mk), count,
+        kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk))
+        step.launch(kernel, count,
                     [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
                      q, mk.params, lform, P.scalar(1.0 / body.density)], _FIELD_EQ[ps.stage.field])
 
@@ -367,7 +382,7 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
     cfg = model.config
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
     # the next step's grid: the other set of arrays, cleared, then scattered into by every body
-    packed, m, v0, v1 = state.grid_sets[1 - step.parity]
+    packed, m, v0, v1 = state.grid_set(1 - step.parity)
     if packed is not None:
         step.memset(packed, "clear the next step's grid")
         flat = state._packed_views((int(np.prod(state.dims)),), (32,), packed)
@@ -392,14 +407,21 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
     step.after_scatter(m, v0, v1)
 
 
-def build_remap(step: StepBuilder, ps: PlannedStage):
-    model, state, P = step.model, step.state, step.P
-    step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
+def _remap_options(step: StepBuilder):
     # the re-mapped momentum is not packed
-    kernel = S.make_p2g(P, model.shape, with_mass=False, with_force=False, affine=state.affine is not None,
-                        warp_sum=model.scatter == "warp", packed=False, plain_atomics=model.deterministic)
-    for particles, f, n in step.groups():
-        step.launch(kernel, n, [particles, step.fields[f]["remap"], step.ctx], "re-map m_p v¹_p (MUSL)")
+    model = step.model
+    return dict(affine=step.state.affine is not None, warp_sum=model.scatter == "warp", plain_atomics=model.deterministic)
+
+
+def _clear_remap(step: StepBuilder):
+    state = step.state
+    step.memset(state.contact_vt if state.contact_vt is not None else state.grid_vt, "clear ṽ")
+
+
+def _remap_nodes(step: StepBuilder):
+    """After the re-map scatter: its folds, ṽ = p̃/m and its boundary conditions, and MUSL's
+    ledger term."""
+    model, state, P = step.model, step.state, step.P
     for f, fld in enumerate(step.fields):
         step.after_scatter(None, fld["vt"], field=f)
     for f, fld in enumerate(step.fields):
@@ -411,6 +433,47 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
                         step.nodes,
                         [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
                         "MUSL's ledger term D")
+
+
+def build_remap(step: StepBuilder, ps: PlannedStage):
+    _clear_remap(step)
+    kernel = S.make_p2g(step.P, step.model.shape, with_mass=False, with_force=False, packed=False,
+                        **_remap_options(step))
+    for particles, f, n in step.groups():
+        step.launch(kernel, n, [particles, step.fields[f]["remap"], step.ctx], "re-map m_p v¹_p (MUSL)")
+    _remap_nodes(step)
+
+
+def build_g2p_remap(step: StepBuilder, ps: PlannedStage):
+    """The fused step's MUSL gather: the gather and the re-map scatter at x⁰ in one pass, then
+    ṽ's node stages as :func:`build_remap`'s."""
+    P, opts = step.P, _gather_options(step)
+    _clear_remap(step)
+    kernel = S.make_g2p_remap(P, step.model.shape, with_ledger=opts["with_ledger"], track_vmax=opts["track_vmax"],
+                              transfer=opts["transfer"], track_error=opts["track_error"], **_remap_options(step))
+    for particles, f, n in step.groups():
+        step.launch(kernel, n, [particles, step.fields[f]["grid"], step.fields[f]["remap"], step.ctx,
+                                P.scalar(step.model.config.alpha)], "x¹, v¹_p (Eqs. 12-13); re-map m_p v¹_p at x⁰ (MUSL)")
+    step.after_gather(step.particles.x_new)
+    _remap_nodes(step)
+
+
+def build_stress_p2g(step: StepBuilder, ps: PlannedStage):
+    """The fused step's MUSL stress update from ṽ, scattering the next step's particles at x¹
+    into this step's grid arrays (cleared first: after ṽ is made nothing reads them)."""
+    model, state, P = step.model, step.state, step.P
+    lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
+    _clear_grid(step)
+    for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
+        fld = step.fields[f]
+        kernel = S.make_stress_p2g(P, model.shape, mk.update, mk.params._cls, affine=state.affine is not None,
+                                   warp_sum=model.scatter == "warp", packed=model.packed, **_stress_options(step, mk))
+        step.launch(kernel, count,
+                    [start, particles, fld["grid"], fld["remap"].v0, step.ctx, P.scalar(ps.stage.fraction), q,
+                     mk.params, lform, P.scalar(1.0 / body.density)],
+                    _FIELD_EQ["vt"] + "; then at x¹ the next step's mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
+    for f, fld in enumerate(step.fields):
+        step.after_scatter(fld["m"], fld["v0"], fld["v1"], field=f)
 
 
 def build_loads(step: StepBuilder, ps: PlannedStage):
@@ -528,6 +591,8 @@ BUILDERS = {
     "g2p_stress": build_g2p_stress,
     "g2p2g": build_g2p2g,
     "remap": build_remap,
+    "g2p_remap": build_g2p_remap,
+    "stress_p2g": build_stress_p2g,
     "loads": build_loads,
     "kinetic_reset": build_kinetic_reset,
     "kinetic_peak": build_kinetic_peak,
@@ -558,10 +623,12 @@ class Plan:
         self.prologue_stages = []
         if model.fuse_steps:
             self.prologue_stages, self.stages = fuse_across_steps(self.stages)
+        # the USL fused step scatters into the other set of grid arrays while its gather reads this one
+        self.alternate = any(ps.kind == "g2p2g" for ps in self.stages)
         state.prescattered = False
         self.steps = [self._build(model, state, parity, self.stages) for parity in (0, 1)]
         self.prologues = [self._build(model, state, parity, self.prologue_stages) for parity in (0, 1)]
-        if model.fuse_steps:
+        if self.alternate:
             state.use_grid(0)
         self._calls = [[launch.call for launch in launches] for launches in self.steps]  # built once, not per step
 
@@ -571,7 +638,7 @@ class Plan:
         return [launch.call for launch in self.prologues[parity]]
 
     def _build(self, model, state, parity, stages):
-        if model.fuse_steps:  # step n reads grid set n mod 2 and scatters into the other
+        if self.alternate:  # step n reads grid set n mod 2 and scatters into the other
             state.use_grid(parity)
         step = StepBuilder(model, state, parity)
         for ps in stages:

@@ -96,15 +96,10 @@ class State:
             self.grid_m, self.grid_v0, self.grid_v1 = self._packed_views(nodes, self.grid_packed.strides[:3])
         if setup is None:
             self.grid_vt = wp.zeros(nodes, dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
-        # the fused step (PerfConfig.fuse_steps): a second set of grid arrays, scattered into while
-        # the gather reads the first; step n uses set n mod 2 (with the position buffers' parity)
+        # the sets of grid arrays: a second one (grid_set(1)) for the USL fused step, scattered
+        # into while the gather reads the first; step n then uses set n mod 2 (with the position
+        # buffers' parity)
         self.grid_sets = [(self.grid_packed, self.grid_m, self.grid_v0, self.grid_v1)]
-        if model.fuse_steps:
-            if model.packed:
-                pk = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev)
-                self.grid_sets.append((pk, *self._packed_views(nodes, pk.strides[:3], pk)))
-            else:
-                self.grid_sets.append((None, *(wp.zeros(nodes, dtype=t, device=dev) for t in (P.scalar, P.vec3, P.vec3))))
         self.prescattered = False  # the fused step: whether the current grid set holds this step's scatter
         if model.corrects:
             # nodes that took a correction in the last step (the particles' contact flag)
@@ -186,10 +181,23 @@ class State:
 
     # -- set-up ------------------------------------------------------------------------------
 
+    def grid_set(self, k: int) -> tuple:
+        """Grid set ``k`` (packed storage or None, mass, v⁰, v¹): 0 the state's own, 1 the fused
+        step's second, allocated on first use."""
+        if k == 1 and len(self.grid_sets) == 1:
+            model = self.model
+            P, dev, nodes = model.precision, model.device, self.dims
+            if model.packed:
+                pk = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev)
+                self.grid_sets.append((pk, *self._packed_views(nodes, pk.strides[:3], pk)))
+            else:
+                self.grid_sets.append((None, *(wp.zeros(nodes, dtype=t, device=dev) for t in (P.scalar, P.vec3, P.vec3))))
+        return self.grid_sets[k]
+
     def use_grid(self, k: int) -> None:
         """Make grid set ``k`` (0, or 1 for the fused step's second) the state's grid arrays and
         rebuild the argument bundles on them (a plan records its launches with the set in use)."""
-        self.grid_packed, self.grid_m, self.grid_v0, self.grid_v1 = self.grid_sets[k]
+        self.grid_packed, self.grid_m, self.grid_v0, self.grid_v1 = self.grid_set(k)
         self.bundles = self._bundles()
 
     def _packed_views(self, shape, strides, packed=None):
