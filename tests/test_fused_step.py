@@ -1,8 +1,9 @@
 """The fused step (``PerfConfig(fuse_steps=True)``, :mod:`warpmpm.stages.fused`): each USL step's
-gather and stress update scatter the next step's particles in the same pass. On the CPU, whose
-launches add in particle order, it must give the unfused step's results bit for bit: positions,
-velocities, stresses, internal variables and every ledger row; on CUDA (unordered atomics) to
-round-off."""
+gather and stress update scatter the next step's particles in the same pass; each MUSL step's
+gather scatters the re-mapped momentum, and its stress update from ṽ the next step's particles.
+On the CPU, whose launches add in particle order, it must give the unfused step's results bit
+for bit: positions, velocities, stresses, internal variables and every ledger row; on CUDA
+(unordered atomics) to round-off."""
 
 import numpy as np
 import pytest
@@ -40,9 +41,10 @@ def _results(sim):
     p = sim.particles()
     out = {k: p[k] for k in ("x", "v", "stress", "volume")}
     out.update({f"internal_{b}": sim.internal(b) for b in range(len(sim.bodies))})
-    raw = sim.ledger.raw()
-    out.update({f"ledger_{k}": np.asarray(v) for k, v in raw.items()})
-    out["totals"] = sim.ledger_totals()
+    if sim.state.ledger is not None:
+        raw = sim.ledger.raw()
+        out.update({f"ledger_{k}": np.asarray(v) for k, v in raw.items()})
+        out["totals"] = sim.ledger_totals()
     return out
 
 
@@ -74,6 +76,20 @@ def test_fused_step_gives_the_unfused_results(device, variant):
     _compare(a, b, device, variant)
 
 
+MUSL_VARIANTS = dict(VARIANTS, **{
+    "ledger off": dict(energy=False),
+    "float32 packed, ledger off": dict(precision="float32", energy=False),
+})
+
+
+@pytest.mark.parametrize("variant", list(MUSL_VARIANTS))
+def test_fused_musl_step_gives_the_unfused_results(device, variant):
+    kw = dict(MUSL_VARIANTS[variant], scheme="MUSL")
+    a = _results(_run(device, 41, False, **kw))
+    b = _results(_run(device, 41, True, **kw))
+    _compare(a, b, device, f"MUSL, {variant}")
+
+
 def test_fused_step_makes_one_particle_pass_a_step():
     sim = _run("cpu", 0, True)
     names = [k.key for k in sim.kernels]
@@ -85,16 +101,29 @@ def test_fused_step_makes_one_particle_pass_a_step():
     assert len(sim.state.grid_sets) == 2 and len(_run("cpu", 0, False).state.grid_sets) == 1
 
 
-def test_fused_step_resumes_from_a_checkpoint_bit_for_bit(tmp_path):
-    whole = _results(_run("cpu", 40, True, material="j2"))
-    first = _run("cpu", 17, True, material="j2")
+def test_fused_musl_step_makes_two_particle_passes_a_step_on_one_grid():
+    sim = _run("cpu", 0, True, scheme="MUSL")
+    names = [k.key.split("_locals__")[-1] for k in sim.kernels]
+    particle = [n for n in names if n.startswith(("p2g", "g2p", "stress"))]
+    assert particle == ["g2p_remap", "stress_p2g"], names
+    text = str(sim.plan)
+    assert "once, before stepping" in text and "g2p_remap" in text and "stress_p2g" in text
+    assert "re-map m_p v¹_p at x⁰ (MUSL)" in text and "the next step's mass, momentum (Eqs. 4-5)" in text
+    # the next scatter reuses the step's grid arrays: nothing reads them after ṽ is made
+    assert len(sim.state.grid_sets) == 1
+
+
+@pytest.mark.parametrize("scheme", ["USL", "MUSL"])
+def test_fused_step_resumes_from_a_checkpoint_bit_for_bit(tmp_path, scheme):
+    whole = _results(_run("cpu", 40, True, material="j2", scheme=scheme))
+    first = _run("cpu", 17, True, material="j2", scheme=scheme)
     path = save_checkpoint(first, tmp_path / "fused.npz")
     grid, bodies = _scene("j2")
     cfg = first.config
     resumed = load_checkpoint(mpm.Simulation(grid, bodies, cfg), path).run(23)
     _compare(whole, _results(resumed), "cpu", "resumed")
     # and a fused run resumes an unfused run's checkpoint: the state holds no grid
-    plain = _run("cpu", 17, False, material="j2")
+    plain = _run("cpu", 17, False, material="j2", scheme=scheme)
     path = save_checkpoint(plain, tmp_path / "plain.npz")
     resumed = load_checkpoint(mpm.Simulation(grid, bodies, cfg), path).run(23)
     _compare(whole, _results(resumed), "cpu", "unfused checkpoint, resumed fused")
@@ -105,6 +134,8 @@ def test_fused_step_resumes_from_a_checkpoint_bit_for_bit(tmp_path):
     (dict(scheme="USAVG"), "USL or MUSL scheme"),
     (dict(out_of_grid="remove"), "out_of_grid"),
     (dict(fuse=False), "fuse=True"),
+    (dict(scheme="MUSL", out_of_grid="remove"), "out_of_grid"),
+    (dict(scheme="MUSL", fuse=False), "fuse=True"),
 ])
 def test_fused_step_refuses_what_it_cannot_fuse(change, words):
     grid, bodies = _scene()
@@ -127,9 +158,10 @@ def test_fused_step_refuses_a_boundary_that_moves_particles_after_the_gather():
         mpm.Simulation(grid, bodies, cfg, boundaries=[Nudge()])
 
 
-def test_fused_step_refuses_loads_periodic_and_contact():
+@pytest.mark.parametrize("scheme", ["USL", "MUSL"])
+def test_fused_step_refuses_loads_periodic_and_contact(scheme):
     grid, bodies = _scene()
-    cfg = solver_config(precision="float64", device="cpu", scheme="USL", fuse_steps=True)
+    cfg = solver_config(precision="float64", device="cpu", scheme=scheme, fuse_steps=True)
     with pytest.raises(ValueError, match="no loads"):
         mpm.Simulation(grid, bodies, cfg, loads=[mpm.PointLoad(body=0, force=(0.1, 0.0, 0.0), at=(5.5, 2.5, 3.5))])
     periodic = mpm.Grid(cell_size=1.0, cells=(10, 6, 6), boundaries={"z-": "periodic", "z+": "periodic"})
