@@ -48,7 +48,8 @@ VARIANTS = {
     "unpacked": dict(packed_grid=False),  # the defaults with separate grid arrays
     "atomic-packed": dict(scatter="atomic", packed_grid=True),
     "warp-packed": dict(scatter="warp", packed_grid=True),
-    # the defaults with each step's gather and stress update fused with the next step's scatter
+    # the defaults with each step's last particle pass fused with the next step's scatter
+    # (PerfConfig.fuse_steps: --scheme USL or MUSL)
     "fused-steps": dict(fuse_steps=True),
     # Warp's deterministic mode for every kernel: the same bits run to run on CUDA
     "deterministic": dict(deterministic=True),

@@ -274,9 +274,11 @@ class PerfConfig:
         ledger_buckets: partial sums the ledger's atomics are spread over before each step's
             reduction, so that many threads adding to one ledger entry do not wait on each other
             (an integer ≥ 1; None: 1 on the CPU, 256 on CUDA).
-        fuse_steps: USL only: the gather and stress update of each step fused with the next
-            step's scatter (:mod:`warpmpm.stages.fused`): one pass over the particles a step
-            instead of two, for a second set of grid arrays. Same results (bit for bit on the
+        fuse_steps: USL and MUSL: the last particle pass of each step fused with the next
+            step's scatter (:mod:`warpmpm.stages.fused`). USL: the gather and stress update, one
+            pass over the particles a step instead of two, for a second set of grid arrays. MUSL:
+            the gather with the re-map scatter, and the stress update from ṽ with the next
+            scatter, two passes instead of four. Same results (bit for bit on the
             CPU without sorting); a particle leaving the grid is reported a step earlier. Not
             yet with contact, walls, loads, damping, periodic axes, particle removal, boundaries
             that move particles after the gather, or decomposed runs (refused, saying so).
