@@ -248,16 +248,16 @@ def _nothing():
     pass
 
 
-def _clear_grid(step: StepBuilder):
+def _clear_grid(step: StepBuilder, what: str = "clear the grid"):
     state = step.state
     if state.contact_m is not None:
         for a in (state.contact_m, state.contact_v0, state.contact_v1):
             step.memset(a, "clear the bodies' fields")
     elif state.grid_packed is None:
         for a in (state.grid_m, state.grid_v0, state.grid_v1):
-            step.memset(a, "clear the grid")
+            step.memset(a, what)
     else:
-        step.memset(state.grid_packed, "clear the grid")
+        step.memset(state.grid_packed, what)
     if state.contact_flag is not None:
         step.memset(state.contact_flag, "clear the contact flags")
 
@@ -463,7 +463,7 @@ def build_stress_p2g(step: StepBuilder, ps: PlannedStage):
     into this step's grid arrays (cleared first: after ṽ is made nothing reads them)."""
     model, state, P = step.model, step.state, step.P
     lform = E.LFORM_EARLY if ps.before_force else E.LFORM_LATE
-    _clear_grid(step)
+    _clear_grid(step, "clear the grid for the next step's scatter")
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
         fld = step.fields[f]
         kernel = S.make_stress_p2g(P, model.shape, mk.update, mk.params._cls, affine=state.affine is not None,
