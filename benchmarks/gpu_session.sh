@@ -11,6 +11,8 @@
 #     new:          this tree's rows, the fused step's rows (fuse_steps) and the deterministic mode's,
 #                   no tests (~6 min)
 #     extra:        the contact rows and the material rows (~4 min)
+#     musl:         MUSL rows with the defaults and with the fused step (float32, ledger off and on;
+#                   labels musl, muslfused), no tests (~4 min)
 #     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
 #                   materials (2^23, float32), no tests (~6 min)
 #     tests:        the CUDA tests of the core files only
@@ -54,6 +56,17 @@ fused() {  # the standard rows with the fused step, labelled "fused"
   done
 }
 
+musl() {  # MUSL with the defaults and with the fused step, on the same machine, labelled "musl", "muslfused"
+  for energy in off on; do
+    for v in "optimised musl" "fused-steps muslfused"; do
+      set -- $v
+      timeout 120 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --scheme MUSL --variants "$1" \
+          --precision float32 --energy $energy --json "$OUT/$2-float32-$energy.json" 2>&1 | tail -2 \
+        || echo "!! MUSL $1 ledger $energy failed (exit $?)"
+    done
+  done
+}
+
 extra() {  # the contact and material rows, printed by throughput.py's own table
   timeout 150 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --contact --json "$OUT/contact.json" 2>&1 | tail -4 \
     || echo "!! the contact rows failed or timed out (exit $?)"
@@ -73,6 +86,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       done ;;
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
     new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
+    musl) echo "== MUSL, unfused and fused step"; musl ;;
     mpi) echo "== decomposed runs on CUDA"
       python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
       export PATH=/tmp/site/bin:$PATH
@@ -88,7 +102,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
   esac
   case "$mode" in full|extra) echo "== contact and materials"; extra ;; esac
   case "$mode" in rows|compare|tests) echo "== CUDA tests"; tests ;; esac
-  echo "== table (particle-updates/s, 2^23, USL, hypoelastic; the faster of each row's two windows)"
+  echo "== table (particle-updates/s, 2^23, USL unless labelled musl, hypoelastic; the faster of each row's two windows)"
   python3 - "$OUT" <<'PY'
 import glob, json, os, sys
 rows = {}
