@@ -408,7 +408,6 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
 
 
 def _remap_options(step: StepBuilder):
-    # the re-mapped momentum is not packed
     model = step.model
     return dict(affine=step.state.affine is not None, warp_sum=model.scatter == "warp", plain_atomics=model.deterministic)
 
@@ -437,6 +436,7 @@ def _remap_nodes(step: StepBuilder):
 
 def build_remap(step: StepBuilder, ps: PlannedStage):
     _clear_remap(step)
+    # the re-mapped momentum is not packed
     kernel = S.make_p2g(step.P, step.model.shape, with_mass=False, with_force=False, packed=False,
                         **_remap_options(step))
     for particles, f, n in step.groups():
