@@ -188,18 +188,15 @@ def main(argv):
     elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
         from warpmpm.decomposition import Decomposition
 
-        for case in args:  # scene:scheme:shape[:transfer]:steps[@px,py,pz]
-            spec, _, blocks = case.partition("@")
-            ranks = tuple(int(r) for r in blocks.split(",")) if blocks else None
-            scene, scheme, shape, *rest = spec.split(":")
-            grid, bodies, cfg = build(scene, scheme, shape, rest[0] if len(rest) == 2 else "FLIP")
+        for case in args:
+            grid, bodies, cfg, steps, ranks = _case(case)
             pair = ("views", "staged")
             if DEVICE != "cpu":  # CUDA: staged against a CUDA-aware MPI's device buffers, if it is one
                 from warpmpm.halo import cuda_aware_mpi
 
                 pair = ("staged", "device") if cuda_aware_mpi()[0] else ("staged", "auto")
             runs = [mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=Decomposition(comm, ranks, halo=h))
-                    .run(int(rest[-1])) for h in pair]
+                    .run(steps) for h in pair]
             got = [(r.particles(), r.ledger_totals(), r.communication) for r in runs]
             if comm.rank == 0:
                 (a, ta, ca), (b, tb, cb) = got
@@ -210,6 +207,28 @@ def main(argv):
                                   "transports": [ca["transport"], cb["transport"]],
                                   "reason": cb["transport_reason"], "sums": [ca["halo_sums"], cb["halo_sums"]]}),
                       flush=True)
+    elif mode == "overlap":  # node kernels overlapping the exchanges against exchanges waited for at once
+        from warpmpm.decomposition import Decomposition
+
+        for case in args:
+            grid, bodies, cfg, steps, ranks = _case(case)
+            first, other = ("views", "staged") if DEVICE == "cpu" else ("staged", "auto")
+            runs = [mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=Decomposition(comm, ranks, halo=h, overlap=o))
+                    .run(steps) for h, o in ((first, False), (first, True), (other, True))]
+            got = [(r.particles(), r.ledger_totals(), [r.internal(b) for b in range(len(bodies))]) for r in runs]
+            overlapped = comm.allgather(_overlapped(runs[1].plan))
+            if comm.rank == 0:
+                (a, ta, qa), (b, tb, qb), (c, tc, _) = got
+                same = all(np.array_equal(a[k], b[k]) for k in ("x", "v", "stress")) and all(
+                    np.array_equal(p, q) for p, q in zip(qa, qb))
+                print(json.dumps({
+                    "case": case, "bitwise": bool(same),
+                    "ledger": float(np.max(np.abs(ta - tb)) / np.max(np.abs(ta))),
+                    "staged_bitwise": all(np.array_equal(b[k], c[k]) for k in ("x", "v", "stress"))
+                    and bool(np.array_equal(tb, tc)),
+                    "overlap": [r.communication["overlap"] for r in runs], "overlapped": overlapped,
+                    "sums": [r.communication["halo_sums"] for r in runs],
+                    "copies": [r.communication["halo_copies"] for r in runs]}), flush=True)
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])
         grid, bodies, cfg = build("translate", "MUSL", "quadratic")
@@ -311,6 +330,29 @@ def main(argv):
     else:
         raise SystemExit(f"unknown mode {mode!r}")
     return 0
+
+
+def _case(case: str):
+    """(grid, bodies, config, steps, ranks) of ``scene:scheme:shape[:transfer]:steps[@px,py,pz]``
+    (ranks None: chosen by the decomposition)."""
+    spec, _, blocks = case.partition("@")
+    ranks = tuple(int(r) for r in blocks.split(",")) if blocks else None
+    scene, scheme, shape, *rest = spec.split(":")
+    grid, bodies, cfg = build(scene, scheme, shape, rest[0] if len(rest) == 2 else "FLIP")
+    return grid, bodies, cfg, int(rest[-1]), ranks
+
+
+def _overlapped(plan) -> int:
+    """Kernels a step launches while an exchange is in flight (between its start and finish)."""
+    n, in_flight = 0, False
+    for launch in plan.steps[0]:
+        if launch.name.endswith("_start"):
+            in_flight = True
+        elif launch.name.endswith("_finish"):
+            in_flight = False
+        elif in_flight and launch.kernel is not None:
+            n += 1
+    return n
 
 
 def _compare_one(sim, ref):

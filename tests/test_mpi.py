@@ -114,6 +114,36 @@ def test_staged_halo_transport_gives_the_bits_of_numpy_views(n, cases):
         assert r["bitwise"], f"{r['case']}: the staged transport changed the results"
 
 
+# node kernels on each rank's core while the exchanges are in flight, against every exchange
+# waited for at once: one scheme each (USL, MUSL with its re-map, USF), loads, adaptive Δt,
+# float32, 3-node stencils with folds, and (4 ranks) blocks as thin as the ghost layers, where
+# the middle ranks have no core and overlap nothing
+OVERLAP_CASES = {
+    2: ["translate:USL:linear:30", "walls:MUSL:quadratic:30", "translate_loaded:MUSL:linear:30"],
+    3: ["translate:USF:ugimp:APIC:30", "translate_adaptive:MUSL:linear:30", "translate_f32:USL:quadratic:20",
+        "cube:USF:linear:30"],
+    4: THIN_CASES,
+}
+
+
+@needs_mpi
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_overlapped_exchanges_give_the_bits_of_exchanges_waited_for(n):
+    rows = run_mpi(n, "overlap", *OVERLAP_CASES[n])
+    assert [r["case"] for r in rows] == OVERLAP_CASES[n]
+    for r in rows:
+        assert r["overlap"] == [False, True, True], r
+        assert r["sums"][0] == r["sums"][1] == r["sums"][2] > 0 and len(set(r["copies"])) == 1, r
+        # every node gets the same values, so the particles do; the ledger's buckets add the
+        # nodes' terms in another order
+        assert r["bitwise"], f"{r['case']}: overlapping the exchanges changed the particles"
+        assert r["ledger"] <= 1e-14, f"{r['case']}: ledger totals differ by {r['ledger']:.3g} (relative)"
+        assert r["staged_bitwise"], f"{r['case']}: the staged transport changed the overlapped results"
+        assert max(r["overlapped"]) > 0, f"{r['case']}: no kernel ran while an exchange was in flight"
+    if n == 4:  # the thin blocks' middle ranks have no core
+        assert min(rows[0]["overlapped"]) == 0, rows[0]
+
+
 @needs_mpi
 def test_halo_transport_is_chosen_validated_and_overridable(monkeypatch):
     import warp as wp
@@ -136,6 +166,8 @@ def test_halo_transport_is_chosen_validated_and_overridable(monkeypatch):
         choose_transport("pigeon", cpu)
     with pytest.raises(ValueError, match="Decomposition.halo"):
         Decomposition(comm=None, halo="pigeon")
+    with pytest.raises(TypeError, match="Decomposition.overlap"):
+        Decomposition(comm=None, overlap="yes")
 
 
 @needs_mpi
@@ -216,6 +248,38 @@ def test_owned_nodes_partition_the_grid_and_boxes_hold_the_stencils(shape):
             assert np.all(base[:, a] + (1 if shape == "linear" else 2) < hi), (r, a, reach)
         for s in d.neighbours:  # ghosts and shared nodes are each other's
             assert doms[s].shared_with[r] == d.ghosts_of[s]
+
+
+@pytest.mark.parametrize("shape, size, ranks", [("linear", 4, (2, 2, 1)), ("quadratic", 3, (3, 1, 1)),
+                                                ("quadratic", 6, (6, 1, 1))])
+def test_the_core_meets_no_exchanged_node_and_the_shell_covers_the_rest(shape, size, ranks):
+    from warpmpm.decomposition import shell
+
+    model = _model(shape=shape)
+    for r in range(size):
+        d = Domain(model, size, r, ranks)
+        count = np.zeros(model.nodes, dtype=int)
+        parts = shell(d.my_box, d.core) + ([d.core] if d.core is not None else [])
+        for box in parts:
+            count[d.box_slices(box)] += 1
+        inside = np.zeros(model.nodes, dtype=bool)
+        inside[d.box_slices()] = True
+        assert np.all(count[inside] == 1) and np.all(count[~inside] == 0), r  # disjoint, covering the box
+        if d.core is None:  # a middle block no thicker than its two sides' shared layers
+            (lo, hi) = d.owned[r][0]
+            assert 0 < d.coords[0] < ranks[0] - 1 and hi - lo <= 2 * d.halo, r
+            continue
+        core = _mask(model, d.core)
+        for s in d.neighbours:
+            for box in (d.ghosts_of[s], d.shared_with[s]):
+                if box is not None:
+                    assert not np.any(core[d.box_slices(box)]), (r, s)
+
+
+def _mask(model, box):
+    m = np.zeros(model.nodes, dtype=bool)
+    m[tuple(slice(lo, hi) for lo, hi in box)] = True
+    return m
 
 
 def test_decomposition_is_validated():

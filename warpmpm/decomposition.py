@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Decomposition", "Domain", "choose_ranks", "launched_world"]
+__all__ = ["Decomposition", "Domain", "choose_ranks", "launched_world", "shell"]
 
 # the process counts that MPI launchers (MPICH's and Intel's hydra, Open MPI, PMIx, MVAPICH) put
 # in each process's environment: read before importing mpi4py, which one process never needs
@@ -43,11 +43,16 @@ class Decomposition:
             host buffers), ``"device"`` (packed device buffers handed to a CUDA-aware MPI) or
             ``"auto"``; None reads the environment's ``WARPMPM_HALO``, else ``"auto"``.
             ``sim.communication["transport"]`` says which was taken and why.
+        overlap: whether the node kernel that follows an exchange runs on the nodes the
+            exchange leaves alone (:attr:`Domain.core`) while its messages are in flight
+            (:mod:`warpmpm.halo`); False waits for every exchange before the next launch. The
+            same particles bit for bit either way. ``sim.communication["overlap"]`` reports it.
     """
 
     comm: object
     ranks: tuple[int, int, int] | None = None
     halo: str | None = None
+    overlap: bool = True
 
     def __post_init__(self):
         from .halo import TRANSPORTS
@@ -55,6 +60,8 @@ class Decomposition:
         if self.halo is not None and self.halo not in TRANSPORTS:
             raise ValueError(f"Decomposition.halo must be one of {', '.join(map(repr, TRANSPORTS))} or None, "
                              f"got {self.halo!r}")
+        if not isinstance(self.overlap, bool):
+            raise TypeError(f"Decomposition.overlap must be True or False, got {self.overlap!r}")
 
 
 def launched_world():
@@ -126,6 +133,10 @@ class Domain:
         neighbours: ranks sharing nodes with this one, ascending; ``ghosts_of[s]`` the nodes
             this rank holds as ghosts that s owns, ``shared_with[s]`` the nodes this rank owns
             that s holds as ghosts (boxes, or None when empty).
+        core: the nodes of this rank's box that no exchange sends, receives or writes (a box,
+            or None when the blocks are too thin to leave any): its owned nodes less ``halo``
+            layers on every side that faces another block. Every neighbour's box ends ``halo``
+            nodes inside the block, so the core meets neither a ghost nor a shared node.
     """
 
     def __init__(self, model, size: int, rank: int, ranks=None):
@@ -173,6 +184,11 @@ class Domain:
             if g is not None or o is not None:
                 self.ghosts_of[s], self.shared_with[s] = g, o
         self.neighbours = sorted(self.ghosts_of)
+        own = self.owned[rank]
+        core = tuple((own[a][0] + self.halo if self.coords[a] > 0 else lo,
+                      own[a][1] - self.halo if self.coords[a] < ranks[a] - 1 else hi)
+                     for a, (lo, hi) in enumerate(self.box[rank]))
+        self.core = None if any(lo >= hi for lo, hi in core) else core
         P = model.precision
         self._dtype = np.float32 if P.name == "float32" else np.float64
         self._origin = np.asarray(model.origin, dtype=self._dtype)
@@ -237,6 +253,20 @@ class Domain:
         return (f"rank {self.rank} of {self.size} (blocks {self.ranks[0]}×{self.ranks[1]}×{self.ranks[2]}, "
                 f"block {self.coords}): owns nodes {own} of the padded grid, {self.halo} ghost layer(s), "
                 f"neighbours {self.neighbours}")
+
+
+def shell(box, core) -> list:
+    """``box`` less ``core`` (a box inside it, or None) as disjoint boxes: at most two slabs an
+    axis, each axis' slabs spanning only what the earlier axes' left."""
+    if core is None:
+        return [box]
+    out, rest = [], list(box)
+    for a in range(3):
+        for lo, hi in ((rest[a][0], core[a][0]), (core[a][1], rest[a][1])):
+            if lo < hi:
+                out.append(tuple((lo, hi) if b == a else rest[b] for b in range(3)))
+        rest[a] = core[a]
+    return out
 
 
 def _extent_cells(model) -> np.ndarray:

@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from .decomposition import shell
+
 __all__ = ["HaloExchange", "TRANSPORTS", "cuda_aware_mpi", "choose_transport"]
 
 _TAG_SUM, _TAG_COPY = 71, 72
@@ -140,17 +142,38 @@ class _Slab:
         return self.np if self.np is not None else self.dev
 
 
+class _InFlight:
+    """An exchange whose messages are posted: its arrays (and their numpy views with the
+    ``views`` transport), the MPI requests, the receive buffers by rank and the packed sends
+    kept alive until they complete; ``sum`` for a halo sum, else a copy."""
+
+    def __init__(self, arrays, data=None):
+        self.arrays, self.data = arrays, data
+        self.requests, self.received, self.outgoing = [], {}, []
+        self.sum = False
+
+
 class HaloExchange:
     """The grid exchanges between ``domain``'s rank and its neighbours over ``comm`` (mpi4py),
     through ``transport`` (:data:`TRANSPORTS`; None: ``WARPMPM_HALO`` or ``"auto"``).
 
+    With ``overlap`` each exchange is recorded in the plan as a start (messages posted) and a
+    finish (waited for, applied), and the node kernel that follows it, if one does, runs in
+    between on the nodes the exchange leaves alone
+    (:meth:`~warpmpm.plan.StepBuilder.launch_nodes`).
+
     Attributes:
         transport: the transport in use; ``transport_reason`` how it was chosen.
+        overlap: whether node kernels overlap the exchanges; ``sum_parts`` and ``copy_parts``
+            (nodes left alone by a sum or a copy, the rest of the box as disjoint boxes), in the
+            indices of this rank's node arrays: a sum's are
+            :attr:`~warpmpm.decomposition.Domain.core` (None when there is none), a copy's the
+            owned nodes.
         sums, copies: exchanges done so far (each one call with all neighbours);
         seconds: host time spent in them (s).
     """
 
-    def __init__(self, domain, comm, device=None, transport: str | None = None):
+    def __init__(self, domain, comm, device=None, transport: str | None = None, overlap: bool = True):
         from mpi4py import MPI  # only decomposed runs need it
 
         self._mpi = MPI
@@ -170,6 +193,13 @@ class HaloExchange:
 
         self._ghosts_of = {s: local(b) for s, b in domain.ghosts_of.items()}
         self._shared_with = {s: local(b) for s, b in domain.shared_with.items()}
+        # (nodes a node kernel may run on while the exchange is in flight, the rest of the box as
+        # disjoint boxes): a sum writes the ghosts and the shared nodes, so its core is
+        # Domain.core (None: the blocks too thin to leave one); a copy writes the ghosts alone
+        self.overlap = bool(overlap)
+        box, core, owned = local(domain.my_box), local(domain.core), local(domain.owned[domain.rank])
+        self.sum_parts = (core, shell(box, core))
+        self.copy_parts = (owned, shell(box, owned))
 
     def _host(self, arr) -> _HostArray:
         h = self._hosts.get(id(arr))
@@ -192,31 +222,30 @@ class HaloExchange:
 
     # -- the "views" transport (CPU): numpy views, no copies -----------------------------------
 
-    def _exchange_views(self, arrays, send_boxes, recv_boxes, tag):
-        """Send each neighbour s the values of ``arrays`` in ``send_boxes[s]`` and receive its
-        values for ``recv_boxes[s]``; returns (data, received buffers by rank)."""
-        MPI = self._mpi
+    def _post_views(self, arrays, send_boxes, recv_boxes, tag) -> _InFlight:
+        """Post the receives of each neighbour s's values for ``recv_boxes[s]`` and the sends of
+        ``arrays``' values in ``send_boxes[s]`` (packed into buffers of their own, so the
+        arrays may change while the messages travel)."""
         data = [self._host(a).get() for a in arrays]
         dtype = data[0].dtype
-        requests, received, outgoing = [], {}, []
+        out = _InFlight(arrays, data)
         for s in self.domain.neighbours:
             box = recv_boxes[s]
             if box is None:
                 continue
             sl = self._slices(box)
             buf = np.empty(sum(d[sl].size for d in data), dtype=dtype)
-            received[s] = buf
-            requests.append(self.comm.Irecv(buf, source=s, tag=tag))
+            out.received[s] = buf
+            out.requests.append(self.comm.Irecv(buf, source=s, tag=tag))
         for s in self.domain.neighbours:
             box = send_boxes[s]
             if box is None:
                 continue
             sl = self._slices(box)
             buf = np.concatenate([d[sl].reshape(-1) for d in data])
-            outgoing.append(buf)  # alive until the send completes
-            requests.append(self.comm.Isend(buf, dest=s, tag=tag))
-        MPI.Request.Waitall(requests)
-        return data, received
+            out.outgoing.append(buf)  # alive until the send completes
+            out.requests.append(self.comm.Isend(buf, dest=s, tag=tag))
+        return out
 
     @staticmethod
     def _unpack(buf, data, sl):
@@ -230,13 +259,13 @@ class HaloExchange:
 
     # -- the "staged" and "device" transports: slabs packed on the device ---------------------
 
-    def _exchange_slabs(self, arrays, send_boxes, recv_boxes, tag):
-        """As :meth:`_exchange_views` with one message a neighbour and array, through packed
-        slabs; returns the received slabs by rank (their device buffers hold the data)."""
-        MPI = self._mpi
+    def _post_slabs(self, arrays, send_boxes, recv_boxes, tag) -> _InFlight:
+        """As :meth:`_post_views` with one message a neighbour and array, through packed slabs
+        (the received slabs' device buffers hold the data once :meth:`_wait` returns)."""
         staged = self.transport == "staged"
-        received = {s: [self._slab(a, recv_boxes[s], ("from", s)) for a in arrays]
-                    for s in self.domain.neighbours if recv_boxes[s] is not None}
+        out = _InFlight(arrays)
+        out.received = {s: [self._slab(a, recv_boxes[s], ("from", s)) for a in arrays]
+                        for s in self.domain.neighbours if recv_boxes[s] is not None}
         sending = {s: [self._slab(a, send_boxes[s], ("to", s)) for a in arrays]
                    for s in self.domain.neighbours if send_boxes[s] is not None}
         for slabs in sending.values():
@@ -245,71 +274,98 @@ class HaloExchange:
                 if staged:
                     wp.copy(sl.host, sl.dev)
         wp.synchronize_device(self.device)  # the packed buffers complete before MPI reads them
-        requests = []
-        for s, slabs in received.items():
+        for s, slabs in out.received.items():
             for k, sl in enumerate(slabs):
-                requests.append(self.comm.Irecv(sl.buffer(), source=s, tag=tag * 64 + k))
+                out.requests.append(self.comm.Irecv(sl.buffer(), source=s, tag=tag * 64 + k))
         for s, slabs in sending.items():
             for k, sl in enumerate(slabs):
-                requests.append(self.comm.Isend(sl.buffer(), dest=s, tag=tag * 64 + k))
-        MPI.Request.Waitall(requests)
-        if staged:
-            for slabs in received.values():
+                out.requests.append(self.comm.Isend(sl.buffer(), dest=s, tag=tag * 64 + k))
+        return out
+
+    def _post(self, arrays, send_boxes, recv_boxes, tag) -> _InFlight:
+        post = self._post_views if self.transport == "views" else self._post_slabs
+        return post(arrays, send_boxes, recv_boxes, tag)
+
+    def _wait(self, flight: _InFlight) -> None:
+        self._mpi.Request.Waitall(flight.requests)
+        if self.transport == "staged":
+            for slabs in flight.received.values():
                 for sl in slabs:
                     wp.copy(sl.dev, sl.host)
-        return received
 
-    # -- the exchanges ---------------------------------------------------------------------------
+    # -- the exchanges: each a start (messages posted) and a finish (waited for, applied) --------
+
+    def start_sum(self, arrays) -> _InFlight:
+        """Post the ghost partial sums of ``arrays`` (this rank's 3D node arrays) to their
+        owners and the receives of the owners' share; :meth:`finish` adds them."""
+        t0 = time.perf_counter()
+        flight = self._post(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
+        flight.sum = True
+        self.seconds += time.perf_counter() - t0
+        return flight
+
+    def start_copy(self, arrays) -> _InFlight:
+        """Post the owners' values of ``arrays`` to the ranks that hold them as ghosts and the
+        receives of this rank's ghosts; :meth:`finish` writes them."""
+        t0 = time.perf_counter()
+        flight = self._post(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
+        self.seconds += time.perf_counter() - t0
+        return flight
+
+    def finish(self, flight: _InFlight) -> None:
+        """Wait for an exchange's messages and apply them: a sum zeroes the ghosts and adds the
+        received partial sums into the owned nodes, in ascending rank order (a fixed order of
+        the additions); a copy writes the received values into the ghosts."""
+        t0 = time.perf_counter()
+        self._wait(flight)
+        dom = self.domain
+        if flight.sum:
+            for s in dom.neighbours:
+                if self._ghosts_of[s] is not None:
+                    self._zero(flight, self._ghosts_of[s], s)
+        boxes = self._shared_with if flight.sum else self._ghosts_of
+        for s in dom.neighbours:  # ascending ranks
+            if s in flight.received:
+                self._apply(flight, boxes[s], s)
+        if self.transport != "views":
+            wp.synchronize_device(self.device)
+        if flight.sum:
+            self.sums += 1
+        else:
+            self.copies += 1
+        self.seconds += time.perf_counter() - t0
+
+    def _zero(self, flight, box, s) -> None:
+        if self.transport == "views":
+            for d in flight.data:
+                d[self._slices(box)] = 0
+        else:
+            for a in flight.arrays:
+                self._slab(a, box, ("to", s)).view.zero_()
+
+    def _apply(self, flight, box, s) -> None:
+        if self.transport == "views":
+            sl = self._slices(box)
+            for d, part in zip(flight.data, self._unpack(flight.received[s], flight.data, sl)):
+                if flight.sum:
+                    d[sl] += part
+                else:
+                    d[sl] = part
+        else:
+            for sl in flight.received[s]:
+                if flight.sum:
+                    wp.launch(_add_slab, sl.dev.shape, [sl.view, sl.dev], device=self.device)
+                else:
+                    wp.copy(sl.view, sl.dev)
 
     def sum_to_owners(self, arrays) -> None:
         """Ghost partial sums of ``arrays`` (this rank's 3D node arrays) added into their owners'
         nodes; the ghosts zeroed."""
-        t0 = time.perf_counter()
-        dom = self.domain
-        if self.transport == "views":
-            data, received = self._exchange_views(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
-            for s in dom.neighbours:
-                if self._ghosts_of[s] is not None:
-                    sl = self._slices(self._ghosts_of[s])
-                    for d in data:
-                        d[sl] = 0
-            for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
-                if s in received:
-                    sl = self._slices(self._shared_with[s])
-                    for d, part in zip(data, self._unpack(received[s], data, sl)):
-                        d[sl] += part
-        else:
-            received = self._exchange_slabs(arrays, self._ghosts_of, self._shared_with, _TAG_SUM)
-            for s in dom.neighbours:
-                if self._ghosts_of[s] is not None:
-                    for a in arrays:
-                        self._slab(a, self._ghosts_of[s], ("to", s)).view.zero_()
-            for s in dom.neighbours:  # ascending ranks: a fixed order of the additions
-                for sl in received.get(s, ()):
-                    wp.launch(_add_slab, sl.dev.shape, [sl.view, sl.dev], device=self.device)
-            wp.synchronize_device(self.device)
-        self.sums += 1
-        self.seconds += time.perf_counter() - t0
+        self.finish(self.start_sum(arrays))
 
     def copy_to_ghosts(self, arrays) -> None:
         """The owners' values of ``arrays`` written into the ghost nodes that hold them."""
-        t0 = time.perf_counter()
-        dom = self.domain
-        if self.transport == "views":
-            data, received = self._exchange_views(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
-            for s in dom.neighbours:
-                if s in received:
-                    sl = self._slices(self._ghosts_of[s])
-                    for d, part in zip(data, self._unpack(received[s], data, sl)):
-                        d[sl] = part
-        else:
-            received = self._exchange_slabs(arrays, self._shared_with, self._ghosts_of, _TAG_COPY)
-            for s in dom.neighbours:
-                for sl in received.get(s, ()):
-                    wp.copy(sl.view, sl.dev)
-            wp.synchronize_device(self.device)
-        self.copies += 1
-        self.seconds += time.perf_counter() - t0
+        self.finish(self.start_copy(arrays))
 
     def max_to_all(self, arr) -> None:
         """Each entry of ``arr`` (a small device array: the step's largest particle speed and
@@ -323,12 +379,20 @@ class HaloExchange:
 
     def after_scatter(self, step, grid_m, grid_a, grid_b=None) -> None:
         arrays = [a for a in (grid_m, grid_a, grid_b) if a is not None]
-        step.host(functools.partial(self.sum_to_owners, arrays), "halo_sum",
-                  "ghost nodes' partial sums to their owners (MPI)")
+        what = "ghost nodes' partial sums to their owners (MPI)"
+        if self.overlap:
+            step.start_exchange(functools.partial(self.start_sum, arrays), self.finish, "halo_sum", what,
+                                self.sum_parts)
+        else:
+            step.host(functools.partial(self.sum_to_owners, arrays), "halo_sum", what)
 
     def after_velocity(self, step, grid_v) -> None:
-        step.host(functools.partial(self.copy_to_ghosts, [grid_v]), "halo_copy",
-                  "owners' node velocities to their ghosts (MPI)")
+        what = "owners' node velocities to their ghosts (MPI)"
+        if self.overlap:
+            step.start_exchange(functools.partial(self.start_copy, [grid_v]), self.finish, "halo_copy", what,
+                                self.copy_parts)
+        else:
+            step.host(functools.partial(self.copy_to_ghosts, [grid_v]), "halo_copy", what)
 
     def masses_with_ghosts(self, step, grid_m):
         """A copy of the node masses ``grid_m`` whose ghosts hold their owners' sums, refreshed by

@@ -162,10 +162,15 @@ class StepBuilder:
         self.contact = model.contact
         self.deferred_fold = None  # the mass scatter's folds, while the loads' scatter runs
         self.exchange = state.exchange
+        self._in_flight = None  # (finish call, name, what, parts) of an exchange posted, not yet finished
 
     def launch(self, kernel, dim, inputs, equations: str):
         """Record ``kernel`` over ``dim`` threads with ``inputs`` (by position), for the stage
         being built; ``equations`` says what it computes."""
+        self.settle()
+        self._record(kernel, dim, inputs, equations)
+
+    def _record(self, kernel, dim, inputs, equations: str):
         if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
             kernel = S.deterministic_kernel(kernel)
         cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
@@ -173,14 +178,54 @@ class StepBuilder:
         call = cmd.launch if cmd is not None else _nothing
         self.launches.append(Launch(self.current, kernel.key, equations, call, kernel))
 
+    def launch_nodes(self, kernel, inputs, equations: str):
+        """Record a grid kernel over the node arrays (``inputs[0]`` its
+        :func:`~warpmpm.stages.common.grid_nodes_struct`) whose threads each read and write
+        their own node only (the ledger's buckets aside). With an exchange in flight it runs
+        first on the nodes that exchange leaves alone, while the messages travel, then the
+        exchange is finished and it runs on the rest of the box: every node computes what it
+        would after the exchange, so the particles get the same bits; only the ledger's buckets
+        add the nodes' terms in another order."""
+        if self._in_flight is None or self._in_flight[3][0] is None:
+            self.launch(kernel, self.nodes, inputs, equations)
+            return
+        core, rest = self._in_flight[3]
+        self._record(kernel, _extent(core), [S.grid_nodes_in(self.P, inputs[0], core), *inputs[1:]],
+                     equations + " [while the exchange is in flight]")
+        self.settle()
+        for box in rest:
+            self._record(kernel, _extent(box), [S.grid_nodes_in(self.P, inputs[0], box), *inputs[1:]],
+                         equations + " [nodes the exchange wrote]")
+
     def memset(self, array, what: str):
         """Record the zeroing of ``array`` for the stage being built."""
+        self.settle()
         self.launches.append(Launch(self.current, "memset", what, array.zero_))
 
     def host(self, call, name: str, what: str):
         """Record a host call (no arguments) for the stage being built: an exchange between
         ranks (:mod:`warpmpm.halo`)."""
+        self.settle()
         self.launches.append(Launch(self.current, name, what, call))
+
+    def start_exchange(self, start, finish, name: str, what: str, parts):
+        """Record an exchange split in two: ``start()`` (posting its messages, returning what
+        ``finish`` takes) now, and ``finish(started)`` (waiting for them and applying them)
+        before the next launch, or inside the next :meth:`launch_nodes`, which runs on
+        ``parts[0]`` (the nodes the exchange leaves alone; None: none) in between and on the
+        boxes ``parts[1]`` after."""
+        self.settle()
+        started = []
+        self.launches.append(Launch(self.current, f"{name}_start", what + ": posted",
+                                    lambda: started.append(start())))
+        self._in_flight = (lambda: finish(started.pop()), name, what, parts)
+
+    def settle(self):
+        """Record the finish of the exchange in flight, if any."""
+        if self._in_flight is not None:
+            call, name, what, _ = self._in_flight
+            self._in_flight = None
+            self.launches.append(Launch(self.current, f"{name}_finish", what + ": waited for, applied", call))
 
     # the boundary objects' hooks, in order, for field ``field``
     def after_scatter(self, grid_m, grid_a, grid_b=None, field: int = 0, exchange: bool = True):
@@ -232,6 +277,10 @@ def _nothing():
     pass
 
 
+def _extent(box):
+    return tuple(hi - lo for lo, hi in box)
+
+
 def _clear_grid(step: StepBuilder):
     state = step.state
     if state.contact_m is not None:
@@ -281,8 +330,8 @@ def build_grid_velocity(step: StepBuilder, ps: PlannedStage):
     kernel = S.make_grid_velocity(step.P, has_bc=state.bc_mask is not None, with_ledger=step.ledger_on,
                                   plain_atomics=step.model.deterministic)
     for f, fld in enumerate(step.fields):
-        step.launch(kernel, step.nodes, [fld["nodes"], step.m_tiny, state.ledger_buckets],
-                    "v⁰ = p/m (Eq. 6), prescribed components")
+        step.launch_nodes(kernel, [fld["nodes"], step.m_tiny, state.ledger_buckets],
+                          "v⁰ = p/m (Eq. 6), prescribed components")
         step.after_velocity(fld["v0"], field=f)
 
 
@@ -325,10 +374,10 @@ def build_grid_update(step: StepBuilder, ps: PlannedStage):
                                 plain_atomics=step.model.deterministic,
                                 with_loads=bool(step.model.loads), with_damping=damped)
     for f, fld in enumerate(step.fields):
-        step.launch(kernel, step.nodes,
-                    [fld["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets,
-                     state.damping_alpha],
-                    "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)" + (", local damping" if damped else ""))
+        step.launch_nodes(kernel,
+                          [fld["nodes"], state.dt, step.P.vec3(*cfg.gravity), step.m_tiny, state.ledger_buckets,
+                           state.damping_alpha],
+                          "a = f/m + g, v¹ = v⁰ + aΔt (Eqs. 10-11)" + (", local damping" if damped else ""))
         step.after_velocity(fld["v1"], field=f)
 
 
@@ -403,14 +452,14 @@ def build_remap(step: StepBuilder, ps: PlannedStage):
     for f, fld in enumerate(step.fields):
         step.after_scatter(None, fld["vt"], field=f)
     for f, fld in enumerate(step.fields):
-        step.launch(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True), step.nodes,
-                    [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
+        step.launch_nodes(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True),
+                          [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
         step.after_velocity(fld["vt"], field=f)
         if step.ledger_on:
-            step.launch(S.make_ledger_remap(P, with_loads=state.grid_fext is not None, plain_atomics=model.deterministic),
-                        step.nodes,
-                        [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
-                        "MUSL's ledger term D")
+            step.launch_nodes(S.make_ledger_remap(P, with_loads=state.grid_fext is not None,
+                                                  plain_atomics=model.deterministic),
+                              [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
+                              "MUSL's ledger term D")
 
 
 def build_loads(step: StepBuilder, ps: PlannedStage):
@@ -581,6 +630,7 @@ class Plan:
             except KeyError:
                 raise ValueError(f"no builder for stage kind {ps.kind!r}: add one to warpmpm.plan.BUILDERS") from None
             builder(step, ps)
+        step.settle()
         return step.launches
 
     def calls(self, parity: int) -> list:

@@ -148,8 +148,9 @@ class Simulation:
             return True
         from .decomposition import Decomposition, Domain
 
-        self._halo_transport = None
+        self._halo_transport, self._halo_overlap = None, True
         if isinstance(comm, Decomposition):
+            self._halo_overlap = comm.overlap
             comm, ranks, self._halo_transport = comm.comm, (comm.ranks if ranks is None else ranks), comm.halo
         if comm is None:
             raise ValueError("Simulation(ranks=...) needs comm=, an mpi4py communicator (MPI.COMM_WORLD)")
@@ -194,7 +195,8 @@ class Simulation:
         from .migration import ParticleExchange
 
         state, dom = self.state, self.domain
-        self._halo = state.exchange = HaloExchange(dom, self.comm, self.model.device, self._halo_transport)
+        self._halo = state.exchange = HaloExchange(dom, self.comm, self.model.device, self._halo_transport,
+                                                    self._halo_overlap)
         self._particles_x = ParticleExchange(dom, self.comm, state)
         state.reduce_rows = self._particles_x.reduce_rows
 
@@ -215,13 +217,14 @@ class Simulation:
     @property
     def communication(self) -> dict:
         """This rank's host time in halo exchanges and in migration (s), the exchanges made, the
-        particles it sent to other ranks so far (zeros in one process), and the halo transport
-        with how it was chosen (:mod:`warpmpm.halo`; None in one process)."""
+        particles it sent to other ranks so far (zeros in one process), the halo transport with
+        how it was chosen and whether node kernels overlap the exchanges (:mod:`warpmpm.halo`;
+        None in one process)."""
         h, px = self._halo, self._particles_x
         return {"halo_seconds": h.seconds if h else 0.0, "halo_sums": h.sums if h else 0,
                 "halo_copies": h.copies if h else 0, "migration_seconds": px.seconds if px else 0.0,
                 "migrated": px.migrated if px else 0, "transport": h.transport if h else None,
-                "transport_reason": h.transport_reason if h else None}
+                "transport_reason": h.transport_reason if h else None, "overlap": h.overlap if h else None}
 
     @property
     def n_particles(self) -> int:

@@ -338,6 +338,15 @@ def grid_nodes(prec: Precision, m, v0, v1, vt=None, bc_mask=None, bc_vel=None, f
     return _fill(grid_nodes_struct(prec)(), m=m, v0=v0, v1=v1, vt=vt, bc_mask=bc_mask, bc_vel=bc_vel, fext=fext)
 
 
+def grid_nodes_in(prec: Precision, nodes, box):
+    """``nodes`` (a :func:`grid_nodes_struct`) restricted to ``box`` ((lo, hi) per axis of its
+    arrays): strided views, so that a grid kernel launched over the box's extent runs on those
+    nodes alone."""
+    sl = tuple(slice(lo, hi) for lo, hi in box)
+    names = ("m", "v0", "v1", "vt", "bc_mask", "bc_vel", "fext")
+    return grid_nodes(prec, **{k: getattr(nodes, k)[sl] if getattr(nodes, k) is not None else None for k in names})
+
+
 def fold_fields(prec: Precision, m, a, b=None):
     """A :func:`fold_fields_struct` of these padded 3D arrays (None: left empty)."""
     return _fill(fold_fields_struct(prec)(), m=m, a=a, b=b)
