@@ -20,7 +20,8 @@ Timing is after warm-up (kernels built, 4 steps run), between barriers: the fast
 ranks of each rank's host time in them (``Simulation.communication``, waiting for the other
 ranks included) over the window's wall time; ``cpu s`` is the busiest rank's own CPU time
 (MPICH polls while it waits, so that counts waiting too; on a machine shared with other work,
-wall time counts theirs as well); ``rss`` the largest resident set of a rank (MiB).
+wall time counts theirs as well); ``rss`` the largest resident set of a rank (MiB). ``--overlap
+off`` waits for every halo exchange before the next launch (``Decomposition(overlap=False)``).
 
 One measurement, one rank count (rank 0 prints one line a mode):
 
@@ -98,7 +99,12 @@ def measure(mode: str, a, comm) -> dict:
     size = 1 if comm is None else comm.size
     t_setup = time.perf_counter()
     grid, bodies, cfg = _scene(mode, a, size)
-    sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+    if comm is None:
+        sim = mpm.Simulation(grid, bodies, cfg)
+    else:
+        from warpmpm.decomposition import Decomposition
+
+        sim = mpm.Simulation(grid, bodies, cfg, comm=Decomposition(comm, overlap=a.overlap == "on"))
     n = sim.model.n_particles
     sim.run(4)  # warm-up: modules loaded, first steps
     setup = time.perf_counter() - t_setup
@@ -135,7 +141,8 @@ def measure(mode: str, a, comm) -> dict:
     return {"mode": mode, "particles": n, "particles_per_rank": n / size, "particles_max_rank": most, "ranks": size,
             "blocks": list(sim.domain.ranks) if sim.domain is not None else [1, 1, 1],
             "log2n": a.log2n if mode == "strong" else a.log2n_per_rank, "scheme": a.scheme,
-            "precision": a.precision, "energy": a.energy == "on", "steps": a.steps, "seconds": dt,
+            "precision": a.precision, "energy": a.energy == "on", "overlap": sim.communication["overlap"],
+            "steps": a.steps, "seconds": dt,
             "seconds_per_step": dt / a.steps, "particle_updates_per_s": n * a.steps / dt,
             "halo_share": sum(halo_all) / len(halo_all) / dt, "halo_share_max_rank": max(halo_all) / dt,
             "migration_share": sum(mig_all) / len(mig_all) / dt, "migration_share_max_rank": max(mig_all) / dt,
@@ -257,7 +264,8 @@ def driver(a, argv: list[str]) -> int:
     table. One launch a mode, so that each row's memory peak is its own run's."""
     counts = sorted(set([1] + a.ranks))  # one process is the baseline of the speed-ups
     passed = ["--log2n", str(a.log2n), "--log2n-per-rank", str(a.log2n_per_rank), "--scheme", a.scheme,
-              "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats", str(a.repeats)]
+              "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats", str(a.repeats),
+              "--overlap", a.overlap]
     rows = []
     with tempfile.TemporaryDirectory(prefix="warpmpm-scaling-") as tmp:
         for mode in _modes(a.mode):
@@ -302,6 +310,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scheme", default="USL")
     ap.add_argument("--precision", default="float32")
     ap.add_argument("--energy", choices=["on", "off"], default="off")
+    ap.add_argument("--overlap", choices=["on", "off"], default="on",
+                    help="node kernels overlapping the halo exchanges (Decomposition(overlap=...), default on)")
     ap.add_argument("--steps", type=int, default=20, help="steps a timed window (default 20)")
     ap.add_argument("--repeats", type=int, default=2, help="timed windows; the fastest counts (default 2)")
     ap.add_argument("--json", default=None, help="write the rows here (rank 0 / the driver)")
