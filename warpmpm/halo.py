@@ -25,6 +25,15 @@ environment variable ``WARPMPM_HALO`` overrides it (``"staged"`` also runs on th
 how the tests check it). Sends and receives are non-blocking (``Isend``/``Irecv``) and all of
 one exchange are in flight together; received sums are added in ascending rank order, so a run
 is deterministic for a given decomposition, and every transport gives the same bits.
+
+Overlap (``Decomposition(overlap=True)``, the default): an exchange enters the plan as a start
+(:meth:`HaloExchange.start_sum`, :meth:`~HaloExchange.start_copy`: slabs packed into buffers of
+their own, messages posted) and a finish (:meth:`~HaloExchange.finish`), and the node kernel
+that follows it runs in between on the nodes it leaves alone, then on the rest
+(:meth:`~warpmpm.plan.StepBuilder.launch_nodes`). Node kernels, not the particle scatter, fill
+the window: they compute each node from that node alone, so splitting them changes no value
+and the particles keep their bits, where splitting the scatter would change the order of the
+additions on the nodes both halves reach and need a pass over the particles to sort them.
 """
 
 from __future__ import annotations

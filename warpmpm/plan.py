@@ -186,10 +186,10 @@ class StepBuilder:
         exchange is finished and it runs on the rest of the box: every node computes what it
         would after the exchange, so the particles get the same bits; only the ledger's buckets
         add the nodes' terms in another order."""
-        if self._in_flight is None or self._in_flight[3][0] is None:
+        core, rest = self._in_flight[3] if self._in_flight is not None else (None, ())
+        if core is None:
             self.launch(kernel, self.nodes, inputs, equations)
             return
-        core, rest = self._in_flight[3]
         self._record(kernel, _extent(core), [S.grid_nodes_in(self.P, inputs[0], core), *inputs[1:]],
                      equations + " [while the exchange is in flight]")
         self.settle()
@@ -215,10 +215,13 @@ class StepBuilder:
         ``parts[0]`` (the nodes the exchange leaves alone; None: none) in between and on the
         boxes ``parts[1]`` after."""
         self.settle()
-        started = []
-        self.launches.append(Launch(self.current, f"{name}_start", what + ": posted",
-                                    lambda: started.append(start())))
-        self._in_flight = (lambda: finish(started.pop()), name, what, parts)
+        slot = [None]  # the step's exchange in flight, from its start to its finish
+
+        def post():
+            slot[0] = start()
+
+        self.launches.append(Launch(self.current, f"{name}_start", what + ": posted", post))
+        self._in_flight = (lambda: finish(slot[0]), name, what, parts)
 
     def settle(self):
         """Record the finish of the exchange in flight, if any."""
