@@ -225,3 +225,35 @@ def test_a_checkpoint_without_its_contact_force_history_is_refused():
     with pytest.raises(ValueError, match=r"contact_forces.*shape \(4, 2, 3\)"):
         fresh.load_state_dict(dict(state, contact_forces=state["contact_forces"][:4]))
     assert fresh.steps == 0  # nothing restored from a refused state
+
+
+def _rewritten(path, out, **changes):
+    """The checkpoint at ``path`` with entries changed, written to ``out`` with a checksum that
+    matches (what a damaged run or an edited file, not a damaged download, would give)."""
+    from warpmpm.checkpoint import _checksum
+
+    with np.load(path, allow_pickle=False) as f:
+        state = {k: f[k] for k in f.files}
+    state.update(changes)
+    state["checksum"] = np.str_(_checksum(state))
+    np.savez(out, **state)
+    return out
+
+
+def test_a_checkpoint_with_a_non_finite_contact_force_is_refused_naming_the_entry(tmp_path):
+    from warpmpm.checkpoint import read_checkpoint
+
+    path = save_checkpoint(_pressed("cpu").run(5), tmp_path / "run.npz")
+    with np.load(path) as f:
+        forces = f["contact_forces"].copy()
+    for bad in (np.nan, np.inf):
+        forces[3, 1, 0] = bad
+        broken = _rewritten(path, tmp_path / "broken.npz", contact_forces=forces)
+        with pytest.raises(ValueError, match=r"'contact_forces' holds 1 NaN or Inf values.*earlier checkpoint"):
+            read_checkpoint(broken)
+        fresh = _pressed("cpu")
+        with pytest.raises(ValueError, match="contact_forces"):
+            load_checkpoint(fresh, broken)
+        assert fresh.steps == 0
+    # the file as written loads
+    assert load_checkpoint(_pressed("cpu"), path).steps == 5

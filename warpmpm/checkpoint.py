@@ -88,7 +88,7 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     anything else: a folder, an empty, truncated or corrupted file, a file of another kind
     (a ``.npy`` array, a pickle, text), another format version, missing entries, object
     arrays, or values no run can have (a negative step count, a parity other than 0 or 1,
-    non-finite positions, negative masses or volumes)."""
+    non-finite positions or contact forces, negative masses or volumes)."""
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
     path = os.fspath(path)
@@ -170,13 +170,17 @@ def _check_values(path: str, state: dict) -> None:
         raise _bad(path, f"its step count is {int(state['steps'])} (< 0)")
     if int(state["parity"]) not in (0, 1):
         raise _bad(path, f"its parity (the current position buffer) is {int(state['parity'])}, not 0 or 1")
-    for key in ("x0", "x1", "v", "mass", "volume", "stress"):
+    # the contact-force history is read back as it is (a resumed run's contact_forces() covers the
+    # steps before the restore): a non-finite row there would pass into every later report
+    finite = ("x0", "x1", "v", "mass", "volume", "stress") + (("contact_forces",) if "contact_forces" in state else ())
+    for key in finite:
         value = state[key]
         if value.dtype.kind != "f":
             raise _bad(path, f"its entry {key!r} has dtype {value.dtype}, not floating point")
         bad = ~np.isfinite(value)
         if np.any(bad):
-            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values")
+            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values (no run writes them: the "
+                             f"file was damaged or altered); resume from an earlier checkpoint or run the scene again")
     for key in ("mass", "volume"):
         if np.any(state[key] < 0):
             raise _bad(path, f"its entry {key!r} holds negative values (the smallest is {state[key].min()!r})")
