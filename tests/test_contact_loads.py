@@ -257,3 +257,35 @@ def test_a_checkpoint_with_a_non_finite_contact_force_is_refused_naming_the_entr
         assert fresh.steps == 0
     # the file as written loads
     assert load_checkpoint(_pressed("cpu"), path).steps == 5
+
+
+def _walled():
+    """A block sliding down a friction wall (the walls' corrections set the contact flags too)."""
+    grid = mpm.Grid(0.1, (8, 4, 4))
+    block = mpm.Body(mpm.Box((0.2, 0.0, 0.1), (0.6, 0.2, 0.3)), Hypoelastic(E=2e4, nu=0.3), density=1.0)
+    return mpm.Simulation(grid, [block], _config("cpu", gravity=(G * 0.5, -G * 0.8, 0.0)),
+                          boundaries=[mpm.FrictionWall("y-", mu=MU)])
+
+
+@pytest.mark.parametrize("make", [lambda: _pressed("cpu", "coulomb"), _walled], ids=["contact", "friction wall"])
+def test_contact_flags_and_output_right_after_a_restore_are_the_uninterrupted_runs(make, tmp_path):
+    pytest.importorskip("pyvista")
+    import pyvista as pv
+    from warpmpm.io import Recorder, write_vtp
+
+    whole = make().run(60)
+    path = save_checkpoint(whole, tmp_path / "run.npz")
+    resumed = load_checkpoint(make(), path)
+    flags = whole.contact_flags()
+    assert flags.max() == 1 and flags.min() == 0  # some particles in contact, some not
+    np.testing.assert_array_equal(resumed.contact_flags(), flags)
+    frames = [Recorder(s, every=1).frames[-1] for s in (whole, resumed)]
+    assert "contact" in frames[0].available()
+    for name in frames[0].available():
+        np.testing.assert_array_equal(frames[1].field(name), frames[0].field(name), err_msg=name)
+    clouds = [pv.read(write_vtp(f, tmp_path / f"{k}.vtp")) for k, f in enumerate(frames)]
+    assert set(clouds[1].point_data) == set(clouds[0].point_data)
+    for name in clouds[0].point_data:
+        np.testing.assert_array_equal(clouds[1].point_data[name], clouds[0].point_data[name], err_msg=name)
+    # and the next step's flags still agree
+    np.testing.assert_array_equal(resumed.run(1).contact_flags(), whole.run(1).contact_flags())

@@ -3,8 +3,10 @@
 A checkpoint holds what :meth:`warpmpm.Simulation.state_dict` returns: both particle
 position buffers and which one is current, velocities, volumes, stresses, internal
 variables, the step count, the energy ledger's per-step history and its device-side
-running sums, and with contact the contact force on each field every step (so that a
-resumed run's ``contact_forces()`` covers the whole run). Restoring it into a Simulation
+running sums, with contact the contact force on each field every step (so that a
+resumed run's ``contact_forces()`` covers the whole run), and with contact or friction walls
+the nodes the last step corrected (so that the particles' contact flags, and output written
+right after a restore, are those of the step saved). Restoring it into a Simulation
 freshly built from the same scene and :class:`~warpmpm.SolverConfig` and continuing gives
 bit-for-bit the results of never stopping, on the same device (the CPU's kernels are deterministic; on CUDA the float
 atomics of the particle-to-grid scatter are not ordered, unless Warp's deterministic mode
@@ -181,6 +183,11 @@ def _check_values(path: str, state: dict) -> None:
         if np.any(bad):
             raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values (no run writes them: the "
                              f"file was damaged or altered); resume from an earlier checkpoint or run the scene again")
+    if "contact_flag" in state:
+        flag = state["contact_flag"]
+        if flag.dtype.kind not in "iu" or np.any((flag != 0) & (flag != 1)):
+            raise _bad(path, "its entry 'contact_flag' (a node's contact flag) must hold integers 0 or 1 (the file "
+                             "was damaged or altered); resume from an earlier checkpoint or run the scene again")
     for key in ("mass", "volume"):
         if np.any(state[key] < 0):
             raise _bad(path, f"its entry {key!r} holds negative values (the smallest is {state[key].min()!r})")

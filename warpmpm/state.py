@@ -427,8 +427,10 @@ class State:
         ``ledger_rows`` (every per-step row so far), ``ledger_energy_initial`` and
         ``ledger_totals`` (the device-side running sums), and with contact ``contact_forces``
         (the contact force on each field every step so far, (steps, fields, 3), force units),
-        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run.
-        Grid arrays are not part of the state: every step rebuilds them from the particles.
+        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run;
+        with contact or friction walls ``contact_flag`` (the nodes the last step corrected), so
+        that the particles' contact flags read after a restore are those of the step saved.
+        Other grid arrays are not part of the state: every step rebuilds them from the particles.
         """
         self.flush_ledger()
         model = self.model
@@ -447,6 +449,11 @@ class State:
             d["ledger_totals"] = self.ledger_totals.numpy().copy()
             if self.contact_rows is not None:
                 d["contact_forces"] = self._contact_forces()
+        if self.contact_flag is not None:
+            # the nodes the last step's contact or friction-wall stage corrected: the particles'
+            # contact flags are read from them, and only a step can rebuild them (from the grid of
+            # that step, which the particles no longer carry)
+            d["contact_flag"] = self.contact_flag.numpy().copy()
         return d
 
     def _contact_forces(self) -> np.ndarray:
@@ -509,11 +516,14 @@ class State:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
                                  f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
         self._check_masses(need("mass"), need("volume"), state.get("ids"))
+        flag = self._restored_contact_flag(state)
         forces = None
         if has_ledger and self.contact_rows is not None:
             forces = self._restored_contact_forces(state, len(need("ledger_rows")))
         for key, arr in arrays:
             arr.assign(need(key))
+        if self.contact_flag is not None:
+            self.contact_flag.assign(flag)
         self.particles.parity = int(need("parity"))
         self.steps = int(need("steps"))
         self.since_sort = int(need("since_sort"))
@@ -526,6 +536,20 @@ class State:
             self.ledger.append(need("ledger_rows"))
             if forces is not None:
                 self.contact_forces_host = [forces]
+
+    def _restored_contact_flag(self, state):
+        """A checkpoint's node contact flags, checked against this scene's nodes (zeros for a
+        state written before they were kept: the flags then read zero until the next step)."""
+        if self.contact_flag is None:
+            return None
+        want = tuple(self.contact_flag.shape)
+        if "contact_flag" not in state:
+            return np.zeros(want, dtype=np.int32)
+        flag = np.asarray(state["contact_flag"])
+        if flag.shape != want or flag.dtype != np.int32:
+            raise ValueError(f"checkpoint array 'contact_flag' has shape {flag.shape} and dtype {flag.dtype}, this "
+                             f"scene needs {want} and int32 (one flag a node of the padded grid)")
+        return flag
 
     def _restored_contact_forces(self, state, steps: int) -> np.ndarray:
         """A checkpoint's contact-force history, checked against its ledger's step count
