@@ -7,7 +7,9 @@ JSON line per case with the largest differences. Modes:
   and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
 * ``pieces DIR`` / ``fields DIR``: each rank writes its ParaView piece (with the output fields);
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
-  rank prints the error it stopped with.
+  rank prints the error it stopped with;
+* ``follower STEPS``: a follower pressure on a pre-stretched face acts beyond the ghost layers;
+  every rank prints the error it stopped with.
 """
 
 from __future__ import annotations
@@ -66,6 +68,32 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box(lo, hi), material, density=1.0, velocity=velocity, ppc=2)
         cfg["gravity"] = (0.0, -0.5, 0.0)
         return grid, [body], solver_config(**cfg, **extra)
+    if scene == "coarse_points":  # a traction acting 2.2 cells off its particles, past the next rank's first node
+        # particles one cell apart, those of the x+ face holding 2.5³ cells each (so that an
+        # explicit point of action may lie 2.2 cells off them); a second body beyond the face,
+        # a cell and a half away, gives the nodes there mass, so that they take their shares
+        SPLIT.append(0)
+        axes = [np.arange(2.5, 6.0), np.arange(1.5, 4.0), np.arange(1.5, 4.0)]
+        x = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        face = x[:, 0] == 5.5
+        volume = np.where(face, 2.5**3, 1.0)
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        material = Hypoelastic(E=60.0, nu=0.3)
+        coarse = mpm.Body(mpm.Points(x, volume), material, density=1.0, name="coarse")
+        beyond = mpm.Body(mpm.Box((7.0, 1.0, 1.0), (10.0, 4.0, 4.0)), material, density=1.0, ppc=2, name="beyond")
+        LOADS.append(mpm.Traction(body=0, points=x[face] + np.array([2.2, 0.0, 0.0]),
+                                  areas=np.tile([1.0, 0.0, 0.0], (int(face.sum()), 1)), traction=(0.3, 0.1, 0.0)))
+        return grid, [coarse, beyond], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
+    if scene == "follower_stretched":  # a follower pressure on a face pre-stretched 4 times along x
+        from materials import NeoHookean
+
+        SPLIT.append(0)
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        stretch = np.diag([4.0, 1.0, 1.0]).ravel()
+        body = mpm.Body(mpm.Box((2.0, 1.0, 1.0), (6.0, 4.0, 4.0)), NeoHookean(E=60.0, nu=0.3), density=1.0, ppc=1,
+                        internal=lambda x: np.tile(stretch, (len(x), 1)))
+        LOADS.append(mpm.Pressure(body=0, face="x+", pressure=0.5, follower=True))
+        return grid, [body], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
     if scene == "periodic":  # periodic along z (not split), a roller floor, moving across x and z
         grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 5), boundaries={"z-": "periodic", "z+": "periodic", "y-": "roller"})
         body = mpm.Body(mpm.Box((1.0, 0.0, 0.0), (5.0, 3.0, 5.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
@@ -151,6 +179,9 @@ def compare(sim, ref) -> dict:
     out["momentum"] = float(np.max(np.abs(mom - mom_ref)) / max(float(np.max(np.abs(mom_ref))), 1e-300))
     out["mass"] = float(abs(np.sum(got["mass"]) - np.sum(want["mass"])) / np.sum(want["mass"]))
     out["removed"] = [removed, ref.removed]
+    # the external work done on the run, over the ranks and in one process
+    out["work"] = float(abs(t["cum_work"][-1] - t_ref["cum_work"][-1]) / max(abs(float(t_ref["cum_work"][-1])), 1e-300))
+    out["work_ref"] = float(t_ref["cum_work"][-1])
     out["particle_error"] = 0.0
     if shares is not None:  # each particle's share of the error, against its one-process share
         want_shares = ref.particle_energy_error()
@@ -182,7 +213,8 @@ def main(argv):
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
-                out.update(case=case, ranks=list(sim.domain.ranks), migrated=migrated, capacity=capacity,
+                out.update(case=case, ranks=list(sim.domain.ranks), halo=sim.domain.halo, migrated=migrated,
+                           capacity=capacity,
                            grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)), built=built)
                 print(json.dumps(out), flush=True)
     elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
@@ -292,6 +324,17 @@ def main(argv):
         rows = comm.gather(messages, root=0)
         if comm.rank == 0:
             print(json.dumps({"messages": rows}), flush=True)
+    elif mode == "follower":  # a follower load reaching past the ghost layers stops every rank
+        grid, bodies, cfg = build("follower_stretched", "MUSL", "linear", check_interval=1)
+        sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm)
+        try:
+            sim.run(int(args[0]))
+            message = "no error"
+        except mpm.SimulationError as e:
+            message = str(e)
+        rows = comm.gather({"rank": comm.rank, "error": message, "steps": sim.steps, "halo": sim.domain.halo}, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

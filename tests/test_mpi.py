@@ -163,6 +163,35 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     assert len({r["steps"] for r in rows}) == 1
 
 
+# a traction acting 2.2 cells off coarse particles (explicit points of action) at nodes beyond the
+# next rank's first: the ghost layers widen so that each rank weighs and loads every node the
+# one-process run does (before, the shares beyond them went to the nodes left inside the box).
+# uGIMP takes no particles coarser than the cells, and needs one layer more only
+COARSE_CASES = ["coarse_points:MUSL:linear:30", "coarse_points:USF:quadratic:30"]
+
+
+@needs_mpi
+def test_surface_loads_far_off_their_particles_do_the_work_of_one_process_on_2_ranks():
+    rows = run_mpi(2, "compare", *COARSE_CASES)
+    assert [r["case"] for r in rows] == COARSE_CASES
+    for r in rows:
+        what = f"{r['case']} on 2 ranks {r['ranks']} ({r['halo']} ghost layers)"
+        assert r["ranks"] == [2, 1, 1] and r["work_ref"] > 0.0, what
+        for key in ("work", "x", "v", "stress", "ledger_totals", "ledger_terms", "momentum"):
+            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+
+
+@needs_mpi
+def test_a_follower_load_reaching_past_the_ghost_layers_stops_every_rank():
+    rows = run_mpi(2, "follower", "5", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    messages = {r["error"] for r in rows}
+    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
+    message = messages.pop()
+    assert "beyond their rank's 2 ghost layers" in message and "one process" in message, message
+    assert {r["steps"] for r in rows} == {1}  # checked every step: stopped at the first
+
+
 @needs_mpi
 def test_each_rank_writes_its_piece_and_the_index_reads_as_the_whole_run(tmp_path):
     (row,) = run_mpi(3, "pieces", str(tmp_path))
@@ -216,6 +245,46 @@ def test_owned_nodes_partition_the_grid_and_boxes_hold_the_stencils(shape):
             assert np.all(base[:, a] + (1 if shape == "linear" else 2) < hi), (r, a, reach)
         for s in d.neighbours:  # ghosts and shared nodes are each other's
             assert doms[s].shared_with[r] == d.ghosts_of[s]
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+def test_boxes_hold_the_stencils_of_surface_loads_acting_off_their_particles(shape):
+    import mpi_scene
+    from warpmpm.decomposition import load_layers
+
+    grid, bodies, cfg = mpi_scene.build("coarse_points", "MUSL", shape)
+    model = mpm.Model(grid, bodies, cfg, loads=mpi_scene.LOADS)
+    b = 0.5 * (model.shape.stencil - 2)  # the first stencil node: ⌊xg − b⌋
+    doms = [Domain(model, 2, r, (2, 1, 1)) for r in range(2)]
+    assert load_layers(model) >= 2 and doms[0].halo == model.shape.stencil - 1 + load_layers(model)
+    x = np.concatenate([s["x"] for s in model.samples])
+    loaded = np.any(model.load_forces[0] != 0, axis=1)
+    at = x + model.load_offsets[0]
+    # the scene shifted along x through the loaded particles' cell, the last of rank 0's block
+    for shift in np.linspace(0.0, 0.49, 25):
+        s = np.array([shift, 0.0, 0.0])
+        owner = doms[0].owner(x + s)
+        assert np.all(owner[loaded] == 0)
+        for r, d in enumerate(doms):
+            mine = loaded & (owner == r)
+            base = np.floor((at[mine] + s - model.origin) * model.inv_dx - b).astype(int)
+            for a in range(3):
+                lo, hi = d.my_box[a]
+                assert np.all(base[:, a] >= lo) and np.all(base[:, a] + model.shape.stencil - 1 < hi), (shift, r, a)
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic", "ugimp"])
+def test_surface_loads_on_particles_no_coarser_than_the_cells_need_one_ghost_layer_more(shape):
+    import mpi_scene
+    from warpmpm.decomposition import load_layers
+
+    assert load_layers(_model(shape=shape)) == 0
+    grid, bodies, cfg = mpi_scene.build("translate_traction", "MUSL", shape)
+    assert load_layers(mpm.Model(grid, bodies, cfg, loads=mpi_scene.LOADS)) == 1
+    grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+    ball = mpm.Body(mpm.Sphere((6.0, 3.0, 3.0), 2.0), Hypoelastic(E=10.0, nu=0.3), density=1.0, ppc=1)
+    loads = [mpm.Pressure(body=0, face="surface", pressure=1.0), mpm.Traction(body=0, face="x+", traction=(1, 0, 0))]
+    assert load_layers(mpm.Model(grid, [ball], cfg, loads=loads)) == 1
 
 
 def test_decomposition_is_validated():

@@ -8,8 +8,10 @@ owns the particles whose cell lies in its block and the nodes of the padded grid
 (the first and last blocks along an axis also own the ghost layers outside the grid's faces),
 so that the owned node ranges partition the padded grid. Its *box* is the owned nodes widened
 by ``halo`` = stencil − 1 nodes on every side (1 for the linear hat, 2 for the 3-node stencils of
-uGIMP and the quadratic B-spline; one more with surface loads, which act at the particles'
-faces): every node a particle of the block reaches at the start of a step lies in the box. A
+uGIMP and the quadratic B-spline), and with surface loads, which act off the particles, the layers
+their offsets need (:func:`load_layers`; one for particles no coarser than the cells): every node
+a particle of the block, or a surface load's point of action, reaches at the start of a step
+lies in the box. A
 rank allocates its grid arrays for its box only (:class:`~warpmpm.state.State`).
 
 Particles are assigned with the particle kernels' own arithmetic (``(x − origin)·(1/Δx)`` in
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Decomposition", "Domain", "choose_ranks", "launched_world"]
+__all__ = ["Decomposition", "Domain", "choose_ranks", "launched_world", "load_layers"]
 
 # the process counts that MPI launchers (MPICH's and Intel's hydra, Open MPI, PMIx, MVAPICH) put
 # in each process's environment: read before importing mpi4py, which one process never needs
@@ -120,7 +122,7 @@ class Domain:
     Attributes:
         ranks: blocks along each axis; ``coords`` this rank's block coordinates.
         bounds: per axis, the blocks' cell bounds (px + 1,) on the grid without ghost layers.
-        halo: ghost node layers around each block (stencil − 1).
+        halo: ghost node layers around each block (stencil − 1, plus :func:`load_layers`).
         owned, box: per rank, its owned nodes and its box (owned + ghosts) on the padded grid,
             ((lo, hi) per axis), node indices.
         neighbours: ranks sharing nodes with this one, ascending; ``ghosts_of[s]`` the nodes
@@ -131,10 +133,12 @@ class Domain:
     def __init__(self, model, size: int, rank: int, ranks=None):
         grid = model.grid
         cells = tuple(int(c) for c in grid.cells)
-        # a surface load acts off its particle, at the particle's face: up to half a cell
-        # further, so its stencil may start a node beyond the particle's
+        # a surface load acts off its particle (at its face, or at a given point): its stencil
+        # reaches as many more layers as its offsets need (load_layers), so that no share of it
+        # falls outside the box of the rank that owns the particle
         offset_loads = any(d is not None for d in getattr(model, "load_offsets", ()))
-        self.halo = int(model.shape.stencil) - 1 + int(offset_loads)
+        self.load_layers = load_layers(model)
+        self.halo = int(model.shape.stencil) - 1 + self.load_layers
         if ranks is None:
             ranks = choose_ranks(size, cells, _extent_cells(model), grid.periodic, min_cells=max(2, self.halo))
         try:
@@ -152,7 +156,8 @@ class Domain:
                                  f"keep ranks[{a}] = 1")
             thin = cells[a] // ranks[a]
             if ranks[a] > 1 and thin < max(2, self.halo):
-                why = "the shape function's ghost layers" + (" (one more for surface loads)" if offset_loads else "")
+                why = "the shape function's ghost layers" + (f" ({self.load_layers} more for the surface loads' points "
+                                                             f"of action)" if offset_loads else "")
                 raise ValueError(f"ranks={ranks}: blocks of {thin} cell(s) along {'xyz'[a]} are thinner than the "
                                  f"{max(2, self.halo)} cells {why} need: use fewer ranks along {'xyz'[a]} or more "
                                  f"cells")
@@ -237,6 +242,35 @@ class Domain:
         return (f"rank {self.rank} of {self.size} (blocks {self.ranks[0]}×{self.ranks[1]}×{self.ranks[2]}, "
                 f"block {self.coords}): owns nodes {own} of the padded grid, {self.halo} ghost layer(s), "
                 f"neighbours {self.neighbours}")
+
+
+# slack on the loads' offsets (cells): the kernels find a point of action's stencil from its
+# rounded position, which may land on the next cell when an offset is a whole number of cells
+_ROUNDING_CELLS = 1e-2
+
+
+def load_layers(model) -> int:
+    """The ghost layers a rank's box needs beyond the shape function's stencil − 1 for the
+    surface loads (0 without them): a load acting at x_p + d_p, |d_p| ≤ D cells along each axis.
+
+    The stencil of a point xg covers the nodes base(xg) .. base(xg) + stencil − 1 along an axis,
+    base(xg) = ⌊xg − b⌋ with b = 0 for the hat's 2 nodes, ½ for the 3 nodes of uGIMP and the
+    quadratic B-spline. A particle's cell lies in its rank's block, xg < H (the first node the
+    next rank owns), so its stencil ends at node H + stencil − 2 at most: inside the box of
+    stencil − 1 layers. Its point of action xg + d, d ≤ D, has ⌊xg + d − b⌋ < H + D − b, so its
+    stencil stays in a box of stencil − 1 + e layers when D ≤ e + b (below, the base starts at
+    node L − b − D, which the same e covers with room). Hence e = ⌊D − b⌋ + 1 (a little slack
+    for rounding), and at least 1. A face load's offset is half a particle spacing, an explicit
+    point or a curved surface's at most one spacing: with ppc ≥ 1 (spacing ≤ Δx) e = 1. Only
+    coarser particles (``Points`` with volumes above Δx³) need more. A follower load's point of
+    action x_p + F d₀ moves with the deformation, beyond any bound set here: the load scatter
+    of a decomposed run counts the shares it would lose and the run stops with an error."""
+    offsets = [d for d in getattr(model, "load_offsets", ()) if d is not None]
+    if not offsets:
+        return 0
+    reach = max(float(np.max(np.abs(np.asarray(d, dtype=np.float64)))) for d in offsets) * float(model.inv_dx)
+    b = 0.5 * (int(model.shape.stencil) - 2)
+    return max(1, int(np.floor(reach - b + _ROUNDING_CELLS)) + 1)
 
 
 def _extent_cells(model) -> np.ndarray:

@@ -541,6 +541,14 @@ class Simulation:
             raise SimulationError(
                 f"{summary['strays']} particle(s) moved past a neighbouring rank's block in one step by step "
                 f"{self.steps}: " + unstable + self._last_good_hint())
+        if state.load_beyond is not None:
+            beyond = self.comm.allreduce(int(state.load_beyond.numpy()[0]))
+            if beyond:
+                raise SimulationError(
+                    f"by step {self.steps}, surface loads acted {beyond} time(s) at points whose nodes lie beyond their "
+                    f"rank's {self.domain.halo} ghost layers (a follower load's point of action x_p + F d moves with the "
+                    f"deformation), where the rank can neither weigh nor load them: run the scene in one process "
+                    f"(comm=None), or with fewer ranks across the loaded surface" + self._last_good_hint())
 
     # -- reading results -------------------------------------------------------------------
 

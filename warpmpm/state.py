@@ -133,6 +133,10 @@ class State:
         self.load_forces = [wp.array(self._own(f), dtype=P.vec3, device=dev) for f in model.load_forces]
         self.load_offsets = [None if d is None else wp.array(self._own(d), dtype=P.vec3, device=dev)
                              for d in model.load_offsets]
+        # a decomposed run: the loads' points of action that reached past this rank's box (the
+        # status check stops the run on them; see stages.make_load_scatter)
+        self.load_beyond = (wp.zeros(1, dtype=wp.int32, device=dev)
+                            if box is not None and any(d is not None for d in model.load_offsets) else None)
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
         constraints = model.constraints_in(self.box)
@@ -359,7 +363,7 @@ class State:
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
                          self.contact_flag, self.contact_impulse, self.contact_rows,
                          self.contact_fext if self.contact_fext is not None else self.grid_fext,
-                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
+                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t), self.load_beyond,
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]

@@ -318,7 +318,7 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool
 
 @functools.cache
 def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, with_offset: bool = False,
-                      follower_slot: int | None = None, plain_atomics: bool = False):
+                      follower_slot: int | None = None, plain_atomics: bool = False, guard: bool = False):
     """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp(x_p + d_p) g(t) F_p
     (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g(t) at the step's start
     time ``time[0]``: ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
@@ -328,8 +328,10 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     the particle's deformation gradient F (internal variables ``q[t, slot:slot + 9]``, row-major):
     J F⁻ᵀ F_p at x_p + F d_p (Nanson's formula). The weights are those of the nodes with mass
     (``mass`` > ``m_tiny``, the flat node masses) scaled to sum to one, so that the whole load
-    reaches nodes that move. Removed particles (mass 0) carry no load. Kernel
-    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values)``
+    reaches nodes that move. Removed particles (mass 0) carry no load. ``guard`` (a decomposed
+    run): ``beyond[0]`` counts the particles whose point of action has a node of nonzero weight
+    outside the rank's box, whose share would be lost (the run stops on it). Kernel
+    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values, beyond)``
     over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
     domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's."""
@@ -369,7 +371,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     @wp.kernel(**KERNEL_OPTIONS)
     def load_scatter(start: int, P: Particles, G: GridView, force: wp.array(dtype=vec3), offset: wp.array(dtype=vec3),
                      q: wp.array2d(dtype=scalar), mass: wp.array(dtype=scalar), m_tiny: scalar,
-                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)):
+                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64),
+                     beyond: wp.array(dtype=wp.int32)):
         t = wp.tid()
         p = start + t
         fp = force[p]
@@ -413,16 +416,23 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update.
-        # In a decomposed run a point of action (off its particle) may reach past the rank's box
-        # of nodes: the nodes outside count as massless (the box is widened by a layer for
-        # surface loads, so this takes a deformation of more than a cell)
+        # A rank's box holds every node a point of action reaches at its reference offset
+        # (decomposition.load_layers); a follower's moves with F and may reach past it, where
+        # this rank cannot see the nodes' masses or add to them: counted, and the run stops
         wsum = scalar(0.0)
+        outside = int(0)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
                     if in_box(rel, a, c, d, G.dims):
                         if mass[stencil_node(base, a, c, d, G.dims)] > m_tiny:
                             wsum += Wx[a] * Wy[c] * Wz[d]
+                    elif wp.static(guard):
+                        if Wx[a] * Wy[c] * Wz[d] > scalar(0.0):
+                            outside += 1
+        if wp.static(guard):
+            if outside > 0:
+                wp.atomic_add(beyond, 0, 1)
         if wsum <= scalar(0.0):
             return
         f = (scalar(factor(time[0], duration, times, values)) / wsum) * fp
