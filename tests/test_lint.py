@@ -28,3 +28,14 @@ def test_ruff_check_finds_nothing():
     r = subprocess.run([*cmd, "check", "--no-cache", "--output-format", "concise", "."], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, f"ruff check found problems:\n{r.stdout}{r.stderr}"
+
+
+def test_the_package_repeats_no_run_of_six_lines():
+    # a run of lines written twice is logic that two places keep in step by hand: share it
+    exe = shutil.which("duplicates")
+    if exe is None:
+        pytest.skip("the duplicates tool is not installed")
+    r = subprocess.run([exe, "--min-lines", "6", "--seconds", "120"], cwd=ROOT / "warpmpm", capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.startswith("no duplicates"), f"repeated runs of lines:\n{r.stdout}"
+    assert "incomplete" not in r.stdout, r.stdout

@@ -404,23 +404,15 @@ class State:
         arrays = [("x0", st.x[0]), ("x1", st.x[1]), ("v", st.v), ("mass", st.mass), ("volume", st.volume),
                   ("stress", st.stress), ("status", self.status), ("dt_now", self.dt),
                   ("step_device", self.step), ("time_device", self.time)]
-        if self.sorter is not None:
-            arrays.append(("ids", st.ids))
-        if self.energy_p is not None:
-            arrays.append(("energy_p", self.energy_p))
-        if self.affine is not None:
-            arrays.append(("affine", self.affine))
+        arrays += [("ids", st.ids if self.sorter is not None else None), ("energy_p", self.energy_p),
+                   ("affine", self.affine)]
         arrays += [(f"internal_{i}", q) for i, q in enumerate(st.internal)]
         # the loads' particle forces: sorting permutes them with the particles
         arrays += [(f"load_force_{i}", f) for i, f in enumerate(self.load_forces)]
-        arrays += [(f"load_offset_{i}", d) for i, d in enumerate(self.load_offsets) if d is not None]
-        if self.damping_alpha is not None:
-            arrays.append(("damping_alpha", self.damping_alpha))
-        if self.kinetic is not None:
-            arrays.append(("damping_kinetic", self.kinetic))
-        if self.ledger is not None:
-            arrays.append(("ledger_totals", self.ledger_totals))
-        return arrays
+        arrays += [(f"load_offset_{i}", d) for i, d in enumerate(self.load_offsets)]
+        arrays += [("damping_alpha", self.damping_alpha), ("damping_kinetic", self.kinetic),
+                   ("ledger_totals", self.ledger_totals if self.ledger is not None else None)]
+        return [(key, arr) for key, arr in arrays if arr is not None]  # those this scene has
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The full mutable state as numpy copies, for a checkpoint (see :mod:`warpmpm.checkpoint`).

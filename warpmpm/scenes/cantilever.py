@@ -21,23 +21,20 @@ import numpy as np
 
 from materials import Hypoelastic
 
-from ..fields import SI, Units
+from ..fields import SI
 from ..geometry import Box
 from ..grid import Grid
 from ..particles import Body
 from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
+from .base import UnitScene
 from .beams import cantilever_mode_shape, euler_bernoulli_cantilever_omega, timoshenko_cantilever_omega
 
 __all__ = ["CantileverScene", "cantilever_scene", "zero_crossing_period"]
 
 
 @dataclass(frozen=True)
-class CantileverScene:
-    grid: Grid
-    bodies: list
-    config: SolverConfig
-    units: Units
+class CantileverScene(UnitScene):
     length: float  # L (m)
     thickness: float  # h (m)
     E: float  # Young's modulus of the reference beam theory (Pa)

@@ -24,22 +24,19 @@ import numpy as np
 
 from materials import Hypoelastic
 
-from ..fields import SI, Units
+from ..fields import SI
 from ..geometry import Box
 from ..grid import Grid
 from ..particles import Body
 from ..config import PhysicsConfig, RunConfig
 from ..solver import SolverConfig
+from .base import UnitScene
 
 __all__ = ["CubeScene", "cube_scene", "momentum_drift"]
 
 
 @dataclass(frozen=True)
-class CubeScene:
-    grid: Grid
-    bodies: list
-    config: SolverConfig
-    units: Units
+class CubeScene(UnitScene):
     side: float  # a (m)
     center: np.ndarray  # initial centre c (m)
     twist_rate: float  # τ (1/(m s))

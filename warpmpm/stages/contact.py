@@ -15,10 +15,10 @@ import warp as wp
 from .. import energy as E
 from ..precision import Precision
 from ..shape import ShapeFunction
-from .common import (KERNEL_OPTIONS, axis_weights_func, grid_nodes_struct, grid_view_struct, node_index,
-                     particles_struct, stencil_helpers, stencil_node, weight_gradient_func)
+from .common import (KERNEL_OPTIONS, grid_nodes_struct, grid_view_struct, node_index,
+                     particles_struct, stencil_helpers, stencil_node)
 from .ledger import ledger_add_func, node_bucket
-from .p2g import _grid_add_funcs
+from .p2g import gradient_scatter_func
 
 __all__ = ["contact_fields_struct", "contact_fields", "make_mass_gradient", "make_contact", "make_restore_v0", "make_wall",
            "make_contact_record", "make_contact_particles", "law_func"]
@@ -92,27 +92,13 @@ def law_func(prec: Precision):
 def make_mass_gradient(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
     """Scatter of a body's mass gradient ∇m_v = Σ_p m_p ∇S_vp (mass/length) into ``G.v0`` (the
     field's ``grad``, flat). Kernel ``mass_gradient(P, G)`` over the body's particles."""
-    S = shape.stencil
-    stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    axis_weights = axis_weights_func(prec, shape, True)
-    weight_gradient = weight_gradient_func(prec, S)
-    _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
+    scatter_gradient = gradient_scatter_func(prec, shape, plain_atomics=plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def mass_gradient(P: Particles, G: GridView):
         p = wp.tid()
-        xg, b = stencil_base(P.x[p], G.origin, G.inv_dx)
-        if not stencil_inside(xg, G.nodes):
-            return
-        mp = P.m[p]
-        base = node_index(b - G.lo, G.dims)
-        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
-        for a in range(S):
-            for c in range(S):
-                for d in range(S):
-                    grid_add_vec3(G.v0, stencil_node(base, a, c, d, G.dims),
-                                  mp * weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d))
+        scatter_gradient(P.x[p], G, G.v0, P.m[p])
 
     return mass_gradient
 

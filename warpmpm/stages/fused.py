@@ -17,10 +17,9 @@ import warp as wp
 
 from ..precision import Precision
 from ..shape import ShapeFunction
-from .common import KERNEL_OPTIONS, grid_view_struct, particles_struct, stencil_helpers, step_struct
-from .g2p import _g2p_point_func
+from .common import KERNEL_OPTIONS, grid_view_struct, particles_struct, step_struct
+from .g2p import g2p_stress_point_func
 from .p2g import p2g_point_func
-from .stress import apply_stress_func
 
 __all__ = ["make_g2p2g"]
 
@@ -38,11 +37,13 @@ def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, up
     counted again by the scatter; every lane reaches the scatter, which a warp-summed scatter
     needs."""
     scalar = prec.scalar
-    stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, False, track_error,
-                                (False, False, False), plain_atomics=plain_atomics)
-    apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_error and with_ledger,
-                                     strain_limit, stored_energy, wave_modulus, plain_atomics=plain_atomics)
+    # the gather and stress update of make_g2p_stress, which never removes particles or wraps
+    # periodic axes here (the fused step takes neither)
+    gather_update = g2p_stress_point_func(prec, shape, update, params_type, update_volume=update_volume,
+                                          with_ledger=with_ledger, track_vmax=track_vmax, transfer=transfer,
+                                          strain_limit=strain_limit, track_error=track_error,
+                                          stored_energy=stored_energy, wave_modulus=wave_modulus,
+                                          plain_atomics=plain_atomics)
     scatter_point = p2g_point_func(prec, shape, with_mass=True, with_force=True, affine=affine, warp_sum=warp_sum,
                                    packed=packed, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
@@ -50,18 +51,9 @@ def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, up
     @wp.kernel(**KERNEL_OPTIONS)
     def g2p2g(offset: int, P: Particles, G: GridView, G_next: GridView, ctx: Step, alpha: scalar, fraction: scalar,
               q: wp.array2d(dtype=scalar), params: params_type, lform_col: int, inv_density: scalar):
-        t = wp.tid()
-        dt = ctx.dt[0]
-        p = offset + t
-        xp = P.x[p]
-        xg, b = stencil_base(xp, G.origin, G.inv_dx)
-        if stencil_inside(xg, G.nodes):
-            # Eq. 34 uses the force-making stress and the volume of the force scatter: before the update
-            removed, grad1 = g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)
-            if not removed:
-                apply_stress(p, t, grad1, dt * fraction, P, q, params, ctx, lform_col, inv_density)
-        else:
-            P.x_new[p] = xp
+        # Eq. 34 uses the force-making stress and the volume of the force scatter: the gather
+        # updates them after its ledger terms; every lane then reaches the scatter
+        p = gather_update(offset, wp.tid(), P, G, ctx, alpha, fraction, q, params, lform_col, inv_density)
         scatter_point(p, P.x_new[p], P, G_next, ctx)
 
     return g2p2g

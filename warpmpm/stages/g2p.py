@@ -302,6 +302,48 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
 
 
 @functools.cache
+def g2p_stress_point_func(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
+                          with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
+                          strain_limit: float | None = None, track_error: bool = False,
+                          periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None,
+                          plain_atomics: bool = False):
+    """``wp.func`` (offset, t, P, G, ctx, alpha, fraction, q, params, lform_col, inv_density) -> p:
+    :func:`make_g2p_stress`'s work on the body's particle ``t`` (``p = offset + t``, returned), the
+    gather and the stress update, shared with the fused step's G2P2G pass, which scatters the
+    particle next. A particle outside the grid (or removed) keeps its place: ``x_new = x``."""
+    scalar = prec.scalar
+    stencil_base, stencil_inside = stencil_helpers(prec, shape)
+    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic,
+                                plain_atomics=plain_atomics)
+    apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
+                                     (remove_out or track_error) and with_ledger, strain_limit, stored_energy,
+                                     wave_modulus, plain_atomics=plain_atomics)
+    Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
+
+    @wp.func
+    def g2p_stress_point(offset: int, t: int, P: Particles, G: GridView, ctx: Step, alpha: scalar, fraction: scalar,
+                         q: wp.array2d(dtype=scalar), params: params_type, lform_col: int, inv_density: scalar) -> int:
+        dt = ctx.dt[0]
+        p = offset + t
+        xp = P.x[p]
+        xg, b = stencil_base(xp, G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            P.x_new[p] = xp
+            return p
+        if wp.static(remove_out):
+            if P.m[p] <= scalar(0.0):  # removed earlier: frozen
+                P.x_new[p] = xp
+                return p
+        # Eq. 34 uses the force-making stress and the volume of the force scatter: before the update
+        removed, grad1 = g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)
+        if not removed:
+            apply_stress(p, t, grad1, dt * fraction, P, q, params, ctx, lform_col, inv_density)
+        return p
+
+    return g2p_stress_point
+
+
+@functools.cache
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                     strain_limit: float | None = None, track_error: bool = False,
@@ -312,32 +354,15 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
     Kernel ``g2p_stress(offset, P, G, ctx, alpha, fraction, q, params, lform_col, inv_density)``, launched per
     body (as :func:`~warpmpm.stages.stress.make_stress_update`)."""
     scalar = prec.scalar
-    stencil_base, stencil_inside = stencil_helpers(prec, shape)
-    g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, True, track_vmax, remove_out, track_error, periodic,
-                                plain_atomics=plain_atomics)
-    apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
-                                     (remove_out or track_error) and with_ledger, strain_limit, stored_energy,
-                                     wave_modulus, plain_atomics=plain_atomics)
+    point = g2p_stress_point_func(prec, shape, update, params_type, update_volume=update_volume, with_ledger=with_ledger,
+                                  track_vmax=track_vmax, remove_out=remove_out, transfer=transfer,
+                                  strain_limit=strain_limit, track_error=track_error, periodic=periodic,
+                                  stored_energy=stored_energy, wave_modulus=wave_modulus, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def g2p_stress(offset: int, P: Particles, G: GridView, ctx: Step, alpha: scalar, fraction: scalar,
                    q: wp.array2d(dtype=scalar), params: params_type, lform_col: int, inv_density: scalar):
-        t = wp.tid()
-        dt = ctx.dt[0]
-        p = offset + t
-        xp = P.x[p]
-        xg, b = stencil_base(xp, G.origin, G.inv_dx)
-        if not stencil_inside(xg, G.nodes):
-            P.x_new[p] = xp
-            return
-        if wp.static(remove_out):
-            if P.m[p] <= scalar(0.0):  # removed earlier: frozen
-                P.x_new[p] = xp
-                return
-        # Eq. 34 uses the force-making stress and the volume of the force scatter: before the update
-        removed, grad1 = g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)
-        if not removed:
-            apply_stress(p, t, grad1, dt * fraction, P, q, params, ctx, lform_col, inv_density)
+        point(offset, wp.tid(), P, G, ctx, alpha, fraction, q, params, lform_col, inv_density)
 
     return g2p_stress

@@ -15,6 +15,15 @@ from .ledger import ledger_add_func, node_bucket
 __all__ = ["make_grid_velocity", "make_grid_update"]
 
 
+f64 = wp.float64
+
+
+def _node_kernel_parts(prec: Precision, plain_atomics: bool):
+    """(ledger_add, scalar, vec3, the grid_nodes struct) of a node kernel: the ledger's add is
+    Warp's own atomic add in deterministic mode (``plain_atomics``)."""
+    return ledger_add_func(plain_atomics), prec.scalar, prec.vec3, grid_nodes_struct(prec)
+
+
 @functools.cache
 def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = False, into_vt: bool = False, plain_atomics: bool = False):
     """Node velocity v = p / m (Eq. 6), in place over the momentum array (``N.v0``, or
@@ -23,11 +32,8 @@ def make_grid_velocity(prec: Precision, *, has_bc: bool, with_ledger: bool = Fal
     tail of a shape function). With ``with_ledger``, books ``bc_p2g`` = Σ v·(p − m v) over
     constrained nodes (see :mod:`warpmpm.energy`). Kernel ``grid_velocity(N, m_tiny, ledger)``
     over the padded grid's nodes (``N``: :func:`~warpmpm.stages.common.grid_nodes_struct`)."""
-    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
-    scalar, vec3 = prec.scalar, prec.vec3
+    ledger_add, scalar, vec3, Nodes = _node_kernel_parts(prec, plain_atomics)
     impose_velocity, _ = constraint_funcs(prec)
-    f64 = wp.float64
-    Nodes = grid_nodes_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def grid_velocity(N: Nodes, m_tiny: scalar, ledger: wp.array2d(dtype=wp.float64)):
@@ -66,11 +72,8 @@ def make_grid_update(prec: Precision, *, has_bc: bool, with_ledger: bool, with_l
     ``N.fext`` (with the loads' force) for MUSL's ledger term, and its work is booked as
     ``damping_local``. Kernel ``grid_update(N, dt_arr, gravity, m_tiny, ledger, damping)`` over
     the padded grid's nodes."""
-    ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
-    scalar, vec3 = prec.scalar, prec.vec3
+    ledger_add, scalar, vec3, Nodes = _node_kernel_parts(prec, plain_atomics)
     _, impose_zero = constraint_funcs(prec)
-    f64 = wp.float64
-    Nodes = grid_nodes_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def grid_update(N: Nodes, dt_arr: wp.array(dtype=scalar), gravity: vec3, m_tiny: scalar,

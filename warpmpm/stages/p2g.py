@@ -11,6 +11,7 @@ instead of one per particle and node.
 """
 
 import functools
+from typing import Any
 
 import warp as wp
 
@@ -284,34 +285,47 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
 
 
 @functools.cache
-def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
-    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9) into ``G.v1``, for schemes
-    with a stress update between the mass/momentum scatter and the force (USF, USAVG).
-    Kernel ``p2g_force(P, G)``, launched over the particles."""
+def gradient_scatter_func(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
+    """``wp.func`` (x, G, target, coef): adds coef ∇S_v(x) to ``target`` (a flat vec3 node array of
+    the grid view ``G``) at each stencil node v of the point x; nothing for a point whose stencil
+    leaves the grid. ``coef`` is a scalar (a mass: ∇m_v) or a matrix (−σ_p V_p: the internal
+    force), the product taken per node as the scatters of the force and of the mass gradient
+    take it."""
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
     _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
+    GridView = grid_view_struct(prec)
+
+    @wp.func
+    def scatter_gradient(x: prec.vec3, G: GridView, target: wp.array(dtype=prec.vec3), coef: Any):
+        xg, b = stencil_base(x, G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            return
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        base = node_index(b - G.lo, G.dims)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    grad = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
+                    grid_add_vec3(target, stencil_node(base, a, c, d, G.dims), coef * grad)
+
+    return scatter_gradient
+
+
+@functools.cache
+def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
+    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9) into ``G.v1``, for schemes
+    with a stress update between the mass/momentum scatter and the force (USF, USAVG).
+    Kernel ``p2g_force(P, G)``, launched over the particles."""
+    scatter_gradient = gradient_scatter_func(prec, shape, plain_atomics=plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def p2g_force(P: Particles, G: GridView):
         p = wp.tid()
-        inv_dx = G.inv_dx
-        nodes = G.nodes
-        dims = G.dims
-        xg, b = stencil_base(P.x[p], G.origin, inv_dx)
-        if not stencil_inside(xg, nodes):
-            return
-        sv = -P.vol[p] * P.sigma[p]
-        base = node_index(b - G.lo, dims)
-        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
-        for a in range(S):
-            for c in range(S):
-                for d in range(S):
-                    grad = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    grid_add_vec3(G.v1, stencil_node(base, a, c, d, dims), sv * grad)
+        scatter_gradient(P.x[p], G, G.v1, -P.vol[p] * P.sigma[p])
 
     return p2g_force
 
