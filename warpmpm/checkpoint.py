@@ -3,8 +3,10 @@
 A checkpoint holds what :meth:`warpmpm.Simulation.state_dict` returns: both particle
 position buffers and which one is current, velocities, volumes, stresses, internal
 variables, the step count, the energy ledger's per-step history and its device-side
-running sums, and with contact the contact force on each field every step (so that a
-resumed run's ``contact_forces()`` covers the whole run). Restoring it into a Simulation
+running sums, with contact the contact force on each field every step (so that a
+resumed run's ``contact_forces()`` covers the whole run), and with contact or friction walls
+the nodes the last step corrected (so that the particles' contact flags, and output written
+right after a restore, are those of the step saved). Restoring it into a Simulation
 freshly built from the same scene and :class:`~warpmpm.SolverConfig` and continuing gives
 bit-for-bit the results of never stopping, on the same device (the CPU's kernels are deterministic; on CUDA the float
 atomics of the particle-to-grid scatter are not ordered, unless Warp's deterministic mode
@@ -88,7 +90,7 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     anything else: a folder, an empty, truncated or corrupted file, a file of another kind
     (a ``.npy`` array, a pickle, text), another format version, missing entries, object
     arrays, or values no run can have (a negative step count, a parity other than 0 or 1,
-    non-finite positions, negative masses or volumes)."""
+    non-finite positions or contact forces, negative masses or volumes)."""
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
     path = os.fspath(path)
@@ -170,13 +172,22 @@ def _check_values(path: str, state: dict) -> None:
         raise _bad(path, f"its step count is {int(state['steps'])} (< 0)")
     if int(state["parity"]) not in (0, 1):
         raise _bad(path, f"its parity (the current position buffer) is {int(state['parity'])}, not 0 or 1")
-    for key in ("x0", "x1", "v", "mass", "volume", "stress"):
+    # the contact-force history is read back as it is (a resumed run's contact_forces() covers the
+    # steps before the restore): a non-finite row there would pass into every later report
+    finite = ("x0", "x1", "v", "mass", "volume", "stress") + (("contact_forces",) if "contact_forces" in state else ())
+    for key in finite:
         value = state[key]
         if value.dtype.kind != "f":
             raise _bad(path, f"its entry {key!r} has dtype {value.dtype}, not floating point")
         bad = ~np.isfinite(value)
         if np.any(bad):
-            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values")
+            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values (no run writes them: the "
+                             f"file was damaged or altered); resume from an earlier checkpoint or run the scene again")
+    if "contact_flag" in state:
+        flag = state["contact_flag"]
+        if flag.dtype.kind not in "iu" or np.any((flag != 0) & (flag != 1)):
+            raise _bad(path, "its entry 'contact_flag' (a node's contact flag) must hold integers 0 or 1 (the file "
+                             "was damaged or altered); resume from an earlier checkpoint or run the scene again")
     for key in ("mass", "volume"):
         if np.any(state[key] < 0):
             raise _bad(path, f"its entry {key!r} holds negative values (the smallest is {state[key].min()!r})")

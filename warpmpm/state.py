@@ -128,6 +128,10 @@ class State:
         self.load_forces = [wp.array(self._own(f), dtype=P.vec3, device=dev) for f in model.load_forces]
         self.load_offsets = [None if d is None else wp.array(self._own(d), dtype=P.vec3, device=dev)
                              for d in model.load_offsets]
+        # a decomposed run: the loads' points of action that reached past this rank's box (the
+        # status check stops the run on them; see stages.make_load_scatter)
+        self.load_beyond = (wp.zeros(1, dtype=wp.int32, device=dev)
+                            if box is not None and any(d is not None for d in model.load_offsets) else None)
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
         constraints = model.constraints_in(self.box)
@@ -367,7 +371,7 @@ class State:
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
                          self.contact_flag, self.contact_impulse, self.contact_rows,
                          self.contact_fext if self.contact_fext is not None else self.grid_fext,
-                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t),
+                         *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t), self.load_beyond,
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
                          self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
                          self.energy_p, self.affine]
@@ -408,23 +412,15 @@ class State:
         arrays = [("x0", st.x[0]), ("x1", st.x[1]), ("v", st.v), ("mass", st.mass), ("volume", st.volume),
                   ("stress", st.stress), ("status", self.status), ("dt_now", self.dt),
                   ("step_device", self.step), ("time_device", self.time)]
-        if self.sorter is not None:
-            arrays.append(("ids", st.ids))
-        if self.energy_p is not None:
-            arrays.append(("energy_p", self.energy_p))
-        if self.affine is not None:
-            arrays.append(("affine", self.affine))
+        arrays += [("ids", st.ids if self.sorter is not None else None), ("energy_p", self.energy_p),
+                   ("affine", self.affine)]
         arrays += [(f"internal_{i}", q) for i, q in enumerate(st.internal)]
         # the loads' particle forces: sorting permutes them with the particles
         arrays += [(f"load_force_{i}", f) for i, f in enumerate(self.load_forces)]
-        arrays += [(f"load_offset_{i}", d) for i, d in enumerate(self.load_offsets) if d is not None]
-        if self.damping_alpha is not None:
-            arrays.append(("damping_alpha", self.damping_alpha))
-        if self.kinetic is not None:
-            arrays.append(("damping_kinetic", self.kinetic))
-        if self.ledger is not None:
-            arrays.append(("ledger_totals", self.ledger_totals))
-        return arrays
+        arrays += [(f"load_offset_{i}", d) for i, d in enumerate(self.load_offsets)]
+        arrays += [("damping_alpha", self.damping_alpha), ("damping_kinetic", self.kinetic),
+                   ("ledger_totals", self.ledger_totals if self.ledger is not None else None)]
+        return [(key, arr) for key, arr in arrays if arr is not None]  # those this scene has
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The full mutable state as numpy copies, for a checkpoint (see :mod:`warpmpm.checkpoint`).
@@ -435,8 +431,10 @@ class State:
         ``ledger_rows`` (every per-step row so far), ``ledger_energy_initial`` and
         ``ledger_totals`` (the device-side running sums), and with contact ``contact_forces``
         (the contact force on each field every step so far, (steps, fields, 3), force units),
-        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run.
-        Grid arrays are not part of the state: every step rebuilds them from the particles.
+        so that a resumed run's :meth:`~warpmpm.Simulation.contact_forces` covers the whole run;
+        with contact or friction walls ``contact_flag`` (the nodes the last step corrected), so
+        that the particles' contact flags read after a restore are those of the step saved.
+        Other grid arrays are not part of the state: every step rebuilds them from the particles.
         """
         self.flush_ledger()
         model = self.model
@@ -455,6 +453,11 @@ class State:
             d["ledger_totals"] = self.ledger_totals.numpy().copy()
             if self.contact_rows is not None:
                 d["contact_forces"] = self._contact_forces()
+        if self.contact_flag is not None:
+            # the nodes the last step's contact or friction-wall stage corrected: the particles'
+            # contact flags are read from them, and only a step can rebuild them (from the grid of
+            # that step, which the particles no longer carry)
+            d["contact_flag"] = self.contact_flag.numpy().copy()
         return d
 
     def _contact_forces(self) -> np.ndarray:
@@ -517,11 +520,14 @@ class State:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
                                  f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
         self._check_masses(need("mass"), need("volume"), state.get("ids"))
+        flag = self._restored_contact_flag(state)
         forces = None
         if has_ledger and self.contact_rows is not None:
             forces = self._restored_contact_forces(state, len(need("ledger_rows")))
         for key, arr in arrays:
             arr.assign(need(key))
+        if self.contact_flag is not None:
+            self.contact_flag.assign(flag)
         self.particles.parity = int(need("parity"))
         self.steps = int(need("steps"))
         self.since_sort = int(need("since_sort"))
@@ -534,6 +540,20 @@ class State:
             self.ledger.append(need("ledger_rows"))
             if forces is not None:
                 self.contact_forces_host = [forces]
+
+    def _restored_contact_flag(self, state):
+        """A checkpoint's node contact flags, checked against this scene's nodes (zeros for a
+        state written before they were kept: the flags then read zero until the next step)."""
+        if self.contact_flag is None:
+            return None
+        want = tuple(self.contact_flag.shape)
+        if "contact_flag" not in state:
+            return np.zeros(want, dtype=np.int32)
+        flag = np.asarray(state["contact_flag"])
+        if flag.shape != want or flag.dtype != np.int32:
+            raise ValueError(f"checkpoint array 'contact_flag' has shape {flag.shape} and dtype {flag.dtype}, this "
+                             f"scene needs {want} and int32 (one flag a node of the padded grid)")
+        return flag
 
     def _restored_contact_forces(self, state, steps: int) -> np.ndarray:
         """A checkpoint's contact-force history, checked against its ledger's step count

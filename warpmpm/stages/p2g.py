@@ -11,6 +11,7 @@ instead of one per particle and node.
 """
 
 import functools
+from typing import Any
 
 import warp as wp
 
@@ -284,41 +285,54 @@ def make_p2g(prec: Precision, shape: ShapeFunction, *, with_mass: bool, with_for
 
 
 @functools.cache
-def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
-    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9) into ``G.v1``, for schemes
-    with a stress update between the mass/momentum scatter and the force (USF, USAVG).
-    Kernel ``p2g_force(P, G)``, launched over the particles."""
+def gradient_scatter_func(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
+    """``wp.func`` (x, G, target, coef): adds coef ∇S_v(x) to ``target`` (a flat vec3 node array of
+    the grid view ``G``) at each stencil node v of the point x; nothing for a point whose stencil
+    leaves the grid. ``coef`` is a scalar (a mass: ∇m_v) or a matrix (−σ_p V_p: the internal
+    force), the product taken per node as the scatters of the force and of the mass gradient
+    take it."""
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     axis_weights = axis_weights_func(prec, shape, True)
     weight_gradient = weight_gradient_func(prec, S)
     _, grid_add_vec3 = _grid_add_funcs(prec, plain_atomics)
+    GridView = grid_view_struct(prec)
+
+    @wp.func
+    def scatter_gradient(x: prec.vec3, G: GridView, target: wp.array(dtype=prec.vec3), coef: Any):
+        xg, b = stencil_base(x, G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            return
+        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, G.inv_dx)
+        base = node_index(b - G.lo, G.dims)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    grad = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
+                    grid_add_vec3(target, stencil_node(base, a, c, d, G.dims), coef * grad)
+
+    return scatter_gradient
+
+
+@functools.cache
+def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool = False):
+    """Scatter of internal force f_v = −Σ_p ∇S_vp · σ_p V_p (Eq. 9) into ``G.v1``, for schemes
+    with a stress update between the mass/momentum scatter and the force (USF, USAVG).
+    Kernel ``p2g_force(P, G)``, launched over the particles."""
+    scatter_gradient = gradient_scatter_func(prec, shape, plain_atomics=plain_atomics)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def p2g_force(P: Particles, G: GridView):
         p = wp.tid()
-        inv_dx = G.inv_dx
-        nodes = G.nodes
-        dims = G.dims
-        xg, b = stencil_base(P.x[p], G.origin, inv_dx)
-        if not stencil_inside(xg, nodes):
-            return
-        sv = -P.vol[p] * P.sigma[p]
-        base = node_index(b - G.lo, dims)
-        Wx, Wy, Wz, Gx, Gy, Gz = axis_weights(xg, b, inv_dx)
-        for a in range(S):
-            for c in range(S):
-                for d in range(S):
-                    grad = weight_gradient(Wx, Wy, Wz, Gx, Gy, Gz, a, c, d)
-                    grid_add_vec3(G.v1, stencil_node(base, a, c, d, dims), sv * grad)
+        scatter_gradient(P.x[p], G, G.v1, -P.vol[p] * P.sigma[p])
 
     return p2g_force
 
 
 @functools.cache
 def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, with_offset: bool = False,
-                      follower_slot: int | None = None, plain_atomics: bool = False):
+                      follower_slot: int | None = None, plain_atomics: bool = False, guard: bool = False):
     """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp(x_p + d_p) g(t) F_p
     (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g(t) at the step's start
     time ``time[0]``: ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
@@ -328,8 +342,10 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     the particle's deformation gradient F (internal variables ``q[t, slot:slot + 9]``, row-major):
     J F⁻ᵀ F_p at x_p + F d_p (Nanson's formula). The weights are those of the nodes with mass
     (``mass`` > ``m_tiny``, the flat node masses) scaled to sum to one, so that the whole load
-    reaches nodes that move. Removed particles (mass 0) carry no load. Kernel
-    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values)``
+    reaches nodes that move. Removed particles (mass 0) carry no load. ``guard`` (a decomposed
+    run): ``beyond[0]`` counts the particles whose point of action has a node of nonzero weight
+    outside the rank's box, whose share would be lost (the run stops on it). Kernel
+    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values, beyond)``
     over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
     domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's."""
@@ -369,7 +385,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     @wp.kernel(**KERNEL_OPTIONS)
     def load_scatter(start: int, P: Particles, G: GridView, force: wp.array(dtype=vec3), offset: wp.array(dtype=vec3),
                      q: wp.array2d(dtype=scalar), mass: wp.array(dtype=scalar), m_tiny: scalar,
-                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)):
+                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64),
+                     beyond: wp.array(dtype=wp.int32)):
         t = wp.tid()
         p = start + t
         fp = force[p]
@@ -413,16 +430,23 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update.
-        # In a decomposed run a point of action (off its particle) may reach past the rank's box
-        # of nodes: the nodes outside count as massless (the box is widened by a layer for
-        # surface loads, so this takes a deformation of more than a cell)
+        # A rank's box holds every node a point of action reaches at its reference offset
+        # (decomposition.load_layers); a follower's moves with F and may reach past it, where
+        # this rank cannot see the nodes' masses or add to them: counted, and the run stops
         wsum = scalar(0.0)
+        outside = int(0)
         for a in range(S):
             for c in range(S):
                 for d in range(S):
                     if in_box(rel, a, c, d, G.dims):
                         if mass[stencil_node(base, a, c, d, G.dims)] > m_tiny:
                             wsum += Wx[a] * Wy[c] * Wz[d]
+                    elif wp.static(guard):
+                        if Wx[a] * Wy[c] * Wz[d] > scalar(0.0):
+                            outside += 1
+        if wp.static(guard):
+            if outside > 0:
+                wp.atomic_add(beyond, 0, 1)
         if wsum <= scalar(0.0):
             return
         f = (scalar(factor(time[0], duration, times, values)) / wsum) * fp
