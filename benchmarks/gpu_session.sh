@@ -15,6 +15,8 @@
 #                   labels musl, muslfused), no tests (~4 min)
 #     full BASE:    once, then the contact rows (2^23: one field, and two bodies of 2^22 in contact) and the large-deformation
 #                   materials (2^23, float32), no tests (~6 min)
+#     largest:      the largest free cube the GPU holds (benchmarks/largest_scene.py, float32, MUSL, ledger on,
+#                   one period; at most 4.2e8 particles, which the host samples in ~5 min)
 #     tests:        the CUDA tests of the core files only
 #     suite:        every CUDA test of the suite (-k cuda, ~9 min at most)
 #     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/):
@@ -87,6 +89,9 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
     new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
     musl) echo "== MUSL, unfused and fused step"; musl ;;
+    largest) echo "== the largest scene"
+      timeout 570 python3 benchmarks/largest_scene.py --device cuda:0 --max-particles 4.2e8 --json "$OUT/largest.json" 2>&1 \
+        | tail -3 || echo "!! the largest scene failed or timed out (exit $?)" ;;
     mpi) echo "== decomposed runs on CUDA"
       python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
       export PATH=/tmp/site/bin:$PATH

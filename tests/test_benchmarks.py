@@ -123,3 +123,17 @@ def test_scaling_driver_launches_each_rank_count_and_prints_one_table(tmp_path):
     lines = text.rstrip().splitlines()
     assert lines[-5].split()[:3] == ["mode", "ranks", "blocks"]  # the table is printed last
     assert md.read_text().count("\n| strong |") == 2
+
+
+def test_largest_scene_fits_its_budget_and_books_its_energy(tmp_path):
+    path = tmp_path / "l.json"
+    text = run("largest_scene.py", "--device", "cpu", "--fill", "0.0005", "--max-particles", "60000", "--periods", "0.05",
+               "--json", str(path), tmp_path=tmp_path)
+    r = json.loads(path.read_text())
+    assert 0 < r["particles"] <= 60000 and r["particles"] == (2 * r["cells"]) ** 3  # 8 particles a cell
+    assert r["device_bytes"] <= 0.0005 * r["free_bytes_before"]
+    # the three-term model of the probes predicts the scene's bytes
+    model = r["model_bytes_fixed"] + r["model_bytes_per_particle"] * r["particles"] + r["model_bytes_per_node"] * r["nodes"]
+    assert abs(model - r["device_bytes"]) <= 1e-6 * r["device_bytes"]
+    assert r["updates_per_s"] > 0 and abs(r["energy_relative_error"]) < 0.05
+    assert text.rstrip().splitlines()[-2].split()[:2] == ["device", "particles"]

@@ -102,7 +102,9 @@ class Body:
             s = real_array(self.stress(x.copy()), f"{who}: stress(x) for the {n} particle positions x (n, 3)", (n, 3, 3))
         else:
             s = np.broadcast_to(real_array(self.stress, f"{who}: stress", (3, 3)), (n, 3, 3))
-        if not np.allclose(s, np.swapaxes(s, 1, 2)):
+        # zeros, or a constant checked in __post_init__, need no test (its temporaries are three
+        # times the stresses' size, which a scene of 1e8 particles cannot spare)
+        if callable(self.stress) and not np.allclose(s, np.swapaxes(s, 1, 2)):
             i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
             raise ValueError(f"{who}: the initial stress must be symmetric, particle {i} at {x[i].tolist()} has {s[i].tolist()}")
         out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
