@@ -17,6 +17,8 @@
 #                   materials (2^23, float32), no tests (~6 min)
 #     largest:      the largest free cube the GPU holds (benchmarks/largest_scene.py, float32, MUSL, ledger on,
 #                   one period; at most 4.2e8 particles, which the host samples in ~5 min)
+#     sve:          speed against error on CUDA with the defaults: bar mode 5 and the cantilever, float32 and
+#                   float64 (benchmarks/speed_vs_error.py, tables and plots in $OUT/sve-*; ~8 min at most)
 #     tests:        the CUDA tests of the core files only
 #     suite:        every CUDA test of the suite (-k cuda, ~9 min at most)
 #     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/):
@@ -89,6 +91,11 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
     new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
     musl) echo "== MUSL, unfused and fused step"; musl ;;
+    sve) echo "== speed against error on CUDA"
+      for scene in bar cantilever; do for prec in float32 float64; do
+        timeout 140 python3 benchmarks/speed_vs_error.py --device cuda:0 --scene $scene --precision $prec \
+            --out "$OUT/sve-$scene-$prec" 2>&1 | tail -12 || echo "!! speed against error $scene $prec failed (exit $?)"
+      done; done ;;
     largest) echo "== the largest scene"
       timeout 570 python3 benchmarks/largest_scene.py --device cuda:0 --max-particles 4.2e8 --json "$OUT/largest.json" 2>&1 \
         | tail -3 || echo "!! the largest scene failed or timed out (exit $?)" ;;
