@@ -86,7 +86,28 @@ SCENES = {
     "bar-bspline-folds": lambda: _bar(shape_function="quadratic", scheme="MUSL"),
 
     "periodic-moving-lid-warp": lambda: _shear(scatter="warp", sort_interval=2),
+    # the fused steps (G2P2G) with CUDA's warp-summed packed scatter, and Warp's deterministic mode
+    "usl-f32-fused-steps-warp-ledger": lambda: random_block("cpu", "USL", "float32", energy=True, scatter="warp",
+                                                            fuse_steps=True, adaptive_dt=True),
+    "musl-f64-fused-steps-warp-apic": lambda: random_block("cpu", "MUSL", "float64", energy=True, scatter="warp",
+                                                           transfer="APIC", fuse_steps=True),
+    "musl-f32-deterministic-ledger": lambda: random_block("cpu", "MUSL", "float32", energy=True,
+                                                          deterministic=True),
+    # per-body fields with Coulomb contact, a friction wall and the ledger's contact columns
+    "contact-coulomb-friction-wall": lambda: _contact(),
 }
+
+
+def _contact():
+    """Two spheres in Coulomb contact over a friction wall, under gravity."""
+    grid = mpm.Grid(0.1, (16, 10, 8))
+    mat = materials.Hypoelastic(E=100.0, nu=0.3)
+    a = mpm.Body(mpm.Sphere((0.5, 0.4, 0.4), 0.25), mat, density=1.0, velocity=(0.5, 0.0, 0.0), name="a")
+    b = mpm.Body(mpm.Sphere((1.1, 0.45, 0.4), 0.25), mat, density=1.0, velocity=(-0.5, 0.0, 0.0), name="b")
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", cfl=0.2, gravity=(0.0, -9.81, 0.0)),
+                           run=mpm.RunConfig(energy=True), device="cpu")
+    return mpm.Simulation(grid, [a, b], cfg, boundaries=[mpm.FrictionWall("y-", mu=0.3)],
+                          contact=mpm.Contact("coulomb", mu=0.2))
 
 
 @pytest.fixture(scope="module")
