@@ -235,6 +235,13 @@ class Domain:
         r = np.ravel_multi_index(tuple(coord.T), self.ranks)
         return np.where(finite, r, -1)
 
+    def cell_rule(self):
+        """What :meth:`owner` computes a block with, for a device kernel to do the same:
+        (origin (3,), 1/Δx) in the run's precision, and per axis the padded grid's cell indices
+        where the blocks after the first begin (``bounds[a][1:-1] + pad``): a position's
+        block along an axis is the number of these at or below ⌊(x − origin)·(1/Δx)⌋."""
+        return self._origin, self._inv_dx, [self.bounds[a][1:-1] + self.pad for a in range(3)]
+
     def leaving(self, x: np.ndarray) -> np.ndarray:
         """Whether each position (n, 3) lies outside this rank's block (by the owner's
         arithmetic, along the split axes only: one pass over the particles a step);

@@ -20,19 +20,70 @@ volume, stress, internal variables, APIC's affine matrix, per-particle energies 
 forces and offsets.
 """
 
-from __future__ import annotations
-
+import functools
 import time
+from typing import Any
 
 import numpy as np
+import warp as wp
 
 from . import energy as E
 from . import stages as S
 from .halo import _HostArray
+from .stages.common import KERNEL_OPTIONS, finite_func
 
 __all__ = ["ParticleExchange", "select_own"]
 
 _TAG_MIGRATE = 73
+
+
+@functools.cache
+def _leavers_kernel(prec):
+    """The kernel listing this rank's particles that belong to another block, by
+    :meth:`~warpmpm.decomposition.Domain.owner`'s arithmetic (``cuts``: the blocks' first cells
+    per axis, axis a's from ``first[a]``; see :meth:`~warpmpm.decomposition.Domain.cell_rule`).
+    Each appends its slot and owner at ``count``; non-finite positions stay where they are."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    finite = finite_func(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def find_leavers(x: wp.array(dtype=vec3), origin: vec3, inv_dx: scalar, cuts: wp.array(dtype=scalar),
+                     first: wp.vec3i, ranks: wp.vec3i, rank: int, count: wp.array(dtype=wp.int32),
+                     rows: wp.array(dtype=wp.int32), dest: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        p = x[i]
+        owner = int(0)
+        ok = bool(True)
+        for a in range(3):
+            xg = (p[a] - origin[a]) * inv_dx
+            if not finite(xg):
+                ok = False
+            cell = wp.floor(xg)
+            coord = int(0)
+            for j in range(ranks[a] - 1):
+                if cuts[first[a] + j] <= cell:
+                    coord += 1
+            owner = owner * ranks[a] + coord
+        if ok and owner != rank:
+            slot = wp.atomic_add(count, 0, 1)
+            rows[slot] = i
+            dest[slot] = owner
+
+    return find_leavers
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def _copy_rows(src: wp.array(dtype=Any), src_rows: wp.array(dtype=wp.int32), dst: wp.array(dtype=Any),
+               dst_rows: wp.array(dtype=wp.int32)):
+    j = wp.tid()
+    dst[dst_rows[j]] = src[src_rows[j]]
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def _copy_rows_2d(src: wp.array2d(dtype=Any), src_rows: wp.array(dtype=wp.int32), dst: wp.array2d(dtype=Any),
+                  dst_rows: wp.array(dtype=wp.int32)):
+    j, c = wp.tid()
+    dst[dst_rows[j], c] = src[src_rows[j], c]
 
 
 def _has_internal(q) -> bool:
@@ -59,6 +110,11 @@ class ParticleExchange:
         migrated: particles this rank has sent so far; ``strays`` particles that moved
             beyond a neighbouring block in one step (a run gone unstable; the status check
             stops the run); ``seconds`` host time spent migrating (s).
+        host_rows: particles' rows migration has read from the device to the host so far
+            (the leavers' own); ``device_rows`` those it wrote from the host (the arrivals');
+            ``host_bytes`` every byte it copied between host and device either way (rows,
+            slot lists, the leavers' count). On the CPU the "copies" are between arrays in
+            the same memory, counted alike.
     """
 
     def __init__(self, domain, comm, state):
@@ -72,9 +128,17 @@ class ParticleExchange:
         self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
+        self.host_rows = self.device_rows = self.host_bytes = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
+        origin, inv_dx, cuts = domain.cell_rule()
+        P, dev = state.model.precision, st.device
+        self._rule = (P.vec3(*origin.tolist()), P.scalar(inv_dx),
+                      wp.array(np.concatenate(cuts).astype(P.numpy), dtype=P.scalar, device=dev),
+                      wp.vec3i(*np.cumsum([0] + [len(c) for c in cuts[:2]]).tolist()), wp.vec3i(*domain.ranks))
+        self._find = _leavers_kernel(P)
+        self._buffers(st.n)
         if state.gid is not None:  # the state holds this rank's particles already (select_own)
             self.gid = state.gid.copy()
         else:  # a state of the whole scene: keep this rank's
@@ -119,7 +183,17 @@ class ParticleExchange:
             self.energy_halves = [wp.array(ptr=state.energy_p.ptr + h * capacity * 8, dtype=wp.float64,
                                            shape=(capacity,), device=state.energy_p.device) for h in range(halves)]
         self.capacity = capacity
+        self._buffers(capacity)
         state.bundles = state._bundles()
+
+    def _buffers(self, capacity: int) -> None:
+        """The device lists of leavers' slots and owners, their count, and the slots 0, 1, …
+        (the rows of compact buffers), for up to ``capacity`` particles."""
+        dev = self.state.particles.device
+        self._count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._rows = wp.empty(capacity, dtype=wp.int32, device=dev)
+        self._dest = wp.empty(capacity, dtype=wp.int32, device=dev)
+        self._iota = wp.array(np.arange(capacity, dtype=np.int32), dtype=wp.int32, device=dev)
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
@@ -151,45 +225,119 @@ class ParticleExchange:
         """Per body, its internal variables' device array, or None for a body without any."""
         return [q if _has_internal(q) else None for q in self.state.particles.internal]
 
-    def _rebuild(self, keep, arrivals):
-        """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
-        of arrays) at the front of the arrays, body after body."""
+    # -- rows on the device ---------------------------------------------------------------------
+
+    def _upload(self, rows) -> wp.array:
+        """Slots (int32) as a device array."""
+        rows = np.ascontiguousarray(rows, dtype=np.int32)
+        self.host_bytes += rows.nbytes
+        return wp.array(rows, dtype=wp.int32, device=self.state.particles.device)
+
+    @staticmethod
+    def _copy(src, src_rows, dst, dst_rows) -> None:
+        """``dst[dst_rows[j]] = src[src_rows[j]]`` for every j, whole rows (1D or 2D arrays)."""
+        m = len(src_rows)
+        if m == 0:
+            return
+        if src.ndim == 1:
+            wp.launch(_copy_rows, dim=m, inputs=[src, src_rows, dst, dst_rows], device=dst.device)
+        elif src.shape[1] > 0:
+            wp.launch(_copy_rows_2d, dim=(m, src.shape[1]), inputs=[src, src_rows, dst, dst_rows], device=dst.device)
+
+    def _take(self, arr, rows_d) -> wp.array:
+        """The rows ``rows_d`` (a device array of slots) of ``arr``, packed in a new device array."""
+        m = len(rows_d)
+        buf = wp.empty((m,) + tuple(arr.shape[1:]), dtype=arr.dtype, device=arr.device)
+        self._copy(arr, rows_d, buf, self._iota[:m])
+        return buf
+
+    def _read(self, arr, rows_d) -> np.ndarray:
+        """The rows ``rows_d`` of ``arr`` on the host: packed on the device, then only they copied."""
+        data = self._take(arr, rows_d).numpy()
+        self.host_bytes += data.nbytes
+        return data
+
+    def _arrange(self, arrays, src, dst, rows, incoming) -> None:
+        """In each (name, array) of ``arrays``: the rows ``src`` moved to ``dst`` (every one read
+        before any is written, so the two may overlap), then ``incoming[name]`` (host rows)
+        written at ``rows``."""
+        if len(src):
+            src_d, dst_d, moved = self._upload(src), self._upload(dst), self._iota[:len(src)]
+        if len(rows):
+            rows_d = self._upload(rows)
+        for name, arr in arrays:
+            if len(src):
+                self._copy(self._take(arr, src_d), moved, arr, dst_d)
+            if len(rows):
+                data = np.ascontiguousarray(incoming[name])
+                self.host_bytes += data.nbytes
+                self._copy(wp.array(data, dtype=arr.dtype, device=arr.device), self._iota[:len(rows)], arr, rows_d)
+
+    def _place(self, moves, kept, arrivals) -> None:
+        """The new layout on the device, body after body: ``kept[b]`` particles of body b, those
+        that change slots moved from ``src`` to ``dst`` (``moves[b]``: (src, dst), slots of
+        the whole arrays; pairs that stay put are skipped), then its arrivals (``arrivals[b]``:
+        a dict of host arrays, or None) after them. Sets the counts and ranges."""
         st = self.state.particles
-        ranges = list(st.ranges)
-        counts = [len(k) + (0 if arrivals is None else len(arrivals[b]["gid"])) for b, k in enumerate(keep)]
+        old = list(st.ranges)
+        counts = [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)]
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
-        for name, arr in self._fields():
-            h = self._host(arr)
-            data = h.get()
-            parts = []
-            for b, k in enumerate(keep):
-                parts.append(data[k])
-                if arrivals is not None:
-                    parts.append(arrivals[b][name])
-            new = np.concatenate(parts)
-            data[:len(new)] = new
-            h.put(data)
+        come = [b for b, a in enumerate(arrivals) if a is not None and len(a["gid"])]
+
+        def changed(pairs, src_shift, dst_shift):
+            src = np.concatenate([np.asarray(p[0], dtype=np.int64) for p in pairs]) - src_shift
+            dst = np.concatenate([np.asarray(p[1], dtype=np.int64) for p in pairs]) - dst_shift
+            return src[src != dst], dst[src != dst]
+
+        rows = [np.arange(starts[b] + kept[b], starts[b] + counts[b]) for b in come]
+        incoming = {name: np.concatenate([arrivals[b][name] for b in come]) for name, _ in self._fields()} \
+            if come else {}
+        self._arrange(self._fields(), *changed(moves, 0, 0), np.concatenate(rows) if rows else rows, incoming)
         for b, q in enumerate(self._internals()):
-            if q is None:
-                continue
-            h = self._host(q)
-            data = h.get()
-            parts = [data[keep[b] - ranges[b][0]]]
-            if arrivals is not None:
-                parts.append(arrivals[b]["internal"])
-            new = np.concatenate(parts)
-            data[:len(new)] = new
-            h.put(data)
-        gids = []
-        for b, k in enumerate(keep):
-            gids.append(self.gid[k])
-            if arrivals is not None:
-                gids.append(arrivals[b]["gid"])
-        self.gid = np.concatenate(gids)
+            if q is not None:
+                here = np.arange(kept[b], counts[b]) if b in come else []
+                self._arrange([("internal", q)], *changed([moves[b]], old[b][0], starts[b]), here,
+                              {"internal": arrivals[b]["internal"]} if b in come else {})
+        self.device_rows += sum(counts) - sum(kept)
         st.n = int(sum(counts))
         st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
 
+    def _rebuild(self, keep, arrivals):
+        """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
+        of arrays) at the front of the arrays, body after body."""
+        arrivals = [None] * len(keep) if arrivals is None else arrivals
+        kept = [len(k) for k in keep]
+        starts = np.cumsum([0] + [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)])
+        self._place([(np.asarray(k, dtype=np.int64), np.arange(s, s + len(k))) for k, s in zip(keep, starts)],
+                    kept, arrivals)
+        gids = []
+        for k, a in zip(keep, arrivals):
+            gids.append(self.gid[k])
+            if a is not None:
+                gids.append(a["gid"])
+        self.gid = np.concatenate(gids)
+
     # -- migration ------------------------------------------------------------------------------
+
+    def _leavers(self) -> tuple[np.ndarray, np.ndarray]:
+        """This rank's particles whose block is another rank's, ascending, and their owners,
+        found on the device; only their count and then their slots come to the host."""
+        st = self.state.particles
+        if st.n == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        origin, inv_dx, cuts, first, ranks = self._rule
+        self._count.zero_()
+        wp.launch(self._find, dim=st.n, device=st.device,
+                  inputs=[st.positions, origin, inv_dx, cuts, first, ranks, self.domain.rank, self._count,
+                          self._rows, self._dest])
+        k = int(self._count.numpy()[0])
+        self.host_bytes += 4
+        if k == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        rows, dest = self._rows[:k].numpy().astype(np.int64), self._dest[:k].numpy().astype(np.int64)
+        self.host_bytes += 8 * k
+        order = np.argsort(rows)  # slots are unique: the atomic appends' order is lost
+        return rows[order], dest[order]
 
     def migrate(self) -> bool:
         """Send the particles that left this rank's block to their owners and take in those
@@ -197,32 +345,30 @@ class ParticleExchange:
         the plan's launches must be rebuilt)."""
         t0 = time.perf_counter()
         dom, st = self.domain, self.state.particles
-        n = st.n
-        x = self._host(st.positions).get()[:n]
-        out = np.flatnonzero(dom.leaving(x))  # one pass over all; the rest over the leavers only
-        dest = dom.owner(x[out])
-        dest[dest < 0] = dom.rank  # non-finite: left where it is, for the status check to name
-        stray = (dest != dom.rank) & ~np.isin(dest, dom.neighbours)
+        out, dest = self._leavers()
+        stray = ~np.isin(dest, dom.neighbours)
         if np.any(stray):
             self.strays += int(stray.sum())
-            dest[stray] = dom.rank
-        moving = dest != dom.rank
-        out, dest = out[moving], dest[moving]
+        out, dest = out[~stray], dest[~stray]
         outgoing = {s: None for s in dom.neighbours}
         if len(out):
-            data = {name: self._host(arr).get() for name, arr in self._fields()}
-            qdata = [None if q is None else self._host(q).get() for q in self._internals()]
+            out_d = self._upload(out)
+            data = {name: self._read(arr, out_d) for name, arr in self._fields()}
+            bounds = [np.searchsorted(out, (start, start + count)) for start, count in st.ranges]
+            qdata = [None if q is None else self._read(q, self._upload(out[lo:hi] - start))
+                     for q, (lo, hi), (start, _) in zip(self._internals(), bounds, st.ranges)]
+            self.host_rows += len(out)
             for s in dom.neighbours:
-                sel = out[dest == s]
-                if not len(sel):
+                to_s = dest == s
+                if not np.any(to_s):
                     continue
                 msg = []
-                for b, (start, count) in enumerate(st.ranges):
-                    idx = sel[(sel >= start) & (sel < start + count)]
-                    part = {name: d[idx].copy() for name, d in data.items()}
-                    part["gid"] = self.gid[idx]
+                for b, (lo, hi) in enumerate(bounds):
+                    pick = np.flatnonzero(to_s[lo:hi]) + lo
+                    part = {name: d[pick] for name, d in data.items()}
+                    part["gid"] = self.gid[out[pick]]
                     if qdata[b] is not None:
-                        part["internal"] = qdata[b][idx - start].copy()
+                        part["internal"] = qdata[b][pick - lo]
                     msg.append(part)
                 outgoing[s] = msg
         requests = [self.comm.isend(outgoing[s], dest=s, tag=_TAG_MIGRATE) for s in dom.neighbours]
@@ -233,54 +379,35 @@ class ParticleExchange:
             self.seconds += time.perf_counter() - t0
             return False
         self.migrated += len(out)
-        leave = np.zeros(n, dtype=bool)
-        leave[out] = True
-        data = {name: self._host(arr).get() for name, arr in self._fields()}
-        qdata = [None if q is None else self._host(q).get() for q in self._internals()]
         arrivals = []
         for b in range(len(st.ranges)):
             parts = [m[b] for m in arrived]
-            a = {name: np.concatenate([p[name] for p in parts]) if parts else data[name][:0]
-                 for name in data}
-            a["gid"] = np.concatenate([p["gid"] for p in parts]) if parts else self.gid[:0]
-            if qdata[b] is not None:
-                a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
-            arrivals.append(a)
-        n_new = n - len(out) + sum(len(a["gid"]) for a in arrivals)
+            arrivals.append({key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts
+                            else {"gid": self.gid[:0]})
+        n_new = st.n - len(out) + sum(len(a["gid"]) for a in arrivals)
         if n_new > self.capacity:
             self._reallocate(self._capacity_for(n_new))
         if len(st.ranges) == 1:
-            self._swap_fill(leave, out, arrivals[0])
+            self._swap_fill(out, arrivals[0])
         else:
-            self._rebuild([np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges],
-                          arrivals)
+            self._rebuild([np.setdiff1d(np.arange(start, start + count), out, assume_unique=True)
+                           for start, count in st.ranges], arrivals)
         self.seconds += time.perf_counter() - t0
         return True
 
-    def _swap_fill(self, leave, out, arrivals):
-        """One body: the leavers' slots below the new end filled by the last particles that
-        stay, then the arrivals appended; moves only as many particles as cross."""
-        st = self.state.particles
-        n = st.n
+    def _swap_fill(self, out, arrivals):
+        """One body: the leavers' slots (``out``, ascending) below the new end filled by the last
+        particles that stay, then the arrivals appended; moves only as many particles as cross."""
+        n = self.state.particles.n
         n_keep = n - len(out)
         holes = out[out < n_keep]
-        tail = np.arange(n_keep, n)
-        fillers = tail[~leave[n_keep:]]
-        n_new = n_keep + len(arrivals["gid"])
-        q = self._internals()[0]
-        for name, arr in self._fields() + ([("internal", q)] if q is not None else []):
-            h = self._host(arr)
-            data = h.get()
-            data[holes] = data[fillers]
-            data[n_keep:n_new] = arrivals[name]
-            h.put(data)
-        gid = np.empty(n_new, dtype=np.int64)
+        fillers = np.setdiff1d(np.arange(n_keep, n), out, assume_unique=True)
+        self._place([(fillers, holes)], [n_keep], [arrivals])
+        gid = np.empty(n_keep + len(arrivals["gid"]), dtype=np.int64)
         gid[:n_keep] = self.gid[:n_keep]
         gid[holes] = self.gid[fillers]
         gid[n_keep:] = arrivals["gid"]
         self.gid = gid
-        st.n = n_new
-        st.ranges = [(0, n_new)]
 
     # -- reads over all ranks -------------------------------------------------------------------
 
