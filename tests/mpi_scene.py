@@ -9,7 +9,9 @@ JSON line per case with the largest differences. Modes:
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
   rank prints the error it stopped with;
 * ``follower STEPS``: a follower pressure on a pre-stretched face acts beyond the ghost layers;
-  every rank prints the error it stopped with.
+  every rank prints the error it stopped with;
+* ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
+  bytes migration moved between host and device in that step.
 """
 
 from __future__ import annotations
@@ -354,6 +356,24 @@ def main(argv):
         rows = comm.gather({"rank": comm.rank, "error": message, "steps": sim.steps, "halo": sim.domain.halo}, root=0)
         for row in rows or ():
             print(json.dumps(row), flush=True)
+    elif mode == "rows":  # what migration moves between host and device, step by step
+        for case in args:
+            grid, bodies, cfg, steps, ranks = _case(case)
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm, ranks=ranks)
+            px = sim._particles_x
+            internal = [px.local_internal(b) for b in range(len(bodies))]
+            per = sum(a.itemsize * int(np.prod(a.shape[1:])) for a in [*px.local_fields().values(), *internal])
+            log = []
+            for _ in range(steps):
+                before = (px.migrated, sim.state.particles.n, px.host_rows, px.device_rows, px.host_bytes)
+                sim.run(1)
+                sent = px.migrated - before[0]
+                log.append({"sent": sent, "received": sim.state.particles.n - before[1] + sent,
+                            "host_rows": px.host_rows - before[2], "device_rows": px.device_rows - before[3],
+                            "bytes": px.host_bytes - before[4]})
+            logs = comm.gather(log, root=0)
+            if comm.rank == 0:
+                print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

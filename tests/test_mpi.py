@@ -91,6 +91,29 @@ def test_decomposed_run_matches_one_process(n):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
+# a block moving into the next rank (quiet steps first, then particles crossing every step) and
+# two bodies crossing in opposite ways (one with internal variables: the multi-body layout)
+ROWS_CASES = ["translate:MUSL:linear:40", "pair:MUSL:linear:30"]
+
+
+@needs_mpi
+def test_migration_moves_only_the_crossing_particles_rows_between_host_and_device():
+    rows = run_mpi(2, "rows", *ROWS_CASES)
+    assert [r["case"] for r in rows] == ROWS_CASES
+    for r in rows:
+        steps = [s for log in r["steps"] for s in log]
+        assert any(s["sent"] for s in steps), f"{r['case']}: no particle crossed"
+        for s in steps:  # the leavers' rows to the host, the arrivals' back; nothing else
+            assert s["host_rows"] == s["sent"] and s["device_rows"] == s["received"], (r["case"], s)
+            if not s["sent"] and not s["received"]:  # the count of leavers only
+                assert s["bytes"] <= 16, (r["case"], s)
+        quiet = [s for s in steps if not s["sent"] and not s["received"]]
+        assert quiet or r["case"].startswith("pair"), f"{r['case']}: no step without crossings"
+    (block, _) = rows
+    for s in (s for log in block["steps"] for s in log):  # one body: the crossing rows and their slots
+        assert s["bytes"] <= (s["sent"] + s["received"]) * (block["row_bytes"] + 32) + 16, s
+
+
 # the staged transport (what a GPU without a CUDA-aware MPI uses: slabs packed on the device,
 # through host buffers, added by a kernel) run on the CPU: the same bits as numpy views
 TRANSPORT_CASES = ["walls:USL:ugimp:40", "translate_traction:MUSL:ugimp:40", "translate_adaptive:MUSL:linear:30",
