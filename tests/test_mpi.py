@@ -374,6 +374,32 @@ def test_surface_loads_on_particles_no_coarser_than_the_cells_need_one_ghost_lay
     assert load_layers(mpm.Model(grid, [ball], cfg, loads=loads)) == 1
 
 
+@pytest.mark.parametrize("precision, ranks", [("float64", (3, 1, 1)), ("float32", (2, 2, 1)), ("float32", (1, 2, 3))])
+def test_the_device_lists_the_leavers_the_owner_assigns(precision, ranks):
+    import warp as wp
+    from warpmpm.migration import LeaverList
+
+    grid = mpm.Grid(cell_size=0.7, cells=(12, 12, 12), origin=(-1.3, 0.2, 0.0))
+    body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (6.0, 6.0, 6.0)), Hypoelastic(E=10.0, nu=0.3), density=1.0)
+    model = mpm.Model(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision=precision), device="cpu"))
+    P, rng = model.precision, np.random.default_rng(3)
+    # positions on and next to every cell face, outside the grid, far off, and not finite
+    faces = (model.origin + grid.cell_size * rng.integers(-3, 16, size=(4000, 3))).astype(P.numpy)
+    x = np.concatenate([faces, np.nextafter(faces, P.numpy(-np.inf)), rng.uniform(-12, 20, (4000, 3)),
+                        rng.uniform(-1e30, 1e30, (50, 3))]).astype(P.numpy)
+    for k, bad in enumerate((np.nan, np.inf, -np.inf)):
+        x[k::89, k] = bad
+    far = np.any(np.isfinite(x) & (np.abs(x) > 1e20), axis=1)  # beyond the owner's int64 cell index
+    for rank in range(int(np.prod(ranks))):
+        dom = Domain(model, int(np.prod(ranks)), rank, ranks)
+        out, dest = LeaverList(dom, P, wp.get_device("cpu")).find(wp.array(x, dtype=P.vec3, device="cpu"), len(x))
+        owner = dom.owner(x)
+        want = np.flatnonzero((owner >= 0) & (owner != rank) & ~far)
+        assert len(want) and np.array_equal(out[~far[out]], want), rank
+        assert np.array_equal(dest[~far[out]], owner[want]), rank
+        assert not np.any(dom.leaving(x[want]) == 0), rank
+
+
 def test_decomposition_is_validated():
     model = _model()
     with pytest.raises(ValueError, match="product must equal"):

@@ -18,6 +18,15 @@ neighbour a step (empty when nobody crosses); the plan's launches are rebuilt on
 rank's particle counts change. Leavers take their whole state: position, velocity, mass,
 volume, stress, internal variables, APIC's affine matrix, per-particle energies and load
 forces and offsets.
+
+On the device: a kernel over the rank's particles lists those whose block (the owner's
+arithmetic, bit for bit) is another rank's, and only their count crosses to the host, then
+their slots (sorted there, so that the order is the atomic appends' no longer); only the
+leavers' rows of each array are packed on the device and read back for the messages. The holes
+are filled on the device too: one body's leavers' slots below the new end take the last
+particles that stay, several bodies' kept particles are packed body after body (their slots
+sent to the device as index lists), and only the arrivals' rows are written from the host.
+:attr:`ParticleExchange.host_rows` counts the rows read back.
 """
 
 import functools
@@ -32,36 +41,50 @@ from . import stages as S
 from .halo import _HostArray
 from .stages.common import KERNEL_OPTIONS, finite_func
 
-__all__ = ["ParticleExchange", "select_own"]
+__all__ = ["LeaverList", "ParticleExchange", "select_own"]
 
 _TAG_MIGRATE = 73
 
 
 @functools.cache
-def _leavers_kernel(prec):
+def _leavers_kernel(prec, split: tuple[bool, bool, bool]):
     """The kernel listing this rank's particles that belong to another block, by
     :meth:`~warpmpm.decomposition.Domain.owner`'s arithmetic (``cuts``: the blocks' first cells
     per axis, axis a's from ``first[a]``; see :meth:`~warpmpm.decomposition.Domain.cell_rule`).
-    Each appends its slot and owner at ``count``; non-finite positions stay where they are."""
+    Each appends its slot and owner at ``count``; non-finite positions stay where they are.
+    A cell within [``lo``, ``hi``) (this block's cells, ±inf where no block lies beyond) along
+    each ``split`` axis is this rank's: the owner is computed for the others only."""
     scalar, vec3 = prec.scalar, prec.vec3
     finite = finite_func(prec)
+    sx, sy, sz = (bool(a) for a in split)
 
     @wp.kernel(**KERNEL_OPTIONS)
-    def find_leavers(x: wp.array(dtype=vec3), origin: vec3, inv_dx: scalar, cuts: wp.array(dtype=scalar),
-                     first: wp.vec3i, ranks: wp.vec3i, rank: int, count: wp.array(dtype=wp.int32),
-                     rows: wp.array(dtype=wp.int32), dest: wp.array(dtype=wp.int32)):
+    def find_leavers(x: wp.array(dtype=vec3), origin: vec3, inv_dx: scalar, lo: vec3, hi: vec3,
+                     cuts: wp.array(dtype=scalar), first: wp.vec3i, ranks: wp.vec3i, rank: int,
+                     count: wp.array(dtype=wp.int32), rows: wp.array(dtype=wp.int32), dest: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        p = x[i]
+        xg = (x[i] - origin) * inv_dx
+        c = vec3(xg[0], xg[1], xg[2])
+        inside = bool(True)
+        if wp.static(sx):
+            c[0] = wp.floor(xg[0])
+            inside = inside and c[0] >= lo[0] and c[0] < hi[0]
+        if wp.static(sy):
+            c[1] = wp.floor(xg[1])
+            inside = inside and c[1] >= lo[1] and c[1] < hi[1]
+        if wp.static(sz):
+            c[2] = wp.floor(xg[2])
+            inside = inside and c[2] >= lo[2] and c[2] < hi[2]
+        if inside:
+            return
         owner = int(0)
         ok = bool(True)
         for a in range(3):
-            xg = (p[a] - origin[a]) * inv_dx
-            if not finite(xg):
+            if not finite(xg[a]):
                 ok = False
-            cell = wp.floor(xg)
             coord = int(0)
             for j in range(ranks[a] - 1):
-                if cuts[first[a] + j] <= cell:
+                if cuts[first[a] + j] <= c[a]:
                     coord += 1
             owner = owner * ranks[a] + coord
         if ok and owner != rank:
@@ -84,6 +107,45 @@ def _copy_rows_2d(src: wp.array2d(dtype=Any), src_rows: wp.array(dtype=wp.int32)
                   dst_rows: wp.array(dtype=wp.int32)):
     j, c = wp.tid()
     dst[dst_rows[j], c] = src[src_rows[j], c]
+
+
+class LeaverList:
+    """The particles of a rank (``domain``'s) that belong to another block, listed on ``device``
+    by a kernel (:func:`_leavers_kernel`) into device lists that grow as needed."""
+
+    def __init__(self, domain, precision, device):
+        origin, inv_dx, cuts = domain.cell_rule()
+        P, k, r = precision, domain.coords, domain.ranks
+        lo = [float(cuts[a][k[a] - 1]) if k[a] > 0 else -np.inf for a in range(3)]
+        hi = [float(cuts[a][k[a]]) if k[a] < r[a] - 1 else np.inf for a in range(3)]
+        self._inputs = [P.vec3(*origin.tolist()), P.scalar(inv_dx), P.vec3(*lo), P.vec3(*hi),
+                        wp.array(np.concatenate(cuts).astype(P.numpy), dtype=P.scalar, device=device),
+                        wp.vec3i(*np.cumsum([0] + [len(c) for c in cuts[:2]]).tolist()), wp.vec3i(*r), domain.rank]
+        self._kernel = _leavers_kernel(P, tuple(a > 1 for a in r))
+        self.device = device
+        self._count = wp.zeros(1, dtype=wp.int32, device=device)
+        self._rows = self._dest = wp.empty(0, dtype=wp.int32, device=device)
+        self.bytes = 0  # what the last find copied to the host
+
+    def find(self, x, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The leavers among the first ``n`` positions of ``x`` (a device array), ascending, and
+        their owners; only their count and then their slots come to the host."""
+        self.bytes = 0
+        if n == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if len(self._rows) < n:
+            self._rows, self._dest = (wp.empty(n, dtype=wp.int32, device=self.device) for _ in range(2))
+        self._count.zero_()
+        wp.launch(self._kernel, dim=n, inputs=[x, *self._inputs, self._count, self._rows, self._dest],
+                  device=self.device)
+        k = int(self._count.numpy()[0])
+        self.bytes = 4
+        if k == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        rows, dest = self._rows[:k].numpy().astype(np.int64), self._dest[:k].numpy().astype(np.int64)
+        self.bytes += 8 * k
+        order = np.argsort(rows)  # slots are unique: the atomic appends' order is lost
+        return rows[order], dest[order]
 
 
 def _has_internal(q) -> bool:
@@ -132,12 +194,7 @@ class ParticleExchange:
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
-        origin, inv_dx, cuts = domain.cell_rule()
-        P, dev = state.model.precision, st.device
-        self._rule = (P.vec3(*origin.tolist()), P.scalar(inv_dx),
-                      wp.array(np.concatenate(cuts).astype(P.numpy), dtype=P.scalar, device=dev),
-                      wp.vec3i(*np.cumsum([0] + [len(c) for c in cuts[:2]]).tolist()), wp.vec3i(*domain.ranks))
-        self._find = _leavers_kernel(P)
+        self._leavers = LeaverList(domain, state.model.precision, st.device)
         self._buffers(st.n)
         if state.gid is not None:  # the state holds this rank's particles already (select_own)
             self.gid = state.gid.copy()
@@ -187,13 +244,8 @@ class ParticleExchange:
         state.bundles = state._bundles()
 
     def _buffers(self, capacity: int) -> None:
-        """The device lists of leavers' slots and owners, their count, and the slots 0, 1, …
-        (the rows of compact buffers), for up to ``capacity`` particles."""
-        dev = self.state.particles.device
-        self._count = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._rows = wp.empty(capacity, dtype=wp.int32, device=dev)
-        self._dest = wp.empty(capacity, dtype=wp.int32, device=dev)
-        self._iota = wp.array(np.arange(capacity, dtype=np.int32), dtype=wp.int32, device=dev)
+        """The slots 0, 1, … on the device (the rows of packed buffers), for ``capacity`` particles."""
+        self._iota = wp.array(np.arange(capacity, dtype=np.int32), dtype=wp.int32, device=self.state.particles.device)
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
@@ -319,33 +371,14 @@ class ParticleExchange:
 
     # -- migration ------------------------------------------------------------------------------
 
-    def _leavers(self) -> tuple[np.ndarray, np.ndarray]:
-        """This rank's particles whose block is another rank's, ascending, and their owners,
-        found on the device; only their count and then their slots come to the host."""
-        st = self.state.particles
-        if st.n == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        origin, inv_dx, cuts, first, ranks = self._rule
-        self._count.zero_()
-        wp.launch(self._find, dim=st.n, device=st.device,
-                  inputs=[st.positions, origin, inv_dx, cuts, first, ranks, self.domain.rank, self._count,
-                          self._rows, self._dest])
-        k = int(self._count.numpy()[0])
-        self.host_bytes += 4
-        if k == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        rows, dest = self._rows[:k].numpy().astype(np.int64), self._dest[:k].numpy().astype(np.int64)
-        self.host_bytes += 8 * k
-        order = np.argsort(rows)  # slots are unique: the atomic appends' order is lost
-        return rows[order], dest[order]
-
     def migrate(self) -> bool:
         """Send the particles that left this rank's block to their owners and take in those
         that arrived. Returns whether this rank's particle counts or order changed (then
         the plan's launches must be rebuilt)."""
         t0 = time.perf_counter()
         dom, st = self.domain, self.state.particles
-        out, dest = self._leavers()
+        out, dest = self._leavers.find(st.positions, st.n)
+        self.host_bytes += self._leavers.bytes
         stray = ~np.isin(dest, dom.neighbours)
         if np.any(stray):
             self.strays += int(stray.sum())
