@@ -136,3 +136,36 @@ def test_scatters_compile_for_cuda(module_dir):
         except Exception as e:
             failures.append(f"{kernel.key} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
     assert not failures, "\n\n".join(failures)
+
+
+def test_migration_kernels_compile_for_cuda(module_dir):
+    """The leavers' list (each precision, split along one axis and two) and the row copies of
+    every kind of particle array a decomposed run migrates (a decomposed run needs MPI, so they
+    are launched here directly)."""
+    from warpmpm.decomposition import Domain
+    from warpmpm.migration import LeaverList, ParticleExchange
+    from warpmpm.precision import get_precision
+
+    cpu = wp.get_device("cpu")
+    grid = mpm.Grid(cell_size=1.0, cells=(8, 8, 8))
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (7.0, 7.0, 7.0)), materials.Hypoelastic(E=10.0, nu=0.3), density=1.0)
+    with recording_launches() as launched:
+        for prec, ranks in (("float32", (2, 1, 1)), ("float64", (2, 2, 1))):
+            model = mpm.Model(grid, [body], solver_config(precision=prec, device="cpu"))
+            P = get_precision(prec)
+            x = wp.array(model.samples[0]["x"].astype(P.numpy), dtype=P.vec3, device=cpu)
+            out, _ = LeaverList(Domain(model, int(np.prod(ranks)), 0, ranks), P, cpu).find(x, len(x))
+            assert len(out) > 0
+            rows = wp.array(np.arange(4, dtype=np.int32), device=cpu)
+            for dtype, shape in ((P.vec3, 4), (P.mat33, 4), (P.scalar, 4), (wp.float64, 4), (P.scalar, (4, 3))):
+                a, b = wp.zeros(shape, dtype=dtype, device=cpu), wp.zeros(shape, dtype=dtype, device=cpu)
+                ParticleExchange._copy(a, rows, b, rows)
+    modules = {id(k.module): k.module for k, _ in launched}
+    assert len(modules) >= 4
+    failures = []
+    for module in modules.values():
+        try:
+            compile_for_cuda(module, None, ARCH, module_dir, use_ptx=True)
+        except Exception as e:
+            failures.append(f"{module.name}: {type(e).__name__}: {str(e)[-2000:]}")
+    assert not failures, "\n\n".join(failures)
