@@ -139,11 +139,11 @@ def test_scatters_compile_for_cuda(module_dir):
 
 
 def test_migration_kernels_compile_for_cuda(module_dir):
-    """The leavers' list (each precision, split along one axis and two) and the row copies of
-    every kind of particle array a decomposed run migrates (a decomposed run needs MPI, so they
-    are launched here directly)."""
+    """The leavers' list of a decomposed run, each precision, split along one axis and along
+    two (a decomposed run needs MPI, so it is launched here directly; the rows move by
+    ``wp.copy``, which compiles nothing)."""
     from warpmpm.decomposition import Domain
-    from warpmpm.migration import LeaverList, ParticleExchange
+    from warpmpm.migration import LeaverList
     from warpmpm.precision import get_precision
 
     cpu = wp.get_device("cpu")
@@ -156,12 +156,8 @@ def test_migration_kernels_compile_for_cuda(module_dir):
             x = wp.array(model.samples[0]["x"].astype(P.numpy), dtype=P.vec3, device=cpu)
             out, _ = LeaverList(Domain(model, int(np.prod(ranks)), 0, ranks), P, cpu).find(x, len(x))
             assert len(out) > 0
-            rows = wp.array(np.arange(4, dtype=np.int32), device=cpu)
-            for dtype, shape in ((P.vec3, 4), (P.mat33, 4), (P.scalar, 4), (wp.float64, 4), (P.scalar, (4, 3))):
-                a, b = wp.zeros(shape, dtype=dtype, device=cpu), wp.zeros(shape, dtype=dtype, device=cpu)
-                ParticleExchange._copy(a, rows, b, rows)
     modules = {id(k.module): k.module for k, _ in launched}
-    assert len(modules) >= 4
+    assert len(modules) == 2
     failures = []
     for module in modules.values():
         try:

@@ -31,7 +31,6 @@ sent to the device as index lists), and only the arrivals' rows are written from
 
 import functools
 import time
-from typing import Any
 
 import numpy as np
 import warp as wp
@@ -93,20 +92,6 @@ def _leavers_kernel(prec, split: tuple[bool, bool, bool]):
             dest[slot] = owner
 
     return find_leavers
-
-
-@wp.kernel(**KERNEL_OPTIONS)
-def _copy_rows(src: wp.array(dtype=Any), src_rows: wp.array(dtype=wp.int32), dst: wp.array(dtype=Any),
-               dst_rows: wp.array(dtype=wp.int32)):
-    j = wp.tid()
-    dst[dst_rows[j]] = src[src_rows[j]]
-
-
-@wp.kernel(**KERNEL_OPTIONS)
-def _copy_rows_2d(src: wp.array2d(dtype=Any), src_rows: wp.array(dtype=wp.int32), dst: wp.array2d(dtype=Any),
-                  dst_rows: wp.array(dtype=wp.int32)):
-    j, c = wp.tid()
-    dst[dst_rows[j], c] = src[src_rows[j], c]
 
 
 class LeaverList:
@@ -195,7 +180,6 @@ class ParticleExchange:
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
         self._leavers = LeaverList(domain, state.model.precision, st.device)
-        self._buffers(st.n)
         if state.gid is not None:  # the state holds this rank's particles already (select_own)
             self.gid = state.gid.copy()
         else:  # a state of the whole scene: keep this rank's
@@ -240,12 +224,7 @@ class ParticleExchange:
             self.energy_halves = [wp.array(ptr=state.energy_p.ptr + h * capacity * 8, dtype=wp.float64,
                                            shape=(capacity,), device=state.energy_p.device) for h in range(halves)]
         self.capacity = capacity
-        self._buffers(capacity)
         state.bundles = state._bundles()
-
-    def _buffers(self, capacity: int) -> None:
-        """The slots 0, 1, … on the device (the rows of packed buffers), for ``capacity`` particles."""
-        self._iota = wp.array(np.arange(capacity, dtype=np.int32), dtype=wp.int32, device=self.state.particles.device)
 
     def _keep_own(self):
         """From the whole scene in its single-process layout, keep this rank's particles."""
@@ -286,21 +265,16 @@ class ParticleExchange:
         return wp.array(rows, dtype=wp.int32, device=self.state.particles.device)
 
     @staticmethod
-    def _copy(src, src_rows, dst, dst_rows) -> None:
-        """``dst[dst_rows[j]] = src[src_rows[j]]`` for every j, whole rows (1D or 2D arrays)."""
-        m = len(src_rows)
-        if m == 0:
-            return
-        if src.ndim == 1:
-            wp.launch(_copy_rows, dim=m, inputs=[src, src_rows, dst, dst_rows], device=dst.device)
-        elif src.shape[1] > 0:
-            wp.launch(_copy_rows_2d, dim=(m, src.shape[1]), inputs=[src, src_rows, dst, dst_rows], device=dst.device)
+    def _at(arr, rows_d):
+        """The rows ``rows_d`` (a device array of slots) of ``arr`` as an indexed view, for
+        ``wp.copy`` to gather from or scatter into on the device."""
+        return wp.indexedarray(arr, [rows_d] + [None] * (arr.ndim - 1))
 
     def _take(self, arr, rows_d) -> wp.array:
-        """The rows ``rows_d`` (a device array of slots) of ``arr``, packed in a new device array."""
-        m = len(rows_d)
-        buf = wp.empty((m,) + tuple(arr.shape[1:]), dtype=arr.dtype, device=arr.device)
-        self._copy(arr, rows_d, buf, self._iota[:m])
+        """The rows ``rows_d`` of ``arr``, packed in a new device array."""
+        buf = wp.empty((len(rows_d),) + tuple(arr.shape[1:]), dtype=arr.dtype, device=arr.device)
+        if len(rows_d):
+            wp.copy(buf, self._at(arr, rows_d))
         return buf
 
     def _read(self, arr, rows_d) -> np.ndarray:
@@ -314,16 +288,16 @@ class ParticleExchange:
         before any is written, so the two may overlap), then ``incoming[name]`` (host rows)
         written at ``rows``."""
         if len(src):
-            src_d, dst_d, moved = self._upload(src), self._upload(dst), self._iota[:len(src)]
+            src_d, dst_d = self._upload(src), self._upload(dst)
         if len(rows):
             rows_d = self._upload(rows)
         for name, arr in arrays:
             if len(src):
-                self._copy(self._take(arr, src_d), moved, arr, dst_d)
+                wp.copy(self._at(arr, dst_d), self._take(arr, src_d))
             if len(rows):
                 data = np.ascontiguousarray(incoming[name])
                 self.host_bytes += data.nbytes
-                self._copy(wp.array(data, dtype=arr.dtype, device=arr.device), self._iota[:len(rows)], arr, rows_d)
+                wp.copy(self._at(arr, rows_d), wp.array(data, dtype=arr.dtype, device=arr.device))
 
     def _place(self, moves, kept, arrivals) -> None:
         """The new layout on the device, body after body: ``kept[b]`` particles of body b, those
