@@ -21,8 +21,9 @@ forces and offsets.
 
 On the device: a kernel over the rank's particles lists those whose block (the owner's
 arithmetic, bit for bit) is another rank's, and only their count crosses to the host, then
-their slots (sorted there, so that the order is the atomic appends' no longer); only the
-leavers' rows of each array are packed on the device and read back for the messages. The holes
+their slots (sorted there: the order of the kernel's atomic appends varies on CUDA); only the
+leavers' rows of each array are packed on the device (``wp.copy`` of indexed views) and read
+back for the messages. The holes
 are filled on the device too: one body's leavers' slots below the new end take the last
 particles that stay, several bodies' kept particles are packed body after body (their slots
 sent to the device as index lists), and only the arrivals' rows are written from the host.
