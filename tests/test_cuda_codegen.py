@@ -157,3 +157,32 @@ def test_scatters_compile_for_cuda(module_dir):
         except Exception as e:
             failures.append(f"{kernel.key} (block_dim {bd}): {type(e).__name__}: {str(e)[-2000:]}")
     assert not failures, "\n\n".join(failures)
+
+
+def test_migration_kernels_compile_for_cuda(module_dir):
+    """The leavers' list of a decomposed run, each precision, split along one axis and along
+    two (a decomposed run needs MPI, so it is launched here directly; the rows move by
+    ``wp.copy``, which compiles nothing)."""
+    from warpmpm.decomposition import Domain
+    from warpmpm.migration import LeaverList
+    from warpmpm.precision import get_precision
+
+    cpu = wp.get_device("cpu")
+    grid = mpm.Grid(cell_size=1.0, cells=(8, 8, 8))
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (7.0, 7.0, 7.0)), materials.Hypoelastic(E=10.0, nu=0.3), density=1.0)
+    with recording_launches() as launched:
+        for prec, ranks in (("float32", (2, 1, 1)), ("float64", (2, 2, 1))):
+            model = mpm.Model(grid, [body], solver_config(precision=prec, device="cpu"))
+            P = get_precision(prec)
+            x = wp.array(model.samples[0]["x"].astype(P.numpy), dtype=P.vec3, device=cpu)
+            out, _ = LeaverList(Domain(model, int(np.prod(ranks)), 0, ranks), P, cpu).find(x, len(x))
+            assert len(out) > 0
+    modules = {id(k.module): k.module for k, _ in launched}
+    assert len(modules) == 2
+    failures = []
+    for module in modules.values():
+        try:
+            compile_for_cuda(module, None, ARCH, module_dir, use_ptx=True)
+        except Exception as e:
+            failures.append(f"{module.name}: {type(e).__name__}: {str(e)[-2000:]}")
+    assert not failures, "\n\n".join(failures)

@@ -18,21 +18,120 @@ neighbour a step (empty when nobody crosses); the plan's launches are rebuilt on
 rank's particle counts change. Leavers take their whole state: position, velocity, mass,
 volume, stress, internal variables, APIC's affine matrix, per-particle energies and load
 forces and offsets.
+
+On the device: a kernel over the rank's particles lists those whose block (the owner's
+arithmetic, bit for bit) is another rank's, and only their count crosses to the host, then
+their slots (sorted there: the order of the kernel's atomic appends varies on CUDA); only the
+leavers' rows of each array are packed on the device (``wp.copy`` of indexed views) and read
+back for the messages. The holes
+are filled on the device too: one body's leavers' slots below the new end take the last
+particles that stay, several bodies' kept particles are packed body after body (their slots
+sent to the device as index lists), and only the arrivals' rows are written from the host.
+:attr:`ParticleExchange.host_rows` counts the rows read back.
 """
 
-from __future__ import annotations
-
+import functools
 import time
 
 import numpy as np
+import warp as wp
 
 from . import energy as E
 from . import stages as S
 from .halo import _HostArray
+from .stages.common import KERNEL_OPTIONS, finite_func
 
-__all__ = ["ParticleExchange", "select_own"]
+__all__ = ["LeaverList", "ParticleExchange", "select_own"]
 
 _TAG_MIGRATE = 73
+
+
+@functools.cache
+def _leavers_kernel(prec, split: tuple[bool, bool, bool]):
+    """The kernel listing this rank's particles that belong to another block, by
+    :meth:`~warpmpm.decomposition.Domain.owner`'s arithmetic (``cuts``: the blocks' first cells
+    per axis, axis a's from ``first[a]``; see :meth:`~warpmpm.decomposition.Domain.cell_rule`).
+    Each appends its slot and owner at ``count``; non-finite positions stay where they are.
+    A cell within [``lo``, ``hi``) (this block's cells, ±inf where no block lies beyond) along
+    each ``split`` axis is this rank's: the owner is computed for the others only."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    finite = finite_func(prec)
+    sx, sy, sz = (bool(a) for a in split)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def find_leavers(x: wp.array(dtype=vec3), origin: vec3, inv_dx: scalar, lo: vec3, hi: vec3,
+                     cuts: wp.array(dtype=scalar), first: wp.vec3i, ranks: wp.vec3i, rank: int,
+                     count: wp.array(dtype=wp.int32), rows: wp.array(dtype=wp.int32), dest: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        xg = (x[i] - origin) * inv_dx
+        c = vec3(xg[0], xg[1], xg[2])
+        inside = bool(True)
+        if wp.static(sx):
+            c[0] = wp.floor(xg[0])
+            inside = inside and c[0] >= lo[0] and c[0] < hi[0]
+        if wp.static(sy):
+            c[1] = wp.floor(xg[1])
+            inside = inside and c[1] >= lo[1] and c[1] < hi[1]
+        if wp.static(sz):
+            c[2] = wp.floor(xg[2])
+            inside = inside and c[2] >= lo[2] and c[2] < hi[2]
+        if inside:
+            return
+        owner = int(0)
+        ok = bool(True)
+        for a in range(3):
+            if not finite(xg[a]):
+                ok = False
+            coord = int(0)
+            for j in range(ranks[a] - 1):
+                if cuts[first[a] + j] <= c[a]:
+                    coord += 1
+            owner = owner * ranks[a] + coord
+        if ok and owner != rank:
+            slot = wp.atomic_add(count, 0, 1)
+            rows[slot] = i
+            dest[slot] = owner
+
+    return find_leavers
+
+
+class LeaverList:
+    """The particles of a rank (``domain``'s) that belong to another block, listed on ``device``
+    by a kernel (:func:`_leavers_kernel`) into device lists that grow as needed."""
+
+    def __init__(self, domain, precision, device):
+        origin, inv_dx, cuts = domain.cell_rule()
+        P, k, r = precision, domain.coords, domain.ranks
+        lo = [float(cuts[a][k[a] - 1]) if k[a] > 0 else -np.inf for a in range(3)]
+        hi = [float(cuts[a][k[a]]) if k[a] < r[a] - 1 else np.inf for a in range(3)]
+        self._inputs = [P.vec3(*origin.tolist()), P.scalar(inv_dx), P.vec3(*lo), P.vec3(*hi),
+                        wp.array(np.concatenate(cuts).astype(P.numpy), dtype=P.scalar, device=device),
+                        wp.vec3i(*np.cumsum([0] + [len(c) for c in cuts[:2]]).tolist()), wp.vec3i(*r), domain.rank]
+        self._kernel = _leavers_kernel(P, tuple(a > 1 for a in r))
+        self.device = device
+        self._count = wp.zeros(1, dtype=wp.int32, device=device)
+        self._rows = self._dest = wp.empty(0, dtype=wp.int32, device=device)
+        self.bytes = 0  # what the last find copied to the host
+
+    def find(self, x, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The leavers among the first ``n`` positions of ``x`` (a device array), ascending, and
+        their owners; only their count and then their slots come to the host."""
+        self.bytes = 0
+        if n == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if len(self._rows) < n:
+            self._rows, self._dest = (wp.empty(n, dtype=wp.int32, device=self.device) for _ in range(2))
+        self._count.zero_()
+        wp.launch(self._kernel, dim=n, inputs=[x, *self._inputs, self._count, self._rows, self._dest],
+                  device=self.device)
+        k = int(self._count.numpy()[0])
+        self.bytes = 4
+        if k == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        rows, dest = self._rows[:k].numpy().astype(np.int64), self._dest[:k].numpy().astype(np.int64)
+        self.bytes += 8 * k
+        order = np.argsort(rows)  # slots are unique: the atomic appends' order is lost
+        return rows[order], dest[order]
 
 
 def _has_internal(q) -> bool:
@@ -59,6 +158,11 @@ class ParticleExchange:
         migrated: particles this rank has sent so far; ``strays`` particles that moved
             beyond a neighbouring block in one step (a run gone unstable; the status check
             stops the run); ``seconds`` host time spent migrating (s).
+        host_rows: particles' rows migration has read from the device to the host so far
+            (the leavers' own); ``device_rows`` those it wrote from the host (the arrivals');
+            ``host_bytes`` every byte it copied between host and device either way (rows,
+            slot lists, the leavers' count). On the CPU the "copies" are between arrays in
+            the same memory, counted alike.
     """
 
     def __init__(self, domain, comm, state):
@@ -72,9 +176,11 @@ class ParticleExchange:
         self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
+        self.host_rows = self.device_rows = self.host_bytes = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
+        self._leavers = LeaverList(domain, state.model.precision, st.device)
         if state.gid is not None:  # the state holds this rank's particles already (select_own)
             self.gid = state.gid.copy()
         else:  # a state of the whole scene: keep this rank's
@@ -151,43 +257,92 @@ class ParticleExchange:
         """Per body, its internal variables' device array, or None for a body without any."""
         return [q if _has_internal(q) else None for q in self.state.particles.internal]
 
+    # -- rows on the device ---------------------------------------------------------------------
+
+    def _upload(self, rows) -> wp.array:
+        """Slots (int32) as a device array."""
+        rows = np.ascontiguousarray(rows, dtype=np.int32)
+        self.host_bytes += rows.nbytes
+        return wp.array(rows, dtype=wp.int32, device=self.state.particles.device)
+
+    @staticmethod
+    def _at(arr, rows_d):
+        """The rows ``rows_d`` (a device array of slots) of ``arr`` as an indexed view, for
+        ``wp.copy`` to gather from or scatter into on the device."""
+        return wp.indexedarray(arr, [rows_d] + [None] * (arr.ndim - 1))
+
+    def _take(self, arr, rows_d) -> wp.array:
+        """The rows ``rows_d`` of ``arr``, packed in a new device array."""
+        buf = wp.empty((len(rows_d),) + tuple(arr.shape[1:]), dtype=arr.dtype, device=arr.device)
+        if len(rows_d):
+            wp.copy(buf, self._at(arr, rows_d))
+        return buf
+
+    def _read(self, arr, rows_d) -> np.ndarray:
+        """The rows ``rows_d`` of ``arr`` on the host: packed on the device, then only they copied."""
+        data = self._take(arr, rows_d).numpy()
+        self.host_bytes += data.nbytes
+        return data
+
+    def _arrange(self, arrays, src, dst, rows, incoming) -> None:
+        """In each (name, array) of ``arrays``: the rows ``src`` moved to ``dst`` (every one read
+        before any is written, so the two may overlap), then ``incoming[name]`` (host rows)
+        written at ``rows``."""
+        if len(src):
+            src_d, dst_d = self._upload(src), self._upload(dst)
+        if len(rows):
+            rows_d = self._upload(rows)
+        for name, arr in arrays:
+            if len(src):
+                wp.copy(self._at(arr, dst_d), self._take(arr, src_d))
+            if len(rows):
+                data = np.ascontiguousarray(incoming[name])
+                self.host_bytes += data.nbytes
+                wp.copy(self._at(arr, rows_d), wp.array(data, dtype=arr.dtype, device=arr.device))
+
+    def _place(self, moves, kept, arrivals) -> None:
+        """The new layout on the device, body after body: ``kept[b]`` particles of body b, those
+        that change slots moved from ``src`` to ``dst`` (``moves[b]``: (src, dst), slots of
+        the whole arrays; pairs that stay put are skipped), then its arrivals (``arrivals[b]``:
+        a dict of host arrays, or None) after them. Sets the counts and ranges."""
+        st = self.state.particles
+        old = list(st.ranges)
+        counts = [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        come = [b for b, a in enumerate(arrivals) if a is not None and len(a["gid"])]
+
+        def changed(pairs, src_shift, dst_shift):
+            src = np.concatenate([np.asarray(p[0], dtype=np.int64) for p in pairs]) - src_shift
+            dst = np.concatenate([np.asarray(p[1], dtype=np.int64) for p in pairs]) - dst_shift
+            return src[src != dst], dst[src != dst]
+
+        rows = [np.arange(starts[b] + kept[b], starts[b] + counts[b]) for b in come]
+        incoming = {name: np.concatenate([arrivals[b][name] for b in come]) for name, _ in self._fields()} \
+            if come else {}
+        self._arrange(self._fields(), *changed(moves, 0, 0), np.concatenate(rows) if rows else rows, incoming)
+        for b, q in enumerate(self._internals()):
+            if q is not None:
+                here = np.arange(kept[b], counts[b]) if b in come else []
+                self._arrange([("internal", q)], *changed([moves[b]], old[b][0], starts[b]), here,
+                              {"internal": arrivals[b]["internal"]} if b in come else {})
+        self.device_rows += sum(counts) - sum(kept)
+        st.n = int(sum(counts))
+        st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
+
     def _rebuild(self, keep, arrivals):
         """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
         of arrays) at the front of the arrays, body after body."""
-        st = self.state.particles
-        ranges = list(st.ranges)
-        counts = [len(k) + (0 if arrivals is None else len(arrivals[b]["gid"])) for b, k in enumerate(keep)]
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
-        for name, arr in self._fields():
-            h = self._host(arr)
-            data = h.get()
-            parts = []
-            for b, k in enumerate(keep):
-                parts.append(data[k])
-                if arrivals is not None:
-                    parts.append(arrivals[b][name])
-            new = np.concatenate(parts)
-            data[:len(new)] = new
-            h.put(data)
-        for b, q in enumerate(self._internals()):
-            if q is None:
-                continue
-            h = self._host(q)
-            data = h.get()
-            parts = [data[keep[b] - ranges[b][0]]]
-            if arrivals is not None:
-                parts.append(arrivals[b]["internal"])
-            new = np.concatenate(parts)
-            data[:len(new)] = new
-            h.put(data)
+        arrivals = [None] * len(keep) if arrivals is None else arrivals
+        kept = [len(k) for k in keep]
+        starts = np.cumsum([0] + [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)])
+        self._place([(np.asarray(k, dtype=np.int64), np.arange(s, s + len(k))) for k, s in zip(keep, starts)],
+                    kept, arrivals)
         gids = []
-        for b, k in enumerate(keep):
+        for k, a in zip(keep, arrivals):
             gids.append(self.gid[k])
-            if arrivals is not None:
-                gids.append(arrivals[b]["gid"])
+            if a is not None:
+                gids.append(a["gid"])
         self.gid = np.concatenate(gids)
-        st.n = int(sum(counts))
-        st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
 
     # -- migration ------------------------------------------------------------------------------
 
@@ -197,32 +352,31 @@ class ParticleExchange:
         the plan's launches must be rebuilt)."""
         t0 = time.perf_counter()
         dom, st = self.domain, self.state.particles
-        n = st.n
-        x = self._host(st.positions).get()[:n]
-        out = np.flatnonzero(dom.leaving(x))  # one pass over all; the rest over the leavers only
-        dest = dom.owner(x[out])
-        dest[dest < 0] = dom.rank  # non-finite: left where it is, for the status check to name
-        stray = (dest != dom.rank) & ~np.isin(dest, dom.neighbours)
+        out, dest = self._leavers.find(st.positions, st.n)
+        self.host_bytes += self._leavers.bytes
+        stray = ~np.isin(dest, dom.neighbours)
         if np.any(stray):
             self.strays += int(stray.sum())
-            dest[stray] = dom.rank
-        moving = dest != dom.rank
-        out, dest = out[moving], dest[moving]
+        out, dest = out[~stray], dest[~stray]
         outgoing = {s: None for s in dom.neighbours}
         if len(out):
-            data = {name: self._host(arr).get() for name, arr in self._fields()}
-            qdata = [None if q is None else self._host(q).get() for q in self._internals()]
+            out_d = self._upload(out)
+            data = {name: self._read(arr, out_d) for name, arr in self._fields()}
+            bounds = [np.searchsorted(out, (start, start + count)) for start, count in st.ranges]
+            qdata = [None if q is None else self._read(q, self._upload(out[lo:hi] - start))
+                     for q, (lo, hi), (start, _) in zip(self._internals(), bounds, st.ranges)]
+            self.host_rows += len(out)
             for s in dom.neighbours:
-                sel = out[dest == s]
-                if not len(sel):
+                to_s = dest == s
+                if not np.any(to_s):
                     continue
                 msg = []
-                for b, (start, count) in enumerate(st.ranges):
-                    idx = sel[(sel >= start) & (sel < start + count)]
-                    part = {name: d[idx].copy() for name, d in data.items()}
-                    part["gid"] = self.gid[idx]
+                for b, (lo, hi) in enumerate(bounds):
+                    pick = np.flatnonzero(to_s[lo:hi]) + lo
+                    part = {name: d[pick] for name, d in data.items()}
+                    part["gid"] = self.gid[out[pick]]
                     if qdata[b] is not None:
-                        part["internal"] = qdata[b][idx - start].copy()
+                        part["internal"] = qdata[b][pick - lo]
                     msg.append(part)
                 outgoing[s] = msg
         requests = [self.comm.isend(outgoing[s], dest=s, tag=_TAG_MIGRATE) for s in dom.neighbours]
@@ -233,54 +387,35 @@ class ParticleExchange:
             self.seconds += time.perf_counter() - t0
             return False
         self.migrated += len(out)
-        leave = np.zeros(n, dtype=bool)
-        leave[out] = True
-        data = {name: self._host(arr).get() for name, arr in self._fields()}
-        qdata = [None if q is None else self._host(q).get() for q in self._internals()]
         arrivals = []
         for b in range(len(st.ranges)):
             parts = [m[b] for m in arrived]
-            a = {name: np.concatenate([p[name] for p in parts]) if parts else data[name][:0]
-                 for name in data}
-            a["gid"] = np.concatenate([p["gid"] for p in parts]) if parts else self.gid[:0]
-            if qdata[b] is not None:
-                a["internal"] = np.concatenate([p["internal"] for p in parts]) if parts else qdata[b][:0]
-            arrivals.append(a)
-        n_new = n - len(out) + sum(len(a["gid"]) for a in arrivals)
+            arrivals.append({key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts
+                            else {"gid": self.gid[:0]})
+        n_new = st.n - len(out) + sum(len(a["gid"]) for a in arrivals)
         if n_new > self.capacity:
             self._reallocate(self._capacity_for(n_new))
         if len(st.ranges) == 1:
-            self._swap_fill(leave, out, arrivals[0])
+            self._swap_fill(out, arrivals[0])
         else:
-            self._rebuild([np.flatnonzero(~leave[start:start + count]) + start for start, count in st.ranges],
-                          arrivals)
+            self._rebuild([np.setdiff1d(np.arange(start, start + count), out, assume_unique=True)
+                           for start, count in st.ranges], arrivals)
         self.seconds += time.perf_counter() - t0
         return True
 
-    def _swap_fill(self, leave, out, arrivals):
-        """One body: the leavers' slots below the new end filled by the last particles that
-        stay, then the arrivals appended; moves only as many particles as cross."""
-        st = self.state.particles
-        n = st.n
+    def _swap_fill(self, out, arrivals):
+        """One body: the leavers' slots (``out``, ascending) below the new end filled by the last
+        particles that stay, then the arrivals appended; moves only as many particles as cross."""
+        n = self.state.particles.n
         n_keep = n - len(out)
         holes = out[out < n_keep]
-        tail = np.arange(n_keep, n)
-        fillers = tail[~leave[n_keep:]]
-        n_new = n_keep + len(arrivals["gid"])
-        q = self._internals()[0]
-        for name, arr in self._fields() + ([("internal", q)] if q is not None else []):
-            h = self._host(arr)
-            data = h.get()
-            data[holes] = data[fillers]
-            data[n_keep:n_new] = arrivals[name]
-            h.put(data)
-        gid = np.empty(n_new, dtype=np.int64)
+        fillers = np.setdiff1d(np.arange(n_keep, n), out, assume_unique=True)
+        self._place([(fillers, holes)], [n_keep], [arrivals])
+        gid = np.empty(n_keep + len(arrivals["gid"]), dtype=np.int64)
         gid[:n_keep] = self.gid[:n_keep]
         gid[holes] = self.gid[fillers]
         gid[n_keep:] = arrivals["gid"]
         self.gid = gid
-        st.n = n_new
-        st.ranges = [(0, n_new)]
 
     # -- reads over all ranks -------------------------------------------------------------------
 
