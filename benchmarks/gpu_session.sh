@@ -10,6 +10,8 @@
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
 #     new:          this tree's rows, the fused step's rows (fuse_steps) and the deterministic mode's,
 #                   no tests (~6 min)
+#     short:        when little device time is left: this tree's three rows, the fused step and the
+#                   deterministic mode at float32 with the ledger off, and the deterministic restart test (~5 min)
 #     extra:        the contact rows and the material rows (~4 min)
 #     musl:         MUSL rows with the defaults and with the fused step (float32, ledger off and on;
 #                   labels musl, muslfused), no tests (~4 min)
@@ -90,6 +92,14 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       done ;;
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
     new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
+    short) echo "== this tree"; rows "$here" new1
+      for v in "fused-steps fused" "deterministic determ"; do
+        set -- $v
+        timeout 100 python3 benchmarks/throughput.py --device cuda:0 --sizes 23 --variants "$1" --precision float32 \
+            --energy off --json "$OUT/$2-float32-off.json" 2>&1 | tail -2 || echo "!! $1 failed (exit $?)"
+      done
+      timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_deterministic.py tests/test_fused_step.py -k cuda 2>&1 \
+        | tail -4 || echo "!! the deterministic and fused-step CUDA tests failed (exit $?)" ;;
     musl) echo "== MUSL, unfused and fused step"; musl ;;
     sve) echo "== speed against error on CUDA"
       for scene in bar cantilever; do for prec in float32 float64; do
