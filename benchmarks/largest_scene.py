@@ -147,7 +147,7 @@ def main(argv=None):
     sim = _simulation(sc)
     setup = time.perf_counter() - t0
     n = sim.n_particles
-    steps = int(math.ceil(a.periods * sc[3] / sim.dt))
+    steps = max(int(math.ceil(a.periods * sc[3] / sim.dt)), 4)  # two to warm up, at least two timed
     sim.run(2)  # compile, load, capture
     wp.synchronize_device(sim.device)
     t0 = time.perf_counter()

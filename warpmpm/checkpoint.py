@@ -181,8 +181,9 @@ def _check_values(path: str, state: dict) -> None:
             raise _bad(path, f"its entry {key!r} has dtype {value.dtype}, not floating point")
         bad = ~np.isfinite(value)
         if np.any(bad):
-            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values (no run writes them: the "
-                             f"file was damaged or altered); resume from an earlier checkpoint or run the scene again")
+            raise _bad(path, f"its entry {key!r} holds {int(bad.sum())} NaN or Inf values (a finished step writes "
+                             f"none: the state was saved after a failure, or the file was damaged or altered); resume "
+                             f"from an earlier checkpoint or run the scene again")
     if "contact_flag" in state:
         flag = state["contact_flag"]
         if flag.dtype.kind not in "iu" or np.any((flag != 0) & (flag != 1)):

@@ -9,7 +9,7 @@ owns the particles whose cell lies in its block and the nodes of the padded grid
 so that the owned node ranges partition the padded grid. Its *box* is the owned nodes widened
 by ``halo`` = stencil − 1 nodes on every side (1 for the linear hat, 2 for the 3-node stencils of
 uGIMP and the quadratic B-spline), and with surface loads, which act off the particles, the layers
-their offsets need (:func:`load_layers`; one for particles no coarser than the cells): every node
+their offsets need (:func:`load_layers`; one for offsets below a cell, as a face load's half spacing): every node
 a particle of the block, or a surface load's point of action, reaches at the start of a step
 lies in the box. A
 rank allocates its grid arrays for its box only (:class:`~warpmpm.state.State`).
@@ -298,8 +298,10 @@ def load_layers(model) -> int:
     stencil stays in a box of stencil − 1 + e layers when D ≤ e + b (below, the base starts at
     node L − b − D, which the same e covers with room). Hence e = ⌊D − b⌋ + 1 (a little slack
     for rounding), and at least 1. A face load's offset is half a particle spacing, an explicit
-    point or a curved surface's at most one spacing: with ppc ≥ 1 (spacing ≤ Δx) e = 1. Only
-    coarser particles (``Points`` with volumes above Δx³) need more. A follower load's point of
+    point or a curved surface's at most one spacing: e = 1 for the three-node stencils (b = ½)
+    with ppc ≥ 1 and for the hat with ppc ≥ 2; the hat's offsets of a whole cell (ppc = 1, from
+    about 0.99 Δx with the slack) and coarser particles (``Points`` with volumes above Δx³) take
+    more. A follower load's point of
     action x_p + F d₀ moves with the deformation, beyond any bound set here: the load scatter
     of a decomposed run counts the shares it would lose and the run stops with an error."""
     offsets = [d for d in getattr(model, "load_offsets", ()) if d is not None]

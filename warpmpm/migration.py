@@ -553,6 +553,7 @@ class ParticleExchange:
         st.n, st.ranges = self.n_global, list(self.global_ranges)
         self.gid = np.arange(self.n_global, dtype=np.int64)
         load_state_dict(state)
+        self.strays = 0  # counted since the restored state, as the status slots are
         if self.domain.rank != 0:  # the run's sums so far live on rank 0; the others add from zero
             status = self.state.status.numpy()
             for slot in (S.STATUS_OUT_OF_GRID, S.STATUS_NONFINITE, S.STATUS_REMOVED, S.STATUS_RUNAWAY):

@@ -107,7 +107,8 @@ class Body:
         if callable(self.stress) and not np.allclose(s, np.swapaxes(s, 1, 2)):
             i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
             raise ValueError(f"{who}: the initial stress must be symmetric, particle {i} at {x[i].tolist()} has {s[i].tolist()}")
-        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v), "stress": np.array(s)}
+        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v),
+               "stress": s if self.stress is None else np.array(s)}  # the zeros are this call's own
         if self.internal is not None:
             nq = checked_n_internal(self.material, self.name)
             if nq == 0:

@@ -528,6 +528,8 @@ class State:
             arr.assign(need(key))
         if self.contact_flag is not None:
             self.contact_flag.assign(flag)
+        if self.load_beyond is not None:  # the restored state's own: no shares lost yet
+            self.load_beyond.zero_()
         self.particles.parity = int(need("parity"))
         self.steps = int(need("steps"))
         self.since_sort = int(need("since_sort"))
