@@ -113,6 +113,22 @@ def test_cpu_and_cuda_agree(scheme):
         assert np.max(np.abs(a - b)) <= 1e-4 * scale, key
 
 
+@pytest.mark.skipif("cuda:0" not in __import__("conftest").DEVICES, reason="needs a CUDA device")
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_cpu_and_cuda_agree_to_1e10_in_float64(scheme):
+    """The paper's bar in float64 with the ledger: CUDA's sums run in another order than the
+    CPU's, so the two differ by round-off only, 1e-10 of each field's scale, ledger included."""
+    out = {}
+    for device in ("cpu", "cuda:0"):
+        sc = bar_scene(mode=5, scheme=scheme, device=device, precision="float64", energy=True)
+        sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+        sim.run(500)
+        out[device] = dict(sim.particles(), ledger=sim.ledger_totals())
+    for key in ("x", "v", "stress", "ledger"):
+        a, b = out["cpu"][key], out["cuda:0"][key]
+        assert np.max(np.abs(a - b)) <= 1e-10 * (np.max(np.abs(a)) + 1e-300), key
+
+
 def test_cfl_time_step():
     sc = bar_scene(mode=1, device="cpu", energy=False)
     cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="USL", cfl=0.5), device="cpu")
