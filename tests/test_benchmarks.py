@@ -137,3 +137,10 @@ def test_largest_scene_fits_its_budget_and_books_its_energy(tmp_path):
     assert abs(model - r["device_bytes"]) <= 1e-6 * r["device_bytes"]
     assert r["updates_per_s"] > 0 and abs(r["energy_relative_error"]) < 0.05
     assert text.rstrip().splitlines()[-2].split()[:2] == ["device", "particles"]
+
+
+def test_guard_cost_times_every_variant(tmp_path):
+    text = run("guard_cost.py", "--log2n", "9", "--repeats", "2", tmp_path=tmp_path)
+    rows = text.rstrip().splitlines()[-4:]
+    assert [r.split()[0] for r in rows] == ["plain", "inside", "finite", "both"]
+    assert all(float(r.split()[1]) > 0 for r in rows)
