@@ -387,7 +387,15 @@ def main(argv):
             message = "no error"
         except mpm.SimulationError as e:
             message = str(e)
-        rows = comm.gather({"rank": comm.rank, "error": message, "steps": sim.steps}, root=0)
+        row = {"rank": comm.rank, "error": message, "steps": sim.steps}
+        if len(args) > 1:  # then a checkpoint of the failed state: refused on every rank, nothing written
+            try:
+                save_checkpoint(sim, args[1])
+                row["save"] = "saved"
+            except ValueError as e:
+                row["save"] = str(e)
+            row["written"] = os.path.exists(args[1])
+        rows = comm.gather(row, root=0)
         for row in rows or ():  # one writer: the ranks' lines would interleave
             print(json.dumps(row), flush=True)
     else:

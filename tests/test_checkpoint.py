@@ -102,6 +102,20 @@ def test_split_run_equals_unsplit_run(device, scheme, precision, tmp_path):
     assert np.all(whole.internal(0) > 0)  # the internal variable did evolve and was restored
 
 
+@pytest.mark.parametrize("key", ["v", "stress"])
+def test_a_failed_state_is_not_saved_and_an_earlier_file_survives(key, tmp_path):
+    sc = _scene("cpu", "MUSL", "float64")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(3)
+    path = save_checkpoint(sim, tmp_path / "a.npz")
+    before = open(path, "rb").read()
+    arrays = {"v": sim.state.particles.v, "stress": sim.state.particles.stress}
+    arrays[key].numpy()[1] = np.inf  # a CPU array's view: what a failed step leaves
+    with pytest.raises(ValueError, match=f"nothing written.*'{key}' holds {3 if key == 'v' else 9} NaN or Inf"):
+        save_checkpoint(sim, path)
+    assert open(path, "rb").read() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]  # no temporary left either
+
+
 def test_checkpoint_refuses_another_scene(tmp_path):
     sc = _scene("cpu", "MUSL", "float64")
     sim = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(3)

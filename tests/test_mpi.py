@@ -218,6 +218,17 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     assert len({r["steps"] for r in rows}) == 1
 
 
+@needs_mpi
+def test_a_checkpoint_of_a_failed_state_is_refused_on_every_rank(tmp_path):
+    path = str(tmp_path / "failed.npz")
+    rows = run_mpi(2, "fail", "nan", path, timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:
+        assert "non-finite" in r["error"], r
+        assert r["save"].startswith("save_checkpoint: nothing written") and "NaN or Inf" in r["save"], r
+        assert not r["written"], r
+
+
 # a traction acting 2.2 cells off coarse particles (explicit points of action) at nodes beyond the
 # next rank's first: the ghost layers widen so that each rank weighs and loads every node the
 # one-process run does (before, the shares beyond them went to the nodes left inside the box).

@@ -53,6 +53,9 @@ def _checksum(state: dict) -> str:
     return digest.hexdigest()
 
 
+_FINITE_KEYS = ("x0", "x1", "v", "mass", "volume", "stress")  # a finished step leaves them finite
+
+
 def save_checkpoint(sim, path, options: dict | None = None) -> str:
     """Write ``sim``'s state to ``path`` (``.npz``; the suffix is added when missing).
 
@@ -64,6 +67,20 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
         path += ".npz"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     state = sim.state_dict(root=0)  # a decomposed run: gathered on rank 0 only, which writes it
+    # a state no restore would accept (a failed step's NaN) is refused before anything is
+    # written, on every rank of a decomposed run alike, so none goes on alone
+    problem = None
+    if state is not None:
+        for key in _FINITE_KEYS + (("contact_forces",) if "contact_forces" in state else ()):
+            bad = int(np.count_nonzero(~np.isfinite(state[key])))
+            if bad:
+                problem = (f"its {key!r} holds {bad} NaN or Inf values (a failed step's); restore the last good "
+                           f"state (RunConfig.last_good) or an earlier checkpoint and save that")
+                break
+    if getattr(sim, "comm", None) is not None:
+        problem = sim.comm.bcast(problem, root=0)
+    if problem is not None:
+        raise ValueError(f"save_checkpoint: nothing written to {path!r}, the state cannot be restored: {problem}")
     if state is None:
         return path
     state["format_version"] = np.int64(FORMAT_VERSION)
@@ -174,7 +191,7 @@ def _check_values(path: str, state: dict) -> None:
         raise _bad(path, f"its parity (the current position buffer) is {int(state['parity'])}, not 0 or 1")
     # the contact-force history is read back as it is (a resumed run's contact_forces() covers the
     # steps before the restore): a non-finite row there would pass into every later report
-    finite = ("x0", "x1", "v", "mass", "volume", "stress") + (("contact_forces",) if "contact_forces" in state else ())
+    finite = _FINITE_KEYS + (("contact_forces",) if "contact_forces" in state else ())
     for key in finite:
         value = state[key]
         if value.dtype.kind != "f":
