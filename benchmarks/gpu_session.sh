@@ -23,6 +23,9 @@
 #                   float64 (benchmarks/speed_vs_error.py, tables and plots in $OUT/sve-*; ~8 min at most)
 #     tests:        the CUDA tests of the core files only
 #     suite:        every CUDA test of the suite (-k cuda, ~9 min at most)
+#     multi:        a host of several GPUs, one rank a GPU (mpi4py and mpich from .whlmpi/): bar mode 5 and the
+#                   free cube on 2 GPUs against one (float32 and float64, 200 steps), then strong scaling (2^24)
+#                   and weak scaling (2^23 a GPU) on 1, 2, 4, 8 GPUs (as many as there are; ~9 min at most)
 #     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/):
 #                   agreement with one process, the halo transport chosen, staged against device (~3 min)
 set -u -o pipefail
@@ -118,6 +121,21 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
         || echo "!! the decomposed CUDA runs failed or timed out (exit $?)"
       (cd tests && WARPMPM_TEST_DEVICE=cuda:0 timeout 200 mpiexec -n 2 python3 mpi_scene.py transports translate:MUSL:quadratic:40 \
         translate_f32:USL:quadratic:40 2>&1 | tail -3) || echo "!! the transport comparison failed (exit $?)" ;;
+    multi) echo "== one rank a GPU"
+      python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
+      export PATH=/tmp/site/bin:$PATH
+      gpus=$(nvidia-smi -L | wc -l)
+      python3 -c 'from warpmpm.halo import cuda_aware_mpi; print("CUDA-aware MPI:", cuda_aware_mpi())'
+      cases="bar:USL:linear:200 bar_f32:USL:linear:200 cube:MUSL:linear:200 cube_f32:MUSL:linear:200"
+      (cd tests && WARPMPM_TEST_DEVICE=cuda timeout 200 mpiexec -n 2 python3 mpi_scene.py compare $cases 2>&1 \
+        | tee "$OUT/multi-agreement.jsonl" | tail -4) || echo "!! the 2-GPU agreement runs failed (exit $?)"
+      counts=$(for n in 2 4 8; do [ "$n" -le "$gpus" ] && echo $n; done)
+      timeout 200 python3 benchmarks/scaling.py --device cuda --ranks $counts --mode strong --log2n 24 --steps 40 \
+          --json "$OUT/multi-strong.json" --markdown "$OUT/multi-strong.md" 2>&1 | tail -6 \
+        || echo "!! strong scaling failed or timed out (exit $?)"
+      timeout 200 python3 benchmarks/scaling.py --device cuda --ranks $counts --mode weak --log2n-per-rank 23 \
+          --steps 40 --json "$OUT/multi-weak.json" --markdown "$OUT/multi-weak.md" 2>&1 | tail -6 \
+        || echo "!! weak scaling failed or timed out (exit $?)" ;;
     suite) echo "== every CUDA test"
       timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \
         || echo "!! some CUDA tests failed or timed out (exit $?)" ;;

@@ -1,6 +1,6 @@
-"""Strong and weak scaling over MPI ranks on the CPU: particle-updates per second (particles ×
-steps / s), speed-up and efficiency against one process, and the share of the step spent in halo
-exchanges and in migration.
+"""Strong and weak scaling over MPI ranks (CPU ranks, or one GPU a rank): particle-updates per
+second (particles × steps / s), speed-up and efficiency against one process, and the share of
+the step spent in halo exchanges and in migration.
 
 Scenes (float32 with the packed grid, USL, ledger off, 2×2×2 particles per cell, linear hat,
 as :func:`throughput.block_scene`: a free hypoelastic block in a slow breathing motion):
@@ -14,6 +14,11 @@ as :func:`throughput.block_scene`: a free hypoelastic block in a slow breathing 
   margin at either end included, so with more than 2 ranks the end blocks hold about 1/k
   fewer particles and the inner ones 1/k more (k = 32 cells); ``particles_max_rank`` in the
   JSON is the busiest rank's count.
+
+``--device cuda`` runs each rank on a GPU of its own (``cuda:<local rank>``, as a decomposed
+``Simulation`` on ``device="cuda"`` does) and the one-process baseline on ``cuda:0``; the rows
+then say which halo transport the ranks used (device buffers through a CUDA-aware MPI, or
+staged through host memory).
 
 Timing is after warm-up (kernels built, 4 steps run), between barriers: the faster of
 ``--repeats`` windows of ``--steps`` steps. ``halo`` and ``migration`` are the mean over the
@@ -63,14 +68,14 @@ def _cells_of(log2n: int) -> int:
     return max(2, round((2**log2n / 8) ** (1 / 3)))
 
 
-def weak_scene(log2n_per_rank: int, ranks: int, scheme: str, precision: str, energy: bool):
+def weak_scene(log2n_per_rank: int, ranks: int, scheme: str, precision: str, energy: bool, device: str = "cpu"):
     """(grid, bodies, config) of the weak-scaling block: ``ranks`` cubes of the standard block
     of 2^log2n_per_rank particles side by side along x (k·ranks × k × k cells, 2 cells of
     margin), the standard block's material, motion and configuration."""
     import warpmpm as mpm
     from throughput import block_scene
 
-    _, (cube,), cfg = block_scene(log2n_per_rank, scheme, precision, "cpu", energy)
+    _, (cube,), cfg = block_scene(log2n_per_rank, scheme, precision, device, energy)
     k, margin = _cells_of(log2n_per_rank), 2
     length = k * ranks
     grid = mpm.Grid(cell_size=1.0, cells=(length + 2 * margin, k + 2 * margin, k + 2 * margin))
@@ -88,8 +93,8 @@ def _scene(mode: str, a, ranks: int):
     from throughput import block_scene
 
     if mode == "strong":
-        return block_scene(a.log2n, a.scheme, a.precision, "cpu", a.energy == "on")
-    return weak_scene(a.log2n_per_rank, ranks, a.scheme, a.precision, a.energy == "on")
+        return block_scene(a.log2n, a.scheme, a.precision, a.device, a.energy == "on")
+    return weak_scene(a.log2n_per_rank, ranks, a.scheme, a.precision, a.energy == "on", a.device)
 
 
 def measure(mode: str, a, comm) -> dict:
@@ -142,6 +147,7 @@ def measure(mode: str, a, comm) -> dict:
             "blocks": list(sim.domain.ranks) if sim.domain is not None else [1, 1, 1],
             "log2n": a.log2n if mode == "strong" else a.log2n_per_rank, "scheme": a.scheme,
             "precision": a.precision, "energy": a.energy == "on", "overlap": sim.communication["overlap"],
+            "device": str(sim.model.device), "transport": sim.communication.get("transport"),
             "steps": a.steps, "seconds": dt,
             "seconds_per_step": dt / a.steps, "particle_updates_per_s": n * a.steps / dt,
             "halo_share": sum(halo_all) / len(halo_all) / dt, "halo_share_max_rank": max(halo_all) / dt,
@@ -265,7 +271,7 @@ def driver(a, argv: list[str]) -> int:
     counts = sorted(set([1] + a.ranks))  # one process is the baseline of the speed-ups
     passed = ["--log2n", str(a.log2n), "--log2n-per-rank", str(a.log2n_per_rank), "--scheme", a.scheme,
               "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats", str(a.repeats),
-              "--overlap", a.overlap]
+              "--overlap", a.overlap, "--device", a.device]
     rows = []
     with tempfile.TemporaryDirectory(prefix="warpmpm-scaling-") as tmp:
         for mode in _modes(a.mode):
@@ -312,6 +318,8 @@ def main(argv=None) -> int:
     ap.add_argument("--energy", choices=["on", "off"], default="off")
     ap.add_argument("--overlap", choices=["on", "off"], default="on",
                     help="node kernels overlapping the halo exchanges (Decomposition(overlap=...), default on)")
+    ap.add_argument("--device", default="cpu",
+                    help="cpu, or cuda: one GPU a rank (cuda:<the rank's index on its host>), one process on cuda:0")
     ap.add_argument("--steps", type=int, default=20, help="steps a timed window (default 20)")
     ap.add_argument("--repeats", type=int, default=2, help="timed windows; the fastest counts (default 2)")
     ap.add_argument("--json", default=None, help="write the rows here (rank 0 / the driver)")

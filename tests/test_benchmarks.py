@@ -117,6 +117,7 @@ def test_scaling_driver_launches_each_rank_count_and_prints_one_table(tmp_path):
     assert weak2["particles"] == 2 * weak1["particles"] and weak2["particles_per_rank"] == weak1["particles"]
     for r in rows:
         assert r["particle_updates_per_s"] > 0 and r["steps"] == 2 and r["rss_mib_max_rank"] > 0
+        assert r["device"] == "cpu" and r["transport"] == (None if r["ranks"] == 1 else "views")
         assert abs(r["efficiency"] - r["speedup"] / r["ranks"]) < 1e-12
     assert strong1["speedup"] == weak1["speedup"] == 1.0 and strong1["halo_share"] == 0.0
     assert strong2["halo_share"] > 0 and 0 <= strong2["migration_share"] < 1
