@@ -11,7 +11,7 @@ row (the clock, the grid update) is not compiled twice: ``modules`` counts the n
 row also pays Warp's one-time start-up (a few seconds).
 
     python benchmarks/compile_time.py
-    python benchmarks/compile_time.py --variants optimised block --precision float32 float64 --energy off on
+    python benchmarks/compile_time.py --variants optimised simple --precision float32 float64 --energy off on
 """
 
 import argparse
@@ -57,7 +57,7 @@ def measure(variant: str, precision: str, energy: bool, seen: set, cuda_dir: str
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--variants", nargs="+", default=["optimised", "block"], choices=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", default=["optimised", "simple"], choices=list(VARIANTS))
     ap.add_argument("--precision", nargs="+", default=["float32", "float64"])
     ap.add_argument("--energy", nargs="+", default=["off", "on"], choices=["off", "on"])
     args = ap.parse_args(argv)
