@@ -42,7 +42,7 @@ rows() {  # rows TREE LABEL: the three standard rows of the tree's throughput be
   for spec in "float32 off" "float32 on" "float64 off"; do
     set -- $spec
     (cd "$tree" && timeout 120 env PYTHONPATH="$tree:${PYTHONPATH:-}" python3 benchmarks/throughput.py --device cuda:0 \
-        --sizes 23 --variants optimised --precision "$1" --energy "$2" --json "$OUT/$label-$1-$2.json" 2>&1 | tail -3) \
+        --sizes 23 --variants optimised --precision "$1" --energy "$2" --bandwidth --json "$OUT/$label-$1-$2.json" 2>&1 | tail -3) \
       || echo "!! $label $1 ledger $2 failed or timed out (exit $?)"
   done
 }

@@ -2,7 +2,8 @@
 
 Scene: a free hypoelastic block (E = 1e4, ν = 0.3, ρ = 1) in a breathing motion, 2×2×2
 particles per cell, linear hat functions; scheme USL by default. Timing is after warm-up
-and compilation, synchronised: the faster of two timed windows of ``steps`` steps each. Prints a table last and writes JSON with ``--json``.
+and compilation, synchronised: the faster of two timed windows of ``steps`` steps each. Prints
+a table last and writes JSON with ``--json``.
 Per row, ``setup s`` is the scene's construction, which builds its kernels (with
 ``--cold-cache`` the kernel cache starts empty, in a temporary folder, so the first row of each
 kernel set includes code generation and compilation: the compile time), and ``first s`` the
@@ -15,6 +16,12 @@ first 4 steps (module loading, CUDA-graph capture).
 slow squeeze so that the halves press on each other, timed twice: in one shared field (no
 contact) and with frictionless contact, one field per half (:mod:`warpmpm.contact`); the
 ``variant`` column says which.
+
+``--bandwidth``: the device's copy bandwidth first (best of ten copies of 1 GiB between two
+device arrays; 128 MiB on the CPU), then per row the particle floor, the bytes a particle a
+step at least moves (:func:`particle_floor_bytes`: every particle array read once and written
+once unless read-only), times the particle-updates per second, against that bandwidth: a lower
+bound of the fraction of the device's bandwidth a step uses.
 """
 
 from __future__ import annotations
@@ -133,6 +140,45 @@ def kernel_times(sim, steps: int = 10) -> dict[str, float]:
     return times
 
 
+# particle arrays a step reads without changing them (the masses, the loads' base forces and
+# points of action, the sort's particle ids between sorts): read once, never written
+_READ_ONLY = ("mass", "ids", "load_force_", "load_offset_")
+
+
+def particle_floor_bytes(sim) -> float:
+    """Bytes a particle a step at least moves: each particle array of the state (those a
+    checkpoint keeps, so internal variables, APIC's matrices and per-particle energies count
+    where the scene has them) read once, and written once unless it is read-only; the two
+    position buffers once each (x⁰ read, x¹ written). Grid traffic and any second pass over the
+    particles come on top, so floor × particle-updates/s is a lower bound of the bandwidth a
+    step achieves."""
+    n = sim.state.n
+    total = 0
+    for key, arr in sim.state._arrays():
+        if arr.ndim == 0 or arr.shape[0] != n or arr.size == 0:
+            continue  # per-node, per-step or empty
+        once = key in ("x0", "x1") or key.startswith(_READ_ONLY)
+        total += arr.capacity * (1 if once else 2)
+    return total / n
+
+
+def copy_bandwidth(device, nbytes: int = 1 << 30, repeats: int = 10) -> float:
+    """The device's copy bandwidth (bytes read + written a second): the best of ``repeats``
+    copies of ``nbytes`` between two arrays on the device."""
+    n = nbytes // 4
+    src = wp.zeros(n, dtype=wp.float32, device=device)
+    dst = wp.empty(n, dtype=wp.float32, device=device)
+    wp.copy(dst, src)
+    wp.synchronize_device(device)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        wp.copy(dst, src)
+        wp.synchronize_device(device)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n * 4 / best
+
+
 def measure(log2n, scheme, precision, device, energy, steps, material=None, variant="optimised", material_name="hypoelastic",
             with_kernel_times=False, halves=None):
     t0 = time.perf_counter()
@@ -160,6 +206,7 @@ def measure(log2n, scheme, precision, device, energy, steps, material=None, vari
         "setup_s": setup, "first_s": first,
         "variant": variant if halves is None else f"{variant}/{halves}", "material": material_name,
         "updates_per_s": n * steps / wall, "bytes_per_particle": sim.device_bytes() / n,
+        "floor_bytes_per_particle_step": particle_floor_bytes(sim),
         "kernel_ms": kernel_times(sim) if with_kernel_times else None,
     }
 
@@ -205,6 +252,9 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--kernel-times", action="store_true",
                     help="after each row's timing, print milliseconds a step per kernel (10 steps launched one by one)")
+    ap.add_argument("--bandwidth", action="store_true",
+                    help="measure the device's copy bandwidth first and give each row's particle floor "
+                         "(bytes a particle a step at least moves) × particle-updates/s against it")
     ap.add_argument("--cold-cache", action="store_true",
                     help="start from an empty kernel cache (a temporary folder, removed at exit), so 'setup s' "
                          "includes code generation and compilation")
@@ -221,6 +271,10 @@ def main(argv=None):
         os.environ["WARP_CACHE_PATH"] = cold
     quiet_warp()
     device = args.device or mpm.default_device()
+    copy_bw = None
+    if args.bandwidth:
+        copy_bw = copy_bandwidth(device, (1 << 30) if wp.get_device(device).is_cuda else (1 << 27))
+        print(f"copy bandwidth of {device}: {copy_bw / 1e9:.1f} GB/s (read + written)", flush=True)
     rows = []
     for mat_name in args.materials:
         material = bench_material(mat_name)
@@ -237,6 +291,9 @@ def main(argv=None):
                             print(f"  2^{s} {prec} ledger={en} {variant} {halves or ''}: failed: {exc}", flush=True)
                             continue
                         r = rows[-1]
+                        if copy_bw is not None:
+                            r["copy_bandwidth"] = copy_bw
+                            r["floor_bandwidth"] = r["floor_bytes_per_particle_step"] * r["updates_per_s"]
                         print(f"  {r['particles']:>9d} particles {mat_name} {r['variant']} {prec} ledger={en}: "
                               f"{r['updates_per_s']:.3e} /s", flush=True)
                         if r["kernel_ms"]:
@@ -254,6 +311,13 @@ def main(argv=None):
         print(f"{r['material']:>12s} {r['variant']:>18s} {r['particles']:>10d} {r['precision']:>9s} "
               f"{('on' if r['energy'] else 'off'):>6s} {r['steps']:>6d} "
               f"{r['updates_per_s']:>11.3e} {r['bytes_per_particle']:>10.1f} {r['setup_s']:>8.2f} {r['first_s']:>8.2f}")
+    if copy_bw is not None:
+        print(f"\nparticle floor (bytes a particle a step at least moves) × updates/s, against the copy "
+              f"bandwidth {copy_bw / 1e9:.1f} GB/s")
+        for r in rows:
+            print(f"{r['material']:>12s} {r['variant']:>18s} {r['precision']:>9s} {('on' if r['energy'] else 'off'):>6s} "
+                  f"{r['floor_bytes_per_particle_step']:7.1f} B  {r['floor_bandwidth'] / 1e9:8.1f} GB/s  "
+                  f"{100 * r['floor_bandwidth'] / copy_bw:5.1f} %")
 
 
 if __name__ == "__main__":

@@ -33,6 +33,22 @@ def test_throughput_rows_and_kernel_times(tmp_path):
     assert text.rstrip().splitlines()[-9].split()[:2] == ["material", "variant"]  # the table is printed last
 
 
+def test_throughput_bandwidth_floor_counts_each_particle_array(tmp_path):
+    path = tmp_path / "b.json"
+    run("throughput.py", "--device", "cpu", "--sizes", "9", "--steps", "2", "--precision", "float32", "float64",
+        "--materials", "hypoelastic", "j2", "--bandwidth", "--json", str(path), tmp_path=tmp_path)
+    rows = {(r["material"], r["precision"]): r for r in json.loads(path.read_text())}
+    # x⁰ read and x¹ written (3 + 3 words), v, V and σ read and written (2 × (3 + 1 + 9)), m read: 33 words
+    assert rows["hypoelastic", "float32"]["floor_bytes_per_particle_step"] == 33 * 4
+    assert rows["hypoelastic", "float64"]["floor_bytes_per_particle_step"] == 33 * 8
+    # J2's 8 internal variables (back stress, equivalent plastic strain, plastic work) read and
+    # written on top
+    assert rows["j2", "float32"]["floor_bytes_per_particle_step"] == (33 + 2 * 8) * 4
+    for r in rows.values():
+        assert r["copy_bandwidth"] > 1e8
+        assert r["floor_bandwidth"] == r["floor_bytes_per_particle_step"] * r["updates_per_s"]
+
+
 def test_throughput_contact_rows(tmp_path):
     path = tmp_path / "c.json"
     run("throughput.py", "--device", "cpu", "--sizes", "10", "--steps", "2", "--contact", "--kernel-times",
