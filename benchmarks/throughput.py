@@ -199,7 +199,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="timed steps (default: see default_steps)")
     ap.add_argument("--variants", nargs="+", default=["optimised"], choices=list(VARIANTS))
     ap.add_argument("--materials", nargs="+", default=["hypoelastic"],
-                    help="hypoelastic, or any name from the materials package with default-constructible test parameters")
+                    choices=["hypoelastic", "j2", "viscoelastic", "neo-hookean", "drucker-prager"],
+                    help="the block's materials, each with bench_material's parameters (default hypoelastic)")
     ap.add_argument("--contact", action="store_true",
                     help="time the two-halves scene in one field and with contact instead of the block")
     ap.add_argument("--json", default=None)
