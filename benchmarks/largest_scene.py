@@ -2,7 +2,7 @@
 Jaumann rate, every face free) in pure torsional vibration, run for one period, with its
 throughput, device bytes a particle and energy ledger.
 
-With ``--fit`` (the default when ``--cells`` is not given) the cube's size comes from the
+Without ``--cells`` the cube's size comes from the
 device's free memory: two small probe scenes that differ only in their empty margin give the
 device bytes a particle and a grid node of this configuration (``Simulation.device_bytes``:
 particle, grid and ledger arrays), and the largest edge whose particles and grid take at most
@@ -117,10 +117,10 @@ def fit_cells(fixed: float, per_particle: float, per_node: float, budget: float,
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default=None, help="default: cuda:0 when present, else cpu")
-    ap.add_argument("--cells", type=int, default=None, help="cube edge in cells (default: --fit)")
-    ap.add_argument("--fill", type=float, default=0.8, help="fraction of the free memory --fit may take")
+    ap.add_argument("--cells", type=int, default=None, help="cube edge in cells (default: the largest that fits)")
+    ap.add_argument("--fill", type=float, default=0.8, help="fraction of the free memory the fitted cube may take")
     ap.add_argument("--max-particles", type=float, default=math.inf,
-                    help="with --fit, at most this many (the host samples the particles at ~1 µs each)")
+                    help="without --cells, at most this many (the host samples the particles at ~1 µs each)")
     ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
     ap.add_argument("--scheme", default="MUSL")
     ap.add_argument("--energy", default="on", choices=["on", "off"])
