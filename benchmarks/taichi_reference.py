@@ -3,7 +3,8 @@
     pip install taichi && python3 benchmarks/taichi_reference.py [--log2n 18] [--threads 1]
 
 The same algorithm as `throughput.py`'s optimised CPU step: USL, linear hat, 2×2×2 particles a
-cell sorted by cell (z fastest), hypoelastic small-strain update (Eq. 15), FLIP gather fused with
+cell, here sorted by cell (z fastest; warpmpm's CPU step keeps the sampling order, since its
+default sorts on CUDA only), hypoelastic small-strain update (Eq. 15), FLIP gather fused with
 the stress update and the volume update V¹ = V⁰ det(I + ∇v Δt), force scattered with mass and
 momentum. No status checks, no boundary conditions, no ledger. Prints particle-updates per
 second for the serial scatter (one thread, ``ti.loop_config(serialize=True)``) and the atomic
