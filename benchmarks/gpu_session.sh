@@ -11,7 +11,8 @@
 #     new:          this tree's rows, the fused step's rows (fuse_steps) and the deterministic mode's,
 #                   no tests (~6 min)
 #     short:        when little device time is left: this tree's three rows, the fused step and the
-#                   deterministic mode at float32 with the ledger off, and the deterministic restart test (~5 min)
+#                   deterministic mode at float32 with the ledger off, and the CUDA tests of test_deterministic.py
+#                   and test_fused_step.py (~5 min)
 #     extra:        the contact rows and the material rows (~4 min)
 #     musl:         MUSL rows with the defaults and with the fused step (float32, ledger off and on;
 #                   labels musl, muslfused), no tests (~4 min)
