@@ -2,9 +2,9 @@
 Jaumann rate, every face free) in pure torsional vibration, run for one period, with its
 throughput, device bytes a particle and energy ledger.
 
-Without ``--cells`` the cube's size comes from the
-device's free memory: two small probe scenes that differ only in their empty margin give the
-device bytes a particle and a grid node of this configuration (``Simulation.device_bytes``:
+Without ``--cells`` the cube's size comes from the device's free memory: three small probe
+scenes (two that differ only in their empty margin, and a larger cube) give the fixed device
+bytes and the bytes a particle and a grid node of this configuration (``Simulation.device_bytes``:
 particle, grid and ledger arrays), and the largest edge whose particles and grid take at most
 ``--fill`` of the free memory is run. The margin is the torsion's displacement amplitude
 (``twist_speed`` × period / 2π) plus three cells, so the grid holds little more than the cube:
