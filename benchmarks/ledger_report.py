@@ -67,8 +67,10 @@ def main(argv=None):
         loss.append(sim.ledger.energy_initial - sim.ledger.terms()["total"][-1])
     speed = []
     for energy in (False, True):
+        # v0 = 0.01: at 400 cells the paper's v0 = 0.1 moves the free end by more than Δx/4, where
+        # USL runs away (docs/stability.md, cell crossing); the cost does not depend on the amplitude
         sc = bar_scene(mode=5, scheme="USL", cells=400, ppc=2, device=args.device, energy=energy,
-                       precision="float32")
+                       precision="float32", v0=0.01)
         sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
         sim.run(20)
         wp.synchronize_device(sim.device)
