@@ -36,6 +36,7 @@ export PYTHONUNBUFFERED=1
 mode=${1:-rows}
 base=${2:-}
 here=$PWD
+export PYTHONPATH="/tmp/site:${PYTHONPATH:-}"  # where the wheels below go when the machine lacks them
 python3 -c 'import pytest' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
 
 rows() {  # rows TREE LABEL: the three standard rows of the tree's throughput benchmark, JSON per row

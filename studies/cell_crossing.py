@@ -17,7 +17,7 @@ Tables (printed last):
    smallest volume ratio V/V₀ and largest |σ_xx| over ρ c v₀;
 2. USL's threshold: v₀ just below and above ω₁Δx/4 (the end particle's distance to the
    empty cell) on Δx = 1, 0.5, 0.25;
-3. USL on Δx = 0.5 with a larger tiny-mass guard (``SolverConfig.mass_tolerance``).
+3. USL on Δx = 0.5 with a larger tiny-mass guard (``PhysicsConfig.mass_tolerance``).
 
 "Unstable" means E/E₀ exceeded 1.5 somewhere; runs the solver stopped say so.
 """

@@ -178,5 +178,5 @@ def test_last_good_state_is_kept_on_disk(tmp_path):
 def test_last_good_path_must_be_writable(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    with pytest.raises(ValueError, match=r"SolverConfig.last_good .* cannot be written"):
+    with pytest.raises(ValueError, match=r"RunConfig.last_good .* cannot be written"):
         falling_block("cpu", last_good=str(blocker / "state.npz"))

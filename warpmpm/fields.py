@@ -266,7 +266,7 @@ def _energy_error(frame) -> np.ndarray:
 
 
 register_field("energy_error", _energy_error, "energy",
-               "each particle's share of the cumulative total energy error (Eq. 17; SolverConfig.particle_error)",
+               "each particle's share of the cumulative total energy error (Eq. 17; RunConfig.particle_error)",
                "energy error")
 def _contact(frame) -> np.ndarray:
     flags = getattr(frame, "contact", None)

@@ -84,7 +84,7 @@ class Frame:
     stress: np.ndarray
     internal: list
     shared: _Shared
-    energy_error: np.ndarray | None = None  # per-particle share of Σ ΔE_error (SolverConfig.particle_error)
+    energy_error: np.ndarray | None = None  # per-particle share of Σ ΔE_error (RunConfig.particle_error)
     contact: np.ndarray | None = None  # 1 where the particle took a contact or wall correction (contact on)
     _cache: dict = field(default_factory=dict, repr=False)
 

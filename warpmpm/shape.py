@@ -215,4 +215,4 @@ def get_shape_function(name: str, precision: Precision, half_width: float | None
         if half_width is None:
             raise ValueError("shape function 'ugimp' needs the particle half-width l_p (cells)")
         return ugimp(precision, float(half_width))
-    raise ValueError(f"unknown shape function {name!r} (SolverConfig.shape_function): choose one of {list(SHAPE_FUNCTIONS)}")
+    raise ValueError(f"unknown shape function {name!r} (PhysicsConfig.shape_function): choose one of {list(SHAPE_FUNCTIONS)}")

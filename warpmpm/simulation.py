@@ -135,7 +135,7 @@ class Simulation:
         try:
             self._save_last_good()  # also proves the path writable before any step runs
         except OSError as e:
-            raise ValueError(f"SolverConfig.last_good {config.last_good!r} cannot be written ({e}): "
+            raise ValueError(f"RunConfig.last_good {config.last_good!r} cannot be written ({e}): "
                              f"give a path in a writable folder") from None
 
     def _setup_ranks(self, comm, ranks) -> bool:
@@ -459,7 +459,7 @@ class Simulation:
 
     def _last_good_hint(self) -> str:
         if self.model.config.last_good is None:
-            return " (set SolverConfig.last_good to keep the last good state on disk)"
+            return " (set RunConfig.last_good to keep the last good state on disk)"
         return f"; the last good state, at step {self._last_good_step}, is in {self._last_good_path}"
 
     def _check_status(self):
@@ -485,7 +485,7 @@ class Simulation:
                 f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
                 f"({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, or try scheme "
                 f"'MUSL' (USL is unstable where nodes of tiny mass appear); "
-                f"SolverConfig.strain_increment_limit sets the guard" + self._last_good_hint()
+                f"RunConfig.strain_increment_limit sets the guard" + self._last_good_hint()
             )
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i = int(s[S.STATUS_FIRST_OUT])
@@ -531,7 +531,7 @@ class Simulation:
                 f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} "
                 f"(on rank {r} of {self.size}) took a strain increment above {limit:g} in one step, or its volume "
                 f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, "
-                f"or try scheme 'MUSL'; SolverConfig.strain_increment_limit sets the guard" + self._last_good_hint())
+                f"or try scheme 'MUSL'; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint())
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i, r, x, speed = first["out"]
             grid = self.model.grid

@@ -512,7 +512,7 @@ class State:
         has_ledger = "ledger_rows" in state
         if has_ledger != (self.ledger is not None):
             raise ValueError(f"checkpoint was written with energy={has_ledger}, this Simulation has "
-                             f"energy={self.ledger is not None}: build it with the same SolverConfig.energy")
+                             f"energy={self.ledger is not None}: build it with the same RunConfig.energy")
         arrays = self._arrays()
         for key, arr in arrays:
             value = need(key)
