@@ -147,7 +147,7 @@ class Domain:
         # a surface load acts off its particle (at its face, or at a given point): its stencil
         # reaches as many more layers as its offsets need (load_layers), so that no share of it
         # falls outside the box of the rank that owns the particle
-        offset_loads = any(d is not None for d in getattr(model, "load_offsets", ()))
+        offset_loads = any(d is not None for d in getattr(model, "body_load_offsets", ()))
         self.load_layers = load_layers(model)
         self.halo = int(model.shape.stencil) - 1 + self.load_layers
         if ranks is None:
@@ -304,7 +304,7 @@ def load_layers(model) -> int:
     more. A follower load's point of
     action x_p + F d₀ moves with the deformation, beyond any bound set here: the load scatter
     of a decomposed run counts the shares it would lose and the run stops with an error."""
-    offsets = [d for d in getattr(model, "load_offsets", ()) if d is not None]
+    offsets = [d for d in getattr(model, "body_load_offsets", ()) if d is not None]
     if not offsets:
         return 0
     reach = max(float(np.max(np.abs(np.asarray(d, dtype=np.float64)))) for d in offsets) * float(model.inv_dx)
@@ -314,6 +314,5 @@ def load_layers(model) -> int:
 
 def _extent_cells(model) -> np.ndarray:
     """Cells along each axis spanned by the bodies' initial particles."""
-    x = np.concatenate([s["x"] for s in model.samples])
-    return np.ceil((x.max(axis=0) - x.min(axis=0)) / model.grid.cell_size + 1.0)
+    return np.ceil((model.scan.x_hi - model.scan.x_lo) / model.grid.cell_size + 1.0)
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .checks import integer, positive, real_array, vec3
 
-__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill", "particles_per_cell"]
+__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill", "fill_slabs", "particles_per_cell"]
 
 
 def _vec3(value, name: str) -> np.ndarray:
@@ -145,6 +145,42 @@ def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarr
     """
     if isinstance(shape, Points):
         return shape.positions.copy(), shape.volumes.copy()
+    (_, x, vol), = _slabs(shape, cell_size, ppc, origin, None)
+    return x, vol
+
+
+#: lattice points (before the shape's mask) of one slab of :func:`fill_slabs` by default, and
+#: the rows of a :class:`Points` shape's slabs: about 1e6 particles, ~140 MB of their fields
+SLAB_POINTS = 1 << 20
+
+
+def fill_slabs(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0), planes: int | None = None):
+    """:func:`fill`'s particles in slabs along axis 0, so that a body can be visited without
+    holding all of its particles: yields ``(first, x, vol)`` per non-empty slab, ``first`` the
+    index of the slab's first particle in :func:`fill`'s output, ``x`` (k, 3) and ``vol`` (k,)
+    those of :func:`fill` for indices ``first`` .. ``first + k - 1``; the slabs put together are
+    :func:`fill`'s output, bit for bit.
+
+    Args:
+        shape, cell_size, ppc, origin: as for :func:`fill`.
+        planes: lattice planes (sub-cell centres of one axis-0 coordinate) a slab spans, >= 1;
+            None: as many as :data:`SLAB_POINTS` lattice points hold (at least one). A
+            :class:`Points` shape's slabs are :data:`SLAB_POINTS` rows of its arrays (views, not
+            copies) whatever ``planes`` says.
+
+    Raises ``ValueError`` (once the slabs are spent) when the shape holds no particle."""
+    if planes is not None:
+        planes = integer(planes, "fill_slabs: planes (lattice planes a slab)", 1)
+    return _slabs(shape, cell_size, ppc, origin, planes if planes is not None else "auto")
+
+
+def _slabs(shape, cell_size, ppc, origin, planes):
+    """:func:`fill_slabs` with ``planes`` an int, ``"auto"`` or None (one slab of all)."""
+    if isinstance(shape, Points):
+        n = len(shape.positions)
+        for first in range(0, n, SLAB_POINTS):
+            yield first, shape.positions[first:first + SLAB_POINTS], shape.volumes[first:first + SLAB_POINTS]
+        return
     k = particles_per_cell(ppc)
     origin = np.asarray(origin, float)
     lo, hi = shape.bounds()
@@ -155,11 +191,20 @@ def fill(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarr
         cells = np.arange(c_lo[d], c_hi[d])
         sub = (np.arange(k[d]) + 0.5) / k[d]
         axes.append(origin[d] + cell_size * (cells[:, None] + sub[None, :]).ravel())
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    x = grid[shape.contains(grid)]
-    if len(x) == 0:
+    volume = cell_size**3 / np.prod(k)
+    n0 = len(axes[0])
+    plane = len(axes[1]) * len(axes[2])
+    step = n0 if planes is None else max(1, SLAB_POINTS // max(plane, 1)) if planes == "auto" else planes
+    first = 0
+    for i0 in range(0, max(n0, 1), max(step, 1)):
+        # the lattice's C order (axis 0 outermost) makes each range of axis-0 planes one run of
+        # fill's rows; contains() tests each row alone, so a slab keeps exactly its own rows
+        grid = np.stack(np.meshgrid(axes[0][i0:i0 + step], axes[1], axes[2], indexing="ij"), axis=-1).reshape(-1, 3)
+        x = grid[shape.contains(grid)]
+        if len(x):
+            yield first, x, np.full(len(x), volume)
+            first += len(x)
+    if first == 0:
         raise ValueError(f"{shape!r} holds no particle (an empty particle set) at cell size {cell_size} and "
                          f"ppc={ppc!r} particles per cell per axis: particles sit at sub-cell centres, so make the "
                          f"shape larger, or raise ppc, or use a smaller Grid.cell_size")
-    vol = np.full(len(x), cell_size**3 / np.prod(k))
-    return x, vol

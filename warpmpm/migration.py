@@ -171,7 +171,7 @@ class ParticleExchange:
         self._mpi = MPI
         self.domain, self.comm, self.state = domain, comm, state
         st = state.particles
-        counts = [len(s["x"]) for s in state.model.samples]
+        counts = list(state.model.counts)
         self.n_global = int(sum(counts))
         self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
@@ -526,6 +526,13 @@ class ParticleExchange:
             halves = len(local["energy_p"]) // cap
             per["energy_p"] = np.stack([local["energy_p"][h * cap:h * cap + n] for h in range(halves)], axis=1)
         full = self.gather(per, root=root)
+        # the scene's masses as each rank holds them: those of the particles it took at the start
+        held, mass0 = self.state.gid, local["mass_initial"]
+        if held is None:  # a state built on the whole scene on every rank: rank 0's stands for all
+            held, mass0 = ((np.arange(len(mass0), dtype=np.int64), mass0) if self.domain.rank == 0
+                           else (np.zeros(0, np.int64), mass0[:0]))
+        masses = (self.comm.allgather if root is None else lambda obj: self.comm.gather(obj, root=root))(
+            (held, mass0))
         internals = [self.gather_internal(b, root=root) if _has_internal(st.internal[b]) else None
                      for b in range(len(st.ranges))]
         status = self.status()["slots"]
@@ -533,6 +540,8 @@ class ParticleExchange:
         if full is None:  # not the root
             return None
         out = dict(local)
+        gid = np.concatenate([g for g, _ in masses])
+        out["mass_initial"] = np.concatenate([m for _, m in masses])[np.argsort(gid, kind="stable")]
         out["x0"], out["x1"] = full["x"].copy(), full.pop("x").copy()
         if "energy_p" in full:
             full["energy_p"] = np.ascontiguousarray(full["energy_p"].T).reshape(-1)

@@ -22,6 +22,7 @@ from .damping import Damping, KineticDamping
 from .loads import Load
 from .material import checked_wave_speed
 from .particles import Body
+from . import sampling
 from .precision import get_precision
 from .scheduler import get_scheme
 from .shape import get_shape_function
@@ -62,9 +63,18 @@ class Model:
         damping: a :class:`~warpmpm.damping.Damping` for a quasi-static start, or None.
         contact: a :class:`~warpmpm.contact.Contact` (one velocity field a body or group, and
             the laws between them), or None (one shared field).
+        stream: whether to visit the bodies' particles slab by slab without keeping them (a
+            rank of a decomposed run, which then keeps its own with :meth:`take_own`), rather
+            than keeping every body's samples. A loaded body is kept whole either way (its
+            loads' forces may need all of its particles, e.g. a face's).
 
     Attributes:
-        samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress).
+        samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress),
+            those this process holds: all of them, or after :meth:`take_own` a rank's own
+            (``own``: per body their indices in the body, None: all); in a streamed model
+            before :meth:`take_own`, None for the bodies not kept.
+        counts: particles per body in the whole scene; ``scan`` the
+            :class:`~warpmpm.sampling.SceneScan` of them all.
         shape: the :class:`~warpmpm.shape.ShapeFunction`; ``pad`` its ghost layers.
         nodes: node counts of the padded grid (ghost layers included); ``origin`` its node
             (0, 0, 0) (length, shape (3,)); ``inv_dx`` 1/Δx (1/length).
@@ -81,7 +91,8 @@ class Model:
     """
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config, boundaries: Sequence[GridBoundary] = (),
-                 loads: Sequence[Load] = (), damping: Damping | None = None, contact: Contact | None = None):
+                 loads: Sequence[Load] = (), damping: Damping | None = None, contact: Contact | None = None,
+                 stream: bool = False):
         if not isinstance(grid, Grid):
             raise TypeError(f"Simulation: grid must be a warpmpm.Grid, got {type(grid).__name__}")
         if not isinstance(config, SolverConfig):
@@ -102,7 +113,19 @@ class Model:
         self.device = resolve_device(config.device)
         P = self.precision = get_precision(config.precision)
 
-        self.samples = [b.sample(grid.cell_size, grid.origin) for b in bodies]
+        self.stream = bool(stream)
+        loaded = set()
+        for load in [loads] if isinstance(loads, Load) else loads:
+            try:  # a bad load is named by _loads below, in order
+                loaded.add(load.body_index(bodies))
+            except Exception:
+                pass
+        self.samples = [b.sample(grid.cell_size, grid.origin) if not self.stream or i in loaded else None
+                        for i, b in enumerate(bodies)]
+        self.own = None
+        self._digests = {}
+        self.scan = sampling.scan([self.body_source(i) for i in range(len(bodies))], grid, P.numpy)
+        self.counts = list(self.scan.counts)
         self._check_inside()
         self.shape = get_shape_function(config.shape_function, P, self._gimp_half_width())
         self.pad = self.shape.pad
@@ -121,7 +144,7 @@ class Model:
         self.contact = contact.setup(bodies) if contact is not None else None
         self.corrects = self.contact is not None or bool(self.walls)
         c_max = max(checked_wave_speed(b.material, b.density, b.name) for b in bodies)
-        v_max = max(float(np.max(np.linalg.norm(s["v"], axis=1))) for s in self.samples)
+        v_max = self.scan.v_max
         self.wave_speed = c_max
         self.critical_dt = grid.cell_size / (c_max + v_max)
         if config.dt is None:
@@ -175,7 +198,7 @@ class Model:
         self.packed = bool(packed)
 
         self.constraints = node_constraints(self.boundaries, grid.nodes, self.pad)
-        self.loads, self.load_forces, self.load_offsets = self._loads(loads)
+        self.loads, self.body_load_forces, self.body_load_offsets = self._loads(loads)
         if damping is not None and not isinstance(damping, Damping):
             raise TypeError(f"Simulation: damping must be a warpmpm.LocalDamping or KineticDamping (or None), "
                             f"got {damping!r}")
@@ -213,27 +236,30 @@ class Model:
                               else 2 if config.particle_error else 1)
 
     def _loads(self, loads):
-        """The loads, each one's base particle forces F_p over all particles (n, 3), float64, and
-        each one's points of action relative to the particles (n, 3), or None (the centres)."""
+        """The loads, each one's base particle forces F_p over its body's particles (n_body, 3),
+        float64, and each one's points of action relative to them (n_body, 3), or None (the
+        centres); ``load_bodies`` the index of each one's body."""
         if isinstance(loads, Load):
             loads = [loads]
         loads = list(loads)
         forces, points = [], []
-        offsets = np.cumsum([0] + [len(s["x"]) for s in self.samples])
+        self.load_bodies = []
         for i, load in enumerate(loads):
             if not isinstance(load, Load):
                 raise TypeError(f"Simulation: loads[{i}] must be a warpmpm load (PointLoad, BodyForce, Traction, Pressure), "
                                 f"got {type(load).__name__}")
             b = load.body_index(self.bodies)
-            f = np.zeros((int(offsets[-1]), 3))
-            f[offsets[b]:offsets[b + 1]] = load.forces(self.bodies[b], self.samples[b])
+            self.load_bodies.append(b)
+            smp = self.samples[b]  # a loaded body is kept whole
+            f = np.zeros((len(smp["x"]), 3))
+            f[:] = load.forces(self.bodies[b], smp)
             if not np.all(np.isfinite(f)):
                 raise ValueError(f"loads[{i}] ({type(load).__name__}) gives non-finite particle forces")
             forces.append(f)
-            d = load.offsets(self.bodies[b], self.samples[b])
+            d = load.offsets(self.bodies[b], smp)
             if d is not None:
-                at = self.samples[b]["x"] + d
-                loaded = np.any(f[offsets[b]:offsets[b + 1]] != 0, axis=1)
+                at = smp["x"] + d
+                loaded = np.any(f != 0, axis=1)
                 lo, hi = self.grid.lower, self.grid.upper
                 outside = loaded & np.any((at < lo) | (at >= hi), axis=1)
                 if np.any(outside):
@@ -242,9 +268,9 @@ class Model:
                                      f"lie on or beyond the grid's faces [{lo.tolist()}, {hi.tolist()}), the first at "
                                      f"{at[k].tolist()}: the load would reach no node; enlarge Grid.cells so that the "
                                      f"loaded surface lies inside the grid")
-                d_all = np.zeros_like(f)
-                d_all[offsets[b]:offsets[b + 1]] = d
-                d = d_all
+                d_body = np.zeros_like(f)
+                d_body[:] = d
+                d = d_body
             points.append(d)
             if load.follower and getattr(self.bodies[b].material, "deformation_gradient", None) is None:
                 raise ValueError(f"loads[{i}]: a follower {type(load).__name__} turns with the deformation gradient F of "
@@ -258,11 +284,7 @@ class Model:
         """Whether a cell holding particles at the start borders an empty cell of the grid (a
         face the bodies can move across, where nodes of tiny mass appear)."""
         grid = self.grid
-        cells = np.asarray(grid.cells)
-        x = np.concatenate([s["x"] for s in self.samples])
-        ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1)
-        full = np.zeros(tuple(cells), dtype=bool)
-        full[tuple(ijk.T)] = True
+        full = self.scan.occupied
         for axis in range(3):
             if grid.periodic[axis]:
                 if np.any(full != np.roll(full, 1, axis)):
@@ -311,15 +333,14 @@ class Model:
         for face in sorted(grid.boundaries):
             bc = grid.boundaries[face]
             out[f"grid.face {face}"] = f"{bc.kind} {np.asarray(bc.velocity, float).tolist()}"
-        for i, (body, smp) in enumerate(zip(self.bodies, self.samples)):
+        for i, body in enumerate(self.bodies):
             key = f"body {i} ({body.name})"
             out[f"{key}.material"] = _material_text(body.material)
             out[f"{key}.density"] = float(body.density)
-            out[f"{key}.particle count"] = len(smp["x"])
-            digest = hashlib.sha256()
-            for name in sorted(smp):
-                digest.update(np.ascontiguousarray(smp[name], dtype=np.float64).tobytes())
-            out[f"{key}.initial particles (sha256)"] = digest.hexdigest()[:16]
+            out[f"{key}.particle count"] = self.counts[i]
+            if i not in self._digests:  # a streamed body takes a pass a field: once
+                self._digests[i] = sampling.body_digest(self.body_source(i))
+            out[f"{key}.initial particles (sha256)"] = self._digests[i][:16]
         for name, value in dataclasses.asdict(cfg.physics).items():
             out[f"physics.{name}"] = list(value) if isinstance(value, tuple) else value
         for name in ("energy", "particle_error", "out_of_grid"):
@@ -330,12 +351,11 @@ class Model:
             out["contact"] = self.contact_config.describe()
         for i, wall in enumerate(self.walls):
             out[f"wall {i}"] = wall.describe()
-        for i, (load, f) in enumerate(zip(self.loads, self.load_forces)):
+        for i, (load, f) in enumerate(zip(self.loads, self.body_load_forces)):
             out[f"load {i}"] = f"{type(load).__name__} on body {load.body!r}, {load.time}"
-            out[f"load {i}.forces (sha256)"] = hashlib.sha256(np.ascontiguousarray(f).tobytes()).hexdigest()[:16]
-            if self.load_offsets[i] is not None:
-                out[f"load {i}.points (sha256)"] = hashlib.sha256(
-                    np.ascontiguousarray(self.load_offsets[i]).tobytes()).hexdigest()[:16]
+            out[f"load {i}.forces (sha256)"] = self._scene_hash(self.load_bodies[i], f)
+            if self.body_load_offsets[i] is not None:
+                out[f"load {i}.points (sha256)"] = self._scene_hash(self.load_bodies[i], self.body_load_offsets[i])
             if load.follower:
                 out[f"load {i}.follower"] = True
         return out
@@ -344,19 +364,88 @@ class Model:
         """sha256 (hex) of :meth:`describe`: equal for scenes that give the same results."""
         return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()
 
+    def _scene_hash(self, body: int, rows: np.ndarray) -> str:
+        """sha256 (hex, 16 digits) of a per-particle array over the whole scene (n, 3), float64,
+        that is ``rows`` (n_body, 3) on ``body``'s particles and zero elsewhere, hashed without
+        making it."""
+        digest = hashlib.sha256()
+        zeros = np.zeros((min(max(self.counts), 1 << 16), 3))
+        for b, count in enumerate(self.counts):
+            if b == body:
+                digest.update(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
+                continue
+            for start in range(0, count, len(zeros)):
+                digest.update(zeros[:min(len(zeros), count - start)].tobytes())
+        return digest.hexdigest()[:16]
+
+    def _whole_scene(self, arrays):
+        """Per load, its (n_body, 3) array spread over the whole scene's particles (n, 3), zero
+        off its body (None stays None): O(n), for inspection; a run uses the body's rows."""
+        starts = np.cumsum([0] + list(self.counts))
+        out = []
+        for b, a in zip(self.load_bodies, arrays):
+            if a is None:
+                out.append(None)
+                continue
+            full = np.zeros((int(starts[-1]), 3))
+            full[starts[b]:starts[b + 1]] = a
+            out.append(full)
+        return out
+
+    load_forces = property(lambda self: self._whole_scene(self.body_load_forces), doc=
+                           "Per load, its base particle forces over the whole scene (n, 3), float64 (force units), "
+                           "zero off its body (built when read: :attr:`body_load_forces` holds its body's rows, "
+                           "``load_bodies`` which body).")
+    load_offsets = property(lambda self: self._whole_scene(self.body_load_offsets), doc=
+                            "Per load, its points of action relative to the particles over the whole scene (n, 3) "
+                            "(length), zero off its body, or None (the centres); built when read from "
+                            ":attr:`body_load_offsets`.")
+
     @property
     def n_particles(self) -> int:
-        return int(sum(len(s["x"]) for s in self.samples))
+        return int(sum(self.counts))
+
+    def body_source(self, b: int):
+        """The source of body ``b``'s initial particles (:mod:`warpmpm.sampling`): its sample as
+        one chunk where this process holds the whole body, else its slabs."""
+        smp = self.samples[b]
+        if smp is not None and self.own is None:
+            return sampling.whole(smp)
+        return sampling.slabs(self.bodies[b], self.grid.cell_size, self.grid.origin)
+
+    def take_own(self, domain) -> None:
+        """Keep in :attr:`samples` only the particles of ``domain``'s rank (those
+        :func:`~warpmpm.migration.select_own` picks from the whole scene, in the same order),
+        streaming the bodies not held whole; :attr:`own` their indices per body. The fields are
+        evaluated on the rank's particles only."""
+        from .migration import select_own
+
+        dtype = self.precision.numpy
+
+        def owner(first, x):
+            return select_own(domain, x.astype(dtype), [(0, len(x))])[0]
+
+        own, samples = [], []
+        for b, body in enumerate(self.bodies):
+            smp = self.samples[b]
+            if smp is not None and self.own is None:
+                idx = owner(0, smp["x"]).astype(np.int64)
+                own.append(idx)
+                samples.append({k: v[idx] for k, v in smp.items()})
+            else:
+                idx, smp = sampling.own_samples(body, self.grid.cell_size, self.grid.origin, owner)
+                own.append(idx)
+                samples.append(smp)
+        self.own, self.samples = own, samples
 
     def _check_inside(self):
         lo, hi = self.grid.lower, self.grid.upper
-        for body, s in zip(self.bodies, self.samples):
-            outside = np.any((s["x"] < lo) | (s["x"] >= hi), axis=1)
-            if np.any(outside):
-                i = int(np.argmax(outside))
+        for body, count, out in zip(self.bodies, self.counts, self.scan.outside):
+            if out is not None:
+                n_out, first = out
                 raise ValueError(
-                    f"body {body.name!r}: {int(outside.sum())} of {len(outside)} particles lie outside the grid "
-                    f"[{lo.tolist()}, {hi.tolist()}), the first at {s['x'][i].tolist()}: enlarge Grid.cells or move the body"
+                    f"body {body.name!r}: {n_out} of {count} particles lie outside the grid "
+                    f"[{lo.tolist()}, {hi.tolist()}), the first at {first.tolist()}: enlarge Grid.cells or move the body"
                 )
 
     def _gimp_half_width(self):
@@ -364,8 +453,7 @@ class Model:
         None for the other shape functions."""
         if self.config.shape_function != "ugimp":
             return None
-        vol = np.concatenate([s["volume"] for s in self.samples])
-        lo, hi = float(np.min(vol)), float(np.max(vol))
+        lo, hi = self.scan.volume_range
         if hi > lo * (1 + 1e-9):
             raise ValueError(
                 f"shape function 'ugimp' (uniform GIMP) gives every particle the same domain, but the "

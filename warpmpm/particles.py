@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 
 from .checks import real, real_array
-from .geometry import Box, Cylinder, Points, Sphere, fill, particles_per_cell
+from .geometry import Box, Cylinder, Points, Sphere, fill, fill_slabs, particles_per_cell
 from .material import Material, checked_n_internal, checked_wave_speed
 from .precision import Precision
 
@@ -90,6 +90,24 @@ class Body:
     def sample(self, cell_size: float, origin) -> dict[str, np.ndarray]:
         """Particles of this body: positions, volumes, masses, velocities, stresses (float64)."""
         x, vol = fill(self.shape, cell_size, self.ppc, origin)
+        return self.sample_at(x, vol)
+
+    def slabs(self, cell_size: float, origin, planes: int | None = 64):
+        """:meth:`sample`'s particles slab by slab (:func:`~warpmpm.geometry.fill_slabs`), so that
+        a body is visited holding one slab at a time: yields ``(first, x, vol)``, the slab's
+        first index in the body, its positions (k, 3) (length) and base volumes (k,) (length³);
+        :meth:`sample_at` gives their fields."""
+        return fill_slabs(self.shape, cell_size, self.ppc, origin, planes)
+
+    def sample_at(self, x: np.ndarray, vol: np.ndarray, first: int = 0) -> dict[str, np.ndarray]:
+        """The fields of :meth:`sample` for some of the body's particles: positions ``x`` (k, 3)
+        (length) with their base volumes ``vol`` (k,) (length³), the body's particles
+        ``first`` .. ``first + k - 1`` when given in order (message indices count from there).
+
+        The velocity, stress and internal functions of a body must be elementwise functions of
+        the positions (a particle's value depends on its own position only): a decomposed run
+        evaluates them on each rank's particles, slab by slab, and relies on getting the values
+        of one call over the whole body."""
         n = len(x)
         who = f"Body {self.name!r}"
         if callable(self.velocity):
@@ -106,7 +124,7 @@ class Body:
         # times the stresses' size, which a scene of 1e8 particles cannot spare)
         if callable(self.stress) and not np.allclose(s, np.swapaxes(s, 1, 2)):
             i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
-            raise ValueError(f"{who}: the initial stress must be symmetric, particle {i} at {x[i].tolist()} has {s[i].tolist()}")
+            raise ValueError(f"{who}: the initial stress must be symmetric, particle {first + i} at {x[i].tolist()} has {s[i].tolist()}")
         out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v),
                "stress": s if self.stress is None else np.array(s)}  # the zeros are this call's own
         if self.internal is not None:
@@ -129,7 +147,7 @@ class Body:
                 if not np.all(J0 > 0):
                     k = int(np.argmin(J0))
                     raise ValueError(f"{who}: the deformation gradient given in internal has det F = {J0[k]!r} at particle "
-                                     f"{k} ({x[k].tolist()}): it must be > 0")
+                                     f"{first + k} ({x[k].tolist()}): it must be > 0")
                 out["volume"] = vol * J0
             stress_of = getattr(self.material, "stress_of_internal", None)
             if self.stress is None and callable(stress_of):

@@ -77,6 +77,21 @@ class _InterruptAtStepBoundary:
         return False
 
 
+def _decomposed(comm, ranks) -> bool:
+    """Whether ``Simulation(comm=comm, ranks=ranks)`` splits the run over several ranks (the
+    arguments' own errors are raised later, by ``Simulation._setup_ranks``)."""
+    if comm is None:
+        return False
+    from .decomposition import Decomposition
+
+    if isinstance(comm, Decomposition):
+        comm, ranks = comm.comm, (comm.ranks if ranks is None else ranks)
+    size = getattr(comm, "Get_size", None)
+    if not callable(size):
+        return False
+    return not (size() == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]))
+
+
 class Simulation:
     """A compiled scene and its state.
 
@@ -112,18 +127,15 @@ class Simulation:
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig(), boundaries=(),
                  loads=(), damping=None, contact=None, comm=None, ranks=None):
-        self.model = Model(grid, bodies, config, boundaries, loads, damping=damping, contact=contact)
+        # a rank of a decomposed run streams the scene's particles and keeps its own only
+        self.model = Model(grid, bodies, config, boundaries, loads, damping=damping, contact=contact,
+                           stream=_decomposed(comm, ranks))
         if self._setup_ranks(comm, ranks):  # one process, or rank 0, warns
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
         if self.domain is not None:  # a rank allocates its box of the grid and its own particles only
-            from .migration import select_own
-
-            counts = [len(smp["x"]) for smp in self.model.samples]
-            ranges = list(zip(np.cumsum([0] + counts)[:-1], counts))
-            own = select_own(self.domain, np.concatenate([smp["x"] for smp in self.model.samples])
-                             .astype(self.model.precision.numpy), ranges)
-            self.state = State(self.model, box=self.domain.my_box, select=own)
+            self.model.take_own(self.domain)
+            self.state = State(self.model, box=self.domain.my_box)
         else:
             self.state = State(self.model)
         if self.domain is not None:

@@ -10,6 +10,7 @@ stay valid for the whole run.
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -48,7 +49,7 @@ class State:
             and ``step`` context structs.
     """
 
-    def __init__(self, model: Model, box=None, select=None):
+    def __init__(self, model: Model, box=None):
         self.model = model
         # the nodes this process holds: the whole padded grid, or in a decomposed run its rank's
         # box of owned and ghost nodes ((lo, hi) per axis, padded-grid indices), so that the grid
@@ -58,19 +59,22 @@ class State:
         self.box_lo = tuple(lo for lo, _ in self.box)
         self.dims = tuple(hi - lo for lo, hi in self.box)
         P, dev, cfg = model.precision, model.device, model.config
-        # ``select``: per body, the indices of the particles this process holds (a rank's own, so
-        # that no device ever allocates the whole scene's particles), None for all of them;
-        # ``gid`` their indices in the whole scene
-        self.particles = ParticleState(model.bodies, model.samples, P, dev, select)
+        # the model's samples are the particles this process holds: all of them, or a rank's
+        # own (``model.own``, so that no rank ever holds the whole scene's particles); ``gid``
+        # their indices in the whole scene (None: all, in order)
+        self.particles = ParticleState(model.bodies, model.samples, P, dev)
         st = self.particles
-        starts = np.cumsum([0] + [len(s["x"]) for s in model.samples])[:-1]
-        self.gid = None if select is None else np.concatenate(
-            [np.asarray(idx, dtype=np.int64) + s0 for idx, s0 in zip(select, starts)]).astype(np.int64)
-        # the whole scene's masses, as the device holds them: a checkpoint's fit check
+        starts = np.cumsum([0] + list(model.counts))[:-1]
+        self.gid = None if model.own is None else np.concatenate(
+            [np.asarray(idx, dtype=np.int64) + s0 for idx, s0 in zip(model.own, starts)]).astype(np.int64)
+        # the masses of the particles held at the start (rows ``gid``), as the device holds
+        # them, and the sha256 of the whole scene's: a checkpoint's fit check
         self.mass_initial = np.concatenate([s["mass"] for s in model.samples]).astype(P.numpy)
-        # the mean particle mass scales the tiny-node-mass guard; kept here because a
-        # decomposed run's arrays hold only the rank's particles
-        self.mass_mean = float(np.mean(self.mass_initial))
+        self.mass_digest = model.scan.mass_sha256
+        # the mean particle mass scales the tiny-node-mass guard; a rank's from the scan (the
+        # sum of the slabs' sums), for it holds its own particles only
+        self.mass_mean = (float(np.mean(self.mass_initial)) if self.gid is None
+                          else model.scan.mass_sum / model.n_particles)
         nodes = self.dims
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
         self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
@@ -125,13 +129,14 @@ class State:
         self.damping_alpha = wp.array([model.damping.alpha], dtype=P.scalar, device=dev) if local else None
         self.kinetic = (wp.array([0.0, 0.0, 1.0], dtype=wp.float64, device=dev)
                         if isinstance(model.damping, KineticDamping) else None)
-        self.load_forces = [wp.array(self._own(f), dtype=P.vec3, device=dev) for f in model.load_forces]
-        self.load_offsets = [None if d is None else wp.array(self._own(d), dtype=P.vec3, device=dev)
-                             for d in model.load_offsets]
+        self.load_forces = [wp.array(self._own(b, f), dtype=P.vec3, device=dev)
+                            for b, f in zip(model.load_bodies, model.body_load_forces)]
+        self.load_offsets = [None if d is None else wp.array(self._own(b, d), dtype=P.vec3, device=dev)
+                             for b, d in zip(model.load_bodies, model.body_load_offsets)]
         # a decomposed run: the loads' points of action that reached past this rank's box (the
         # status check stops the run on them; see stages.make_load_scatter)
         self.load_beyond = (wp.zeros(1, dtype=wp.int32, device=dev)
-                            if box is not None and any(d is not None for d in model.load_offsets) else None)
+                            if box is not None and any(d is not None for d in model.body_load_offsets) else None)
         self.load_tables = [tuple(wp.array(np.asarray(a or (0.0,), dtype=np.float64), dtype=wp.float64, device=dev)
                                   for a in (load.time.times, load.time.values)) for load in model.loads]
         constraints = model.constraints_in(self.box)
@@ -215,56 +220,88 @@ class State:
         v1, _ = S.packed_views(half1, with_w=False)
         return m, v0, v1
 
-    def _own(self, a):
-        """The rows of a whole-scene per-particle array (n, ...) this process holds."""
-        return a if self.gid is None else np.asarray(a)[self.gid]
+    def _own(self, body: int, rows):
+        """A per-particle array (n, 3) of the particles this process holds: ``rows`` (n_body,
+        3) on ``body``'s (those of them held), zero on the others'."""
+        out = np.zeros((self.particles.n, 3))
+        start, count = self.particles.ranges[body]
+        own = self.model.own
+        out[start:start + count] = rows if own is None else np.asarray(rows)[own[body]]
+        return out
+
+    def _gradient(self, body, x):
+        """The initial velocity gradient ∇v at positions ``x`` (k, 3) of ``body``, (k, 3, 3)
+        (1/time): central differences of its velocity function, step 1e-4 Δx; zero for a
+        uniform velocity."""
+        g = np.zeros((len(x), 3, 3))
+        if callable(body.velocity):
+            h = 1e-4 * self.model.grid.cell_size
+            for j in range(3):
+                e = np.zeros(3)
+                e[j] = h
+                g[:, :, j] = (np.asarray(body.velocity(x + e), float) - np.asarray(body.velocity(x - e), float)) / (2 * h)
+        return g
+
+    def _affine_of(self, x, grad, device):
+        """B⁰_p = C_p D_p on ``device`` for positions ``x`` ((k,) vec3 device array, or (k, 3)
+        host positions) and gradients ``grad`` (k, 3, 3)."""
+        model = self.model
+        P = model.precision
+        if not isinstance(x, wp.array):
+            x = wp.array(np.asarray(x), dtype=P.vec3, device=device)
+        aff = wp.array(grad, dtype=P.mat33, device=device)
+        wp.launch(S.make_affine_from_gradient(P, model.shape), len(grad),
+                  [x, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device=device)
+        return aff
 
     def _initial_affine(self):
-        """APIC's B⁰_p = C_p D_p with C_p = ∇v(x_p) the initial velocity gradient (central
-        differences of a body's velocity function, step 1e-4 Δx; zero for a uniform velocity),
-        so each particle starts with the affine part of the initial motion."""
+        """APIC's B⁰_p = C_p D_p with C_p = ∇v(x_p) the initial velocity gradient
+        (:meth:`_gradient`), so each particle starts with the affine part of the initial
+        motion. A rank also visits the whole scene's particles slab by slab (the initial
+        energy's affine term, and the same check of the gradients on every rank)."""
         model = self.model
-        P, dev = model.precision, model.device
-        grads = []
-        h = 1e-4 * model.grid.cell_size
-        for body, smp in zip(model.bodies, model.samples):
-            g = np.zeros((len(smp["x"]), 3, 3))
-            if callable(body.velocity):
-                for j in range(3):
-                    e = np.zeros(3)
-                    e[j] = h
-                    g[:, :, j] = (np.asarray(body.velocity(smp["x"] + e), float)
-                                  - np.asarray(body.velocity(smp["x"] - e), float)) / (2 * h)
-            grads.append(g)
-        grad = np.concatenate(grads)
-        if not np.all(np.isfinite(grad)):
+        grad = np.concatenate([self._gradient(body, smp["x"]) for body, smp in zip(model.bodies, model.samples)])
+        finite = bool(np.all(np.isfinite(grad)))
+        self._affine_energy = None
+        if self.gid is not None:
+            self._affine_energy = 0.0
+            for b, body in enumerate(model.bodies):
+                if not callable(body.velocity):
+                    continue  # a uniform velocity: no gradient, no affine energy
+                for _, smp in model.body_source(b)():
+                    g = self._gradient(body, smp["x"])
+                    if not np.all(np.isfinite(g)):
+                        finite = False
+                        break
+                    aff = self._affine_of(smp["x"], g, "cpu").numpy()
+                    self._affine_energy += self._affine_term(smp["mass"], aff, g)
+        if not finite:
             raise ValueError("APIC: the initial velocity field has a non-finite gradient at some particle")
         self._initial_gradient = grad
-        if self.gid is None:
-            aff = wp.array(grad, dtype=P.mat33, device=dev)
-            wp.launch(S.make_affine_from_gradient(P, model.shape), self.particles.n,
-                      [self.particles.positions, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device=dev)
-            self._initial_affine_all = aff.numpy()
-            return aff
-        # a rank: B⁰ of the whole scene on the CPU (the initial energy needs every particle's),
-        # this rank's rows on its device
-        x = wp.array(np.concatenate([s["x"] for s in model.samples]), dtype=P.vec3, device="cpu")
-        aff = wp.array(grad, dtype=P.mat33, device="cpu")
-        wp.launch(S.make_affine_from_gradient(P, model.shape), len(grad),
-                  [x, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device="cpu")
-        self._initial_affine_all = aff.numpy()
-        return wp.array(self._initial_affine_all[self.gid], dtype=P.mat33, device=dev)
+        aff = self._affine_of(self.particles.positions, grad, model.device)
+        self._initial_affine_all = aff.numpy() if self.gid is None else None
+        return aff
+
+    def _affine_term(self, mass, affine, grad) -> float:
+        """Σ m_p B_p:C_p (float64, masses and B in the run's precision as the device holds them)."""
+        m = np.asarray(mass).astype(self.model.precision.numpy).astype(np.float64)
+        return float(np.sum(m * np.einsum("pij,pij->p", affine.astype(np.float64), grad)))
 
     def _initial_energy(self) -> float:
         """E₀ of the whole scene (every rank the same), from its particles as the device holds
-        them (in the run's precision)."""
+        them (in the run's precision): in one process summed over all particles at once, on a
+        rank from the scan's sums slab by slab (:mod:`warpmpm.sampling`)."""
         model = self.model
+        if self.gid is not None:
+            e0 = 0.5 * model.scan.kinetic
+            if self.affine is not None:  # + ½m tr(C D Cᵀ) = ½m B:C, the affine field's kinetic energy
+                e0 += 0.5 * self._affine_energy
+            return e0
         m = self.mass_initial.astype(np.float64)
         v = np.concatenate([s["v"] for s in model.samples]).astype(self.mass_initial.dtype).astype(np.float64)
         e0 = 0.5 * float(np.sum(m[:, None] * v * v))
         if self.affine is not None:  # + ½m tr(C D Cᵀ) = ½m B:C, the affine field's kinetic energy
-            e0 += 0.5 * float(np.sum(m * np.einsum("pij,pij->p", self._initial_affine_all.astype(np.float64),
-                                                   self._initial_gradient)))
+            e0 += 0.5 * self._affine_term(self.mass_initial, self._initial_affine_all, self._initial_gradient)
         return e0
 
     def _bundles(self) -> dict:
@@ -466,20 +503,21 @@ class State:
         chunks = self.contact_forces_host
         return np.concatenate(chunks) if chunks else np.zeros((0, self.model.contact.n_fields, 3))
 
-    def _check_masses(self, mass, volume, ids):
-        """A checkpoint's particles keep their scene's masses and positive volumes; only a
-        removed particle (``out_of_grid="remove"``) has mass and volume zero."""
+    def _check_masses(self, mass, volume, ids, mass_initial):
+        """A checkpoint's particles keep their scene's masses ``mass_initial`` (the whole
+        scene's, checked against :attr:`mass_digest`) and positive volumes; only a removed
+        particle (``out_of_grid="remove"``) has mass and volume zero."""
         order = None if ids is None else np.argsort(np.asarray(ids), kind="stable")
         m = mass if order is None else mass[order]
         vol = volume if order is None else volume[order]
         removed = (m == 0) & (vol == 0)
         if not self.model.removing:
             removed[:] = False
-        wrong = ~removed & ((m != self.mass_initial) | ~(vol > 0))
+        wrong = ~removed & ((m != mass_initial) | ~(vol > 0))
         if np.any(wrong):
             i = int(np.argmax(wrong))
             raise ValueError(f"checkpoint does not fit this scene: particle {i} has mass {m[i]!r} and volume {vol[i]!r} "
-                             f"there, the scene gives it mass {self.mass_initial[i]!r} and a volume > 0 "
+                             f"there, the scene gives it mass {mass_initial[i]!r} and a volume > 0 "
                              f"({int(wrong.sum())} such particles): the file was altered or comes from another scene")
 
     def load_state_dict(self, state) -> None:
@@ -506,7 +544,9 @@ class State:
             if got != want:
                 raise ValueError(f"checkpoint does not fit this scene: {what} is {got!r} there, {want!r} here; "
                                  "rebuild the Simulation with the scene and SolverConfig the checkpoint came from")
-        if not np.array_equal(need("mass_initial"), self.mass_initial):
+        mass_initial = need("mass_initial")
+        if (mass_initial.shape != (model.n_particles,) or mass_initial.dtype != self.mass_initial.dtype
+                or hashlib.sha256(np.ascontiguousarray(mass_initial).tobytes()).hexdigest() != self.mass_digest):
             raise ValueError("checkpoint does not fit this scene: particle masses differ; "
                              "rebuild the Simulation with the scene the checkpoint came from")
         has_ledger = "ledger_rows" in state
@@ -519,7 +559,7 @@ class State:
             if value.shape != arr.numpy().shape or value.dtype != arr.numpy().dtype:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
                                  f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
-        self._check_masses(need("mass"), need("volume"), state.get("ids"))
+        self._check_masses(need("mass"), need("volume"), state.get("ids"), mass_initial)
         flag = self._restored_contact_flag(state)
         forces = None
         if has_ledger and self.contact_rows is not None:

@@ -1,0 +1,137 @@
+"""A scene's initial particles visited body by body, slab by slab, so that a rank of a
+decomposed run sets up holding its own particles, the grid and one slab, never the whole
+scene: :func:`scan` computes in one pass what the model needs of every particle (counts,
+speeds, volumes, extents, the inside-grid check, the occupied cells, the masses' sum and
+digest, the kinetic energy), :func:`body_digest` the scene digest's hash of a body's
+fields, and :func:`own_samples` a rank's own particles.
+
+A source of a body's particles is a callable returning an iterator of ``(first, sample)``:
+``sample`` a dict of :meth:`~warpmpm.particles.Body.sample`'s fields for the body's particles
+``first`` onwards, in order. One process passes its whole sample as one chunk
+(:func:`whole`); a rank passes :func:`slabs`. Both give the same values: the lattice is cut
+along axis 0 only, and every field is an elementwise function of a particle's position.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SceneScan", "scan", "body_digest", "own_samples", "slabs", "whole"]
+
+
+def whole(sample: dict):
+    """The source of a body held whole: its sample as one chunk."""
+    return lambda: iter([(0, sample)])
+
+
+def slabs(body, cell_size: float, origin, planes: int | None = None):
+    """The source of a body streamed in slabs of ``planes`` lattice planes along axis 0 (None:
+    :func:`~warpmpm.geometry.fill_slabs`'s default)."""
+    def chunks():
+        for first, x, vol in body.slabs(cell_size, origin, planes):
+            yield first, body.sample_at(x, vol, first)
+    return chunks
+
+
+@dataclass
+class SceneScan:
+    """What the model and state need of every initial particle, over all bodies.
+
+    Attributes:
+        counts: particles per body.
+        v_max: the largest initial speed |v_p| (length/time).
+        volume_range: (smallest, largest) initial volume V_p (length³).
+        x_lo, x_hi: the particles' smallest and largest coordinates per axis (length), (3,).
+        outside: per body, (count, first position (3,)) of its particles outside the grid's
+            [lower, upper), or None where all lie inside.
+        occupied: whether each cell of the grid holds an initial particle, bool (cells).
+        mass_sum: Σ m_p (mass), float64, of the masses in the run's precision.
+        mass_sha256: sha256 (hex) of the whole scene's masses in the run's precision, in the
+            scene's particle order (the bytes of their concatenation).
+        kinetic: Σ m_p |v_p|² (float64, m and v in the run's precision), summed chunk by chunk.
+    """
+
+    counts: list
+    v_max: float
+    volume_range: tuple
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    outside: list
+    occupied: np.ndarray
+    mass_sum: float
+    mass_sha256: str
+    kinetic: float
+
+
+def scan(sources, grid, dtype) -> SceneScan:
+    """One pass over every body's particles (``sources``: per body, a source of its chunks),
+    with masses and velocities rounded to ``dtype`` (the run's precision) as the device holds
+    them. Only the largest chunk is held at a time."""
+    cells = np.asarray(grid.cells)
+    lo, hi = grid.lower, grid.upper
+    occupied = np.zeros(tuple(int(c) for c in cells), dtype=bool)
+    counts, outside = [], []
+    v_max, vol_lo, vol_hi = 0.0, np.inf, -np.inf
+    x_lo, x_hi = np.full(3, np.inf), np.full(3, -np.inf)
+    mass_sum = kinetic = 0.0
+    digest = hashlib.sha256()
+    for source in sources:
+        n, n_out, first_out = 0, 0, None
+        for _, s in source():
+            x = s["x"]
+            n += len(x)
+            v_max = max(v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
+            vol_lo, vol_hi = min(vol_lo, float(np.min(s["volume"]))), max(vol_hi, float(np.max(s["volume"])))
+            x_lo, x_hi = np.minimum(x_lo, x.min(axis=0)), np.maximum(x_hi, x.max(axis=0))
+            out = np.any((x < lo) | (x >= hi), axis=1)
+            if np.any(out):
+                if first_out is None:
+                    first_out = x[int(np.argmax(out))].copy()
+                n_out += int(out.sum())
+            ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1)
+            occupied[tuple(ijk.T)] = True
+            m = np.ascontiguousarray(s["mass"], dtype=dtype)
+            digest.update(m.tobytes())
+            m = m.astype(np.float64)
+            mass_sum += float(np.sum(m))
+            v = np.asarray(s["v"]).astype(dtype).astype(np.float64)
+            kinetic += float(np.sum(m[:, None] * v * v))
+        counts.append(n)
+        outside.append(None if n_out == 0 else (n_out, first_out))
+    return SceneScan(counts, v_max, (vol_lo, vol_hi), x_lo, x_hi, outside, occupied, mass_sum,
+                     digest.hexdigest(), kinetic)
+
+
+def body_digest(source) -> str:
+    """sha256 (hex) of a body's initial fields, field by field in sorted name order, each over
+    the whole body as float64 (one pass over the source a field: a streamed body is never
+    held whole)."""
+    digest = hashlib.sha256()
+    names = None
+    for _, s in source():
+        names = sorted(s)
+        break
+    for name in names:
+        for _, s in source():
+            digest.update(np.ascontiguousarray(s[name], dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def own_samples(body, cell_size: float, origin, owner, planes: int | None = None):
+    """A body's particles that ``owner`` picks, streamed: ``owner(first, x)`` gives the
+    indices (ascending) among a slab's positions x (k, 3) to keep. Returns (indices in the
+    body (int64), their sample dict); the fields are evaluated on the kept particles only."""
+    keep, parts = [], []
+    for first, x, vol in body.slabs(cell_size, origin, planes):
+        idx = np.asarray(owner(first, x), dtype=np.int64)
+        if len(idx):
+            keep.append(idx + first)
+            parts.append(body.sample_at(x[idx], vol[idx], first))
+    if not parts:  # none here: an empty sample with the body's fields and their shapes
+        first, x, vol = next(iter(body.slabs(cell_size, origin, planes)))
+        parts.append({k: v[:0] for k, v in body.sample_at(x[:1], vol[:1], first).items()})
+        keep.append(np.zeros(0, dtype=np.int64))
+    return np.concatenate(keep), {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
