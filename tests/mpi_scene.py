@@ -199,6 +199,11 @@ def main(argv):
 
     warnings.simplefilter("ignore")
     comm = MPI.COMM_WORLD
+    # slabs of one or a few lattice planes: a rank's set-up streams every body in many slabs
+    # (one process keeps its bodies whole), and the two must agree
+    import warpmpm.geometry
+
+    warpmpm.geometry.SLAB_POINTS = 50
     mode, args = argv[0], argv[1:]
     if mode == "compare":
         for case in args:
@@ -212,12 +217,16 @@ def main(argv):
             capacity = comm.allgather(sim._particles_x.capacity)
             grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
             built = comm.allgather(len(sim.state.gid))  # the particles each rank built at start
+            # the longest particle array a rank's model and state keep on the host from the set-up
+            held = comm.allgather(max([len(a) for smp in sim.model.samples for a in smp.values()]
+                                      + [len(sim.state.mass_initial)]))
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
                 out.update(case=case, ranks=list(sim.domain.ranks), halo=sim.domain.halo, migrated=migrated,
                            capacity=capacity,
-                           grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)), built=built)
+                           grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)), built=built,
+                           held=held)
                 print(json.dumps(out), flush=True)
     elif mode == "transports":  # the staged transport (the GPU's, run on the CPU) against numpy views
         from warpmpm.decomposition import Decomposition

@@ -85,6 +85,8 @@ def test_decomposed_run_matches_one_process(n):
         # each rank built its own particles only at start, and its grid arrays hold its box
         # (owned nodes and ghosts), not the whole grid
         assert sum(r["built"]) == r["n_ref"], f"{what}: ranks built {r['built']} particles"
+        # ... and its model and state hold no particle array longer than its own particles
+        assert r["held"] == r["built"], f"{what}: ranks hold {r['held']} rows, they own {r['built']}"
         assert max(r["grid_nodes"]) < r["grid_nodes_ref"], f"{what}: a rank holds the whole grid"
         assert sum(r["grid_nodes"]) < r["grid_nodes_ref"] * (1 + 0.5 * n), what
         if r["case"].startswith(("translate", "pair", "periodic", "bar_big", "cantilever_y")):

@@ -1,0 +1,203 @@
+"""A scene's particles streamed slab by slab (:func:`warpmpm.geometry.fill_slabs`,
+:mod:`warpmpm.sampling`): the slabs put together are :func:`~warpmpm.geometry.fill`'s particles
+bit for bit; the streamed scan gives the whole arrays' counts, speeds, volumes, extents, masses,
+energy and digests; a rank of a decomposed run (a :class:`~warpmpm.decomposition.Domain` built in
+one process) keeps its own particles only, those ``select_own`` picks from the whole scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpmpm as mpm
+import warpmpm.geometry as geometry
+from helpers import solver_config
+from materials import Hypoelastic, NeoHookean
+from warpmpm.decomposition import Domain
+from warpmpm.geometry import Box, Cylinder, Points, Sphere, fill, fill_slabs
+from warpmpm.migration import select_own
+from warpmpm.state import State
+
+SHAPES = [Box((0.1, 0.2, 0.3), (2.3, 1.7, 1.1)), Sphere((1.0, 1.1, 0.9), 0.83),
+          Cylinder((0.2, 0.3, 0.4), (1.0, 0.7, 0.3), 0.6, 2.1), Cylinder((0.5, 0.5, 0.5), (0.0, 0.0, 1.0), 0.4, 1.0)]
+
+
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda s: type(s).__name__)
+@pytest.mark.parametrize("ppc", [1, 2, 3, (2, 1, 3)])
+@pytest.mark.parametrize("planes", [1, 2, 7, None, 10**6])
+def test_the_slabs_put_together_are_the_fill_bit_for_bit(shape, ppc, planes):
+    origin = (0.0, -0.05, 0.02)
+    x, vol = fill(shape, 0.1, ppc, origin)
+    parts = list(fill_slabs(shape, 0.1, ppc, origin, planes))
+    assert all(len(p[1]) for p in parts)
+    assert np.array_equal(np.concatenate([p[1] for p in parts]), x)
+    assert np.array_equal(np.concatenate([p[2] for p in parts]), vol)
+    assert [p[0] for p in parts] == list(np.cumsum([0] + [len(p[1]) for p in parts])[:-1])
+    if planes == 1:  # one lattice plane a slab: one axis-0 coordinate each
+        assert all(len(np.unique(p[1][:, 0])) == 1 for p in parts) and len(parts) > 3
+    if planes == 10**6:  # a slab larger than the body: one
+        assert len(parts) == 1
+
+
+def test_default_slabs_hold_about_slab_points_lattice_points(monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 100)
+    box = Box((0.0, 0.0, 0.0), (1.0, 0.5, 0.5))  # ppc 2 at Δx 0.1: 10 × 10 lattice points a plane
+    parts = list(fill_slabs(box, 0.1, 2))
+    assert [len(p[1]) for p in parts] == [100] * 20
+    pts = Points(np.random.default_rng(1).random((250, 3)), 0.01)
+    parts = list(fill_slabs(pts, 0.1, 2))  # the user's rows, 100 a slab, as views
+    assert [len(p[1]) for p in parts] == [100, 100, 50] and parts[1][1].base is not None
+    assert np.array_equal(np.concatenate([p[1] for p in parts]), pts.positions)
+
+
+def test_slabs_of_an_empty_shape_or_of_no_planes_are_refused():
+    tiny = Sphere((0.52, 0.52, 0.52), 0.01)
+    with pytest.raises(ValueError, match="holds no particle") as whole:
+        fill(tiny, 0.1, 1)
+    with pytest.raises(ValueError, match="holds no particle") as slabbed:
+        list(fill_slabs(tiny, 0.1, 1, planes=1))
+    assert str(whole.value) == str(slabbed.value)
+    with pytest.raises(ValueError, match="planes"):
+        list(fill_slabs(SHAPES[0], 0.1, 1, planes=0))
+
+
+def _scenes():
+    """(grid, bodies, config) of a few scenes with velocity, stress and internal functions."""
+    grid = mpm.Grid(cell_size=0.25, cells=(16, 8, 8))
+
+    def swirl(x):
+        return np.stack([0.5 + 0.1 * np.sin(3.0 * x[:, 1]), -0.2 * x[:, 2], 0.3 * x[:, 0] ** 2], axis=1)
+
+    def stress(x):
+        s = np.zeros((len(x), 3, 3))
+        s[:, 0, 0] = -x[:, 1]
+        s[:, 0, 1] = s[:, 1, 0] = 0.1 * x[:, 2]
+        return s
+
+    def stretched(x):
+        f = np.tile(np.eye(3).ravel(), (len(x), 1))
+        f[:, 0] = 1.0 + 0.1 * x[:, 1]
+        return f
+
+    a = [mpm.Body(Box((0.3, 0.3, 0.3), (2.2, 1.3, 1.1)), Hypoelastic(E=50.0, nu=0.3), density=2.0, ppc=2,
+                  velocity=swirl, stress=stress, name="box"),
+         mpm.Body(Sphere((3.0, 1.0, 1.0), 0.6), Hypoelastic(E=50.0, nu=0.3), density=1.0, ppc=3,
+                  velocity=(0.0, -1.0, 0.2), name="ball")]
+    b = [mpm.Body(Cylinder((0.4, 1.0, 1.0), (1.0, 0.2, 0.1), 0.5, 2.5), NeoHookean(E=50.0, nu=0.3), density=1.5,
+                  ppc=2, velocity=swirl, internal=stretched, name="rod")]
+    pts = np.random.default_rng(3).uniform((0.5, 0.5, 0.5), (3.5, 1.5, 1.5), (300, 3))
+    c = [mpm.Body(Points(pts, np.random.default_rng(4).uniform(0.001, 0.01, 300)), Hypoelastic(E=50.0, nu=0.3),
+                  density=1.0, velocity=swirl, name="cloud"),
+         mpm.Body(Box((1.0, 0.2, 0.2), (3.0, 0.4, 0.6)), Hypoelastic(E=50.0, nu=0.3), density=1.0, ppc=2, name="slab")]
+    base = dict(device="cpu", energy=True)
+    return [(grid, a, solver_config(**base, precision="float64")),
+            (grid, b, solver_config(**base, precision="float64", transfer="APIC", shape_function="quadratic")),
+            (grid, c, solver_config(**base, precision="float32"))]
+
+
+SCENES = _scenes()
+
+
+@pytest.mark.parametrize("k", range(len(SCENES)))
+def test_the_streamed_scan_gives_the_whole_arrays_values(k, monkeypatch):
+    grid, bodies, cfg = SCENES[k]
+    whole = mpm.Model(grid, bodies, cfg)
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)  # a few lattice planes a slab, Points 40 rows
+    streamed = mpm.Model(grid, bodies, cfg, stream=True)
+    assert all(s is None for s in streamed.samples)
+    P = whole.precision.numpy
+    x = np.concatenate([s["x"] for s in whole.samples])
+    m = np.concatenate([s["mass"] for s in whole.samples]).astype(P)
+    v = np.concatenate([s["v"] for s in whole.samples])
+    vol = np.concatenate([s["volume"] for s in whole.samples])
+    for model in (whole, streamed):  # the scan against today's whole-array expressions
+        sc = model.scan
+        assert sc.counts == [len(s["x"]) for s in whole.samples] == model.counts
+        assert model.n_particles == len(x)
+        assert sc.v_max == float(np.max(np.linalg.norm(v, axis=1)))
+        assert sc.volume_range == (float(np.min(vol)), float(np.max(vol)))
+        assert np.array_equal(sc.x_lo, x.min(axis=0)) and np.array_equal(sc.x_hi, x.max(axis=0))
+        assert sc.mass_sum == pytest.approx(float(np.sum(m, dtype=np.float64)), rel=1e-13)
+        vv = v.astype(P).astype(np.float64)
+        assert sc.kinetic == pytest.approx(float(np.sum(m.astype(np.float64)[:, None] * vv * vv)), rel=1e-13)
+        import hashlib
+
+        assert sc.mass_sha256 == hashlib.sha256(m.tobytes()).hexdigest()
+        ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(int), 0, np.asarray(grid.cells) - 1)
+        full = np.zeros(grid.cells, dtype=bool)
+        full[tuple(ijk.T)] = True
+        assert np.array_equal(sc.occupied, full)
+    assert streamed.critical_dt == whole.critical_dt and streamed.has_free_surface() == whole.has_free_surface()
+    assert streamed.describe() == whole.describe() and streamed.digest() == whole.digest()
+
+
+def _host_rows(obj, n, seen=None, path="model"):
+    """Paths of the host (numpy) arrays reachable from ``obj`` with n rows or more (the
+    ledger's buffers, a row a step, aside)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen or path.rsplit(".", 1)[-1].startswith("ledger_"):
+        return []
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return [path] if obj.ndim and obj.shape[0] >= n else []
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, (list, tuple)):
+        items = enumerate(obj)
+    elif type(obj).__module__.startswith("warpmpm") and hasattr(obj, "__dict__") and not isinstance(obj, mpm.Body):
+        items = vars(obj).items()
+    else:
+        return []
+    return [p for key, value in items for p in _host_rows(value, n, seen, f"{path}.{key}")]
+
+
+@pytest.mark.parametrize("k", range(len(SCENES)))
+def test_a_rank_keeps_its_own_particles_only_with_the_one_process_values(k, monkeypatch):
+    grid, bodies, cfg = SCENES[k]
+    ref = mpm.Simulation(grid, bodies, cfg)
+    whole = ref.model
+    x_all = np.concatenate([s["x"] for s in whole.samples]).astype(whole.precision.numpy)
+    ranges = list(zip(np.cumsum([0] + whole.counts)[:-1], whole.counts))
+    n = whole.n_particles
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    gids = []
+    for rank in range(2):
+        model = mpm.Model(grid, bodies, cfg, stream=True)
+        domain = Domain(model, 2, rank, (2, 1, 1))
+        model.take_own(domain)
+        want = select_own(domain, x_all, ranges)
+        for b, (idx, smp) in enumerate(zip(model.own, model.samples)):
+            assert np.array_equal(idx, want[b])
+            assert smp.keys() == whole.samples[b].keys()
+            for key, value in smp.items():  # the fields of the whole body's sample, bit for bit
+                assert np.array_equal(value, whole.samples[b][key][idx]), (b, key)
+        state = State(model, box=domain.my_box)
+        own = sum(len(i) for i in want)
+        assert 0 < own < n and state.particles.n == own and len(state.mass_initial) == own
+        assert _host_rows(model, n) == [] and _host_rows(state, n, path="state") == []
+        st = state.particles  # the device's particle arrays: the rank's particles
+        assert {a.shape[0] for a in (*st.x, st.v, st.mass, st.volume, st.stress)} == {own}
+        gids.append(state.gid)
+        assert state.mass_digest == ref.state.mass_digest
+        # one process takes numpy's mean in the run's precision, a rank the float64 sum of the slabs'
+        assert state.mass_mean == pytest.approx(ref.state.mass_mean, rel=1e-12 if cfg.precision == "float64" else 1e-6)
+        assert state.ledger.energy_initial == pytest.approx(ref.ledger.energy_initial, rel=1e-12)
+        if state.affine is not None:  # APIC's B⁰ of the rank's particles: the one-process rows
+            assert np.array_equal(state.affine.numpy(), ref.state.affine.numpy()[state.gid])
+    assert np.array_equal(np.sort(np.concatenate(gids)), np.arange(n))
+
+
+def test_a_checkpoint_whose_scene_masses_differ_is_refused(tmp_path):
+    from warpmpm.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+
+    grid, bodies, cfg = SCENES[0]
+    sim = mpm.Simulation(grid, bodies, cfg).run(2)
+    path = save_checkpoint(sim, tmp_path / "run.npz")
+    state, _ = read_checkpoint(path)
+    assert np.array_equal(state["mass_initial"], sim.state.mass_initial)
+    load_checkpoint(mpm.Simulation(grid, bodies, cfg), path)  # fits
+    state["mass_initial"] = state["mass_initial"].copy()
+    state["mass_initial"][5] *= 1.0 + 1e-15
+    with pytest.raises(ValueError, match="particle masses differ"):
+        mpm.Simulation(grid, bodies, cfg).load_state_dict(state)
