@@ -6,9 +6,10 @@ one process) keeps its own particles only, those ``select_own`` picks from the w
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
-import warp as wp
 
 import warpmpm as mpm
 import warpmpm.geometry as geometry
@@ -121,8 +122,6 @@ def test_the_streamed_scan_gives_the_whole_arrays_values(k, monkeypatch):
         assert sc.mass_sum == pytest.approx(float(np.sum(m, dtype=np.float64)), rel=1e-13)
         vv = v.astype(P).astype(np.float64)
         assert sc.kinetic == pytest.approx(float(np.sum(m.astype(np.float64)[:, None] * vv * vv)), rel=1e-13)
-        import hashlib
-
         assert sc.mass_sha256 == hashlib.sha256(m.tobytes()).hexdigest()
         ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(int), 0, np.asarray(grid.cells) - 1)
         full = np.zeros(grid.cells, dtype=bool)

@@ -65,8 +65,9 @@ class Model:
             the laws between them), or None (one shared field).
         stream: whether to visit the bodies' particles slab by slab without keeping them (a
             rank of a decomposed run, which then keeps its own with :meth:`take_own`), rather
-            than keeping every body's samples. A loaded body is kept whole either way (its
-            loads' forces may need all of its particles, e.g. a face's).
+            than keeping every body's samples. A loaded body is sampled whole either way (its
+            loads' forces may need all of its particles, e.g. a face's), and its loads' arrays
+            stay whole (n_body, 3).
 
     Attributes:
         samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress),
@@ -74,7 +75,13 @@ class Model:
             (``own``: per body their indices in the body, None: all); in a streamed model
             before :meth:`take_own`, None for the bodies not kept.
         counts: particles per body in the whole scene; ``scan`` the
-            :class:`~warpmpm.sampling.SceneScan` of them all.
+            :class:`~warpmpm.sampling.SceneScan` of them all (the largest speed, volumes,
+            extents, occupied cells, masses' sum and digest, kinetic energy).
+        loads: the :class:`~warpmpm.loads.Load` objects; ``load_bodies`` each one's body,
+            ``body_load_forces`` its base forces on that body's particles (n_body, 3) (force),
+            ``body_load_offsets`` its points of action relative to them (n_body, 3) (length) or
+            None (the centres); ``load_forces`` and ``load_offsets`` the same over the whole
+            scene (n, 3), zero off the body, built when read.
         shape: the :class:`~warpmpm.shape.ShapeFunction`; ``pad`` its ghost layers.
         nodes: node counts of the padded grid (ghost layers included); ``origin`` its node
             (0, 0, 0) (length, shape (3,)); ``inv_dx`` 1/Δx (1/length).

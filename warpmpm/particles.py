@@ -171,15 +171,13 @@ class ParticleState:
             array for bodies without any.
         ranges: per body, its (start, count) in the particle arrays.
 
-    ``select``: per body, the indices of the body's particles (in ``samples``) to hold, for a
-    rank of a decomposed run that allocates its own particles only; None holds them all.
+    ``samples``: per body, the particles to hold (:meth:`Body.sample`'s fields): all of the
+    body's, or in a decomposed run the rank's own.
     """
 
-    def __init__(self, bodies, samples, precision: Precision, device, select=None):
+    def __init__(self, bodies, samples, precision: Precision, device):
         self.precision = precision
         self.device = device
-        if select is not None:  # per body, the indices of its particles to hold (a rank's own)
-            samples = [{k: v[idx] for k, v in s.items()} for s, idx in zip(samples, select)]
         cat = {k: np.concatenate([s[k] for s in samples]) for k in ("x", "v", "mass", "volume", "stress")}
         P = precision
         self.n = len(cat["x"])

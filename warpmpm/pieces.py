@@ -31,8 +31,9 @@ class PieceWriter:
 
     ``fields``: names of output fields (:data:`warpmpm.fields.FIELDS`, ``internal:NAME``) to add
     to every piece, in the scene's ``units`` (labels only). Fields that refer to the start
-    (``displacement``, ``volume_ratio``) use the bodies' initial particles, re-sampled here on
-    every rank (three positions and a volume a particle of the scene). The names must be the same
+    (``displacement``, ``volume_ratio``) use the bodies' initial particles: a rank re-samples
+    those of its particles (one pass over the scene's slabs when particles it has not written
+    before arrive) and keeps them, three positions and a volume each. The names must be the same
     on every rank, so that the pieces of a step carry the same arrays.
     """
 
@@ -75,6 +76,41 @@ class PieceWriter:
                 out[key] = frame.field(key)
         return out
 
+    def _initial_of(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The initial positions (k, 3) (length) and volumes (k,) (length³) of the particles
+        ``ids`` (global indices). Those of the particles this rank has written before are kept
+        (sorted by index); newcomers are fetched in one pass over the scene's slabs, evaluating
+        the bodies' fields on them only, so that a rank never holds the whole scene's."""
+        model = self.sim.model
+        if model.own is None:  # one process: the model holds every body's particles, in order
+            if self._initial is None:
+                self._initial = (np.arange(model.n_particles, dtype=np.int64),
+                                 np.concatenate([s["x"] for s in model.samples]),
+                                 np.concatenate([s["volume"] for s in model.samples]))
+            return self._initial[1][ids], self._initial[2][ids]
+        known, x0, vol0 = self._initial or (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
+        new = np.setdiff1d(np.asarray(ids, dtype=np.int64), known)
+        if len(new):
+            got_ids, got_x, got_vol = [known], [x0], [vol0]
+            start = 0
+            for body, count in zip(model.bodies, model.counts):
+                mine = new[(new >= start) & (new < start + count)] - start
+                if len(mine):
+                    for first, x, vol in body.slabs(model.grid.cell_size, model.grid.origin):
+                        rows = mine[(mine >= first) & (mine < first + len(x))] - first
+                        if len(rows):
+                            smp = body.sample_at(x[rows], vol[rows], first)
+                            got_ids.append(rows + first + start)
+                            got_x.append(smp["x"])
+                            got_vol.append(smp["volume"])
+                start += count
+            known, x0, vol0 = (np.concatenate(a) for a in (got_ids, got_x, got_vol))
+            order = np.argsort(known, kind="stable")
+            known, x0, vol0 = known[order], x0[order], vol0[order]
+            self._initial = (known, x0, vol0)
+        at = np.searchsorted(known, ids)
+        return x0[at], vol0[at]
+
     def _frame(self, f: dict, ids: np.ndarray, body: np.ndarray, ranges):
         """A :class:`~warpmpm.io.Frame` of this rank's particles, for the output fields."""
         from .fields import SI
@@ -82,15 +118,12 @@ class PieceWriter:
 
         sim = self.sim
         px = sim._particles_x
-        if self._initial is None:
-            samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
-            self._initial = (np.concatenate([s["x"] for s in samples]), np.concatenate([s["volume"] for s in samples]))
-        x0, vol0 = self._initial
+        x0, vol0 = self._initial_of(ids)
         n = len(ids)
         bodies = [BodyInfo(b.name, b.material, b.density, slice(start, start + count),
                            tuple(getattr(b.material, "internal_names", ()) or ()))
                   for b, (start, count) in zip(sim.bodies, ranges)]
-        shared = _Shared(mass=f["mass"].astype(np.float64), body=body, x_initial=x0[ids], volume_initial=vol0[ids],
+        shared = _Shared(mass=f["mass"].astype(np.float64), body=body, x_initial=x0, volume_initial=vol0,
                          bodies=bodies, bounds=(np.asarray(sim.grid.lower, float), np.asarray(sim.grid.upper, float)),
                          units=self.units or SI,
                          faces={k: (bc if isinstance(bc, str) else bc.kind) for k, bc in sim.grid.boundaries.items()})
