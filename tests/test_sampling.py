@@ -107,6 +107,8 @@ def test_the_streamed_scan_gives_the_whole_arrays_values(k, monkeypatch):
     monkeypatch.setattr(geometry, "SLAB_POINTS", 40)  # a few lattice planes a slab, Points 40 rows
     streamed = mpm.Model(grid, bodies, cfg, stream=True)
     assert all(s is None for s in streamed.samples)
+    with pytest.raises(ValueError, match="take_own"):
+        State(streamed)
     P = whole.precision.numpy
     x = np.concatenate([s["x"] for s in whole.samples])
     m = np.concatenate([s["mass"] for s in whole.samples]).astype(P)
@@ -200,3 +202,21 @@ def test_a_checkpoint_whose_scene_masses_differ_is_refused(tmp_path):
     state["mass_initial"][5] *= 1.0 + 1e-15
     with pytest.raises(ValueError, match="particle masses differ"):
         mpm.Simulation(grid, bodies, cfg).load_state_dict(state)
+
+
+def test_a_rank_takes_its_rows_of_the_loads_of_a_body_sampled_whole(monkeypatch):
+    import mpi_scene
+
+    grid, bodies, cfg = mpi_scene.build("coarse_points", "MUSL", "linear")  # a traction on body 0 of 2
+    loads = list(mpi_scene.LOADS)
+    ref = mpm.Simulation(grid, bodies, cfg, loads=loads)
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    for rank in range(2):
+        model = mpm.Model(grid, bodies, cfg, loads=loads, stream=True)
+        assert model.samples[0] is not None and model.samples[1] is None  # the loaded body, whole
+        assert model.describe() == ref.model.describe()
+        domain = Domain(model, 2, rank, (2, 1, 1))
+        model.take_own(domain)
+        state = State(model, box=domain.my_box)
+        for got, want in ((state.load_forces, ref.state.load_forces), (state.load_offsets, ref.state.load_offsets)):
+            assert np.array_equal(got[0].numpy(), want[0].numpy()[state.gid])

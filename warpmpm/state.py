@@ -62,6 +62,9 @@ class State:
         # the model's samples are the particles this process holds: all of them, or a rank's
         # own (``model.own``, so that no rank ever holds the whole scene's particles); ``gid``
         # their indices in the whole scene (None: all, in order)
+        if any(smp is None for smp in model.samples):
+            raise ValueError("State: the Model streams its bodies (stream=True) and holds no particles yet: call "
+                             "model.take_own(domain) first (a rank of a decomposed run), or build it with stream=False")
         self.particles = ParticleState(model.bodies, model.samples, P, dev)
         st = self.particles
         starts = np.cumsum([0] + list(model.counts))[:-1]
