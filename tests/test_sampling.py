@@ -220,3 +220,19 @@ def test_a_rank_takes_its_rows_of_the_loads_of_a_body_sampled_whole(monkeypatch)
         state = State(model, box=domain.my_box)
         for got, want in ((state.load_forces, ref.state.load_forces), (state.load_offsets, ref.state.load_offsets)):
             assert np.array_equal(got[0].numpy(), want[0].numpy()[state.gid])
+        assert model.describe() == ref.model.describe()  # the loaded body now streamed too
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_particles_outside_the_grid_are_named_alike_streamed_or_whole(stream, monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    inside = mpm.Body(Box((0.5, 0.5, 0.5), (1.0, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0, name="in")
+    out = mpm.Body(Sphere((1.9, 1.0, 1.0), 0.4), Hypoelastic(E=50.0, nu=0.3), density=1.0, ppc=2, name="out")
+    x = fill(out.shape, 0.25, 2)[0]
+    beyond = np.any(x >= 2.0, axis=1)
+    want = (f"body 'out': {int(beyond.sum())} of {len(x)} particles lie outside the grid [[0.0, 0.0, 0.0], "
+            f"[2.0, 2.0, 2.0]), the first at {x[int(np.argmax(beyond))].tolist()}")
+    with pytest.raises(ValueError) as e:
+        mpm.Model(grid, [inside, out], solver_config(device="cpu"), stream=stream)
+    assert str(e.value).startswith(want), str(e.value)

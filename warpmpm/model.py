@@ -125,7 +125,7 @@ class Model:
         for load in [loads] if isinstance(loads, Load) else loads:
             try:  # a bad load is named by _loads below, in order
                 loaded.add(load.body_index(bodies))
-            except Exception:
+            except (AttributeError, TypeError, ValueError):
                 pass
         self.samples = [b.sample(grid.cell_size, grid.origin) if not self.stream or i in loaded else None
                         for i, b in enumerate(bodies)]
