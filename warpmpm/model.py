@@ -131,7 +131,8 @@ class Model:
                         for i, b in enumerate(bodies)]
         self.own = None
         self._digests = {}
-        self.scan = sampling.scan([self.body_source(i) for i in range(len(bodies))], grid, P.numpy)
+        # one process holds its particles: what only a rank needs of them at once waits till read
+        self.scan = sampling.scan([self.body_source(i) for i in range(len(bodies))], grid, P.numpy, full=self.stream)
         self.counts = list(self.scan.counts)
         self._check_inside()
         self.shape = get_shape_function(config.shape_function, P, self._gimp_half_width())

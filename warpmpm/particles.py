@@ -92,7 +92,7 @@ class Body:
         x, vol = fill(self.shape, cell_size, self.ppc, origin)
         return self.sample_at(x, vol)
 
-    def slabs(self, cell_size: float, origin, planes: int | None = 64):
+    def slabs(self, cell_size: float, origin, planes: int | None = None):
         """:meth:`sample`'s particles slab by slab (:func:`~warpmpm.geometry.fill_slabs`), so that
         a body is visited holding one slab at a time: yields ``(first, x, vol)``, the slab's
         first index in the body, its positions (k, 3) (length) and base volumes (k,) (length³);

@@ -15,8 +15,6 @@ along axis 0 only, and every field is an elementwise function of a particle's po
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
-
 import numpy as np
 
 __all__ = ["SceneScan", "scan", "body_digest", "own_samples", "slabs", "whole"]
@@ -36,7 +34,6 @@ def slabs(body, cell_size: float, origin, planes: int | None = None):
     return chunks
 
 
-@dataclass
 class SceneScan:
     """What the model and state need of every initial particle, over all bodies.
 
@@ -44,40 +41,49 @@ class SceneScan:
         counts: particles per body.
         v_max: the largest initial speed |v_p| (length/time).
         volume_range: (smallest, largest) initial volume V_p (length³).
-        x_lo, x_hi: the particles' smallest and largest coordinates per axis (length), (3,).
         outside: per body, (count, first position (3,)) of its particles outside the grid's
             [lower, upper), or None where all lie inside.
+        x_lo, x_hi: the particles' smallest and largest coordinates per axis (length), (3,).
         occupied: whether each cell of the grid holds an initial particle, bool (cells).
         mass_sum: Σ m_p (mass), float64, of the masses in the run's precision.
         mass_sha256: sha256 (hex) of the whole scene's masses in the run's precision, in the
             scene's particle order (the bytes of their concatenation).
         kinetic: Σ m_p |v_p|² (float64, m and v in the run's precision), summed chunk by chunk.
+
+    The first four every model needs at once; the others only a rank (and a few checks) does,
+    so a scan that leaves them out (``scan(..., full=False)``: one process, whose particles
+    are at hand) computes them in a second pass when one is first read.
     """
 
-    counts: list
-    v_max: float
-    volume_range: tuple
-    x_lo: np.ndarray
-    x_hi: np.ndarray
-    outside: list
-    occupied: np.ndarray
-    mass_sum: float
-    mass_sha256: str
-    kinetic: float
+    _LATER = ("x_lo", "x_hi", "occupied", "mass_sum", "mass_sha256", "kinetic")
+
+    def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None):
+        self.counts, self.v_max, self.volume_range, self.outside = counts, v_max, volume_range, outside
+        self._later, self._rescan = later, rescan
+
+    def __getattr__(self, name):
+        if name in SceneScan._LATER:  # only reached while the second pass has not run
+            if self._later is None:
+                self._later = self._rescan()
+            return self._later[name]
+        raise AttributeError(name)
 
 
-def scan(sources, grid, dtype) -> SceneScan:
+def scan(sources, grid, dtype, full: bool = True) -> SceneScan:
     """One pass over every body's particles (``sources``: per body, a source of its chunks),
     with masses and velocities rounded to ``dtype`` (the run's precision) as the device holds
-    them. Only the largest chunk is held at a time."""
+    them. Only the largest chunk is held at a time. ``full``: compute every field in this
+    pass; else the counts, speeds, volumes and the inside-grid check, the rest in a second
+    pass over ``sources`` when first read."""
     cells = np.asarray(grid.cells)
     lo, hi = grid.lower, grid.upper
-    occupied = np.zeros(tuple(int(c) for c in cells), dtype=bool)
     counts, outside = [], []
     v_max, vol_lo, vol_hi = 0.0, np.inf, -np.inf
-    x_lo, x_hi = np.full(3, np.inf), np.full(3, -np.inf)
-    mass_sum = kinetic = 0.0
-    digest = hashlib.sha256()
+    later = None
+    if full:
+        later = dict(x_lo=np.full(3, np.inf), x_hi=np.full(3, -np.inf), mass_sum=0.0, kinetic=0.0,
+                     occupied=np.zeros(tuple(int(c) for c in cells), dtype=bool))
+        digest = hashlib.sha256()
     for source in sources:
         n, n_out, first_out = 0, 0, None
         for _, s in source():
@@ -85,24 +91,29 @@ def scan(sources, grid, dtype) -> SceneScan:
             n += len(x)
             v_max = max(v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
             vol_lo, vol_hi = min(vol_lo, float(np.min(s["volume"]))), max(vol_hi, float(np.max(s["volume"])))
-            x_lo, x_hi = np.minimum(x_lo, x.min(axis=0)), np.maximum(x_hi, x.max(axis=0))
             out = np.any((x < lo) | (x >= hi), axis=1)
             if np.any(out):
                 if first_out is None:
                     first_out = x[int(np.argmax(out))].copy()
                 n_out += int(out.sum())
+            if not full:
+                continue
+            later["x_lo"], later["x_hi"] = np.minimum(later["x_lo"], x.min(axis=0)), np.maximum(later["x_hi"],
+                                                                                              x.max(axis=0))
             ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1)
-            occupied[tuple(ijk.T)] = True
+            later["occupied"][tuple(ijk.T)] = True
             m = np.ascontiguousarray(s["mass"], dtype=dtype)
             digest.update(m.tobytes())
             m = m.astype(np.float64)
-            mass_sum += float(np.sum(m))
+            later["mass_sum"] += float(np.sum(m))
             v = np.asarray(s["v"]).astype(dtype).astype(np.float64)
-            kinetic += float(np.sum(m[:, None] * v * v))
+            later["kinetic"] += float(np.sum(m[:, None] * v * v))
         counts.append(n)
         outside.append(None if n_out == 0 else (n_out, first_out))
-    return SceneScan(counts, v_max, (vol_lo, vol_hi), x_lo, x_hi, outside, occupied, mass_sum,
-                     digest.hexdigest(), kinetic)
+    if full:
+        later["mass_sha256"] = digest.hexdigest()
+    return SceneScan(counts, v_max, (vol_lo, vol_hi), outside, later,
+                     rescan=lambda: scan(sources, grid, dtype)._later)
 
 
 def body_digest(source) -> str:

@@ -71,9 +71,8 @@ class State:
         self.gid = None if model.own is None else np.concatenate(
             [np.asarray(idx, dtype=np.int64) + s0 for idx, s0 in zip(model.own, starts)]).astype(np.int64)
         # the masses of the particles held at the start (rows ``gid``), as the device holds
-        # them, and the sha256 of the whole scene's: a checkpoint's fit check
+        # them, and the sha256 of the whole scene's (:attr:`mass_digest`): a checkpoint's fit check
         self.mass_initial = np.concatenate([s["mass"] for s in model.samples]).astype(P.numpy)
-        self.mass_digest = model.scan.mass_sha256
         # the mean particle mass scales the tiny-node-mass guard; a rank's from the scan (the
         # sum of the slabs' sums), for it holds its own particles only
         self.mass_mean = (float(np.mean(self.mass_initial)) if self.gid is None
@@ -192,6 +191,12 @@ class State:
         self.bundles = self._bundles()
 
     # -- set-up ------------------------------------------------------------------------------
+
+    @property
+    def mass_digest(self) -> str:
+        """sha256 (hex) of the whole scene's initial masses in the run's precision, in the
+        scene's particle order: what a checkpoint's ``mass_initial`` must hash to."""
+        return self.model.scan.mass_sha256
 
     def grid_set(self, k: int) -> tuple:
         """Grid set ``k`` (packed storage or None, mass, v⁰, v¹): 0 the state's own, 1 the fused
