@@ -178,15 +178,25 @@ class ParticleState:
     def __init__(self, bodies, samples, precision: Precision, device):
         self.precision = precision
         self.device = device
-        cat = {k: np.concatenate([s[k] for s in samples]) for k in ("x", "v", "mass", "volume", "stress")}
         P = precision
-        self.n = len(cat["x"])
-        self.x = [wp.array(cat["x"], dtype=P.vec3, device=device), wp.array(cat["x"], dtype=P.vec3, device=device)]
+
+        def joined(key):  # in the run's precision; one body's array is not copied first
+            parts = [s[key] for s in samples]
+            return np.asarray(parts[0] if len(parts) == 1 else np.concatenate(parts), dtype=P.numpy)
+
+        x = joined("x")
+        self.n = len(x)
+        self.x = [wp.array(x, dtype=P.vec3, device=device), wp.array(x, dtype=P.vec3, device=device)]
+        del x
         self.parity = 0
-        self.v = wp.array(cat["v"], dtype=P.vec3, device=device)
-        self.mass = wp.array(cat["mass"], dtype=P.scalar, device=device)
-        self.volume = wp.array(cat["volume"], dtype=P.scalar, device=device)
-        self.stress = wp.array(cat["stress"], dtype=P.mat33, device=device)
+        self.v = wp.array(joined("v"), dtype=P.vec3, device=device)
+        self.mass = wp.array(joined("mass"), dtype=P.scalar, device=device)
+        self.volume = wp.array(joined("volume"), dtype=P.scalar, device=device)
+        # a scene without initial stress (the usual) fills the device with zeros instead of
+        # converting and copying 9 zeros a particle
+        zero = all(not np.any(s["stress"]) for s in samples)
+        self.stress = (wp.zeros(self.n, dtype=P.mat33, device=device) if zero
+                       else wp.array(joined("stress"), dtype=P.mat33, device=device))
         self.ranges = []
         self.internal = []
         start = 0
