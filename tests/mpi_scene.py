@@ -3,8 +3,9 @@ runs a scene split over ``MPI.COMM_WORLD``, rank 0 runs it again in one process 
 JSON line per case with the largest differences. Modes:
 
 * ``compare CASE...``: CASE is ``scene:scheme:shape[:transfer]:steps`` (scenes below);
-* ``write PATH STEPS`` / ``resume PATH STEPS TOTAL``: a checkpoint written after STEPS steps,
-  and a run restored from it continued to TOTAL steps, against one process run TOTAL steps;
+* ``write PATH STEPS [SCENE]`` / ``resume PATH STEPS TOTAL [SCENE]``: a checkpoint written after
+  STEPS steps, and a run restored from it continued to TOTAL steps, against one process run
+  TOTAL steps (SCENE: ``translate`` unless given);
 * ``pieces DIR`` / ``fields DIR``: each rank writes its ParaView piece (with the output fields);
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
   rank prints the error it stopped with;
@@ -274,7 +275,8 @@ def main(argv):
                     "copies": [r.communication["halo_copies"] for r in runs]}), flush=True)
     elif mode in ("write", "resume"):
         path, steps = args[0], int(args[1])
-        grid, bodies, cfg = build("translate", "MUSL", "quadratic")
+        scene = args[2 if mode == "write" else 3] if len(args) > (2 if mode == "write" else 3) else "translate"
+        grid, bodies, cfg = build(scene, "MUSL", "quadratic")
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)  # a communicator of one rank: one process
         if mode == "write":
             save_checkpoint(sim.run(steps), path)

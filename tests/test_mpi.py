@@ -209,6 +209,19 @@ def test_checkpoint_written_on_3_ranks_resumes_on_2_and_1(tmp_path):
 
 
 @needs_mpi
+def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ranks(tmp_path):
+    # the body with internal variables is not the only one: its rows are not the scene's
+    path = str(tmp_path / "pair.npz")
+    run_mpi(2, "write", path, "20", "pair")
+    rows = run_mpi(2, "resume", path, "20", "40", "pair")
+    assert [r["case"] for r in rows] == ["resume on 2"]
+    r = rows[0]
+    assert r["steps"] == 40 and r["n"] == r["n_ref"]
+    for key in ("x", "v", "stress", "ledger_totals"):
+        assert r[key] <= TOL, f"{key} differs by {r[key]:.3g} from 40 steps in one process"
+
+
+@needs_mpi
 @pytest.mark.parametrize("n, failure, words", [(2, "out", "left the grid"), (3, "nan", "non-finite")])
 def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     rows = run_mpi(n, "fail", failure, timeout=120)

@@ -557,9 +557,16 @@ class ParticleExchange:
     def load(self, load_state_dict, state: dict) -> None:
         """Restore a whole-run ``state`` (a single-process state dict, from any number of
         ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
+        import warp as wp
+
         st = self.state.particles
         self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
         st.n, st.ranges = self.n_global, list(self.global_ranges)
+        # a body's internal variables hold its own rows: the body's count, not the scene's
+        st.internal = [wp.zeros((count, q.shape[1]), dtype=q.dtype, device=q.device)
+                       if _has_internal(q) and q.shape[0] != count else q
+                       for q, (_, count) in zip(st.internal, self.global_ranges)]
+        self.state.bundles = self.state._bundles()
         self.gid = np.arange(self.n_global, dtype=np.int64)
         load_state_dict(state)
         self.strays = 0  # counted since the restored state, as the status slots are
