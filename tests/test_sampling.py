@@ -13,6 +13,7 @@ import pytest
 
 import warpmpm as mpm
 import warpmpm.geometry as geometry
+from warpmpm import sampling
 from helpers import solver_config
 from materials import Hypoelastic, NeoHookean
 from warpmpm.decomposition import Domain
@@ -114,7 +115,7 @@ def test_the_streamed_scan_gives_the_whole_arrays_values(k, monkeypatch):
     m = np.concatenate([s["mass"] for s in whole.samples]).astype(P)
     v = np.concatenate([s["v"] for s in whole.samples])
     vol = np.concatenate([s["volume"] for s in whole.samples])
-    for model in (whole, streamed):  # the scan against today's whole-array expressions
+    for model in (whole, streamed):  # the scan against the whole arrays' own expressions
         sc = model.scan
         assert sc.counts == [len(s["x"]) for s in whole.samples] == model.counts
         assert model.n_particles == len(x)
@@ -128,7 +129,8 @@ def test_the_streamed_scan_gives_the_whole_arrays_values(k, monkeypatch):
         ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(int), 0, np.asarray(grid.cells) - 1)
         full = np.zeros(grid.cells, dtype=bool)
         full[tuple(ijk.T)] = True
-        assert np.array_equal(sc.occupied, full)
+        assert sc.free_surface == sampling._borders_empty(full, grid.periodic)
+        assert not hasattr(sc, "occupied")  # a grid-sized array no rank keeps
     assert streamed.critical_dt == whole.critical_dt and streamed.has_free_surface() == whole.has_free_surface()
     assert streamed.describe() == whole.describe() and streamed.digest() == whole.digest()
 
@@ -236,3 +238,31 @@ def test_particles_outside_the_grid_are_named_alike_streamed_or_whole(stream, mo
     with pytest.raises(ValueError) as e:
         mpm.Model(grid, [inside, out], solver_config(device="cpu"), stream=stream)
     assert str(e.value).startswith(want), str(e.value)
+
+
+def test_loads_given_as_a_generator_are_all_kept():
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0)
+    loads = [mpm.PointLoad(body=0, force=(1.0, 0.0, 0.0), particles=lambda x: x[:, 0] > 1.2)]
+    for stream in (False, True):
+        model = mpm.Model(grid, [body], solver_config(device="cpu"), loads=(f for f in loads), stream=stream)
+        assert model.loads == loads
+        assert np.sum(model.body_load_forces[0][:, 0]) == pytest.approx(1.0)
+
+
+def test_a_bad_velocity_streamed_names_the_slab_it_was_evaluated_on(monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+
+    def velocity(x):
+        v = np.zeros_like(x)
+        v[x[:, 0] > 1.2] = np.nan
+        return v
+
+    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
+                    velocity=velocity, name="b")
+    with pytest.raises(ValueError, match="NaN") as whole:
+        mpm.Model(grid, [body], solver_config(device="cpu"))
+    assert "slab" not in str(whole.value)
+    with pytest.raises(ValueError, match=r"NaN.*evaluated on the slab of particles \d+ to \d+ of body 'b'"):
+        mpm.Model(grid, [body], solver_config(device="cpu"), stream=True)

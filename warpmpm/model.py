@@ -76,7 +76,7 @@ class Model:
             before :meth:`take_own`, None for the bodies not kept.
         counts: particles per body in the whole scene; ``scan`` the
             :class:`~warpmpm.sampling.SceneScan` of them all (the largest speed, volumes,
-            extents, occupied cells, masses' sum and digest, kinetic energy).
+            extents, whether there is a free surface, masses' sum and digest, kinetic energy).
         loads: the :class:`~warpmpm.loads.Load` objects; ``load_bodies`` each one's body,
             ``body_load_forces`` its base forces on that body's particles (n_body, 3) (force),
             ``body_load_offsets`` its points of action relative to them (n_body, 3) (length) or
@@ -121,8 +121,9 @@ class Model:
         P = self.precision = get_precision(config.precision)
 
         self.stream = bool(stream)
+        loads = [loads] if isinstance(loads, Load) else list(loads)  # read twice below: not an iterator
         loaded = set()
-        for load in [loads] if isinstance(loads, Load) else loads:
+        for load in loads:
             try:  # a bad load is named by _loads below, in order
                 loaded.add(load.body_index(bodies))
             except (AttributeError, TypeError, ValueError):
@@ -291,19 +292,7 @@ class Model:
     def has_free_surface(self) -> bool:
         """Whether a cell holding particles at the start borders an empty cell of the grid (a
         face the bodies can move across, where nodes of tiny mass appear)."""
-        grid = self.grid
-        full = self.scan.occupied
-        for axis in range(3):
-            if grid.periodic[axis]:
-                if np.any(full != np.roll(full, 1, axis)):
-                    return True
-                continue
-            lo = [slice(None)] * 3
-            hi = [slice(None)] * 3
-            lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-            if np.any(full[tuple(lo)] != full[tuple(hi)]):
-                return True
-        return False
+        return self.scan.free_surface
 
     def constraints_in(self, box):
         """(mask, velocity) of :attr:`constraints` in ``box`` ((lo, hi) per axis, padded-grid

@@ -1,7 +1,7 @@
 """A scene's initial particles visited body by body, slab by slab, so that a rank of a
 decomposed run sets up holding its own particles, the grid and one slab, never the whole
 scene: :func:`scan` computes in one pass what the model needs of every particle (counts,
-speeds, volumes, extents, the inside-grid check, the occupied cells, the masses' sum and
+speeds, volumes, extents, the inside-grid check, whether there is a free surface, the masses' sum and
 digest, the kinetic energy), :func:`body_digest` the scene digest's hash of a body's
 fields, and :func:`own_samples` a rank's own particles.
 
@@ -30,7 +30,12 @@ def slabs(body, cell_size: float, origin, planes: int | None = None):
     :func:`~warpmpm.geometry.fill_slabs`'s default)."""
     def chunks():
         for first, x, vol in body.slabs(cell_size, origin, planes):
-            yield first, body.sample_at(x, vol, first)
+            try:
+                smp = body.sample_at(x, vol, first)
+            except (TypeError, ValueError) as e:  # its counts and shapes are the slab's: say which
+                raise type(e)(f"{e} (evaluated on the slab of particles {first} to {first + len(x) - 1} of body "
+                              f"{body.name!r}: a decomposed run evaluates a body's functions slab by slab)") from None
+            yield first, smp
     return chunks
 
 
@@ -44,7 +49,9 @@ class SceneScan:
         outside: per body, (count, first position (3,)) of its particles outside the grid's
             [lower, upper), or None where all lie inside.
         x_lo, x_hi: the particles' smallest and largest coordinates per axis (length), (3,).
-        occupied: whether each cell of the grid holds an initial particle, bool (cells).
+        free_surface: whether a cell holding particles at the start borders an empty cell of the
+            grid (periodic axes wrapped): a face the bodies can move across, where nodes of tiny
+            mass appear. The occupied cells (a grid-sized array) are not kept.
         mass_sum: Σ m_p (mass), float64, of the masses in the run's precision.
         mass_sha256: sha256 (hex) of the whole scene's masses in the run's precision, in the
             scene's particle order (the bytes of their concatenation).
@@ -55,7 +62,7 @@ class SceneScan:
     are at hand) computes them in a second pass when one is first read.
     """
 
-    _LATER = ("x_lo", "x_hi", "occupied", "mass_sum", "mass_sha256", "kinetic")
+    _LATER = ("x_lo", "x_hi", "free_surface", "mass_sum", "mass_sha256", "kinetic")
 
     def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None):
         self.counts, self.v_max, self.volume_range, self.outside = counts, v_max, volume_range, outside
@@ -112,8 +119,25 @@ def scan(sources, grid, dtype, full: bool = True) -> SceneScan:
         outside.append(None if n_out == 0 else (n_out, first_out))
     if full:
         later["mass_sha256"] = digest.hexdigest()
+        later["free_surface"] = _borders_empty(later.pop("occupied"), grid.periodic)
     return SceneScan(counts, v_max, (vol_lo, vol_hi), outside, later,
                      rescan=lambda: scan(sources, grid, dtype)._later)
+
+
+def _borders_empty(full: np.ndarray, periodic) -> bool:
+    """Whether an occupied cell of ``full`` (bool, the grid's cells) borders an empty one along
+    some axis (across the faces of a ``periodic`` axis too)."""
+    for axis in range(3):
+        if periodic[axis]:
+            if np.any(full != np.roll(full, 1, axis)):
+                return True
+            continue
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        if np.any(full[tuple(lo)] != full[tuple(hi)]):
+            return True
+    return False
 
 
 def body_digest(source) -> str:
