@@ -13,6 +13,12 @@ at this resolution). Prints one table row and, with ``--json``, writes it.
 
     python3 benchmarks/largest_scene.py --device cuda:0                 # fill the GPU
     python3 benchmarks/largest_scene.py --device cpu --cells 12 --periods 0.2   # a quick check
+    mpiexec -n 8 python3 benchmarks/largest_scene.py --device cuda              # one rank a GPU
+
+Under ``mpiexec -n N`` the cube is split between N ranks, each on a device of its own
+(``--device cuda``: ``cuda:<the rank's index on its host>``), and sized from the smallest free
+memory of any rank's device, N times over; rank 0 prints the row. Each rank samples only its own
+particles, but visits the whole scene's to do so (host time grows with the whole cube).
 """
 
 from __future__ import annotations
@@ -71,10 +77,10 @@ def _margin(cells: int, twist_speed: float = 0.5, side: float = 0.2) -> int:
     return int(math.ceil(amplitude / (side / cells))) + 3
 
 
-def _simulation(sc):
+def _simulation(sc, comm=None):
     import warpmpm as mpm
 
-    return mpm.Simulation(*sc[:3])
+    return mpm.Simulation(*sc[:3], comm=comm)
 
 
 def bytes_model(precision: str, device: str, energy: bool, scheme: str) -> tuple[float, float, float]:
@@ -114,6 +120,12 @@ def fit_cells(fixed: float, per_particle: float, per_node: float, budget: float,
         cells = c
 
 
+def _min_op():
+    from mpi4py import MPI
+
+    return MPI.MIN
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default=None, help="default: cuda:0 when present, else cpu")
@@ -136,35 +148,59 @@ def main(argv=None):
 
     from warpmpm.io import energy_balance
 
-    device = a.device or ("cuda:0" if wp.get_cuda_device_count() > 0 else "cpu")
+    from warpmpm.decomposition import launched_world
+
+    comm = launched_world()  # under mpiexec -n N: one rank a device, the cube split between them
+    size = 1 if comm is None else comm.size
+    cuda = wp.get_cuda_device_count() > 0
+    device = a.device or ("cuda:0" if cuda else "cpu")
+    probe = device  # where this process measures its bytes and free memory: its own GPU on a rank
+    if comm is not None and device == "cuda":
+        from mpi4py import MPI
+
+        probe = f"cuda:{comm.Split_type(MPI.COMM_TYPE_SHARED).Get_rank() % wp.get_cuda_device_count()}"
     energy = a.energy == "on"
-    fixed, per_particle, per_node = bytes_model(a.precision, device, energy, a.scheme)
-    free = free_bytes(device)
-    cells = a.cells if a.cells is not None else fit_cells(fixed, per_particle, per_node, a.fill * free, a.max_particles)
+    fixed, per_particle, per_node = bytes_model(a.precision, probe, energy, a.scheme)
+    free = free_bytes(probe) if comm is None else comm.allreduce(free_bytes(probe), op=_min_op())
+    # N ranks hold the cube's particles and grid between them, each its fixed part
+    cells = a.cells if a.cells is not None else fit_cells(size * fixed, per_particle, per_node, size * a.fill * free,
+                                                          a.max_particles)
     margin = _margin(cells)
     t0 = time.perf_counter()
     sc = _scene(cells, margin, a.precision, device, energy, a.scheme)
-    sim = _simulation(sc)
+    sim = _simulation(sc, comm)
     setup = time.perf_counter() - t0
     n = sim.n_particles
     steps = max(int(math.ceil(a.periods * sc[3] / sim.dt)), 4)  # two to warm up, at least two timed
     sim.run(2)  # compile, load, capture
     wp.synchronize_device(sim.device)
+    if comm is not None:
+        comm.Barrier()
     t0 = time.perf_counter()
     sim.run(steps - 2)
     wp.synchronize_device(sim.device)
+    if comm is not None:
+        comm.Barrier()
     wall = time.perf_counter() - t0
-    row = {"device": str(sim.device), "device_name": sim.device.name, "warp": wp.__version__,
+    held = sim.device_bytes() if comm is None else comm.allreduce(sim.device_bytes())
+    if energy:  # the ledger's closing figure (Eq. 17 over E₀), read on every rank alike
+        t = sim.ledger.terms()
+        energy_error = float(t["cum_error"][-1] / sim.ledger.energy_initial)
+    if comm is not None and comm.rank != 0:
+        return None
+    row = {"device": str(sim.device), "device_name": sim.device.name, "warp": wp.__version__, "ranks": size,
            "precision": a.precision, "scheme": a.scheme, "energy": energy, "cells": cells, "margin": margin,
            "particles": n, "nodes": int(np.prod(sc[0].nodes)), "steps": steps, "period_s": sc[3],
            "dt": sim.dt, "setup_s": setup, "wall_s": wall, "updates_per_s": n * (steps - 2) / wall,
-           "bytes_per_particle": sim.device_bytes() / n, "model_bytes_fixed": fixed, "model_bytes_per_particle": per_particle,
-           "model_bytes_per_node": per_node, "device_bytes": sim.device_bytes(), "free_bytes_before": free}
+           "bytes_per_particle": held / n, "model_bytes_fixed": fixed, "model_bytes_per_particle": per_particle,
+           "model_bytes_per_node": per_node, "device_bytes": held, "free_bytes_before": free}
     if energy:
-        row["energy_relative_error"] = energy_balance(sim)["relative_error"]
-    print(f"{'device':>10} {'particles':>12} {'cells':>5} {'steps':>6} {'updates/s':>10} {'B/particle':>10} "
+        row["energy_relative_error"] = energy_error
+        if comm is None:  # the same books from the particles themselves (gathered: one process only)
+            row["energy_relative_error_particles"] = energy_balance(sim)["relative_error"]
+    print(f"{'device':>10} {'ranks':>5} {'particles':>12} {'cells':>5} {'steps':>6} {'updates/s':>10} {'B/particle':>10} "
           f"{'GB held':>8} {'setup s':>8} {'energy err':>10}")
-    print(f"{row['device_name'][:10]:>10} {n:12,d} {cells:5d} {steps:6d} {row['updates_per_s']:10.3e} "
+    print(f"{row['device_name'][:10]:>10} {size:5d} {n:12,d} {cells:5d} {steps:6d} {row['updates_per_s']:10.3e} "
           f"{row['bytes_per_particle']:10.1f} {row['device_bytes'] / 1e9:8.2f} {setup:8.1f} "
           f"{row.get('energy_relative_error', float('nan')):+10.2e}")
     if a.json:

@@ -153,7 +153,32 @@ def test_largest_scene_fits_its_budget_and_books_its_energy(tmp_path):
     model = r["model_bytes_fixed"] + r["model_bytes_per_particle"] * r["particles"] + r["model_bytes_per_node"] * r["nodes"]
     assert abs(model - r["device_bytes"]) <= 1e-6 * r["device_bytes"]
     assert r["updates_per_s"] > 0 and abs(r["energy_relative_error"]) < 0.05
-    assert text.rstrip().splitlines()[-2].split()[:2] == ["device", "particles"]
+    # the ledger's closing error is the particles' own books, to round-off
+    assert abs(r["energy_relative_error"] - r["energy_relative_error_particles"]) < 1e-6
+    assert text.rstrip().splitlines()[-2].split()[:3] == ["device", "ranks", "particles"]
+
+
+def test_largest_scene_split_over_two_ranks_runs_the_same_cube(tmp_path):
+    import importlib.util
+    import shutil
+
+    import pytest
+
+    if importlib.util.find_spec("mpi4py") is None or shutil.which("mpiexec") is None:
+        pytest.skip("mpi4py or mpiexec missing: pip install 'warpmpm[mpi]' (mpi4py, mpich)")
+    rows = []
+    for launch in ([], [shutil.which("mpiexec"), "-n", "2"]):
+        path = tmp_path / f"l{len(launch)}.json"
+        env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        done = subprocess.run([*launch, sys.executable, os.path.join(ROOT, "benchmarks", "largest_scene.py"), "--device",
+                               "cpu", "--cells", "6", "--periods", "0.05", "--json", str(path)], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        rows.append(json.loads(path.read_text()))
+    one, two = rows
+    assert (one["ranks"], two["ranks"]) == (1, 2) and one["particles"] == two["particles"] == 12**3
+    assert one["steps"] == two["steps"]
+    assert abs(one["energy_relative_error"] - two["energy_relative_error"]) < 1e-6  # float32: sums in another order
 
 
 def test_guard_cost_times_every_variant(tmp_path):
