@@ -192,7 +192,11 @@ class Recorder:
             raise ValueError(f"Recorder.every must be a number of steps >= 1, got {every}")
         self.sim, self.every = sim, every
         p = sim.particles()
-        samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
+        model = sim.model
+        if model.own is None and all(smp is not None for smp in model.samples):
+            samples = model.samples  # one process holds the scene's initial particles already
+        else:  # a rank holds its own only; the recorder gathers every particle where it runs
+            samples = [b.sample(sim.grid.cell_size, sim.grid.origin) for b in sim.bodies]
         bodies = []
         for b, (start, count) in zip(sim.bodies, sim.body_ranges):
             names = tuple(getattr(b.material, "internal_names", ()) or ())
