@@ -89,7 +89,13 @@ def _decomposed(comm, ranks) -> bool:
     size = getattr(comm, "Get_size", None)
     if not callable(size):
         return False
-    return not (size() == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]))
+    return _splits(size(), ranks)
+
+
+def _splits(size: int, ranks) -> bool:
+    """Whether ``size`` ranks cut into ``ranks`` blocks split the run (a communicator of one
+    rank with no blocks asked for, or one block, is one process)."""
+    return not (size == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]))
 
 
 class Simulation:
@@ -173,7 +179,7 @@ class Simulation:
                               "pip install 'warpmpm[mpi]' (mpi4py and mpich)") from None
         if not isinstance(comm, MPI.Comm):
             raise TypeError(f"Simulation: comm must be an mpi4py communicator (MPI.COMM_WORLD), got {type(comm).__name__}")
-        if comm.Get_size() == 1 and ranks in (None, (1, 1, 1), [1, 1, 1]):
+        if not _splits(comm.Get_size(), ranks):  # as _decomposed decided for the model
             return True
         model, cfg = self.model, self.model.config
         if model.corrects:
