@@ -222,7 +222,7 @@ def test_a_rank_takes_its_rows_of_the_loads_of_a_body_sampled_whole(monkeypatch)
         state = State(model, box=domain.my_box)
         for got, want in ((state.load_forces, ref.state.load_forces), (state.load_offsets, ref.state.load_offsets)):
             assert np.array_equal(got[0].numpy(), want[0].numpy()[state.gid])
-        assert model.describe() == ref.model.describe()  # the loaded body now streamed too
+        assert model.describe() == ref.model.describe()  # after take_own: the loaded body streamed too
 
 
 @pytest.mark.parametrize("stream", [False, True])
