@@ -10,6 +10,7 @@
 #     once BASE:    one round of compare and no tests (~3 min: when little device time is left)
 #     new:          this tree's rows, the fused step's rows (fuse_steps) and the deterministic mode's,
 #                   no tests (~6 min)
+#     three:        the least device time: this tree's three rows and nothing else (~2.5 min)
 #     short:        when little device time is left: this tree's three rows, the fused step and the
 #                   deterministic mode at float32 with the ledger off, and the CUDA tests of test_deterministic.py
 #                   and test_fused_step.py (~5 min)
@@ -99,6 +100,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       done ;;
     once|full) echo "== $base"; rows "$base" base1; echo "== this tree"; rows "$here" new1 ;;
     new) echo "== this tree"; rows "$here" new1; echo "== the fused step"; fused ;;
+    three) echo "== this tree"; rows "$here" new1 ;;
     short) echo "== this tree"; rows "$here" new1
       for v in "fused-steps fused" "deterministic determ"; do
         set -- $v
