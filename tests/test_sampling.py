@@ -266,3 +266,181 @@ def test_a_bad_velocity_streamed_names_the_slab_it_was_evaluated_on(monkeypatch)
     assert "slab" not in str(whole.value)
     with pytest.raises(ValueError, match=r"NaN.*evaluated on the slab of particles \d+ to \d+ of body 'b'"):
         mpm.Model(grid, [body], solver_config(device="cpu"), stream=True)
+
+
+class _Threads:
+    """``size`` ranks as threads of one process, with the collectives ``split_scan`` uses."""
+
+    def __init__(self, size: int):
+        import threading
+
+        self.size, self.slots = size, [None] * size
+        self.barrier = threading.Barrier(size, timeout=60)
+
+    def rank(self, r: int):
+        world = self
+
+        class Rank:
+            def Get_size(self):
+                return world.size
+
+            def Get_rank(self):
+                return r
+
+            def allgather(self, obj):
+                world.barrier.wait()
+                world.slots[r] = obj
+                world.barrier.wait()
+                out = list(world.slots)
+                world.barrier.wait()
+                return out
+
+            def alltoall(self, objs):
+                return [row[r] for row in self.allgather(list(objs))]
+
+        return Rank()
+
+
+def _split_scans(grid, bodies, dtype, size):
+    """Each of ``size`` thread ranks' :func:`sampling.split_scan` of the bodies (streamed)."""
+    import threading
+
+    world, out, errors = _Threads(size), [None] * size, []
+
+    def run(r):
+        try:
+            plans = [sampling.SlabPlan(b, grid.cell_size, grid.origin) for b in bodies]
+            out[r] = (sampling.split_scan(plans, grid, dtype, world.rank(r)), plans)
+        except BaseException as e:  # noqa: BLE001 (named below)
+            errors.append(e)
+            world.barrier.abort()
+
+    threads = [threading.Thread(target=run, args=(r,)) for r in range(size)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return out
+
+
+def _split_scenes():
+    """(name, grid, bodies, dtype, SLAB_POINTS): several bodies, Points, periodic x, slabs of one
+    plane, more ranks than slabs, particles outside the grid, a free surface only one rank's
+    plane after its own finds (the body ends on a cut of the cell planes), and none at all."""
+    mat = Hypoelastic(E=50.0, nu=0.3)
+    out = [(f"scene{k}", g, b, np.float64 if c.precision == "float64" else np.float32, 40)
+           for k, (g, b, c) in enumerate(SCENES)]
+    periodic = mpm.Grid(cell_size=0.25, cells=(8, 4, 4), boundaries={"x-": "periodic", "x+": "periodic"})
+    full = [mpm.Body(Box((0.0, 0.0, 0.0), (2.0, 1.0, 1.0)), mat, density=1.0, ppc=2, velocity=(0.1, 0.0, 0.0))]
+    out += [("periodic_full", periodic, full, np.float64, 40), ("one_plane", SCENES[0][0], SCENES[0][1], np.float64, 1),
+            ("few_slabs", SCENES[0][0], SCENES[0][1], np.float64, 10**9)]
+    half = [mpm.Body(Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), mat, density=1.0, ppc=2)]  # cell planes 0..3 of 8
+    out += [("ends_on_a_cut", periodic, half, np.float64, 40)]
+    out_grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    beyond = [mpm.Body(Box((0.5, 0.5, 0.5), (1.0, 1.0, 1.0)), mat, density=1.0, name="in"),
+              mpm.Body(Sphere((1.9, 1.0, 1.0), 0.4), mat, density=1.0, ppc=2, name="out"),
+              mpm.Body(Points(np.array([[0.1, 0.1, 0.1], [2.5, 0.1, 0.1], [0.2, 0.2, 0.2], [0.1, 3.0, 0.1]]), 0.01),
+                       mat, density=1.0, name="pts")]
+    out += [("outside", out_grid, beyond, np.float32, 40)]
+    return out
+
+
+@pytest.mark.parametrize("size", [2, 3, 5])
+@pytest.mark.parametrize("scene", _split_scenes(), ids=lambda s: s[0])
+def test_the_scan_shared_over_ranks_gives_the_single_pass_values(scene, size, monkeypatch):
+    name, grid, bodies, dtype, slab_points = scene
+    monkeypatch.setattr(geometry, "SLAB_POINTS", slab_points)
+    ref = sampling.scan([sampling.slabs(b, grid.cell_size, grid.origin) for b in bodies], grid, dtype)
+    results = _split_scans(grid, bodies, dtype, size)
+    jobs = sum(p.n_slabs for p in results[0][1])
+    if name == "few_slabs":
+        assert jobs < size or size == 2  # a rank (or more) with no slab past 2 ranks
+    if name == "one_plane":
+        assert all(p.lattice is None or p.lattice.step == 1 for p in results[0][1])
+    if name == "ends_on_a_cut":  # only the axis-0 pair across the cut borders empty cells
+        assert ref.free_surface
+    if name == "periodic_full":
+        assert not ref.free_surface
+    for sc, plans in results:
+        assert sc.counts == ref.counts
+        assert sc.v_max == ref.v_max and sc.volume_range == ref.volume_range
+        assert np.array_equal(sc.x_lo, ref.x_lo) and np.array_equal(sc.x_hi, ref.x_hi)
+        assert sc.free_surface == ref.free_surface
+        assert sc.mass_sum == pytest.approx(ref.mass_sum, rel=1e-13)
+        assert sc.kinetic == pytest.approx(ref.kinetic, rel=1e-13)
+        assert len(sc.outside) == len(ref.outside)
+        for got, want in zip(sc.outside, ref.outside):
+            assert (got is None) == (want is None)
+            if want is not None:
+                assert got[0] == want[0] and np.array_equal(got[1], want[1])
+        assert "mass_sha256" not in sc._later  # sequential: one pass when first read
+        assert sc.mass_sha256 == ref.mass_sha256
+        for p, b in zip(plans, bodies):  # every slab's first particle, on every rank
+            starts = [f for f, _, _ in b.slabs(grid.cell_size, grid.origin)]
+            assert [int(f) for f, c in zip(p.firsts, [p.count(j) for j in range(p.n_slabs)])
+                    if np.sum(c)] == starts
+    if name == "outside":
+        assert [o is not None for o in ref.outside] == [False, True, True]
+
+
+def test_a_failing_slab_on_one_rank_fails_every_rank_alike(monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+
+    def velocity(x):
+        v = np.zeros_like(x)
+        v[x[:, 0] > 1.2] = np.nan
+        return v
+
+    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
+                    velocity=velocity, name="b")
+    with pytest.raises(ValueError, match="NaN") as solo:
+        mpm.Model(grid, [body], solver_config(device="cpu"), stream=True)
+    with pytest.raises(ValueError) as split:
+        _split_scans(grid, [body], np.float64, 3)
+    assert str(split.value) == str(solo.value)
+
+
+@pytest.mark.parametrize("ranks", [(2, 1, 1), (1, 2, 1), (2, 2, 1), (1, 1, 2), (4, 1, 1)])
+@pytest.mark.parametrize("k", range(len(SCENES)))
+def test_a_rank_makes_only_the_lattice_its_block_can_own(k, ranks, monkeypatch):
+    grid, bodies, cfg = SCENES[k]
+    whole = mpm.Model(grid, bodies, cfg)
+    x_all = np.concatenate([s["x"] for s in whole.samples]).astype(whole.precision.numpy)
+    starts = np.cumsum([0] + whole.counts)
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    made = [0]
+    mask = geometry.Lattice.mask
+
+    def counted(self, *args):
+        pts, inside = mask(self, *args)
+        made[0] += len(pts)
+        return pts, inside
+
+    lattice = [b for b in range(len(bodies)) if not isinstance(bodies[b].shape, Points)]
+    total = sum(int(np.prod([len(a) for a in geometry.Lattice(bodies[b].shape, grid.cell_size, bodies[b].ppc,
+                                                              grid.origin, None).axes])) for b in lattice)
+    size = int(np.prod(ranks))
+    gids, spent = [], 0
+    for rank in range(size):
+        model = mpm.Model(grid, bodies, cfg, stream=True)
+        domain = Domain(model, size, rank, ranks)
+        made[0] = 0
+        monkeypatch.setattr(geometry.Lattice, "mask", counted)
+        model.take_own(domain)
+        monkeypatch.setattr(geometry.Lattice, "mask", mask)
+        spent += made[0]
+        want = select_own(domain, x_all, list(zip(starts[:-1], whole.counts)))
+        for b, (idx, smp) in enumerate(zip(model.own, model.samples)):
+            assert np.array_equal(idx, want[b]), (rank, b)
+            assert smp.keys() == whole.samples[b].keys()
+            for key, value in smp.items():
+                assert np.array_equal(value, whole.samples[b][key][idx]), (rank, b, key)
+        gids.append(State(model, box=domain.my_box).gid)
+    assert np.array_equal(np.sort(np.concatenate(gids)), np.arange(whole.n_particles))
+    # every rank making every body's lattice makes size × total points; a split along z (its
+    # rows made whole) makes each x-y range's once a rank
+    bound = (ranks[2] + 0.5) * total + 40 * size * len(bodies)
+    assert spent <= bound, (spent, total)

@@ -235,6 +235,15 @@ class Domain:
         r = np.ravel_multi_index(tuple(coord.T), self.ranks)
         return np.where(finite, r, -1)
 
+    def axis_blocks(self, a: int, v: np.ndarray) -> np.ndarray:
+        """The block coordinate along axis ``a`` of each coordinate ``v`` (n,) (length): what
+        :meth:`owner` computes for that axis of a finite position, by the same arithmetic (it
+        treats the axes apart, so a separable lattice's owners follow from its axes)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            xg = (np.asarray(v).astype(self._dtype, copy=False) - self._origin[a]) * self._inv_dx
+            cell = np.floor(xg).astype(np.int64) - self.pad
+        return np.clip(np.searchsorted(self.bounds[a][1:-1], cell, side="right"), 0, self.ranks[a] - 1)
+
     def cell_rule(self):
         """What :meth:`owner` computes a block with, for a device kernel to do the same:
         (origin (3,), 1/Δx) in the run's precision, and per axis the padded grid's cell indices

@@ -13,7 +13,7 @@ import numpy as np
 
 from .checks import integer, positive, real_array, vec3
 
-__all__ = ["Box", "Sphere", "Cylinder", "Points", "fill", "fill_slabs", "particles_per_cell"]
+__all__ = ["Box", "Sphere", "Cylinder", "Points", "Lattice", "fill", "fill_slabs", "particles_per_cell"]
 
 
 def _vec3(value, name: str) -> np.ndarray:
@@ -174,6 +174,49 @@ def fill_slabs(shape, cell_size: float, ppc, origin=(0.0, 0.0, 0.0), planes: int
     return _slabs(shape, cell_size, ppc, origin, planes if planes is not None else "auto")
 
 
+class Lattice:
+    """A shape's sub-cell-centre lattice (:func:`fill`'s, before the shape's mask) cut into
+    slabs of ``step`` axis-0 planes: the fixed enumeration of a body's slabs that
+    :func:`fill_slabs` walks and that the ranks of a decomposed run share out.
+
+    Attributes:
+        axes: per axis, the lattice's coordinates (length), 1-D; the lattice is their
+            Cartesian product in C order (axis 0 outermost).
+        volume: each particle's volume (Δx³/(kx ky kz)) (length³).
+        step: axis-0 planes a slab; ``n_slabs`` the slabs (at least one).
+    """
+
+    def __init__(self, shape, cell_size, ppc, origin, planes):
+        k = particles_per_cell(ppc)
+        origin = np.asarray(origin, float)
+        lo, hi = shape.bounds()
+        c_lo = np.floor((lo - origin) / cell_size).astype(int)
+        c_hi = np.ceil((hi - origin) / cell_size).astype(int)
+        self.shape, self.axes = shape, []
+        for d in range(3):
+            cells = np.arange(c_lo[d], c_hi[d])
+            sub = (np.arange(k[d]) + 0.5) / k[d]
+            self.axes.append(origin[d] + cell_size * (cells[:, None] + sub[None, :]).ravel())
+        self.volume = cell_size**3 / np.prod(k)
+        n0 = len(self.axes[0])
+        plane = len(self.axes[1]) * len(self.axes[2])
+        step = n0 if planes is None else max(1, SLAB_POINTS // max(plane, 1)) if planes == "auto" else planes
+        self.step = max(step, 1)
+        self.n_slabs = len(range(0, max(n0, 1), self.step))
+
+    def planes_of(self, j: int) -> tuple[int, int]:
+        """The axis-0 planes [i0, i1) of slab ``j``."""
+        i0 = j * self.step
+        return i0, min(i0 + self.step, len(self.axes[0]))
+
+    def mask(self, i0: int, i1: int, j0: int = 0, j1: int | None = None):
+        """The lattice points of axis-0 planes [i0, i1) and axis-1 rows [j0, j1) (all of axis
+        2), C order, (k, 3) (length), and whether the shape holds each, (k,) bool."""
+        grid = np.stack(np.meshgrid(self.axes[0][i0:i1], self.axes[1][j0:j1], self.axes[2], indexing="ij"),
+                        axis=-1).reshape(-1, 3)
+        return grid, self.shape.contains(grid)
+
+
 def _slabs(shape, cell_size, ppc, origin, planes):
     """:func:`fill_slabs` with ``planes`` an int, ``"auto"`` or None (one slab of all)."""
     if isinstance(shape, Points):
@@ -181,30 +224,22 @@ def _slabs(shape, cell_size, ppc, origin, planes):
         for first in range(0, n, SLAB_POINTS):
             yield first, shape.positions[first:first + SLAB_POINTS], shape.volumes[first:first + SLAB_POINTS]
         return
-    k = particles_per_cell(ppc)
-    origin = np.asarray(origin, float)
-    lo, hi = shape.bounds()
-    c_lo = np.floor((lo - origin) / cell_size).astype(int)
-    c_hi = np.ceil((hi - origin) / cell_size).astype(int)
-    axes = []
-    for d in range(3):
-        cells = np.arange(c_lo[d], c_hi[d])
-        sub = (np.arange(k[d]) + 0.5) / k[d]
-        axes.append(origin[d] + cell_size * (cells[:, None] + sub[None, :]).ravel())
-    volume = cell_size**3 / np.prod(k)
-    n0 = len(axes[0])
-    plane = len(axes[1]) * len(axes[2])
-    step = n0 if planes is None else max(1, SLAB_POINTS // max(plane, 1)) if planes == "auto" else planes
+    lattice = Lattice(shape, cell_size, ppc, origin, planes)
     first = 0
-    for i0 in range(0, max(n0, 1), max(step, 1)):
+    for j in range(lattice.n_slabs):
         # the lattice's C order (axis 0 outermost) makes each range of axis-0 planes one run of
         # fill's rows; contains() tests each row alone, so a slab keeps exactly its own rows
-        grid = np.stack(np.meshgrid(axes[0][i0:i0 + step], axes[1], axes[2], indexing="ij"), axis=-1).reshape(-1, 3)
-        x = grid[shape.contains(grid)]
+        grid, inside = lattice.mask(*lattice.planes_of(j))
+        x = grid[inside]
         if len(x):
-            yield first, x, np.full(len(x), volume)
+            yield first, x, np.full(len(x), lattice.volume)
             first += len(x)
     if first == 0:
-        raise ValueError(f"{shape!r} holds no particle (an empty particle set) at cell size {cell_size} and "
-                         f"ppc={ppc!r} particles per cell per axis: particles sit at sub-cell centres, so make the "
-                         f"shape larger, or raise ppc, or use a smaller Grid.cell_size")
+        raise empty_shape(shape, cell_size, ppc)
+
+
+def empty_shape(shape, cell_size, ppc) -> ValueError:
+    """The error for a shape whose lattice holds no particle."""
+    return ValueError(f"{shape!r} holds no particle (an empty particle set) at cell size {cell_size} and "
+                      f"ppc={ppc!r} particles per cell per axis: particles sit at sub-cell centres, so make the "
+                      f"shape larger, or raise ppc, or use a smaller Grid.cell_size")

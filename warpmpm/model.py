@@ -68,6 +68,10 @@ class Model:
             than keeping every body's samples. A loaded body is sampled whole either way (its
             loads' forces may need all of its particles, e.g. a face's), and its loads' arrays
             stay whole (n_body, 3).
+        comm: with ``stream``, the communicator (``mpi4py``) of the decomposed run's ranks,
+            which share out the scan of the scene's slabs (:func:`~warpmpm.sampling.split_scan`;
+            every rank of ``comm`` builds its model alike, at once); None: this process scans
+            every slab.
 
     Attributes:
         samples: per body, its initial particles (``Body.sample``: x, v, mass, volume, stress),
@@ -99,7 +103,7 @@ class Model:
 
     def __init__(self, grid: Grid, bodies: Sequence[Body], config, boundaries: Sequence[GridBoundary] = (),
                  loads: Sequence[Load] = (), damping: Damping | None = None, contact: Contact | None = None,
-                 stream: bool = False):
+                 stream: bool = False, comm=None):
         if not isinstance(grid, Grid):
             raise TypeError(f"Simulation: grid must be a warpmpm.Grid, got {type(grid).__name__}")
         if not isinstance(config, SolverConfig):
@@ -132,8 +136,18 @@ class Model:
                         for i, b in enumerate(bodies)]
         self.own = None
         self._digests = {}
-        # one process holds its particles: what only a rank needs of them at once waits till read
-        self.scan = sampling.scan([self.body_source(i) for i in range(len(bodies))], grid, P.numpy, full=self.stream)
+        if self.stream:  # every slab's place in its body, for take_own; the scan shared over comm's ranks
+            self._plans = [sampling.SlabPlan(b, grid.cell_size, grid.origin, self.samples[i])
+                           for i, b in enumerate(bodies)]
+            own_comm = comm.Dup() if comm is not None else None  # the scan's messages never meet the caller's
+            try:
+                self.scan = sampling.split_scan(self._plans, grid, P.numpy, own_comm)
+            finally:
+                if own_comm is not None:
+                    own_comm.Free()
+        else:  # one process holds its particles: what only a rank needs of them at once waits till read
+            self._plans = None
+            self.scan = sampling.scan([self.body_source(i) for i in range(len(bodies))], grid, P.numpy, full=False)
         self.counts = list(self.scan.counts)
         self._check_inside()
         self.shape = get_shape_function(config.shape_function, P, self._gimp_half_width())
@@ -414,7 +428,11 @@ class Model:
         """Keep in :attr:`samples` only the particles of ``domain``'s rank (those
         :func:`~warpmpm.migration.select_own` picks from the whole scene, in the same order),
         streaming the bodies not held whole; :attr:`own` their indices per body. The fields are
-        evaluated on the rank's particles only."""
+        evaluated on the rank's particles only, and a streamed lattice body's lattice is made
+        only where the rank's block can hold its particles (:func:`~warpmpm.sampling.own_lattice`):
+        time O(own particles + slabs) for a split along x and y (a split along z still makes the
+        rows of its x-y range whole); a :class:`~warpmpm.geometry.Points` body's positions are
+        all tested."""
         from .migration import select_own
 
         dtype = self.precision.numpy
@@ -430,9 +448,14 @@ class Model:
                 own.append(idx)
                 samples.append({k: v[idx] for k, v in smp.items()})
             else:
-                idx, smp = sampling.own_samples(body, self.grid.cell_size, self.grid.origin, owner)
-                own.append(idx)
-                samples.append(smp)
+                plan = None if self._plans is None else self._plans[b]
+                cell, origin = self.grid.cell_size, self.grid.origin
+                if plan is not None and plan.lattice is not None:  # a lattice: only where the block reaches
+                    got = sampling.own_lattice(plan, domain, owner) or sampling.empty_sample(body, cell, origin)
+                else:  # Points, or a body kept whole
+                    got = sampling.own_samples(body, cell, origin, owner)
+                own.append(got[0])
+                samples.append(got[1])
         self.own, self.samples = own, samples
 
     def _check_inside(self):

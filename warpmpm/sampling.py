@@ -14,10 +14,15 @@ along axis 0 only, and every field is an elementwise function of a particle's po
 
 from __future__ import annotations
 
+import builtins
 import hashlib
+
 import numpy as np
 
-__all__ = ["SceneScan", "scan", "body_digest", "own_samples", "slabs", "whole"]
+from . import geometry
+
+__all__ = ["SceneScan", "SlabPlan", "scan", "split_scan", "body_digest", "own_samples", "own_lattice", "empty_sample",
+           "slabs", "whole"]
 
 
 def whole(sample: dict):
@@ -30,13 +35,17 @@ def slabs(body, cell_size: float, origin, planes: int | None = None):
     :func:`~warpmpm.geometry.fill_slabs`'s default)."""
     def chunks():
         for first, x, vol in body.slabs(cell_size, origin, planes):
-            try:
-                smp = body.sample_at(x, vol, first)
-            except (TypeError, ValueError) as e:  # its counts and shapes are the slab's: say which
-                raise type(e)(f"{e} (evaluated on the slab of particles {first} to {first + len(x) - 1} of body "
-                              f"{body.name!r}: a decomposed run evaluates a body's functions slab by slab)") from None
-            yield first, smp
+            yield first, _evaluated(body, x, vol, first)
     return chunks
+
+
+def _evaluated(body, x, vol, first: int) -> dict:
+    """``body.sample_at`` on a slab, its errors naming the slab's particles."""
+    try:
+        return body.sample_at(x, vol, first)
+    except (TypeError, ValueError) as e:  # its counts and shapes are the slab's: say which
+        raise type(e)(f"{e} (evaluated on the slab of particles {first} to {first + len(x) - 1} of body "
+                      f"{body.name!r}: a decomposed run evaluates a body's functions slab by slab)") from None
 
 
 class SceneScan:
@@ -64,14 +73,16 @@ class SceneScan:
 
     _LATER = ("x_lo", "x_hi", "free_surface", "mass_sum", "mass_sha256", "kinetic")
 
-    def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None):
+    def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None, lazy=None):
         self.counts, self.v_max, self.volume_range, self.outside = counts, v_max, volume_range, outside
-        self._later, self._rescan = later, rescan
+        self._later, self._rescan, self._lazy = later, rescan, lazy or {}
 
     def __getattr__(self, name):
         if name in SceneScan._LATER:  # only reached while the second pass has not run
             if self._later is None:
                 self._later = self._rescan()
+            if name not in self._later:  # a field of its own pass (``lazy``), once
+                self._later[name] = self._lazy[name]()
             return self._later[name]
         raise AttributeError(name)
 
@@ -165,8 +176,316 @@ def own_samples(body, cell_size: float, origin, owner, planes: int | None = None
         if len(idx):
             keep.append(idx + first)
             parts.append(body.sample_at(x[idx], vol[idx], first))
-    if not parts:  # none here: an empty sample with the body's fields and their shapes
-        first, x, vol = next(iter(body.slabs(cell_size, origin, planes)))
-        parts.append({k: v[:0] for k, v in body.sample_at(x[:1], vol[:1], first).items()})
-        keep.append(np.zeros(0, dtype=np.int64))
+    if not parts:
+        return empty_sample(body, cell_size, origin, planes)
+    return np.concatenate(keep), {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def empty_sample(body, cell_size: float, origin, planes: int | None = None):
+    """:func:`own_samples`'s answer where none of a body's particles is kept: no indices and an
+    empty sample with the body's fields and their shapes (from its first slab's first particle)."""
+    first, x, vol = next(iter(body.slabs(cell_size, origin, planes)))
+    return np.zeros(0, dtype=np.int64), {k: v[:0] for k, v in body.sample_at(x[:1], vol[:1], first).items()}
+
+
+class _Solo:
+    """One process as a communicator of one rank: the collectives :func:`split_scan` uses."""
+
+    def Get_size(self):
+        return 1
+
+    def Get_rank(self):
+        return 0
+
+    def allgather(self, obj):
+        return [obj]
+
+    def alltoall(self, objs):
+        return list(objs)
+
+
+class SlabPlan:
+    """A body's particles as a fixed list of slabs, the same for every rank count, for the
+    ranks of a decomposed run to share out: a lattice's slabs of axis-0 planes
+    (:class:`~warpmpm.geometry.Lattice`, :data:`~warpmpm.geometry.SLAB_POINTS` lattice points
+    each), a :class:`~warpmpm.geometry.Points` shape's :data:`~warpmpm.geometry.SLAB_POINTS`
+    rows, or a body sampled whole (``sample``) as one slab.
+
+    Attributes:
+        body: the :class:`~warpmpm.particles.Body`; ``sample`` its whole sample or None.
+        lattice: the :class:`~warpmpm.geometry.Lattice`, or None (Points, or sampled whole).
+        n_slabs: the slabs (>= 1).
+        firsts: per slab, the body index of its first particle, (n_slabs,) int64 (set by
+            :func:`split_scan`); ``row_starts`` for a lattice that of each (axis-0 plane,
+            axis-1 row)'s first particle, (n0, n1) int64, else None.
+    """
+
+    def __init__(self, body, cell_size: float, origin, sample: dict | None = None):
+        self.body, self.sample, self.lattice = body, sample, None
+        self.firsts, self.row_starts = None, None
+        self.cell_size, self.origin = cell_size, origin
+        if sample is not None:
+            self.n_slabs = 1
+        elif isinstance(body.shape, geometry.Points):
+            self.rows = geometry.SLAB_POINTS
+            self.n_slabs = -(-len(body.shape.positions) // self.rows)
+        else:
+            self.lattice = geometry.Lattice(body.shape, cell_size, body.ppc, origin, "auto")
+            self.n_slabs = self.lattice.n_slabs
+
+    def count(self, j: int):
+        """Slab ``j``'s particles: for a lattice per (axis-0 plane, axis-1 row), (planes, n1)
+        int64, else their number."""
+        if self.sample is not None:
+            return len(self.sample["x"])
+        if self.lattice is None:
+            return min(len(self.body.shape.positions), (j + 1) * self.rows) - j * self.rows
+        lat = self.lattice
+        i0, i1 = lat.planes_of(j)
+        _, inside = lat.mask(i0, i1)
+        return inside.reshape(i1 - i0, len(lat.axes[1]), len(lat.axes[2])).sum(axis=2, dtype=np.int64)
+
+    def chunk(self, j: int) -> dict | None:
+        """Slab ``j``'s sample (:meth:`~warpmpm.particles.Body.sample_at`), None when empty."""
+        if self.sample is not None:
+            return self.sample
+        if self.lattice is None:
+            a, pts = j * self.rows, self.body.shape
+            x, vol = pts.positions[a:a + self.rows], pts.volumes[a:a + self.rows]
+        else:
+            grid, inside = self.lattice.mask(*self.lattice.planes_of(j))
+            x = grid[inside]
+            vol = np.full(len(x), self.lattice.volume)
+        return _evaluated(self.body, x, vol, int(self.firsts[j])) if len(x) else None
+
+    def _place(self, counts: list) -> int:
+        """Set :attr:`firsts` (and :attr:`row_starts`) from every slab's :meth:`count`; the
+        body's particle count."""
+        if self.lattice is not None:
+            lat = self.lattice
+            table = (np.concatenate(counts, axis=0) if counts else np.zeros((0, len(lat.axes[1])), np.int64))
+            flat = table.ravel()
+            self.row_starts = (np.cumsum(flat) - flat).reshape(table.shape)
+            per_slab = [int(c.sum()) for c in counts]
+        else:
+            per_slab = [int(c) for c in counts]
+        self.firsts = np.cumsum([0] + per_slab)[:-1].astype(np.int64)
+        return int(sum(per_slab))
+
+
+def _together(comm, work):
+    """Every rank's ``work()`` result, gathered in rank order; an error on any rank is raised
+    on every rank (the lowest failing rank's: the first in the slabs' order), so that no rank
+    waits for a collective the others never reach."""
+    try:
+        out, err = work(), None
+    except Exception as e:  # re-raised below, on every rank
+        out, err = None, e
+    told = comm.allgather((out, None if err is None else (type(err).__name__, str(err))))
+    failed = [t[1] for t in told if t[1] is not None]
+    if failed:
+        if err is not None and (type(err).__name__, str(err)) == failed[0]:
+            raise err
+        name, message = failed[0]
+        kind = getattr(builtins, name, None)
+        if isinstance(kind, type) and issubclass(kind, Exception):
+            raise kind(message)
+        raise RuntimeError(f"{name}: {message}")
+    return [t[0] for t in told]
+
+
+class _Occupied:
+    """The occupied cells of the axis-0 cell planes one rank's slabs touch, [lo, lo + len),
+    bool (planes, cells_y, cells_z), grown as chunks come."""
+
+    def __init__(self, cells):
+        self.cells, self.lo, self.a = cells, 0, np.zeros((0, int(cells[1]), int(cells[2])), dtype=bool)
+
+    def add(self, ijk: np.ndarray):
+        c0, c1 = int(ijk[:, 0].min()), int(ijk[:, 0].max()) + 1
+        if not len(self.a):
+            self.lo, self.a = c0, np.zeros((c1 - c0,) + self.a.shape[1:], dtype=bool)
+        lo, hi = min(self.lo, c0), max(self.lo + len(self.a), c1)
+        if (lo, hi) != (self.lo, self.lo + len(self.a)):
+            grown = np.zeros((hi - lo,) + self.a.shape[1:], dtype=bool)
+            grown[self.lo - lo:self.lo - lo + len(self.a)] = self.a
+            self.lo, self.a = lo, grown
+        self.a[(ijk[:, 0] - self.lo, ijk[:, 1], ijk[:, 2])] = True
+
+    def planes(self, lo: int, hi: int):
+        """(first plane, its occupancy) of this rank's planes in [lo, hi), or None."""
+        a, b = max(lo, self.lo), min(hi, self.lo + len(self.a))
+        return (a, self.a[a - self.lo:b - self.lo]) if a < b else None
+
+
+def _differs(full: np.ndarray, axis: int, periodic: bool) -> bool:
+    """Whether neighbouring cells of ``full`` along ``axis`` differ (across its faces too when
+    ``periodic``)."""
+    if periodic:
+        return bool(np.any(full != np.roll(full, 1, axis)))
+    lo, hi = [slice(None)] * 3, [slice(None)] * 3
+    lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+    return bool(np.any(full[tuple(lo)] != full[tuple(hi)]))
+
+
+def _free_surface(comm, occ: _Occupied, cells, periodic) -> bool:
+    """:func:`_borders_empty` of the union of every rank's occupancy: the grid's axis-0 cell
+    planes are shared out evenly, each rank receiving the others' occupancy of its planes and
+    of the plane after them (wrapped on a periodic x) and testing its planes' borders."""
+    size, rank = comm.Get_size(), comm.Get_rank()
+    n0 = int(cells[0])
+    cuts = [(k * n0) // size for k in range(size + 1)]
+
+    def after(r):  # the plane after rank r's, or None
+        b = cuts[r + 1]
+        return b if b < n0 else (0 if periodic[0] else None)
+
+    sends = []
+    for r in range(size):
+        if cuts[r] == cuts[r + 1]:
+            sends.append(None)
+            continue
+        h = after(r)
+        sends.append((occ.planes(cuts[r], cuts[r + 1]), None if h is None else occ.planes(h, h + 1)))
+    got = comm.alltoall(sends)
+    a, b = cuts[rank], cuts[rank + 1]
+    mine = False
+    if a < b:
+        h = after(rank)
+        full = np.zeros((b - a + (h is not None),) + occ.a.shape[1:], dtype=bool)  # the plane after, last
+        for piece in got:
+            if piece is None:
+                continue
+            main, nxt = piece
+            if main is not None:
+                full[main[0] - a:main[0] - a + len(main[1])] |= main[1]
+            if nxt is not None:
+                full[-1] |= nxt[1][0]
+        own = full[:b - a]
+        mine = (_differs(own, 1, periodic[1]) or _differs(own, 2, periodic[2])
+                or _differs(full, 0, False))
+    return any(comm.allgather(mine))
+
+
+def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
+    """:func:`scan` (``full=True``) shared out over ``comm``'s ranks (None: one process):
+    the slabs of ``plans`` (per body, its :class:`SlabPlan`), in body and slab order, are cut
+    into one contiguous range a rank. Each rank counts its slabs' particles per lattice row
+    (every rank then knows every slab's first particle: :attr:`SlabPlan.firsts`), evaluates
+    its slabs' fields and reduces them, and the ranks combine their partial results: maxima,
+    minima, the first particle outside the grid in the scene's order, sums in rank order, the
+    free surface from each rank's occupied cell planes. A rank's time and memory go with its
+    slabs, not with the scene. ``mass_sha256`` (the masses' digest, sequential by definition)
+    is one full pass over every slab when first read (a restore's fit check), or part of this
+    pass on one rank; the sums agree with one pass over the scene to round-off."""
+    comm = _Solo() if comm is None else comm
+    size, rank = comm.Get_size(), comm.Get_rank()
+    jobs = [(b, j) for b, p in enumerate(plans) for j in range(p.n_slabs)]
+    mine = jobs[rank * len(jobs) // size:(rank + 1) * len(jobs) // size]
+    every = [c for part in _together(comm, lambda: [plans[b].count(j) for b, j in mine]) for c in part]
+    counts, at = [], 0
+    for p in plans:
+        counts.append(p._place(every[at:at + p.n_slabs]))
+        at += p.n_slabs
+        if counts[-1] == 0:
+            raise geometry.empty_shape(p.body.shape, p.cell_size, p.body.ppc)
+    cells = np.asarray(grid.cells)
+    lo, hi = grid.lower, grid.upper
+    occ = _Occupied(cells)
+    digest = hashlib.sha256() if size == 1 else None
+
+    def local():
+        acc = dict(v_max=0.0, vol_lo=np.inf, vol_hi=-np.inf, x_lo=np.full(3, np.inf), x_hi=np.full(3, -np.inf),
+                   mass_sum=0.0, kinetic=0.0, outside={})
+        for b, j in mine:
+            s = plans[b].chunk(j)
+            if s is None:
+                continue
+            x = s["x"]
+            acc["v_max"] = max(acc["v_max"], float(np.max(np.linalg.norm(s["v"], axis=1))))
+            acc["vol_lo"] = min(acc["vol_lo"], float(np.min(s["volume"])))
+            acc["vol_hi"] = max(acc["vol_hi"], float(np.max(s["volume"])))
+            out = np.any((x < lo) | (x >= hi), axis=1)
+            if np.any(out):
+                n_out, first_out = acc["outside"].get(b, (0, x[int(np.argmax(out))].copy()))
+                acc["outside"][b] = (n_out + int(out.sum()), first_out)
+            acc["x_lo"], acc["x_hi"] = np.minimum(acc["x_lo"], x.min(axis=0)), np.maximum(acc["x_hi"], x.max(axis=0))
+            occ.add(np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1))
+            m = np.ascontiguousarray(s["mass"], dtype=dtype)
+            if digest is not None:
+                digest.update(m.tobytes())
+            m = m.astype(np.float64)
+            acc["mass_sum"] += float(np.sum(m))
+            v = np.asarray(s["v"]).astype(dtype).astype(np.float64)
+            acc["kinetic"] += float(np.sum(m[:, None] * v * v))
+        return acc
+
+    parts = _together(comm, local)
+    outside = []
+    for b in range(len(plans)):
+        hits = [p["outside"][b] for p in parts if b in p["outside"]]
+        outside.append((sum(h[0] for h in hits), hits[0][1]) if hits else None)
+    later = dict(x_lo=np.min([p["x_lo"] for p in parts], axis=0), x_hi=np.max([p["x_hi"] for p in parts], axis=0),
+                 mass_sum=0.0, kinetic=0.0, free_surface=_free_surface(comm, occ, cells, grid.periodic))
+    for p in parts:  # in rank order: every rank adds the same numbers alike
+        later["mass_sum"] += p["mass_sum"]
+        later["kinetic"] += p["kinetic"]
+    lazy = {}
+    if digest is not None:
+        later["mass_sha256"] = digest.hexdigest()
+    else:
+        lazy["mass_sha256"] = lambda: _mass_digest(plans, dtype)
+    return SceneScan(counts, max(p["v_max"] for p in parts),
+                     (min(p["vol_lo"] for p in parts), max(p["vol_hi"] for p in parts)), outside, later, lazy=lazy)
+
+
+def _mass_digest(plans, dtype) -> str:
+    """sha256 (hex) of the scene's masses in ``dtype``, in order: one pass over every slab."""
+    digest = hashlib.sha256()
+    for p in plans:
+        for j in range(p.n_slabs):
+            s = p.chunk(j)
+            if s is not None:
+                digest.update(np.ascontiguousarray(s["mass"], dtype=dtype).tobytes())
+    return digest.hexdigest()
+
+
+def own_lattice(plan: SlabPlan, domain, owner):
+    """:func:`own_samples` of a lattice body (``plan``, placed by :func:`split_scan`) visiting
+    only the lattice ``domain``'s rank can own: the axis-0 planes and axis-1 rows whose
+    coordinates fall in its block by :meth:`~warpmpm.decomposition.Domain.axis_blocks` (the
+    owner's own arithmetic, a plane or row of margin either side), every point of them then
+    put to ``owner`` alike. A kept particle's body index is its row's first
+    (:attr:`SlabPlan.row_starts`) plus the shape's points before it in the row, so the rows
+    outside are never made. Returns (indices in the body (int64), their sample dict), or None
+    when the rank owns none of the body's particles."""
+    lat = plan.lattice
+    spans = []
+    for a in (0, 1):
+        n = len(lat.axes[a])
+        if domain.ranks[a] == 1:
+            spans.append((0, n))
+            continue
+        hit = np.flatnonzero(domain.axis_blocks(a, lat.axes[a]) == domain.coords[a])
+        if not len(hit):
+            return None
+        spans.append((max(0, int(hit[0]) - 1), min(n, int(hit[-1]) + 2)))
+    (I0, I1), (J0, J1) = spans
+    n2 = len(lat.axes[2])
+    keep, parts = [], []
+    for j in range(I0 // lat.step, (I1 - 1) // lat.step + 1):  # the slabs' planes in [I0, I1)
+        i0, i1 = lat.planes_of(j)
+        i0, i1 = max(i0, I0), min(i1, I1)
+        if i0 >= i1:
+            continue
+        pts, inside = lat.mask(i0, i1, J0, J1)
+        rows = inside.reshape(i1 - i0, J1 - J0, n2)
+        index = (plan.row_starts[i0:i1, J0:J1, None] + np.cumsum(rows, axis=2) - 1)[rows]
+        x = pts[inside]
+        sel = np.asarray(owner(0, x), dtype=np.int64)
+        if len(sel):
+            keep.append(index[sel])
+            parts.append(_evaluated(plan.body, x[sel], np.full(len(sel), lat.volume), int(index[sel[0]])))
+    if not parts:
+        return None
     return np.concatenate(keep), {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

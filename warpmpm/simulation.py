@@ -92,6 +92,20 @@ def _decomposed(comm, ranks) -> bool:
     return _splits(size(), ranks)
 
 
+def _scan_comm(comm):
+    """The communicator of ``Simulation(comm=comm)`` for the model's shared scan, or None where
+    it is no ``mpi4py`` communicator (``Simulation._setup_ranks`` then says so)."""
+    from .decomposition import Decomposition
+
+    if isinstance(comm, Decomposition):
+        comm = comm.comm
+    try:
+        from mpi4py import MPI
+    except ImportError:
+        return None
+    return comm if isinstance(comm, MPI.Comm) else None
+
+
 def _splits(size: int, ranks) -> bool:
     """Whether ``size`` ranks cut into ``ranks`` blocks split the run (a communicator of one
     rank with no blocks asked for, or one block, is one process)."""
@@ -134,8 +148,9 @@ class Simulation:
     def __init__(self, grid: Grid, bodies: Sequence[Body], config: SolverConfig = SolverConfig(), boundaries=(),
                  loads=(), damping=None, contact=None, comm=None, ranks=None):
         # a rank of a decomposed run streams the scene's particles and keeps its own only
+        split = _decomposed(comm, ranks)
         self.model = Model(grid, bodies, config, boundaries, loads, damping=damping, contact=contact,
-                           stream=_decomposed(comm, ranks))
+                           stream=split, comm=_scan_comm(comm) if split else None)
         if self._setup_ranks(comm, ranks):  # one process, or rank 0, warns
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
