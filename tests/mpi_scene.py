@@ -221,9 +221,11 @@ def main(argv):
             # the longest particle array a rank's model and state keep on the host from the set-up
             held = comm.allgather(max([len(a) for smp in sim.model.samples for a in smp.values()]
                                       + [len(sim.state.mass_initial)]))
+            scans = comm.gather(_scan_values(sim.model.scan), root=0)  # each rank's share of the scan, combined
             ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
+                out["scan"] = sorted({k for got in scans for k in _scan_differs(got, _scan_values(ref.model.scan))})
                 out.update(case=case, ranks=list(sim.domain.ranks), halo=sim.domain.halo, migrated=migrated,
                            capacity=capacity,
                            grid_nodes=grid_nodes, grid_nodes_ref=int(np.prod(ref.state.dims)), built=built,
@@ -412,6 +414,19 @@ def main(argv):
     else:
         raise SystemExit(f"unknown mode {mode!r}")
     return 0
+
+
+def _scan_values(sc) -> dict:
+    """What a model's scan of the scene found, as plain values."""
+    return dict(counts=list(sc.counts), v_max=sc.v_max, volume_range=list(sc.volume_range),
+                x_lo=sc.x_lo.tolist(), x_hi=sc.x_hi.tolist(), free_surface=bool(sc.free_surface),
+                mass_sum=sc.mass_sum, kinetic=sc.kinetic, outside=[o is None for o in sc.outside])
+
+
+def _scan_differs(got: dict, want: dict) -> list:
+    """The names whose values differ (the sums beyond 1e-13 relative, the rest at all)."""
+    return [k for k in want if (abs(got[k] - want[k]) > 1e-13 * abs(want[k]) if k in ("mass_sum", "kinetic")
+                                else got[k] != want[k])]
 
 
 def _case(case: str):

@@ -74,6 +74,7 @@ def test_decomposed_run_matches_one_process(n):
         what = f"{r['case']} on {n} ranks {r['ranks']}"
         tol = TOL_F32 if "_f32" in r["case"] else TOL
         assert r["n"] == r["n_ref"], what
+        assert r["scan"] == [], f"{what}: the ranks' shared scan differs from one process's in {r['scan']}"
         for key in ("x", "v", "stress", "internal", "ledger_totals", "ledger_terms", "momentum", "particle_error"):
             assert r[key] <= tol, f"{what}: {key} differs by {r[key]:.3g} (relative)"
         assert r["balance"] <= tol, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"

@@ -457,6 +457,7 @@ class Model:
                 own.append(got[0])
                 samples.append(got[1])
         self.own, self.samples = own, samples
+        self._plans = None  # their row tables and whole samples served this call only
 
     def _check_inside(self):
         lo, hi = self.grid.lower, self.grid.upper

@@ -2,8 +2,11 @@
 decomposed run sets up holding its own particles, the grid and one slab, never the whole
 scene: :func:`scan` computes in one pass what the model needs of every particle (counts,
 speeds, volumes, extents, the inside-grid check, whether there is a free surface, the masses' sum and
-digest, the kinetic energy), :func:`body_digest` the scene digest's hash of a body's
-fields, and :func:`own_samples` a rank's own particles.
+digest, the kinetic energy), :func:`split_scan` the same with the slabs (:class:`SlabPlan`)
+shared out over the ranks, :func:`body_digest` the scene digest's hash of a body's fields,
+and :func:`own_samples` and :func:`own_lattice` a rank's own particles (the latter making
+only the lattice the rank's block can own), so that a rank's set-up time goes with its
+share of the scene.
 
 A source of a body's particles is a callable returning an iterator of ``(first, sample)``:
 ``sample`` a dict of :meth:`~warpmpm.particles.Body.sample`'s fields for the body's particles
@@ -68,7 +71,9 @@ class SceneScan:
 
     The first four every model needs at once; the others only a rank (and a few checks) does,
     so a scan that leaves them out (``scan(..., full=False)``: one process, whose particles
-    are at hand) computes them in a second pass when one is first read.
+    are at hand) computes them in a second pass when one is first read. A scan shared over
+    several ranks (:func:`split_scan`) computes ``mass_sha256`` alone, in a full pass of its
+    own, when first read.
     """
 
     _LATER = ("x_lo", "x_hi", "free_surface", "mass_sum", "mass_sha256", "kinetic")
@@ -434,19 +439,19 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
     if digest is not None:
         later["mass_sha256"] = digest.hexdigest()
     else:
-        lazy["mass_sha256"] = lambda: _mass_digest(plans, dtype)
+        bodies = [(p.body, p.cell_size, p.origin) for p in plans]  # not the plans: their tables and samples go
+        lazy["mass_sha256"] = lambda: _mass_digest(bodies, dtype)
     return SceneScan(counts, max(p["v_max"] for p in parts),
                      (min(p["vol_lo"] for p in parts), max(p["vol_hi"] for p in parts)), outside, later, lazy=lazy)
 
 
-def _mass_digest(plans, dtype) -> str:
-    """sha256 (hex) of the scene's masses in ``dtype``, in order: one pass over every slab."""
+def _mass_digest(bodies, dtype) -> str:
+    """sha256 (hex) of the scene's masses in ``dtype``, in order: one pass over every body's
+    slabs (``bodies``: per body, (body, cell size, origin))."""
     digest = hashlib.sha256()
-    for p in plans:
-        for j in range(p.n_slabs):
-            s = p.chunk(j)
-            if s is not None:
-                digest.update(np.ascontiguousarray(s["mass"], dtype=dtype).tobytes())
+    for body, cell_size, origin in bodies:
+        for _, s in slabs(body, cell_size, origin)():
+            digest.update(np.ascontiguousarray(s["mass"], dtype=dtype).tobytes())
     return digest.hexdigest()
 
 
