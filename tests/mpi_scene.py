@@ -139,8 +139,11 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         sc = cantilever_scene(cells=2, ppc=2, slenderness=6.0, tip_amplitude=0.03 if scene == "cantilever_y" else 0.01,
                               scheme=scheme, device="cpu")
         return sc.grid, sc.bodies, with_fields(sc.config, gravity=(0.0, -9.81, 0.0), shape_function=shape)
-    if scene == "cube":  # the free cube: spinning, twisting, drifting; blocks chosen automatically
+    if scene in ("cube", "cube_z"):  # the free cube: spinning, twisting, drifting; blocks chosen automatically
         from warpmpm.scenes.cube import cube_scene
+
+        if scene == "cube_z":  # blocks along z: each rank's particle indices follow the rows' points below it
+            SPLIT.append(2)
 
         sc = cube_scene(cells=4, ppc=2, scheme=scheme, device=DEVICE)
         return sc.grid, sc.bodies, sc.config

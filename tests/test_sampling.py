@@ -403,44 +403,66 @@ def test_a_failing_slab_on_one_rank_fails_every_rank_alike(monkeypatch):
     assert str(split.value) == str(solo.value)
 
 
-@pytest.mark.parametrize("ranks", [(2, 1, 1), (1, 2, 1), (2, 2, 1), (1, 1, 2), (4, 1, 1)])
+@pytest.mark.parametrize("ranks, told", [((2, 1, 1), False), ((1, 2, 1), False), ((2, 2, 1), False),
+                                         ((4, 1, 1), False), ((1, 1, 2), True), ((2, 2, 2), True),
+                                         ((1, 1, 3), True), ((1, 1, 2), False)])
 @pytest.mark.parametrize("k", range(len(SCENES)))
-def test_a_rank_makes_only_the_lattice_its_block_can_own(k, ranks, monkeypatch):
+def test_a_rank_makes_only_the_lattice_its_block_can_own(k, ranks, told, monkeypatch):
+    """Each rank's take_own (the ranks as threads, told by a communicator of threads the rows'
+    points below their z-block, or not told and making whole rows) keeps the particles
+    select_own picks from the whole scene, with their fields, bit for bit, making about its
+    share of the lattice points."""
+    import threading
+
     grid, bodies, cfg = SCENES[k]
     whole = mpm.Model(grid, bodies, cfg)
     x_all = np.concatenate([s["x"] for s in whole.samples]).astype(whole.precision.numpy)
     starts = np.cumsum([0] + whole.counts)
     monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
-    made = [0]
-    mask = geometry.Lattice.mask
+    size = int(np.prod(ranks))
+    models = [mpm.Model(grid, bodies, cfg, stream=True) for _ in range(size)]
+    domains = [Domain(models[r], size, r, ranks) for r in range(size)]
+    made, lock, mask = {}, threading.Lock(), geometry.Lattice.mask
 
     def counted(self, *args):
         pts, inside = mask(self, *args)
-        made[0] += len(pts)
+        with lock:
+            made[threading.get_ident()] = made.get(threading.get_ident(), 0) + len(pts)
         return pts, inside
 
-    lattice = [b for b in range(len(bodies)) if not isinstance(bodies[b].shape, Points)]
-    total = sum(int(np.prod([len(a) for a in geometry.Lattice(bodies[b].shape, grid.cell_size, bodies[b].ppc,
-                                                              grid.origin, None).axes])) for b in lattice)
-    size = int(np.prod(ranks))
-    gids, spent = [], 0
-    for rank in range(size):
-        model = mpm.Model(grid, bodies, cfg, stream=True)
-        domain = Domain(model, size, rank, ranks)
-        made[0] = 0
-        monkeypatch.setattr(geometry.Lattice, "mask", counted)
-        model.take_own(domain)
-        monkeypatch.setattr(geometry.Lattice, "mask", mask)
-        spent += made[0]
+    world, errors = _Threads(size), []
+
+    def run(r):
+        try:
+            models[r].take_own(domains[r], world.rank(r) if told else None)
+        except BaseException as e:  # noqa: BLE001 (raised below)
+            errors.append(e)
+            world.barrier.abort()
+
+    monkeypatch.setattr(geometry.Lattice, "mask", counted)
+    threads = [threading.Thread(target=run, args=(r,)) for r in range(size)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    monkeypatch.setattr(geometry.Lattice, "mask", mask)
+    if errors:
+        raise errors[0]
+    gids = []
+    for model, domain in zip(models, domains):
         want = select_own(domain, x_all, list(zip(starts[:-1], whole.counts)))
         for b, (idx, smp) in enumerate(zip(model.own, model.samples)):
-            assert np.array_equal(idx, want[b]), (rank, b)
+            assert np.array_equal(idx, want[b]), (domain.rank, b)
             assert smp.keys() == whole.samples[b].keys()
             for key, value in smp.items():
-                assert np.array_equal(value, whole.samples[b][key][idx]), (rank, b, key)
+                assert np.array_equal(value, whole.samples[b][key][idx]), (domain.rank, b, key)
         gids.append(State(model, box=domain.my_box).gid)
     assert np.array_equal(np.sort(np.concatenate(gids)), np.arange(whole.n_particles))
-    # every rank making every body's lattice makes size × total points; a split along z (its
-    # rows made whole) makes each x-y range's once a rank
-    bound = (ranks[2] + 0.5) * total + 40 * size * len(bodies)
-    assert spent <= bound, (spent, total)
+    lattice = [b for b in bodies if not isinstance(b.shape, Points)]
+    total = sum(int(np.prod([len(a) for a in geometry.Lattice(b.shape, grid.cell_size, b.ppc, grid.origin,
+                                                              None).axes])) for b in lattice)
+    # every rank making every body's lattice makes size × total points; ranks not told (a split
+    # along z) make their x-y block's whole rows, the count along z × its share; told, about
+    # the total over all ranks, the margins and the slabs of empty samples aside
+    bound = (ranks[2] if not told else 1) * 1.8 * total + 40 * size * len(bodies)
+    assert sum(made.values()) <= bound, (sum(made.values()), total)

@@ -209,12 +209,17 @@ class Lattice:
         i0 = j * self.step
         return i0, min(i0 + self.step, len(self.axes[0]))
 
-    def mask(self, i0: int, i1: int, j0: int = 0, j1: int | None = None):
-        """The lattice points of axis-0 planes [i0, i1) and axis-1 rows [j0, j1) (all of axis
-        2), C order, (k, 3) (length), and whether the shape holds each, (k,) bool."""
-        grid = np.stack(np.meshgrid(self.axes[0][i0:i1], self.axes[1][j0:j1], self.axes[2], indexing="ij"),
-                        axis=-1).reshape(-1, 3)
+    def mask(self, i0: int, i1: int, j0: int = 0, j1: int | None = None, k0: int = 0, k1: int | None = None):
+        """The lattice points of axis-0 planes [i0, i1), axis-1 rows [j0, j1) and axis-2
+        columns [k0, k1) (None: to the end), C order, (k, 3) (length), and whether the shape
+        holds each, (k,) bool."""
+        grid = self.points(i0, i1, j0, j1, k0, k1)
         return grid, self.shape.contains(grid)
+
+    def points(self, i0: int, i1: int, j0: int = 0, j1: int | None = None, k0: int = 0, k1: int | None = None):
+        """:meth:`mask`'s lattice points alone, (k, 3) (length)."""
+        return np.stack(np.meshgrid(self.axes[0][i0:i1], self.axes[1][j0:j1], self.axes[2][k0:k1], indexing="ij"),
+                        axis=-1).reshape(-1, 3)
 
 
 def _slabs(shape, cell_size, ppc, origin, planes):

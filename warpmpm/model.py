@@ -424,15 +424,16 @@ class Model:
             return sampling.whole(smp)
         return sampling.slabs(self.bodies[b], self.grid.cell_size, self.grid.origin)
 
-    def take_own(self, domain) -> None:
+    def take_own(self, domain, comm=None) -> None:
         """Keep in :attr:`samples` only the particles of ``domain``'s rank (those
         :func:`~warpmpm.migration.select_own` picks from the whole scene, in the same order),
         streaming the bodies not held whole; :attr:`own` their indices per body. The fields are
         evaluated on the rank's particles only, and a streamed lattice body's lattice is made
         only where the rank's block can hold its particles (:func:`~warpmpm.sampling.own_lattice`):
-        time O(own particles + slabs) for a split along x and y (a split along z still makes the
-        rows of its x-y range whole); a :class:`~warpmpm.geometry.Points` body's positions are
-        all tested."""
+        time O(own particles + slabs). A split along z needs ``comm`` (the ranks of ``domain``,
+        all calling at once: each row's points below a rank's z-block are counted by the ranks
+        below it, :func:`~warpmpm.sampling.z_before`); without it the rank makes the whole rows of
+        its x-y block. A :class:`~warpmpm.geometry.Points` body's positions are all tested."""
         from .migration import select_own
 
         dtype = self.precision.numpy
@@ -440,22 +441,31 @@ class Model:
         def owner(first, x):
             return select_own(domain, x.astype(dtype), [(0, len(x))])[0]
 
+        held = self.own is None
+        plans = [p if p is not None and p.lattice is not None else None
+                 for p in (self._plans or [None] * len(self.bodies))]
+        spans = [None if p is None else sampling.lattice_span(p, domain) for p in plans]
+        before = [None] * len(self.bodies)
+        if domain.ranks[2] > 1:
+            if comm is not None:
+                before = sampling.z_before(plans, spans, domain, comm)
+            else:  # whole rows: their points before the block are made, not told
+                spans = [None if s is None else (s[0], s[1], (0, len(p.lattice.axes[2])))
+                         for p, s in zip(plans, spans)]
         own, samples = [], []
         for b, body in enumerate(self.bodies):
             smp = self.samples[b]
-            if smp is not None and self.own is None:
+            cell, origin = self.grid.cell_size, self.grid.origin
+            if smp is not None and held:
                 idx = owner(0, smp["x"]).astype(np.int64)
-                own.append(idx)
-                samples.append({k: v[idx] for k, v in smp.items()})
-            else:
-                plan = None if self._plans is None else self._plans[b]
-                cell, origin = self.grid.cell_size, self.grid.origin
-                if plan is not None and plan.lattice is not None:  # a lattice: only where the block reaches
-                    got = sampling.own_lattice(plan, domain, owner) or sampling.empty_sample(body, cell, origin)
-                else:  # Points, or a body kept whole
-                    got = sampling.own_samples(body, cell, origin, owner)
-                own.append(got[0])
-                samples.append(got[1])
+                got = idx, {k: v[idx] for k, v in smp.items()}
+            elif plans[b] is not None:  # a lattice: only where the block reaches
+                got = None if spans[b] is None else sampling.own_lattice(plans[b], domain, owner, spans[b], before[b])
+                got = got or sampling.empty_sample(body, cell, origin)
+            else:  # Points, or a body kept whole
+                got = sampling.own_samples(body, cell, origin, owner)
+            own.append(got[0])
+            samples.append(got[1])
         self.own, self.samples = own, samples
         self._plans = None  # their row tables and whole samples served this call only
 

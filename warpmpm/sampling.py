@@ -24,8 +24,8 @@ import numpy as np
 
 from . import geometry
 
-__all__ = ["SceneScan", "SlabPlan", "scan", "split_scan", "body_digest", "own_samples", "own_lattice", "empty_sample",
-           "slabs", "whole"]
+__all__ = ["SceneScan", "SlabPlan", "scan", "split_scan", "body_digest", "own_samples", "own_lattice", "lattice_span",
+           "z_before", "empty_sample", "slabs", "whole"]
 
 
 def whole(sample: dict):
@@ -455,18 +455,16 @@ def _mass_digest(bodies, dtype) -> str:
     return digest.hexdigest()
 
 
-def own_lattice(plan: SlabPlan, domain, owner):
-    """:func:`own_samples` of a lattice body (``plan``, placed by :func:`split_scan`) visiting
-    only the lattice ``domain``'s rank can own: the axis-0 planes and axis-1 rows whose
-    coordinates fall in its block by :meth:`~warpmpm.decomposition.Domain.axis_blocks` (the
-    owner's own arithmetic, a plane or row of margin either side), every point of them then
-    put to ``owner`` alike. A kept particle's body index is its row's first
-    (:attr:`SlabPlan.row_starts`) plus the shape's points before it in the row, so the rows
-    outside are never made. Returns (indices in the body (int64), their sample dict), or None
-    when the rank owns none of the body's particles."""
+def lattice_span(plan: SlabPlan, domain):
+    """The part of ``plan``'s lattice that ``domain``'s rank can own: ((I0, I1), (J0, J1),
+    (K0, K1)) ranges of axis-0 planes, axis-1 rows and axis-2 columns whose coordinates fall
+    in its block by :meth:`~warpmpm.decomposition.Domain.axis_blocks` (the owner's own
+    arithmetic), with a plane or row of margin either side along x and y; along z exactly the
+    block's columns (the ranks' columns then partition each row, for :func:`z_before`). None
+    when none does."""
     lat = plan.lattice
     spans = []
-    for a in (0, 1):
+    for a in range(3):
         n = len(lat.axes[a])
         if domain.ranks[a] == 1:
             spans.append((0, n))
@@ -474,18 +472,92 @@ def own_lattice(plan: SlabPlan, domain, owner):
         hit = np.flatnonzero(domain.axis_blocks(a, lat.axes[a]) == domain.coords[a])
         if not len(hit):
             return None
-        spans.append((max(0, int(hit[0]) - 1), min(n, int(hit[-1]) + 2)))
-    (I0, I1), (J0, J1) = spans
-    n2 = len(lat.axes[2])
-    keep, parts = [], []
-    for j in range(I0 // lat.step, (I1 - 1) // lat.step + 1):  # the slabs' planes in [I0, I1)
+        margin = 1 if a < 2 else 0
+        spans.append((max(0, int(hit[0]) - margin), min(n, int(hit[-1]) + 1 + margin)))
+    return tuple(spans)
+
+
+def _pieces(lat, span):
+    """The slabs' pieces of ``span``: (planes [i0, i1) of one slab within [I0, I1))."""
+    (I0, I1) = span[0]
+    for j in range(I0 // lat.step, (I1 - 1) // lat.step + 1):
         i0, i1 = lat.planes_of(j)
         i0, i1 = max(i0, I0), min(i1, I1)
-        if i0 >= i1:
+        if i0 < i1:
+            yield i0, i1
+
+
+def _row_counts(plan: SlabPlan, span):
+    """The shape's points of ``span``'s part of the lattice per (plane, row), int64
+    (I1 - I0, J1 - J0), made a slab at a time, and whether the shape holds each point, per
+    piece of :func:`_pieces` (bool, a byte a point of the span: for :func:`own_lattice`)."""
+    lat = plan.lattice
+    (I0, I1), (J0, J1), (K0, K1) = span
+    out, masks = np.zeros((I1 - I0, J1 - J0), dtype=np.int64), []
+    for i0, i1 in _pieces(lat, span):
+        _, inside = lat.mask(i0, i1, J0, J1, K0, K1)
+        out[i0 - I0:i1 - I0] = inside.reshape(i1 - i0, J1 - J0, K1 - K0).sum(axis=2, dtype=np.int64)
+        masks.append(inside)
+    return out, masks
+
+
+def z_before(plans, spans, domain, comm) -> list:
+    """Per body, (the shape's points of each row of the rank's span that lie before its
+    z-block, in the blocks below it along z of the same x-y block, (I1 - I0, J1 - J0) int64;
+    :func:`_row_counts`'s masks of the span), or None (no lattice, or no span): each rank
+    counts its own span's and the ranks of a column add theirs. Collective over ``comm``
+    (every rank of ``domain`` calls it)."""
+    def count():
+        return [None if p is None or s is None else _row_counts(p, s) for p, s in zip(plans, spans)]
+
+    mine = [None] * len(plans)
+
+    def counted():
+        mine[:] = count()
+        return domain.coords, [None if m is None else m[0] for m in mine]
+
+    told = _together(comm, counted)
+    out = []
+    for b, s in enumerate(spans):
+        if mine[b] is None:
+            out.append(None)
             continue
-        pts, inside = lat.mask(i0, i1, J0, J1)
-        rows = inside.reshape(i1 - i0, J1 - J0, n2)
-        index = (plan.row_starts[i0:i1, J0:J1, None] + np.cumsum(rows, axis=2) - 1)[rows]
+        below = np.zeros_like(mine[b][0])
+        for coords, theirs in told:
+            if (theirs[b] is not None and tuple(coords[:2]) == tuple(domain.coords[:2])
+                    and coords[2] < domain.coords[2]):  # None: a z-block of no lattice column
+                below += theirs[b]
+        out.append((below, mine[b][1]))
+    return out
+
+
+def own_lattice(plan: SlabPlan, domain, owner, span=None, before=None):
+    """:func:`own_samples` of a lattice body (``plan``, placed by :func:`split_scan`) making
+    only ``span`` of its lattice (:func:`lattice_span`'s), every point of it put to ``owner``
+    alike. A kept particle's body index is its row's first (:attr:`SlabPlan.row_starts`) plus
+    the shape's points before it in the row: those of the columns before the span
+    (``before``, :func:`z_before`'s, with the span's masks; needed where the span does not
+    start the rows) and those of the span, so the lattice outside is never made. Returns (indices in the body (int64),
+    their sample dict), or None when the rank owns none of the body's particles."""
+    lat = plan.lattice
+    span = lattice_span(plan, domain) if span is None else span
+    if span is None:
+        return None
+    (I0, I1), (J0, J1), (K0, K1) = span
+    if before is None and K0 > 0:
+        raise ValueError("own_lattice: a span that starts inside the rows needs their points before it (z_before)")
+    below, masks = before if before is not None else (None, None)
+    keep, parts = [], []
+    for piece, (i0, i1) in enumerate(_pieces(lat, span)):  # the slabs' planes in [I0, I1)
+        if masks is None:
+            pts, inside = lat.mask(i0, i1, J0, J1, K0, K1)
+        else:  # the shape's test made once, when counting
+            pts, inside = lat.points(i0, i1, J0, J1, K0, K1), masks[piece]
+        rows = inside.reshape(i1 - i0, J1 - J0, K1 - K0)
+        first = plan.row_starts[i0:i1, J0:J1]
+        if below is not None:
+            first = first + below[i0 - I0:i1 - I0]
+        index = (first[:, :, None] + np.cumsum(rows, axis=2) - 1)[rows]
         x = pts[inside]
         sel = np.asarray(owner(0, x), dtype=np.int64)
         if len(sel):

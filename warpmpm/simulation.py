@@ -155,7 +155,7 @@ class Simulation:
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
         if self.domain is not None:  # a rank allocates its box of the grid and its own particles only
-            self.model.take_own(self.domain)
+            self.model.take_own(self.domain, self.comm)
             self.state = State(self.model, box=self.domain.my_box)
         else:
             self.state = State(self.model)
