@@ -351,10 +351,18 @@ def main(argv):
         from warpmpm.damping import LocalDamping
 
         grid, bodies, cfg = build("translate", "MUSL", "linear")
+
+        def nan_beyond(x):  # NaN on the block's last slabs only: the last rank's share of the scan
+            v = np.zeros_like(x)
+            v[x[:, 0] > 4.5] = np.nan
+            return v
+
+        bad = [mpm.Body(bodies[0].shape, bodies[0].material, density=1.0, velocity=nan_beyond, ppc=2)]
         messages = []
-        for kwargs in (dict(damping=LocalDamping(alpha=0.5)), dict(ranks=(1, 1, comm.size + 1))):
+        for scene, kwargs in ((bodies, dict(damping=LocalDamping(alpha=0.5))),
+                              (bodies, dict(ranks=(1, 1, comm.size + 1))), (bad, dict(ranks=(comm.size, 1, 1)))):
             try:
-                mpm.Simulation(grid, bodies, cfg, comm=comm, **kwargs)
+                mpm.Simulation(grid, scene, cfg, comm=comm, **kwargs)
                 messages.append("accepted")
             except ValueError as e:
                 messages.append(str(e))

@@ -295,6 +295,8 @@ def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
     first, second = row["messages"]
     assert first == second
     assert "damping" in first[0] and "product must equal" in first[1], first
+    # a velocity NaN on the last rank's slabs of the shared scan: every rank stops with its error
+    assert "NaN" in first[2] and "evaluated on the slab of particles" in first[2], first
 
 
 # -- the decomposition's geometry, in one process ----------------------------------------------
