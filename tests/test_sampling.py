@@ -301,11 +301,14 @@ class _Threads:
         return Rank()
 
 
-def _split_scans(grid, bodies, dtype, size):
-    """Each of ``size`` thread ranks' :func:`sampling.split_scan` of the bodies (streamed)."""
+def _split_scans(grid, bodies, dtype, size, errors=None):
+    """Each of ``size`` thread ranks' :func:`sampling.split_scan` of the bodies (streamed);
+    ``errors``: a list that gets every rank's exception (then none is raised here)."""
     import threading
 
-    world, out, errors = _Threads(size), [None] * size, []
+    world, out = _Threads(size), [None] * size
+    keep = errors is not None
+    errors = [] if errors is None else errors
 
     def run(r):
         try:
@@ -313,16 +316,39 @@ def _split_scans(grid, bodies, dtype, size):
             out[r] = (sampling.split_scan(plans, grid, dtype, world.rank(r)), plans)
         except BaseException as e:  # noqa: BLE001 (named below)
             errors.append(e)
-            world.barrier.abort()
+            if not keep:
+                world.barrier.abort()
 
     threads = [threading.Thread(target=run, args=(r,)) for r in range(size)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    if errors:
+    if errors and not keep:
         raise errors[0]
     return out
+
+
+class _VelocityTrouble(Exception):
+    """A user's own exception type, raised by a body's velocity function."""
+
+
+def test_a_failing_slab_raises_the_same_exception_type_on_every_rank(monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+
+    def velocity(x):
+        if np.any(x[:, 0] > 1.2):
+            raise _VelocityTrouble("no velocity beyond x = 1.2")
+        return np.zeros_like(x)
+
+    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
+                    velocity=velocity, name="b")
+    errors = []
+    _split_scans(grid, [body], np.float64, 3, errors)
+    # code that catches the user's type takes the same branch on every rank
+    assert len(errors) == 3 and all(type(e) is _VelocityTrouble for e in errors), errors
+    assert len({str(e) for e in errors}) == 1
 
 
 def _split_scenes():

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import builtins
 import hashlib
+import pickle
 
 import numpy as np
 
@@ -286,12 +287,27 @@ def _together(comm, work):
         out, err = work(), None
     except Exception as e:  # re-raised below, on every rank
         out, err = None, e
-    told = comm.allgather((out, None if err is None else (type(err).__name__, str(err))))
+    sent = None
+    if err is not None:
+        # the exception itself where it pickles, so that every rank raises the same type (code
+        # catching it takes the same branch everywhere); else its type's name and message
+        try:
+            sent = ("object", pickle.dumps(err), type(err).__name__, str(err))
+        except Exception:
+            sent = ("text", None, type(err).__name__, str(err))
+    told = comm.allgather((out, sent))
     failed = [t[1] for t in told if t[1] is not None]
     if failed:
-        if err is not None and (type(err).__name__, str(err)) == failed[0]:
+        how, data, name, message = failed[0]
+        if err is not None and (type(err).__name__, str(err)) == (name, message):
             raise err
-        name, message = failed[0]
+        if how == "object":
+            try:
+                other = pickle.loads(data)
+            except Exception:
+                other = None
+            if isinstance(other, BaseException):
+                raise other
         kind = getattr(builtins, name, None)
         if isinstance(kind, type) and issubclass(kind, Exception):
             raise kind(message)
