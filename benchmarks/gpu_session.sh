@@ -29,7 +29,7 @@
 #                   free cube on 2 GPUs against one (float32 and float64, 200 steps), then strong scaling (2^24)
 #                   and weak scaling (2^23 a GPU) on 1, 2, 4, 8 GPUs (as many as there are; ~9 min at most)
 #     multilargest: the largest free cube the host's GPUs hold together, one rank a GPU (benchmarks/largest_scene.py
-#                   under mpiexec; at most 1.2e9 particles: every rank visits the whole scene's to sample its own)
+#                   under mpiexec; at most 2.1e9 particles, one period: ~10 min on 8 GPUs)
 #     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/):
 #                   agreement with one process, the halo transport chosen, staged against device (~3 min)
 set -u -o pipefail
@@ -145,8 +145,8 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
     multilargest) echo "== the largest scene on every GPU"
       python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
       export PATH=/tmp/site/bin:$PATH
-      timeout 570 mpiexec -n "$(nvidia-smi -L | wc -l)" python3 benchmarks/largest_scene.py --device cuda \
-          --max-particles 1.2e9 --json "$OUT/multi-largest.json" 2>&1 | tail -3 \
+      timeout 585 mpiexec -n "$(nvidia-smi -L | wc -l)" python3 benchmarks/largest_scene.py --device cuda \
+          --max-particles 2.1e9 --json "$OUT/multi-largest.json" 2>&1 | tail -3 \
         || echo "!! the largest scene on every GPU failed or timed out (exit $?)" ;;
     suite) echo "== every CUDA test"
       timeout 560 python3 -m pytest -q -p no:cacheprovider tests -k cuda -m "not slow" 2>&1 | tail -15 \

@@ -18,7 +18,7 @@ at this resolution). Prints one table row and, with ``--json``, writes it.
 Under ``mpiexec -n N`` the cube is split between N ranks, each on a device of its own
 (``--device cuda``: ``cuda:<the rank's index on its host>``), and sized from the smallest free
 memory of any rank's device, N times over; rank 0 prints the row. Each rank samples only its own
-particles, but visits the whole scene's to do so (host time grows with the whole cube).
+particles and its share of the scene's set-up scan (:func:`warpmpm.sampling.split_scan`).
 """
 
 from __future__ import annotations
