@@ -492,3 +492,20 @@ def test_a_rank_makes_only_the_lattice_its_block_can_own(k, ranks, told, monkeyp
     # the total over all ranks, the margins and the slabs of empty samples aside
     bound = (ranks[2] if not told else 1) * 1.8 * total + 40 * size * len(bodies)
     assert sum(made.values()) <= bound, (sum(made.values()), total)
+
+
+def test_a_cylinder_answers_for_each_point_alone_whatever_the_batch():
+    # slabs test the lattice in pieces of any size: a point's answer may not depend on them
+    rng = np.random.default_rng(7)
+    cyl = Cylinder((0.3, 0.2, 0.1), (0.6, 0.7, 0.4), radius=0.4, length=1.3)
+    axis = np.asarray(cyl._axis())
+    # points on and within a few ulps of the end caps and the mantle, where rounding decides
+    t = rng.choice([0.0, 1.3], size=4000)[:, None] * (1 + rng.integers(-3, 4, size=(4000, 1)) * 1e-16)
+    side = np.cross(axis, rng.normal(size=(4000, 3)))
+    side *= 0.4 * rng.uniform(0.0, 1.0, size=(4000, 1)) / np.linalg.norm(side, axis=1)[:, None]
+    x = np.asarray(cyl.base) + t * axis + side
+    whole = cyl.contains(x)
+    one_by_one = np.array([cyl.contains(x[i:i + 1])[0] for i in range(len(x))])
+    pieces = np.concatenate([cyl.contains(x[i:i + 7]) for i in range(0, len(x), 7)])
+    assert np.array_equal(whole, one_by_one) and np.array_equal(whole, pieces)
+    assert 0 < whole.sum() < len(x)  # both answers occur

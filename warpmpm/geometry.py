@@ -90,7 +90,9 @@ class Cylinder:
     def contains(self, x: np.ndarray) -> np.ndarray:
         d = x - np.asarray(self.base, float)
         a = self._axis()
-        s = d @ a
+        # written out per row: a matrix product rounds differently with the row count (BLAS
+        # kernels), and a point's answer must not depend on the slab it is tested in
+        s = d[:, 0] * a[0] + d[:, 1] * a[1] + d[:, 2] * a[2]
         radial = d - np.outer(s, a)
         return (s >= 0) & (s < self.length) & (np.sum(radial**2, axis=1) < self.radius**2)
 
