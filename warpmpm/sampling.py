@@ -463,11 +463,13 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
 
 def _mass_digest(bodies, dtype) -> str:
     """sha256 (hex) of the scene's masses in ``dtype``, in order: one pass over every body's
-    slabs (``bodies``: per body, (body, cell size, origin))."""
+    slabs (``bodies``: per body, (body, cell size, origin)). A particle's mass is ρ₀ times its
+    base volume (:meth:`~warpmpm.particles.Body.sample_at`, whatever its deformation), so the
+    bodies' functions are not evaluated."""
     digest = hashlib.sha256()
     for body, cell_size, origin in bodies:
-        for _, s in slabs(body, cell_size, origin)():
-            digest.update(np.ascontiguousarray(s["mass"], dtype=dtype).tobytes())
+        for _, _, vol in body.slabs(cell_size, origin):
+            digest.update(np.ascontiguousarray(body.density * vol, dtype=dtype).tobytes())
     return digest.hexdigest()
 
 
