@@ -93,68 +93,77 @@ class SceneScan:
         raise AttributeError(name)
 
 
+class _Totals:
+    """The running reductions of a scan, chunk by chunk (one process's, or one rank's share):
+    speeds and volumes always; with ``full`` also the extent, the occupied cells (``occupy``,
+    called with each chunk's cell indices (k, 3)), the masses' digest (``digest``, a hashlib
+    object, or None), their sum and the kinetic energy, in the run's precision ``dtype``."""
+
+    def __init__(self, grid, dtype, full: bool, occupy=None, digest=None):
+        self.grid, self.dtype, self.full, self.occupy, self.digest = grid, dtype, full, occupy, digest
+        self.cells = np.asarray(grid.cells)
+        self.v_max, self.vol_lo, self.vol_hi = 0.0, np.inf, -np.inf
+        self.x_lo, self.x_hi = np.full(3, np.inf), np.full(3, -np.inf)
+        self.mass_sum = self.kinetic = 0.0
+
+    def add(self, s: dict):
+        """Take in one chunk's sample ``s``; returns (its particles outside the grid, the first
+        one's position or None)."""
+        grid, x = self.grid, s["x"]
+        self.v_max = max(self.v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
+        self.vol_lo, self.vol_hi = min(self.vol_lo, float(np.min(s["volume"]))), max(self.vol_hi,
+                                                                                  float(np.max(s["volume"])))
+        out = np.any((x < grid.lower) | (x >= grid.upper), axis=1)
+        n_out = int(out.sum())
+        first_out = x[int(np.argmax(out))].copy() if n_out else None
+        if self.full:
+            self.x_lo, self.x_hi = np.minimum(self.x_lo, x.min(axis=0)), np.maximum(self.x_hi, x.max(axis=0))
+            self.occupy(np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, self.cells - 1))
+            m = np.ascontiguousarray(s["mass"], dtype=self.dtype)
+            if self.digest is not None:
+                self.digest.update(m.tobytes())
+            m = m.astype(np.float64)
+            self.mass_sum += float(np.sum(m))
+            v = np.asarray(s["v"]).astype(self.dtype).astype(np.float64)
+            self.kinetic += float(np.sum(m[:, None] * v * v))
+        return n_out, first_out
+
+
 def scan(sources, grid, dtype, full: bool = True) -> SceneScan:
     """One pass over every body's particles (``sources``: per body, a source of its chunks),
     with masses and velocities rounded to ``dtype`` (the run's precision) as the device holds
     them. Only the largest chunk is held at a time. ``full``: compute every field in this
     pass; else the counts, speeds, volumes and the inside-grid check, the rest in a second
     pass over ``sources`` when first read."""
-    cells = np.asarray(grid.cells)
-    lo, hi = grid.lower, grid.upper
+    occupied = np.zeros(tuple(int(c) for c in grid.cells), dtype=bool) if full else None
+
+    def occupy(ijk):
+        occupied[tuple(ijk.T)] = True
+
+    tot = _Totals(grid, dtype, full, occupy, hashlib.sha256() if full else None)
     counts, outside = [], []
-    v_max, vol_lo, vol_hi = 0.0, np.inf, -np.inf
-    later = None
-    if full:
-        later = dict(x_lo=np.full(3, np.inf), x_hi=np.full(3, -np.inf), mass_sum=0.0, kinetic=0.0,
-                     occupied=np.zeros(tuple(int(c) for c in cells), dtype=bool))
-        digest = hashlib.sha256()
     for source in sources:
         n, n_out, first_out = 0, 0, None
-        for _, s in source():
-            x = s["x"]
-            n += len(x)
-            v_max = max(v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
-            vol_lo, vol_hi = min(vol_lo, float(np.min(s["volume"]))), max(vol_hi, float(np.max(s["volume"])))
-            out = np.any((x < lo) | (x >= hi), axis=1)
-            if np.any(out):
-                if first_out is None:
-                    first_out = x[int(np.argmax(out))].copy()
-                n_out += int(out.sum())
-            if not full:
-                continue
-            later["x_lo"], later["x_hi"] = np.minimum(later["x_lo"], x.min(axis=0)), np.maximum(later["x_hi"],
-                                                                                              x.max(axis=0))
-            ijk = np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1)
-            later["occupied"][tuple(ijk.T)] = True
-            m = np.ascontiguousarray(s["mass"], dtype=dtype)
-            digest.update(m.tobytes())
-            m = m.astype(np.float64)
-            later["mass_sum"] += float(np.sum(m))
-            v = np.asarray(s["v"]).astype(dtype).astype(np.float64)
-            later["kinetic"] += float(np.sum(m[:, None] * v * v))
+        for _, smp in source():
+            n += len(smp["x"])
+            k, first = tot.add(smp)
+            if k and first_out is None:
+                first_out = first
+            n_out += k
         counts.append(n)
         outside.append(None if n_out == 0 else (n_out, first_out))
+    later = None
     if full:
-        later["mass_sha256"] = digest.hexdigest()
-        later["free_surface"] = _borders_empty(later.pop("occupied"), grid.periodic)
-    return SceneScan(counts, v_max, (vol_lo, vol_hi), outside, later,
+        later = dict(x_lo=tot.x_lo, x_hi=tot.x_hi, mass_sum=tot.mass_sum, kinetic=tot.kinetic,
+                     mass_sha256=tot.digest.hexdigest(), free_surface=_borders_empty(occupied, grid.periodic))
+    return SceneScan(counts, tot.v_max, (tot.vol_lo, tot.vol_hi), outside, later,
                      rescan=lambda: scan(sources, grid, dtype)._later)
 
 
 def _borders_empty(full: np.ndarray, periodic) -> bool:
     """Whether an occupied cell of ``full`` (bool, the grid's cells) borders an empty one along
     some axis (across the faces of a ``periodic`` axis too)."""
-    for axis in range(3):
-        if periodic[axis]:
-            if np.any(full != np.roll(full, 1, axis)):
-                return True
-            continue
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-        if np.any(full[tuple(lo)] != full[tuple(hi)]):
-            return True
-    return False
+    return any(_differs(full, axis, periodic[axis]) for axis in range(3))
 
 
 def body_digest(source) -> str:
@@ -411,35 +420,21 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
         if counts[-1] == 0:
             raise geometry.empty_shape(p.body.shape, p.cell_size, p.body.ppc)
     cells = np.asarray(grid.cells)
-    lo, hi = grid.lower, grid.upper
     occ = _Occupied(cells)
     digest = hashlib.sha256() if size == 1 else None
 
     def local():
-        acc = dict(v_max=0.0, vol_lo=np.inf, vol_hi=-np.inf, x_lo=np.full(3, np.inf), x_hi=np.full(3, -np.inf),
-                   mass_sum=0.0, kinetic=0.0, outside={})
+        tot, outside = _Totals(grid, dtype, True, occ.add, digest), {}
         for b, j in mine:
-            s = plans[b].chunk(j)
-            if s is None:
+            smp = plans[b].chunk(j)
+            if smp is None:
                 continue
-            x = s["x"]
-            acc["v_max"] = max(acc["v_max"], float(np.max(np.linalg.norm(s["v"], axis=1))))
-            acc["vol_lo"] = min(acc["vol_lo"], float(np.min(s["volume"])))
-            acc["vol_hi"] = max(acc["vol_hi"], float(np.max(s["volume"])))
-            out = np.any((x < lo) | (x >= hi), axis=1)
-            if np.any(out):
-                n_out, first_out = acc["outside"].get(b, (0, x[int(np.argmax(out))].copy()))
-                acc["outside"][b] = (n_out + int(out.sum()), first_out)
-            acc["x_lo"], acc["x_hi"] = np.minimum(acc["x_lo"], x.min(axis=0)), np.maximum(acc["x_hi"], x.max(axis=0))
-            occ.add(np.clip(np.floor((x - grid.lower) / grid.cell_size).astype(np.int64), 0, cells - 1))
-            m = np.ascontiguousarray(s["mass"], dtype=dtype)
-            if digest is not None:
-                digest.update(m.tobytes())
-            m = m.astype(np.float64)
-            acc["mass_sum"] += float(np.sum(m))
-            v = np.asarray(s["v"]).astype(dtype).astype(np.float64)
-            acc["kinetic"] += float(np.sum(m[:, None] * v * v))
-        return acc
+            k, first = tot.add(smp)
+            if k:
+                n_out, first_out = outside.get(b, (0, first))
+                outside[b] = (n_out + k, first_out)
+        return dict(v_max=tot.v_max, vol_lo=tot.vol_lo, vol_hi=tot.vol_hi, x_lo=tot.x_lo, x_hi=tot.x_hi,
+                    mass_sum=tot.mass_sum, kinetic=tot.kinetic, outside=outside)
 
     parts = _together(comm, local)
     outside = []
