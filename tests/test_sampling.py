@@ -250,8 +250,8 @@ def test_loads_given_as_a_generator_are_all_kept():
         assert np.sum(model.body_load_forces[0][:, 0]) == pytest.approx(1.0)
 
 
-def test_a_bad_velocity_streamed_names_the_slab_it_was_evaluated_on(monkeypatch):
-    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+def _nan_beyond():
+    """(grid, body): a block whose velocity function gives NaN beyond x = 1.2, in a few slabs."""
     grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
 
     def velocity(x):
@@ -259,8 +259,13 @@ def test_a_bad_velocity_streamed_names_the_slab_it_was_evaluated_on(monkeypatch)
         v[x[:, 0] > 1.2] = np.nan
         return v
 
-    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
-                    velocity=velocity, name="b")
+    return grid, mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
+                          velocity=velocity, name="b")
+
+
+def test_a_bad_velocity_streamed_names_the_slab_it_was_evaluated_on(monkeypatch):
+    monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
+    grid, body = _nan_beyond()
     with pytest.raises(ValueError, match="NaN") as whole:
         mpm.Model(grid, [body], solver_config(device="cpu"))
     assert "slab" not in str(whole.value)
@@ -413,15 +418,7 @@ def test_the_scan_shared_over_ranks_gives_the_single_pass_values(scene, size, mo
 
 def test_a_failing_slab_on_one_rank_fails_every_rank_alike(monkeypatch):
     monkeypatch.setattr(geometry, "SLAB_POINTS", 40)
-    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
-
-    def velocity(x):
-        v = np.zeros_like(x)
-        v[x[:, 0] > 1.2] = np.nan
-        return v
-
-    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
-                    velocity=velocity, name="b")
+    grid, body = _nan_beyond()
     with pytest.raises(ValueError, match="NaN") as solo:
         mpm.Model(grid, [body], solver_config(device="cpu"), stream=True)
     with pytest.raises(ValueError) as split:
