@@ -135,6 +135,7 @@ class Model:
         self.samples = [b.sample(grid.cell_size, grid.origin) if not self.stream or i in loaded else None
                         for i, b in enumerate(bodies)]
         self.own = None
+        self.slab_index = None
         self._digests = {}
         if self.stream:  # every slab's place in its body, for take_own; the scan shared over comm's ranks
             self._plans = [sampling.SlabPlan(b, grid.cell_size, grid.origin, self.samples[i])
@@ -467,6 +468,11 @@ class Model:
             own.append(got[0])
             samples.append(got[1])
         self.own, self.samples = own, samples
+        # what is kept of the plans: per lattice body its lattice and its slabs' first indices
+        # (O(slabs)), so that a later look-up of some particles' initial positions (the pieces'
+        # newcomers) makes only their slabs; None for the others
+        self.slab_index = [(p.lattice, p.firsts) if p is not None and p.firsts is not None else None
+                           for p in plans]
         self._plans = None  # their row tables and whole samples served this call only
 
     def _check_inside(self):

@@ -93,9 +93,20 @@ class PieceWriter:
         if len(new):
             got_ids, got_x, got_vol = [known], [x0], [vol0]
             start = 0
-            for body, count in zip(model.bodies, model.counts):
+            for b, (body, count) in enumerate(zip(model.bodies, model.counts)):
                 mine = new[(new >= start) & (new < start + count)] - start
-                if len(mine):
+                index = model.slab_index[b] if model.slab_index is not None else None
+                if len(mine) and index is not None:  # a lattice body: only the slabs holding them
+                    lattice, firsts = index
+                    for j in np.unique(np.searchsorted(firsts, mine, side="right") - 1):
+                        grid, inside = lattice.mask(*lattice.planes_of(int(j)))
+                        x = grid[inside]
+                        rows = mine[(mine >= firsts[j]) & (mine < firsts[j] + len(x))] - firsts[j]
+                        smp = body.sample_at(x[rows], np.full(len(rows), lattice.volume), int(firsts[j]))
+                        got_ids.append(rows + firsts[j] + start)
+                        got_x.append(smp["x"])
+                        got_vol.append(smp["volume"])
+                elif len(mine):
                     for first, x, vol in body.slabs(model.grid.cell_size, model.grid.origin):
                         rows = mine[(mine >= first) & (mine < first + len(x))] - first
                         if len(rows):
