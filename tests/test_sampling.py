@@ -506,3 +506,10 @@ def test_a_cylinder_answers_for_each_point_alone_whatever_the_batch():
     pieces = np.concatenate([cyl.contains(x[i:i + 7]) for i in range(0, len(x), 7)])
     assert np.array_equal(whole, one_by_one) and np.array_equal(whole, pieces)
     assert 0 < whole.sum() < len(x)  # both answers occur
+
+
+def test_a_communicator_without_streaming_is_refused():
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    body = mpm.Body(Box((0.5, 0.5, 0.5), (1.5, 1.0, 1.0)), Hypoelastic(E=50.0, nu=0.3), density=1.0)
+    with pytest.raises(ValueError, match="stream=True"):
+        mpm.Model(grid, [body], solver_config(device="cpu"), comm=object())

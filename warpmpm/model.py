@@ -125,6 +125,9 @@ class Model:
         P = self.precision = get_precision(config.precision)
 
         self.stream = bool(stream)
+        if comm is not None and not self.stream:
+            raise ValueError("Model(comm=...): the ranks share the scan of a streamed model only; pass stream=True "
+                             "with it (a rank of a decomposed run), or leave comm None")
         loads = [loads] if isinstance(loads, Load) else list(loads)  # read twice below: not an iterator
         loaded = set()
         for load in loads:
