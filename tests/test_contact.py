@@ -283,3 +283,34 @@ def test_the_contact_field_reaches_the_frames_and_vtp_files(tmp_path):
 
     cloud = pv.read(write_vtp(frame, tmp_path / "f.vtp"))
     assert np.array_equal(cloud.point_data["contact"], frame.field("contact"))
+
+
+def _seam_collision(periodic, shift, dense="A"):
+    """A block of density 10 (``dense``) and one of density 1 meeting head-on, at x = shift
+    (mod the box length 1.2): across the periodic seam for shift 0."""
+    L = 1.2
+    grid = mpm.Grid(0.1, (12, 4, 4), boundaries={"x-": "periodic", "x+": "periodic"} if periodic else {})
+    mat = Hypoelastic(E=100.0, nu=0.3)
+
+    def box(lo, hi):
+        lo = (lo + shift) % L
+        return mpm.Box((lo, 0.1, 0.1), (lo + 0.3, 0.3, 0.3))
+
+    a = mpm.Body(box(-0.45, -0.15), mat, density=10.0 if dense == "A" else 1.0, velocity=(0.5, 0, 0), name="A")
+    b = mpm.Body(box(0.15, 0.45), mat, density=1.0 if dense == "A" else 10.0, velocity=(-0.5, 0, 0), name="B")
+    sim = mpm.Simulation(grid, [a, b], _config("cpu"), contact=mpm.Contact("frictionless"))
+    sim.run(int(round(0.6 / sim.dt)))
+    p = sim.particles()
+    sel = [p["body"] == 0, p["body"] == 1]
+    x = [np.mod(p["x"][s, 0] - shift + 0.6, L) for s in sel]
+    return [p["v"][s, 0].mean() for s in sel], float(x[1].min() - x[0].max())
+
+
+@pytest.mark.parametrize("dense", ["A", "B"])
+def test_bodies_meeting_across_a_periodic_seam_collide_as_inside_the_box(dense):
+    # the seam's node holds the mass of both sides: its normal must see both sides' gradients
+    # too, whichever body is the heavier there
+    (va, vb), gap = _seam_collision(True, 0.0, dense)
+    (ra, rb), ref_gap = _seam_collision(False, 0.6, dense)
+    assert gap > 0.2 and gap == pytest.approx(ref_gap, abs=1e-9)
+    assert va == pytest.approx(ra, abs=1e-9) and vb == pytest.approx(rb, abs=1e-9)

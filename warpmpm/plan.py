@@ -21,6 +21,7 @@ import warp as wp
 
 from . import energy as E
 from . import stages as S
+from .boundaries import PeriodicFaces
 from .damping import KineticDamping
 from .energy import N_COLUMNS
 from .scheduler import Scheme, Stage
@@ -584,6 +585,13 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
         kernel = S.make_mass_gradient(P, model.shape, plain_atomics=model.deterministic)
         for particles, f, n in step.groups():
             step.launch(kernel, n, [particles, step.fields[f]["gradient"]], "∇m_b = Σ m_p ∇S_vp (normals)")
+        # a periodic face's node sums its image's share, as the masses do: without it a body
+        # reaching the seam from the upper side has no gradient at the node that holds its mass
+        # there, and the exchange finds no normal when that body is the heaviest
+        for bc in model.boundaries:
+            if isinstance(bc, PeriodicFaces):
+                for fld in step.fields:
+                    bc.after_scatter(step, None, fld["grad"])
         step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
