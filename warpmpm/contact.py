@@ -142,7 +142,7 @@ import numpy as np
 
 from . import stages as S
 from .boundaries import GridBoundary
-from .checks import real
+from .checks import finite, real
 
 __all__ = ["Contact", "ContactLaw", "FrictionWall", "LAWS", "ContactSetup"]
 
@@ -337,7 +337,7 @@ class FrictionWall(GridBoundary):
             if side not in ("+", "-"):
                 raise ValueError(f"FrictionWall.side must be '+' or '-' (the side the bodies are on), got {side!r}")
             self.axis, self.side, self.face = "xyz".index(axis), side, None
-            self.at = real(at, "FrictionWall.at")
+            self.at = finite(at, "FrictionWall.at")  # NaN or Inf would only fail later, in the node index
         self.layer = None  # set by bind()
 
     def describe(self) -> str:
