@@ -258,6 +258,11 @@ class Contact:
                 if field_of[names.index(m)] >= 0:
                     raise ValueError(f"Contact.groups: body {m!r} is in two groups")
                 field_of[names.index(m)] = len(field_names)
+            outside = [n for n in names if n == str(group) and n not in members]
+            if outside:
+                # fields are named by group or body name: pairs and contact_forces() would be ambiguous
+                raise ValueError(f"Contact.groups: the group name {group!r} is also the name of a body outside it; "
+                                 f"rename the group or the body")
             field_names.append(str(group))
         for i, name in enumerate(names):
             if field_of[i] < 0:
