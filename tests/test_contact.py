@@ -319,3 +319,15 @@ def test_bodies_meeting_across_a_periodic_seam_collide_as_inside_the_box(dense):
     (ra, rb), ref_gap = _seam_collision(False, 0.6, dense)
     assert gap > 0.2 and gap == pytest.approx(ref_gap, abs=1e-9)
     assert va == pytest.approx(ra, abs=1e-9) and vb == pytest.approx(rb, abs=1e-9)
+
+
+@pytest.mark.parametrize("side, beyond", [("+", 32), ("-", 64)])
+def test_a_body_reaching_beyond_a_friction_wall_inside_the_domain_is_refused(side, beyond):
+    mat = Hypoelastic(E=2e4, nu=0.3)
+    grid = mpm.Grid(0.1, (6, 8, 6))
+    block = mpm.Body(mpm.Box((0.2, 0.2, 0.2), (0.4, 0.5, 0.4)), mat, density=1.0, name="b")
+    with pytest.raises(ValueError, match=rf"{beyond} of the 96 particles of body 'b' lie beyond the wall"):
+        mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="y", at=0.3, side=side)])
+    # on the plane of its face, on its side, it is the wall's to hold
+    mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="y", at=0.2, side="+"),
+                                                               mpm.FrictionWall(axis="y", at=0.5, side="-")])

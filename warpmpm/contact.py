@@ -366,6 +366,7 @@ class FrictionWall(GridBoundary):
                 raise ValueError(f"FrictionWall: the plane {'xyz'[self.axis]} = {self.at:g} must be a node plane of "
                                  f"the grid (origin {grid.origin[self.axis]:g} + k × {grid.cell_size:g}, "
                                  f"k = 0..{n - 1})")
+            self._check_side(model)
         self.layer = plane + pad
         nodes = model.nodes[self.axis]
         if self.side == "+":
@@ -374,6 +375,21 @@ class FrictionWall(GridBoundary):
             self.start, self.count = self.layer, nodes - self.layer
         self.normal = [0.0, 0.0, 0.0]  # from the bodies into the wall
         self.normal[self.axis] = -1.0 if self.side == "+" else 1.0
+
+    def _check_side(self, model) -> None:
+        """Refuse a body with particles beyond the plane: the wall acts on every node from the
+        plane on, so it would hold those particles inside the obstacle."""
+        a = self.axis
+        for body, smp in zip(model.bodies, model.samples):
+            if smp is None:  # a streamed rank's body not sampled here
+                continue
+            x = np.asarray(smp["x"])[:, a]
+            beyond = np.flatnonzero(x < self.at if self.side == "+" else x > self.at)
+            if beyond.size:
+                raise ValueError(f"{self.describe()}: {beyond.size} of the {len(x)} particles of body "
+                                 f"{body.name!r} lie beyond the wall ({'xyz'[a]} {'<' if self.side == '+' else '>'} "
+                                 f"{self.at:g}), the first at {'xyz'[a]} = {x[beyond[0]]:g}: move the body to the "
+                                 f"{self.side} side, or set side={'-' if self.side == '+' else '+'!r} if it belongs there")
 
     def after_velocity(self, plan, grid_v):
         level = {"grid_velocity": 0, "grid_update": 1}.get(plan.current.split("(")[0])
