@@ -331,3 +331,20 @@ def test_a_body_reaching_beyond_a_friction_wall_inside_the_domain_is_refused(sid
     # on the plane of its face, on its side, it is the wall's to hold
     mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="y", at=0.2, side="+"),
                                                                mpm.FrictionWall(axis="y", at=0.5, side="-")])
+
+
+def test_the_contact_flags_of_bodies_meeting_across_a_periodic_seam_are_those_inside_the_box():
+    # the seam's corrections act on the lower face's nodes; the particles beside the upper face
+    # read their images
+    def flagged(periodic, shift):
+        L = 1.2
+        grid = mpm.Grid(0.1, (12, 4, 4), boundaries={"x-": "periodic", "x+": "periodic"} if periodic else {})
+        mat = Hypoelastic(E=100.0, nu=0.3)
+        boxes = [mpm.Box(((lo + shift) % L, 0.1, 0.1), ((lo + shift) % L + 0.3, 0.3, 0.3)) for lo in (-0.35, 0.05)]
+        bodies = [mpm.Body(box, mat, density=1.0, velocity=(v, 0, 0), name=n) for box, v, n in zip(boxes, (0.5, -0.5), "AB")]
+        sim = mpm.Simulation(grid, bodies, _config("cpu"), contact=mpm.Contact("frictionless")).run(10)
+        flags, body = sim.contact_flags(), sim.particles()["body"]
+        return [int(flags[body == b].sum()) for b in (0, 1)]
+
+    inside = flagged(False, 0.6)
+    assert min(inside) > 0 and flagged(True, 0.0) == inside

@@ -637,8 +637,19 @@ class Simulation:
         st = state.particles
         out = wp.zeros(st.n, dtype=wp.int32, device=model.device)
         P = model.precision
+        node_flags = state.contact_flag
+        if any(model.grid.periodic):
+            # the corrections act on a periodic face's lower nodes only (its upper nodes are their
+            # images, massless): particles beside the upper face read the images' flags
+            flag = node_flags.numpy()
+            for a in range(3):
+                if model.grid.periodic[a]:
+                    lo, hi = [slice(None)] * 3, [slice(None)] * 3
+                    lo[a], hi[a] = 0, flag.shape[a] - 1
+                    flag[tuple(hi)] = np.maximum(flag[tuple(hi)], flag[tuple(lo)])
+            node_flags = wp.array(flag, dtype=wp.int32, device=model.device)
         wp.launch(S.make_contact_particles(P, model.shape), st.n,
-                  [st.positions, state.contact_flag.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
+                  [st.positions, node_flags.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
                    wp.vec3i(*model.nodes), out], device=model.device)
         flags = out.numpy()
         order = state.original_order()
