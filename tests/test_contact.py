@@ -348,3 +348,13 @@ def test_the_contact_flags_of_bodies_meeting_across_a_periodic_seam_are_those_in
 
     inside = flagged(False, 0.6)
     assert min(inside) > 0 and flagged(True, 0.0) == inside
+
+
+def test_a_friction_wall_across_a_periodic_axis_is_refused():
+    # bodies would come round through the periodic faces into the obstacle, from its open side
+    grid = mpm.Grid(0.1, (4, 10, 4), boundaries={"y-": "periodic", "y+": "periodic"})
+    block = mpm.Body(mpm.Box((0.1, 0.6, 0.1), (0.3, 0.9, 0.3)), Hypoelastic(E=100.0, nu=0.3), density=1.0, name="b")
+    with pytest.raises(ValueError, match="periodic along y.*make the y faces non-periodic"):
+        mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="y", at=0.3, side="+")])
+    # across another axis it stands
+    mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="x", at=0.1, side="+")])

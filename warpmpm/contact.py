@@ -360,6 +360,13 @@ class FrictionWall(GridBoundary):
                 raise ValueError(f"FrictionWall(face={self.face!r}): the grid's face {self.face} is also "
                                  f"{grid.boundaries[self.face].kind}; leave it free where the wall stands")
         else:
+            if grid.periodic[self.axis]:
+                # the wall stands on one side only: bodies coming round through the periodic
+                # faces would enter the obstacle from behind, where nothing holds them
+                raise ValueError(f"FrictionWall(axis={'xyz'[self.axis]!r}, at={self.at:g}): the grid is periodic "
+                                 f"along {'xyz'[self.axis]}, and a wall across a periodic axis holds bodies on one side "
+                                 f"only (they come round through the periodic faces to its other side): make the "
+                                 f"{'xyz'[self.axis]} faces non-periodic for a wall across {'xyz'[self.axis]}")
             u = (self.at - grid.origin[self.axis]) / grid.cell_size
             plane = int(round(u))
             if abs(u - plane) > 1e-9 * max(1.0, abs(u)) or not 0 <= plane < n:
