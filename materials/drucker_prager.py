@@ -172,6 +172,10 @@ def _build(precision: Precision, jaumann: bool):
                 dgamma = f * A
                 p1 = pt - p.kappa * p.eta_bar * dgamma
                 q1 = qt - p.mu * dgamma
+                if p.eta == scalar(0.0):
+                    # a cylinder (φ = 0) has no apex: q̄ = ξc ≥ 0 exactly, and with c = 0 the
+                    # round-off of qt − μΔγ must not send the return to a corner at p_t = inf
+                    q1 = wp.max(q1, scalar(0.0))
                 if q1 >= scalar(0.0) and p1 <= p.p_t:
                     theta = q1 / qt
                     s1 = theta * st + p1 * eye

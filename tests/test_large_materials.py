@@ -454,6 +454,21 @@ def test_drucker_prager_dissipation_nonnegative_and_closes_the_energy(params):
     assert gaps[0] < 5e-2 and order > (1.6 if associated else 0.8 if mat.cohesion > 0 else 0.2), gaps
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["extension", "compression"])
+def test_drucker_prager_without_friction_or_cohesion_carries_the_mean_stress_only(sign):
+    """φ = 0, c = 0: a cylinder of zero radius (no shear strength), and no apex. Every return
+    lands on its axis, σ = p I with p = κ tr ε, finite at every step (the round-off of the
+    radial return, q̄ = q̄ᵗ − μΔγ ≈ −1e-16, must not reach a corner at p_t = inf)."""
+    mat = DruckerPrager(E=E, nu=NU, friction_angle=0.0, cohesion=0.0)
+    deps = np.repeat(sign * np.diag([1e-2, 0.0, 0.0])[None], 50, axis=0)
+    deps = deps + random_sym(np.random.default_rng(7), 1e-3)[None]
+    out = PointDriver(mat).run(deps)
+    assert np.all(np.isfinite(out.sigma)) and np.all(np.isfinite(out.L)) and np.all(np.isfinite(out.q))
+    p = KAPPA * np.cumsum(np.trace(deps, axis1=1, axis2=2))
+    np.testing.assert_allclose(out.sigma, p[:, None, None] * np.eye(3), rtol=0, atol=1e-12 * np.max(np.abs(p)))
+    assert np.all(out.dissipation >= 0)
+
+
 def test_drucker_prager_jaumann_rigid_rotation_keeps_invariants():
     rng = np.random.default_rng(3)
     s0 = random_sym(rng, 0.2) - np.eye(3)
