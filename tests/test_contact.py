@@ -358,3 +358,26 @@ def test_a_friction_wall_across_a_periodic_axis_is_refused():
         mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="y", at=0.3, side="+")])
     # across another axis it stands
     mpm.Simulation(grid, [block], _config("cpu"), boundaries=[mpm.FrictionWall(axis="x", at=0.1, side="+")])
+
+
+@pytest.mark.parametrize("law", ["frictionless", "coulomb"])
+def test_the_contact_exchange_leaves_no_velocity_into_a_friction_wall(law):
+    # a block sliding on a frictionless floor hits a second one at rest: at the floor nodes
+    # both fields reach, the exchange moves each toward the node's centre-of-mass velocity,
+    # which must not carry them into the wall (they would sink into it for a step)
+    grid = mpm.Grid(0.1, (16, 4, 4))
+    mat = Hypoelastic(E=2e3, nu=0.3)
+    a = mpm.Body(mpm.Box((0.2, 0.0, 0.1), (0.6, 0.2, 0.3)), mat, density=1.0, name="a", velocity=(1.0, 0, 0))
+    b = mpm.Body(mpm.Box((0.6, 0.0, 0.1), (1.0, 0.2, 0.3)), mat, density=1.0, name="b")
+    contact = mpm.Contact("coulomb", mu=0.5) if law == "coulomb" else mpm.Contact(law)
+    sim = mpm.Simulation(grid, [a, b], _config("cpu", gravity=(0.0, -G, 0.0)), contact=contact,
+                         boundaries=[mpm.FrictionWall("y-", mu=0.0)])
+    heavy = 0.05 * sim.state.mass_mean
+    worst = 0.0
+    for _ in range(150):
+        sim.run(1)
+        m, v1 = sim.state.contact_m.numpy()[:, :, 0, :], sim.state.contact_v1.numpy()[:, :, 0, :, 1]
+        worst = min(worst, float(v1[m > heavy].min()))
+    assert worst == 0.0
+    t = sim.ledger.terms()
+    assert np.max(np.abs(t["balance"])) < 1e-10 * sim.ledger.energy_initial

@@ -126,7 +126,9 @@ Friction walls
     nodes inside the domain, the body on one side. At the nodes of the plane and beyond it the
     same Coulomb law applies against a body of infinite mass, v_cm = 0, with the wall's normal:
     the approaching normal velocity is removed and the tangential one reduced by μ times it.
-    Its work and friction are booked in ``wall_work`` and ``wall_friction``.
+    With contact the walls correct each field before the exchange and again after it (the
+    exchange can turn a field back into the wall at nodes two bodies share there). Its work
+    and friction are booked in ``wall_work`` and ``wall_friction``.
 
 Off by default: a scene without :class:`Contact` and walls allocates and launches nothing of
 this, and its results are those of the single field bit for bit.
@@ -402,6 +404,12 @@ class FrictionWall(GridBoundary):
         level = {"grid_velocity": 0, "grid_update": 1}.get(plan.current.split("(")[0])
         if level is None:
             return  # MUSL's re-mapped ṽ comes from particle velocities that already felt the wall
+        self.correct(plan, level)
+
+    def correct(self, plan, level: int) -> None:
+        """The wall's correction of field ``plan.field``'s v⁰ (``level`` 0) or v¹ (1): in the
+        velocity solve's hooks, and again after the contact exchange, which can turn a field's
+        velocity back into the wall at nodes the bodies share on it."""
         fld = plan.fields[plan.field]
         model, P = plan.model, plan.P
         state = plan.state

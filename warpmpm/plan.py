@@ -576,6 +576,17 @@ def build_kinetic_peak(step: StepBuilder, ps: PlannedStage):
                 "kinetic-energy peak test, damping_kinetic")
 
 
+def _walls_after_contact(step: StepBuilder, level: int):
+    """The friction walls once more on every field after the exchange: the exchange moves a
+    field toward the centre-of-mass velocity of the node, which at a wall node both bodies
+    reach can point into the wall again; the wall, a rigid obstacle, has the last word (as a
+    prescribed component, which the exchange leaves alone, has)."""
+    for f in range(len(step.fields)):
+        step.field = f
+        for wall in step.model.walls:
+            wall.correct(step, level)
+
+
 def build_contact_v0(step: StepBuilder, ps: PlannedStage):
     """The exchange between the bodies' fields on v⁰ (after the friction walls, which act in the
     velocity solve's hooks), then the ghost and periodic images of the corrected velocities."""
@@ -595,6 +606,7 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
         step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
+        _walls_after_contact(step, level=0)
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v0"], field=f)
 
@@ -606,6 +618,7 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
     if step.contact is not None:
         step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None), step.nodes,
                     [step.bundles["contact"], step.m_tiny], "contact on v¹")
+        _walls_after_contact(step, level=1)
     kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,
                                plain_atomics=step.model.deterministic,
                                with_walls=bool(model.walls), with_loads=state.grid_fext is not None)
