@@ -246,6 +246,8 @@ def test_groups_share_a_field_and_pairs_take_their_own_law():
     assert setup.kind.tolist() == [[2, 0], [0, 2]] and setup.mu[0, 0] == 0.3 and setup.mu[0, 1] == 0.0
     with pytest.raises(ValueError, match="two groups"):
         mpm.Contact(groups={"x": ["a"], "y": ["a", "b"]}).setup(bodies)
+    with pytest.raises(ValueError, match=r"groups\['x'\] names body 'a' twice"):
+        mpm.Contact(groups={"x": ["a", "a"]}).setup(bodies)
     with pytest.raises(ValueError, match="group name 'c' is also the name of a body outside it"):
         mpm.Contact(groups={"c": ["a", "b"]}).setup(bodies)
     assert mpm.Contact(groups={"a": ["a", "b"]}).setup(bodies).fields == ("a", "c")  # named after a member: fine

@@ -257,6 +257,8 @@ class Contact:
                 if m not in names:
                     raise ValueError(f"Contact.groups[{group!r}] names body {m!r}, which is not in the scene "
                                      f"(bodies: {', '.join(names)})")
+                if field_of[names.index(m)] == len(field_names):
+                    raise ValueError(f"Contact.groups[{group!r}] names body {m!r} twice")
                 if field_of[names.index(m)] >= 0:
                     raise ValueError(f"Contact.groups: body {m!r} is in two groups")
                 field_of[names.index(m)] = len(field_names)
