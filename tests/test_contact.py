@@ -212,6 +212,7 @@ def test_a_friction_wall_inside_the_domain_on_a_node_plane(device):
     (lambda: mpm.FrictionWall("w-"), "FrictionWall.face"),
     (lambda: mpm.FrictionWall(axis="y", at=0.3, side="up"), "FrictionWall.side"),
     (lambda: mpm.FrictionWall(axis="y", at=float("nan"), side="+"), "FrictionWall.at must be a finite number"),
+    (lambda: mpm.Contact(pairs={("a", "b"): "no_slip", ("b", "a"): "frictionless"}), "different laws"),
     (lambda: mpm.FrictionWall(axis="y", at=float("inf"), side="+"), "FrictionWall.at must be a finite number"),
 ])
 def test_bad_contact_input_is_refused_naming_the_parameter(make, match):

@@ -237,7 +237,12 @@ class Contact:
             if key[0] == key[1]:
                 raise ValueError(f"Contact.pairs {key!r}: a body has no contact with itself (a group's bodies "
                                  f"share one field)")
-            pairs[key] = _law(value, f"Contact.pairs[{key!r}]")
+            law = _law(value, f"Contact.pairs[{key!r}]")
+            if key[::-1] in pairs and pairs[key[::-1]] != law:
+                # a pair has one law: the later entry would silently win
+                raise ValueError(f"Contact.pairs gives {key!r} and {key[::-1]!r} different laws "
+                                 f"({law.kind} and {pairs[key[::-1]].kind}): give the pair once")
+            pairs[key] = law
         object.__setattr__(self, "pairs", pairs)
         if self.groups is not None and not isinstance(self.groups, Mapping):
             raise TypeError(f"Contact.groups must be a dict {{group name: [body names]}}, got "
