@@ -220,6 +220,11 @@ def test_bad_contact_input_is_refused_naming_the_parameter(make, match):
         make()
 
 
+def test_a_friction_wall_given_as_a_grid_face_condition_is_refused_saying_where_it_goes():
+    with pytest.raises(TypeError, match=r"got FrictionWall; a FrictionWall goes to Simulation\(\.\.\., boundaries="):
+        mpm.Grid(0.1, (4, 4, 4), boundaries={"y-": mpm.FrictionWall("y-", mu=0.3)})
+
+
 def test_contact_with_one_body_or_unknown_names_is_refused():
     mat = Hypoelastic(E=100.0, nu=0.3)
     grid = mpm.Grid(0.1, (6, 6, 6))

@@ -109,7 +109,14 @@ class Grid:
                 raise ValueError(f"unknown grid face {face!r}: faces are {', '.join(FACES)}")
             bcs[face] = BoundaryCondition(bc) if isinstance(bc, str) else bc
             if not isinstance(bcs[face], BoundaryCondition):
-                raise TypeError(f"boundary for face {face!r} must be a BoundaryCondition or a kind string")
+                from .contact import FrictionWall  # (here: contact imports the grid's modules)
+
+                hint = ""
+                if isinstance(bc, FrictionWall):  # a boundary object, not a face condition
+                    hint = (f"; a FrictionWall goes to Simulation(..., boundaries=[FrictionWall({face!r}, mu=...)]), "
+                            f"with the grid's face left free")
+                raise TypeError(f"boundary for face {face!r} must be a BoundaryCondition or a kind string "
+                                f"('fixed', 'roller', 'free', 'periodic'), got {type(bc).__name__}{hint}")
         object.__setattr__(self, "boundaries", bcs)
         for axis in "xyz":
             lo, hi = (bcs.get(axis + side, BoundaryCondition("free")).kind == "periodic" for side in "-+")
