@@ -13,6 +13,8 @@ JSON line per case with the largest differences. Modes:
   every rank prints the error it stopped with;
 * ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
   bytes migration moved between host and device in that step.
+* ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
+  every rank, then one that rank 0 cannot write; every rank prints what it got.
 """
 
 from __future__ import annotations
@@ -398,6 +400,37 @@ def main(argv):
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
                 print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+    elif mode == "save_load":  # a load right after a save reads rank 0's file on every rank
+        import time
+
+        import warpmpm.checkpoint
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(10)
+        savez = np.savez
+
+        def slow(*a, **k):  # a slow file system under rank 0, the one writer
+            time.sleep(0.5)
+            return savez(*a, **k)
+
+        warpmpm.checkpoint.np.savez = slow
+        path = os.path.join(args[0], "run.npz")
+        row = {"rank": comm.rank}
+        try:
+            load_checkpoint(sim, save_checkpoint(sim, path))
+            row["restored"] = sim.steps
+        except Exception as e:
+            row["restored"] = f"{type(e).__name__}: {e}"
+        os.makedirs(os.path.join(args[0], "folder.npz"), exist_ok=True)  # a file rank 0 cannot write
+        comm.Barrier()
+        try:
+            save_checkpoint(sim, os.path.join(args[0], "folder.npz"))
+            row["unwritable"] = "saved"
+        except Exception as e:
+            row["unwritable"] = f"{type(e).__name__}: {e}"
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

@@ -224,6 +224,17 @@ def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ran
 
 
 @needs_mpi
+def test_a_checkpoint_loads_on_every_rank_right_after_it_is_saved(tmp_path):
+    # rank 0 alone writes the file; every rank reads it: no rank may return from the save before
+    # the file is in place, nor go on when rank 0 could not write it
+    rows = run_mpi(2, "save_load", str(tmp_path), timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    assert [r["restored"] for r in rows] == [10, 10], rows
+    errors = [r["unwritable"] for r in rows]
+    assert all(e.startswith(("IsADirectoryError", "OSError")) and "folder.npz" in e for e in errors), errors
+
+
+@needs_mpi
 @pytest.mark.parametrize("n, failure, words", [(2, "out", "left the grid"), (3, "nan", "non-finite")])
 def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     rows = run_mpi(n, "fail", failure, timeout=120)

@@ -81,17 +81,35 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
         problem = sim.comm.bcast(problem, root=0)
     if problem is not None:
         raise ValueError(f"save_checkpoint: nothing written to {path!r}, the state cannot be restored: {problem}")
-    if state is None:
-        return path
+    failed = None
+    if state is not None:
+        try:
+            _write(path, state, len(sim.bodies), options)
+        except Exception as e:
+            failed = e
+    if getattr(sim, "comm", None) is not None:
+        # the other ranks return only once rank 0's file is in place (a load_checkpoint right
+        # after reads it on every rank), and stop with rank 0's error if it could not be written
+        outcome = None if failed is None else (isinstance(failed, OSError), f"{type(failed).__name__}: {failed}")
+        outcome = sim.comm.bcast(outcome, root=0)
+        if outcome is not None and failed is None:
+            os_error, message = outcome
+            failed = (OSError if os_error else RuntimeError)(f"save_checkpoint: rank 0 could not write {path!r}: "
+                                                             f"{message}")
+    if failed is not None:
+        raise failed
+    return path
+
+
+def _write(path: str, state: dict, n_bodies: int, options: dict | None) -> None:
     state["format_version"] = np.int64(FORMAT_VERSION)
-    state["n_bodies"] = np.int64(len(sim.bodies))
+    state["n_bodies"] = np.int64(n_bodies)
     if options is not None:
         state[_OPTIONS_KEY] = np.str_(json.dumps(options, sort_keys=True, allow_nan=False))
     state[_CHECKSUM_KEY] = np.str_(_checksum(state))
     tmp = path + ".tmp.npz"
     np.savez(tmp, **state)
     os.replace(tmp, path)  # never leave a half-written checkpoint under the real name
-    return path
 
 
 def _bad(path: str, what: str) -> ValueError:
