@@ -13,6 +13,8 @@ JSON line per case with the largest differences. Modes:
   every rank prints the error it stopped with;
 * ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
   bytes migration moved between host and device in that step.
+* ``interrupt``: an interrupt (Ctrl-C) on the last rank alone, in a step of a run and in its
+  last step; every rank prints the step it stopped at, and the run goes on against one process;
 * ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
   every rank, then one that rank 0 cannot write; every rank prints what it got.
 """
@@ -400,6 +402,36 @@ def main(argv):
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
                 print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+    elif mode == "interrupt":  # Ctrl-C reaching one rank only: every rank stops at the same step
+        import signal
+
+        grid, bodies, cfg = build("bar", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        step, at = sim._step_eager, []
+
+        def step_then_signal():  # the signal arrives while the step at[0] runs, on the last rank
+            step()
+            if comm.rank == comm.size - 1 and at and sim.steps == at[0]:
+                signal.raise_signal(signal.SIGINT)
+
+        sim._step_eager = step_then_signal
+        row = {"rank": comm.rank, "stopped": []}
+        for steps, when in ((40, 12), (20, 32)):  # in the run, and in its last step
+            at[:] = [when]
+            try:
+                sim.run(steps)
+            except KeyboardInterrupt:
+                pass
+            row["stopped"].append(sim.steps)
+        at.clear()
+        sim.run(10)
+        ref = mpm.Simulation(grid, bodies, cfg).run(sim.steps) if comm.rank == 0 else None
+        got = sim.particles()
+        if got is not None:
+            row["x"] = float(np.max(np.abs(got["x"] - ref.particles()["x"])))
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "save_load":  # a load right after a save reads rank 0's file on every rank
         import time
 

@@ -224,6 +224,15 @@ def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ran
 
 
 @needs_mpi
+def test_an_interrupt_reaching_one_rank_stops_every_rank_at_the_same_step():
+    rows = run_mpi(2, "interrupt", timeout=60)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:  # the last rank alone interrupted, after step 12 and in the last step (32)
+        assert r["stopped"] == [12, 32], rows
+    assert rows[0]["x"] <= 1e-12, rows[0]  # and run() goes on as if never interrupted
+
+
+@needs_mpi
 def test_a_checkpoint_loads_on_every_rank_right_after_it_is_saved(tmp_path):
     # rank 0 alone writes the file; every rank reads it: no rank may return from the save before
     # the file is in place, nor go on when rank 0 could not write it

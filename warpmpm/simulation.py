@@ -56,14 +56,32 @@ def _time_function_end(tf) -> float:
 class _InterruptAtStepBoundary:
     """While active (in the main thread, with Python's own Ctrl-C handler installed), an
     interrupt only sets ``requested``; the step loops look at it between steps. Elsewhere, or
-    with a handler of the user's, nothing changes (``requested`` stays False)."""
+    with a handler of the user's, nothing changes (``requested`` stays False).
 
-    def __init__(self):
+    With ``comm`` (a decomposed run) an interrupt only marks this rank; ``requested`` changes
+    in :meth:`agree` alone, which every rank calls at the same step boundaries: the ranks get
+    their signals at different moments (or one rank alone gets one), and a rank that stopped a
+    step before the others would leave them waiting in that step's exchanges."""
+
+    def __init__(self, comm=None):
         self.requested = False
+        self._signalled = False
+        self._comm = comm
         self._previous = None
 
     def _handler(self, signum, frame):
-        self.requested = True
+        self._signalled = True
+        if self._comm is None:
+            self.requested = True
+
+    def agree(self) -> bool:
+        """Whether to stop here: in a decomposed run, whether any rank was interrupted (a
+        collective)."""
+        if self._comm is not None and not self.requested:
+            from mpi4py import MPI
+
+            self.requested = bool(self._comm.allreduce(self._signalled, op=MPI.LOR))
+        return self.requested
 
     def __enter__(self):
         if (threading.current_thread() is threading.main_thread()
@@ -338,7 +356,7 @@ class Simulation:
         start = self.state.steps
         if not self._use_graph or n < 2:
             for _ in range(n):
-                if stop.requested:
+                if stop.agree():
                     break
                 self._step_eager()
             return self.state.steps - start
@@ -374,7 +392,7 @@ class Simulation:
         steps = int(steps)
         state, cfg = self.state, self.model.config
         chunk, interval = int(cfg.ledger_chunk), int(cfg.check_interval)
-        with _InterruptAtStepBoundary() as stop:
+        with _InterruptAtStepBoundary(self.comm) as stop:
             while steps > 0 and not stop.requested:
                 k = min(steps, interval)
                 if state.ledger is not None:
@@ -384,6 +402,7 @@ class Simulation:
                     state.flush_ledger()
                 self._check_status()
                 self._save_last_good()
+            stop.agree()  # an interrupt in the last step: every rank raises it, or none
             state.flush_ledger()
         if stop.requested:
             raise KeyboardInterrupt(f"Simulation.run interrupted at step {self.steps}, a step boundary: the state, "
