@@ -13,6 +13,8 @@ JSON line per case with the largest differences. Modes:
   every rank prints the error it stopped with;
 * ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
   bytes migration moved between host and device in that step.
+* ``recorder``: a Recorder with the particles gathered on rank 0 (the default); every rank
+  prints its frames and progress calls, rank 0 its frames' largest difference from one process;
 * ``interrupt``: an interrupt (Ctrl-C) on the last rank alone, in a step of a run and in its
   last step; every rank prints the step it stopped at, and the run goes on against one process;
 * ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
@@ -402,6 +404,21 @@ def main(argv):
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
                 print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+    elif mode == "recorder":  # frames where the particles are gathered (rank 0), none elsewhere
+        from warpmpm.io import Recorder
+
+        grid, bodies, cfg = build("pair", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        calls = []
+        rec = Recorder(sim, every=10).run(30, lambda s, frame: calls.append(frame is not None))
+        row = {"rank": comm.rank, "frames": len(rec.frames), "calls": calls}
+        if rec.frames:
+            ref = Recorder(mpm.Simulation(grid, bodies, cfg), every=10).run(30)
+            row["worst"] = max(float(np.max(np.abs(a.field(k) - b.field(k)))) for a, b in zip(rec.frames, ref.frames)
+                               for k in ("velocity", "displacement", "von_mises", "internal:plastic_strain"))
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "interrupt":  # Ctrl-C reaching one rank only: every rank stops at the same step
         import signal
 

@@ -224,6 +224,16 @@ def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ran
 
 
 @needs_mpi
+def test_a_recorder_keeps_its_frames_where_the_particles_are_gathered():
+    rows = run_mpi(2, "recorder", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    first, second = rows
+    assert first["frames"] == 4 and first["calls"] == [True] * 3, first
+    assert second["frames"] == 0 and second["calls"] == [False] * 3, second  # every rank made the calls
+    assert first["worst"] <= 1e-12, first
+
+
+@needs_mpi
 def test_an_interrupt_reaching_one_rank_stops_every_rank_at_the_same_step():
     rows = run_mpi(2, "interrupt", timeout=60)
     assert sorted(r["rank"] for r in rows) == [0, 1]

@@ -184,6 +184,11 @@ class Recorder:
 
     Displacements and volume ratios refer to the bodies' initial particles (re-sampled from
     the scene, so they are right after a restart too).
+
+    In a decomposed run the frames are kept where the particles are gathered, on rank
+    ``sim.gather_root`` (on every rank when it is None); every rank makes the same calls (they
+    gather), and on the others :meth:`record` returns None, ``frames`` stays empty and
+    ``progress`` gets None for the frame.
     """
 
     def __init__(self, sim, every: int, units: Units = SI, record_now: bool = True):
@@ -191,7 +196,13 @@ class Recorder:
         if every < 1:
             raise ValueError(f"Recorder.every must be a number of steps >= 1, got {every}")
         self.sim, self.every = sim, every
+        self.frames: list[Frame] = []
         p = sim.particles()
+        if p is None:  # a decomposed run gathering on another rank: the frames are kept there
+            self.shared = None
+            if record_now:
+                self.record()
+            return
         model = sim.model
         if model.own is None and all(smp is not None for smp in model.samples):
             samples = model.samples  # one process holds the scene's initial particles already
@@ -215,18 +226,20 @@ class Recorder:
             units=units,
             faces={f: (bc if isinstance(bc, str) else bc.kind) for f, bc in sim.grid.boundaries.items()},
         )
-        self.frames: list[Frame] = []
         if record_now:
             self.record()
 
-    def record(self) -> Frame:
-        """Take a frame of the simulation's current state."""
+    def record(self) -> Frame | None:
+        """Take a frame of the simulation's current state (None on a rank that keeps no frames)."""
         sim = self.sim
         p = sim.particles()
+        internal = [sim.internal(i) for i in range(len(sim.bodies))]  # every rank: they gather
+        energy_error = sim.particle_energy_error() if sim.config.particle_error else None
+        contact = sim.contact_flags()
+        if p is None:
+            return None
         frame = Frame(step=sim.steps, time=sim.time, x=p["x"], v=p["v"], volume=p["volume"], stress=p["stress"],
-                      internal=[sim.internal(i) for i in range(len(sim.bodies))], shared=self.shared,
-                      energy_error=sim.particle_energy_error() if sim.config.particle_error else None,
-                      contact=sim.contact_flags())
+                      internal=internal, shared=self.shared, energy_error=energy_error, contact=contact)
         self.frames.append(frame)
         return frame
 
