@@ -13,6 +13,8 @@ JSON line per case with the largest differences. Modes:
   every rank prints the error it stopped with;
 * ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
   bytes migration moved between host and device in that step.
+* ``comms``: runs built one after the other on one communicator, stepped in turns; every rank
+  prints which communicators they talk over and rank 0 whether the turns changed the results;
 * ``recorder``: a Recorder with the particles gathered on rank 0 (the default); every rank
   prints its frames and progress calls, rank 0 its frames' largest difference from one process;
 * ``interrupt``: an interrupt (Ctrl-C) on the last rank alone, in a step of a run and in its
@@ -404,6 +406,24 @@ def main(argv):
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
                 print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+    elif mode == "comms":  # the runs on one communicator share one duplicate of it
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        world = comm.Dup()  # a communicator of the caller's, freed below with the runs' duplicate
+        runs = [mpm.Simulation(grid, bodies, cfg, comm=world) for _ in range(3)]
+        for _ in range(20):  # in turns: each completes its messages before the next one's
+            for sim in runs:
+                sim.run(1)
+        alone = mpm.Simulation(grid, bodies, cfg, comm=world).run(20)
+        got = [sim.particles() for sim in runs + [alone]]
+        row = {"rank": comm.rank, "shared": all(sim.comm == runs[0].comm for sim in runs[1:] + [alone]),
+               "own": MPI.Comm.Compare(world, runs[0].comm) == MPI.CONGRUENT}
+        world.Free()
+        if comm.rank == 0:
+            row["same"] = all(np.array_equal(p["x"], got[-1]["x"]) and np.array_equal(p["v"], got[-1]["v"])
+                              for p in got[:-1])
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "recorder":  # frames where the particles are gathered (rank 0), none elsewhere
         from warpmpm.io import Recorder
 

@@ -224,6 +224,16 @@ def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ran
 
 
 @needs_mpi
+def test_runs_built_on_one_communicator_share_one_duplicate_of_it():
+    # a duplicate per run would use up the MPI library's communicators (MPICH: about a thousand)
+    rows = run_mpi(2, "comms", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:
+        assert r["shared"] and r["own"], r
+    assert rows[0]["same"], rows[0]  # runs stepped in turns give the bits of a run alone
+
+
+@needs_mpi
 def test_a_recorder_keeps_its_frames_where_the_particles_are_gathered():
     rows = run_mpi(2, "recorder", timeout=120)
     assert sorted(r["rank"] for r in rows) == [0, 1]

@@ -82,6 +82,27 @@ def launched_world():
     return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else None
 
 
+_RUN_COMM_KEY = None  # the attribute key under which a communicator keeps its runs' duplicate
+
+
+def run_comm(comm):
+    """The duplicate of ``comm`` that the decomposed runs on ``comm`` talk over, so that their
+    messages never meet the caller's. It is made once and kept on ``comm`` as an attribute (and
+    freed with it): a duplicate per Simulation would use up the MPI library's communicators (a
+    thousand or so in MPICH) in a script that builds many runs. The runs on one communicator
+    may share it, since each completes its messages before its call returns. A collective."""
+    global _RUN_COMM_KEY
+    from mpi4py import MPI
+
+    if _RUN_COMM_KEY is None:
+        _RUN_COMM_KEY = MPI.Comm.Create_keyval(delete_fn=lambda _, __, dup: dup.Free())
+    dup = comm.Get_attr(_RUN_COMM_KEY)
+    if dup is None:  # the same on every rank: every rank builds the same runs on comm
+        dup = comm.Dup()
+        comm.Set_attr(_RUN_COMM_KEY, dup)
+    return dup
+
+
 def choose_ranks(size: int, cells, extent=None, periodic=(False, False, False),
                  min_cells: int = 2) -> tuple[int, int, int]:
     """Blocks (px, py, pz) with px·py·pz = ``size`` that cut the fewest nodes: the smallest

@@ -197,7 +197,7 @@ class Simulation:
         self._particles_x = self._halo = None
         if comm is None and ranks is None:
             return True
-        from .decomposition import Decomposition, Domain
+        from .decomposition import Decomposition, Domain, run_comm
 
         self._halo_transport, self._halo_overlap = None, True
         if isinstance(comm, Decomposition):
@@ -232,10 +232,12 @@ class Simulation:
                              "leave it None")
         model.sort_interval, model.scatter = 0, "atomic"
         self.domain = Domain(model, comm.Get_size(), comm.Get_rank(), ranks)
-        self.comm = comm.Dup()  # the run's own messages never meet the caller's
+        self.comm = run_comm(comm)  # the run's own messages never meet the caller's
         self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
         if model.device.is_cuda and cfg.device in (None, "cuda"):  # one GPU per rank of a node
-            local = self.comm.Split_type(MPI.COMM_TYPE_SHARED).Get_rank()
+            node = self.comm.Split_type(MPI.COMM_TYPE_SHARED)
+            local = node.Get_rank()
+            node.Free()
             model.device = wp.get_device(f"cuda:{local % wp.get_cuda_device_count()}")
         return self.rank == 0
 
