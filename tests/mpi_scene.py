@@ -13,6 +13,14 @@ JSON line per case with the largest differences. Modes:
   every rank prints the error it stopped with;
 * ``rows CASE...``: each step's particles sent and received on every rank, with the rows and
   bytes migration moved between host and device in that step.
+* ``comms``: runs built one after the other on one communicator, stepped in turns; every rank
+  prints which communicators they talk over and rank 0 whether the turns changed the results;
+* ``recorder``: a Recorder with the particles gathered on rank 0 (the default); every rank
+  prints its frames and progress calls, rank 0 its frames' largest difference from one process;
+* ``interrupt``: an interrupt (Ctrl-C) on the last rank alone, in a step of a run and in its
+  last step; every rank prints the step it stopped at, and the run goes on against one process;
+* ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
+  every rank, then one that rank 0 cannot write; every rank prints what it got.
 """
 
 from __future__ import annotations
@@ -398,6 +406,100 @@ def main(argv):
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
                 print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+    elif mode == "comms":  # the runs on one communicator share one duplicate of it
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        world = comm.Dup()  # a communicator of the caller's, freed below with the runs' duplicate
+        runs = [mpm.Simulation(grid, bodies, cfg, comm=world) for _ in range(3)]
+        for _ in range(20):  # in turns: each completes its messages before the next one's
+            for sim in runs:
+                sim.run(1)
+        alone = mpm.Simulation(grid, bodies, cfg, comm=world).run(20)
+        got = [sim.particles() for sim in runs + [alone]]
+        row = {"rank": comm.rank, "shared": all(sim.comm == runs[0].comm for sim in runs[1:] + [alone]),
+               "own": MPI.Comm.Compare(world, runs[0].comm) == MPI.CONGRUENT}
+        world.Free()
+        if comm.rank == 0:
+            row["same"] = all(np.array_equal(p["x"], got[-1]["x"]) and np.array_equal(p["v"], got[-1]["v"])
+                              for p in got[:-1])
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
+    elif mode == "recorder":  # frames where the particles are gathered (rank 0), none elsewhere
+        from warpmpm.io import Recorder
+
+        grid, bodies, cfg = build("pair", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        calls = []
+        rec = Recorder(sim, every=10).run(30, lambda s, frame: calls.append(frame is not None))
+        row = {"rank": comm.rank, "frames": len(rec.frames), "calls": calls}
+        if rec.frames:
+            ref = Recorder(mpm.Simulation(grid, bodies, cfg), every=10).run(30)
+            row["worst"] = max(float(np.max(np.abs(a.field(k) - b.field(k)))) for a, b in zip(rec.frames, ref.frames)
+                               for k in ("velocity", "displacement", "von_mises", "internal:plastic_strain"))
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
+    elif mode == "interrupt":  # Ctrl-C reaching one rank only: every rank stops at the same step
+        import signal
+
+        grid, bodies, cfg = build("bar", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        step, at = sim._step_eager, []
+
+        def step_then_signal():  # the signal arrives while the step at[0] runs, on the last rank
+            step()
+            if comm.rank == comm.size - 1 and at and sim.steps == at[0]:
+                signal.raise_signal(signal.SIGINT)
+
+        sim._step_eager = step_then_signal
+        row = {"rank": comm.rank, "stopped": []}
+        for steps, when in ((40, 12), (20, 32)):  # in the run, and in its last step
+            at[:] = [when]
+            try:
+                sim.run(steps)
+            except KeyboardInterrupt:
+                pass
+            row["stopped"].append(sim.steps)
+        at.clear()
+        sim.run(10)
+        ref = mpm.Simulation(grid, bodies, cfg).run(sim.steps) if comm.rank == 0 else None
+        got = sim.particles()
+        if got is not None:
+            row["x"] = float(np.max(np.abs(got["x"] - ref.particles()["x"])))
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
+    elif mode == "save_load":  # a load right after a save reads rank 0's file on every rank
+        import time
+
+        import warpmpm.checkpoint
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(10)
+        savez = np.savez
+
+        def slow(*a, **k):  # a slow file system under rank 0, the one writer
+            time.sleep(0.5)
+            return savez(*a, **k)
+
+        warpmpm.checkpoint.np.savez = slow
+        path = os.path.join(args[0], "run.npz")
+        row = {"rank": comm.rank}
+        try:
+            load_checkpoint(sim, save_checkpoint(sim, path))
+            row["restored"] = sim.steps
+        except Exception as e:
+            row["restored"] = f"{type(e).__name__}: {e}"
+        os.makedirs(os.path.join(args[0], "folder.npz"), exist_ok=True)  # a file rank 0 cannot write
+        comm.Barrier()
+        try:
+            save_checkpoint(sim, os.path.join(args[0], "folder.npz"))
+            row["unwritable"] = "saved"
+        except Exception as e:
+            row["unwritable"] = f"{type(e).__name__}: {e}"
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)

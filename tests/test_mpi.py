@@ -224,6 +224,46 @@ def test_a_checkpoint_of_two_bodies_one_with_internal_variables_resumes_on_2_ran
 
 
 @needs_mpi
+def test_runs_built_on_one_communicator_share_one_duplicate_of_it():
+    # a duplicate per run would use up the MPI library's communicators (MPICH: about a thousand)
+    rows = run_mpi(2, "comms", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:
+        assert r["shared"] and r["own"], r
+    assert rows[0]["same"], rows[0]  # runs stepped in turns give the bits of a run alone
+
+
+@needs_mpi
+def test_a_recorder_keeps_its_frames_where_the_particles_are_gathered():
+    rows = run_mpi(2, "recorder", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    first, second = rows
+    assert first["frames"] == 4 and first["calls"] == [True] * 3, first
+    assert second["frames"] == 0 and second["calls"] == [False] * 3, second  # every rank made the calls
+    assert first["worst"] <= 1e-12, first
+
+
+@needs_mpi
+def test_an_interrupt_reaching_one_rank_stops_every_rank_at_the_same_step():
+    rows = run_mpi(2, "interrupt", timeout=60)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:  # the last rank alone interrupted, after step 12 and in the last step (32)
+        assert r["stopped"] == [12, 32], rows
+    assert rows[0]["x"] <= 1e-12, rows[0]  # and run() goes on as if never interrupted
+
+
+@needs_mpi
+def test_a_checkpoint_loads_on_every_rank_right_after_it_is_saved(tmp_path):
+    # rank 0 alone writes the file; every rank reads it: no rank may return from the save before
+    # the file is in place, nor go on when rank 0 could not write it
+    rows = run_mpi(2, "save_load", str(tmp_path), timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    assert [r["restored"] for r in rows] == [10, 10], rows
+    errors = [r["unwritable"] for r in rows]
+    assert all(e.startswith(("IsADirectoryError", "OSError")) and "folder.npz" in e for e in errors), errors
+
+
+@needs_mpi
 @pytest.mark.parametrize("n, failure, words", [(2, "out", "left the grid"), (3, "nan", "non-finite")])
 def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     rows = run_mpi(n, "fail", failure, timeout=120)
