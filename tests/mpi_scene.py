@@ -20,7 +20,9 @@ JSON line per case with the largest differences. Modes:
 * ``interrupt``: an interrupt (Ctrl-C) on the last rank alone, in a step of a run and in its
   last step; every rank prints the step it stopped at, and the run goes on against one process;
 * ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
-  every rank, then one that rank 0 cannot write; every rank prints what it got.
+  every rank, then one that rank 0 cannot write; every rank prints what it got;
+* ``pieces_fail DIR``: a PieceWriter whose output folder rank 0 cannot make, then one whose
+  piece the last rank cannot write; every rank prints what it got.
 """
 
 from __future__ import annotations
@@ -497,6 +499,39 @@ def main(argv):
             row["unwritable"] = "saved"
         except Exception as e:
             row["unwritable"] = f"{type(e).__name__}: {e}"
+        rows = comm.gather(row, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
+    elif mode == "pieces_fail":  # a write failing on one rank stops every rank with its error
+        import warpmpm.pieces
+        from warpmpm.pieces import PieceWriter
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(2)
+        row = {"rank": comm.rank}
+        blocked = os.path.join(args[0], "blocked")
+        if comm.rank == 0:
+            open(blocked, "w").close()  # a file where the output folder should go
+        comm.Barrier()
+        try:
+            PieceWriter(sim, blocked, "cube")
+            row["folder"] = "made"
+        except Exception as e:
+            row["folder"] = f"{type(e).__name__}: {e}"
+        writer = PieceWriter(sim, args[0], "cube")
+        if comm.rank == comm.size - 1:
+            def full(path, data):  # this rank's disk is full
+                raise OSError(28, "No space left on device", path)
+
+            warpmpm.pieces._write_vtp = full
+        try:
+            writer.write()
+            row["piece"] = "written"
+        except Exception as e:
+            row["piece"] = f"{type(e).__name__}: {e}"
+        row["paths"] = len(writer.paths)
+        sim.run(1)  # every rank still takes part in the next step
+        row["steps"] = sim.steps
         rows = comm.gather(row, root=0)
         for row in rows or ():
             print(json.dumps(row), flush=True)

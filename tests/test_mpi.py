@@ -264,6 +264,18 @@ def test_a_checkpoint_loads_on_every_rank_right_after_it_is_saved(tmp_path):
 
 
 @needs_mpi
+def test_an_output_write_failing_on_one_rank_is_raised_on_every_rank(tmp_path):
+    # a rank that cannot write its piece (or rank 0 its folder) must not leave the others
+    # waiting for it at the next collective
+    rows = run_mpi(2, "pieces_fail", str(tmp_path), timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:
+        assert r["folder"].startswith(("FileExistsError", "NotADirectoryError", "OSError")), r
+        assert r["piece"].startswith("OSError") and "No space left" in r["piece"], r
+        assert r["paths"] == 0 and r["steps"] == 3, r  # nothing indexed that was not written
+
+
+@needs_mpi
 @pytest.mark.parametrize("n, failure, words", [(2, "out", "left the grid"), (3, "nan", "non-finite")])
 def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     rows = run_mpi(n, "fail", failure, timeout=120)

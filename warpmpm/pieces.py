@@ -18,6 +18,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from .sampling import _together
+
 __all__ = ["PieceWriter"]
 
 _VTK_TYPES = {np.dtype(np.float64): "Float64", np.dtype(np.int64): "Int64", np.dtype(np.int32): "Int32"}
@@ -44,10 +46,13 @@ class PieceWriter:
         self.fields = list(fields or ())
         self.units = units
         self._initial = None
-        if sim.rank == 0:
-            os.makedirs(self.folder, exist_ok=True)
-        if sim.comm is not None:
-            sim.comm.Barrier()  # the folder exists before any rank writes into it
+        def make_folder():
+            if sim.rank == 0:
+                os.makedirs(self.folder, exist_ok=True)
+
+        # the folder exists before any rank writes into it, and a rank 0 that cannot make it
+        # stops every rank with its error (none waits in a collective the others never reach)
+        self._on_every_rank(make_folder)
         self.paths: list[tuple[float, str]] = []
 
     def _local(self) -> dict[str, np.ndarray]:
@@ -152,23 +157,31 @@ class PieceWriter:
         sim = self.sim
         data = self._local()
         stem = f"{self.name}_{sim.steps:07d}"
-        _write_vtp(os.path.join(self.folder, f"{stem}_{sim.rank}.vtp"), data)
         time = sim.time
-        if sim.comm is not None:
-            sim.comm.Barrier()  # every piece is on disk before the index names it
+        # every piece is on disk before the index names it; a write that fails on one rank
+        # (a full disk, a permission) is raised on every rank
+        self._on_every_rank(lambda: _write_vtp(os.path.join(self.folder, f"{stem}_{sim.rank}.vtp"), data))
         path = os.path.join(self.folder, stem + ".pvtp")
-        if sim.rank == 0:
-            pieces = [f"{stem}_{r}.vtp" for r in range(sim.size)]
-            _write_pvtp(path, data, pieces)
+
+        def write_index():
+            if sim.rank == 0:
+                _write_pvtp(path, data, [f"{stem}_{r}.vtp" for r in range(sim.size)])
+                self._write_pvd(self.paths + [(time, path)])
+
+        self._on_every_rank(write_index)
         self.paths.append((time, path))
-        if sim.rank == 0:
-            self._write_pvd()
         return path
 
-    def _write_pvd(self):
+    def _on_every_rank(self, work) -> None:
+        if self.sim.comm is None:
+            work()
+        else:
+            _together(self.sim.comm, work)
+
+    def _write_pvd(self, paths):
         lines = ['<?xml version="1.0"?>',
                  '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-        for t, p in self.paths:
+        for t, p in paths:
             rel = os.path.relpath(p, self.directory)
             lines.append(f'    <DataSet timestep={quoteattr(repr(float(t)))} group="" part="0" file={quoteattr(rel)}/>')
         lines += ["  </Collection>", "</VTKFile>", ""]
