@@ -310,7 +310,8 @@ class Simulation:
 
     @property
     def removed(self) -> int:
-        """Number of particles removed on leaving the grid (``out_of_grid="remove"``), over all ranks."""
+        """Number of particles removed on leaving the grid (``out_of_grid="remove"``), over all ranks
+        (in a decomposed run a collective, like the other reads: every rank must ask)."""
         if self._particles_x is not None:
             return int(self._particles_x.status()["slots"][S.STATUS_REMOVED])
         return int(self.state.status.numpy()[S.STATUS_REMOVED])
