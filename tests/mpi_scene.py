@@ -35,6 +35,7 @@ import warnings
 import numpy as np
 
 LOADS: list = []
+CONTACT: list = []  # the scene's Contact, if it has one
 SPLIT: list = []  # the one axis a scene asks to split (0, 1, 2); empty: blocks chosen automatically
 
 
@@ -46,6 +47,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     """(grid, bodies, config) of a scene; ``loads`` of the scene are in :data:`LOADS` after the call."""
     LOADS.clear()
     SPLIT.clear()
+    CONTACT.clear()
     precision = "float64"
     if scene.endswith("_f32"):  # float32 with the packed grid (its default)
         scene, precision = scene[:-4], "float32"
@@ -130,6 +132,29 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                      density=1.0, velocity=lambda x: np.stack([-1.5 + 0.1 * (x[:, 0] - 8.5), 0.0 * x[:, 1],
                                                                0.05 * x[:, 1]], axis=1), ppc=2, name="left")
         return grid, [a, b], solver_config(**cfg, **extra)
+    if scene.startswith("spheres"):  # two spheres meeting obliquely on the cut between the ranks
+        # spheres: Coulomb friction (slip and stick), one field a sphere; spheres_groups: a third
+        # body sharing a field with the first, and a pair with its own law
+        SPLIT.append(0)
+        grid = mpm.Grid(cell_size=0.25, cells=(20, 8, 8))
+        material = Hypoelastic(E=50.0, nu=0.3)
+        a = mpm.Body(mpm.Sphere((1.05, 0.95, 1.0), 0.55), material, density=1.0, ppc=2, name="a",
+                     velocity=lambda x: np.stack([1.4 + 0.1 * (x[:, 1] - 1.0), 0.1 + 0.0 * x[:, 0],
+                                                  0.05 * (x[:, 0] - 1.0)], axis=1))
+        # the pair drifts along x while in contact: both cross the cut at x = 2.5
+        b = mpm.Body(mpm.Sphere((2.95, 1.05, 1.0), 0.55), material, density=1.5, ppc=2, name="b", velocity=(-0.2, 0.0, 0.0))
+        bodies = [a, b]
+        contact = mpm.Contact("coulomb", mu=0.3)
+        if scene == "spheres_groups":
+            bodies.append(mpm.Body(mpm.Box((0.3, 0.3, 0.3), (0.8, 0.8, 0.8)), material, density=1.0, ppc=2, name="c",
+                                   velocity=(0.8, 0.1, 0.0)))
+            contact = mpm.Contact("coulomb", mu=0.3, groups={"left": ["a", "c"]},
+                                  pairs={("left", "b"): "frictionless"})
+        if scene == "spheres_loaded":  # loads on both fields: their node forces shared by each field's masses
+            LOADS.append(mpm.BodyForce(body="b", acceleration=(-0.6, 0.2, 0.0)))
+            LOADS.append(mpm.PointLoad(body="a", force=(0.05, 0.0, 0.02), particles=lambda x: x[:, 0] > 1.2))
+        CONTACT.append(contact)
+        return grid, bodies, solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
     if scene.startswith("bar"):  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 
@@ -168,6 +193,8 @@ def compare(sim, ref) -> dict:
     got = sim.particles()
     internal = [sim.internal(b) for b in range(len(sim.bodies))]
     shares = sim.particle_energy_error() if sim.config.particle_error else None
+    contact = sim.model.contact is not None
+    forces, flags = (sim.contact_forces(), sim.contact_flags()) if contact else (None, None)
     if got is None:
         return None
     want = ref.particles()
@@ -198,6 +225,13 @@ def compare(sim, ref) -> dict:
     # the external work done on the run, over the ranks and in one process
     out["work"] = float(abs(t["cum_work"][-1] - t_ref["cum_work"][-1]) / max(abs(float(t_ref["cum_work"][-1])), 1e-300))
     out["work_ref"] = float(t_ref["cum_work"][-1])
+    if contact:  # each body's contact force per step, and which particles are in contact
+        want_forces = ref.contact_forces()
+        out["contact_forces"] = float(np.max(np.abs(forces - want_forces)) / max(float(np.max(np.abs(want_forces))),
+                                                                                 1e-300))
+        out["contact_peak"] = float(np.max(np.abs(want_forces)))
+        out["contact_flags"] = [int(np.sum(flags != ref.contact_flags())), int(np.sum(flags))]
+        out["friction"] = [float(t["cum_friction"][-1]), float(t_ref["cum_friction"][-1])]
     out["particle_error"] = 0.0
     if shares is not None:  # each particle's share of the error, against its one-process share
         want_shares = ref.particle_energy_error()
@@ -226,7 +260,8 @@ def main(argv):
             steps = int(rest[-1])
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
             ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
-            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm, ranks=ranks).run(steps)
+            contact = CONTACT[0] if CONTACT else None
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact, comm=comm, ranks=ranks).run(steps)
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
@@ -235,7 +270,7 @@ def main(argv):
             held = comm.allgather(max([len(a) for smp in sim.model.samples for a in smp.values()]
                                       + [len(sim.state.mass_initial)]))
             scans = comm.gather(_scan_values(sim.model.scan), root=0)  # each rank's share of the scan, combined
-            ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS).run(steps) if comm.rank == 0 else None
+            ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact).run(steps) if comm.rank == 0 else None
             out = compare(sim, ref)
             if out is not None:
                 out["scan"] = sorted({k for got in scans for k in _scan_differs(got, _scan_values(ref.model.scan))})
@@ -292,13 +327,15 @@ def main(argv):
         path, steps = args[0], int(args[1])
         scene = args[2 if mode == "write" else 3] if len(args) > (2 if mode == "write" else 3) else "translate"
         grid, bodies, cfg = build(scene, "MUSL", "quadratic")
-        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)  # a communicator of one rank: one process
+        contact = CONTACT[0] if CONTACT else None
+        # a communicator of one rank: one process
+        sim = mpm.Simulation(grid, bodies, cfg, contact=contact, comm=comm)
         if mode == "write":
             save_checkpoint(sim.run(steps), path)
         else:
             total = int(args[2])
             load_checkpoint(sim, path).run(total - steps)
-            ref = mpm.Simulation(grid, bodies, cfg).run(total) if comm.rank == 0 else None
+            ref = mpm.Simulation(grid, bodies, cfg, contact=contact).run(total) if comm.rank == 0 else None
             out = compare(sim, ref) if comm.size > 1 else _compare_one(sim, ref)
             if out is not None:
                 out["domain"] = sim.domain is not None

@@ -95,6 +95,55 @@ def test_decomposed_run_matches_one_process(n):
             assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
 
 
+# two spheres meeting obliquely with Coulomb friction while drifting across the cut (one field
+# a sphere), with a third body in one sphere's group and the pair frictionless, and with loads on
+# both spheres
+CONTACT_CASES = ["spheres:MUSL:linear:60", "spheres:USF:linear:150", "spheres:USL:quadratic:120",
+                 "spheres_groups:MUSL:linear:150", "spheres_loaded:MUSL:ugimp:120"]
+
+
+@needs_mpi
+@pytest.mark.parametrize("n", [2, 3])
+def test_decomposed_contact_matches_one_process(n):
+    # each body's field summed over the ranks, the exchange on the owners, its velocities back
+    # to the ghosts: the collision, its forces and its friction as in one process
+    rows = run_mpi(n, "compare", *CONTACT_CASES)
+    assert [r["case"] for r in rows] == CONTACT_CASES
+    for r in rows:
+        what = f"{r['case']} on {n} ranks {r['ranks']}"
+        assert r["n"] == r["n_ref"] and r["mass"] == 0.0, what
+        for key in ("x", "v", "stress", "momentum", "balance", "contact_forces"):
+            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+        # a step's grid kinetic energy can differ by ~1e-10 of the run's energy: at a node of a
+        # sphere's edge whose mass is 1e-5..1e-7 of its neighbours', v¹ = v⁰ + f Δt/m amplifies the
+        # order of the force's partial sums (which the halo sums change) by that ratio; its weight
+        # in the particles' gather is as small, so they agree to TOL
+        assert r["ledger_totals"] <= 1e-10, f"{what}: ledger_totals differs by {r['ledger_totals']:.3g} (relative)"
+        assert r["ledger_terms"] <= 1e-9, f"{what}: ledger_terms differs by {r['ledger_terms']:.3g} (relative)"
+        assert r["contact_peak"] > 1.0, f"{what}: the bodies never met"
+        assert r["contact_flags"][0] == 0, f"{what}: {r['contact_flags'][0]} particles' contact flags differ"
+        friction, friction_ref = r["friction"]
+        assert abs(friction - friction_ref) <= TOL * max(friction_ref, 1e-300), what
+        assert (friction_ref > 0) == (not r["case"].startswith("spheres_groups")), what  # Coulomb slips; frictionless not
+        assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+    assert rows[0]["contact_flags"][1] > 0  # mid-collision: particles in contact, flagged alike
+
+
+@needs_mpi
+def test_a_checkpoint_with_contact_written_on_2_ranks_resumes_on_3_and_1(tmp_path):
+    # the node contact flags and the contact-force history are the whole run's in the file
+    path = str(tmp_path / "spheres.npz")
+    run_mpi(2, "write", path, "50", "spheres")
+    rows = run_mpi(3, "resume", path, "50", "100", "spheres") + run_mpi(1, "resume", path, "50", "100", "spheres")
+    assert [r["case"] for r in rows] == ["resume on 3", "resume on 1"]
+    for r in rows:
+        assert r["steps"] == 100 and r["n"] == r["n_ref"]
+        for key in ("x", "v", "stress"):
+            assert r[key] <= TOL, f"{r['case']}: {key} differs by {r[key]:.3g} from 100 steps in one process"
+        assert r["ledger_totals"] <= 1e-10, r  # (see test_decomposed_contact_matches_one_process)
+    assert rows[0]["contact_forces"] <= TOL and rows[0]["contact_flags"][0] == 0, rows[0]
+
+
 # a block moving into the next rank (quiet steps first, then particles crossing every step) and
 # two bodies crossing in opposite ways (one with internal variables: the multi-body layout)
 ROWS_CASES = ["translate:MUSL:linear:40", "pair:MUSL:linear:30"]

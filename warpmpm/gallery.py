@@ -173,7 +173,7 @@ def _time_axis(units, t):
 
 def _com_velocity(sim, axis: int):
     t = sim.ledger.terms()
-    mass = float(np.sum(sim.particles()["mass"], dtype=np.float64))
+    mass, _ = sim.mass_and_kinetic()  # on every rank of a decomposed run
     return t["time"], t["momentum_" + "xyz"[axis]] / mass
 
 

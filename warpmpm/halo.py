@@ -193,7 +193,7 @@ class HaloExchange:
         self._slabs: dict[tuple, _Slab] = {}
         self.sums = self.copies = 0
         self.seconds = 0.0
-        self._mass_copy = None
+        self._mass_copies: dict[int, Any] = {}
         # the exchanged boxes in the indices of this rank's node arrays (its box's, not the grid's)
         lo = [a for a, _ in domain.my_box]
 
@@ -407,9 +407,9 @@ class HaloExchange:
         """A copy of the node masses ``grid_m`` whose ghosts hold their owners' sums, refreshed by
         a host call recorded now; returns its flat view. For kernels that read node masses
         after a scatter's halo sum zeroed the ghosts' (the loads' weights)."""
-        if self._mass_copy is None:
-            self._mass_copy = wp.zeros(grid_m.shape, dtype=grid_m.dtype, device=grid_m.device)
-        copy = self._mass_copy
+        copy = self._mass_copies.get(id(grid_m))  # one a field (with contact, one a body)
+        if copy is None:
+            copy = self._mass_copies[id(grid_m)] = wp.zeros(grid_m.shape, dtype=grid_m.dtype, device=grid_m.device)
 
         def refresh():
             wp.copy(copy, grid_m)

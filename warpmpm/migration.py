@@ -328,6 +328,8 @@ class ParticleExchange:
         self.device_rows += sum(counts) - sum(kept)
         st.n = int(sum(counts))
         st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
+        if self.state.model.contact is not None:  # each body's bundles are views of its range
+            self.state.bundles = self.state._bundles()
 
     def _rebuild(self, keep, arrivals):
         """Pack the kept slots (per body, ascending) and then the arrivals (per body, a dict
@@ -466,6 +468,28 @@ class ParticleExchange:
         g = np.concatenate([p[0] for p in parts])
         order = np.argsort(g, kind="stable")
         return np.concatenate([p[1] for p in parts])[order]
+
+    def sum_over_ranks(self, a: np.ndarray) -> np.ndarray:
+        """The sum over ranks of each rank's array ``a`` (of one shape on every rank), the same
+        on every rank (summed in rank order)."""
+        parts = self.comm.allgather(np.ascontiguousarray(a))
+        total = np.zeros_like(a)
+        for p in parts:
+            total += p
+        return total
+
+    def node_flags(self, flag) -> np.ndarray:
+        """The whole padded grid's node flags (int32, on every rank) from each rank's ``flag``
+        (a device array of its box), each node's from its owner."""
+        dom = self.domain
+        box = dom.box[dom.rank]
+        own = dom.owned[dom.rank]
+        local = flag.numpy()[tuple(slice(lo - b0, hi - b0) for (lo, hi), (b0, _) in zip(own, box))]
+        parts = self.comm.allgather((own, np.ascontiguousarray(local)))
+        whole = np.zeros(tuple(int(n) for n in self.state.model.nodes), dtype=np.int32)
+        for o, part in parts:
+            whole[tuple(slice(lo, hi) for lo, hi in o)] = part
+        return whole
 
     def reduce_rows(self, rows: np.ndarray) -> np.ndarray:
         """The sum over ranks of each rank's ledger rows (steps, columns), the same on every

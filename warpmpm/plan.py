@@ -14,6 +14,7 @@ turn each (fused) stage into the launches one step makes, in order.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -540,7 +541,7 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
     st = state.particles
     masses = [fld["grid"].m for fld in step.fields]
     if step.exchange is not None:  # the weights need the ghosts' masses, which the halo sum zeroed
-        masses = [step.exchange.masses_with_ghosts(step, state.grid_m)]
+        masses = [step.exchange.masses_with_ghosts(step, fld["m"]) for fld in step.fields]
     for load, force, offset, (times, values) in zip(model.loads, state.load_forces, state.load_offsets,
                                                     state.load_tables):
         tf = load.time
@@ -603,12 +604,26 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
             if isinstance(bc, PeriodicFaces):
                 for fld in step.fields:
                     bc.after_scatter(step, None, fld["grad"])
+        if step.exchange is not None:  # the ghosts' partial gradients to their owners, as the masses'
+            step.host(functools.partial(step.exchange.sum_to_owners, [fld["grad"] for fld in step.fields]),
+                      "halo_sum", "ghost nodes' mass gradients to their owners (MPI)")
         step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
         _walls_after_contact(step, level=0)
+        _corrected_to_ghosts(step, ("v0",))
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v0"], field=f)
+
+
+def _corrected_to_ghosts(step: StepBuilder, names):
+    """In a decomposed run, the owners' corrected node velocities (arrays ``names`` of every
+    field) to their ghosts: the exchange acts where the bodies' masses are, on the owners (the
+    halo sums left the ghosts none), and the gather and stress update read the ghosts too."""
+    if step.exchange is not None:
+        arrays = [fld[name] for fld in step.fields for name in names]
+        step.host(functools.partial(step.exchange.copy_to_ghosts, arrays), "halo_copy",
+                  "owners' corrected node velocities to their ghosts (MPI)")
 
 
 def build_contact_v1(step: StepBuilder, ps: PlannedStage):
@@ -626,6 +641,8 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
         step.launch(kernel, step.nodes,
                     [fld["nodes"], fld["dv0"], fld["dvc"], fld["dvct"], fld["dvw"], fld["dvwt"], state.dt, P.vec3(*model.config.gravity),
                      state.ledger_buckets], "v⁰ = p/m back for the gather's Δv; contact and wall work J·v̄")
+    if step.contact is not None:
+        _corrected_to_ghosts(step, ("v1", "v0"))
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v1"], field=f)
         step.refresh_velocity(fld["v0"], field=f)

@@ -100,7 +100,7 @@ def com_velocity(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
         raise RuntimeError("the centre-of-mass history needs the energy ledger: "
                            "SolverConfig(run=RunConfig(energy=True))")
     t = sim.ledger.terms()
-    mass = float(np.sum(sim.particles()["mass"], dtype=np.float64))
+    mass, _ = sim.mass_and_kinetic()  # on every rank of a decomposed run
     return t["time"], t["momentum_x"] / mass
 
 

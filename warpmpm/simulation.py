@@ -215,9 +215,9 @@ class Simulation:
         if not _splits(comm.Get_size(), ranks):  # as _decomposed decided for the model
             return True
         model, cfg = self.model, self.model.config
-        if model.corrects:
-            raise ValueError("contact and friction walls are not available in a decomposed run yet: run the scene "
-                             "in one process (comm=None)")
+        if model.walls:
+            raise ValueError("friction walls are not available in a decomposed run yet: run the scene in one "
+                             "process (comm=None)")
         if model.damping is not None:
             raise ValueError("damping (a quasi-static start) is not available in a decomposed run yet: settle in "
                              "one process, save a checkpoint and resume it on N ranks")
@@ -252,6 +252,7 @@ class Simulation:
                                                     self._halo_overlap)
         self._particles_x = ParticleExchange(dom, self.comm, state)
         state.reduce_rows = self._particles_x.reduce_rows
+        state.sum_over_ranks = self._particles_x.sum_over_ranks
 
     # -- the scene, as built --------------------------------------------------------------------
 
@@ -632,6 +633,21 @@ class Simulation:
         out["body"] = body
         return out
 
+    def mass_and_kinetic(self) -> tuple[float, float]:
+        """(Σ m_p, ½ Σ m_p |v_p|²) of the particles now, float64 sums (mass; energy units), over
+        all ranks: in a decomposed run a collective that returns both on every rank (each rank
+        sums its own particles; no particle is gathered)."""
+        if self._particles_x is not None:
+            f = self._particles_x.local_fields()
+            m, v = f["mass"].astype(np.float64), f["v"].reshape(-1, 3).astype(np.float64)
+        else:
+            st = self.state.particles
+            m, v = st.mass.numpy().astype(np.float64), st.v.numpy().astype(np.float64)
+        local = np.array([np.sum(m), 0.5 * np.sum(m * np.einsum("ni,ni->n", v, v))])
+        if self.comm is not None:
+            local = self.comm.allreduce(local)  # (the MPI sum over ranks: order fixed by MPI)
+        return float(local[0]), float(local[1])
+
     def contact_forces(self) -> np.ndarray:
         """The contact force on each body's field (or group's), per step: shape (steps, fields,
         3), float64 (force units; Σ of the exchange's impulses m_b δ_b over the nodes, / Δt).
@@ -652,7 +668,8 @@ class Simulation:
     def contact_flags(self) -> np.ndarray | None:
         """Each particle's contact flag (n,), int32, in the original order: 1 where a node of its
         stencil took a contact or friction-wall correction in the last step. None when the
-        scene has neither contact nor walls."""
+        scene has neither contact nor walls. In a decomposed run, gathered on rank
+        ``gather_root`` (None on the others); a collective."""
         state, model = self.state, self.model
         if state.contact_flag is None:
             return None
@@ -660,6 +677,8 @@ class Simulation:
         out = wp.zeros(st.n, dtype=wp.int32, device=model.device)
         P = model.precision
         node_flags = state.contact_flag
+        if self._particles_x is not None:  # a rank's particles read the whole grid's flags
+            node_flags = wp.array(self._particles_x.node_flags(node_flags), dtype=wp.int32, device=model.device)
         if any(model.grid.periodic):
             # the corrections act on a periodic face's lower nodes only (its upper nodes are their
             # images, massless): particles beside the upper face read the images' flags
@@ -674,6 +693,9 @@ class Simulation:
                   [st.positions, node_flags.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
                    wp.vec3i(*model.nodes), out], device=model.device)
         flags = out.numpy()
+        if self._particles_x is not None:
+            got = self._particles_x.gather({"flag": flags}, root=self.gather_root)
+            return None if got is None else got["flag"]
         order = state.original_order()
         return flags if order is None else flags[order]
 
@@ -738,7 +760,10 @@ class Simulation:
         decomposed run, the whole run's in the layout of one process (it restores on any number
         of ranks), on rank ``root`` (None: on every rank; the others get None); a collective."""
         if self._particles_x is not None:
-            return self._particles_x.state_dict(self.state.state_dict(), root)
+            local = self.state.state_dict()
+            if "contact_flag" in local:  # the whole grid's, as one process keeps them
+                local["contact_flag"] = self._particles_x.node_flags(self.state.contact_flag)
+            return self._particles_x.state_dict(local, root)
         return self.state.state_dict()
 
     def load_state_dict(self, state) -> "Simulation":

@@ -83,6 +83,7 @@ class State:
         self.contact_dv0 = self.contact_flag = self.contact_impulse = self.contact_rows = None
         self.contact_dvc = self.contact_dvw = self.contact_dvct = self.contact_dvwt = None
         self.contact_forces_host: list = []
+        self._field_views = None  # (m, v0, v1, grad, vt, fext) a field with contact: see _field_bundles
         setup = model.contact
         if setup is not None:
             # one field a body (or group), stacked: field b is the view [b] of each array
@@ -179,7 +180,7 @@ class State:
         self.pending = 0
         # decomposed runs (:mod:`warpmpm.migration`): the sum of the ranks' ledger rows, and
         # the grid exchange between ranks that the plan's steps call (None: one process)
-        self.reduce_rows = None
+        self.reduce_rows = self.sum_over_ranks = None
         self.exchange = None
 
         self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces,
@@ -343,6 +344,10 @@ class State:
         out["fields"] = self._field_bundles(out, view)
         if model.contact is not None:
             def body_particles(parity, start, count):
+                if count == 0:
+                    # a rank holding none of the body's particles: its launches take no thread,
+                    # but a bundle needs views (Warp has no empty slice at an array's end)
+                    start, count = 0, 1
                 sl = slice(start, start + count)
                 # the body's strain energies from its first particle on, and with per-particle
                 # errors on up to the end of its error shares, which lie ``half`` further on
@@ -373,11 +378,15 @@ class State:
                          dvw=dvw, dvwt=dvwt, grad=None, fext=self.grid_fext, loads=out.get("loads"),
                          grid=out["grid"], flat_v1=out["flat_v1"], remap=out.get("remap"), nodes=out["nodes"])]
         fields = []
+        if self._field_views is None:
+            # one view object a field and array, kept: the bundles are rebuilt whenever a rank's
+            # particle ranges change, and the halo exchange keeps its buffers by array
+            self._field_views = [tuple(None if a is None else a[b] for a in (
+                self.contact_m, self.contact_v0, self.contact_v1, self.contact_grad, self.contact_vt, self.contact_fext))
+                for b in range(model.contact.n_fields)]
         for b in range(model.contact.n_fields):
-            m, v0, v1, grad = self.contact_m[b], self.contact_v0[b], self.contact_v1[b], self.contact_grad[b]
-            vt = self.contact_vt[b] if self.contact_vt is not None else None
+            m, v0, v1, grad, vt, fext = self._field_views[b]
             flat = [a.flatten() for a in (m, v0, v1)]
-            fext = self.contact_fext[b] if self.contact_fext is not None else None
             fields.append(dict(
                 m=m, v0=v0, v1=v1, vt=vt, dv0=self.contact_dv0[b], dvc=self.contact_dvc[b], dvct=self.contact_dvct[b],
                 dvw=self.contact_dvw[b] if self.contact_dvw is not None else None,
@@ -444,7 +453,10 @@ class State:
             rows = self.reduce_rows(rows)
         self.ledger.append(rows)
         if self.contact_rows is not None:
-            self.contact_forces_host.append(self.contact_rows.numpy()[: self.pending].copy())
+            forces = self.contact_rows.numpy()[: self.pending].copy()
+            if self.sum_over_ranks is not None:  # each rank's impulses are those of its own nodes
+                forces = self.sum_over_ranks(forces)
+            self.contact_forces_host.append(forces)
         self.ledger_rows.zero_()
         self.ledger_row.zero_()
         self.pending = 0
@@ -600,6 +612,9 @@ class State:
         if "contact_flag" not in state:
             return np.zeros(want, dtype=np.int32)
         flag = np.asarray(state["contact_flag"])
+        whole = tuple(int(n) for n in self.model.nodes)
+        if want != whole and flag.shape == whole:  # a rank of a decomposed run: its box of the whole grid's
+            flag = flag[tuple(slice(lo, hi) for lo, hi in self.box)]
         if flag.shape != want or flag.dtype != np.int32:
             raise ValueError(f"checkpoint array 'contact_flag' has shape {flag.shape} and dtype {flag.dtype}, this "
                              f"scene needs {want} and int32 (one flag a node of the padded grid)")
