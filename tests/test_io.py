@@ -109,6 +109,32 @@ def test_recorder_frames_and_energy(bar_run):
                                                   / sim.ledger.energy_initial, abs=1e-12)
 
 
+
+@pytest.mark.parametrize("case", ["removal", "local damping", "kinetic damping"])
+def test_energy_balance_error_is_the_ledger_error_with_removal_and_damping(device, case):
+    """The relative error of energy_balance (the progress bar's and summary.json's) is the
+    ledger's cumulative total error over E₀ also when particles leave the grid or damping acts:
+    their energy left the books but is no error (it was counted as one: −370 % for a block
+    flying out of its grid whose ledger error is +3 %)."""
+    removal = case == "removal"
+    grid = mpm.Grid(cell_size=0.1, cells=(6, 6, 6), boundaries={} if removal else {"z-": "fixed"})
+    body = mpm.Body(mpm.Box((0.15, 0.15, 0.1), (0.45, 0.45, 0.4)), Hypoelastic(E=1e4, nu=0.3), density=100.0, ppc=2,
+                    velocity=lambda x: np.c_[1.0 + 0 * x[:, 0], 0.5 * x[:, 1] - 0.1, -0.3 + 0 * x[:, 0]])
+    damping = {"local damping": mpm.LocalDamping(0.8), "kinetic damping": mpm.KineticDamping()}.get(case)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", gravity=(0, 0, -9.81), cfl=0.3),
+                           run=mpm.RunConfig(energy=True, out_of_grid="remove" if removal else "error"), device=device)
+    sim = mpm.Simulation(grid, [body], cfg, damping=damping)
+    sim.run(100)
+    t = sim.ledger.terms()
+    e0 = sim.ledger.energy_initial
+    bal = energy_balance(sim)
+    if removal:
+        assert sim.removed > 0 and bal["removed"] > 0.1 * e0
+    else:
+        assert bal["damped"] > 0.1 * e0
+    assert bal["relative_error"] == pytest.approx(t["cum_error"][-1] / e0, rel=1e-9, abs=1e-12)
+    assert abs(bal["relative_error"]) < 0.5
+
 def test_pvd_round_trip(bar_run, tmp_path):
     sc, sim, rec = bar_run
     pvd = write_pvd(rec.frames, tmp_path, "bar", fields=["velocity", "von_mises", "stress_xx", "displacement"])

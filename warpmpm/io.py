@@ -154,9 +154,11 @@ def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
 
     Returns ``kinetic`` (½Σm|v|², from ``frame`` when given, else from the particles),
     ``strain`` (Σ of the strain-energy increments, Eq. 30), ``work`` (external, boundary
-    and contact work), ``dissipation``, ``initial`` and ``relative_error`` =
-    (kinetic + strain − work − initial) / initial, the cumulative total error of Eq. 17 over
-    the initial energy (NaN when the initial energy is zero).
+    and contact work), ``dissipation``, ``removed`` (the kinetic energy carried off by particles
+    removed on leaving the grid; their strain energy stays in ``strain``), ``damped`` (the energy
+    damping took out), ``initial`` and ``relative_error`` =
+    (kinetic + strain + removed + damped − work − initial) / initial, the cumulative total error
+    of Eq. 17 over the initial energy (NaN when the initial energy is zero).
     """
     totals = sim.ledger_totals()
     if frame is None:
@@ -167,10 +169,14 @@ def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
         kinetic = frame.kinetic_energy()
     strain = float(totals[E.DSE])
     work = float(totals[E.W_EXT] + totals[E.W_BC] + totals[E.CONTACT_WORK] + totals[E.WALL_WORK])
+    # energy that left the books without being an error: removed particles no longer count in
+    # ``kinetic``, and what damping takes out is not in any of the other terms
+    removed = float(totals[E.REMOVED_KE])
+    damped = float(totals[E.DAMPING_LOCAL] + totals[E.DAMPING_KINETIC])
     e0 = sim.ledger.energy_initial
-    rel = (kinetic + strain - work - e0) / e0 if e0 > 0 else float("nan")
+    rel = (kinetic + strain + removed + damped - work - e0) / e0 if e0 > 0 else float("nan")
     return {"kinetic": kinetic, "strain": strain, "work": work, "dissipation": float(totals[E.DISSIPATION]),
-            "initial": e0, "relative_error": rel}
+            "removed": removed, "damped": damped, "initial": e0, "relative_error": rel}
 
 
 class Recorder:
