@@ -109,6 +109,24 @@ def test_bad_settings_are_one_error_line(tmp_path, scene, capsys, extra, pattern
     assert err.startswith("warpmpm: error: ") and err.count("\n") == 1 and pattern in err, err
 
 
+
+@pytest.mark.parametrize("ledger_off", ["--set", "scene file"])
+def test_a_run_without_the_energy_ledger_is_refused_before_it_runs(tmp_path, scene, capsys, ledger_off):
+    """Every command-line run writes ledger.csv and energy.png and reports the energy error, so
+    a configuration without the ledger is one error line before the run (it was a RuntimeError
+    traceback once the first frame asked for the energy error)."""
+    if ledger_off == "--set":
+        extra = ("--set", "energy=false")
+        pattern = "--set energy=false turns off the energy ledger"
+    else:
+        scene.write_text(SCENE.replace("RunConfig(energy=True)", "RunConfig(energy=False)"))
+        extra = ()
+        pattern = "returned a configuration with RunConfig(energy=False)"
+    assert _run(tmp_path, scene, *extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("warpmpm: error: ") and err.count("\n") == 1 and pattern in err, err
+    assert not (tmp_path / "out" / "drift" / "summary.json").exists()
+
 @pytest.mark.parametrize("body,pattern", [
     ("x = 1\n", "defines no setup(args) function"),
     ("raise RuntimeError('broken scene')\n", "failed to load: RuntimeError: broken scene (line 1)"),

@@ -742,10 +742,19 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     if not isinstance(setup, Setup):
         raise ValueError(f"setup(args) of {example.name!r} returned a {type(setup).__name__}, not a "
                          f"warpmpm.gallery.Setup")
-    setup.config = configure(setup.config, getattr(args, "config_settings", None) or {})
+    settings = getattr(args, "config_settings", None) or {}
+    setup.config = configure(setup.config, settings)
     if args.steps is None and setup.period is None:
         raise ValueError(f"{example.name!r} has no characteristic period (its Setup's period is None): "
                          f"give --steps N")
+    if not getattr(setup.config, "energy", True):
+        # every run writes ledger.csv and energy.png and reports the energy error: refused here,
+        # before the run, rather than failing once the first frame asks the ledger for its error
+        what = ("--set energy=false" if "energy" in settings else
+                f"setup(args) of {example.name!r} returned a configuration with RunConfig(energy=False), which")
+        raise ValueError(f"{what} turns off the energy ledger, which every command-line run keeps (ledger.csv, "
+                         f"energy.png, the energy error it reports): "
+                         + ("drop the setting" if "energy" in settings else "build it with RunConfig(energy=True)"))
     sim = Simulation(setup.grid, setup.bodies, setup.config, comm=comm)
     sim.gather_root = None  # frames, analyses and pictures read the whole run on every rank
     if args.resume:
