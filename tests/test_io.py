@@ -135,6 +135,26 @@ def test_energy_balance_error_is_the_ledger_error_with_removal_and_damping(devic
     assert bal["relative_error"] == pytest.approx(t["cum_error"][-1] / e0, rel=1e-9, abs=1e-12)
     assert abs(bal["relative_error"]) < 0.5
 
+
+def test_removed_particles_write_finite_fields_and_no_energy(tmp_path):
+    """A particle removed on leaving the grid (volume and velocity zero) has kinetic energy
+    density 0 in frames and .vtp files, not 0/0 = NaN, so that the density fields still
+    integrate to the ledger's kinetic energy of the particles present."""
+    grid = mpm.Grid(cell_size=0.1, cells=(6, 6, 6))
+    body = mpm.Body(mpm.Box((0.15, 0.15, 0.1), (0.45, 0.45, 0.4)), Hypoelastic(E=1e4, nu=0.3), density=100.0, ppc=2,
+                    velocity=lambda x: np.c_[1.0 + 0 * x[:, 0], 0.5 * x[:, 1] - 0.1, 0 * x[:, 0]])
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", gravity=(0, 0, -9.81), cfl=0.3),
+                           run=mpm.RunConfig(energy=True, out_of_grid="remove"), device="cpu")
+    sim = mpm.Simulation(grid, [body], cfg)
+    rec = Recorder(sim, every=40).run(80)
+    assert 0 < sim.removed < sim.n_particles
+    last = rec.frames[-1]
+    ke = np.sum(last.field("kinetic_energy_density") * last.volume)
+    assert ke == pytest.approx(sim.ledger.terms()["kinetic"][-1], rel=1e-12)
+    mesh = pv.read(write_pvd(rec.frames, tmp_path, "r").replace("r.pvd", "r/r_0002.vtp"))
+    for name in mesh.point_data.keys():
+        assert np.all(np.isfinite(mesh.point_data[name])), name
+
 def test_pvd_round_trip(bar_run, tmp_path):
     sc, sim, rec = bar_run
     pvd = write_pvd(rec.frames, tmp_path, "bar", fields=["velocity", "von_mises", "stress_xx", "displacement"])

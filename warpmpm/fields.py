@@ -226,7 +226,11 @@ def _strain_energy_density(fr):
 
 def _kinetic_energy_density(fr):
     v = fr.v.astype(np.float64)
-    return 0.5 * fr.mass / fr.volume.astype(np.float64) * np.einsum("ni,ni->n", v, v)
+    volume = fr.volume.astype(np.float64)
+    # a particle removed on leaving the grid has volume (and velocity) zero but keeps its mass in
+    # the frame's shared masses: it carries no energy, not 0/0
+    rho = np.divide(fr.mass, volume, out=np.zeros_like(volume), where=volume > 0)
+    return 0.5 * rho * np.einsum("ni,ni->n", v, v)
 
 
 def _energy_density(fr):
