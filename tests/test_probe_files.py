@@ -52,6 +52,8 @@ DAMAGED = [
     ("truncated", lambda d, g: _write(d / "tr.npz", open(g[0], "rb").read()[:300]), r"damaged|truncated"),
     ("corrupted in the middle", lambda d, g: _write(d / "c.npz", _corrupt(open(g[0], "rb").read())),
      r"damaged"),
+    ("a damaged array header", lambda d, g: _write(d / "h.npz", _damaged_header(open(g[0], "rb").read())),
+     r"header of one of its arrays is damaged"),
     ("a .npy array", lambda d, g: (np.save(d / "a.npy", np.ones(3)), str(d / "a.npy"))[1], r"single numpy array"),
     ("a pickle", lambda d, g: _write(d / "p.pkl", pickle.dumps({"steps": 3})), r"pickle, which is never loaded"),
     ("an npz with object arrays", lambda d, g: _obj_npz(d), r"pickled Python objects"),
@@ -77,6 +79,15 @@ def _corrupt(data: bytes) -> bytes:
     mid = len(b) // 2
     b[mid:mid + 64] = bytes(x ^ 0xFF for x in b[mid:mid + 64])
     return bytes(b)
+
+
+def _damaged_header(data: bytes) -> bytes:
+    # the closing brace of the header after the stresses turned to a space: its dict never closes, and
+    # numpy's tokenizer of the header stops with tokenize.TokenError (a small member is read
+    # whole, and its CRC fails first)
+    start = data.index(b"{'descr'", data.index(b"stress.npy"))
+    end = data.index(b"}", start)
+    return data[:end] + b" " + data[end + 1:]
 
 
 def _obj_npz(d):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tokenize
 import zipfile
 import zlib
 
@@ -137,6 +138,10 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
         raise _bad(path, "the file is empty or ends early (truncated)") from None
     except (zipfile.BadZipFile, zlib.error) as e:
         raise _bad(path, f"the file is damaged or not an .npz archive ({e})") from None
+    except tokenize.TokenError:
+        # numpy tokenizes each member's header before it parses it: a damaged header can end
+        # the tokenizer early, which is neither a ValueError nor an OSError
+        raise _bad(path, "the header of one of its arrays is damaged") from None
     except ValueError as e:
         if "pickle" in str(e) or "Object arrays" in str(e):
             raise _bad(path, "it holds pickled Python objects, which are never loaded (a checkpoint holds only "
