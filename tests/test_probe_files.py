@@ -52,8 +52,6 @@ DAMAGED = [
     ("truncated", lambda d, g: _write(d / "tr.npz", open(g[0], "rb").read()[:300]), r"damaged|truncated"),
     ("corrupted in the middle", lambda d, g: _write(d / "c.npz", _corrupt(open(g[0], "rb").read())),
      r"damaged"),
-    ("a damaged array header", lambda d, g: _write(d / "h.npz", _damaged_header(open(g[0], "rb").read())),
-     r"header of one of its arrays is damaged"),
     ("a .npy array", lambda d, g: (np.save(d / "a.npy", np.ones(3)), str(d / "a.npy"))[1], r"single numpy array"),
     ("a pickle", lambda d, g: _write(d / "p.pkl", pickle.dumps({"steps": 3})), r"pickle, which is never loaded"),
     ("an npz with object arrays", lambda d, g: _obj_npz(d), r"pickled Python objects"),
@@ -70,6 +68,12 @@ DAMAGED = [
     ("negative volumes", lambda d, g: _tampered(d, g[1], volume=-g[1]["volume"]), r"'volume' holds negative"),
     ("velocities as text", lambda d, g: _tampered(d, g[1], v=np.array(["fast"] * 3)), r"'v' has dtype"),
     ("options not JSON", lambda d, g: _tampered(d, g[1], run_options=np.str_("{nope")), r"not valid JSON"),
+    ("a damaged array header", lambda d, g: _write(d / "h.npz", _damaged_header(open(g[0], "rb").read())),
+     r"header of one of its arrays is damaged"),
+    ("damaged member flags: strong encryption",
+     lambda d, g: _write(d / "f6.npz", _member_flags(open(g[0], "rb").read(), 0x40)), r"damaged"),
+    ("damaged member flags: encrypted",
+     lambda d, g: _write(d / "f0.npz", _member_flags(open(g[0], "rb").read(), 0x01)), r"damaged"),
 ]
 
 
@@ -88,6 +92,14 @@ def _damaged_header(data: bytes) -> bytes:
     start = data.index(b"{'descr'", data.index(b"stress.npy"))
     end = data.index(b"}", start)
     return data[:end] + b" " + data[end + 1:]
+
+
+def _member_flags(data: bytes, bits: int) -> bytes:
+    # general-purpose flag bits set in the first member's central-directory entry: zipfile takes
+    # them for encryption or patched data (NotImplementedError, RuntimeError)
+    b = bytearray(data)
+    b[data.index(b"PK\x01\x02") + 8] |= bits
+    return bytes(b)
 
 
 def _obj_npz(d):

@@ -136,7 +136,10 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
             state = {k: f[k] for k in f.files}
     except EOFError:
         raise _bad(path, "the file is empty or ends early (truncated)") from None
-    except (zipfile.BadZipFile, zlib.error) as e:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError) as e:
+        # zipfile takes a damaged member header's flags, version or method for a feature it lacks
+        # (NotImplementedError: encryption, patched data, another compression) or for an
+        # encrypted member (RuntimeError)
         raise _bad(path, f"the file is damaged or not an .npz archive ({e})") from None
     except tokenize.TokenError:
         # numpy tokenizes each member's header before it parses it: a damaged header can end
