@@ -134,6 +134,66 @@ def test_non_finite_stress_is_caught_and_named(device):
     assert 1 <= step <= sim.steps <= step + 7
 
 
+
+class NaNAtMarked(mpm.Material):
+    """A broken user material: the stress of the particle whose internal variable 0 is 1 turns
+    NaN at its tenth update (internal variable 1 counts the updates)."""
+
+    n_internal = 2
+
+    def wave_speed(self, density):
+        return math.sqrt(100.0 / density)
+
+    def kernel(self, precision):
+        key = ("marked", precision.name)
+        if key not in _NAN_CACHE:
+            scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+            @wp.struct
+            class MarkedParams:
+                E: scalar
+
+            @wp.func
+            def marked_update(p: MarkedParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                              q: wp.array2d(dtype=scalar), row: int):
+                s = sigma + p.E * deps
+                q[row, 1] = q[row, 1] + scalar(1.0)
+                if q[row, 0] > scalar(0.5) and q[row, 1] >= scalar(10.0):
+                    s = s * wp.nan
+                return s, mat66(), scalar(0.0)
+
+            _NAN_CACHE[key] = (MarkedParams, marked_update)
+        params_type, update = _NAN_CACHE[key]
+        params = params_type()
+        params.E = precision.scalar(100.0)
+        return mpm.MaterialKernel(params, update)
+
+
+@pytest.mark.parametrize("check_interval", [1, 200])
+def test_the_particle_named_is_where_the_nan_appeared(device, check_interval):
+    """The NaN of one particle spreads to its neighbours in the steps before the next check;
+    the error names the particle where it appeared whatever the check interval (it named the
+    smallest index of all the particles gone NaN by the check: particle 0)."""
+    marked = 150
+
+    def internal(x):
+        q = np.zeros((len(x), 2))
+        q[marked, 0] = 1.0
+        return q
+
+    grid = mpm.Grid(cell_size=0.1, cells=(8, 8, 8))
+    body = mpm.Body(mpm.Box((0.2, 0.2, 0.2), (0.6, 0.6, 0.6)), NaNAtMarked(), density=100.0, ppc=2,
+                    velocity=(0.01, 0.0, 0.0), internal=internal)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3),
+                           run=mpm.RunConfig(check_interval=check_interval, strain_increment_limit=None), device=device)
+    sim = mpm.Simulation(grid, [body], cfg)
+    with pytest.raises(mpm.SimulationError,
+                       match=rf"non-finite position, velocity or stress at step 10 \(checked by step {max(10, check_interval)}; "
+                             rf"(\d+) particle-updates\), first particle {marked}:") as err:
+        sim.run(200)
+    if check_interval > 1:
+        assert int(err.value.args[0].split("; ")[1].split()[0]) > 100  # it had spread
+
 def test_a_stopped_run_keeps_its_ledger_up_to_the_stop(device):
     """When the runaway guard stops USL on the Δx = 0.25 bar, the ledger holds every step up to
     the stop, with the energy spike that caused it."""

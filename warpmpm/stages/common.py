@@ -128,10 +128,16 @@ def fold_fields_struct(prec: Precision):
 @wp.func
 def flag_status(status: wp.array(dtype=wp.int32), count_slot: int, first_slot: int, step_slot: int, p: int,
                 step: int):
-    """Count a failure of particle ``p`` at device step ``step`` in the status slots."""
+    """Count a failure of particle ``p`` at device step ``step`` in the status slots; the first
+    slot keeps the smallest index among the particles of the earliest failing step."""
     wp.atomic_add(status, count_slot, 1)
-    wp.atomic_min(status, first_slot, p)
     wp.atomic_min(status, step_slot, step)
+    # a failure spreads to the neighbours in the steps before the next status check: those later
+    # steps must not name a particle of smaller index, which is not where it appeared. Every
+    # thread of a launch writes the same step, so the slot reads this step unless an earlier one
+    # failed (the atomic's return value is not used: deterministic mode refuses that)
+    if status[step_slot] >= step:
+        wp.atomic_min(status, first_slot, p)
 
 
 def stencil_helpers(prec: Precision, shape: ShapeFunction):
