@@ -169,11 +169,12 @@ class NaNAtMarked(mpm.Material):
         return mpm.MaterialKernel(params, update)
 
 
-@pytest.mark.parametrize("check_interval", [1, 200])
-def test_the_particle_named_is_where_the_nan_appeared(device, check_interval):
+@pytest.mark.parametrize("check_interval,sort_interval", [(1, 0), (200, 0), (200, 1)])
+def test_the_particle_named_is_where_the_nan_appeared(device, check_interval, sort_interval):
     """The NaN of one particle spreads to its neighbours in the steps before the next check;
     the error names the particle where it appeared whatever the check interval (it named the
-    smallest index of all the particles gone NaN by the check: particle 0)."""
+    smallest index of all the particles gone NaN by the check: particle 0), and with sorts
+    between the failure and the check (it named the particle sorted into its slot)."""
     marked = 150
 
     def internal(x):
@@ -183,9 +184,10 @@ def test_the_particle_named_is_where_the_nan_appeared(device, check_interval):
 
     grid = mpm.Grid(cell_size=0.1, cells=(8, 8, 8))
     body = mpm.Body(mpm.Box((0.2, 0.2, 0.2), (0.6, 0.6, 0.6)), NaNAtMarked(), density=100.0, ppc=2,
-                    velocity=(0.01, 0.0, 0.0), internal=internal)
+                    velocity=lambda x: np.c_[3.0 * (x[:, 1] - 0.4), 0 * x[:, :2]], internal=internal)
     cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3),
-                           run=mpm.RunConfig(check_interval=check_interval, strain_increment_limit=None), device=device)
+                           run=mpm.RunConfig(check_interval=check_interval, strain_increment_limit=None),
+                           perf=mpm.PerfConfig(sort_interval=sort_interval), device=device)
     sim = mpm.Simulation(grid, [body], cfg)
     with pytest.raises(mpm.SimulationError,
                        match=rf"non-finite position, velocity or stress at step 10 \(checked by step {max(10, check_interval)}; "

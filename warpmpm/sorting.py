@@ -65,6 +65,15 @@ def _make_gather2d(dtype):
     return gather2d
 
 
+@wp.kernel(**_KERNEL)
+def _remap_slots(perm: wp.array(dtype=wp.int32), before: wp.array(dtype=wp.int32), slots: wp.array(dtype=wp.int32),
+                 status: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    for k in range(slots.shape[0]):
+        if perm[i] == before[slots[k]]:
+            status[slots[k]] = i
+
+
 class ParticleSorter:
     """Sorts a :class:`~warpmpm.particles.ParticleState` by cell, in place.
 
@@ -72,12 +81,18 @@ class ParticleSorter:
         state: the particle state; it gains ``ids`` (int32, original index of each particle).
         grid: the :class:`~warpmpm.grid.Grid`.
         extra: further per-particle 1D arrays to permute along (e.g. per-particle energies).
+        status, status_slots: a status array whose slots ``status_slots`` hold particle
+            indices (the first particle of a failure), renumbered along with the particles.
     Memory: keys and values (2 × 2n int32), one scratch buffer as large as the largest
     particle array, and ``ids``.
     """
 
-    def __init__(self, state, grid, extra=()):
+    def __init__(self, state, grid, extra=(), status=None, status_slots=()):
         self.state, self.grid = state, grid
+        self._status = status
+        if status is not None:
+            self._status_slots = wp.array(np.asarray(status_slots, dtype=np.int32), dtype=wp.int32, device=state.device)
+            self._status_before = wp.empty_like(status)
         dev, n = state.device, state.n
         P = state.precision
         cells = grid.cells
@@ -119,3 +134,8 @@ class ParticleSorter:
             tmp = self._view(q)
             wp.launch(_make_gather2d(q.dtype), q.shape, [q, perm, start, tmp], device=dev)
             wp.copy(q, tmp)
+        if self._status is not None:
+            # a failure flagged since the last status check names its particle by index: it must
+            # follow the particle, or the check names whichever particle took its place
+            wp.copy(self._status_before, self._status)
+            wp.launch(_remap_slots, n, [perm, self._status_before, self._status_slots, self._status], device=dev)

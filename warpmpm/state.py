@@ -184,7 +184,9 @@ class State:
 
         self.sorter = (ParticleSorter(st, model.grid, [a for a in (*self.energy_halves(), self.affine, *self.load_forces,
                                                                    *self.load_offsets)
-                                                       if a is not None])
+                                                       if a is not None],
+                                      status=self.status, status_slots=(S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE,
+                                                                        S.STATUS_FIRST_RUNAWAY))
                        if model.sort_interval > 0 else None)
         self.since_sort = 0
         self.steps = 0
