@@ -159,3 +159,34 @@ def test_scene_file_help_lists_its_options(scene, capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "--cells" in out and "--set KEY=VALUE" in out and "A free block drifting in x" in out
+
+
+def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsys, monkeypatch):
+    """Ctrl-C during a command-line run with --checkpoint: one line naming the step and the
+    checkpoint, exit status 130, and the state so far in the checkpoint, from which --resume
+    goes on (it was a KeyboardInterrupt traceback, and the run was lost)."""
+    import _thread
+
+    from warpmpm.checkpoint import read_checkpoint
+    from warpmpm.simulation import Simulation
+
+    step = Simulation._step_eager
+
+    def interrupted_step(sim):
+        step(sim)
+        if sim.steps == 3:
+            _thread.interrupt_main()  # Ctrl-C: Simulation.run stops at the step boundary
+
+    monkeypatch.setattr(Simulation, "_step_eager", interrupted_step)
+    ck = tmp_path / "run.npz"
+    argv = ["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress", "--no-pictures",
+            "--checkpoint", str(ck)]
+    assert main(argv + ["--steps", "50"]) == 130
+    err = capsys.readouterr().err
+    assert err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
+    state, _ = read_checkpoint(ck)
+    assert int(state["steps"]) == 3
+    monkeypatch.setattr(Simulation, "_step_eager", step)
+    assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
+    s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())
+    assert s["steps"] == 5 and s["time"] == pytest.approx(8 * s["dt"], rel=1e-12)

@@ -340,6 +340,11 @@ def main(argv=None) -> int:
 
     try:
         run_example(example, args)
+    except KeyboardInterrupt as exc:
+        # Ctrl-C: one line saying where the run stopped (and where its checkpoint is), the
+        # shell's status for an interrupt
+        print(f"warpmpm: {exc.args[0] if exc.args else 'interrupted'}", file=sys.stderr)
+        return 130
     except (ValueError, OSError, SimulationError) as exc:
         # OSError covers a missing --resume file and a disk that fills up or turns read-only
         return _fail(str(exc) if not isinstance(exc, OSError) or not exc.strerror

@@ -802,6 +802,16 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     t0 = time.perf_counter()
     try:
         rec.run(steps, progress)
+    except KeyboardInterrupt as exc:
+        # Ctrl-C stops at a step boundary (Simulation.run) or between two runs of the recorder:
+        # either way the state is whole, so the checkpoint asked for keeps the run so far. A
+        # decomposed run's ranks are not interrupted together, and its save is collective
+        if checkpoint and comm is None:
+            path = save_checkpoint(sim, checkpoint, options={"example": example.name,
+                                                             "scene": scene_options(example, args)})
+            raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
+                                    f"with --resume {path}") from exc
+        raise
     finally:
         if bar is not None:
             bar.close()
