@@ -133,6 +133,16 @@ def test_load_checkpoint_refuses_it_before_touching_the_simulation(tmp_path, goo
     assert sim.steps == 0
 
 
+def test_the_name_given_to_save_checkpoint_loads_it(tmp_path):
+    """save_checkpoint adds .npz to a name without it; that same name reads and loads the file
+    (it was 'no checkpoint at', so --checkpoint run and --resume run did not meet)."""
+    sim = tiny_sim().run(2)
+    assert save_checkpoint(sim, tmp_path / "run") == str(tmp_path / "run.npz")
+    state, _ = read_checkpoint(tmp_path / "run")
+    assert int(state["steps"]) == 2
+    assert load_checkpoint(tiny_sim(), str(tmp_path / "run")).steps == 2
+
+
 def test_missing_checkpoint_is_file_not_found(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"no checkpoint at .*none\.npz"):
         read_checkpoint(tmp_path / "none.npz")

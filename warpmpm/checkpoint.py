@@ -101,7 +101,8 @@ def _bad(path: str, what: str) -> ValueError:
 
 def read_checkpoint(path) -> tuple[dict, dict | None]:
     """The state arrays and the stored options (None when the file has none) of the
-    checkpoint at ``path``, checked without a Simulation.
+    checkpoint at ``path``, checked without a Simulation; a ``path`` without the ``.npz`` that
+    :func:`save_checkpoint` adds finds ``path.npz``.
 
     Nothing is ever unpickled. Raises ``FileNotFoundError`` for a missing file, ``TypeError``
     for a path that is not one, and ``ValueError`` naming the file and what is wrong for
@@ -112,6 +113,8 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
     path = os.fspath(path)
+    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+        path += ".npz"  # save_checkpoint adds the suffix: the name it was given finds the file
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     if os.path.isdir(path):
