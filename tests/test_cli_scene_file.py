@@ -186,6 +186,10 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
     assert err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
     state, _ = read_checkpoint(ck)
     assert int(state["steps"]) == 3
+    # without --checkpoint: the same one line, saying that nothing is kept
+    assert main(argv[:-2] + ["--steps", "50"]) == 130
+    assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
+                                       "state where Ctrl-C stops a run)\n")
     monkeypatch.setattr(Simulation, "_step_eager", step)
     assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
     s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())

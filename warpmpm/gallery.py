@@ -811,6 +811,9 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
                                                              "scene": scene_options(example, args)})
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
                                     f"with --resume {path}") from exc
+        if comm is None:  # Simulation.run's own message speaks of run() again, which a command cannot
+            raise KeyboardInterrupt(f"interrupted at step {sim.steps}; nothing is saved (--checkpoint PATH keeps "
+                                    f"the state where Ctrl-C stops a run)") from exc
         raise
     finally:
         if bar is not None:
