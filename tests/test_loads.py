@@ -32,6 +32,25 @@ def test_a_traction_gives_the_face_particles_its_force():
     np.testing.assert_allclose(f.sum(axis=0), [0.5, 0.0, 0.0], rtol=1e-14)  # traction × face area 1
 
 
+
+@pytest.mark.parametrize("ppc", [(4, 1, 1), (1, 3, 2), (2, 2, 3)])
+@pytest.mark.parametrize("face", ["x+", "y+", "z-"])
+def test_a_traction_with_other_particle_counts_along_each_axis_gives_traction_times_area(ppc, face):
+    """With kx × ky × kz particles a cell the particle domains are not cubes: a face's particles
+    carry the face's area in total and act on the body's surface (they carried V_p^(2/3) each,
+    0.79 to 1.8 times the load, from up to 0.19 Δx inside or beyond the surface)."""
+    grid = mpm.Grid(cell_size=1.0, cells=(int(L) + 2, 3, 3), origin=(0.0, -1.0, -1.0))
+    bar = mpm.Body(mpm.Box((0, 0, 0), (L, 1, 1)), Hypoelastic(E=E, nu=0.0), density=RHO, ppc=ppc, name="bar")
+    traction = 0.5 * np.eye(3)["xyz".index(face[0])]
+    sim = mpm.Simulation(grid, [bar], mpm.SolverConfig(device="cpu"), loads=[mpm.Traction("bar", face, traction)])
+    f, d = sim.model.load_forces[0], sim.model.body_load_offsets[0]
+    area = 1.0 if face[0] == "x" else L
+    np.testing.assert_allclose(f.sum(axis=0), traction * area, rtol=1e-12, atol=1e-14)
+    loaded = np.any(f != 0, axis=1)
+    axis = "xyz".index(face[0])
+    surface = {"x+": L, "y+": 1.0, "z-": 0.0}[face]
+    np.testing.assert_allclose((sim.model.samples[0]["x"] + d)[loaded, axis], surface, atol=1e-12)
+
 def test_pressure_pushes_into_the_body_and_point_loads_share_their_force():
     p = _bar(mpm.Pressure("bar", "x+", pressure=2.0), energy=False).model.load_forces[0]
     np.testing.assert_allclose(p.sum(axis=0), [-2.0, 0.0, 0.0], rtol=1e-14)

@@ -9,7 +9,8 @@ work and the paper's error terms still closes (:mod:`warpmpm.energy`). A scene w
 allocates and launches nothing for them.
 
 Surface loads act on a body's boundary particles: those within half a particle spacing of a
-face of the body's bounding box, each carrying the area V_p^(2/3) of its cubic particle domain,
+face of the body's bounding box, each carrying the area V_p^(2/3) of its cubic particle domain
+(with kx × ky × kz particles a cell, the face of its box-shaped domain Δx/k_a along axis a),
 so that a face sampled on the body's lattice carries traction × the face's area in total.
 Each acts at its particle's face, x_p + ½ h n (h = V_p^(1/3), n the outward normal), not at
 its centre: the shape functions then hand the whole load to the nodes of the body's surface
@@ -220,7 +221,7 @@ class BodyForce(Load):
 def _surface(body, sample, face, points, areas, who: str):
     """The loaded particles of a surface load: (mask (n,), area vectors A_p = area × outward
     normal (n, 3), points of action relative to the particles (n, 3))."""
-    from .geometry import Cylinder, Sphere
+    from .geometry import Cylinder, Points, Sphere, particles_per_cell
 
     x, vol = sample["x"], sample["volume"]
     n = len(x)
@@ -250,9 +251,16 @@ def _surface(body, sample, face, points, areas, who: str):
         axis, sign = "xyz".index(face[0]), (1.0 if face[1] == "+" else -1.0)
         coord = x[:, axis]
         edge = coord.max() if sign > 0 else coord.min()
-        chosen = np.abs(coord - edge) < 0.5 * h
-        A[chosen, axis] = sign * h[chosen] ** 2
-        d[chosen, axis] = sign * 0.5 * h[chosen]
+        depth, area = h, h**2
+        k = particles_per_cell(body.ppc)
+        if not isinstance(body.shape, Points) and np.any(k != k[0]):
+            # kx × ky × kz particles a cell: a domain Δx/k_a along each axis, Δx = (V_p kx ky kz)^(1/3),
+            # so the face's depth and area are not those of a cube of the particle's volume
+            depth = np.cbrt(vol * float(np.prod(k))) / float(k[axis])
+            area = vol / depth
+        chosen = np.abs(coord - edge) < 0.5 * depth
+        A[chosen, axis] = sign * area[chosen]
+        d[chosen, axis] = sign * 0.5 * depth[chosen]
         return chosen, A, d
     if face != "surface":
         raise ValueError(f"{who}.face must be one of {', '.join(FACES)} (a face of the body's bounding box) or "
@@ -289,7 +297,8 @@ class Traction(Load):
     Attributes:
         body: index or name of the body.
         face: where: ``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``, ``"z-"`` or ``"z+"`` (a face of the
-            body's bounding box, each particle on it carrying its face's area h², h = V_p^(1/3));
+            body's bounding box, each particle on it carrying its face's area h², h = V_p^(1/3), or
+            with kx × ky × kz particles a cell its domain's face, V_p k_a / (V_p kx ky kz)^(1/3));
             ``"surface"`` (a :class:`~warpmpm.geometry.Sphere` body's surface or a
             :class:`~warpmpm.geometry.Cylinder`'s curved side, shared equally by the outermost
             shell of particles); or None with ``points``.
