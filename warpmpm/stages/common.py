@@ -134,8 +134,8 @@ def flag_status(status: wp.array(dtype=wp.int32), count_slot: int, first_slot: i
     wp.atomic_min(status, step_slot, step)
     # a failure spreads to the neighbours in the steps before the next status check: those later
     # steps must not name a particle of smaller index, which is not where it appeared. Every
-    # thread of a launch writes the same step, so the slot reads this step unless an earlier one
-    # failed (the atomic's return value is not used: deterministic mode refuses that)
+    # thread of a launch writes the same step, so the slot holds this step unless an earlier one
+    # failed (the atomic's return value is not used: Warp's deterministic mode refuses that)
     if status[step_slot] >= step:
         wp.atomic_min(status, first_slot, p)
 
