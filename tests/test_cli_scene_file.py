@@ -109,6 +109,24 @@ def test_bad_settings_are_one_error_line(tmp_path, scene, capsys, extra, pattern
     assert err.startswith("warpmpm: error: ") and err.count("\n") == 1 and pattern in err, err
 
 
+
+@pytest.mark.parametrize("ledger_off", ["--set", "scene file"])
+def test_a_run_without_the_energy_ledger_is_refused_before_it_runs(tmp_path, scene, capsys, ledger_off):
+    """Every command-line run writes ledger.csv and energy.png and reports the energy error, so
+    a configuration without the ledger is one error line before the run (it was a RuntimeError
+    traceback once the first frame asked for the energy error)."""
+    if ledger_off == "--set":
+        extra = ("--set", "energy=false")
+        pattern = "--set energy=false turns off the energy ledger"
+    else:
+        scene.write_text(SCENE.replace("RunConfig(energy=True)", "RunConfig(energy=False)"))
+        extra = ()
+        pattern = "returned a configuration with RunConfig(energy=False)"
+    assert _run(tmp_path, scene, *extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("warpmpm: error: ") and err.count("\n") == 1 and pattern in err, err
+    assert not (tmp_path / "out" / "drift" / "summary.json").exists()
+
 @pytest.mark.parametrize("body,pattern", [
     ("x = 1\n", "defines no setup(args) function"),
     ("raise RuntimeError('broken scene')\n", "failed to load: RuntimeError: broken scene (line 1)"),
@@ -141,3 +159,38 @@ def test_scene_file_help_lists_its_options(scene, capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "--cells" in out and "--set KEY=VALUE" in out and "A free block drifting in x" in out
+
+
+def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsys, monkeypatch):
+    """Ctrl-C during a command-line run with --checkpoint: one line naming the step and the
+    checkpoint, exit status 130, and the state so far in the checkpoint, from which --resume
+    goes on (it was a KeyboardInterrupt traceback, and the run was lost)."""
+    import _thread
+
+    from warpmpm.checkpoint import read_checkpoint
+    from warpmpm.simulation import Simulation
+
+    step = Simulation._step_eager
+
+    def interrupted_step(sim):
+        step(sim)
+        if sim.steps == 3:
+            _thread.interrupt_main()  # Ctrl-C: Simulation.run stops at the step boundary
+
+    monkeypatch.setattr(Simulation, "_step_eager", interrupted_step)
+    ck = tmp_path / "run.npz"
+    argv = ["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress", "--no-pictures",
+            "--checkpoint", str(ck)]
+    assert main(argv + ["--steps", "50"]) == 130
+    err = capsys.readouterr().err
+    assert err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
+    state, _ = read_checkpoint(ck)
+    assert int(state["steps"]) == 3
+    # without --checkpoint: the same one line, saying that nothing is kept
+    assert main(argv[:-2] + ["--steps", "50"]) == 130
+    assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
+                                       "state where Ctrl-C stops a run)\n")
+    monkeypatch.setattr(Simulation, "_step_eager", step)
+    assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
+    s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())
+    assert s["steps"] == 5 and s["time"] == pytest.approx(8 * s["dt"], rel=1e-12)

@@ -68,6 +68,12 @@ DAMAGED = [
     ("negative volumes", lambda d, g: _tampered(d, g[1], volume=-g[1]["volume"]), r"'volume' holds negative"),
     ("velocities as text", lambda d, g: _tampered(d, g[1], v=np.array(["fast"] * 3)), r"'v' has dtype"),
     ("options not JSON", lambda d, g: _tampered(d, g[1], run_options=np.str_("{nope")), r"not valid JSON"),
+    ("a damaged array header", lambda d, g: _write(d / "h.npz", _damaged_header(open(g[0], "rb").read())),
+     r"header of one of its arrays is damaged"),
+    ("damaged member flags: strong encryption",
+     lambda d, g: _write(d / "f6.npz", _member_flags(open(g[0], "rb").read(), 0x40)), r"damaged"),
+    ("damaged member flags: encrypted",
+     lambda d, g: _write(d / "f0.npz", _member_flags(open(g[0], "rb").read(), 0x01)), r"damaged"),
 ]
 
 
@@ -76,6 +82,23 @@ def _corrupt(data: bytes) -> bytes:
     b = bytearray(data)
     mid = len(b) // 2
     b[mid:mid + 64] = bytes(x ^ 0xFF for x in b[mid:mid + 64])
+    return bytes(b)
+
+
+def _damaged_header(data: bytes) -> bytes:
+    # the closing brace of the header after the stresses turned to a space: its dict never closes, and
+    # numpy's tokenizer of the header stops with tokenize.TokenError (a small member is read
+    # whole, and its CRC fails first)
+    start = data.index(b"{'descr'", data.index(b"stress.npy"))
+    end = data.index(b"}", start)
+    return data[:end] + b" " + data[end + 1:]
+
+
+def _member_flags(data: bytes, bits: int) -> bytes:
+    # general-purpose flag bits set in the first member's central-directory entry: zipfile takes
+    # them for encryption or patched data (NotImplementedError, RuntimeError)
+    b = bytearray(data)
+    b[data.index(b"PK\x01\x02") + 8] |= bits
     return bytes(b)
 
 
@@ -108,6 +131,16 @@ def test_load_checkpoint_refuses_it_before_touching_the_simulation(tmp_path, goo
     with pytest.raises(ValueError, match=pattern):
         load_checkpoint(sim, make(tmp_path, good))
     assert sim.steps == 0
+
+
+def test_the_name_given_to_save_checkpoint_loads_it(tmp_path):
+    """save_checkpoint adds .npz to a name without it; that same name reads and loads the file
+    (it was 'no checkpoint at', so --checkpoint run and --resume run did not meet)."""
+    sim = tiny_sim().run(2)
+    assert save_checkpoint(sim, tmp_path / "run") == str(tmp_path / "run.npz")
+    state, _ = read_checkpoint(tmp_path / "run")
+    assert int(state["steps"]) == 2
+    assert load_checkpoint(tiny_sim(), str(tmp_path / "run")).steps == 2
 
 
 def test_missing_checkpoint_is_file_not_found(tmp_path):

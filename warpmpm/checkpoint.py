@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tokenize
 import zipfile
 import zlib
 
@@ -118,7 +119,8 @@ def _bad(path: str, what: str) -> ValueError:
 
 def read_checkpoint(path) -> tuple[dict, dict | None]:
     """The state arrays and the stored options (None when the file has none) of the
-    checkpoint at ``path``, checked without a Simulation.
+    checkpoint at ``path``, checked without a Simulation; a ``path`` without the ``.npz`` that
+    :func:`save_checkpoint` adds finds ``path.npz``.
 
     Nothing is ever unpickled. Raises ``FileNotFoundError`` for a missing file, ``TypeError``
     for a path that is not one, and ``ValueError`` naming the file and what is wrong for
@@ -129,6 +131,8 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
     path = os.fspath(path)
+    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+        path += ".npz"  # save_checkpoint adds the suffix: the name it was given finds the file
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     if os.path.isdir(path):
@@ -153,8 +157,15 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
             state = {k: f[k] for k in f.files}
     except EOFError:
         raise _bad(path, "the file is empty or ends early (truncated)") from None
-    except (zipfile.BadZipFile, zlib.error) as e:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError) as e:
+        # zipfile takes a damaged member header's flags, version or method for a feature it lacks
+        # (NotImplementedError: encryption, patched data, another compression) or for an
+        # encrypted member (RuntimeError)
         raise _bad(path, f"the file is damaged or not an .npz archive ({e})") from None
+    except tokenize.TokenError:
+        # numpy tokenizes each member's header before it parses it: a damaged header can end
+        # the tokenizer early, which is neither a ValueError nor an OSError
+        raise _bad(path, "the header of one of its arrays is damaged") from None
     except ValueError as e:
         if "pickle" in str(e) or "Object arrays" in str(e):
             raise _bad(path, "it holds pickled Python objects, which are never loaded (a checkpoint holds only "
