@@ -471,10 +471,19 @@ def main(argv):
         calls = []
         rec = Recorder(sim, every=10).run(30, lambda s, frame: calls.append(frame is not None))
         row = {"rank": comm.rank, "frames": len(rec.frames), "calls": calls}
+        # the reads that sum over the particles, on every rank (no frame at hand)
+        from warpmpm.io import energy_balance
+        from warpmpm.report import com_velocity
+
+        row["balance"] = energy_balance(sim)
+        row["com_velocity"] = float(com_velocity(sim)[1][-1])
         if rec.frames:
-            ref = Recorder(mpm.Simulation(grid, bodies, cfg), every=10).run(30)
+            one = mpm.Simulation(grid, bodies, cfg)
+            ref = Recorder(one, every=10).run(30)
             row["worst"] = max(float(np.max(np.abs(a.field(k) - b.field(k)))) for a, b in zip(rec.frames, ref.frames)
                                for k in ("velocity", "displacement", "von_mises", "internal:plastic_strain"))
+            row["balance_ref"] = energy_balance(one)
+            row["com_velocity_ref"] = float(com_velocity(one)[1][-1])
         rows = comm.gather(row, root=0)
         for row in rows or ():
             print(json.dumps(row), flush=True)

@@ -290,6 +290,10 @@ def test_a_recorder_keeps_its_frames_where_the_particles_are_gathered():
     assert first["frames"] == 4 and first["calls"] == [True] * 3, first
     assert second["frames"] == 0 and second["calls"] == [False] * 3, second  # every rank made the calls
     assert first["worst"] <= 1e-12, first
+    for r in rows:  # energy_balance and com_velocity sum over the ranks, on each of them
+        for key, want in first["balance_ref"].items():
+            assert abs(r["balance"][key] - want) <= 1e-12 * max(abs(want), 1.0), (r["rank"], key, r["balance"][key], want)
+        assert abs(r["com_velocity"] - first["com_velocity_ref"]) <= 1e-12, r
 
 
 @needs_mpi

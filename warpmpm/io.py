@@ -162,9 +162,7 @@ def energy_balance(sim, frame: Frame | None = None) -> dict[str, float]:
     """
     totals = sim.ledger_totals()
     if frame is None:
-        p = sim.particles()
-        v = p["v"].astype(np.float64)
-        kinetic = 0.5 * float(np.sum(p["mass"] * np.einsum("ni,ni->n", v, v)))
+        _, kinetic = sim.mass_and_kinetic()  # (on every rank of a decomposed run)
     else:
         kinetic = frame.kinetic_energy()
     strain = float(totals[E.DSE])
