@@ -136,7 +136,9 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         # spheres: Coulomb friction (slip and stick), one field a sphere; spheres_groups: a third
         # body sharing a field with the first, and a pair with its own law
         SPLIT.append(0)
-        grid = mpm.Grid(cell_size=0.25, cells=(20, 8, 8))
+        # spheres_wide: the grid reaches far beyond the spheres, so that on 3 ranks the last holds
+        # no particle at the start
+        grid = mpm.Grid(cell_size=0.25, cells=(28 if scene == "spheres_wide" else 20, 8, 8))
         material = Hypoelastic(E=50.0, nu=0.3)
         a = mpm.Body(mpm.Sphere((1.05, 0.95, 1.0), 0.55), material, density=1.0, ppc=2, name="a",
                      velocity=lambda x: np.stack([1.4 + 0.1 * (x[:, 1] - 1.0), 0.1 + 0.0 * x[:, 0],

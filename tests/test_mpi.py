@@ -130,6 +130,17 @@ def test_decomposed_contact_matches_one_process(n):
 
 
 @needs_mpi
+def test_decomposed_contact_with_a_rank_that_holds_no_particle():
+    # the last of 3 ranks starts with none of the particles: its bodies' bundles still build
+    (r,) = run_mpi(3, "compare", "spheres_wide:MUSL:linear:60")
+    assert r["built"][-1] == 0 and min(r["built"][:-1]) > 0, r["built"]
+    assert r["n"] == r["n_ref"] and r["contact_peak"] > 1.0, r
+    for key in ("x", "v", "stress", "contact_forces"):
+        assert r[key] <= TOL, f"{key} differs by {r[key]:.3g} (relative)"
+    assert r["contact_flags"][0] == 0, r["contact_flags"]
+
+
+@needs_mpi
 def test_a_checkpoint_with_contact_written_on_2_ranks_resumes_on_3_and_1(tmp_path):
     # the node contact flags and the contact-force history are the whole run's in the file
     path = str(tmp_path / "spheres.npz")

@@ -348,8 +348,9 @@ class State:
             def body_particles(parity, start, count):
                 if count == 0:
                     # a rank holding none of the body's particles: its launches take no thread,
-                    # but a bundle needs views (Warp has no empty slice at an array's end)
-                    start, count = 0, 1
+                    # but a bundle needs arrays, and Warp slices no empty view (nor any view of a
+                    # rank's arrays while it holds no particle at all): the whole arrays serve
+                    return particles(parity)
                 sl = slice(start, start + count)
                 # the body's strain energies from its first particle on, and with per-particle
                 # errors on up to the end of its error shares, which lie ``half`` further on
