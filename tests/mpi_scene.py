@@ -6,7 +6,8 @@ JSON line per case with the largest differences. Modes:
 * ``write PATH STEPS [SCENE]`` / ``resume PATH STEPS TOTAL [SCENE]``: a checkpoint written after
   STEPS steps, and a run restored from it continued to TOTAL steps, against one process run
   TOTAL steps (SCENE: ``translate`` unless given);
-* ``pieces DIR`` / ``fields DIR``: each rank writes its ParaView piece (with the output fields);
+* ``pieces DIR`` / ``fields DIR [SCENE]``: each rank writes its ParaView piece (with the output
+  fields; SCENE ``pair`` unless given);
 * ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
   rank prints the error it stopped with;
 * ``follower STEPS``: a follower pressure on a pre-stretched face acts beyond the ghost layers;
@@ -378,8 +379,10 @@ def main(argv):
         from warpmpm.io import Recorder, read_pvd
         from warpmpm.pieces import PieceWriter
 
-        grid, bodies, cfg = build("pair", "MUSL", "linear")  # two bodies, one with internal variables
-        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        # two bodies, one with internal variables (or SCENE, e.g. with contact)
+        grid, bodies, cfg = build(args[1] if len(args) > 1 else "pair", "MUSL", "linear")
+        ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
+        sim = mpm.Simulation(grid, bodies, cfg, contact=CONTACT[0] if CONTACT else None, comm=comm, ranks=ranks)
         sim.gather_root = None
         rec = Recorder(sim, every=20)
         names = rec.frames[-1].available()
@@ -393,7 +396,10 @@ def main(argv):
                 counts.append(np.array_equal(np.sort(ids), np.arange(frame.n)))
                 order = np.argsort(ids)
                 for k in names:
-                    worst = max(worst, float(np.max(np.abs(np.asarray(cloud.point_data[k])[order] - frame.field(k)))))
+                    got, want = np.asarray(cloud.point_data[k])[order], frame.field(k)
+                    # NaN in both (a field the scene has not) agrees; NaN in one differs (max() skips a NaN)
+                    d = float(np.max(np.where(np.isnan(got) & np.isnan(want), 0.0, np.abs(got - want))))
+                    worst = max(worst, d) if d == d else float("inf")
             print(json.dumps({"frames": len(counts), "once": all(counts), "worst": worst,
                               "internal": sum(k.startswith("internal:") for k in names)}), flush=True)
     elif mode == "refuse":  # what a decomposed run refuses, with the same message on every rank

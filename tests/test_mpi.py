@@ -406,6 +406,15 @@ def test_each_rank_computes_the_output_fields_of_its_piece(tmp_path):
 
 
 @needs_mpi
+@pytest.mark.parametrize("n", [1, 2])
+def test_the_pieces_contact_field_holds_each_particles_contact_flag(tmp_path, n):
+    # the pieces' "contact" field, from each rank's particles and the whole grid's node flags,
+    # as the gathered frames' (one process: the same writer on the whole run)
+    (row,) = run_mpi(n, "fields", str(tmp_path), "spheres")
+    assert row["frames"] == 4 and row["once"] and row["worst"] == 0.0, row
+
+
+@needs_mpi
 def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
     (row,) = run_mpi(2, "refuse")
     first, second = row["messages"]

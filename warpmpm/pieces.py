@@ -148,9 +148,12 @@ class PieceWriter:
         if sim.config.particle_error:
             error = (f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64) if px is not None
                      else sim.particle_energy_error())
+        contact = None
+        if "contact" in self.fields:  # (every rank writes the same fields: the node flags' collective)
+            contact = sim._local_contact_flags() if px is not None else sim.contact_flags()
         return Frame(step=sim.steps, time=sim.time, x=f["x"].reshape(n, 3), v=f["v"].reshape(n, 3),
                      volume=f["volume"], stress=f["stress"].reshape(n, 3, 3), internal=internal, shared=shared,
-                     energy_error=error)
+                     energy_error=error, contact=contact)
 
     def write(self) -> str:
         """Write this step's pieces and (rank 0) its ``.pvtp`` and the ``.pvd`` so far."""

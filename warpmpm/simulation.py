@@ -670,6 +670,19 @@ class Simulation:
         stencil took a contact or friction-wall correction in the last step. None when the
         scene has neither contact nor walls. In a decomposed run, gathered on rank
         ``gather_root`` (None on the others); a collective."""
+        flags = self._local_contact_flags()
+        if flags is None:
+            return None
+        if self._particles_x is not None:
+            got = self._particles_x.gather({"flag": flags}, root=self.gather_root)
+            return None if got is None else got["flag"]
+        order = self.state.original_order()
+        return flags if order is None else flags[order]
+
+    def _local_contact_flags(self) -> np.ndarray | None:
+        """This rank's particles' contact flags (n,), int32, in its own order (the state's; a
+        decomposed run's :attr:`~warpmpm.migration.ParticleExchange.gid`); None without contact
+        or walls. A collective in a decomposed run (the node flags come from their owners)."""
         state, model = self.state, self.model
         if state.contact_flag is None:
             return None
@@ -692,12 +705,7 @@ class Simulation:
         wp.launch(S.make_contact_particles(P, model.shape), st.n,
                   [st.positions, node_flags.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
                    wp.vec3i(*model.nodes), out], device=model.device)
-        flags = out.numpy()
-        if self._particles_x is not None:
-            got = self._particles_x.gather({"flag": flags}, root=self.gather_root)
-            return None if got is None else got["flag"]
-        order = state.original_order()
-        return flags if order is None else flags[order]
+        return out.numpy()
 
     def _gather_particles(self):
         px, st = self._particles_x, self.state.particles
