@@ -37,6 +37,7 @@ import numpy as np
 
 LOADS: list = []
 CONTACT: list = []  # the scene's Contact, if it has one
+WALLS: list = []  # the scene's friction walls
 SPLIT: list = []  # the one axis a scene asks to split (0, 1, 2); empty: blocks chosen automatically
 
 
@@ -49,6 +50,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     LOADS.clear()
     SPLIT.clear()
     CONTACT.clear()
+    WALLS.clear()
     precision = "float64"
     if scene.endswith("_f32"):  # float32 with the packed grid (its default)
         scene, precision = scene[:-4], "float32"
@@ -153,11 +155,23 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                                    velocity=(0.8, 0.1, 0.0)))
             contact = mpm.Contact("coulomb", mu=0.3, groups={"left": ["a", "c"]},
                                   pairs={("left", "b"): "frictionless"})
+        if scene == "spheres_floor":  # falling onto a friction floor while they collide
+            WALLS.append(mpm.FrictionWall("y-", mu=0.4))
+            cfg["gravity"] = (0.0, -2.0, 0.0)
         if scene == "spheres_loaded":  # loads on both fields: their node forces shared by each field's masses
             LOADS.append(mpm.BodyForce(body="b", acceleration=(-0.6, 0.2, 0.0)))
             LOADS.append(mpm.PointLoad(body="a", force=(0.05, 0.0, 0.02), particles=lambda x: x[:, 0] > 1.2))
         CONTACT.append(contact)
-        return grid, bodies, solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
+        cfg.setdefault("gravity", (0.0, 0.0, 0.0))
+        return grid, bodies, solver_config(**cfg, **extra)
+    if scene == "sliding":  # a block sliding along x across the ranks on an inclined friction floor
+        SPLIT.append(0)
+        grid = mpm.Grid(cell_size=0.25, cells=(20, 4, 4))
+        WALLS.append(mpm.FrictionWall("y-", mu=0.2))
+        theta = np.radians(30.0)
+        body = mpm.Body(mpm.Box((0.5, 0.0, 0.25), (1.5, 0.5, 0.75)), Hypoelastic(E=50.0, nu=0.3), density=1.0,
+                        ppc=2, velocity=(1.5, 0.0, 0.0))
+        return grid, [body], solver_config(**cfg, gravity=(2.0 * np.sin(theta), -2.0 * np.cos(theta), 0.0), **extra)
     if scene.startswith("bar"):  # the paper's bar, mode 5, fixed at x = 0, vibrating across the ranks' faces
         from warpmpm.scenes import bar_scene
 
@@ -196,8 +210,9 @@ def compare(sim, ref) -> dict:
     got = sim.particles()
     internal = [sim.internal(b) for b in range(len(sim.bodies))]
     shares = sim.particle_energy_error() if sim.config.particle_error else None
-    contact = sim.model.contact is not None
-    forces, flags = (sim.contact_forces(), sim.contact_flags()) if contact else (None, None)
+    contact, corrects = sim.model.contact is not None, sim.model.corrects
+    forces = sim.contact_forces() if contact else None
+    flags = sim.contact_flags() if corrects else None
     if got is None:
         return None
     want = ref.particles()
@@ -228,11 +243,12 @@ def compare(sim, ref) -> dict:
     # the external work done on the run, over the ranks and in one process
     out["work"] = float(abs(t["cum_work"][-1] - t_ref["cum_work"][-1]) / max(abs(float(t_ref["cum_work"][-1])), 1e-300))
     out["work_ref"] = float(t_ref["cum_work"][-1])
-    if contact:  # each body's contact force per step, and which particles are in contact
+    if contact:  # each body's contact force per step
         want_forces = ref.contact_forces()
         out["contact_forces"] = float(np.max(np.abs(forces - want_forces)) / max(float(np.max(np.abs(want_forces))),
                                                                                  1e-300))
         out["contact_peak"] = float(np.max(np.abs(want_forces)))
+    if corrects:  # which particles touch a corrected node (contact or a wall), and the friction
         out["contact_flags"] = [int(np.sum(flags != ref.contact_flags())), int(np.sum(flags))]
         out["friction"] = [float(t["cum_friction"][-1]), float(t_ref["cum_friction"][-1])]
     out["particle_error"] = 0.0
@@ -264,7 +280,8 @@ def main(argv):
             grid, bodies, cfg = build(scene, scheme, shape, transfer)
             ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
             contact = CONTACT[0] if CONTACT else None
-            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact, comm=comm, ranks=ranks).run(steps)
+            sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact, boundaries=WALLS, comm=comm,
+                                 ranks=ranks).run(steps)
             migrated = comm.allreduce(sim.communication["migrated"])
             capacity = comm.allgather(sim._particles_x.capacity)
             grid_nodes = comm.allgather(int(np.prod(sim.state.dims)))
@@ -273,7 +290,8 @@ def main(argv):
             held = comm.allgather(max([len(a) for smp in sim.model.samples for a in smp.values()]
                                       + [len(sim.state.mass_initial)]))
             scans = comm.gather(_scan_values(sim.model.scan), root=0)  # each rank's share of the scan, combined
-            ref = mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact).run(steps) if comm.rank == 0 else None
+            ref = (mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact, boundaries=WALLS).run(steps)
+                   if comm.rank == 0 else None)
             out = compare(sim, ref)
             if out is not None:
                 out["scan"] = sorted({k for got in scans for k in _scan_differs(got, _scan_values(ref.model.scan))})
@@ -415,7 +433,8 @@ def main(argv):
         bad = [mpm.Body(bodies[0].shape, bodies[0].material, density=1.0, velocity=nan_beyond, ppc=2)]
         messages = []
         for scene, kwargs in ((bodies, dict(damping=LocalDamping(alpha=0.5))),
-                              (bodies, dict(ranks=(1, 1, comm.size + 1))), (bad, dict(ranks=(comm.size, 1, 1)))):
+                              (bodies, dict(ranks=(1, 1, comm.size + 1))), (bad, dict(ranks=(comm.size, 1, 1))),
+                              (bodies, dict(boundaries=[mpm.FrictionWall(axis="y", at=1.0, side="+", mu=0.2)]))):
             try:
                 mpm.Simulation(grid, scene, cfg, comm=comm, **kwargs)
                 messages.append("accepted")

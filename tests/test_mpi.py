@@ -140,6 +140,31 @@ def test_decomposed_contact_with_a_rank_that_holds_no_particle():
     assert r["contact_flags"][0] == 0, r["contact_flags"]
 
 
+# a block sliding across the ranks on an inclined friction floor, and the spheres colliding
+# while they fall onto one
+WALL_CASES = ["sliding:MUSL:linear:150", "sliding:USF:quadratic:120", "spheres_floor:MUSL:linear:150",
+              "spheres_floor:USL:ugimp:120"]
+
+
+@needs_mpi
+@pytest.mark.parametrize("n", [2, 3])
+def test_decomposed_friction_walls_match_one_process(n):
+    # each rank corrects the wall's nodes in its box, and its owners' corrected velocities
+    # reach the ghosts (whose massless nodes the wall leaves alone)
+    rows = run_mpi(n, "compare", *WALL_CASES)
+    assert [r["case"] for r in rows] == WALL_CASES
+    for r in rows:
+        what = f"{r['case']} on {n} ranks {r['ranks']}"
+        assert r["n"] == r["n_ref"] and r["mass"] == 0.0, what
+        for key in ("x", "v", "stress", "momentum", "balance", "ledger_totals", "work"):
+            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+        assert r["ledger_terms"] <= 1e-9, what  # (see test_decomposed_contact_matches_one_process)
+        assert r["contact_flags"][0] == 0 and r["contact_flags"][1] > 0, f"{what}: {r['contact_flags']}"
+        friction, friction_ref = r["friction"]
+        assert friction_ref > 0 and abs(friction - friction_ref) <= TOL * friction_ref, what
+        assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+
+
 @needs_mpi
 def test_a_checkpoint_with_contact_written_on_2_ranks_resumes_on_3_and_1(tmp_path):
     # the node contact flags and the contact-force history are the whole run's in the file
@@ -422,6 +447,8 @@ def test_what_a_decomposed_run_refuses_it_refuses_on_every_rank():
     assert "damping" in first[0] and "product must equal" in first[1], first
     # a velocity NaN on the last rank's slabs of the shared scan: every rank stops with its error
     assert "NaN" in first[2] and "evaluated on the slab of particles" in first[2], first
+    # a body reaching beyond an inside friction wall: decided on the whole scene's extent
+    assert "lie beyond the wall" in first[3] and "y from 0.25 to 2.75" in first[3], first
 
 
 # -- the decomposition's geometry, in one process ----------------------------------------------

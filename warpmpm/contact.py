@@ -396,9 +396,16 @@ class FrictionWall(GridBoundary):
         """Refuse a body with particles beyond the plane: the wall acts on every node from the
         plane on, so it would hold those particles inside the obstacle."""
         a = self.axis
+        if any(smp is None for smp in model.samples):
+            # a rank of a decomposed run, before it takes its particles: the whole scene's extent
+            # (the ranks' shared scan), so that every rank decides alike
+            lo, hi = float(model.scan.x_lo[a]), float(model.scan.x_hi[a])
+            if (lo < self.at) if self.side == "+" else (hi > self.at):
+                raise ValueError(f"{self.describe()}: particles lie beyond the wall ({'xyz'[a]} from {lo:g} to "
+                                 f"{hi:g}, the wall at {self.at:g}): move the bodies to the {self.side} side, or set "
+                                 f"side={'-' if self.side == '+' else '+'!r} if they belong there")
+            return
         for body, smp in zip(model.bodies, model.samples):
-            if smp is None:  # a streamed rank's body not sampled here
-                continue
             x = np.asarray(smp["x"])[:, a]
             beyond = np.flatnonzero(x < self.at if self.side == "+" else x > self.at)
             if beyond.size:
@@ -418,12 +425,18 @@ class FrictionWall(GridBoundary):
         velocity solve's hooks, and again after the contact exchange, which can turn a field's
         velocity back into the wall at nodes the bodies share on it."""
         fld = plan.fields[plan.field]
-        model, P = plan.model, plan.P
+        P = plan.P
         state = plan.state
-        dims = list(model.nodes)
-        dims[self.axis] = self.count
+        # the slab's layers within the state's box (the whole grid, or a rank's box), in the
+        # box's node indices
+        lo, hi = state.box[self.axis]
+        first, last = max(self.start, lo), min(self.start + self.count, hi)
+        if last <= first:
+            return  # a rank whose box the wall's slab misses
+        dims = list(state.dims)
+        dims[self.axis] = last - first
         kernel = S.make_wall(P, level=level, has_bc=state.bc_mask is not None)
         plan.launch(kernel, tuple(dims),
-                    [fld["nodes"], fld["dv0"], fld["dvw"], fld["dvwt"], state.contact_flag, self.axis, self.start, P.vec3(*self.normal),
-                     P.scalar(self.mu), plan.m_tiny],
+                    [fld["nodes"], fld["dv0"], fld["dvw"], fld["dvwt"], state.contact_flag, self.axis, first - lo,
+                     P.vec3(*self.normal), P.scalar(self.mu), plan.m_tiny],
                     f"friction wall: Coulomb μ={self.mu:g} on {'v⁰' if level == 0 else 'v¹'}")

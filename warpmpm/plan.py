@@ -262,6 +262,11 @@ class StepBuilder:
             self.exchange.after_velocity(self, grid_v)
         for bc in self.model.boundaries:
             bc.after_velocity(self, grid_v)
+        if self.exchange is not None and self.model.walls and self.current.split("(")[0] in ("grid_velocity",
+                                                                                             "grid_update"):
+            # the walls correct the nodes with mass, the owners': their velocities to the ghosts
+            self.host(functools.partial(self.exchange.copy_to_ghosts, [grid_v]), "halo_copy",
+                      "owners' wall-corrected node velocities to their ghosts (MPI)")
 
     def refresh_velocity(self, grid_v, field: int = 0):
         self.field = field
@@ -641,8 +646,7 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
         step.launch(kernel, step.nodes,
                     [fld["nodes"], fld["dv0"], fld["dvc"], fld["dvct"], fld["dvw"], fld["dvwt"], state.dt, P.vec3(*model.config.gravity),
                      state.ledger_buckets], "v⁰ = p/m back for the gather's Δv; contact and wall work J·v̄")
-    if step.contact is not None:
-        _corrected_to_ghosts(step, ("v1", "v0"))
+    _corrected_to_ghosts(step, ("v1", "v0"))  # (v⁰ restored on the owners, where the corrections were)
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v1"], field=f)
         step.refresh_velocity(fld["v0"], field=f)

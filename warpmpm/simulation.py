@@ -215,9 +215,6 @@ class Simulation:
         if not _splits(comm.Get_size(), ranks):  # as _decomposed decided for the model
             return True
         model, cfg = self.model, self.model.config
-        if model.walls:
-            raise ValueError("friction walls are not available in a decomposed run yet: run the scene in one "
-                             "process (comm=None)")
         if model.damping is not None:
             raise ValueError("damping (a quasi-static start) is not available in a decomposed run yet: settle in "
                              "one process, save a checkpoint and resume it on N ranks")
