@@ -30,7 +30,7 @@
 #                   and weak scaling (2^23 a GPU) on 1, 2, 4, 8 GPUs (as many as there are; ~9 min at most)
 #     multilargest: the largest free cube the host's GPUs hold together, one rank a GPU (benchmarks/largest_scene.py
 #                   under mpiexec; at most 2.1e9 particles, one period: ~10 min on 8 GPUs)
-#     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/; contact too):
+#     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/; contact and walls too):
 #                   agreement with one process, the halo transport chosen, staged against device (~3 min)
 set -u -o pipefail
 OUT=${OUT:-/tmp/out}
@@ -122,7 +122,7 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
       export PATH=/tmp/site/bin:$PATH
       python3 -c 'from warpmpm.halo import cuda_aware_mpi; print("CUDA-aware MPI:", cuda_aware_mpi())'
-      cases="bar:USL:linear:200 bar:MUSL:linear:200 cube:MUSL:linear:60 translate:MUSL:quadratic:60 translate_f32:USL:quadratic:60 translate_traction:MUSL:ugimp:40 spheres:MUSL:linear:60 spheres_groups:MUSL:linear:150"
+      cases="bar:USL:linear:200 bar:MUSL:linear:200 cube:MUSL:linear:60 translate:MUSL:quadratic:60 translate_f32:USL:quadratic:60 translate_traction:MUSL:ugimp:40 spheres:MUSL:linear:60 spheres_groups:MUSL:linear:150 sliding:MUSL:linear:150"
       (cd tests && WARPMPM_TEST_DEVICE=cuda:0 timeout 300 mpiexec -n 2 python3 mpi_scene.py compare $cases 2>&1 | tail -8) \
         || echo "!! the decomposed CUDA runs failed or timed out (exit $?)"
       (cd tests && WARPMPM_TEST_DEVICE=cuda:0 timeout 200 mpiexec -n 2 python3 mpi_scene.py transports translate:MUSL:quadratic:40 \
