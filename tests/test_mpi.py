@@ -110,23 +110,30 @@ def test_decomposed_contact_matches_one_process(n):
     rows = run_mpi(n, "compare", *CONTACT_CASES)
     assert [r["case"] for r in rows] == CONTACT_CASES
     for r in rows:
-        what = f"{r['case']} on {n} ranks {r['ranks']}"
-        assert r["n"] == r["n_ref"] and r["mass"] == 0.0, what
-        for key in ("x", "v", "stress", "momentum", "balance", "contact_forces"):
-            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
-        # a step's grid kinetic energy can differ by ~1e-10 of the run's energy: at a node of a
-        # sphere's edge whose mass is 1e-5..1e-7 of its neighbours', v¹ = v⁰ + f Δt/m amplifies the
-        # order of the force's partial sums (which the halo sums change) by that ratio; its weight
-        # in the particles' gather is as small, so they agree to TOL
+        what = _check_corrected_run(r, n, ("contact_forces",))
         assert r["ledger_totals"] <= 1e-10, f"{what}: ledger_totals differs by {r['ledger_totals']:.3g} (relative)"
-        assert r["ledger_terms"] <= 1e-9, f"{what}: ledger_terms differs by {r['ledger_terms']:.3g} (relative)"
         assert r["contact_peak"] > 1.0, f"{what}: the bodies never met"
-        assert r["contact_flags"][0] == 0, f"{what}: {r['contact_flags'][0]} particles' contact flags differ"
-        friction, friction_ref = r["friction"]
-        assert abs(friction - friction_ref) <= TOL * max(friction_ref, 1e-300), what
-        assert (friction_ref > 0) == (not r["case"].startswith("spheres_groups")), what  # Coulomb slips; frictionless not
-        assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+        assert (r["friction"][1] > 0) == (not r["case"].startswith("spheres_groups")), what  # Coulomb slips; frictionless not
     assert rows[0]["contact_flags"][1] > 0  # mid-collision: particles in contact, flagged alike
+
+
+def _check_corrected_run(r, n: int, keys) -> str:
+    """The checks of a decomposed run with contact or walls against one process (``keys`` to
+    TOL besides the particles'); returns its description."""
+    what = f"{r['case']} on {n} ranks {r['ranks']}"
+    assert r["n"] == r["n_ref"] and r["mass"] == 0.0, what
+    for key in ("x", "v", "stress", "momentum", "balance", *keys):
+        assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
+    # a step's grid kinetic energy can differ by ~1e-10 of the run's energy: at a node of a
+    # sphere's edge whose mass is 1e-5..1e-7 of its neighbours', v¹ = v⁰ + f Δt/m amplifies the
+    # order of the force's partial sums (which the halo sums change) by that ratio; its weight
+    # in the particles' gather is as small, so they agree to TOL
+    assert r["ledger_terms"] <= 1e-9, f"{what}: ledger_terms differs by {r['ledger_terms']:.3g} (relative)"
+    assert r["contact_flags"][0] == 0, f"{what}: {r['contact_flags'][0]} particles' contact flags differ"
+    friction, friction_ref = r["friction"]
+    assert abs(friction - friction_ref) <= TOL * max(friction_ref, 1e-300), what
+    assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+    return what
 
 
 @needs_mpi
@@ -154,15 +161,8 @@ def test_decomposed_friction_walls_match_one_process(n):
     rows = run_mpi(n, "compare", *WALL_CASES)
     assert [r["case"] for r in rows] == WALL_CASES
     for r in rows:
-        what = f"{r['case']} on {n} ranks {r['ranks']}"
-        assert r["n"] == r["n_ref"] and r["mass"] == 0.0, what
-        for key in ("x", "v", "stress", "momentum", "balance", "ledger_totals", "work"):
-            assert r[key] <= TOL, f"{what}: {key} differs by {r[key]:.3g} (relative)"
-        assert r["ledger_terms"] <= 1e-9, what  # (see test_decomposed_contact_matches_one_process)
-        assert r["contact_flags"][0] == 0 and r["contact_flags"][1] > 0, f"{what}: {r['contact_flags']}"
-        friction, friction_ref = r["friction"]
-        assert friction_ref > 0 and abs(friction - friction_ref) <= TOL * friction_ref, what
-        assert r["migrated"] > 0, f"{what}: no particle crossed a rank boundary"
+        what = _check_corrected_run(r, n, ("ledger_totals", "work"))
+        assert r["contact_flags"][1] > 0 and r["friction"][1] > 0, f"{what}: {r['contact_flags']}, {r['friction']}"
 
 
 @needs_mpi
