@@ -262,11 +262,6 @@ class StepBuilder:
             self.exchange.after_velocity(self, grid_v)
         for bc in self.model.boundaries:
             bc.after_velocity(self, grid_v)
-        if self.exchange is not None and self.model.walls and self.current.split("(")[0] in ("grid_velocity",
-                                                                                             "grid_update"):
-            # the walls correct the nodes with mass, the owners': their velocities to the ghosts
-            self.host(functools.partial(self.exchange.copy_to_ghosts, [grid_v]), "halo_copy",
-                      "owners' wall-corrected node velocities to their ghosts (MPI)")
 
     def refresh_velocity(self, grid_v, field: int = 0):
         self.field = field
@@ -616,15 +611,16 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
         _walls_after_contact(step, level=0)
-        _corrected_to_ghosts(step, ("v0",))
+    _corrected_to_ghosts(step, ("v0",))  # (the walls corrected v⁰ in the velocity solve's hooks)
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v0"], field=f)
 
 
 def _corrected_to_ghosts(step: StepBuilder, names):
     """In a decomposed run, the owners' corrected node velocities (arrays ``names`` of every
-    field) to their ghosts: the exchange acts where the bodies' masses are, on the owners (the
-    halo sums left the ghosts none), and the gather and stress update read the ghosts too."""
+    field) to their ghosts: the exchange and the walls act where the bodies' masses are, on the
+    owners (the halo sums left the ghosts none), and the gather and stress update read the
+    ghosts too."""
     if step.exchange is not None:
         arrays = [fld[name] for fld in step.fields for name in names]
         step.host(functools.partial(step.exchange.copy_to_ghosts, arrays), "halo_copy",
