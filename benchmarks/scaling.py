@@ -15,6 +15,10 @@ as :func:`throughput.block_scene`: a free hypoelastic block in a slow breathing 
   fewer particles and the inner ones 1/k more (k = 32 cells); ``particles_max_rank`` in the
   JSON is the busiest rank's count.
 
+``--contact`` (strong only) times the block's halves as two bodies in frictionless contact
+(:func:`throughput.halves_scene`: each half its own velocity field, the cut across the halves'
+interface), so the per-body fields' halo sums and the exchange's copies to the ghosts count.
+
 ``--device cuda`` runs each rank on a GPU of its own (``cuda:<local rank>``, as a decomposed
 ``Simulation`` on ``device="cuda"`` does) and the one-process baseline on ``cuda:0``; the rows
 then say which halo transport the ranks used (device buffers through a CUDA-aware MPI, or
@@ -90,11 +94,14 @@ def weak_scene(log2n_per_rank: int, ranks: int, scheme: str, precision: str, ene
 
 
 def _scene(mode: str, a, ranks: int):
-    from throughput import block_scene
+    """(grid, bodies, config, contact) of ``mode``'s scene."""
+    from throughput import block_scene, halves_scene
 
+    if a.contact:  # the block's halves as two bodies in frictionless contact, cut across their interface
+        return halves_scene(a.log2n, a.scheme, a.precision, a.device, a.energy == "on", halves="contact")
     if mode == "strong":
-        return block_scene(a.log2n, a.scheme, a.precision, a.device, a.energy == "on")
-    return weak_scene(a.log2n_per_rank, ranks, a.scheme, a.precision, a.energy == "on", a.device)
+        return (*block_scene(a.log2n, a.scheme, a.precision, a.device, a.energy == "on"), None)
+    return (*weak_scene(a.log2n_per_rank, ranks, a.scheme, a.precision, a.energy == "on", a.device), None)
 
 
 def measure(mode: str, a, comm) -> dict:
@@ -103,13 +110,13 @@ def measure(mode: str, a, comm) -> dict:
 
     size = 1 if comm is None else comm.size
     t_setup = time.perf_counter()
-    grid, bodies, cfg = _scene(mode, a, size)
+    grid, bodies, cfg, contact = _scene(mode, a, size)
     if comm is None:
-        sim = mpm.Simulation(grid, bodies, cfg)
+        sim = mpm.Simulation(grid, bodies, cfg, contact=contact)
     else:
         from warpmpm.decomposition import Decomposition
 
-        sim = mpm.Simulation(grid, bodies, cfg, comm=Decomposition(comm, overlap=a.overlap == "on"))
+        sim = mpm.Simulation(grid, bodies, cfg, contact=contact, comm=Decomposition(comm, overlap=a.overlap == "on"))
     n = sim.model.n_particles
     sim.run(4)  # warm-up: modules loaded, first steps
     setup = time.perf_counter() - t_setup
@@ -143,7 +150,8 @@ def measure(mode: str, a, comm) -> dict:
         most = comm.allreduce(sim.state.particles.n, op=MPI.MAX)
     else:
         halo_all, mig_all, migrated, most = [0.0], [0.0], 0, n
-    return {"mode": mode, "particles": n, "particles_per_rank": n / size, "particles_max_rank": most, "ranks": size,
+    return {"mode": mode, "contact": a.contact, "particles": n, "particles_per_rank": n / size,
+            "particles_max_rank": most, "ranks": size,
             "blocks": list(sim.domain.ranks) if sim.domain is not None else [1, 1, 1],
             "log2n": a.log2n if mode == "strong" else a.log2n_per_rank, "scheme": a.scheme,
             "precision": a.precision, "energy": a.energy == "on", "overlap": sim.communication["overlap"],
@@ -160,7 +168,7 @@ def add_speedups(rows: list[dict]) -> list[dict]:
     """Speed-up and efficiency of each row against the one-process row of its mode and
     settings (size, scheme, precision, ledger; None where there is none)."""
     def key(r):
-        return r["mode"], r["log2n"], r["scheme"], r["precision"], r["energy"]
+        return r["mode"], r.get("contact", False), r["log2n"], r["scheme"], r["precision"], r["energy"]
 
     base = {key(r): r for r in rows if r["ranks"] == 1}
     for r in rows:
@@ -181,7 +189,8 @@ def _cells(r: dict) -> list[str]:
     def pct(v):
         return "–" if r["ranks"] == 1 else f"{100 * v:.1f}%"
 
-    return [r["mode"], str(r["ranks"]), "×".join(map(str, r["blocks"])), f"{r['particles']:,}",
+    mode = r["mode"] + (" (contact)" if r.get("contact") else "")
+    return [mode, str(r["ranks"]), "×".join(map(str, r["blocks"])), f"{r['particles']:,}",
             f"{r['particle_updates_per_s']:.3e}", "–" if r.get("speedup") is None else f"{r['speedup']:.2f}×",
             "–" if r.get("efficiency") is None else f"{100 * r['efficiency']:.0f}%", pct(r["halo_share"]),
             pct(r["migration_share"]), f"{r['seconds_per_step']:.4f}", f"{r['cpu_seconds_max_rank']:.2f}",
@@ -271,7 +280,7 @@ def driver(a, argv: list[str]) -> int:
     counts = sorted(set([1] + a.ranks))  # one process is the baseline of the speed-ups
     passed = ["--log2n", str(a.log2n), "--log2n-per-rank", str(a.log2n_per_rank), "--scheme", a.scheme,
               "--precision", a.precision, "--energy", a.energy, "--steps", str(a.steps), "--repeats", str(a.repeats),
-              "--overlap", a.overlap, "--device", a.device]
+              "--overlap", a.overlap, "--device", a.device, *(["--contact"] if a.contact else [])]
     rows = []
     with tempfile.TemporaryDirectory(prefix="warpmpm-scaling-") as tmp:
         for mode in _modes(a.mode):
@@ -320,6 +329,9 @@ def main(argv=None) -> int:
                     help="node kernels overlapping the halo exchanges (Decomposition(overlap=...), default on)")
     ap.add_argument("--device", default="cpu",
                     help="cpu, or cuda: one GPU a rank (cuda:<the rank's index on its host>), one process on cuda:0")
+    ap.add_argument("--contact", action="store_true",
+                    help="strong only: the block's halves as two bodies in frictionless contact "
+                         "(throughput.halves_scene), MUSL by default")
     ap.add_argument("--steps", type=int, default=20, help="steps a timed window (default 20)")
     ap.add_argument("--repeats", type=int, default=2, help="timed windows; the fastest counts (default 2)")
     ap.add_argument("--json", default=None, help="write the rows here (rank 0 / the driver)")
@@ -330,6 +342,8 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=3600.0,
                     help="driver: seconds one launch may take before it counts as hung (default 3600)")
     a = ap.parse_args(argv)
+    if a.contact and a.mode != "strong":
+        ap.error("--contact goes with --mode strong (the halves scene has no weak-scaling form)")
     if a.ranks is not None:
         if any(n < 1 for n in a.ranks):
             ap.error("--ranks takes positive rank counts")

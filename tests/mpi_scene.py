@@ -293,6 +293,16 @@ def main(argv):
             ref = (mpm.Simulation(grid, bodies, cfg, loads=LOADS, contact=contact, boundaries=WALLS).run(steps)
                    if comm.rank == 0 else None)
             out = compare(sim, ref)
+            got = sim.particles() if scene.endswith("_f32") else None  # (a collective)
+            if out is not None and got is not None:
+                # float32's own error, the decomposed run's and one process's, against float64
+                grid64, bodies64, cfg64 = build(scene[:-4], scheme, shape, transfer)
+                ref64 = mpm.Simulation(grid64, bodies64, cfg64, loads=LOADS, contact=CONTACT[0] if CONTACT else None,
+                                       boundaries=WALLS).run(steps).particles()
+                want = ref.particles()
+                for key, run in (("f32_error", got), ("f32_error_ref", want)):
+                    out[key] = {k: float(np.max(np.abs(run[k] - ref64[k])) / np.max(np.abs(ref64[k])))
+                                for k in ("x", "v", "stress")}
             if out is not None:
                 out["scan"] = sorted({k for got in scans for k in _scan_differs(got, _scan_values(ref.model.scan))})
                 out.update(case=case, ranks=list(sim.domain.ranks), halo=sim.domain.halo, migrated=migrated,

@@ -165,6 +165,29 @@ def test_decomposed_friction_walls_match_one_process(n):
         assert r["contact_flags"][1] > 0 and r["friction"][1] > 0, f"{what}: {r['contact_flags']}, {r['friction']}"
 
 
+# float32: the Coulomb law's switch between stick and slip amplifies round-off, so the ranks'
+# other order of sums moves the particles by about float32's own error
+F32_CORRECTED_CASES = ["spheres_f32:MUSL:linear:80", "spheres_floor_f32:MUSL:linear:150",
+                       "sliding_f32:USF:quadratic:120"]
+
+
+@needs_mpi
+def test_decomposed_float32_contact_and_walls_are_as_accurate_as_one_process():
+    rows = run_mpi(2, "compare", *F32_CORRECTED_CASES)
+    assert [r["case"] for r in rows] == F32_CORRECTED_CASES
+    for r in rows:
+        what = f"{r['case']} on 2 ranks"
+        assert r["n"] == r["n_ref"] and r["mass"] == 0.0 and r["contact_flags"][1] > 0, what
+        for k in ("x", "v", "stress"):
+            # against float64, the decomposed float32 run is within twice one process's error
+            got, ref = r["f32_error"][k], r["f32_error_ref"][k]
+            assert got <= 2.0 * ref, f"{what}: {k} is {got:.3g} from float64, one process {ref:.3g}"
+            assert r[k] <= TOL_F32 * 10, f"{what}: {k} differs from one process by {r[k]:.3g} (relative)"
+        assert r["ledger_totals"] <= TOL_F32, what
+        friction, friction_ref = r["friction"]
+        assert abs(friction - friction_ref) <= TOL_F32 * 10 * friction_ref, what
+
+
 @needs_mpi
 def test_a_checkpoint_with_contact_written_on_2_ranks_resumes_on_3_and_1(tmp_path):
     # the node contact flags and the contact-force history are the whole run's in the file

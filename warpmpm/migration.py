@@ -433,15 +433,19 @@ class ParticleExchange:
         order = np.argsort(gid, kind="stable")
         return {k: np.concatenate([d[k] for _, d in parts])[order] for k in local}
 
-    def local_fields(self) -> dict[str, np.ndarray]:
+    def local_fields(self, names=None) -> dict[str, np.ndarray]:
         """Copies of this rank's per-particle arrays over all its bodies, first axis n (``x`` the
         current positions, ``v``, ``mass``, ``volume``, ``stress``, ``affine``, ``energy_<h>``,
         ``load_force_<k>``, ``load_offset_<k>``: those the scene has), in this rank's order
-        (:attr:`gid`)."""
+        (:attr:`gid`). ``names`` (optional) picks some of them, so a reader of two fields does
+        not copy all the others from the device."""
         st = self.state.particles
         n = st.n
-        out = {name: self._host(arr).get()[:n].copy() for name, arr in self._fields()}
-        return out
+        fields = self._fields()
+        if names is not None:
+            names = set(names)
+            fields = [(name, arr) for name, arr in fields if name in names]
+        return {name: self._host(arr).get()[:n].copy() for name, arr in fields}
 
     def local_internal(self, body: int) -> np.ndarray:
         """A copy of this rank's internal variables of ``body``, (its count here, n_internal),

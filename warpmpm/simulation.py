@@ -635,7 +635,7 @@ class Simulation:
         all ranks: in a decomposed run a collective that returns both on every rank (each rank
         sums its own particles; no particle is gathered)."""
         if self._particles_x is not None:
-            f = self._particles_x.local_fields()
+            f = self._particles_x.local_fields(("mass", "v"))
             m, v = f["mass"].astype(np.float64), f["v"].reshape(-1, 3).astype(np.float64)
         else:
             st = self.state.particles
@@ -707,7 +707,7 @@ class Simulation:
     def _gather_particles(self):
         px, st = self._particles_x, self.state.particles
         n = st.n
-        local = {k: v for k, v in px.local_fields().items() if k in ("x", "v", "mass", "volume", "stress", "affine")}
+        local = px.local_fields(("x", "v", "mass", "volume", "stress", "affine"))
         local["body"] = np.concatenate([np.full(c, i, dtype=np.int32) for i, (_, c) in enumerate(st.ranges)])[:n]
         return px.gather(local, root=self.gather_root)
 
@@ -719,7 +719,7 @@ class Simulation:
             raise RuntimeError("per-particle energy errors are off: build the Simulation with "
                                "SolverConfig(run=RunConfig(energy=True, particle_error=True))")
         if self._particles_x is not None:  # gathered on rank 0
-            f = self._particles_x.local_fields()
+            f = self._particles_x.local_fields(("energy_0", "energy_1"))
             out = self._particles_x.gather({"e": f["energy_0"].astype(np.float64) + f["energy_1"].astype(np.float64)},
                                            root=self.gather_root)
             return None if out is None else out["e"]
