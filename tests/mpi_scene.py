@@ -473,15 +473,22 @@ def main(argv):
             per = sum(a.itemsize * int(np.prod(a.shape[1:])) for a in [*px.local_fields().values(), *internal])
             log = []
             for _ in range(steps):
-                before = (px.migrated, sim.state.particles.n, px.host_rows, px.device_rows, px.host_bytes)
+                before = (px.migrated, sim.state.particles.n, px.host_rows, px.device_rows, px.host_bytes,
+                          px.moved_rows)
+                ranges = list(sim.state.particles.ranges)
                 sim.run(1)
                 sent = px.migrated - before[0]
                 log.append({"sent": sent, "received": sim.state.particles.n - before[1] + sent,
                             "host_rows": px.host_rows - before[2], "device_rows": px.device_rows - before[3],
-                            "bytes": px.host_bytes - before[4]})
+                            "bytes": px.host_bytes - before[4], "moved": px.moved_rows - before[5],
+                            "n": sim.state.particles.n,
+                            # how far the bodies' ranges' ends moved
+                            "shift": sum(abs(s1 - s0) + abs(s1 + c1 - s0 - c0) for (s0, c0), (s1, c1)
+                                         in zip(ranges, sim.state.particles.ranges))})
             logs = comm.gather(log, root=0)
             if comm.rank == 0:
-                print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "steps": logs}), flush=True)
+                print(json.dumps({"case": case, "row_bytes": per, "n": sim.n_particles, "bodies": len(bodies),
+                                  "steps": logs}), flush=True)
     elif mode == "comms":  # the runs on one communicator share one duplicate of it
         grid, bodies, cfg = build("translate", "MUSL", "linear")
         world = comm.Dup()  # a communicator of the caller's, freed below with the runs' duplicate

@@ -162,7 +162,8 @@ class ParticleExchange:
             (the leavers' own); ``device_rows`` those it wrote from the host (the arrivals');
             ``host_bytes`` every byte it copied between host and device either way (rows,
             slot lists, the leavers' count). On the CPU the "copies" are between arrays in
-            the same memory, counted alike.
+            the same memory, counted alike. ``moved_rows``: particles' rows moved from one
+            slot to another on the device (the particle arrays', each row once).
     """
 
     def __init__(self, domain, comm, state):
@@ -176,7 +177,7 @@ class ParticleExchange:
         self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
-        self.host_rows = self.device_rows = self.host_bytes = 0
+        self.host_rows = self.device_rows = self.host_bytes = self.moved_rows = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
@@ -300,29 +301,34 @@ class ParticleExchange:
                 self.host_bytes += data.nbytes
                 wp.copy(self._at(arr, rows_d), wp.array(data, dtype=arr.dtype, device=arr.device))
 
-    def _place(self, moves, kept, arrivals) -> None:
+    def _place(self, moves, kept, arrivals, arrival_rows=None) -> None:
         """The new layout on the device, body after body: ``kept[b]`` particles of body b, those
         that change slots moved from ``src`` to ``dst`` (``moves[b]``: (src, dst), slots of
-        the whole arrays; pairs that stay put are skipped), then its arrivals (``arrivals[b]``:
-        a dict of host arrays, or None) after them. Sets the counts and ranges."""
+        the whole arrays; pairs that stay put are skipped), and its arrivals (``arrivals[b]``:
+        a dict of host arrays, or None) at ``arrival_rows[b]`` (slots of the whole arrays;
+        None: right after the kept ones). Sets the counts and ranges."""
         st = self.state.particles
         old = list(st.ranges)
         counts = [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)]
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
         come = [b for b, a in enumerate(arrivals) if a is not None and len(a["gid"])]
+        if arrival_rows is None:
+            arrival_rows = [np.arange(starts[b] + kept[b], starts[b] + counts[b]) for b in range(len(kept))]
 
         def changed(pairs, src_shift, dst_shift):
             src = np.concatenate([np.asarray(p[0], dtype=np.int64) for p in pairs]) - src_shift
             dst = np.concatenate([np.asarray(p[1], dtype=np.int64) for p in pairs]) - dst_shift
             return src[src != dst], dst[src != dst]
 
-        rows = [np.arange(starts[b] + kept[b], starts[b] + counts[b]) for b in come]
+        rows = [arrival_rows[b] for b in come]
         incoming = {name: np.concatenate([arrivals[b][name] for b in come]) for name, _ in self._fields()} \
             if come else {}
-        self._arrange(self._fields(), *changed(moves, 0, 0), np.concatenate(rows) if rows else rows, incoming)
+        src, dst = changed(moves, 0, 0)
+        self.moved_rows += len(src)
+        self._arrange(self._fields(), src, dst, np.concatenate(rows) if rows else rows, incoming)
         for b, q in enumerate(self._internals()):
             if q is not None:
-                here = np.arange(kept[b], counts[b]) if b in come else []
+                here = arrival_rows[b] - starts[b] if b in come else []
                 self._arrange([("internal", q)], *changed([moves[b]], old[b][0], starts[b]), here,
                               {"internal": arrivals[b]["internal"]} if b in come else {})
         self.device_rows += sum(counts) - sum(kept)
@@ -400,10 +406,48 @@ class ParticleExchange:
         if len(st.ranges) == 1:
             self._swap_fill(out, arrivals[0])
         else:
-            self._rebuild([np.setdiff1d(np.arange(start, start + count), out, assume_unique=True)
-                           for start, count in st.ranges], arrivals)
+            self._repack(out, arrivals)
         self.seconds += time.perf_counter() - t0
         return True
+
+    def _repack(self, out, arrivals):
+        """Several bodies: each body's new range follows from the counts; a kept particle already
+        inside its body's new range stays in its slot, the others move into the range's free
+        slots (its leavers' and those the range gained), and the arrivals fill the rest. So the
+        particle arrays move about as many rows as cross or as the ranges shift, not every
+        particle behind the first leaver. (A body with internal variables whose range starts
+        elsewhere moves all its internal rows: they are indexed from the range's start.)"""
+        st = self.state.particles
+        old = list(st.ranges)
+        bounds = [np.searchsorted(out, (start, start + count)) for start, count in old]
+        kept = [int(count - (hi - lo)) for (_, count), (lo, hi) in zip(old, bounds)]
+        counts = [k + len(a["gid"]) for k, a in zip(kept, arrivals)]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        moves, rows = [], []
+        gid = np.empty(int(sum(counts)), dtype=np.int64)
+        for b, ((start, count), (lo, hi)) in enumerate(zip(old, bounds)):
+            new_lo, new_hi = int(starts[b]), int(starts[b] + counts[b])
+            leave = out[lo:hi]
+            a, z = max(start, new_lo), min(start + count, new_hi)  # old and new range overlap: [a, z)
+            if z > a:
+                staying = np.ones(z - a, dtype=bool)
+                inside = leave[(leave >= a) & (leave < z)]
+                staying[inside - a] = False
+                stay = np.arange(a, z)[staying]
+                outside = np.concatenate([np.arange(start, a), np.arange(z, start + count)])
+                free = np.concatenate([np.arange(new_lo, a), inside, np.arange(z, new_hi)])
+            else:
+                stay, outside, free = np.zeros(0, np.int64), np.arange(start, start + count), np.arange(new_lo, new_hi)
+            movers = np.setdiff1d(outside, leave, assume_unique=True)  # as many as the range shifted or lost
+            assert len(free) == len(movers) + len(arrivals[b]["gid"]), (b, len(free), len(movers))
+            src = np.concatenate([stay, movers]).astype(np.int64)
+            dst = np.concatenate([stay, free[:len(movers)]]).astype(np.int64)
+            moves.append((src, dst))
+            rows.append(free[len(movers):].astype(np.int64))
+            gid[dst] = self.gid[src]
+            gid[rows[-1]] = arrivals[b]["gid"]
+        self._place(moves, kept, arrivals, rows)
+        self.gid = gid
 
     def _swap_fill(self, out, arrivals):
         """One body: the leavers' slots (``out``, ascending) below the new end filled by the last
