@@ -63,6 +63,52 @@ def test_run_writes_outputs_and_resumes(tmp_path, capsys):
     assert main(argv + ["--steps", "6", "--resume", str(tmp_path / "none.npz")]) == 2
 
 
+def _series(d, name="cube"):
+    """(step, time, file) of each entry of ``d/name.pvd``, the step read from the frame itself."""
+    import pyvista as pv
+
+    from warpmpm.io import _pvd_entries
+
+    return [(int(pv.read(str(d / rel)).field_data["step"][0]), t, rel) for t, rel in _pvd_entries(d / f"{name}.pvd")]
+
+
+def test_resume_into_the_same_folder_continues_the_frame_series(tmp_path):
+    out, ck = str(tmp_path), str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--out", out, "--no-pictures", "--no-progress", "--device", "cpu", "--frames", "3"]
+    d = tmp_path / "cube"
+    assert main(argv + ["--steps", "6", "--checkpoint", ck]) == 0
+    first = _series(d)
+    assert [s for s, _, _ in first] == [0, 2, 4, 6]
+    # resumed at step 6: the earlier frames stay as they were, the new ones are numbered after them
+    assert main(argv + ["--steps", "6", "--resume", ck]) == 0
+    second = _series(d)
+    assert [s for s, _, _ in second] == [0, 2, 4, 6, 8, 10, 12]
+    assert second[:3] == first[:3]
+    assert [rel for _, _, rel in second] == [f"cube/cube_{i:04d}.vtp" for i in range(7)]
+    assert all(a[1] < b[1] for a, b in zip(second, second[1:]))  # times strictly increase
+    # resumed at step 6 again, going less far: the frames after step 6 of the run before are replaced,
+    # not kept next to the new ones, and their files are gone
+    assert main(argv + ["--steps", "2", "--frames", "1", "--resume", ck]) == 0
+    third = _series(d)
+    assert [s for s, _, _ in third] == [0, 2, 4, 6, 8]
+    assert sorted(os.listdir(d / "cube")) == [f"cube_{i:04d}.vtp" for i in range(5)]
+    # a run that does not resume starts the series anew and leaves no stale frames behind
+    assert main(argv + ["--steps", "2", "--frames", "1"]) == 0
+    assert [s for s, _, _ in _series(d)] == [0, 2]
+    assert sorted(os.listdir(d / "cube")) == ["cube_0000.vtp", "cube_0001.vtp"]
+
+
+def test_resume_refuses_an_unreadable_series_before_running(tmp_path, capsys):
+    out, ck = str(tmp_path), str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--out", out, "--no-pictures", "--no-progress", "--device", "cpu"]
+    assert main(argv + ["--steps", "2", "--checkpoint", ck]) == 0
+    (tmp_path / "cube" / "cube.pvd").write_text("<VTKFile><Collection>")
+    capsys.readouterr()
+    assert main(argv + ["--steps", "2", "--resume", ck]) == 2
+    err = capsys.readouterr().err
+    assert "cube.pvd" in err and "not a readable .pvd collection" in err and "remove it" in err
+
+
 def test_python_m_warpmpm_entry_point():
     env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     r = subprocess.run([sys.executable, "-m", "warpmpm", "list"], capture_output=True, text=True, env=env,

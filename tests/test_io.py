@@ -1,5 +1,6 @@
 """Recorder, derived fields, ParaView files and energy plots."""
 
+import os
 import xml.etree.ElementTree as ET
 from types import SimpleNamespace
 
@@ -216,3 +217,30 @@ def test_energy_error_field_is_recorded_and_written(tmp_path):
     np.testing.assert_allclose(np.asarray(mesh.point_data["energy_error"]), e, rtol=1e-6, atol=1e-15)
     off = Recorder(mpm.Simulation(sc.grid, sc.bodies, sc.config), every=10)
     assert np.all(np.isnan(off.frames[0].field("energy_error")))
+
+
+def test_piece_writer_resumed_continues_the_series_before_the_checkpoint(tmp_path):
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+    from warpmpm.pieces import PieceWriter
+
+    sc = bar_scene(mode=1, scheme="USF", cells=4, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    writer = PieceWriter(sim, tmp_path, "bar")
+    writer.write()
+    sim.run(5)
+    writer.write()
+    ck = save_checkpoint(sim, tmp_path / "ck.npz")
+    sim.run(5)
+    writer.write()  # a step after the checkpoint's, which the resumed run replaces
+    times = [t for t, _ in writer.paths]
+    again = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    load_checkpoint(again, ck)
+    resumed = PieceWriter(again, tmp_path, "bar", resume=True)
+    assert [t for t, _ in resumed.paths] == times[:1]  # the step before the checkpoint's stays
+    assert sorted(os.listdir(tmp_path / "bar")) == ["bar_0000000.pvtp", "bar_0000000_0.vtp"]
+    resumed.write()
+    again.run(2)
+    resumed.write()
+    pairs = read_pvd(tmp_path / "bar.pvd")
+    assert [t for t, _ in pairs] == [times[0], times[1], again.time]
+    assert sorted(os.listdir(tmp_path / "bar")) == [f"bar_{s:07d}{e}" for s in (0, 5, 7) for e in (".pvtp", "_0.vtp")]

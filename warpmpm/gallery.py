@@ -727,7 +727,7 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
 
 def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
     from .checkpoint import load_state, read_checkpoint, save_checkpoint
-    from .io import Recorder, energy_balance, plot_energy
+    from .io import Recorder, _pvd_entries, energy_balance, plot_energy
     from .report import json_ready, prepare_output_folder, write_json
     from .simulation import Simulation
 
@@ -737,6 +737,8 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     if args.resume:
         state, options = read_checkpoint(args.resume)
         note = _check_resume(example, args, options)
+        if not args.no_vtk:  # the series this run continues: refused now if it cannot be read, not after the run
+            _pvd_entries(os.path.join(directory, example.name + ".pvd"))
 
     setup = example.setup(args)
     if not isinstance(setup, Setup):
@@ -776,7 +778,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         from .pieces import PieceWriter
 
         pieces = PieceWriter(sim, comm.bcast(os.path.abspath(directory), root=0), example.name, fields=rec.frames[-1].available(),
-                             units=setup.units)
+                             units=setup.units, resume=bool(args.resume))
         pieces.write()
 
     log(f"warpmpm: {setup.headline or example.summary}")
@@ -832,7 +834,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))
     elif not args.no_vtk:
-        files.append(rec.write_pvd(directory, example.name))
+        files.append(rec.write_pvd(directory, example.name, resume=bool(args.resume)))
     csv = os.path.join(directory, "ledger.csv")
     sim.ledger.to_csv(csv)
     files.append(csv)

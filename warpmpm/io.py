@@ -273,9 +273,11 @@ class Recorder:
                 lo, hi = min(lo, float(s.min())), max(hi, float(s.max()))
         return (lo, hi) if lo <= hi else (0.0, 1.0)
 
-    def write_pvd(self, directory, name: str = "frames", fields: Sequence[str] | None = None) -> str:
-        """All frames as ``directory/name/name_NNNN.vtp`` plus ``directory/name.pvd``."""
-        return write_pvd(self.frames, directory, name, fields)
+    def write_pvd(self, directory, name: str = "frames", fields: Sequence[str] | None = None,
+                  resume: bool = False) -> str:
+        """All frames as ``directory/name/name_NNNN.vtp`` plus ``directory/name.pvd``; with
+        ``resume``, continuing the series there (see :func:`write_pvd`)."""
+        return write_pvd(self.frames, directory, name, fields, resume=resume)
 
 
 # -- ParaView files ---------------------------------------------------------------------------
@@ -311,25 +313,79 @@ def write_vtp(frame: Frame, path, fields: Sequence[str] | None = None) -> str:
     return path
 
 
-def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: Sequence[str] | None = None) -> str:
+def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: Sequence[str] | None = None,
+              resume: bool = False) -> str:
     """Write each frame to ``directory/name/name_NNNN.vtp`` and the collection
     ``directory/name.pvd`` listing them with their times (ParaView: File > Open the .pvd,
-    then play the time series). Returns the .pvd path."""
+    then play the time series). Returns the .pvd path.
+
+    With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
+    the frames continue the series already in ``name.pvd``: its entries for steps before the
+    first frame's step stay, files untouched, and the frames are numbered after them; its
+    entries at or after that step (the frame at the checkpoint's own step, and those of a run
+    that went further before it was resumed) are replaced. An entry whose file is gone or
+    records no step is dropped. Without ``resume`` the collection is written anew. Either way
+    the ``.vtp`` files an earlier ``name.pvd`` listed under ``name/`` that the new one does not
+    are removed, so that the folder holds the series the ``.pvd`` shows and no stale frames."""
     if not frames:
         raise ValueError("write_pvd needs at least one frame: record some first")
     directory = os.fspath(directory)
+    pvd = os.path.join(directory, f"{name}.pvd")
+    earlier = _pvd_entries(pvd)
+    kept = []
+    for t, rel in earlier if resume else ():
+        step = _vtp_step(os.path.join(directory, rel))
+        if step is not None and step < frames[0].step:
+            kept.append((t, rel))
     os.makedirs(os.path.join(directory, name), exist_ok=True)
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     coll = ET.SubElement(root, "Collection")
-    width = max(4, len(str(len(frames) - 1)))
-    for i, fr in enumerate(frames):
+    for t, rel in kept:
+        ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part="0", file=rel)
+    width = max(4, len(str(len(kept) + len(frames) - 1)))
+    written = {rel for _, rel in kept}
+    for i, fr in enumerate(frames, start=len(kept)):
         rel = f"{name}/{name}_{i:0{width}d}.vtp"
         write_vtp(fr, os.path.join(directory, rel), fields)
+        written.add(rel)
         ET.SubElement(coll, "DataSet", timestep=repr(float(fr.time)), group="", part="0", file=rel)
     ET.indent(root)
-    pvd = os.path.join(directory, f"{name}.pvd")
     ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+    for _, rel in earlier:
+        path = os.path.join(directory, rel)
+        # only frames of this series (under name/), never a file the collection merely named elsewhere
+        if rel not in written and os.path.dirname(os.path.normpath(rel)) == name and os.path.isfile(path):
+            os.remove(path)
     return pvd
+
+
+def _pvd_entries(path) -> list[tuple[float, str]]:
+    """The (time, file relative to the ``.pvd``'s folder) entries of the ``.pvd`` collection
+    at ``path``, in order; [] when there is none. Raises ``ValueError`` for a file that is no
+    readable collection, since a series cannot be continued from it."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        return []
+    try:
+        root = ET.parse(path).getroot()
+        return [(float(ds.get("timestep")), ds.get("file")) for ds in root.iter("DataSet")]
+    except (ET.ParseError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path!r} is not a readable .pvd collection ({exc}): remove it, or write into another "
+                         f"folder") from None
+
+
+def _vtp_step(path: str) -> int | None:
+    """The step a ``.vtp`` frame written by :func:`write_vtp` records (None when the file is
+    gone or records none)."""
+    if not os.path.isfile(path):
+        return None
+    import pyvista as pv
+
+    try:
+        step = pv.read(path).field_data.get("step")
+    except Exception:  # an unreadable file is as good as a missing one for the series
+        return None
+    return int(step[0]) if step is not None and len(step) else None
 
 
 def read_pvd(path) -> list[tuple[float, object]]:

@@ -37,9 +37,15 @@ class PieceWriter:
     those of its particles (one pass over the scene's slabs when particles it has not written
     before arrive) and keeps them, three positions and a volume each. The names must be the same
     on every rank, so that the pieces of a step carry the same arrays.
+
+    With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
+    the steps an existing ``name.pvd`` lists before the simulation's current step stay in the
+    series, and those at or after it (from a run that went further before it was resumed) are
+    dropped from it and their files removed; the new steps' files take their place. Without it
+    the series starts anew at the first ``write()``.
     """
 
-    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None):
+    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False):
         self.sim, self.name = sim, name
         self.directory = os.fspath(directory)
         self.folder = os.path.join(self.directory, name)
@@ -54,6 +60,42 @@ class PieceWriter:
         # stops every rank with its error (none waits in a collective the others never reach)
         self._on_every_rank(make_folder)
         self.paths: list[tuple[float, str]] = []
+        if resume:
+            self.paths = self._earlier_steps()
+
+    def _earlier_steps(self) -> list[tuple[float, str]]:
+        """The (time, pvtp path) entries of the existing series before the current step, read on
+        rank 0 and known on every rank; the files of the later ones are removed."""
+        import re
+
+        from .io import _pvd_entries
+
+        sim = self.sim
+        pattern = re.compile(re.escape(self.name) + r"_(\d+)\.pvtp")
+
+        def read():
+            if sim.rank != 0:
+                return None
+            kept = []
+            for t, rel in _pvd_entries(os.path.join(self.directory, self.name + ".pvd")):
+                path = os.path.join(self.directory, rel)
+                found = pattern.fullmatch(os.path.basename(rel))
+                if (found is None or not os.path.isfile(path)
+                        or os.path.normpath(os.path.dirname(path)) != os.path.normpath(self.folder)):
+                    continue  # not a step of this series, or gone: it cannot be shown
+                if int(found.group(1)) < sim.steps:
+                    kept.append((t, path))
+                else:  # a step after the checkpoint's from an earlier run: replaced by this one's
+                    stem = path[:-len(".pvtp")]
+                    for piece in os.listdir(self.folder):
+                        if re.fullmatch(re.escape(os.path.basename(stem)) + r"_\d+\.vtp", piece):
+                            os.remove(os.path.join(self.folder, piece))
+                    os.remove(path)
+            return kept
+
+        if sim.comm is None:
+            return read()
+        return _together(sim.comm, read)[0]
 
     def _local(self) -> dict[str, np.ndarray]:
         sim = self.sim
