@@ -611,6 +611,7 @@ def main(argv):
     elif mode == "fail":
         grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
         sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        start = sim.state_dict()
         try:
             if args[0] == "nan":
                 sim.run(60)
@@ -622,6 +623,12 @@ def main(argv):
         except mpm.SimulationError as e:
             message = str(e)
         row = {"rank": comm.rank, "error": message, "steps": sim.steps}
+        try:  # the failed state: refused at once on every rank, without a step or a collective
+            sim.run(5)
+            row["again"] = "ran"
+        except mpm.SimulationError as e:
+            row["again"] = str(e)
+        row["steps_again"] = sim.steps
         if len(args) > 1:  # then a checkpoint of the failed state: refused on every rank, nothing written
             try:
                 save_checkpoint(sim, args[1])
@@ -629,6 +636,9 @@ def main(argv):
             except ValueError as e:
                 row["save"] = str(e)
             row["written"] = os.path.exists(args[1])
+        sim.load_state_dict(start)  # a good state restored: the run goes on
+        sim.run(5)
+        row["steps_restored"] = sim.steps
         rows = comm.gather(row, root=0)
         for row in rows or ():  # one writer: the ranks' lines would interleave
             print(json.dumps(row), flush=True)

@@ -374,6 +374,9 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     message = messages.pop()
     assert words in message and f"of {n})" in message and "among them particle" in message, message
     assert len({r["steps"] for r in rows}) == 1
+    for r in rows:  # run() again refuses the failed state on every rank, and a restored state runs
+        assert r["again"].startswith("Simulation.run refused: the state failed the run checks") and words in r["again"], r
+        assert r["steps_again"] == r["steps"] and r["steps_restored"] == 5, r
 
 
 @needs_mpi

@@ -237,6 +237,43 @@ def test_last_good_state_is_kept_on_disk(tmp_path):
     assert np.all(np.isfinite(p["x"])) and np.all(np.isfinite(p["stress"]))
 
 
+def test_a_failed_state_is_refused_until_a_good_one_is_restored(tmp_path):
+    """After a run check stops the run, run() refuses at once (no more NaN steps) and says how to
+    go on; restoring the last good state, or any state_dict, lets the Simulation run again."""
+    from warpmpm.checkpoint import load_checkpoint
+    from warpmpm.io import Recorder
+
+    path = tmp_path / "last_good.npz"
+    grid = mpm.Grid(cell_size=0.5, cells=(6, 4, 4), boundaries={"x-": "fixed"})
+    body = mpm.Body(mpm.Box((0.0, 0.5, 0.5), (2.0, 1.5, 1.5)), NaNAfter(E=4.0), density=1.0,
+                    velocity=lambda x: np.c_[0.5 * x[:, 0], np.zeros((len(x), 2))])
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3),
+                                                        run=mpm.RunConfig(check_interval=2, last_good=str(path)),
+                                                        device="cpu"))
+    start = sim.state_dict()
+    with pytest.raises(mpm.SimulationError, match="non-finite") as err:
+        sim.run(500)
+    stopped = sim.steps
+    good = int(err.value.args[0].split("at step ")[-1].split(",")[0])
+    bad = int(err.value.args[0].split("stress at step ")[1].split()[0])
+    assert 0 < good < bad - 1 < stopped, (good, bad, stopped)  # a good step to run again after the restore
+    for again in (lambda: sim.run(5), lambda: sim.run(0), lambda: Recorder(sim, every=2).run(4)):
+        with pytest.raises(mpm.SimulationError, match=r"refused: the state failed the run checks by step "
+                                                       rf"{stopped} .*load_checkpoint\(sim, '.*last_good.npz'\) "
+                                                       rf".*that of step {good}.*The check said: non-finite"):
+            again()
+        assert sim.steps == stopped  # not one step more
+    load_checkpoint(sim, path)
+    assert sim.steps == good
+    sim.run(bad - 1 - good)  # the good steps run again, and the checks still stop the bad one
+    with pytest.raises(mpm.SimulationError, match="non-finite"):
+        sim.run(500)
+    sim.load_state_dict(start)
+    assert sim.steps == 0
+    sim.run(bad - 1)
+    assert np.all(np.isfinite(sim.particles()["stress"]))
+
+
 def test_last_good_path_must_be_writable(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")

@@ -183,6 +183,9 @@ class Simulation:
         self._graph = None
         self._use_graph = self.model.config.cuda_graph and self.model.device.is_cuda and self.domain is None
         self._last_good_path, self._last_good_step = None, None
+        # (step, message) of the run check that stopped the run: its state holds what the check
+        # found (NaN, a runaway, particles off the grid), and steps from it would only fail again
+        self._failed: tuple[int, str] | None = None
         try:
             self._save_last_good()  # also proves the path writable before any step runs
         except OSError as e:
@@ -387,9 +390,15 @@ class Simulation:
         An interrupt (Ctrl-C, ``KeyboardInterrupt``) takes effect at the next step boundary:
         the run reads back the ledger, checks the status, then raises ``KeyboardInterrupt``
         saying at which step it stopped; the state is that of a whole number of steps, and
-        ``run`` may be called again to go on as if never interrupted."""
+        ``run`` may be called again to go on as if never interrupted.
+
+        After a :class:`SimulationError` of those checks the state is failed, and ``run`` (and
+        :meth:`settle`) refuse at once with :class:`SimulationError` until a good state is
+        restored (:meth:`load_state_dict`, :func:`warpmpm.checkpoint.load_checkpoint`, the
+        ``RunConfig.last_good`` file among others)."""
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
             raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+        self._refuse_failed_state()
         steps = int(steps)
         state, cfg = self.state, self.model.config
         chunk, interval = int(cfg.ledger_chunk), int(cfg.check_interval)
@@ -401,7 +410,11 @@ class Simulation:
                 steps -= self._advance(k, stop)
                 if state.ledger is not None and state.pending == chunk:
                     state.flush_ledger()
-                self._check_status()
+                try:
+                    self._check_status()
+                except SimulationError as exc:
+                    self._failed = (self.steps, str(exc))
+                    raise
                 self._save_last_good()
             stop.agree()  # an interrupt in the last step: every rank raises it, or none
             state.flush_ledger()
@@ -501,6 +514,20 @@ class Simulation:
                               f"settle() can be called again to go on")
 
     # -- status checks ------------------------------------------------------------------------
+
+    def _refuse_failed_state(self):
+        if self._failed is None:
+            return
+        step, message = self._failed
+        if self.model.config.last_good is not None and self._last_good_path is not None:
+            restore = (f"load_checkpoint(sim, {self._last_good_path!r}) (warpmpm.checkpoint) restores the last good "
+                       f"state, that of step {self._last_good_step}")
+        else:
+            restore = ("load_checkpoint(sim, PATH) (warpmpm.checkpoint) or sim.load_state_dict(state) restores a good "
+                       "state (RunConfig.last_good keeps the last one on disk)")
+        raise SimulationError(f"Simulation.run refused: the state failed the run checks by step {step} and steps from "
+                              f"it would only fail again; {restore}, or build a new Simulation. The check said: "
+                              f"{message}")
 
     def _save_last_good(self):
         if self.model.config.last_good is None:
@@ -777,10 +804,12 @@ class Simulation:
         Continuing then gives bit-for-bit the results of the run that was saved, on the same
         device (where the kernels' atomic sums are deterministic: always on the CPU).
         Raises ``ValueError`` when the state does not fit this scene. A decomposed run takes a
-        whole run's state (written by any number of ranks) and keeps each rank's particles."""
+        whole run's state (written by any number of ranks) and keeps each rank's particles.
+        A Simulation whose run failed its checks runs again after it."""
         if self._particles_x is not None:
             self._particles_x.load(self.state.load_state_dict, state)
             self.plan = Plan(self.model, self.state)
-            return self
-        self.state.load_state_dict(state)
+        else:
+            self.state.load_state_dict(state)
+        self._failed = None  # the restored state is run again, and the run's checks judge it afresh
         return self
