@@ -1,10 +1,16 @@
 """A user-defined material (examples/user_material.py, outside warpmpm/ and materials/) runs in
 a simulation: its Kelvin-Voigt bar decays at the analytic rate γ = η_L β²/(2ρ)."""
 
+import functools
 import importlib.util
 import pathlib
+import re
+from dataclasses import dataclass
 
 import pytest
+import warp as wp
+
+import warpmpm as mpm
 
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "user_material.py"
 
@@ -32,3 +38,89 @@ def test_user_material_checks_its_parameters():
         ex.KelvinVoigt(E=1.0, eta=-1.0)
     with pytest.raises(ValueError, match="stability limit"):
         ex.run_bar(eta=100.0, device="cpu")
+
+
+# -- a user material whose parameters nobody validated ------------------------------------------
+
+
+@functools.cache
+def _linear(precision):
+    scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+    @wp.struct
+    class LinearParams:
+        E: scalar
+
+    @wp.func
+    def linear_update(p: LinearParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                      q: wp.array2d(dtype=scalar), row: int):
+        return sigma + p.E * deps, mat66(), scalar(0.0)
+
+    return LinearParams, linear_update
+
+
+@dataclass(frozen=True)
+class Unchecked(mpm.Material):
+    """A dataclass material with no __post_init__: nothing checks E."""
+
+    E: float
+    scale: int = 1
+
+    def wave_speed(self, density):
+        return 10.0
+
+    def kernel(self, precision):
+        params_type, update = _linear(precision)
+        p = params_type()
+        p.E = precision.scalar(self.E)
+        return mpm.MaterialKernel(p, update)
+
+
+class Loose(mpm.Material):
+    """A plain-class material that hands its parameters to the struct as given, or returns the
+    struct type instead of an instance, or reads a parameter it lacks."""
+
+    def __init__(self, E, mistake="none"):
+        self.E, self.mistake = E, mistake
+
+    def wave_speed(self, density):
+        return 10.0
+
+    def kernel(self, precision):
+        params_type, update = _linear(precision)
+        p = params_type()
+        if self.mistake == "class":
+            return mpm.MaterialKernel(params_type, update)
+        p.E = self.nu if self.mistake == "missing" else self.E
+        return mpm.MaterialKernel(p, update)
+
+
+def _sim(material):
+    grid = mpm.Grid(cell_size=0.5, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((0.5, 0.5, 0.5), (1.5, 1.5, 1.5)), material, density=1.0, name="block")
+    return mpm.Simulation(grid, [body], mpm.SolverConfig(device="cpu"))
+
+
+@pytest.mark.parametrize("kwargs,name,got", [({"E": "100"}, "E", "'100' (str)"), ({"E": None}, "E", "None (NoneType)"),
+                                             ({"E": 1.0, "scale": 2.5}, "scale", "2.5 (float)")])
+def test_a_wrongly_typed_dataclass_parameter_is_named_at_set_up(kwargs, name, got):
+    wanted = "an integer" if name == "scale" else "a real number"
+    declared = "scale: int" if name == "scale" else "E: float"
+    with pytest.raises(TypeError, match=rf"Unchecked parameter '{name}' of body 'block' must be {wanted} \(the field is "
+                                        rf"declared {declared}\), got {re.escape(got)}"):
+        _sim(Unchecked(**kwargs))
+    _sim(Unchecked(E=100, scale=3)).run(1)  # an int is a real number
+
+
+def test_a_value_the_parameter_struct_refuses_is_named_at_set_up():
+    with pytest.raises(TypeError, match=r"Loose.kernel\(\w+\) of body 'block' set parameter 'E' of its LinearParams to "
+                                        r"'abc' \(str\), which that float\d\d field cannot hold") as err:
+        _sim(Loose("abc"))
+    assert "warpmpm.checks.real" in str(err.value)  # how to refuse it where the material is made
+    with pytest.raises(TypeError, match=r"Loose.kernel\(\w+\) of body 'block' returned params .* \(Struct\): they must "
+                                        r"be an instance of a wp.struct"):
+        _sim(Loose(1.0, mistake="class"))
+    with pytest.raises(TypeError, match=r"Loose.kernel\(\w+\) of body 'block' reads parameter 'nu', which Loose does "
+                                        r"not have"):
+        _sim(Loose(1.0, mistake="missing"))
+    _sim(Loose(1.0)).run(1)

@@ -28,15 +28,19 @@ a user's script) plugs in the same way.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import math
 import numbers
+import types
+import typing
 from dataclasses import dataclass
 
 import numpy as np
 
 from .precision import Precision
 
-__all__ = ["Material", "MaterialKernel", "checked_wave_speed", "checked_n_internal"]
+__all__ = ["Material", "MaterialKernel", "checked_wave_speed", "checked_n_internal", "checked_kernel",
+           "check_parameters"]
 
 
 @dataclass(frozen=True)
@@ -109,7 +113,13 @@ def checked_wave_speed(material: Material, density: float, body_name: str = "bod
     a bad value must stop the scene before it is built. Raises ``ValueError`` naming the
     material, the body, the value returned and the fix."""
     who = f"{type(material).__name__}.wave_speed({density!r}) of body {body_name!r}"
-    c = material.wave_speed(density)
+    try:
+        c = material.wave_speed(density)
+    except TypeError as exc:  # arithmetic on a parameter of the wrong type (a string, None)
+        raise TypeError(f"{who} failed: {exc}; a parameter of {type(material).__name__} is likely of the wrong type "
+                        f"(e.g. a string or None where a number is wanted): check the values given, and check "
+                        f"them where the material is made (__post_init__ or __init__, with warpmpm.checks.real, "
+                        f"positive, ...)") from exc
     if isinstance(c, (bool, np.bool_)) or not isinstance(c, numbers.Real):
         raise ValueError(f"{who} returned {_returned(c)} ({type(c).__name__}), not a number: it must return the "
                          f"largest elastic wave speed (length/time) as one real number > 0, e.g. sqrt(M / density) "
@@ -130,3 +140,123 @@ def checked_n_internal(material: Material, body_name: str = "body") -> int:
         raise ValueError(f"{type(material).__name__}.n_internal of body {body_name!r} must be an integer >= 0 "
                          f"(internal variables per particle), got {_returned(n)} ({type(n).__name__})")
     return int(n)
+
+
+# the parameter types a material's dataclass fields declare that can be checked without the
+# material's help: (what is wanted, test)
+_DECLARED = {
+    float: ("a real number", lambda v: isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))),
+    int: ("an integer", lambda v: isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))),
+    bool: ("True or False", lambda v: isinstance(v, (bool, np.bool_))),
+    str: ("a string", lambda v: isinstance(v, str)),
+}
+_NAMES = {"float": float, "int": int, "bool": bool, "str": str}
+
+
+def _declared_type(annotation):
+    """(type, None allowed) of a field annotated ``float``, ``int``, ``bool``, ``str`` or one of
+    those ``| None`` (``Optional``), as a type or as text; None for anything else."""
+    if isinstance(annotation, str):
+        parts = [t.strip() for t in annotation.replace("Optional[", "").rstrip("]").split("|")]
+        optional = "None" in parts or annotation.startswith("Optional[")
+        kinds = [_NAMES.get(t) for t in parts if t != "None"]
+        return (kinds[0], optional) if len(kinds) == 1 and kinds[0] is not None else None
+    if annotation in _DECLARED:
+        return annotation, False
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = typing.get_args(annotation)
+        kinds = [a for a in args if a is not type(None)]
+        if len(kinds) == 1 and kinds[0] in _DECLARED:
+            return kinds[0], len(kinds) < len(args)
+    return None
+
+
+def check_parameters(material: Material, body_name: str = "body") -> None:
+    """Raise ``TypeError`` (naming the material, the body, the parameter and the type wanted)
+    unless a dataclass material's fields declared ``float``, ``int``, ``bool`` or ``str`` (or with
+    ``| None``) hold a value of that type, or the field's own default: Warp's parameter struct
+    takes a string in a float field with an anonymous TypeError, and None silently as zero."""
+    if not dataclasses.is_dataclass(material):
+        return
+    try:
+        hints = typing.get_type_hints(type(material))
+    except Exception:  # an annotation that does not resolve here: its text is read instead
+        hints = {}
+    name = type(material).__name__
+    for f in dataclasses.fields(material):
+        declared = _declared_type(hints.get(f.name, f.type))
+        if declared is None or not hasattr(material, f.name):
+            continue
+        kind, optional = declared
+        value = getattr(material, f.name)
+        if value is f.default or (optional and value is None):
+            continue
+        wanted, fits = _DECLARED[kind]
+        if not fits(value):
+            raise TypeError(f"{name} parameter {f.name!r} of body {body_name!r} must be {wanted} (the field is declared "
+                            f"{f.name}: {getattr(kind, '__name__', kind)}{' | None' if optional else ''}), got "
+                            f"{_returned(value)} ({type(value).__name__}): give {name}({f.name}=...) {wanted}; a "
+                            f"material checks its parameters in __post_init__ (warpmpm.checks.real, positive, ...) "
+                            f"to refuse such values where it is made")
+
+
+def _struct_field_failure(exc: BaseException):
+    """(field, struct name, field type, value) where ``exc`` arose in Warp's setter of a struct
+    field (the innermost such frame of its traceback); None elsewhere."""
+    found, tb = None, exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_name.startswith("set_") and "warp" in frame.f_code.co_filename:
+            local = frame.f_locals
+            if "field" in local and "inst" in local:
+                key = getattr(getattr(local["inst"], "_cls", None), "key", "the parameter struct")
+                struct = key.rsplit("__", 1)[-1]  # Warp's key prefixes the enclosing function's name
+                kind = local.get("var_type")
+                found = (local["field"], struct, getattr(kind, "__name__", str(kind)), local.get("value"))
+        tb = tb.tb_next
+    return found
+
+
+def checked_kernel(material: Material, precision: Precision, body_name: str = "body") -> MaterialKernel:
+    """``material.kernel(precision)``, with the material's parameters and what it returns
+    checked so that a wrongly typed parameter fails while the Simulation is built, naming the
+    material, the body, the parameter and the type wanted, not as a bare TypeError out of
+    Warp's struct or its code generation.
+
+    Raises ``TypeError`` for a dataclass field declared ``float``/``int``/``bool``/``str`` that
+    holds another type, for a value Warp's parameter struct refuses in ``kernel`` (naming the
+    struct field), and for a ``kernel`` that returns no :class:`MaterialKernel` of a ``wp.struct``
+    instance and a ``wp.func``."""
+    import warp as wp
+
+    check_parameters(material, body_name)
+    name = type(material).__name__
+    try:
+        mk = material.kernel(precision)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        failure = _struct_field_failure(exc)
+        if failure is None:
+            raise
+        field, struct, kind, value = failure
+        raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} set parameter {field!r} of its {struct} "
+                        f"to {_returned(value)} ({type(value).__name__}), which that {kind} field cannot hold ({exc}): "
+                        f"give {name} a number for it, and check its parameters where it is made (__post_init__ or "
+                        f"__init__, with warpmpm.checks.real, positive, ...)") from exc
+    except AttributeError as exc:
+        if getattr(exc, "obj", None) is not material:
+            raise
+        raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} reads parameter {exc.name!r}, which "
+                        f"{name} does not have: give {name} that parameter (a field or attribute), or fix kernel() to "
+                        f"read one it has") from exc
+    if not isinstance(mk, MaterialKernel):
+        raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} returned {_returned(mk)} "
+                        f"({type(mk).__name__}): it must return warpmpm.MaterialKernel(params, update)")
+    if not (hasattr(mk.params, "_cls") and hasattr(type(mk.params), "_setters")):
+        raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} returned params {_returned(mk.params)} "
+                        f"({type(mk.params).__name__}): they must be an instance of a wp.struct of the material's "
+                        f"parameters (Params(), then set its fields), not the struct itself nor another object")
+    if not isinstance(mk.update, wp.Function):
+        raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} returned update "
+                        f"{_returned(mk.update)} ({type(mk.update).__name__}): it must be a wp.func of the signature "
+                        f"described in warpmpm.material")
+    return mk

@@ -20,7 +20,7 @@ from .contact import Contact, FrictionWall
 from .grid import Grid
 from .damping import Damping, KineticDamping
 from .loads import Load
-from .material import checked_wave_speed
+from .material import check_parameters, checked_kernel, checked_wave_speed
 from .particles import Body
 from . import sampling
 from .precision import get_precision
@@ -119,6 +119,7 @@ class Model:
         for i, b in enumerate(bodies):
             if not isinstance(b, Body):
                 raise TypeError(f"Simulation: bodies[{i}] must be a warpmpm.Body, got {type(b).__name__} ({b!r:.60})")
+            check_parameters(b.material, b.name)  # before sampling and the wave speeds read them
         self.grid, self.bodies, self.config = grid, bodies, config
         self.scheme = get_scheme(config.scheme)
         self.device = resolve_device(config.device)
@@ -184,7 +185,7 @@ class Model:
                     f"lower dt, or set dt=None to use cfl × the limit (adaptive_dt=True to adapt it every step)"
                 )
             self.dt0 = float(config.dt)
-        self.materials = [b.material.kernel(P) for b in bodies]
+        self.materials = [checked_kernel(b.material, P, b.name) for b in bodies]
         # the adaptive Δt's fixed part: the set-up speeds of materials that give no current one
         self.wave_speed_fixed = max([checked_wave_speed(b.material, b.density, b.name)
                                      for b, mk in zip(bodies, self.materials)

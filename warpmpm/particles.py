@@ -16,7 +16,7 @@ import warp as wp
 
 from .checks import real, real_array
 from .geometry import Box, Cylinder, Points, Sphere, fill, fill_slabs, particles_per_cell
-from .material import Material, checked_n_internal, checked_wave_speed
+from .material import Material, check_parameters, checked_n_internal, checked_wave_speed
 from .precision import Precision
 
 __all__ = ["Body", "ParticleState", "VelocityField"]
@@ -72,6 +72,7 @@ class Body:
             raise ValueError(f"{who}: density must be > 0 (a finite mass per volume), got {self.density!r}")
         # the material's host-side hooks, checked here so that a bad one stops the scene at
         # its construction, naming the body, rather than deep inside the solver
+        check_parameters(self.material, self.name)
         checked_n_internal(self.material, self.name)
         checked_wave_speed(self.material, density, self.name)
         if not isinstance(self.shape, Points):
