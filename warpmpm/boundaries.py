@@ -164,9 +164,9 @@ class PeriodicFaces(GridBoundary):
 
 
 def boundaries_of(grid, pad: int, shape_name: str) -> list[GridBoundary]:
-    """The boundary objects a grid's faces make, in the order of :data:`~warpmpm.grid.FACES`
-    (where faces meet, a component named by two faces takes the later face's velocity), for a
-    stencil with ``pad`` ghost layers. Free faces need none."""
+    """The boundary objects a grid's faces make, in the order of :data:`~warpmpm.grid.FACES`,
+    for a stencil with ``pad`` ghost layers. Free faces need none. Where faces meet, a component
+    both prescribe must have one value (:func:`node_constraints` refuses two)."""
     out: list[GridBoundary] = [FaceConstraint(face, grid.boundaries[face], pad, shape_name) for face in FACES
                                if face in grid.boundaries and grid.boundaries[face].kind in ("fixed", "roller")]
     if any(grid.periodic):
@@ -180,11 +180,47 @@ def node_constraints(boundaries, nodes, pad: int):
     face planes they lie in), or None when none prescribes any."""
     mask = np.zeros(nodes, dtype=np.int32)
     vel = np.zeros(tuple(nodes) + (3,), dtype=np.float64)
-    for bc in boundaries:
-        bc.constrain(mask, vel)
+    owner = np.full(tuple(nodes) + (3,), -1, dtype=np.int32)  # which boundary prescribed each component
+    boundaries = list(boundaries)
+    for i, bc in enumerate(boundaries):
+        m = np.zeros_like(mask)
+        v = np.zeros_like(vel)
+        bc.constrain(m, v)
+        for d in range(3):
+            mine = (m & (1 << d)) != 0
+            both = mine & ((mask & (1 << d)) != 0)
+            clash = both & (vel[..., d] != v[..., d])
+            if np.any(clash):
+                _refuse_clash(boundaries, owner, vel, v, clash, d, i)
+            owner[mine, d] = i
+            vel[mine, d] = v[mine, d]
+        mask |= m
     if not np.any(mask):
         return None
     if pad:
         mask = np.pad(mask, pad, mode="edge")
         vel = np.pad(vel, ((pad, pad), (pad, pad), (pad, pad), (0, 0)), mode="edge")
     return mask, vel
+
+
+def _boundary_name(bc) -> str:
+    face = getattr(bc, "face", None)
+    return f"face {face!r}" if isinstance(face, str) else f"boundary {type(bc).__name__}"
+
+
+def _refuse_clash(boundaries, owner, vel, v, clash, d, later) -> None:
+    """Two boundaries prescribe different values of component ``d`` on the nodes ``clash``: a
+    ``ValueError`` naming both, the component and the values (the kernels would impose one of
+    them, the later, and the other boundary's condition would silently not hold there)."""
+    node = tuple(int(i) for i in np.argwhere(clash)[0])
+    earlier = int(owner[node + (d,)])
+    count = int(np.sum(clash & (owner[..., d] == earlier)))  # the nodes of this pair of boundaries
+    a, b = _boundary_name(boundaries[earlier]), _boundary_name(boundaries[later])
+    axis = "xyz"[d]
+    va, vb = float(vel[node + (d,)]), float(v[node + (d,)])
+    where = "nodes" if count > 1 else "node"
+    raise ValueError(
+        f"{a} and {b} prescribe different values of the velocity component v_{axis} on the {count} {where} "
+        f"they share (an edge or corner, e.g. node {node}): v_{axis} = {va!r} on {a}, {vb!r} on {b}; make the two "
+        f"agree (the same v_{axis} in both BoundaryCondition velocities), or leave v_{axis} free on one of them "
+        f"(a roller prescribes only the component normal to its face; a free face none)")

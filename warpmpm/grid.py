@@ -35,6 +35,8 @@ class BoundaryCondition:
         velocity: prescribed velocity (length/time). For ``"fixed"`` a 3-vector (or a scalar
             applied to every component); for ``"roller"`` the normal component (a scalar).
             Non-zero values do work on the system, booked as boundary work in the ledger.
+            Faces that meet must agree on the components both prescribe at their shared nodes
+            (the Simulation refuses two values for one component there).
     """
 
     kind: BoundaryKind = "fixed"
