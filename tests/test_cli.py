@@ -107,6 +107,8 @@ def test_resume_refuses_an_unreadable_series_before_running(tmp_path, capsys):
     assert main(argv + ["--steps", "2", "--resume", ck]) == 2
     err = capsys.readouterr().err
     assert "cube.pvd" in err and "not a readable .pvd collection" in err and "remove it" in err
+    assert main(argv + ["--steps", "2"]) == 0  # a run that does not resume writes a new series over it
+    assert [s for s, _, _ in _series(tmp_path / "cube")] == [0, 1, 2]
 
 
 def test_python_m_warpmpm_entry_point():

@@ -244,3 +244,7 @@ def test_piece_writer_resumed_continues_the_series_before_the_checkpoint(tmp_pat
     pairs = read_pvd(tmp_path / "bar.pvd")
     assert [t for t, _ in pairs] == [times[0], times[1], again.time]
     assert sorted(os.listdir(tmp_path / "bar")) == [f"bar_{s:07d}{e}" for s in (0, 5, 7) for e in (".pvtp", "_0.vtp")]
+    fresh = PieceWriter(again, tmp_path, "bar")  # not resumed: a new series, the old one's files gone
+    assert fresh.paths == [] and os.listdir(tmp_path / "bar") == []
+    fresh.write()
+    assert [t for t, _ in read_pvd(tmp_path / "bar.pvd")] == [again.time]

@@ -639,3 +639,29 @@ def test_command_line_runs_decomposed_under_mpiexec(tmp_path):
         for name in ("velocity", "stress", "displacement", "von_mises", "body"):
             got, want = np.asarray(cloud.point_data[name])[order], np.asarray(ref.point_data[name])
             assert np.max(np.abs(got - want)) <= TOL * max(np.max(np.abs(want)), 1e-300), (t, name)
+
+
+@needs_mpi
+def test_a_decomposed_run_resumed_into_its_folder_continues_the_pieces_series(tmp_path):
+    """As in one process: the steps before the checkpoint's stay in the .pvd, the resumed run's
+    follow, and the steps of a run that went further before are replaced, their pieces removed."""
+    from warpmpm.io import _pvd_entries
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    ck = str(tmp_path / "ck.npz")
+    base = ["-m", "warpmpm", "run", "bar", "--mode", "5", "--cells", "16", "--no-pictures", "--no-progress",
+            "--out", str(tmp_path)]
+
+    def run(*extra):
+        done = subprocess.run([MPIEXEC, "-n", "2", sys.executable, *base, *extra], capture_output=True, text=True,
+                              timeout=240, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return [int(rel.rsplit("_", 1)[1][:-len(".pvtp")]) for _, rel in _pvd_entries(tmp_path / "bar" / "bar.pvd")]
+
+    def files(steps):
+        return sorted([f"bar_{k:07d}.pvtp" for k in steps] + [f"bar_{k:07d}_{r}.vtp" for k in steps for r in (0, 1)])
+
+    assert run("--steps", "100", "--frames", "2", "--checkpoint", ck) == [0, 50, 100]
+    assert run("--steps", "100", "--frames", "2", "--resume", ck) == [0, 50, 100, 150, 200]
+    assert run("--steps", "50", "--frames", "1", "--resume", ck) == [0, 50, 100, 150]
+    assert sorted(p.name for p in (tmp_path / "bar" / "bar").iterdir()) == files([0, 50, 100, 150])

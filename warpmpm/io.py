@@ -331,7 +331,12 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
         raise ValueError("write_pvd needs at least one frame: record some first")
     directory = os.fspath(directory)
     pvd = os.path.join(directory, f"{name}.pvd")
-    earlier = _pvd_entries(pvd)
+    try:
+        earlier = _pvd_entries(pvd)
+    except ValueError:
+        if resume:
+            raise
+        earlier = []  # an unreadable index a new series replaces
     kept = []
     for t, rel in earlier if resume else ():
         step = _vtp_step(os.path.join(directory, rel))

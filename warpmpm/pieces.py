@@ -42,7 +42,7 @@ class PieceWriter:
     the steps an existing ``name.pvd`` lists before the simulation's current step stay in the
     series, and those at or after it (from a run that went further before it was resumed) are
     dropped from it and their files removed; the new steps' files take their place. Without it
-    the series starts anew at the first ``write()``.
+    the series starts anew: the files of the steps an existing ``name.pvd`` lists are removed.
     """
 
     def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False):
@@ -59,13 +59,13 @@ class PieceWriter:
         # the folder exists before any rank writes into it, and a rank 0 that cannot make it
         # stops every rank with its error (none waits in a collective the others never reach)
         self._on_every_rank(make_folder)
-        self.paths: list[tuple[float, str]] = []
-        if resume:
-            self.paths = self._earlier_steps()
+        self.paths: list[tuple[float, str]] = self._earlier_steps(resume)
 
-    def _earlier_steps(self) -> list[tuple[float, str]]:
-        """The (time, pvtp path) entries of the existing series before the current step, read on
-        rank 0 and known on every rank; the files of the later ones are removed."""
+    def _earlier_steps(self, resume: bool) -> list[tuple[float, str]]:
+        """The (time, pvtp path) entries of an existing series to keep: with ``resume`` those
+        before the current step, else none. Read on rank 0 and known on every rank; the files of
+        the steps not kept are removed (a step written again gets all of its pieces anew, and one
+        never written again would otherwise lie in the folder, unlisted)."""
         import re
 
         from .io import _pvd_entries
@@ -76,19 +76,25 @@ class PieceWriter:
         def read():
             if sim.rank != 0:
                 return None
+            try:
+                entries = _pvd_entries(os.path.join(self.directory, self.name + ".pvd"))
+            except ValueError:
+                if resume:
+                    raise
+                entries = []  # an unreadable index a new series replaces
             kept = []
-            for t, rel in _pvd_entries(os.path.join(self.directory, self.name + ".pvd")):
+            for t, rel in entries:
                 path = os.path.join(self.directory, rel)
                 found = pattern.fullmatch(os.path.basename(rel))
                 if (found is None or not os.path.isfile(path)
                         or os.path.normpath(os.path.dirname(path)) != os.path.normpath(self.folder)):
                     continue  # not a step of this series, or gone: it cannot be shown
-                if int(found.group(1)) < sim.steps:
+                if resume and int(found.group(1)) < sim.steps:
                     kept.append((t, path))
-                else:  # a step after the checkpoint's from an earlier run: replaced by this one's
-                    stem = path[:-len(".pvtp")]
+                else:
+                    stem = os.path.basename(path)[:-len(".pvtp")]
                     for piece in os.listdir(self.folder):
-                        if re.fullmatch(re.escape(os.path.basename(stem)) + r"_\d+\.vtp", piece):
+                        if re.fullmatch(re.escape(stem) + r"_\d+\.vtp", piece):
                             os.remove(os.path.join(self.folder, piece))
                     os.remove(path)
             return kept
