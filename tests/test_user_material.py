@@ -91,6 +91,8 @@ class Loose(mpm.Material):
         p = params_type()
         if self.mistake == "class":
             return mpm.MaterialKernel(params_type, update)
+        if self.mistake == "undeclared":
+            p.nu = precision.scalar(0.3)
         p.E = self.nu if self.mistake == "missing" else self.E
         return mpm.MaterialKernel(p, update)
 
@@ -123,4 +125,7 @@ def test_a_value_the_parameter_struct_refuses_is_named_at_set_up():
     with pytest.raises(TypeError, match=r"Loose.kernel\(\w+\) of body 'block' reads parameter 'nu', which Loose does "
                                         r"not have"):
         _sim(Loose(1.0, mistake="missing"))
+    with pytest.raises(TypeError, match=r"Loose.kernel\(\w+\) of body 'block' sets parameter 'nu', which its "
+                                        r"LinearParams does not declare"):
+        _sim(Loose(1.0, mistake="undeclared"))
     _sim(Loose(1.0)).run(1)

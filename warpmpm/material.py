@@ -200,19 +200,27 @@ def check_parameters(material: Material, body_name: str = "body") -> None:
                             f"to refuse such values where it is made")
 
 
+def _struct_key(inst) -> str:
+    key = getattr(getattr(inst, "_cls", None), "key", "parameter struct")
+    return key.rsplit("__", 1)[-1]  # Warp's key prefixes the enclosing function's name
+
+
 def _struct_field_failure(exc: BaseException):
     """(field, struct name, field type, value) where ``exc`` arose in Warp's setter of a struct
-    field (the innermost such frame of its traceback); None elsewhere."""
+    field (the innermost such frame of its traceback), the type None for a field the struct does
+    not declare; None elsewhere. Read from the frames' locals: Warp's own message names neither
+    the material nor, for a refused value, the field."""
     found, tb = None, exc.__traceback__
     while tb is not None:
         frame = tb.tb_frame
-        if frame.f_code.co_name.startswith("set_") and "warp" in frame.f_code.co_filename:
-            local = frame.f_locals
-            if "field" in local and "inst" in local:
-                key = getattr(getattr(local["inst"], "_cls", None), "key", "the parameter struct")
-                struct = key.rsplit("__", 1)[-1]  # Warp's key prefixes the enclosing function's name
-                kind = local.get("var_type")
-                found = (local["field"], struct, getattr(kind, "__name__", str(kind)), local.get("value"))
+        code, local = frame.f_code, frame.f_locals
+        if "warp" in code.co_filename and code.co_name.startswith("set_") and "field" in local and "inst" in local:
+            kind = local.get("var_type")
+            found = (local["field"], _struct_key(local["inst"]), getattr(kind, "__name__", str(kind)),
+                     local.get("value"))
+        elif ("warp" in code.co_filename and code.co_name == "__setattr__" and "name" in local
+              and isinstance(exc, RuntimeError) and "does not exist" in str(exc)):
+            found = (local["name"], _struct_key(local.get("self")), None, local.get("value"))
         tb = tb.tb_next
     return found
 
@@ -238,6 +246,10 @@ def checked_kernel(material: Material, precision: Precision, body_name: str = "b
         if failure is None:
             raise
         field, struct, kind, value = failure
+        if kind is None:
+            raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} sets parameter {field!r}, which its "
+                            f"{struct} does not declare: add the field to the wp.struct ({field}: scalar), or set one "
+                            f"it declares") from exc
         raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} set parameter {field!r} of its {struct} "
                         f"to {_returned(value)} ({type(value).__name__}), which that {kind} field cannot hold ({exc}): "
                         f"give {name} a number for it, and check its parameters where it is made (__post_init__ or "
