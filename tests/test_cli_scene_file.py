@@ -186,6 +186,15 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
     assert err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
     state, _ = read_checkpoint(ck)
     assert int(state["steps"]) == 3
+    from warpmpm.io import _pvd_entries
+
+    def series():
+        import pyvista as pv
+
+        d = tmp_path / "out" / "drift"
+        return [int(pv.read(str(d / rel)).field_data["step"][0]) for _, rel in _pvd_entries(d / "drift.pvd")]
+
+    assert series() == [0, 2, 3]  # the frames so far are written too, the last at the checkpoint's step
     # without --checkpoint: the same one line, saying that nothing is kept
     assert main(argv[:-2] + ["--steps", "50"]) == 130
     assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
@@ -194,3 +203,4 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
     assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
     s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())
     assert s["steps"] == 5 and s["time"] == pytest.approx(8 * s["dt"], rel=1e-12)
+    assert series() == [0, 2, 3, 4, 5, 6, 7, 8]  # the resumed run continues them

@@ -809,6 +809,10 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         # either way the state is whole, so the checkpoint asked for keeps the run so far. A
         # decomposed run's ranks are not interrupted together, and its save is collective
         if checkpoint and comm is None:
+            if not args.no_vtk:  # the frames so far, ending at the checkpoint's step, for --resume to continue
+                if rec.frames[-1].step != sim.steps:
+                    rec.record()
+                rec.write_pvd(directory, example.name, resume=bool(args.resume))
             path = save_checkpoint(sim, checkpoint, options={"example": example.name,
                                                              "scene": scene_options(example, args)})
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
