@@ -37,9 +37,15 @@ class PieceWriter:
     those of its particles (one pass over the scene's slabs when particles it has not written
     before arrive) and keeps them, three positions and a volume each. The names must be the same
     on every rank, so that the pieces of a step carry the same arrays.
+
+    With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
+    the steps an existing ``name.pvd`` lists before the simulation's current step stay in the
+    series, and those at or after it (from a run that went further before it was resumed) are
+    dropped from it and their files removed; the new steps' files take their place. Without it
+    the series starts anew: the files of the steps an existing ``name.pvd`` lists are removed.
     """
 
-    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None):
+    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False):
         self.sim, self.name = sim, name
         self.directory = os.fspath(directory)
         self.folder = os.path.join(self.directory, name)
@@ -53,7 +59,49 @@ class PieceWriter:
         # the folder exists before any rank writes into it, and a rank 0 that cannot make it
         # stops every rank with its error (none waits in a collective the others never reach)
         self._on_every_rank(make_folder)
-        self.paths: list[tuple[float, str]] = []
+        self.paths: list[tuple[float, str]] = self._earlier_steps(resume)
+
+    def _earlier_steps(self, resume: bool) -> list[tuple[float, str]]:
+        """The (time, pvtp path) entries of an existing series to keep: with ``resume`` those
+        before the current step, else none. Read on rank 0 and known on every rank; the files of
+        the steps not kept are removed (a step written again gets all of its pieces anew, and one
+        never written again would otherwise lie in the folder, unlisted)."""
+        import re
+
+        from .io import _pvd_entries
+
+        sim = self.sim
+        pattern = re.compile(re.escape(self.name) + r"_(\d+)\.pvtp")
+
+        def read():
+            if sim.rank != 0:
+                return None
+            try:
+                entries = _pvd_entries(os.path.join(self.directory, self.name + ".pvd"))
+            except ValueError:
+                if resume:
+                    raise
+                entries = []  # an unreadable index a new series replaces
+            kept = []
+            for t, rel in entries:
+                path = os.path.join(self.directory, rel)
+                found = pattern.fullmatch(os.path.basename(rel))
+                if (found is None or not os.path.isfile(path)
+                        or os.path.normpath(os.path.dirname(path)) != os.path.normpath(self.folder)):
+                    continue  # not a step of this series, or gone: it cannot be shown
+                if resume and int(found.group(1)) < sim.steps:
+                    kept.append((t, path))
+                else:
+                    stem = os.path.basename(path)[:-len(".pvtp")]
+                    for piece in os.listdir(self.folder):
+                        if re.fullmatch(re.escape(stem) + r"_\d+\.vtp", piece):
+                            os.remove(os.path.join(self.folder, piece))
+                    os.remove(path)
+            return kept
+
+        if sim.comm is None:
+            return read()
+        return _together(sim.comm, read)[0]
 
     def _local(self) -> dict[str, np.ndarray]:
         sim = self.sim
