@@ -16,8 +16,9 @@ as :func:`throughput.block_scene`: a free hypoelastic block in a slow breathing 
   JSON is the busiest rank's count.
 
 ``--contact`` (strong only) times the block's halves as two bodies in frictionless contact
-(:func:`throughput.halves_scene`: each half its own velocity field, the cut across the halves'
-interface), so the per-body fields' halo sums and the exchange's copies to the ghosts count.
+(:func:`throughput.halves_scene`: each half its own velocity field), so the per-body fields'
+halo sums and the exchange's copies to the ghosts count. On 2 ranks the cut falls on the
+halves' interface and the squeeze moves no particle across it: migration is not exercised.
 
 ``--device cuda`` runs each rank on a GPU of its own (``cuda:<local rank>``, as a decomposed
 ``Simulation`` on ``device="cuda"`` does) and the one-process baseline on ``cuda:0``; the rows
@@ -331,7 +332,7 @@ def main(argv=None) -> int:
                     help="cpu, or cuda: one GPU a rank (cuda:<the rank's index on its host>), one process on cuda:0")
     ap.add_argument("--contact", action="store_true",
                     help="strong only: the block's halves as two bodies in frictionless contact "
-                         "(throughput.halves_scene), MUSL by default")
+                         "(throughput.halves_scene)")
     ap.add_argument("--steps", type=int, default=20, help="steps a timed window (default 20)")
     ap.add_argument("--repeats", type=int, default=2, help="timed windows; the fastest counts (default 2)")
     ap.add_argument("--json", default=None, help="write the rows here (rank 0 / the driver)")

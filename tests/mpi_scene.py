@@ -61,6 +61,11 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     cfg = dict(precision=precision, device=DEVICE, energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
     if transfer != "FLIP":
         cfg["transfer"] = transfer
+    if scene == "shear":  # a block sheared across the cut: particles cross both ways in one step
+        grid = mpm.Grid(cell_size=1.0, cells=(18, 7, 7))
+        body = mpm.Body(mpm.Box((7.0, 1.5, 1.5), (11.0, 5.5, 5.5)), Hypoelastic(E=60.0, nu=0.3), density=1.0, ppc=2,
+                        velocity=lambda x: np.stack([1.5 * (x[:, 1] - 3.5), 0.0 * x[:, 0], 0.0 * x[:, 0]], axis=1))
+        return grid, [body], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
         cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
             else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)

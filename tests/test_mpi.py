@@ -203,9 +203,10 @@ def test_a_checkpoint_with_contact_written_on_2_ranks_resumes_on_3_and_1(tmp_pat
     assert rows[0]["contact_forces"] <= TOL and rows[0]["contact_flags"][0] == 0, rows[0]
 
 
-# a block moving into the next rank (quiet steps first, then particles crossing every step) and
-# two bodies crossing in opposite ways (one with internal variables: the multi-body layout)
-ROWS_CASES = ["translate:MUSL:linear:40", "pair:MUSL:linear:30"]
+# a block moving into the next rank (quiet steps first, then particles crossing every step),
+# two bodies crossing in opposite ways (one with internal variables: the multi-body layout) and
+# a block sheared across the cut (as many particles leave a rank as arrive in a step)
+ROWS_CASES = ["translate:MUSL:linear:40", "pair:MUSL:linear:30", "shear:MUSL:linear:30@2,1,1"]
 
 
 @needs_mpi
@@ -224,7 +225,8 @@ def test_migration_moves_only_the_crossing_particles_rows_between_host_and_devic
         quiet = [s for s in steps if not s["sent"] and not s["received"]]
         assert quiet or r["case"].startswith("pair"), f"{r['case']}: no step without crossings"
         assert sum(s["moved"] for s in steps) < 0.2 * sum(s["n"] for s in steps), r["case"]
-    (block, _) = rows
+    block, _, shear = rows
+    assert any(s["sent"] and s["received"] for log in shear["steps"] for s in log), "no step crossed both ways"
     for s in (s for log in block["steps"] for s in log):  # one body: the crossing rows and their slots
         assert s["bytes"] <= (s["sent"] + s["received"]) * (block["row_bytes"] + 32) + 16, s
 

@@ -24,10 +24,11 @@ arithmetic, bit for bit) is another rank's, and only their count crosses to the 
 their slots (sorted there: the order of the kernel's atomic appends varies on CUDA); only the
 leavers' rows of each array are packed on the device (``wp.copy`` of indexed views) and read
 back for the messages. The holes
-are filled on the device too: one body's leavers' slots below the new end take the last
-particles that stay, several bodies' kept particles are packed body after body (their slots
-sent to the device as index lists), and only the arrivals' rows are written from the host.
-:attr:`ParticleExchange.host_rows` counts the rows read back.
+are filled on the device too: each body's new range follows from its new count; a particle
+that stays and lies inside its body's new range keeps its slot, the others move into the
+range's free slots (the slot lists sent to the device), and only the arrivals' rows are
+written from the host. :attr:`ParticleExchange.host_rows` counts the rows read back,
+:attr:`ParticleExchange.moved_rows` those moved on the device.
 """
 
 import functools
@@ -163,7 +164,10 @@ class ParticleExchange:
             ``host_bytes`` every byte it copied between host and device either way (rows,
             slot lists, the leavers' count). On the CPU the "copies" are between arrays in
             the same memory, counted alike. ``moved_rows``: particles' rows moved from one
-            slot to another on the device (the particle arrays', each row once).
+            slot to another on the device (the particle arrays', each row once; the set-up's
+            and a checkpoint load's layout included); ``moved_internal_rows`` internal
+            variables' rows so moved (a body's internal variables are indexed from its
+            range's start, so all of them move when an earlier body's count changes).
     """
 
     def __init__(self, domain, comm, state):
@@ -177,7 +181,7 @@ class ParticleExchange:
         self.global_ranges = [(int(a), int(c)) for a, c in zip(np.cumsum([0] + counts)[:-1], counts)]
         self._hosts: dict[int, _HostArray] = {}
         self.migrated = self.strays = 0
-        self.host_rows = self.device_rows = self.host_bytes = self.moved_rows = 0
+        self.host_rows = self.device_rows = self.host_bytes = self.moved_rows = self.moved_internal_rows = 0
         self.seconds = 0.0
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
@@ -329,8 +333,9 @@ class ParticleExchange:
         for b, q in enumerate(self._internals()):
             if q is not None:
                 here = arrival_rows[b] - starts[b] if b in come else []
-                self._arrange([("internal", q)], *changed([moves[b]], old[b][0], starts[b]), here,
-                              {"internal": arrivals[b]["internal"]} if b in come else {})
+                src, dst = changed([moves[b]], old[b][0], starts[b])
+                self.moved_internal_rows += len(src)
+                self._arrange([("internal", q)], src, dst, here, {"internal": arrivals[b]["internal"]} if b in come else {})
         self.device_rows += sum(counts) - sum(kept)
         st.n = int(sum(counts))
         st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
@@ -403,20 +408,19 @@ class ParticleExchange:
         n_new = st.n - len(out) + sum(len(a["gid"]) for a in arrivals)
         if n_new > self.capacity:
             self._reallocate(self._capacity_for(n_new))
-        if len(st.ranges) == 1:
-            self._swap_fill(out, arrivals[0])
-        else:
-            self._repack(out, arrivals)
+        self._repack(out, arrivals)
         self.seconds += time.perf_counter() - t0
         return True
 
     def _repack(self, out, arrivals):
-        """Several bodies: each body's new range follows from the counts; a kept particle already
-        inside its body's new range stays in its slot, the others move into the range's free
-        slots (its leavers' and those the range gained), and the arrivals fill the rest. So the
-        particle arrays move about as many rows as cross or as the ranges shift, not every
-        particle behind the first leaver. (A body with internal variables whose range starts
-        elsewhere moves all its internal rows: they are indexed from the range's start.)"""
+        """The layout after the leavers ``out`` (slots, ascending) left and ``arrivals`` (per
+        body, a dict of host arrays) came: each body's new range follows from the counts; a kept
+        particle already inside its body's new range stays in its slot, the others move into
+        the range's free slots (its leavers' and those the range gained), and the arrivals fill
+        the rest. So the particle arrays move no more rows than the ranges' ends shift (one
+        body: none where as many arrive as leave), not every particle behind the first leaver.
+        (A body with internal variables whose range starts elsewhere moves all its internal
+        rows: they are indexed from the range's start.)"""
         st = self.state.particles
         old = list(st.ranges)
         bounds = [np.searchsorted(out, (start, start + count)) for start, count in old]
@@ -447,20 +451,6 @@ class ParticleExchange:
             gid[dst] = self.gid[src]
             gid[rows[-1]] = arrivals[b]["gid"]
         self._place(moves, kept, arrivals, rows)
-        self.gid = gid
-
-    def _swap_fill(self, out, arrivals):
-        """One body: the leavers' slots (``out``, ascending) below the new end filled by the last
-        particles that stay, then the arrivals appended; moves only as many particles as cross."""
-        n = self.state.particles.n
-        n_keep = n - len(out)
-        holes = out[out < n_keep]
-        fillers = np.setdiff1d(np.arange(n_keep, n), out, assume_unique=True)
-        self._place([(fillers, holes)], [n_keep], [arrivals])
-        gid = np.empty(n_keep + len(arrivals["gid"]), dtype=np.int64)
-        gid[:n_keep] = self.gid[:n_keep]
-        gid[holes] = self.gid[fillers]
-        gid[n_keep:] = arrivals["gid"]
         self.gid = gid
 
     # -- reads over all ranks -------------------------------------------------------------------
