@@ -193,18 +193,22 @@ def test_loads_that_act_at_different_points_are_different_scenes():
     assert sims[0].model.digest() != sims[1].model.digest()
 
 
-def test_a_ugimp_bar_pulled_by_an_end_traction_books_only_the_work_it_receives():
-    """uGIMP, the traction ramped in over one period of the bar's first mode and held: the
-    face nodes take the hat's weights at the point of action (the traction of GIMP's surface
-    integral, for which the uniform stress σ_xx = T is in equilibrium), so the node beyond the
-    face, whose mass is only the face particle's far tail, gets no excess force. The loads' work
-    is then what the bar holds (kinetic + strain, to a few per cent: the particle domains do not
-    stretch), the ledger closes to round-off, and the stress is T along the whole bar, the face
-    particles included (the particle weights at the face booked 170 times the strain energy as
-    work, lost to interpolation error, and left the last cell's stresses at 0.26 and 0.76 T)."""
+@pytest.mark.parametrize("shape", ["ugimp", "quadratic"])
+def test_a_bar_pulled_by_an_end_traction_books_only_the_work_it_receives(shape):
+    """uGIMP and the quadratic B-spline, the traction ramped in over one period of the bar's
+    first mode and held: the face nodes take the hat's weights at the particles' domain faces
+    (the traction of GIMP's surface integral; the B-spline's domains are a cell wide, so the
+    face's outermost layers' faces share it), for which the uniform stress σ_xx = T is in
+    equilibrium, so the node beyond the face, whose mass is only the face particle's far tail,
+    gets no excess force. The loads' work is then what the bar holds (kinetic + strain, to a few
+    per cent: the particle domains do not stretch), the ledger closes to round-off, and the
+    stress is T along the whole bar, the face particles included (uGIMP's particle weights at
+    the face booked 170 times the strain energy as work, lost to interpolation error, and left
+    the last cell's stresses at 0.26 and 0.76 T; the B-spline's weights at the face left them
+    between 0.94 and 1.04 T once the bar had stretched)."""
     T = 0.5
     period = 4 * L / np.sqrt(E / RHO)
-    sim = _bar(mpm.Traction("bar", "x+", (T, 0.0, 0.0), time=mpm.TimeFunction("ramp", period)), shape="ugimp")
+    sim = _bar(mpm.Traction("bar", "x+", (T, 0.0, 0.0), time=mpm.TimeFunction("ramp", period)), shape=shape)
     sim.run(1000)
     t = sim.ledger.terms()
     work, held = t["cum_work"][-1], t["total"][-1]
@@ -212,3 +216,60 @@ def test_a_ugimp_bar_pulled_by_an_end_traction_books_only_the_work_it_receives()
     assert work == pytest.approx(held, rel=0.05)
     assert abs(t["balance"][-1]) < 1e-12 * work
     np.testing.assert_allclose(sim.particles()["stress"][:, 0, 0], T, rtol=0.05)
+
+
+def _bent_cantilever(shape, k=0.5, ppc=2):
+    """A Neo-Hookean cantilever, L = 5 h, two cells across h, clamped at x = 0, under a downward
+    shear traction on its free end of total force P = k E I / L², ramped in smoothly over three
+    periods of its first mode and held for one. The tip deflects by about L k / 3 (a sixth of L
+    at k = ½): the end face's particles cross cells along both axes as it bends and turns.
+    Returns the run and the work of the load on the points it acts on, Σ ∫ g F_p·dx_f: the end
+    face x_f = x_p + ½ (x_p − x_q), extrapolated from each face particle x_p and the one a
+    spacing inside it, x_q (exact for a rotation and a uniform stretch of the two)."""
+    from warpmpm.scenes.beams import euler_bernoulli_cantilever_omega
+    from materials import NeoHookean
+
+    length, h, ym, rho = 1.0, 0.2, 1.0e6, 1000.0
+    dx, area, inertia = h / 2, h * h, h**4 / 12
+    force = k * ym * inertia / length**2
+    period = 2 * np.pi / euler_bernoulli_cantilever_omega(ym, rho, length, area, inertia)
+    below = int(np.ceil(0.5 * length / dx)) + 2
+    grid = mpm.Grid(cell_size=dx, cells=(12, 4, below + 4), origin=(0.0, -dx, -below * dx), boundaries={"x-": "fixed"})
+    beam = mpm.Body(mpm.Box((0, 0, 0), (length, h, h)), NeoHookean(E=ym, nu=0.3), density=rho, ppc=ppc, name="beam")
+    time = mpm.TimeFunction("smooth", 3 * period)
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", shape_function=shape),
+                              run=mpm.RunConfig(energy=True), device="cpu")
+    sim = mpm.Simulation(grid, [beam], config, loads=[mpm.Traction("beam", "x+", (0.0, 0.0, -force / area), time=time)])
+    f = sim.model.load_forces[0]
+    x0 = sim.particles()["x"]
+    face = np.flatnonzero(np.any(f != 0, axis=1))
+    spacing = dx / ppc
+    inner = [int(np.argmin(np.sum((x0 - (x0[i] - [spacing, 0.0, 0.0])) ** 2, axis=1))) for i in face]
+
+    def points(x):
+        return 1.5 * x[face] - 0.5 * x[inner]
+
+    xf, g, work = points(x0), time(0.0), 0.0
+    steps, chunk = int(np.ceil(4 * period / sim.dt)), 20
+    for _ in range(0, steps, chunk):
+        sim.run(chunk)
+        xf1, g1 = points(sim.particles()["x"]), time(sim.time)
+        work += 0.5 * (g + g1) * np.sum(f[face] * (xf1 - xf))
+        xf, g = xf1, g1
+    return sim, work
+
+
+@pytest.mark.parametrize("shape", ["linear", "ugimp", "quadratic"])
+def test_a_bent_cantilever_books_the_work_its_end_load_does(shape):
+    """The ledger books as the load's work what the load does on the particles it acts on, and
+    the beam holds it as kinetic + strain energy, each to 2 %; the ledger closes to round-off.
+    With the quadratic B-spline the face's load reaches the node beyond the face, whose mass
+    is the face particles' far tail and vanishes as they move away from it: the spline's
+    weights at the face gave that node a force over a vanishing mass and booked 1.3 times the
+    work the load does (120 times at k = 1), lost to interpolation error."""
+    sim, work = _bent_cantilever(shape)
+    t = sim.ledger.terms()
+    assert work > 0.1  # the load has bent the beam: about ½ P δ = 5.8 (J)
+    assert t["cum_work"][-1] == pytest.approx(work, rel=0.02)
+    assert t["total"][-1] == pytest.approx(work, rel=0.02)
+    assert abs(t["balance"][-1]) < 1e-10 * work

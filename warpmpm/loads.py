@@ -19,7 +19,13 @@ it, which the last cell's stress then misses). With uGIMP the face is a surface,
 domain: along the axes it faces it takes the hat's weights N_v(x_f) (GIMP's ∮ t N_v dS), for
 which the uniform stress σ·n = t is in equilibrium; uGIMP's own weights at x_f would give the
 node beyond the face, whose mass is the face particle's far tail, an excess force that
-accelerates it far beyond the body (booked as work, lost as interpolation error). A traction's direction is fixed in space; a
+accelerates it far beyond the body (booked as work, lost as interpolation error). The quadratic
+B-spline is the hat averaged over a cell (uGIMP with domains a cell wide, k = Δx/h of them
+overlapping along the normal), so its face particles share the load among the hat's weights
+at the domain faces of the k outermost layers, x_p + (½Δx − j h) n, j < k, within their own
+stencil: again the uniform stress σ·n = t is in equilibrium, and the node beyond the face gets
+a share that vanishes with its mass (the spline's own weights at the face stay finite as that
+mass vanishes: a force over nothing, booked as work). A traction's direction is fixed in space; a
 :class:`Pressure` with ``follower=True`` turns and stretches with the surface instead: its
 force is Nanson's −p J F⁻ᵀ N A₀ and its point of action x_p + F d₀, with F the particle's
 deformation gradient, so it needs a material that carries F

@@ -348,7 +348,11 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values, beyond)``
     over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
-    domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's."""
+    domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's. With the quadratic B-spline
+    and an offset, the load takes the particle's own stencil: along the axes of d_p the hat's
+    weights averaged over the points x_p + (½ Δx − j h) n, j < Δx/h, h = 2|d_p| along the axis
+    (the cell-wide domain faces of the outermost layers, for which the uniform stress σ·n = t
+    is in equilibrium), along the other axes the B-spline's at x_p."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
@@ -361,6 +365,41 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     follower = follower_slot is not None
     fs = int(follower_slot or 0)
     face_hat = with_offset and shape.name == "ugimp"
+    face_spline = with_offset and shape.name == "quadratic"
+    vecS = wp.types.vector(length=S, dtype=scalar)
+
+    @wp.func
+    def spline_face_axis(xa: scalar, ba: int, e: scalar) -> vecS:
+        # The quadratic B-spline is the hat averaged over one cell, S_v(x) = ∫ N_v over
+        # [x − ½, x + ½] (uGIMP with l_p = ½ Δx), so along an axis V_p ∂S_vp/∂x =
+        # (h/Δx) (N_v(x_p + ½) − N_v(x_p − ½)) A_p, h = V_p/A_p the particle spacing along it,
+        # and down a column of particles these terms telescope: the uniform stress σ·n = t is
+        # in equilibrium with the traction shared among the hat's weights at the cell-wide
+        # domain faces x_p + ½ n of the k = Δx/h outermost layers, h/Δx each. The face
+        # particle carries them all, at x_p + (½ − j h) n, j < k (its own position moved j
+        # spacings in). Its outermost share reaches the node beyond the face with the weight
+        # r h/Δx of the internal force there (r the particle's distance from the end of its
+        # support, in cells), where the node's mass is the particle's ½ r²; the B-spline at
+        # the face itself, ½ (r + h/2)², stays finite as that mass vanishes and accelerates
+        # the node by any multiple of the load over its mass (booked as work, lost in the
+        # transfer back to the particles).
+        w = vecS()
+        sg = scalar(1.0)
+        if e < scalar(0.0):
+            sg = scalar(-1.0)
+        # h = 2|e| (a face load acts half a spacing out), at most a cell (one layer) and at
+        # least 1/64 of one (a point of action all but at the centre: 64 shares)
+        h = wp.min(wp.max(scalar(2.0) * wp.abs(e), scalar(1.0 / 64.0)), scalar(1.0))
+        n = int(wp.floor(scalar(1.0) / h))
+        for j in range(n + 1):
+            share = h
+            if j == n:
+                share = scalar(1.0) - scalar(float(n)) * h  # what a fractional count of layers leaves
+            if share > scalar(0.0):
+                y = xa + sg * (scalar(0.5) - scalar(float(j)) * h)
+                for i in range(S):
+                    w[i] += share * wp.max(scalar(1.0) - wp.abs(y - scalar(float(ba + i))), scalar(0.0))
+        return w
 
     @wp.func
     def factor(t: f64, duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64)) -> f64:
@@ -406,6 +445,10 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                 xp = xp + F * d0
         elif wp.static(with_offset):
             xp = xp + d0
+        e = vec3()  # the point of action from the particle's centre (cells)
+        if wp.static(face_spline):
+            e = (xp - P.x[p]) * G.inv_dx
+            xp = P.x[p]  # the particle's own stencil: the load reaches only nodes it gives mass
         xg, b = stencil_base(xp, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
@@ -428,6 +471,14 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                     Wy[j] = wp.max(scalar(1.0) - wp.abs(xg[1] - scalar(float(b[1] + j))), scalar(0.0))
                 if d0[2] != scalar(0.0):
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
+        if wp.static(face_spline):
+            # the axes of the reference offset d₀, as for uGIMP
+            if d0[0] != scalar(0.0):
+                Wx = spline_face_axis(xg[0], b[0], e[0])
+            if d0[1] != scalar(0.0):
+                Wy = spline_face_axis(xg[1], b[1], e[1])
+            if d0[2] != scalar(0.0):
+                Wz = spline_face_axis(xg[2], b[2], e[2])
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update.
         # A rank's box holds every node a point of action reaches at its reference offset
