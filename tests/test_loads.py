@@ -218,12 +218,13 @@ def test_a_bar_pulled_by_an_end_traction_books_only_the_work_it_receives(shape):
     np.testing.assert_allclose(sim.particles()["stress"][:, 0, 0], T, rtol=0.05)
 
 
-def _bent_cantilever(shape, k=0.5, ppc=2):
+def _bent_cantilever(shape, k=0.5, ppc=2, face="x+", hold=1.0):
     """A Neo-Hookean cantilever, L = 5 h, two cells across h, clamped at x = 0, under a downward
-    shear traction on its free end of total force P = k E I / L², ramped in smoothly over three
-    periods of its first mode and held for one. The tip deflects by about L k / 3 (a sixth of L
-    at k = ½): the end face's particles cross cells along both axes as it bends and turns.
-    Returns the run and the work of the load on the points it acts on, Σ ∫ g F_p·dx_f: the end
+    traction of total force P = k E I / L² on its free end (``face`` "x+", a shear traction)
+    or its top ("z+"), ramped in smoothly over three periods of its first mode and held for
+    ``hold`` periods. The tip deflects by about k L / 3 (a sixth of L at k = ½) or k L / 8: the
+    end face's particles cross cells along both axes as it bends and turns.
+    Returns the run and the work of the load on the points it acts on, Σ ∫ g F_p·dx_f: the loaded
     face x_f = x_p + ½ (x_p − x_q), extrapolated from each face particle x_p and the one a
     spacing inside it, x_q (exact for a rotation and a uniform stretch of the two)."""
     from warpmpm.scenes.beams import euler_bernoulli_cantilever_omega
@@ -239,22 +240,23 @@ def _bent_cantilever(shape, k=0.5, ppc=2):
     time = mpm.TimeFunction("smooth", 3 * period)
     config = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", shape_function=shape),
                               run=mpm.RunConfig(energy=True), device="cpu")
-    sim = mpm.Simulation(grid, [beam], config, loads=[mpm.Traction("beam", "x+", (0.0, 0.0, -force / area), time=time)])
+    traction = (0.0, 0.0, -force / (area if face == "x+" else length * h))
+    sim = mpm.Simulation(grid, [beam], config, loads=[mpm.Traction("beam", face, traction, time=time)])
     f = sim.model.load_forces[0]
     x0 = sim.particles()["x"]
-    face = np.flatnonzero(np.any(f != 0, axis=1))
-    spacing = dx / ppc
-    inner = [int(np.argmin(np.sum((x0 - (x0[i] - [spacing, 0.0, 0.0])) ** 2, axis=1))) for i in face]
+    inward = -(dx / ppc) * np.eye(3)["xyz".index(face[0])]
+    loaded = np.flatnonzero(np.any(f != 0, axis=1))
+    inner = [int(np.argmin(np.sum((x0 - (x0[i] + inward)) ** 2, axis=1))) for i in loaded]
 
     def points(x):
-        return 1.5 * x[face] - 0.5 * x[inner]
+        return 1.5 * x[loaded] - 0.5 * x[inner]
 
     xf, g, work = points(x0), time(0.0), 0.0
-    steps, chunk = int(np.ceil(4 * period / sim.dt)), 20
+    steps, chunk = int(np.ceil((3 + hold) * period / sim.dt)), 20
     for _ in range(0, steps, chunk):
         sim.run(chunk)
         xf1, g1 = points(sim.particles()["x"]), time(sim.time)
-        work += 0.5 * (g + g1) * np.sum(f[face] * (xf1 - xf))
+        work += 0.5 * (g + g1) * np.sum(f[loaded] * (xf1 - xf))
         xf, g = xf1, g1
     return sim, work
 
@@ -273,3 +275,27 @@ def test_a_bent_cantilever_books_the_work_its_end_load_does(shape):
     assert t["cum_work"][-1] == pytest.approx(work, rel=0.02)
     assert t["total"][-1] == pytest.approx(work, rel=0.02)
     assert abs(t["balance"][-1]) < 1e-10 * work
+
+
+@pytest.mark.parametrize("shape", ["linear", "ugimp", "quadratic"])
+def test_a_load_on_a_bent_beams_top_face_and_what_the_ledger_books_for_it(shape):
+    """The cantilever under a downward traction on its top face (k = ½, held one period): the
+    beam holds the work the load does on its points, to 1 %, and the ledger closes. With the
+    hat and uGIMP the ledger books that work to 1 %; with the quadratic B-spline it books more,
+    by a part that grows with the time the load is held (docs/loads.md): the node plane beyond
+    the top face carries the top particles' spline tails (a 32nd of their mass) and an eighth
+    of their load, and the bending leaves their σ·n off t by a part of the load, which these
+    nodes' small mass turns into a velocity change each step that the transfer back to the
+    particles discards, so it never relaxes, and f_ext·½Δv is booked there as work. Pinned: at
+    most 20 % more after one period held (13 % here; with the spline's weights at the face
+    itself, 49 times the work)."""
+    sim, work = _bent_cantilever(shape, face="z+")
+    t = sim.ledger.terms()
+    assert work > 0.1  # about ½ ∫ p w dx = 0.9 (J)
+    assert t["total"][-1] == pytest.approx(work, rel=0.01)
+    assert abs(t["balance"][-1]) < 1e-10 * work
+    booked = t["cum_work"][-1] / work
+    if shape == "quadratic":
+        assert 0.99 < booked < 1.2
+    else:
+        assert booked == pytest.approx(1.0, abs=0.01)
