@@ -299,3 +299,34 @@ def test_a_load_on_a_bent_beams_top_face_and_what_the_ledger_books_for_it(shape)
         assert 0.99 < booked < 1.2
     else:
         assert booked == pytest.approx(1.0, abs=0.01)
+
+
+@pytest.mark.parametrize("ppc, offset", [(2, 0.1), (2, 0.15), (2, 0.25), (2, 0.4), (2, 0.5), (1, 0.5)])
+def test_a_quadratic_spline_face_load_keeps_its_force_and_lever_arm(ppc, offset):
+    """One face particle of a block, loaded at a point ``offset`` cells out along x (the
+    quadratic B-spline): its node forces sum to the load, and their first moment along x is
+    the load's at its point of action, so the load keeps its lever arm, for any count of
+    layers Δx/h a cell, fractional ones included. They reach only the particle's own stencil,
+    and the node beyond the face, x = 4, with the share the uniform stress σ_xx = t of the
+    layers x_q = x_p − j h puts on it, Σ_j (h/Δx) N_4(x_q + ½ Δx) (N the hat; h = 2 e): the
+    share that vanishes with the node's mass as the face moves away from it (the spline's
+    weights at the point itself give it ½ (r + e)², r its distance from the end of the
+    particle's support, which stays finite as its mass ½ r² vanishes)."""
+    grid = mpm.Grid(cell_size=1.0, cells=(6, 4, 4))
+    body = mpm.Body(mpm.Box((0, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.0), density=1.0, ppc=ppc, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-6, shape_function="quadratic",
+                                                        gravity=(0.0, 0.0, 0.0)), device="cpu")
+    xp = np.array([2.75, 1.75, 1.75]) if ppc == 2 else np.array([2.5, 1.5, 1.5])
+    load = mpm.Traction("b", traction=(0.0, 0.0, 1.0), points=[xp + [offset, 0.0, 0.0]], areas=[[1.0, 0.0, 0.0]])
+    sim = mpm.Simulation(grid, [body], config, loads=[load])
+    sim.run(1)
+    fz = sim.state.grid_fext.numpy()[..., 2].sum(axis=(1, 2))  # z force per node plane x = i − 1 (one ghost layer)
+    nodes = np.arange(len(fz)) - 1.0
+    assert fz.sum() == pytest.approx(1.0, rel=1e-12)
+    assert np.sum(fz * nodes) == pytest.approx(xp[0] + offset, rel=1e-12)
+    assert set(nodes[np.abs(fz) > 1e-14]) <= {2.0, 3.0, 4.0}  # the particle's stencil: round(x_p) ± 1
+    h = 2 * offset
+    layers = round(1 / h)
+    if abs(layers * h - 1) < 1e-12:
+        share = h * sum(max(0.0, 1 - abs(xp[0] - j * h + 0.5 - 4.0)) for j in range(layers))
+        assert fz[nodes == 4.0][0] == pytest.approx(share, rel=1e-12, abs=1e-15)

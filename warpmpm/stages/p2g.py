@@ -349,10 +349,11 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
     domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's. With the quadratic B-spline
-    and an offset, the load takes the particle's own stencil: along the axes of d_p the hat's
-    weights averaged over the points x_p + (½ Δx − j h) n, j < Δx/h, h = 2|d_p| along the axis
-    (the cell-wide domain faces of the outermost layers, for which the uniform stress σ·n = t
-    is in equilibrium), along the other axes the B-spline's at x_p."""
+    and an offset of at most half a cell along each axis, the load takes the particle's own
+    stencil: along the axes of d_p the hat's weights averaged over the points
+    x_p + (½ Δx − j h) n, j < Δx/h, h = 2|d_p| along the axis (the cell-wide domain faces of the
+    outermost layers, for which the uniform stress σ·n = t is in equilibrium), along the other
+    axes the B-spline's at x_p; a farther offset, the B-spline's weights at x_p + d_p."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
@@ -387,16 +388,19 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
         sg = scalar(1.0)
         if e < scalar(0.0):
             sg = scalar(-1.0)
-        # h = 2|e| (a face load acts half a spacing out), at most a cell (one layer) and at
-        # least 1/64 of one (a point of action all but at the centre: 64 shares)
+        # h = 2|e| (a face load acts half a spacing out; |e| ≤ ½ here), at least 1/64 of a cell
+        # (a point of action all but at the centre: 64 shares)
         h = wp.min(wp.max(scalar(2.0) * wp.abs(e), scalar(1.0 / 64.0)), scalar(1.0))
         n = int(wp.floor(scalar(1.0) / h))
         for j in range(n + 1):
             share = h
+            y = xa + sg * (scalar(0.5) - scalar(float(j)) * h)
             if j == n:
-                share = scalar(1.0) - scalar(float(n)) * h  # what a fractional count of layers leaves
+                # a fractional count of layers: the rest of the cell, at its middle, so that the
+                # shares' centre stays at the point of action x_p + e
+                share = scalar(1.0) - scalar(float(n)) * h
+                y = xa + sg * (scalar(0.5) * h * scalar(float(1 - n)))
             if share > scalar(0.0):
-                y = xa + sg * (scalar(0.5) - scalar(float(j)) * h)
                 for i in range(S):
                     w[i] += share * wp.max(scalar(1.0) - wp.abs(y - scalar(float(ba + i))), scalar(0.0))
         return w
@@ -446,9 +450,15 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
         elif wp.static(with_offset):
             xp = xp + d0
         e = vec3()  # the point of action from the particle's centre (cells)
+        within = False
         if wp.static(face_spline):
             e = (xp - P.x[p]) * G.inv_dx
-            xp = P.x[p]  # the particle's own stencil: the load reaches only nodes it gives mass
+            # a point of action farther than half a cell along an axis (a particle coarser than
+            # the grid, a point given off it) lies beyond the face of the particle's cell-wide
+            # domain: the spline's weights at that point
+            within = wp.max(wp.max(wp.abs(e[0]), wp.abs(e[1])), wp.abs(e[2])) <= scalar(0.5 + 1e-9)
+            if within:
+                xp = P.x[p]  # the particle's own stencil: the load reaches only nodes it gives mass
         xg, b = stencil_base(xp, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
@@ -472,13 +482,13 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                 if d0[2] != scalar(0.0):
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         if wp.static(face_spline):
-            # the axes of the reference offset d₀, as for uGIMP
-            if d0[0] != scalar(0.0):
-                Wx = spline_face_axis(xg[0], b[0], e[0])
-            if d0[1] != scalar(0.0):
-                Wy = spline_face_axis(xg[1], b[1], e[1])
-            if d0[2] != scalar(0.0):
-                Wz = spline_face_axis(xg[2], b[2], e[2])
+            if within:  # along the axes of the reference offset d₀, as for uGIMP
+                if d0[0] != scalar(0.0):
+                    Wx = spline_face_axis(xg[0], b[0], e[0])
+                if d0[1] != scalar(0.0):
+                    Wy = spline_face_axis(xg[1], b[1], e[1])
+                if d0[2] != scalar(0.0):
+                    Wz = spline_face_axis(xg[2], b[2], e[2])
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update.
         # A rank's box holds every node a point of action reaches at its reference offset
