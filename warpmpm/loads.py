@@ -23,7 +23,8 @@ accelerates it far beyond the body (booked as work, lost as interpolation error)
 B-spline is the hat averaged over a cell (uGIMP with domains a cell wide, k = Δx/h of them
 overlapping along the normal), so its face particles share the load among the hat's weights
 at the domain faces of the k outermost layers, x_p + (½Δx − j h) n, j < k, within their own
-stencil: again the uniform stress σ·n = t is in equilibrium, and the node beyond the face gets
+stencil (a point of action more than half a cell off its particle: the spline's weights at the
+point): again the uniform stress σ·n = t is in equilibrium, and the node beyond the face gets
 a share that vanishes with its mass (the spline's own weights at the face stay finite as that
 mass vanishes: a force over nothing, booked as work). A traction's direction is fixed in space; a
 :class:`Pressure` with ``follower=True`` turns and stretches with the surface instead: its
