@@ -455,8 +455,9 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
             e = (xp - P.x[p]) * G.inv_dx
             # a point of action farther than half a cell along an axis (a particle coarser than
             # the grid, a point given off it) lies beyond the face of the particle's cell-wide
-            # domain: the spline's weights at that point
-            within = wp.max(wp.max(wp.abs(e[0]), wp.abs(e[1])), wp.abs(e[2])) <= scalar(0.5 + 1e-9)
+            # domain: the spline's weights at that point (with room for the round-off of a face
+            # half a cell out, ppc = 1, in single precision far from the origin)
+            within = wp.max(wp.max(wp.abs(e[0]), wp.abs(e[1])), wp.abs(e[2])) <= scalar(0.501)
             if within:
                 xp = P.x[p]  # the particle's own stencil: the load reaches only nodes it gives mass
         xg, b = stencil_base(xp, G.origin, G.inv_dx)
