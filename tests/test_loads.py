@@ -193,18 +193,22 @@ def test_loads_that_act_at_different_points_are_different_scenes():
     assert sims[0].model.digest() != sims[1].model.digest()
 
 
-def test_a_ugimp_bar_pulled_by_an_end_traction_books_only_the_work_it_receives():
-    """uGIMP, the traction ramped in over one period of the bar's first mode and held: the
-    face nodes take the hat's weights at the point of action (the traction of GIMP's surface
-    integral, for which the uniform stress σ_xx = T is in equilibrium), so the node beyond the
-    face, whose mass is only the face particle's far tail, gets no excess force. The loads' work
-    is then what the bar holds (kinetic + strain, to a few per cent: the particle domains do not
-    stretch), the ledger closes to round-off, and the stress is T along the whole bar, the face
-    particles included (the particle weights at the face booked 170 times the strain energy as
-    work, lost to interpolation error, and left the last cell's stresses at 0.26 and 0.76 T)."""
+@pytest.mark.parametrize("shape", ["ugimp", "quadratic"])
+def test_a_bar_pulled_by_an_end_traction_books_only_the_work_it_receives(shape):
+    """uGIMP and the quadratic B-spline, the traction ramped in over one period of the bar's
+    first mode and held: the face nodes take the hat's weights at the particles' domain faces
+    (the traction of GIMP's surface integral; the B-spline's domains are a cell wide, so the
+    face's outermost layers' faces share it), for which the uniform stress σ_xx = T is in
+    equilibrium, so the node beyond the face, whose mass is only the face particle's far tail,
+    gets no excess force. The loads' work is then what the bar holds (kinetic + strain, to a few
+    per cent: the particle domains do not stretch), the ledger closes to round-off, and the
+    stress is T along the whole bar, the face particles included (uGIMP's particle weights at
+    the face booked 170 times the strain energy as work, lost to interpolation error, and left
+    the last cell's stresses at 0.26 and 0.76 T; the B-spline's weights at the face left them
+    between 0.94 and 1.04 T once the bar had stretched)."""
     T = 0.5
     period = 4 * L / np.sqrt(E / RHO)
-    sim = _bar(mpm.Traction("bar", "x+", (T, 0.0, 0.0), time=mpm.TimeFunction("ramp", period)), shape="ugimp")
+    sim = _bar(mpm.Traction("bar", "x+", (T, 0.0, 0.0), time=mpm.TimeFunction("ramp", period)), shape=shape)
     sim.run(1000)
     t = sim.ledger.terms()
     work, held = t["cum_work"][-1], t["total"][-1]
@@ -212,3 +216,117 @@ def test_a_ugimp_bar_pulled_by_an_end_traction_books_only_the_work_it_receives()
     assert work == pytest.approx(held, rel=0.05)
     assert abs(t["balance"][-1]) < 1e-12 * work
     np.testing.assert_allclose(sim.particles()["stress"][:, 0, 0], T, rtol=0.05)
+
+
+def _bent_cantilever(shape, k=0.5, ppc=2, face="x+", hold=1.0):
+    """A Neo-Hookean cantilever, L = 5 h, two cells across h, clamped at x = 0, under a downward
+    traction of total force P = k E I / L² on its free end (``face`` "x+", a shear traction)
+    or its top ("z+"), ramped in smoothly over three periods of its first mode and held for
+    ``hold`` periods. The tip deflects by about k L / 3 (a sixth of L at k = ½) or k L / 8: the
+    end face's particles cross cells along both axes as it bends and turns.
+    Returns the run and the work of the load on the points it acts on, Σ ∫ g F_p·dx_f: the loaded
+    face x_f = x_p + ½ (x_p − x_q), extrapolated from each face particle x_p and the one a
+    spacing inside it, x_q (exact for a rotation and a uniform stretch of the two)."""
+    from warpmpm.scenes.beams import euler_bernoulli_cantilever_omega
+    from materials import NeoHookean
+
+    length, h, ym, rho = 1.0, 0.2, 1.0e6, 1000.0
+    dx, area, inertia = h / 2, h * h, h**4 / 12
+    force = k * ym * inertia / length**2
+    period = 2 * np.pi / euler_bernoulli_cantilever_omega(ym, rho, length, area, inertia)
+    below = int(np.ceil(0.5 * length / dx)) + 2
+    grid = mpm.Grid(cell_size=dx, cells=(12, 4, below + 4), origin=(0.0, -dx, -below * dx), boundaries={"x-": "fixed"})
+    beam = mpm.Body(mpm.Box((0, 0, 0), (length, h, h)), NeoHookean(E=ym, nu=0.3), density=rho, ppc=ppc, name="beam")
+    time = mpm.TimeFunction("smooth", 3 * period)
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", shape_function=shape),
+                              run=mpm.RunConfig(energy=True), device="cpu")
+    traction = (0.0, 0.0, -force / (area if face == "x+" else length * h))
+    sim = mpm.Simulation(grid, [beam], config, loads=[mpm.Traction("beam", face, traction, time=time)])
+    f = sim.model.load_forces[0]
+    x0 = sim.particles()["x"]
+    inward = -(dx / ppc) * np.eye(3)["xyz".index(face[0])]
+    loaded = np.flatnonzero(np.any(f != 0, axis=1))
+    inner = [int(np.argmin(np.sum((x0 - (x0[i] + inward)) ** 2, axis=1))) for i in loaded]
+
+    def points(x):
+        return 1.5 * x[loaded] - 0.5 * x[inner]
+
+    xf, g, work = points(x0), time(0.0), 0.0
+    steps, chunk = int(np.ceil((3 + hold) * period / sim.dt)), 20
+    for _ in range(0, steps, chunk):
+        sim.run(chunk)
+        xf1, g1 = points(sim.particles()["x"]), time(sim.time)
+        work += 0.5 * (g + g1) * np.sum(f[loaded] * (xf1 - xf))
+        xf, g = xf1, g1
+    return sim, work
+
+
+@pytest.mark.parametrize("shape", ["linear", "ugimp", "quadratic"])
+def test_a_bent_cantilever_books_the_work_its_end_load_does(shape):
+    """The ledger books as the load's work what the load does on the particles it acts on, and
+    the beam holds it as kinetic + strain energy, each to 2 %; the ledger closes to round-off.
+    With the quadratic B-spline the face's load reaches the node beyond the face, whose mass
+    is the face particles' far tail and vanishes as they move away from it: the spline's
+    weights at the face gave that node a force over a vanishing mass and booked 1.3 times the
+    work the load does (120 times at k = 1), lost to interpolation error."""
+    sim, work = _bent_cantilever(shape)
+    t = sim.ledger.terms()
+    assert work > 0.1  # the load has bent the beam: about ½ P δ = 5.8 (J)
+    assert t["cum_work"][-1] == pytest.approx(work, rel=0.02)
+    assert t["total"][-1] == pytest.approx(work, rel=0.02)
+    assert abs(t["balance"][-1]) < 1e-10 * work
+
+
+@pytest.mark.parametrize("shape", ["linear", "ugimp", "quadratic"])
+def test_a_load_on_a_bent_beams_top_face_and_what_the_ledger_books_for_it(shape):
+    """The cantilever under a downward traction on its top face (k = ½, held one period): the
+    beam holds the work the load does on its points, to 1 %, and the ledger closes. With the
+    hat and uGIMP the ledger books that work to 1 %; with the quadratic B-spline it books more,
+    by a part that grows with the time the load is held (docs/loads.md): the node plane beyond
+    the top face carries the top particles' spline tails (a 32nd of their mass) and an eighth
+    of their load, and the bending leaves their σ·n off t by a part of the load, which these
+    nodes' small mass turns into a velocity change each step that the transfer back to the
+    particles discards, so it never relaxes, and f_ext·½Δv is booked there as work. Pinned: at
+    most 20 % more after one period held (13 % here; with the spline's weights at the face
+    itself, 49 times the work)."""
+    sim, work = _bent_cantilever(shape, face="z+")
+    t = sim.ledger.terms()
+    assert work > 0.1  # about ½ ∫ p w dx = 0.9 (J)
+    assert t["total"][-1] == pytest.approx(work, rel=0.01)
+    assert abs(t["balance"][-1]) < 1e-10 * work
+    booked = t["cum_work"][-1] / work
+    if shape == "quadratic":
+        assert 0.99 < booked < 1.2
+    else:
+        assert booked == pytest.approx(1.0, abs=0.01)
+
+
+@pytest.mark.parametrize("ppc, offset", [(2, 0.1), (2, 0.15), (2, 0.25), (2, 0.4), (2, 0.5), (1, 0.5)])
+def test_a_quadratic_spline_face_load_keeps_its_force_and_lever_arm(ppc, offset):
+    """One face particle of a block, loaded at a point ``offset`` cells out along x (the
+    quadratic B-spline): its node forces sum to the load, and their first moment along x is
+    the load's at its point of action, so the load keeps its lever arm, for any count of
+    layers Δx/h a cell, fractional ones included. They reach only the particle's own stencil,
+    and the node beyond the face, x = 4, with the share the uniform stress σ_xx = t of the
+    layers x_q = x_p − j h puts on it, Σ_j (h/Δx) N_4(x_q + ½ Δx) (N the hat; h = 2 e): the
+    share that vanishes with the node's mass as the face moves away from it (the spline's
+    weights at the point itself give it ½ (r + e)², r its distance from the end of the
+    particle's support, which stays finite as its mass ½ r² vanishes)."""
+    grid = mpm.Grid(cell_size=1.0, cells=(6, 4, 4))
+    body = mpm.Body(mpm.Box((0, 1, 1), (3, 3, 3)), Hypoelastic(E=1.0, nu=0.0), density=1.0, ppc=ppc, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-6, shape_function="quadratic",
+                                                        gravity=(0.0, 0.0, 0.0)), device="cpu")
+    xp = np.array([2.75, 1.75, 1.75]) if ppc == 2 else np.array([2.5, 1.5, 1.5])
+    load = mpm.Traction("b", traction=(0.0, 0.0, 1.0), points=[xp + [offset, 0.0, 0.0]], areas=[[1.0, 0.0, 0.0]])
+    sim = mpm.Simulation(grid, [body], config, loads=[load])
+    sim.run(1)
+    fz = sim.state.grid_fext.numpy()[..., 2].sum(axis=(1, 2))  # z force per node plane x = i − 1 (one ghost layer)
+    nodes = np.arange(len(fz)) - 1.0
+    assert fz.sum() == pytest.approx(1.0, rel=1e-12)
+    assert np.sum(fz * nodes) == pytest.approx(xp[0] + offset, rel=1e-12)
+    assert set(nodes[np.abs(fz) > 1e-14]) <= {2.0, 3.0, 4.0}  # the particle's stencil: round(x_p) ± 1
+    h = 2 * offset
+    layers = round(1 / h)
+    if abs(layers * h - 1) < 1e-12:
+        share = h * sum(max(0.0, 1 - abs(xp[0] - j * h + 0.5 - 4.0)) for j in range(layers))
+        assert fz[nodes == 4.0][0] == pytest.approx(share, rel=1e-12, abs=1e-15)
