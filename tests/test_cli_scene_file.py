@@ -195,8 +195,13 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
         return [int(pv.read(str(d / rel)).field_data["step"][0]) for _, rel in _pvd_entries(d / "drift.pvd")]
 
     assert series() == [0, 2, 3]  # the frames so far are written too, the last at the checkpoint's step
-    # without --checkpoint: the same one line, saying that nothing is kept
+    # without --checkpoint: the frames so far, and one line saying that the state is not kept
     assert main(argv[:-2] + ["--steps", "50"]) == 130
+    pvd = tmp_path / "out" / "drift" / "drift.pvd"
+    assert capsys.readouterr().err == (f"warpmpm: interrupted at step 3; the frames so far are in {pvd}; the state "
+                                       f"is not saved (--checkpoint PATH keeps the state where Ctrl-C stops a run)\n")
+    assert series() == [0, 2, 3]
+    assert main(argv[:-2] + ["--no-vtk", "--steps", "50"]) == 130
     assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
                                        "state where Ctrl-C stops a run)\n")
     monkeypatch.setattr(Simulation, "_step_eager", step)

@@ -818,7 +818,13 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
                                     f"with --resume {path}") from exc
         if comm is None:  # Simulation.run's own message speaks of run() again, which a command cannot
-            raise KeyboardInterrupt(f"interrupted at step {sim.steps}; nothing is saved (--checkpoint PATH keeps "
+            kept = "nothing is saved"
+            if not args.no_vtk:  # what ran is not lost: the frames so far, the last at the interrupted step
+                if rec.frames[-1].step != sim.steps:
+                    rec.record()
+                kept = (f"the frames so far are in {rec.write_pvd(directory, example.name, resume=bool(args.resume))}; "
+                        f"the state is not saved")
+            raise KeyboardInterrupt(f"interrupted at step {sim.steps}; {kept} (--checkpoint PATH keeps "
                                     f"the state where Ctrl-C stops a run)") from exc
         raise
     finally:
