@@ -129,3 +129,52 @@ def test_a_value_the_parameter_struct_refuses_is_named_at_set_up():
                                         r"LinearParams does not declare"):
         _sim(Loose(1.0, mistake="undeclared"))
     _sim(Loose(1.0)).run(1)
+
+
+@functools.cache
+def _broken(precision, mistake):
+    scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
+
+    @wp.struct
+    class BrokenParams:
+        E: scalar
+
+    if mistake == "field":
+        @wp.func
+        def broken_update(p: BrokenParams, sigma: mat33, deps: mat33, dspin: mat33, dt: scalar,
+                          q: wp.array2d(dtype=scalar), row: int):
+            return sigma + p.Young * deps, mat66(), scalar(0.0)  # no such field
+    else:
+        @wp.func
+        def broken_update(p: BrokenParams, sigma: mat33, deps: mat33, dt: scalar,  # no spin argument
+                          q: wp.array2d(dtype=scalar), row: int):
+            return sigma + p.E * deps, mat66(), scalar(0.0)
+
+    return BrokenParams, broken_update
+
+
+@dataclass(frozen=True)
+class Broken(mpm.Material):
+    """A material whose update does not compile in warpmpm's kernels."""
+
+    mistake: str
+
+    def wave_speed(self, density):
+        return 10.0
+
+    def kernel(self, precision):
+        params_type, update = _broken(precision, self.mistake)
+        p = params_type()
+        p.E = precision.scalar(1.0)
+        return mpm.MaterialKernel(p, update)
+
+
+@pytest.mark.parametrize("mistake, says", [
+    ("field", r"its function 'broken_update' \(.*test_user_material.py, line \d+\) does not compile in warpmpm's "
+              r"kernels: Error, `Young` is not an attribute of 'p'"),
+    ("signature", r"its update function does not take warpmpm's arguments in warpmpm's kernels: Couldn't find "
+                  r"function overload")])
+def test_an_update_that_does_not_compile_names_the_material_at_set_up(mistake, says):
+    with pytest.raises(TypeError, match=rf"Broken of body 'block': {says}.*update\(params, sigma, d_eps, d_spin, dt, q, "
+                                        rf"row\) -> \(sigma_new, L, dissipation\)"):
+        _sim(Broken(mistake))

@@ -14,7 +14,10 @@ turn each (fused) stage into the launches one step makes, in order.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -363,6 +366,37 @@ def _stress_options(step: StepBuilder, mk):
                 stored_energy=mk.stored_energy, wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
 
 
+_CORE = os.path.dirname(os.path.abspath(__file__))
+
+
+@contextlib.contextmanager
+def _material_code(body, mk):
+    """Around the launch of a kernel that calls ``body``'s material functions (``mk``: its
+    MaterialKernel): where Warp's code generation fails in a function outside warpmpm (the
+    material's ``update`` or one of its hooks) or finds no signature of the update that takes
+    warpmpm's arguments, say which material and body it is and what the function must look
+    like; Warp's message (kept) names the function, its file and line."""
+    try:
+        yield
+    except Exception as exc:
+        if not type(exc).__name__.startswith("WarpCodegen"):
+            raise
+        places = re.findall(r'Error while parsing function "([^"]+)" at (.+?):(\d+)', str(exc))
+        reason = str(exc).rsplit(";", 1)[-1].strip()
+        key = getattr(mk.update, "key", None)
+        if places and not os.path.abspath(places[-1][1]).startswith(_CORE + os.sep):
+            func, path, line = places[-1]
+            where = f"its function {func!r} ({path}, line {line}) does not compile"
+        elif key and f"'{key}'" in reason:  # warpmpm's call of the update matches no signature of it
+            where = "its update function does not take warpmpm's arguments"
+        else:
+            raise  # warpmpm's own kernels: not the material's doing
+        name = type(body.material).__name__
+        raise TypeError(f"{name} of body {body.name!r}: {where} in warpmpm's kernels: {reason}. A material's update must be "
+                        f"update(params, sigma, d_eps, d_spin, dt, q, row) -> (sigma_new, L, dissipation) over its "
+                        f"wp.struct's fields (docs/materials.md, 'Writing your own'); Warp's message:\n{exc}") from exc
+
+
 _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)",
              "vt": "Δε from MUSL's re-mapped ṽ, σ update"}
 
@@ -374,9 +408,10 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
         fld = step.fields[f]
         fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
         kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk))
-        step.launch(kernel, count,
-                    [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
-                     q, mk.params, lform, P.scalar(1.0 / body.density)], _FIELD_EQ[ps.stage.field])
+        with _material_code(body, mk):
+            step.launch(kernel, count,
+                        [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
+                         q, mk.params, lform, P.scalar(1.0 / body.density)], _FIELD_EQ[ps.stage.field])
 
 
 def build_force(step: StepBuilder, ps: PlannedStage):
@@ -425,9 +460,10 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                    strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
                                    wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, **_gather_options(step))
-        step.launch(kernel, count,
-                    [start, particles, step.fields[f]["grid"], step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
-                     mk.params, lform, P.scalar(1.0 / body.density)], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
+        with _material_code(body, mk):
+            step.launch(kernel, count,
+                        [start, particles, step.fields[f]["grid"], step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
+                         mk.params, lform, P.scalar(1.0 / body.density)], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
     step.after_gather(step.particles.x_new)
 
 
@@ -452,11 +488,12 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
                               track_vmax=cfg.adaptive_dt, transfer=cfg.transfer_kind, track_error=cfg.particle_error,
                               affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed,
                               plain_atomics=model.deterministic)
-        step.launch(kernel, count,
-                    [start, particles, step.fields[f]["grid"], grid_next, step.ctx, P.scalar(cfg.alpha),
-                     P.scalar(ps.stage.fraction), q, mk.params, lform, P.scalar(1.0 / body.density)],
-                    "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15); then at x¹ the next step's "
-                    "mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
+        with _material_code(body, mk):
+            step.launch(kernel, count,
+                        [start, particles, step.fields[f]["grid"], grid_next, step.ctx, P.scalar(cfg.alpha),
+                         P.scalar(ps.stage.fraction), q, mk.params, lform, P.scalar(1.0 / body.density)],
+                        "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15); then at x¹ the next step's "
+                        "mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
     step.after_gather(step.particles.x_new)
     step.after_scatter(m, v0, v1)
 
@@ -522,10 +559,11 @@ def build_stress_p2g(step: StepBuilder, ps: PlannedStage):
         fld = step.fields[f]
         kernel = S.make_stress_p2g(P, model.shape, mk.update, mk.params._cls, affine=state.affine is not None,
                                    warp_sum=model.scatter == "warp", packed=model.packed, **_stress_options(step, mk))
-        step.launch(kernel, count,
-                    [start, particles, fld["grid"], fld["remap"].v0, step.ctx, P.scalar(ps.stage.fraction), q,
-                     mk.params, lform, P.scalar(1.0 / body.density)],
-                    _FIELD_EQ["vt"] + "; then at x¹ the next step's mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
+        with _material_code(body, mk):
+            step.launch(kernel, count,
+                        [start, particles, fld["grid"], fld["remap"].v0, step.ctx, P.scalar(ps.stage.fraction), q,
+                         mk.params, lform, P.scalar(1.0 / body.density)],
+                        _FIELD_EQ["vt"] + "; then at x¹ the next step's mass, momentum (Eqs. 4-5) and internal force (Eq. 9)")
     for f, fld in enumerate(step.fields):
         step.after_scatter(fld["m"], fld["v0"], fld["v1"], field=f)
 
