@@ -330,3 +330,33 @@ def test_a_quadratic_spline_face_load_keeps_its_force_and_lever_arm(ppc, offset)
     if abs(layers * h - 1) < 1e-12:
         share = h * sum(max(0.0, 1 - abs(xp[0] - j * h + 0.5 - 4.0)) for j in range(layers))
         assert fz[nodes == 4.0][0] == pytest.approx(share, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+@pytest.mark.parametrize("theta", [0.0, 0.5, 1.0])
+def test_a_turned_follower_pressure_keeps_its_force_and_lever_arm(shape, theta):
+    """A block whose deformation gradient is a rotation R by θ about z, with a follower pressure
+    on its x+ face: each face particle pushes with J F⁻ᵀ (−p A e_x) = −p A R e_x at
+    x_p + F d₀ = x_p + R (h/2) e_x. The node forces sum to the loads and their first moments
+    Σ f_i x_j are the loads' at those points, so the turned face keeps its lever arm (its
+    torque about any axis)."""
+    from materials import NeoHookean
+
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    grid = mpm.Grid(cell_size=1.0, cells=(10, 10, 6))
+    body = mpm.Body(mpm.Box((3, 3, 1), (7, 7, 4)), NeoHookean(E=100.0, nu=0.3), density=1.0, ppc=2, name="b",
+                    internal=lambda x: np.tile(R.ravel(), (len(x), 1)))
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-9, shape_function=shape,
+                                                        gravity=(0.0, 0.0, 0.0)), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, loads=[mpm.Pressure("b", "x+", pressure=1.0, follower=True)])
+    sim.run(1)
+    fe = sim.state.grid_fext.numpy()
+    pad = [(n - m - 1) // 2 for n, m in zip(fe.shape[:3], (10, 10, 6))]  # the grid's ghost layers
+    X = np.stack(np.meshgrid(*(np.arange(n) - p for n, p in zip(fe.shape[:3], pad)), indexing="ij"), -1)
+    xp = np.array([[6.75, y, z] for y in np.arange(3.25, 7.0, 0.5) for z in np.arange(1.25, 4.0, 0.5)])
+    f = np.tile(R @ [-0.25, 0.0, 0.0], (len(xp), 1))  # p A = 1 × 0.5²
+    at = xp + R @ [0.25, 0.0, 0.0]
+    np.testing.assert_allclose(fe.reshape(-1, 3).sum(axis=0), f.sum(axis=0), rtol=0, atol=1e-12)
+    moments = np.einsum("vi,vj->ij", fe.reshape(-1, 3), X.reshape(-1, 3).astype(float))
+    np.testing.assert_allclose(moments, np.einsum("pi,pj->ij", f, at), rtol=0, atol=1e-11)

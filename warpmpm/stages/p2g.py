@@ -350,10 +350,11 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
     domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's. With the quadratic B-spline
     and an offset of at most half a cell along each axis, the load takes the particle's own
-    stencil: along the axes of d_p the hat's weights averaged over the points
-    x_p + (½ Δx − j h) n, j < Δx/h, h = 2|d_p| along the axis (the cell-wide domain faces of the
-    outermost layers, for which the uniform stress σ·n = t is in equilibrium), along the other
-    axes the B-spline's at x_p; a farther offset, the B-spline's weights at x_p + d_p."""
+    stencil: along each axis of its offset (d_p, or F d_p for a follower) the hat's weights
+    averaged over the points x_p + (½ Δx − j h) n, j < Δx/h, h = 2|d_p| along the axis (the
+    cell-wide domain faces of the outermost layers, for which the uniform stress σ·n = t is in
+    equilibrium), along the other axes the B-spline's at x_p; a farther offset, the B-spline's
+    weights at x_p + d_p."""
     scalar, vec3, mat33 = prec.scalar, prec.vec3, prec.mat33
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
@@ -483,12 +484,15 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                 if d0[2] != scalar(0.0):
                     Wz[j] = wp.max(scalar(1.0) - wp.abs(xg[2] - scalar(float(b[2] + j))), scalar(0.0))
         if wp.static(face_spline):
-            if within:  # along the axes of the reference offset d₀, as for uGIMP
-                if d0[0] != scalar(0.0):
+            # along the axes the point of action lies off the particle's centre: those of d₀,
+            # and for a follower also those its face has turned towards (F d₀), whose offsets
+            # the load's lever arm needs (the weights stay in the particle's stencil either way)
+            if within:
+                if e[0] != scalar(0.0):
                     Wx = spline_face_axis(xg[0], b[0], e[0])
-                if d0[1] != scalar(0.0):
+                if e[1] != scalar(0.0):
                     Wy = spline_face_axis(xg[1], b[1], e[1])
-                if d0[2] != scalar(0.0):
+                if e[2] != scalar(0.0):
                     Wz = spline_face_axis(xg[2], b[2], e[2])
         # only nodes with mass take a share: a node beyond the surface (where a surface load's
         # point of action moves as the body deforms) would drop its share in the node update.
