@@ -479,13 +479,14 @@ def main(argv):
             log = []
             for _ in range(steps):
                 before = (px.migrated, sim.state.particles.n, px.host_rows, px.device_rows, px.host_bytes,
-                          px.moved_rows)
+                          px.moved_rows, px.moved_internal_rows)
                 ranges = list(sim.state.particles.ranges)
                 sim.run(1)
                 sent = px.migrated - before[0]
                 log.append({"sent": sent, "received": sim.state.particles.n - before[1] + sent,
                             "host_rows": px.host_rows - before[2], "device_rows": px.device_rows - before[3],
                             "bytes": px.host_bytes - before[4], "moved": px.moved_rows - before[5],
+                            "moved_internal": px.moved_internal_rows - before[6],
                             "n": sim.state.particles.n,
                             # how far the bodies' ranges' ends moved
                             "shift": sum(abs(s1 - s0) + abs(s1 + c1 - s0 - c0) for (s0, c0), (s1, c1)

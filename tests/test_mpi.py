@@ -220,8 +220,10 @@ def test_migration_moves_only_the_crossing_particles_rows_between_host_and_devic
             assert s["host_rows"] == s["sent"] and s["device_rows"] == s["received"], (r["case"], s)
             if not s["sent"] and not s["received"]:  # the count of leavers only
                 assert s["bytes"] <= 16, (r["case"], s)
-            # on the device, a particle changes slots only where its body's range moved past it
+            # on the device, a particle changes slots only where its body's range moved past it,
+            # and its internal variables (kept by slot too) with it
             assert s["moved"] <= s["shift"] <= 2 * r["bodies"] * (s["sent"] + s["received"]), (r["case"], s)
+            assert s["moved_internal"] <= s["moved"], (r["case"], s)
         quiet = [s for s in steps if not s["sent"] and not s["received"]]
         assert quiet or r["case"].startswith("pair"), f"{r['case']}: no step without crossings"
         assert sum(s["moved"] for s in steps) < 0.2 * sum(s["n"] for s in steps), r["case"]

@@ -166,8 +166,8 @@ class ParticleExchange:
             the same memory, counted alike. ``moved_rows``: particles' rows moved from one
             slot to another on the device (the particle arrays', each row once; the set-up's
             and a checkpoint load's layout included); ``moved_internal_rows`` internal
-            variables' rows so moved (a body's internal variables are indexed from its
-            range's start, so all of them move when an earlier body's count changes).
+            variables' rows so moved (kept by slot, as the particle arrays: no more than
+            their particles' rows).
     """
 
     def __init__(self, domain, comm, state):
@@ -186,6 +186,7 @@ class ParticleExchange:
         self.energy_halves = state.energy_halves()  # views of the full capacity, taken before n shrinks
         self.capacity = st.n
         self._leavers = LeaverList(domain, state.model.precision, st.device)
+        self._slot_internals(st.n)
         if state.gid is not None:  # the state holds this rank's particles already (select_own)
             self.gid = state.gid.copy()
         else:  # a state of the whole scene: keep this rank's
@@ -214,7 +215,8 @@ class ParticleExchange:
 
         st.x = [moved(a, capacity, n) for a in st.x]
         st.v, st.mass, st.volume, st.stress = (moved(a, capacity, n) for a in (st.v, st.mass, st.volume, st.stress))
-        st.internal = [moved(q, capacity, c) if _has_internal(q) else q for q, (_, c) in zip(st.internal, st.ranges)]
+        self._qfull = [None if q is None else moved(q, capacity, n) for q in self._qfull]
+        self._internal_views()
         if state.affine is not None:
             state.affine = moved(state.affine, capacity, n)
         state.load_forces = [moved(f, capacity, n) for f in state.load_forces]
@@ -259,8 +261,35 @@ class ParticleExchange:
         return out
 
     def _internals(self):
-        """Per body, its internal variables' device array, or None for a body without any."""
-        return [q if _has_internal(q) else None for q in self.state.particles.internal]
+        """Per body, its internal variables' device array (indexed by slot), or None for a body
+        without any."""
+        return self._qfull
+
+    def _slot_internals(self, rows: int) -> None:
+        """Keep each body's internal variables (``state.particles.internal``, indexed from the
+        body's range start) in an array of ``rows`` rows indexed by slot, as the particle arrays
+        are, so that a body's range moving (an earlier body's count changing) moves none of
+        them; ``internal[b]`` becomes the view of the body's range."""
+        st = self.state.particles
+        self._qfull = []
+        for q, (start, count) in zip(st.internal, st.ranges):
+            if not _has_internal(q):
+                self._qfull.append(None)
+                continue
+            host = q.numpy()
+            data = np.zeros((rows, q.shape[1]), dtype=host.dtype)
+            data[start:start + count] = host[:count]
+            self._qfull.append(wp.array(data, dtype=q.dtype, device=q.device))
+        self._internal_views()
+
+    def _internal_views(self) -> None:
+        """``state.particles.internal[b]``: the rows of body b's range in its slot-indexed array
+        (what its kernels index from the range's start)."""
+        st = self.state.particles
+        # (Warp refuses an empty slice: a body with no particles here gets an empty array)
+        st.internal = [q if full is None else full[start:start + count] if count else
+                       wp.zeros((0, full.shape[1]), dtype=full.dtype, device=full.device)
+                       for q, full, (start, count) in zip(st.internal, self._qfull, st.ranges)]
 
     # -- rows on the device ---------------------------------------------------------------------
 
@@ -312,7 +341,6 @@ class ParticleExchange:
         a dict of host arrays, or None) at ``arrival_rows[b]`` (slots of the whole arrays;
         None: right after the kept ones). Sets the counts and ranges."""
         st = self.state.particles
-        old = list(st.ranges)
         counts = [k + (0 if a is None else len(a["gid"])) for k, a in zip(kept, arrivals)]
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
         come = [b for b, a in enumerate(arrivals) if a is not None and len(a["gid"])]
@@ -331,14 +359,15 @@ class ParticleExchange:
         self.moved_rows += len(src)
         self._arrange(self._fields(), src, dst, np.concatenate(rows) if rows else rows, incoming)
         for b, q in enumerate(self._internals()):
-            if q is not None:
-                here = arrival_rows[b] - starts[b] if b in come else []
-                src, dst = changed([moves[b]], old[b][0], starts[b])
+            if q is not None:  # indexed by slot too: the same moves, of this body's rows only
+                src, dst = changed([moves[b]], 0, 0)
                 self.moved_internal_rows += len(src)
-                self._arrange([("internal", q)], src, dst, here, {"internal": arrivals[b]["internal"]} if b in come else {})
+                self._arrange([("internal", q)], src, dst, arrival_rows[b] if b in come else [],
+                              {"internal": arrivals[b]["internal"]} if b in come else {})
         self.device_rows += sum(counts) - sum(kept)
         st.n = int(sum(counts))
         st.ranges = [(int(s), int(c)) for s, c in zip(starts, counts)]
+        self._internal_views()
         if self.state.model.contact is not None:  # each body's bundles are views of its range
             self.state.bundles = self.state._bundles()
 
@@ -376,8 +405,8 @@ class ParticleExchange:
             out_d = self._upload(out)
             data = {name: self._read(arr, out_d) for name, arr in self._fields()}
             bounds = [np.searchsorted(out, (start, start + count)) for start, count in st.ranges]
-            qdata = [None if q is None else self._read(q, self._upload(out[lo:hi] - start))
-                     for q, (lo, hi), (start, _) in zip(self._internals(), bounds, st.ranges)]
+            qdata = [None if q is None else self._read(q, self._upload(out[lo:hi]))  # (indexed by slot)
+                     for q, (lo, hi) in zip(self._internals(), bounds)]
             self.host_rows += len(out)
             for s in dom.neighbours:
                 to_s = dest == s
@@ -419,8 +448,7 @@ class ParticleExchange:
         the range's free slots (its leavers' and those the range gained), and the arrivals fill
         the rest. So the particle arrays move no more rows than the ranges' ends shift (one
         body: none where as many arrive as leave), not every particle behind the first leaver.
-        (A body with internal variables whose range starts elsewhere moves all its internal
-        rows: they are indexed from the range's start.)"""
+        Internal variables are indexed by slot too, so they move with their particles only."""
         st = self.state.particles
         old = list(st.ranges)
         bounds = [np.searchsorted(out, (start, start + count)) for start, count in old]
@@ -488,7 +516,8 @@ class ParticleExchange:
         q = st.internal[body]
         if not _has_internal(q):
             return q.numpy().copy()
-        return self._host(q).get()[:st.ranges[body][1]].copy()
+        start, count = st.ranges[body]
+        return self._host(self._qfull[body]).get()[start:start + count].copy()
 
     def gather_internal(self, body: int, root: int | None = 0):
         """Internal variables of ``body`` over all ranks, (n_body, n_internal), on ``root``."""
@@ -497,7 +526,7 @@ class ParticleExchange:
         q = st.internal[body]
         if not _has_internal(q):  # no internal variables: the empty array one process gives
             return q.numpy().copy() if root is None or self.domain.rank == root else None
-        data = self._host(q).get()[:count].copy()
+        data = self._host(self._qfull[body]).get()[start:start + count].copy()
         gid = self.gid[start:start + count]
         get = self.comm.allgather if root is None else (lambda obj: self.comm.gather(obj, root=root))
         parts = get((gid, data))
@@ -624,13 +653,14 @@ class ParticleExchange:
         st = self.state.particles
         self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
         st.n, st.ranges = self.n_global, list(self.global_ranges)
-        # a body's internal variables hold its own rows: the body's count, not the scene's
-        st.internal = [wp.zeros((count, q.shape[1]), dtype=q.dtype, device=q.device)
-                       if _has_internal(q) and q.shape[0] != count else q
+        # the state dict's internal variables are the single-process layout's, indexed from
+        # each body's start: loaded so, then kept by slot
+        st.internal = [wp.zeros((count, q.shape[1]), dtype=q.dtype, device=q.device) if _has_internal(q) else q
                        for q, (_, count) in zip(st.internal, self.global_ranges)]
         self.state.bundles = self.state._bundles()
         self.gid = np.arange(self.n_global, dtype=np.int64)
         load_state_dict(state)
+        self._slot_internals(self.capacity)
         self.strays = 0  # counted since the restored state, as the status slots are
         if self.domain.rank != 0:  # the run's sums so far live on rank 0; the others add from zero
             status = self.state.status.numpy()
