@@ -8,10 +8,10 @@ import warpmpm as mpm
 from materials import Hypoelastic
 
 
-def _sim(boundaries, shape_function="linear"):
+def _sim(boundaries, shape_function="linear", precision="float64"):
     grid = mpm.Grid(cell_size=0.5, cells=(4, 4, 4), boundaries=boundaries)
     body = mpm.Body(mpm.Box((0.5, 0.5, 0.5), (1.5, 1.5, 1.5)), Hypoelastic(E=100.0), density=1.0)
-    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3, precision="float64", shape_function=shape_function),
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.3, precision=precision, shape_function=shape_function),
                            device="cpu")
     return mpm.Simulation(grid, [body], cfg)
 
@@ -66,3 +66,11 @@ def test_a_moving_roller_beside_a_fixed_face_needs_the_same_normal_velocity_on_i
     assert np.all(vel[0, :, -1, 2] == 0.25)
     with pytest.raises(ValueError, match=r"face 'x-' and face 'z\+' .* v_z = 0\.0 on face 'x-', 0\.25 on face 'z\+'"):
         _sim({"x-": "fixed", "z+": mpm.BoundaryCondition("roller", 0.25)})
+
+
+def test_values_equal_in_the_run_s_precision_agree():
+    # 0.1 + 0.2 and 0.3 differ in float64 but not in float32, where the kernels impose them
+    faces = {"x-": mpm.BoundaryCondition("fixed", (0.0, 0.0, 0.1 + 0.2)), "y-": mpm.BoundaryCondition("fixed", (0.0, 0.0, 0.3))}
+    assert _sim(faces, precision="float32").model.constraints is not None
+    with pytest.raises(ValueError, match=r"v_z = 0\.30000000000000004 on face 'x-', 0\.3 on face 'y-'"):
+        _sim(faces, precision="float64")

@@ -263,6 +263,11 @@ def test_a_failed_state_is_refused_until_a_good_one_is_restored(tmp_path):
                                                        rf".*that of step {good}.*The check said: non-finite"):
             again()
         assert sim.steps == stopped  # not one step more
+    failed = sim.state_dict()  # the failed state itself is no state to restore
+    with pytest.raises(ValueError, match=r"load_state_dict: the state's 'stress' holds NaN or Inf values"):
+        sim.load_state_dict(failed)
+    with pytest.raises(mpm.SimulationError, match="refused"):
+        sim.run(1)
     load_checkpoint(sim, path)
     assert sim.steps == good
     sim.run(bad - 1 - good)  # the good steps run again, and the checks still stop the bad one

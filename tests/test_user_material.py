@@ -178,3 +178,18 @@ def test_an_update_that_does_not_compile_names_the_material_at_set_up(mistake, s
     with pytest.raises(TypeError, match=rf"Broken of body 'block': {says}.*update\(params, sigma, d_eps, d_spin, dt, q, "
                                         rf"row\) -> \(sigma_new, L, dissipation\)"):
         _sim(Broken(mistake))
+
+
+@pytest.mark.parametrize("value", [200, 200.0, "np.float32", "np.0d", "wp.float32", "decimal"])
+def test_real_numbers_of_other_types_pass_the_parameter_check(value):
+    import decimal
+
+    import numpy as np
+
+    from warpmpm.material import check_parameters
+
+    value = {"np.float32": np.float32(200.0), "np.0d": np.array(200.0), "wp.float32": wp.float32(200.0),
+             "decimal": decimal.Decimal("200")}.get(value, value)
+    check_parameters(Unchecked(E=value), "block")  # no TypeError
+    with pytest.raises(TypeError, match="must be a real number"):
+        check_parameters(Unchecked(E=np.array([200.0])), "block")

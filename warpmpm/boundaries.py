@@ -174,10 +174,11 @@ def boundaries_of(grid, pad: int, shape_name: str) -> list[GridBoundary]:
     return out
 
 
-def node_constraints(boundaries, nodes, pad: int):
+def node_constraints(boundaries, nodes, pad: int, dtype=np.float64):
     """(mask, velocity) of the components the ``boundaries`` prescribe on the padded grid
     (``nodes`` without ghost layers, ``pad`` layers added; ghosts repeat the constraints of the
-    face planes they lie in), or None when none prescribes any."""
+    face planes they lie in), or None when none prescribes any. Two boundaries may prescribe
+    one component on a node alike: equal in ``dtype``, the precision the kernels impose it in."""
     mask = np.zeros(nodes, dtype=np.int32)
     vel = np.zeros(tuple(nodes) + (3,), dtype=np.float64)
     owner = np.full(tuple(nodes) + (3,), -1, dtype=np.int32)  # which boundary prescribed each component
@@ -189,7 +190,7 @@ def node_constraints(boundaries, nodes, pad: int):
         for d in range(3):
             mine = (m & (1 << d)) != 0
             both = mine & ((mask & (1 << d)) != 0)
-            clash = both & (vel[..., d] != v[..., d])
+            clash = both & (vel[..., d].astype(dtype) != v[..., d].astype(dtype))
             if np.any(clash):
                 _refuse_clash(boundaries, owner, vel, v, clash, d, i)
             owner[mine, d] = i

@@ -144,8 +144,25 @@ def checked_n_internal(material: Material, body_name: str = "body") -> int:
 
 # the parameter types a material's dataclass fields declare that can be checked without the
 # material's help: (what is wanted, test)
+def _real(v) -> bool:
+    """Whether ``v`` is a real number as Warp's float fields take one: a Python or numpy real, or
+    anything else that converts to one (a Warp scalar, a 0-d array, a Decimal), not a bool, a
+    string or None."""
+    if isinstance(v, (bool, np.bool_, str, bytes)) or v is None:
+        return False
+    if isinstance(v, numbers.Real):
+        return True
+    if isinstance(v, np.ndarray) and v.ndim != 0:
+        return False
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 _DECLARED = {
-    float: ("a real number", lambda v: isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))),
+    float: ("a real number", _real),
     int: ("an integer", lambda v: isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))),
     bool: ("True or False", lambda v: isinstance(v, (bool, np.bool_))),
     str: ("a string", lambda v: isinstance(v, str)),

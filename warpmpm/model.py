@@ -225,7 +225,7 @@ class Model:
                              f"packed_grid=False or use fewer cells along y and z")
         self.packed = bool(packed)
 
-        self.constraints = node_constraints(self.boundaries, grid.nodes, self.pad)
+        self.constraints = node_constraints(self.boundaries, grid.nodes, self.pad, self.precision.numpy)
         self.loads, self.body_load_forces, self.body_load_offsets = self._loads(loads)
         if damping is not None and not isinstance(damping, Damping):
             raise TypeError(f"Simulation: damping must be a warpmpm.LocalDamping or KineticDamping (or None), "

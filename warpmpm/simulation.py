@@ -805,7 +805,17 @@ class Simulation:
         device (where the kernels' atomic sums are deterministic: always on the CPU).
         Raises ``ValueError`` when the state does not fit this scene. A decomposed run takes a
         whole run's state (written by any number of ranks) and keeps each rank's particles.
-        A Simulation whose run failed its checks runs again after it."""
+        A Simulation whose run failed its checks runs again after it; a state holding NaN or
+        Inf (a failed step's) is refused, as :func:`~warpmpm.checkpoint.save_checkpoint` refuses
+        to write one."""
+        from .checkpoint import _FINITE_KEYS
+
+        if isinstance(state, dict):
+            for key in _FINITE_KEYS:
+                if key in state and not np.all(np.isfinite(np.asarray(state[key], dtype=np.float64))):
+                    raise ValueError(f"load_state_dict: the state's {key!r} holds NaN or Inf values (a failed "
+                                     f"step's): nothing was restored; restore the last good state "
+                                     f"(RunConfig.last_good) or an earlier state_dict or checkpoint")
         if self._particles_x is not None:
             self._particles_x.load(self.state.load_state_dict, state)
             self.plan = Plan(self.model, self.state)
