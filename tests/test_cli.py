@@ -111,6 +111,23 @@ def test_resume_refuses_an_unreadable_series_before_running(tmp_path, capsys):
     assert [s for s, _, _ in _series(tmp_path / "cube")] == [0, 1, 2]
 
 
+@pytest.mark.parametrize("dataset", ['timestep="0.0" group="" part="0"', 'group="" part="0" file="cube/cube_0000.vtp"'])
+def test_a_series_entry_without_a_file_or_a_time_is_refused_before_a_resume(tmp_path, capsys, dataset):
+    out, ck = str(tmp_path), str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--out", out, "--no-pictures", "--no-progress", "--device", "cpu", "--steps", "2"]
+    assert main(argv + ["--checkpoint", ck]) == 0
+    pvd = tmp_path / "cube" / "cube.pvd"
+    pvd.write_text(f'<?xml version="1.0"?><VTKFile type="Collection"><Collection><DataSet {dataset}/></Collection>'
+                   f'</VTKFile>')
+    capsys.readouterr()
+    assert main(argv + ["--resume", ck]) == 2
+    err = capsys.readouterr().err
+    assert "cube.pvd" in err and "not a readable .pvd collection" in err and "remove it" in err
+    assert "resumed at step" not in capsys.readouterr().out  # refused before it ran
+    assert main(argv) == 0  # a run that does not resume writes a new series over it
+    assert [s for s, _, _ in _series(tmp_path / "cube")] == [0, 1, 2]
+
+
 def test_python_m_warpmpm_entry_point():
     env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     r = subprocess.run([sys.executable, "-m", "warpmpm", "list"], capture_output=True, text=True, env=env,

@@ -248,3 +248,50 @@ def test_piece_writer_resumed_continues_the_series_before_the_checkpoint(tmp_pat
     assert fresh.paths == [] and os.listdir(tmp_path / "bar") == []
     fresh.write()
     assert [t for t, _ in read_pvd(tmp_path / "bar.pvd")] == [again.time]
+
+
+# -- continuing a series ----------------------------------------------------------------------------
+
+
+def _frames(*steps_and_times):
+    """Frames of one small body at the given (step, time): times need not be a multiple of the
+    step (an adaptive Δt)."""
+    from dataclasses import replace
+
+    base = _frame([np.eye(3), 2 * np.eye(3)])
+    return [replace(base, step=s, time=t, _cache={}) for s, t in steps_and_times]
+
+
+def _listed(d, name="f"):
+    """(step, file) of each entry of ``d/name.pvd``, the step read from the frame itself."""
+    from warpmpm.io import _pvd_entries
+
+    out = []
+    for _, rel in _pvd_entries(d / f"{name}.pvd"):
+        if rel.endswith(".pvtp"):
+            out.append((int(rel.rsplit("_", 1)[1][:-len(".pvtp")]), rel))
+        else:
+            out.append((int(pv.read(str(d / rel)).field_data["step"][0]), rel))
+    return out
+
+
+def test_a_pvd_entry_without_a_file_or_time_is_an_unreadable_collection(tmp_path):
+    from warpmpm.io import _pvd_entries
+    from warpmpm.pieces import PieceWriter
+
+    for attributes in ('timestep="0.0"', 'file="f/f_0000.vtp"', 'timestep="0.0" file=""'):
+        (tmp_path / "f.pvd").write_text(f'<VTKFile type="Collection"><Collection><DataSet {attributes}/>'
+                                        f'</Collection></VTKFile>')
+        with pytest.raises(ValueError, match=r"f\.pvd' is not a readable \.pvd collection \(.*\): remove it"):
+            _pvd_entries(tmp_path / "f.pvd")
+        with pytest.raises(ValueError, match="not a readable .pvd collection"):
+            write_pvd(_frames((0, 0.0)), tmp_path, "f", resume=True)
+        write_pvd(_frames((0, 0.0)), tmp_path, "f")  # a new series is written over it
+        assert [s for s, _ in _listed(tmp_path)] == [0]
+    sc = bar_scene(mode=1, scheme="USF", cells=4, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    (tmp_path / "bar.pvd").write_text('<VTKFile type="Collection"><Collection><DataSet timestep="0.0"/>'
+                                      '</Collection></VTKFile>')
+    with pytest.raises(ValueError, match="bar.pvd' is not a readable .pvd collection"):
+        PieceWriter(sim, tmp_path, "bar", resume=True)
+    assert PieceWriter(sim, tmp_path, "bar").paths == []

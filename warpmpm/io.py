@@ -367,13 +367,21 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
 def _pvd_entries(path) -> list[tuple[float, str]]:
     """The (time, file relative to the ``.pvd``'s folder) entries of the ``.pvd`` collection
     at ``path``, in order; [] when there is none. Raises ``ValueError`` for a file that is no
-    readable collection, since a series cannot be continued from it."""
+    readable collection (an entry without a time or a file among them), since a series cannot
+    be continued from it."""
     path = os.fspath(path)
     if not os.path.exists(path):
         return []
     try:
-        root = ET.parse(path).getroot()
-        return [(float(ds.get("timestep")), ds.get("file")) for ds in root.iter("DataSet")]
+        entries = []
+        for ds in ET.parse(path).getroot().iter("DataSet"):
+            file = ds.get("file")
+            if not file:
+                raise ValueError("a DataSet has no file attribute")
+            if ds.get("timestep") is None:
+                raise ValueError(f"the DataSet of {file!r} has no timestep attribute")
+            entries.append((float(ds.get("timestep")), file))
+        return entries
     except (ET.ParseError, TypeError, ValueError) as exc:
         raise ValueError(f"{path!r} is not a readable .pvd collection ({exc}): remove it, or write into another "
                          f"folder") from None
@@ -402,9 +410,9 @@ def read_pvd(path) -> list[tuple[float, object]]:
     path = os.fspath(path)
     base = os.path.dirname(os.path.abspath(path))
     out = []
-    for ds in ET.parse(path).getroot().iter("DataSet"):
-        file = os.path.join(base, ds.get("file"))
-        out.append((float(ds.get("timestep")), _read_pvtp(file) if file.endswith(".pvtp") else pv.read(file)))
+    for t, rel in _pvd_entries(path):
+        file = os.path.join(base, rel)
+        out.append((t, _read_pvtp(file) if file.endswith(".pvtp") else pv.read(file)))
     return out
 
 
