@@ -111,6 +111,40 @@ def test_resume_refuses_an_unreadable_series_before_running(tmp_path, capsys):
     assert [s for s, _, _ in _series(tmp_path / "cube")] == [0, 1, 2]
 
 
+def test_resume_after_a_frame_was_deleted_writes_over_no_kept_frame(tmp_path):
+    out, ck = str(tmp_path), str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--out", out, "--no-pictures", "--no-progress", "--device", "cpu", "--frames", "3",
+            "--steps", "6"]
+    d = tmp_path / "cube"
+    assert main(argv + ["--checkpoint", ck]) == 0
+    (d / "cube" / "cube_0001.vtp").unlink()
+    kept = (d / "cube" / "cube_0002.vtp").read_bytes()
+    assert main(argv + ["--resume", ck]) == 0
+    series = _series(d)
+    assert [s for s, _, _ in series] == [0, 4, 6, 8, 10, 12]
+    assert len({rel for _, _, rel in series}) == len(series)  # no file listed twice
+    assert (d / "cube" / "cube_0002.vtp").read_bytes() == kept
+
+
+def test_resume_replaces_the_frames_of_another_run_in_the_folder(tmp_path):
+    """A checkpoint continues the frames of the run that wrote it only: a run with another Δt
+    written into the folder since is replaced, not spliced in by its step numbers."""
+    ck = str(tmp_path / "ck.npz")
+    argv = ["run", "cube", "--tiny", "--no-pictures", "--no-progress", "--device", "cpu"]
+    assert main(argv + ["--out", str(tmp_path / "elsewhere"), "--frames", "3", "--steps", "6", "--checkpoint", ck]) == 0
+    assert main(argv + ["--out", str(tmp_path), "--frames", "10", "--steps", "20", "--set", "cfl=0.2"]) == 0
+    assert main(argv + ["--out", str(tmp_path), "--frames", "3", "--steps", "6", "--resume", ck]) == 0
+    series = _series(tmp_path / "cube")
+    assert [s for s, _, _ in series] == [6, 8, 10, 12]
+    assert sorted(os.listdir(tmp_path / "cube" / "cube")) == [f"cube_{i:04d}.vtp" for i in range(4)]
+    # and the runs it descends from are kept: resumed from the resumed run's checkpoint, in its folder
+    ck2 = str(tmp_path / "ck2.npz")
+    assert main(argv + ["--out", str(tmp_path), "--frames", "1", "--steps", "2", "--resume", ck,
+                        "--checkpoint", ck2]) == 0
+    assert main(argv + ["--out", str(tmp_path), "--frames", "1", "--steps", "2", "--resume", ck2]) == 0
+    assert [s for s, _, _ in _series(tmp_path / "cube")] == [6, 8, 10]
+
+
 @pytest.mark.parametrize("dataset", ['timestep="0.0" group="" part="0"', 'group="" part="0" file="cube/cube_0000.vtp"'])
 def test_a_series_entry_without_a_file_or_a_time_is_refused_before_a_resume(tmp_path, capsys, dataset):
     out, ck = str(tmp_path), str(tmp_path / "ck.npz")

@@ -195,6 +195,13 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
         return [int(pv.read(str(d / rel)).field_data["step"][0]) for _, rel in _pvd_entries(d / "drift.pvd")]
 
     assert series() == [0, 2, 3]  # the frames so far are written too, the last at the checkpoint's step
+    monkeypatch.setattr(Simulation, "_step_eager", step)
+    assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
+    s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())
+    assert s["steps"] == 5 and s["time"] == pytest.approx(8 * s["dt"], rel=1e-12)
+    assert series() == [0, 2, 3, 4, 5, 6, 7, 8]  # the resumed run continues them
+    capsys.readouterr()
+    monkeypatch.setattr(Simulation, "_step_eager", interrupted_step)
     # without --checkpoint: the frames so far, and one line saying that the state is not kept
     assert main(argv[:-2] + ["--steps", "50"]) == 130
     pvd = tmp_path / "out" / "drift" / "drift.pvd"
@@ -204,8 +211,4 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
     assert main(argv[:-2] + ["--no-vtk", "--steps", "50"]) == 130
     assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
                                        "state where Ctrl-C stops a run)\n")
-    monkeypatch.setattr(Simulation, "_step_eager", step)
-    assert main(argv[:-2] + ["--steps", "5", "--resume", str(ck)]) == 0
-    s = json.loads((tmp_path / "out" / "drift" / "summary.json").read_text())
-    assert s["steps"] == 5 and s["time"] == pytest.approx(8 * s["dt"], rel=1e-12)
-    assert series() == [0, 2, 3, 4, 5, 6, 7, 8]  # the resumed run continues them
+

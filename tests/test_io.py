@@ -275,6 +275,114 @@ def _listed(d, name="f"):
     return out
 
 
+def test_a_resumed_series_never_writes_over_a_kept_frame(tmp_path):
+    write_pvd(_frames((0, 0.0), (2, 0.3), (4, 0.5), (6, 0.9)), tmp_path, "f")
+    os.remove(tmp_path / "f" / "f_0001.vtp")  # a gap: the entry is dropped, f_0002 stays
+    kept = (tmp_path / "f" / "f_0002.vtp").read_bytes()
+    write_pvd(_frames((6, 0.9), (8, 1.4)), tmp_path, "f", resume=True)
+    # the new frames are numbered after the largest number in use, not after the count of kept ones
+    assert _listed(tmp_path) == [(0, "f/f_0000.vtp"), (4, "f/f_0002.vtp"), (6, "f/f_0003.vtp"), (8, "f/f_0004.vtp")]
+    assert (tmp_path / "f" / "f_0002.vtp").read_bytes() == kept
+    assert sorted(os.listdir(tmp_path / "f")) == ["f_0000.vtp", "f_0002.vtp", "f_0003.vtp", "f_0004.vtp"]
+
+
+def test_a_resumed_series_keeps_only_the_frames_of_the_runs_it_continues(tmp_path):
+    write_pvd(_frames((0, 0.0), (2, 0.1), (4, 0.2), (6, 0.3)), tmp_path, "f", lineage=[("other", 0)])
+    # a run of another lineage (another Δt, say) in the folder: none of its frames is spliced in
+    write_pvd(_frames((0, 0.0), (2, 0.2), (4, 0.4)), tmp_path, "f", lineage=[("a", 0)])
+    write_pvd(_frames((4, 0.4), (6, 0.6), (8, 0.8)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 4)])
+    assert [s for s, _ in _listed(tmp_path)] == [0, 2, 4, 6, 8]
+    # resumed at step 4 again (run c): b's frames are replaced, a's before step 4 stay
+    write_pvd(_frames((4, 0.4), (6, 0.6)), tmp_path, "f", resume=True, lineage=[("a", 0), ("c", 4)])
+    assert [s for s, _ in _listed(tmp_path)] == [0, 2, 4, 6]
+    # resumed from b's checkpoint at step 8: c's frames at steps 4 and 6 are not b's, and go
+    write_pvd(_frames((8, 0.8)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 4), ("d", 8)])
+    listed = _listed(tmp_path)
+    assert [s for s, _ in listed] == [0, 2, 8]
+    assert sorted(os.listdir(tmp_path / "f")) == sorted(os.path.basename(rel) for _, rel in listed)
+    assert [str(pv.read(str(tmp_path / rel)).field_data["run"][0]) for _, rel in listed] == ["a", "a", "d"]
+    # another run's frames from an unrelated folder are all replaced
+    write_pvd(_frames((0, 0.0), (2, 0.5)), tmp_path, "g", lineage=[("other", 0)])
+    write_pvd(_frames((2, 0.2)), tmp_path, "g", resume=True, lineage=[("a", 0), ("e", 2)])
+    assert [s for s, _ in _listed(tmp_path, "g")] == [2]
+
+
+def test_a_resumed_series_without_a_lineage_keeps_the_frames_before_in_step_and_time(tmp_path):
+    write_pvd(_frames((0, 0.0), (2, 0.5), (4, 0.7)), tmp_path, "f")
+    # step 2 is before the resumed run's step 4 but its time is not before 0.3: not of this run
+    write_pvd(_frames((4, 0.3), (5, 0.4)), tmp_path, "f", resume=True)
+    assert [s for s, _ in _listed(tmp_path)] == [0, 4, 5]
+    write_pvd(_frames((5, 0.4), (6, 0.45)), tmp_path, "f", resume=True)
+    assert [s for s, _ in _listed(tmp_path)] == [0, 4, 5, 6]
+
+
+def test_a_resume_tells_the_kept_frames_without_reading_them(tmp_path, monkeypatch):
+    from warpmpm.io import write_vtp
+
+    write_pvd(_frames((0, 0.0), (3, 0.1), (7, 0.35), (9, 0.4)), tmp_path, "f", lineage=[("a", 0)])
+    assert (tmp_path / "f.series.json").is_file()
+    read = pv.read
+
+    def no_reading(path, *args, **kwargs):
+        raise AssertionError(f"read {path}")
+
+    monkeypatch.setattr(pv, "read", no_reading)
+    write_pvd(_frames((7, 0.35), (11, 0.5)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 7)])
+    monkeypatch.setattr(pv, "read", read)
+    assert [s for s, _ in _listed(tmp_path)] == [0, 3, 7, 11]
+    # without the index (or where a file changed since it was recorded) the frames themselves tell
+    os.remove(tmp_path / "f.series.json")
+    write_pvd(_frames((11, 0.5), (12, 0.55)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 7), ("c", 11)])
+    assert [s for s, _ in _listed(tmp_path)] == [0, 3, 7, 11, 12]
+    write_vtp(_frames((20, 2.0))[0], tmp_path / "f" / "f_0001.vtp", run="b")  # no longer step 3
+    write_pvd(_frames((12, 0.55)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 7), ("c", 11), ("d", 12)])
+    assert [s for s, _ in _listed(tmp_path)] == [0, 7, 11, 12]
+
+
+def test_a_series_continues_across_pieces_and_single_files(tmp_path):
+    """A series goes on whether the run that continues it writes one ``.vtp`` a frame (one
+    process) or pieces and a ``.pvtp`` (``mpiexec``): the kept entries of either kind stay, and
+    the dropped ones go with all of their files."""
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+    from warpmpm.pieces import PieceWriter
+
+    sc = bar_scene(mode=1, scheme="USF", cells=4, device="cpu")
+
+    def resumed(ck):
+        sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+        load_checkpoint(sim, ck)
+        return sim
+
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    rec = Recorder(sim, every=5)
+    rec.run(5)
+    ck5 = save_checkpoint(sim, tmp_path / "ck5.npz")
+    rec.run(5)
+    rec.write_pvd(tmp_path, "bar", lineage=[("a", 0)])  # steps 0, 5, 10 as .vtp files
+    # pieces resumed at step 5: the .vtp of step 0 stays, those of steps 5 and 10 go
+    sim = resumed(ck5)
+    writer = PieceWriter(sim, tmp_path, "bar", resume=True, lineage=[("a", 0), ("b", 5)])
+    assert [os.path.basename(p) for _, p in writer.paths] == ["bar_0000.vtp"]
+    assert os.listdir(tmp_path / "bar") == ["bar_0000.vtp"]
+    writer.write()
+    sim.run(5)
+    ck10 = save_checkpoint(sim, tmp_path / "ck10.npz")
+    writer.write()
+    assert [s for s, _ in _listed(tmp_path, "bar")] == [0, 5, 10]
+    # one process resumed at step 10: the .vtp of step 0 and the .pvtp of step 5 stay, step 10's pieces go
+    sim = resumed(ck10)
+    Recorder(sim, every=5).run(5).write_pvd(tmp_path, "bar", resume=True, lineage=[("a", 0), ("b", 5), ("c", 10)])
+    assert _listed(tmp_path, "bar") == [(0, "bar/bar_0000.vtp"), (5, "bar/bar_0000005.pvtp"),
+                                        (10, "bar/bar_0001.vtp"), (15, "bar/bar_0002.vtp")]
+    assert sorted(os.listdir(tmp_path / "bar")) == ["bar_0000.vtp", "bar_0000005.pvtp", "bar_0000005_0.vtp",
+                                                     "bar_0001.vtp", "bar_0002.vtp"]
+    assert [round(t / sim.dt) for t, _ in read_pvd(tmp_path / "bar.pvd")] == [0, 5, 10, 15]
+    # a new series in one process removes the pieces with their .pvtp
+    rec = Recorder(mpm.Simulation(sc.grid, sc.bodies, sc.config), every=5)
+    rec.write_pvd(tmp_path, "bar", lineage=[("e", 0)])
+    assert os.listdir(tmp_path / "bar") == ["bar_0000.vtp"]
+
+
 def test_a_pvd_entry_without_a_file_or_time_is_an_unreadable_collection(tmp_path):
     from warpmpm.io import _pvd_entries
     from warpmpm.pieces import PieceWriter

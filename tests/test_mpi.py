@@ -693,3 +693,11 @@ def test_a_decomposed_run_resumed_into_its_folder_continues_the_pieces_series(tm
     assert run("--steps", "100", "--frames", "2", "--resume", ck) == [0, 50, 100, 150, 200]
     assert run("--steps", "50", "--frames", "1", "--resume", ck) == [0, 50, 100, 150]
     assert sorted(p.name for p in (tmp_path / "bar" / "bar").iterdir()) == files([0, 50, 100, 150])
+    # one process resumed from it: the steps before it stay, pieces and all, and the later ones go with theirs
+    done = subprocess.run([sys.executable, *base, "--steps", "50", "--frames", "1", "--resume", ck],
+                          capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert [rel for _, rel in _pvd_entries(tmp_path / "bar" / "bar.pvd")] == [
+        "bar/bar_0000000.pvtp", "bar/bar_0000050.pvtp", "bar/bar_0000.vtp", "bar/bar_0001.vtp"]
+    assert sorted(p.name for p in (tmp_path / "bar" / "bar").iterdir()) == sorted(
+        files([0, 50]) + ["bar_0000.vtp", "bar_0001.vtp"])

@@ -29,6 +29,7 @@ import importlib
 import inspect
 import math
 import os
+import secrets
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -578,6 +579,18 @@ def _check_resume(example: Example, args: argparse.Namespace, options: dict | No
     return ""
 
 
+def _resumed_lineage(options: dict | None) -> list:
+    """The runs a checkpoint's state descends from, ``[[run id, first step], ...]``, from its
+    options; a checkpoint that records none (or a malformed list) gives one run not known, from
+    step 0, whose frames the series judges by their steps and times alone."""
+    lineage = (options or {}).get("lineage")
+    if (isinstance(lineage, list) and lineage
+            and all(isinstance(x, list) and len(x) == 2 and isinstance(x[0], str) and isinstance(x[1], int)
+                    and not isinstance(x[1], bool) for x in lineage)):
+        return [list(x) for x in lineage]
+    return [[None, 0]]
+
+
 def _checkpoint_path(path: str) -> str:
     """``--checkpoint``'s file (``.npz`` added), checked writable before the run."""
     from .report import prepare_output_folder
@@ -761,6 +774,13 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     sim.gather_root = None  # frames, analyses and pictures read the whole run on every rank
     if args.resume:
         load_state(sim, state, args.resume)
+    # the runs this one continues, and its own id: the ParaView series keeps the frames of these
+    # runs only, and the checkpoint carries the list on to the run that resumes from it
+    run_id = secrets.token_hex(8)
+    if comm is not None:
+        run_id = comm.bcast(run_id, root=0)
+    lineage = (_resumed_lineage(options) if args.resume else []) + [[run_id, int(sim.steps)]]
+    run_options = {"example": example.name, "scene": scene_options(example, args), "lineage": lineage}
     if args.steps is not None:
         steps = int(args.steps)
     else:
@@ -778,7 +798,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         from .pieces import PieceWriter
 
         pieces = PieceWriter(sim, comm.bcast(os.path.abspath(directory), root=0), example.name, fields=rec.frames[-1].available(),
-                             units=setup.units, resume=bool(args.resume))
+                             units=setup.units, resume=bool(args.resume), lineage=lineage)
         pieces.write()
 
     log(f"warpmpm: {setup.headline or example.summary}")
@@ -812,9 +832,8 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
             if not args.no_vtk:  # the frames so far, ending at the checkpoint's step, for --resume to continue
                 if rec.frames[-1].step != sim.steps:
                     rec.record()
-                rec.write_pvd(directory, example.name, resume=bool(args.resume))
-            path = save_checkpoint(sim, checkpoint, options={"example": example.name,
-                                                             "scene": scene_options(example, args)})
+                rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage)
+            path = save_checkpoint(sim, checkpoint, options=run_options)
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
                                     f"with --resume {path}") from exc
         if comm is None:  # Simulation.run's own message speaks of run() again, which a command cannot
@@ -822,7 +841,8 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
             if not args.no_vtk:  # what ran is not lost: the frames so far, the last at the interrupted step
                 if rec.frames[-1].step != sim.steps:
                     rec.record()
-                kept = (f"the frames so far are in {rec.write_pvd(directory, example.name, resume=bool(args.resume))}; "
+                kept = (f"the frames so far are in "
+                        f"{rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage)}; "
                         f"the state is not saved")
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; {kept} (--checkpoint PATH keeps "
                                     f"the state where Ctrl-C stops a run)") from exc
@@ -844,7 +864,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))
     elif not args.no_vtk:
-        files.append(rec.write_pvd(directory, example.name, resume=bool(args.resume)))
+        files.append(rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage))
     csv = os.path.join(directory, "ledger.csv")
     sim.ledger.to_csv(csv)
     files.append(csv)
@@ -855,8 +875,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     if not args.no_pictures:
         files += _pictures(example, view, rec, directory, args)
     if checkpoint:
-        files.append(save_checkpoint(sim, checkpoint, options={"example": example.name,
-                                                               "scene": scene_options(example, args)}))
+        files.append(save_checkpoint(sim, checkpoint, options=run_options))
     files.append(write_json(os.path.join(directory, "summary.json"), numbers))
     if setup.report is not None:
         log("  " + setup.report(numbers))

@@ -7,7 +7,7 @@
   touches the simulation loop.
 * :func:`write_vtp` writes one frame as a VTK PolyData file (``.vtp``, one vertex per
   particle, every field as point data); :func:`write_pvd` writes all frames plus a ``.pvd``
-  collection that ParaView opens as a time series.
+  collection that ParaView opens as a time series, or continues the series of a resumed run.
 * :func:`plot_energy` draws the energy ledger (energies and cumulative errors) as a PNG;
   the ledger itself goes to CSV with ``sim.ledger.to_csv``.
 """
@@ -274,16 +274,16 @@ class Recorder:
         return (lo, hi) if lo <= hi else (0.0, 1.0)
 
     def write_pvd(self, directory, name: str = "frames", fields: Sequence[str] | None = None,
-                  resume: bool = False) -> str:
+                  resume: bool = False, lineage: Sequence | None = None) -> str:
         """All frames as ``directory/name/name_NNNN.vtp`` plus ``directory/name.pvd``; with
         ``resume``, continuing the series there (see :func:`write_pvd`)."""
-        return write_pvd(self.frames, directory, name, fields, resume=resume)
+        return write_pvd(self.frames, directory, name, fields, resume=resume, lineage=lineage)
 
 
 # -- ParaView files ---------------------------------------------------------------------------
 
 
-def _polydata(frame: Frame, fields: Sequence[str] | None):
+def _polydata(frame: Frame, fields: Sequence[str] | None, run: str | None = None):
     import pyvista as pv
 
     cloud = pv.PolyData(np.ascontiguousarray(frame.x, dtype=np.float64))
@@ -297,70 +297,74 @@ def _polydata(frame: Frame, fields: Sequence[str] | None):
     cloud.point_data["body"] = frame.body
     cloud.field_data["time"] = np.array([frame.time])
     cloud.field_data["step"] = np.array([frame.step])
+    if run is not None:
+        cloud.field_data["run"] = np.array([str(run)])
     return cloud
 
 
-def write_vtp(frame: Frame, path, fields: Sequence[str] | None = None) -> str:
+def write_vtp(frame: Frame, path, fields: Sequence[str] | None = None, run: str | None = None) -> str:
     """Write ``frame`` as VTK XML PolyData (binary) at ``path``: one vertex per particle with
     the named ``fields`` (default: every available one) plus ``stress`` (9 components, a
     tensor in ParaView), ``mass``, ``volume`` and ``body`` as point data, and ``time`` and
-    ``step`` as field data. Values are float64. Returns the path."""
+    ``step`` as field data (and ``run``, the id of the run that wrote it, when given). Values
+    are float64. Returns the path."""
     path = os.fspath(path)
     if not path.endswith(".vtp"):
         raise ValueError(f"write_vtp writes .vtp files, got {path!r}")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    _polydata(frame, fields).save(path, binary=True)
+    _polydata(frame, fields, run).save(path, binary=True)
     return path
 
 
 def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: Sequence[str] | None = None,
-              resume: bool = False) -> str:
+              resume: bool = False, lineage: Sequence | None = None) -> str:
     """Write each frame to ``directory/name/name_NNNN.vtp`` and the collection
     ``directory/name.pvd`` listing them with their times (ParaView: File > Open the .pvd,
     then play the time series). Returns the .pvd path.
 
     With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
-    the frames continue the series already in ``name.pvd``: its entries for steps before the
-    first frame's step stay, files untouched, and the frames are numbered after them; its
-    entries at or after that step (the frame at the checkpoint's own step, and those of a run
-    that went further before it was resumed) are replaced. An entry whose file is gone or
-    records no step is dropped. Without ``resume`` the collection is written anew. Either way
-    the ``.vtp`` files an earlier ``name.pvd`` listed under ``name/`` that the new one does not
-    are removed, so that the folder holds the series the ``.pvd`` shows and no stale frames."""
+    the frames continue the series already in ``name.pvd``: the entries of the run the
+    checkpoint continues, at steps and times before the first frame's, stay, files untouched,
+    and the frames are numbered after the largest number in use, so that no kept file is ever
+    written over. Every other entry is replaced: the frame at the checkpoint's own step, those of
+    a run that went further before it was resumed, and those of another run (see ``lineage``).
+    An entry whose file is gone, or whose step cannot be told, is dropped. Without ``resume`` the
+    collection is written anew. Either way the files of the entries not kept are removed (for
+    a ``.pvtp`` entry of :class:`warpmpm.pieces.PieceWriter`, its pieces too), only under
+    ``name/``, so that the folder holds the series the ``.pvd`` shows and no stale frames.
+
+    ``lineage``: the runs the frames descend from, ``[(run id, first step), ...]`` oldest
+    first, the last the run writing them (the command line keeps it in the checkpoint; a run id
+    of None stands for runs that are not known). Each frame records the last id as field data
+    ``run``, and ``name.series.json`` beside the ``.pvd`` records each entry's step and run, so
+    that a resume tells which entries to keep without reading them: those of a listed run at
+    steps from its first step up to the next run's first step (any run's, for a None id).
+    Without it, the entries at earlier steps and earlier times are kept, whichever run wrote
+    them."""
     if not frames:
         raise ValueError("write_pvd needs at least one frame: record some first")
     directory = os.fspath(directory)
+    lineage = _lineage(lineage)
+    run = lineage[-1][0]
     pvd = os.path.join(directory, f"{name}.pvd")
-    try:
-        earlier = _pvd_entries(pvd)
-    except ValueError:
-        if resume:
-            raise
-        earlier = []  # an unreadable index a new series replaces
-    kept = []
-    for t, rel in earlier if resume else ():
-        step = _vtp_step(os.path.join(directory, rel))
-        if step is not None and step < frames[0].step:
-            kept.append((t, rel))
+    kept, dropped = _continue_series(directory, name, resume, frames[0].step, frames[0].time, lineage)
     os.makedirs(os.path.join(directory, name), exist_ok=True)
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     coll = ET.SubElement(root, "Collection")
-    for t, rel in kept:
-        ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part="0", file=rel)
-    width = max(4, len(str(len(kept) + len(frames) - 1)))
-    written = {rel for _, rel in kept}
-    for i, fr in enumerate(frames, start=len(kept)):
+    for entry in kept:
+        ET.SubElement(coll, "DataSet", timestep=repr(float(entry.time)), group="", part="0", file=entry.rel)
+    first = _next_number(kept, name)
+    width = max(4, len(str(first + len(frames) - 1)))
+    entries = list(kept)
+    for i, fr in enumerate(frames, start=first):
         rel = f"{name}/{name}_{i:0{width}d}.vtp"
-        write_vtp(fr, os.path.join(directory, rel), fields)
-        written.add(rel)
+        path = write_vtp(fr, os.path.join(directory, rel), fields, run=run)
+        entries.append(_Entry(float(fr.time), rel, int(fr.step), run, _stat(path)))
         ET.SubElement(coll, "DataSet", timestep=repr(float(fr.time)), group="", part="0", file=rel)
     ET.indent(root)
     ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
-    for _, rel in earlier:
-        path = os.path.join(directory, rel)
-        # only frames of this series (under name/), never a file the collection merely named elsewhere
-        if rel not in written and os.path.dirname(os.path.normpath(rel)) == name and os.path.isfile(path):
-            os.remove(path)
+    _write_series_index(directory, name, entries)
+    _remove_entries(directory, name, dropped, keep={e.rel for e in entries})
     return pvd
 
 
@@ -387,18 +391,159 @@ def _pvd_entries(path) -> list[tuple[float, str]]:
                          f"folder") from None
 
 
-def _vtp_step(path: str) -> int | None:
-    """The step a ``.vtp`` frame written by :func:`write_vtp` records (None when the file is
-    gone or records none)."""
+# -- continuing a series ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One entry of a series: its time and file (relative to the ``.pvd``'s folder), the step
+    and run id (None: not known) of the frame it holds, and the file's (size, mtime_ns) when
+    those were recorded, which tells whether the record still describes the file."""
+
+    time: float
+    rel: str
+    step: int
+    run: str | None
+    stat: tuple
+
+
+def _lineage(lineage) -> list[tuple]:
+    """``lineage`` as a list of (run id or None, first step); None: one run, not known, from step 0."""
+    if not lineage:
+        return [(None, 0)]
+    out = []
+    for item in lineage:
+        run, first = item
+        out.append((None if run is None else str(run), int(first)))
+    return out
+
+
+def _stat(path: str) -> tuple:
+    st = os.stat(path)
+    return (int(st.st_size), int(st.st_mtime_ns))
+
+
+def _series_index_path(directory: str, name: str) -> str:
+    return os.path.join(directory, f"{name}.series.json")
+
+
+def _read_series_index(directory: str, name: str) -> dict:
+    """The records of ``name.series.json`` by file; {} when it is missing or unreadable (the
+    frames themselves are read then: the index saves the reading, it decides nothing)."""
+    import json
+
+    try:
+        with open(_series_index_path(directory, name)) as fh:
+            frames = json.load(fh)["frames"]
+        return frames if isinstance(frames, dict) else {}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _write_series_index(directory: str, name: str, entries: Sequence[_Entry]) -> None:
+    import json
+
+    frames = {e.rel: {"step": e.step, "run": e.run, "stat": list(e.stat)} for e in entries}
+    path = _series_index_path(directory, name)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump({"format": 1, "frames": frames}, fh, separators=(",", ":"))
+    os.replace(tmp, path)
+
+
+def _entry_facts(directory: str, rel: str, index: dict) -> tuple[int, str | None, tuple] | None:
+    """(step, run id, stat) of the frame at ``rel``, from the series index when its record
+    still matches the file, else from the file: a ``.pvtp`` of :class:`~warpmpm.pieces.PieceWriter`
+    names its step (its run is not known then), a ``.vtp`` records both as field data. None
+    when the file is gone or tells no step."""
+    path = os.path.join(directory, rel)
     if not os.path.isfile(path):
         return None
+    stat = _stat(path)
+    record = index.get(rel)
+    if (isinstance(record, dict) and isinstance(record.get("step"), int) and list(record.get("stat") or ()) == list(stat)
+            and (record.get("run") is None or isinstance(record.get("run"), str))):
+        return record["step"], record.get("run"), stat
+    if rel.endswith(".pvtp"):
+        import re
+
+        found = re.fullmatch(r".*_(\d+)\.pvtp", os.path.basename(rel))
+        return (int(found.group(1)), None, stat) if found else None
     import pyvista as pv
 
     try:
-        step = pv.read(path).field_data.get("step")
+        data = pv.read(path).field_data
     except Exception:  # an unreadable file is as good as a missing one for the series
         return None
-    return int(step[0]) if step is not None and len(step) else None
+    step = data.get("step")
+    if step is None or not len(step):
+        return None
+    run = data.get("run")
+    return int(step[0]), (str(run[0]) if run is not None and len(run) else None), stat
+
+
+def _of_lineage(time: float, step: int, run: str | None, t0: float, step0: int, lineage: list) -> bool:
+    """Whether the frame (``time``, ``step``, ``run``) is one of the run a resumed series
+    continues at step ``step0``, time ``t0``: before both, and of a run of ``lineage`` in the
+    steps that run made (an unknown run, on either side, is judged by the steps and times only)."""
+    if not (step < step0 and time < t0):
+        return False
+    ends = [first for _, first in lineage[1:]] + [step0]
+    return any(first <= step < end and (rid is None or run is None or rid == run)
+               for (rid, first), end in zip(lineage, ends))
+
+
+def _continue_series(directory: str, name: str, resume: bool, step: int, time: float, lineage) -> tuple[list, list]:
+    """(kept entries, files of the dropped ones) of the series ``directory/name.pvd`` that a
+    run writing from ``step`` and ``time`` continues (with ``resume``; else it keeps none).
+    An unreadable ``.pvd`` is refused with ``resume`` and replaced without it."""
+    try:
+        earlier = _pvd_entries(os.path.join(directory, f"{name}.pvd"))
+    except ValueError:
+        if resume:
+            raise
+        earlier = []  # an unreadable index a new series replaces
+    lineage = _lineage(lineage)
+    index = _read_series_index(directory, name) if resume and earlier else {}
+    kept, dropped = [], []
+    for t, rel in earlier:
+        facts = _entry_facts(directory, rel, index) if resume else None
+        if facts is not None and _of_lineage(t, facts[0], facts[1], float(time), int(step), lineage):
+            kept.append(_Entry(t, rel, *facts))
+        else:
+            dropped.append(rel)
+    return kept, dropped
+
+
+def _next_number(kept: Sequence[_Entry], name: str) -> int:
+    """The number of a series' next ``name/name_NNNN.vtp`` file: after the largest in use."""
+    import re
+
+    pattern = re.compile(re.escape(name) + r"_(\d+)\.vtp")
+    numbers = [int(m.group(1)) for e in kept
+               if os.path.dirname(os.path.normpath(e.rel)) == name
+               and (m := pattern.fullmatch(os.path.basename(e.rel)))]
+    return max(numbers) + 1 if numbers else 0
+
+
+def _remove_entries(directory: str, name: str, rels: Sequence[str], keep=frozenset()) -> None:
+    """Remove the files of the entries ``rels`` (a ``.pvtp``'s pieces ``STEM_<rank>.vtp`` too),
+    those of the series only (under ``name/``, never a file the collection merely named
+    elsewhere) and none of ``keep`` (files the series still lists)."""
+    import re
+
+    folder = os.path.join(directory, name)
+    for rel in rels:
+        if rel in keep or os.path.dirname(os.path.normpath(rel)) != name:
+            continue
+        path = os.path.join(directory, rel)
+        if rel.endswith(".pvtp") and os.path.isdir(folder):
+            piece = re.compile(re.escape(os.path.basename(rel)[:-len(".pvtp")]) + r"_\d+\.vtp")
+            for other in os.listdir(folder):
+                if piece.fullmatch(other) and f"{name}/{other}" not in keep:
+                    os.remove(os.path.join(folder, other))
+        if os.path.isfile(path):
+            os.remove(path)
 
 
 def read_pvd(path) -> list[tuple[float, object]]:

@@ -2,8 +2,9 @@
 one piece (``.vtp``), rank 0 writes the ``.pvtp`` that makes the pieces of a step one dataset,
 and a ``.pvd`` lists the steps in time (ParaView opens the ``.pvd`` as one time series).
 
-Files, under ``directory``: ``name/name_<step>_<rank>.vtp`` (a piece), ``name/name_<step>.pvtp``
-and ``name.pvd``. Point data (float64): ``velocity`` (length/time), ``stress`` (the Cauchy
+Files, under ``directory``: ``name/name_<step>_<rank>.vtp`` (a piece), ``name/name_<step>.pvtp``,
+``name.pvd`` and ``name.series.json`` (each entry's step and run, for a resumed run to continue
+the series without reading it). Point data (float64): ``velocity`` (length/time), ``stress`` (the Cauchy
 stress, 9 components, stress units), ``mass``, ``volume``; ``id`` (int64) the particle's global
 index, ``body`` (int32) its body and ``rank`` (int32) the rank that wrote it; with ``fields``,
 the named output fields of :mod:`warpmpm.fields` too (``von_mises``, ``displacement``, ...),
@@ -39,18 +40,25 @@ class PieceWriter:
     on every rank, so that the pieces of a step carry the same arrays.
 
     With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
-    the steps an existing ``name.pvd`` lists before the simulation's current step stay in the
-    series, and those at or after it (from a run that went further before it was resumed) are
-    dropped from it and their files removed; the new steps' files take their place. Without it
-    the series starts anew: the files of the steps an existing ``name.pvd`` lists are removed.
+    the entries an existing ``name.pvd`` lists that the run continues stay in the series (those
+    of its ``lineage`` before the simulation's current step, see :func:`warpmpm.io.write_pvd`;
+    ``.vtp`` frames of a run in one process among them), and the others (at or after the current
+    step, from a run that went further before it was resumed, or of another run) are dropped from
+    it and their files removed; the new steps' files take their place. Without it the series
+    starts anew: the files of the entries an existing ``name.pvd`` lists are removed. Either way
+    ``name.series.json`` beside the ``.pvd`` records each entry's step and run.
     """
 
-    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False):
+    def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False,
+                 lineage=None):
+        from .io import _lineage
+
         self.sim, self.name = sim, name
         self.directory = os.fspath(directory)
         self.folder = os.path.join(self.directory, name)
         self.fields = list(fields or ())
         self.units = units
+        self.lineage = _lineage(lineage)
         self._initial = None
         def make_folder():
             if sim.rank == 0:
@@ -59,44 +67,23 @@ class PieceWriter:
         # the folder exists before any rank writes into it, and a rank 0 that cannot make it
         # stops every rank with its error (none waits in a collective the others never reach)
         self._on_every_rank(make_folder)
-        self.paths: list[tuple[float, str]] = self._earlier_steps(resume)
+        self._entries = self._earlier_steps(resume)  # (rank 0) what the series index records
+        self.paths: list[tuple[float, str]] = [(e.time, os.path.join(self.directory, e.rel)) for e in self._entries]
 
-    def _earlier_steps(self, resume: bool) -> list[tuple[float, str]]:
-        """The (time, pvtp path) entries of an existing series to keep: with ``resume`` those
-        before the current step, else none. Read on rank 0 and known on every rank; the files of
-        the steps not kept are removed (a step written again gets all of its pieces anew, and one
-        never written again would otherwise lie in the folder, unlisted)."""
-        import re
-
-        from .io import _pvd_entries
+    def _earlier_steps(self, resume: bool) -> list:
+        """The entries of an existing series to keep: with ``resume`` those the run continues,
+        else none. Read on rank 0 and known on every rank; the files of the entries not kept are
+        removed (a step written again gets all of its pieces anew, and one never written again
+        would otherwise lie in the folder, unlisted)."""
+        from .io import _continue_series, _remove_entries
 
         sim = self.sim
-        pattern = re.compile(re.escape(self.name) + r"_(\d+)\.pvtp")
 
         def read():
             if sim.rank != 0:
                 return None
-            try:
-                entries = _pvd_entries(os.path.join(self.directory, self.name + ".pvd"))
-            except ValueError:
-                if resume:
-                    raise
-                entries = []  # an unreadable index a new series replaces
-            kept = []
-            for t, rel in entries:
-                path = os.path.join(self.directory, rel)
-                found = pattern.fullmatch(os.path.basename(rel))
-                if (found is None or not os.path.isfile(path)
-                        or os.path.normpath(os.path.dirname(path)) != os.path.normpath(self.folder)):
-                    continue  # not a step of this series, or gone: it cannot be shown
-                if resume and int(found.group(1)) < sim.steps:
-                    kept.append((t, path))
-                else:
-                    stem = os.path.basename(path)[:-len(".pvtp")]
-                    for piece in os.listdir(self.folder):
-                        if re.fullmatch(re.escape(stem) + r"_\d+\.vtp", piece):
-                            os.remove(os.path.join(self.folder, piece))
-                    os.remove(path)
+            kept, dropped = _continue_series(self.directory, self.name, resume, sim.steps, sim.time, self.lineage)
+            _remove_entries(self.directory, self.name, dropped, keep={e.rel for e in kept})
             return kept
 
         if sim.comm is None:
@@ -216,8 +203,14 @@ class PieceWriter:
 
         def write_index():
             if sim.rank == 0:
+                from .io import _Entry, _stat, _write_series_index
+
                 _write_pvtp(path, data, [f"{stem}_{r}.vtp" for r in range(sim.size)])
                 self._write_pvd(self.paths + [(time, path)])
+                entry = _Entry(float(time), os.path.relpath(path, self.directory), int(sim.steps), self.lineage[-1][0],
+                               _stat(path))
+                self._entries.append(entry)
+                _write_series_index(self.directory, self.name, self._entries)
 
         self._on_every_rank(write_index)
         self.paths.append((time, path))
