@@ -212,3 +212,37 @@ def test_ctrl_c_keeps_the_run_in_the_checkpoint_asked_for(tmp_path, scene, capsy
     assert capsys.readouterr().err == ("warpmpm: interrupted at step 3; nothing is saved (--checkpoint PATH keeps the "
                                        "state where Ctrl-C stops a run)\n")
 
+
+def test_the_checkpoint_is_saved_before_the_frames_that_may_fail(tmp_path, scene, capsys, monkeypatch):
+    """Ctrl-C, or the end of a run: the state is in the checkpoint before the frames are
+    written, so that frames that cannot be written (a full disk) do not lose the run."""
+    import _thread
+
+    from warpmpm.checkpoint import read_checkpoint
+    from warpmpm.io import Recorder
+    from warpmpm.simulation import Simulation
+
+    step = Simulation._step_eager
+
+    def interrupted_step(sim):
+        step(sim)
+        if sim.steps == 3:
+            _thread.interrupt_main()
+
+    def full_disk(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(Simulation, "_step_eager", interrupted_step)
+    monkeypatch.setattr(Recorder, "write_pvd", full_disk)
+    ck = tmp_path / "run.npz"
+    argv = ["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress", "--no-pictures",
+            "--checkpoint", str(ck)]
+    assert main(argv + ["--steps", "50"]) == 130
+    assert capsys.readouterr().err == (f"warpmpm: interrupted at step 3; the state is saved in {ck} (continue with "
+                                       f"--resume {ck}), but the frames could not be written: No space left on "
+                                       f"device\n")
+    assert int(read_checkpoint(ck)[0]["steps"]) == 3
+    monkeypatch.setattr(Simulation, "_step_eager", step)
+    assert main(argv + ["--steps", "4", "--resume", str(ck)]) != 0
+    assert "No space left on device" in capsys.readouterr().err
+    assert int(read_checkpoint(ck)[0]["steps"]) == 7

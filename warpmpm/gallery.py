@@ -829,11 +829,17 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         # either way the state is whole, so the checkpoint asked for keeps the run so far. A
         # decomposed run's ranks are not interrupted together, and its save is collective
         if checkpoint and comm is None:
-            if not args.no_vtk:  # the frames so far, ending at the checkpoint's step, for --resume to continue
-                if rec.frames[-1].step != sim.steps:
-                    rec.record()
-                rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage)
+            # the state first: a second Ctrl-C or a frame that cannot be written loses no more than the frames
             path = save_checkpoint(sim, checkpoint, options=run_options)
+            if not args.no_vtk:  # the frames so far, ending at the checkpoint's step, for --resume to continue
+                try:
+                    if rec.frames[-1].step != sim.steps:
+                        rec.record()
+                    rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage)
+                except Exception as failed:
+                    raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path} (continue "
+                                            f"with --resume {path}), but the frames could not be written: "
+                                            f"{failed}") from exc
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: continue "
                                     f"with --resume {path}") from exc
         if comm is None:  # Simulation.run's own message speaks of run() again, which a command cannot
@@ -851,6 +857,9 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
+    files = []
+    if checkpoint:  # the state first: an output that fails below does not lose the run
+        files.append(save_checkpoint(sim, checkpoint, options=run_options))
 
     numbers = {"example": example.name, "scheme": sim.scheme.name, "precision": sim.precision.name,
                "device": str(sim.device), "particles": sim.n_particles, "steps": steps, "dt": sim.dt,
@@ -860,7 +869,6 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         numbers.update(setup.analyse(sim, rec))
     numbers.update(reproduction_record(example, args, setup.config, sim))
     numbers = json_ready(numbers)
-    files = []
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))
     elif not args.no_vtk:
@@ -874,8 +882,6 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         files += setup.plot(sim, rec, directory)
     if not args.no_pictures:
         files += _pictures(example, view, rec, directory, args)
-    if checkpoint:
-        files.append(save_checkpoint(sim, checkpoint, options=run_options))
     files.append(write_json(os.path.join(directory, "summary.json"), numbers))
     if setup.report is not None:
         log("  " + setup.report(numbers))
