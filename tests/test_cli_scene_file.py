@@ -244,5 +244,6 @@ def test_the_checkpoint_is_saved_before_the_frames_that_may_fail(tmp_path, scene
     assert int(read_checkpoint(ck)[0]["steps"]) == 3
     monkeypatch.setattr(Simulation, "_step_eager", step)
     assert main(argv + ["--steps", "4", "--resume", str(ck)]) != 0
-    assert "No space left on device" in capsys.readouterr().err
+    assert capsys.readouterr().err == (f"warpmpm: error: No space left on device (the run's outputs are incomplete; "
+                                       f"its state is saved in {ck}: continue with --resume {ck})\n")
     assert int(read_checkpoint(ck)[0]["steps"]) == 7

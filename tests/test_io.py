@@ -403,3 +403,56 @@ def test_a_pvd_entry_without_a_file_or_time_is_an_unreadable_collection(tmp_path
     with pytest.raises(ValueError, match="bar.pvd' is not a readable .pvd collection"):
         PieceWriter(sim, tmp_path, "bar", resume=True)
     assert PieceWriter(sim, tmp_path, "bar").paths == []
+
+
+def test_a_run_s_last_frame_stays_where_the_next_run_wrote_none(tmp_path):
+    # run a writes steps 0-6 and a checkpoint at 6; run b resumes it at 6 writing no frames and
+    # saves at 10; run c resumes at 10: a's frame at step 6 is the state b started from
+    write_pvd(_frames((0, 0.0), (3, 0.3), (6, 0.6)), tmp_path, "f", lineage=[("a", 0)])
+    write_pvd(_frames((10, 1.0), (12, 1.2)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 6), ("c", 10)])
+    assert [s for s, _ in _listed(tmp_path)] == [0, 3, 6, 10, 12]
+    # where b did write a frame at the step it started from, that one stays, not a's
+    write_pvd(_frames((0, 0.0), (3, 0.3), (6, 0.6)), tmp_path, "g", lineage=[("a", 0)])
+    write_pvd(_frames((6, 0.6), (8, 0.8)), tmp_path, "g", resume=True, lineage=[("a", 0), ("b", 6)])
+    write_pvd(_frames((10, 1.0)), tmp_path, "g", resume=True, lineage=[("a", 0), ("b", 6), ("c", 10)])
+    listed = _listed(tmp_path, "g")
+    assert [s for s, _ in listed] == [0, 3, 6, 8, 10]
+    assert [str(pv.read(str(tmp_path / rel)).field_data["run"][0]) for _, rel in listed] == ["a", "a", "b", "b", "c"]
+
+
+def test_a_series_whose_pvd_was_lost_keeps_its_frames_on_a_resume(tmp_path):
+    write_pvd(_frames((0, 0.0), (2, 0.2), (4, 0.4)), tmp_path, "f", lineage=[("a", 0)])
+    before = {f: (tmp_path / "f" / f).read_bytes() for f in os.listdir(tmp_path / "f")}
+    os.remove(tmp_path / "f.pvd")
+    write_pvd(_frames((4, 0.4), (6, 0.6)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 4)])
+    # the unlisted frames on disk are not written over: the new ones are numbered after them
+    assert [rel for _, rel in _listed(tmp_path)] == ["f/f_0003.vtp", "f/f_0004.vtp"]
+    assert all((tmp_path / "f" / f).read_bytes() == data for f, data in before.items())
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]  # the .pvd was written whole, then renamed
+
+
+def test_a_series_removes_no_file_outside_its_folder(tmp_path):
+    # an entry that leads out of the folder through a link in it names no file of the series
+    outside = tmp_path / "elsewhere"
+    (outside / "inner").mkdir(parents=True)
+    write_pvd(_frames((0, 0.0)), tmp_path / "run", "f")
+    decoy = outside / "d.vtp"
+    decoy.write_bytes((tmp_path / "run" / "f" / "f_0000.vtp").read_bytes())
+    os.symlink(outside / "inner", tmp_path / "run" / "f" / "link")
+    pvd = (tmp_path / "run" / "f.pvd").read_text()
+    (tmp_path / "run" / "f.pvd").write_text(pvd.replace(
+        "</Collection>", '<DataSet timestep="0.5" group="" part="0" file="f/link/../d.vtp" />\n</Collection>'))
+    write_pvd(_frames((0, 0.0)), tmp_path / "run", "f")  # a new series drops that entry
+    assert decoy.exists()
+
+
+def test_a_malformed_series_index_is_not_trusted(tmp_path):
+    import json
+
+    write_pvd(_frames((0, 0.0), (2, 0.2), (4, 0.4)), tmp_path, "f", lineage=[("a", 0)])
+    index = json.loads((tmp_path / "f.series.json").read_text())
+    for rel, record in index["frames"].items():
+        record["stat"] = 5  # valid JSON, not a file's size and time
+    (tmp_path / "f.series.json").write_text(json.dumps(index))
+    write_pvd(_frames((4, 0.4)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 4)])  # the frames are read
+    assert [s for s, _ in _listed(tmp_path)] == [0, 2, 4]

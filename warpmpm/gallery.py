@@ -740,8 +740,8 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
 
 def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
     from .checkpoint import load_state, read_checkpoint, save_checkpoint
-    from .io import Recorder, _pvd_entries, energy_balance, plot_energy
-    from .report import json_ready, prepare_output_folder, write_json
+    from .io import Recorder, _pvd_entries, energy_balance
+    from .report import prepare_output_folder
     from .simulation import Simulation
 
     directory = prepare_output_folder(os.path.join(args.out, example.name), "--out")
@@ -860,6 +860,23 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     files = []
     if checkpoint:  # the state first: an output that fails below does not lose the run
         files.append(save_checkpoint(sim, checkpoint, options=run_options))
+    try:
+        return _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wall, view, lineage, log)
+    except (ValueError, OSError) as exc:
+        if not checkpoint:
+            raise
+        what = (f"{exc.strerror}: {exc.filename!r}" if isinstance(exc, OSError) and exc.strerror and exc.filename
+                else exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc))
+        raise ValueError(f"{what} (the run's outputs are incomplete; its state is saved in {files[0]}: "
+                         f"continue with --resume {files[0]})") from exc
+
+
+def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wall, view, lineage, log) -> RunResult:
+    """The end of :func:`run_example`: the summary's numbers, the frames, the ledger, the
+    plots and pictures, the summary itself (``files`` so far: the checkpoint's)."""
+    from .io import energy_balance, plot_energy
+    from .report import json_ready, write_json
+
 
     numbers = {"example": example.name, "scheme": sim.scheme.name, "precision": sim.precision.name,
                "device": str(sim.device), "particles": sim.n_particles, "steps": steps, "dt": sim.dt,

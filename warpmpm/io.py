@@ -353,7 +353,9 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
     coll = ET.SubElement(root, "Collection")
     for entry in kept:
         ET.SubElement(coll, "DataSet", timestep=repr(float(entry.time)), group="", part="0", file=entry.rel)
-    first = _next_number(kept, name)
+    # after the numbers in use, and on a resume also after unlisted frames on disk (a series
+    # whose .pvd was lost keeps its files: a new frame never writes over one)
+    first = _next_number(kept, name, directory if resume else None, listed=set(dropped))
     width = max(4, len(str(first + len(frames) - 1)))
     entries = list(kept)
     for i, fr in enumerate(frames, start=first):
@@ -362,7 +364,9 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
         entries.append(_Entry(float(fr.time), rel, int(fr.step), run, _stat(path)))
         ET.SubElement(coll, "DataSet", timestep=repr(float(fr.time)), group="", part="0", file=rel)
     ET.indent(root)
-    ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+    tmp = f"{pvd}.{os.getpid()}.tmp"  # written whole, then renamed: an interrupted write leaves the old one
+    ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
+    os.replace(tmp, pvd)
     _write_series_index(directory, name, entries)
     _remove_entries(directory, name, dropped, keep={e.rel for e in entries})
     return pvd
@@ -445,7 +449,7 @@ def _write_series_index(directory: str, name: str, entries: Sequence[_Entry]) ->
 
     frames = {e.rel: {"step": e.step, "run": e.run, "stat": list(e.stat)} for e in entries}
     path = _series_index_path(directory, name)
-    tmp = path + ".tmp"
+    tmp = f"{path}.{os.getpid()}.tmp"
     with open(tmp, "w") as fh:
         json.dump({"format": 1, "frames": frames}, fh, separators=(",", ":"))
     os.replace(tmp, path)
@@ -461,7 +465,7 @@ def _entry_facts(directory: str, rel: str, index: dict) -> tuple[int, str | None
         return None
     stat = _stat(path)
     record = index.get(rel)
-    if (isinstance(record, dict) and isinstance(record.get("step"), int) and list(record.get("stat") or ()) == list(stat)
+    if (isinstance(record, dict) and isinstance(record.get("step"), int) and record.get("stat") == list(stat)
             and (record.get("run") is None or isinstance(record.get("run"), str))):
         return record["step"], record.get("run"), stat
     if rel.endswith(".pvtp"):
@@ -482,21 +486,28 @@ def _entry_facts(directory: str, rel: str, index: dict) -> tuple[int, str | None
     return int(step[0]), (str(run[0]) if run is not None and len(run) else None), stat
 
 
-def _of_lineage(time: float, step: int, run: str | None, t0: float, step0: int, lineage: list) -> bool:
-    """Whether the frame (``time``, ``step``, ``run``) is one of the run a resumed series
-    continues at step ``step0``, time ``t0``: before both, and of a run of ``lineage`` in the
-    steps that run made (an unknown run, on either side, is judged by the steps and times only)."""
+def _of_lineage(time: float, step: int, run: str | None, t0: float, step0: int, lineage: list) -> int | None:
+    """Which run of ``lineage`` (its index) the frame (``time``, ``step``, ``run``) is one of,
+    when it is one of the runs a resumed series continues at step ``step0``, time ``t0``: before
+    both, in the steps that run made, from its first step up to the next run's first step, that
+    one included (the state the next run started from; an unknown run, on either side, is judged
+    by the steps and times only); the latest such run; None when none."""
     if not (step < step0 and time < t0):
-        return False
+        return None
     ends = [first for _, first in lineage[1:]] + [step0]
-    return any(first <= step < end and (rid is None or run is None or rid == run)
-               for (rid, first), end in zip(lineage, ends))
+    found = None
+    for k, ((rid, first), end) in enumerate(zip(lineage, ends)):
+        if first <= step <= end and (rid is None or run is None or rid == run):
+            found = k
+    return found
 
 
 def _continue_series(directory: str, name: str, resume: bool, step: int, time: float, lineage) -> tuple[list, list]:
     """(kept entries, files of the dropped ones) of the series ``directory/name.pvd`` that a
-    run writing from ``step`` and ``time`` continues (with ``resume``; else it keeps none).
-    An unreadable ``.pvd`` is refused with ``resume`` and replaced without it."""
+    run writing from ``step`` and ``time`` continues (with ``resume``; else it keeps none): at
+    each step the frame of the latest run of ``lineage`` that wrote one there (a run's last
+    frame, at the step the next run started from, stays where that run wrote none). An
+    unreadable ``.pvd`` is refused with ``resume`` and replaced without it."""
     try:
         earlier = _pvd_entries(os.path.join(directory, f"{name}.pvd"))
     except ValueError:
@@ -505,24 +516,40 @@ def _continue_series(directory: str, name: str, resume: bool, step: int, time: f
         earlier = []  # an unreadable index a new series replaces
     lineage = _lineage(lineage)
     index = _read_series_index(directory, name) if resume and earlier else {}
-    kept, dropped = [], []
+    best: dict = {}  # step -> (run's index in the lineage, entry)
+    dropped = []
     for t, rel in earlier:
         facts = _entry_facts(directory, rel, index) if resume else None
-        if facts is not None and _of_lineage(t, facts[0], facts[1], float(time), int(step), lineage):
-            kept.append(_Entry(t, rel, *facts))
-        else:
+        k = None if facts is None else _of_lineage(t, facts[0], facts[1], float(time), int(step), lineage)
+        if k is None:
             dropped.append(rel)
+            continue
+        entry = _Entry(t, rel, *facts)
+        if entry.step in best:
+            if best[entry.step][0] > k:  # a later run's frame of this step stays
+                dropped.append(rel)
+                continue
+            dropped.append(best[entry.step][1].rel)
+        best[entry.step] = (k, entry)
+    kept = sorted((entry for _, entry in best.values()), key=lambda e: (e.step, e.time))
     return kept, dropped
 
 
-def _next_number(kept: Sequence[_Entry], name: str) -> int:
-    """The number of a series' next ``name/name_NNNN.vtp`` file: after the largest in use."""
+def _next_number(kept: Sequence[_Entry], name: str, directory: str | None = None, listed=frozenset()) -> int:
+    """The number of a series' next ``name/name_NNNN.vtp`` file: after the largest in use, and
+    with ``directory`` also after those of ``directory/name/`` that the collection does not list
+    (``listed``: the files of its entries not kept, which are removed)."""
     import re
 
     pattern = re.compile(re.escape(name) + r"_(\d+)\.vtp")
     numbers = [int(m.group(1)) for e in kept
                if os.path.dirname(os.path.normpath(e.rel)) == name
                and (m := pattern.fullmatch(os.path.basename(e.rel)))]
+    folder = os.path.join(directory, name) if directory is not None else None
+    if folder is not None and os.path.isdir(folder):
+        gone = {os.path.basename(os.path.normpath(rel)) for rel in listed
+                if os.path.dirname(os.path.normpath(rel)) == name}
+        numbers += [int(m.group(1)) for f in os.listdir(folder) if f not in gone and (m := pattern.fullmatch(f))]
     return max(numbers) + 1 if numbers else 0
 
 
@@ -536,7 +563,9 @@ def _remove_entries(directory: str, name: str, rels: Sequence[str], keep=frozens
     for rel in rels:
         if rel in keep or os.path.dirname(os.path.normpath(rel)) != name:
             continue
-        path = os.path.join(directory, rel)
+        # the file named in the folder itself: the entry's own path could lead elsewhere through
+        # a link in it (the system resolves the link before its "..")
+        path = os.path.join(folder, os.path.basename(os.path.normpath(rel)))
         if rel.endswith(".pvtp") and os.path.isdir(folder):
             piece = re.compile(re.escape(os.path.basename(rel)[:-len(".pvtp")]) + r"_\d+\.vtp")
             for other in os.listdir(folder):
