@@ -229,7 +229,7 @@ class PieceWriter:
             rel = os.path.relpath(p, self.directory)
             lines.append(f'    <DataSet timestep={quoteattr(repr(float(t)))} group="" part="0" file={quoteattr(rel)}/>')
         lines += ["  </Collection>", "</VTKFile>", ""]
-        tmp = os.path.join(self.directory, self.name + ".pvd.tmp")
+        tmp = os.path.join(self.directory, f"{self.name}.pvd.{os.getpid()}.tmp")
         with open(tmp, "w") as fh:
             fh.write("\n".join(lines))
         os.replace(tmp, os.path.join(self.directory, self.name + ".pvd"))
