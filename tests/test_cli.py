@@ -55,11 +55,16 @@ def test_run_writes_outputs_and_resumes(tmp_path, capsys):
     assert {"cube.pvd", "ledger.csv", "energy.png", "signal.png", "summary.json"} <= set(os.listdir(d))
     s = json.loads((d / "summary.json").read_text())
     assert s["steps"] == 6 and s["device"] == "cpu" and s["momentum_drift"] < 1e-12
+    first = s["run"]
+    assert first["first_step"] == 0 and first["lineage"] == [[first["id"], 0]] and first["resumed_from"] is None
     # resume from the checkpoint for 6 more steps: the ledger continues from step 6
     assert main(argv + ["--steps", "6", "--resume", ck]) == 0
     assert "resumed at step 6" in capsys.readouterr().out
     rows = (d / "ledger.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 12
+    again = json.loads((d / "summary.json").read_text())["run"]  # a run of its own, continuing the first
+    assert again["id"] != first["id"] and again["lineage"] == [[first["id"], 0], [again["id"], 6]]
+    assert again["first_step"] == 6 and again["resumed_from"] == ck
     assert main(argv + ["--steps", "6", "--resume", str(tmp_path / "none.npz")]) == 2
 
 

@@ -885,6 +885,9 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
     if setup.analyse is not None:
         numbers.update(setup.analyse(sim, rec))
     numbers.update(reproduction_record(example, args, setup.config, sim))
+    # which run this is, and the runs it continues: the frames of the series carry the same ids
+    numbers["run"] = {"id": lineage[-1][0], "first_step": lineage[-1][1], "lineage": lineage,
+                      "resumed_from": os.path.abspath(args.resume) if args.resume else None}
     numbers = json_ready(numbers)
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))
