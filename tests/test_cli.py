@@ -65,6 +65,8 @@ def test_run_writes_outputs_and_resumes(tmp_path, capsys):
     again = json.loads((d / "summary.json").read_text())["run"]  # a run of its own, continuing the first
     assert again["id"] != first["id"] and again["lineage"] == [[first["id"], 0], [again["id"], 6]]
     assert again["first_step"] == 6 and again["resumed_from"] == ck
+    assert main(argv + ["--steps", "2", "--resume", ck[:-len(".npz")]]) == 0  # the name save_checkpoint was given
+    assert json.loads((d / "summary.json").read_text())["run"]["resumed_from"] == ck  # the file read
     assert main(argv + ["--steps", "6", "--resume", str(tmp_path / "none.npz")]) == 2
 
 

@@ -456,3 +456,16 @@ def test_a_malformed_series_index_is_not_trusted(tmp_path):
     (tmp_path / "f.series.json").write_text(json.dumps(index))
     write_pvd(_frames((4, 0.4)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 4)])  # the frames are read
     assert [s for s, _ in _listed(tmp_path)] == [0, 2, 4]
+
+
+def test_a_file_the_series_still_lists_is_not_removed_under_another_spelling(tmp_path):
+    write_pvd(_frames((0, 0.0), (3, 0.3), (6, 0.6)), tmp_path, "f", lineage=[("a", 0)])
+    os.symlink(tmp_path / "nowhere", tmp_path / "f" / "link")
+    pvd = (tmp_path / "f.pvd").read_text()
+    (tmp_path / "f.pvd").write_text(pvd.replace("</Collection>", (
+        '<DataSet timestep="0.3" group="" part="0" file="f/./f_0001.vtp" />\n'  # the kept step-3 frame again
+        '<DataSet timestep="0.4" group="" part="0" file="f/link/../f_0001.vtp" />\n</Collection>')))
+    write_pvd(_frames((6, 0.6), (9, 0.9)), tmp_path, "f", resume=True, lineage=[("a", 0), ("b", 6)])
+    listed = _listed(tmp_path)
+    assert [s for s, _ in listed] == [0, 3, 6, 9]
+    assert all((tmp_path / rel).is_file() for _, rel in listed)  # every file it lists is there

@@ -862,6 +862,11 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         files.append(save_checkpoint(sim, checkpoint, options=run_options))
     try:
         return _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wall, view, lineage, log)
+    except KeyboardInterrupt as exc:
+        if not checkpoint:
+            raise
+        raise KeyboardInterrupt(f"interrupted while writing the outputs; the state is saved in {files[0]}: "
+                                f"continue with --resume {files[0]}") from exc
     except (ValueError, OSError) as exc:
         if not checkpoint:
             raise
@@ -869,6 +874,15 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
                 else exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc))
         raise ValueError(f"{what} (the run's outputs are incomplete; its state is saved in {files[0]}: "
                          f"continue with --resume {files[0]})") from exc
+
+
+def _checkpoint_read(path) -> str:
+    """The absolute path of the file ``read_checkpoint(path)`` reads (``path.npz`` for a name
+    without the suffix that save_checkpoint adds)."""
+    path = os.fspath(path)
+    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+        path += ".npz"
+    return os.path.abspath(path)
 
 
 def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wall, view, lineage, log) -> RunResult:
@@ -887,7 +901,7 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
     numbers.update(reproduction_record(example, args, setup.config, sim))
     # which run this is, and the runs it continues: the frames of the series carry the same ids
     numbers["run"] = {"id": lineage[-1][0], "first_step": lineage[-1][1], "lineage": lineage,
-                      "resumed_from": os.path.abspath(args.resume) if args.resume else None}
+                      "resumed_from": _checkpoint_read(args.resume) if args.resume else None}
     numbers = json_ready(numbers)
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))

@@ -324,7 +324,8 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
 
     With ``resume`` (a run resumed from a checkpoint into the folder of the run that wrote it),
     the frames continue the series already in ``name.pvd``: the entries of the run the
-    checkpoint continues, at steps and times before the first frame's, stay, files untouched,
+    checkpoint continues, at steps and times before the first frame's, stay (one a step: that
+    of the latest of the runs, the last listed of one run), files untouched,
     and the frames are numbered after the largest number in use, so that no kept file is ever
     written over. Every other entry is replaced: the frame at the checkpoint's own step, those of
     a run that went further before it was resumed, and those of another run (see ``lineage``).
@@ -560,8 +561,9 @@ def _remove_entries(directory: str, name: str, rels: Sequence[str], keep=frozens
     import re
 
     folder = os.path.join(directory, name)
+    keep = {os.path.normpath(k) for k in keep}  # one file may be spelled several ways
     for rel in rels:
-        if rel in keep or os.path.dirname(os.path.normpath(rel)) != name:
+        if os.path.normpath(rel) in keep or os.path.dirname(os.path.normpath(rel)) != name:
             continue
         # the file named in the folder itself: the entry's own path could lead elsewhere through
         # a link in it (the system resolves the link before its "..")
@@ -569,7 +571,7 @@ def _remove_entries(directory: str, name: str, rels: Sequence[str], keep=frozens
         if rel.endswith(".pvtp") and os.path.isdir(folder):
             piece = re.compile(re.escape(os.path.basename(rel)[:-len(".pvtp")]) + r"_\d+\.vtp")
             for other in os.listdir(folder):
-                if piece.fullmatch(other) and f"{name}/{other}" not in keep:
+                if piece.fullmatch(other) and os.path.normpath(f"{name}/{other}") not in keep:
                     os.remove(os.path.join(folder, other))
         if os.path.isfile(path):
             os.remove(path)
