@@ -32,7 +32,7 @@ import zlib
 
 import numpy as np
 
-__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "load_state", "FORMAT_VERSION"]
+__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "checkpoint_file", "load_state", "FORMAT_VERSION"]
 
 #: version of the checkpoint layout, stored in every file
 FORMAT_VERSION = 1
@@ -117,6 +117,15 @@ def _bad(path: str, what: str) -> ValueError:
     return ValueError(f"{path!r} is not a readable warpmpm checkpoint: {what}")
 
 
+def checkpoint_file(path) -> str:
+    """The file a checkpoint ``path`` names: ``path`` itself, or ``path.npz`` where only that
+    exists (:func:`save_checkpoint` adds the suffix, so the name it was given finds the file)."""
+    path = os.fspath(path)
+    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+        path += ".npz"
+    return path
+
+
 def read_checkpoint(path) -> tuple[dict, dict | None]:
     """The state arrays and the stored options (None when the file has none) of the
     checkpoint at ``path``, checked without a Simulation; a ``path`` without the ``.npz`` that
@@ -130,9 +139,7 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     non-finite positions or contact forces, negative masses or volumes)."""
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
-    path = os.fspath(path)
-    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
-        path += ".npz"  # save_checkpoint adds the suffix: the name it was given finds the file
+    path = checkpoint_file(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path!r}")
     if os.path.isdir(path):

@@ -876,18 +876,10 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
                          f"continue with --resume {files[0]})") from exc
 
 
-def _checkpoint_read(path) -> str:
-    """The absolute path of the file ``read_checkpoint(path)`` reads (``path.npz`` for a name
-    without the suffix that save_checkpoint adds)."""
-    path = os.fspath(path)
-    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
-        path += ".npz"
-    return os.path.abspath(path)
-
-
 def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wall, view, lineage, log) -> RunResult:
     """The end of :func:`run_example`: the summary's numbers, the frames, the ledger, the
     plots and pictures, the summary itself (``files`` so far: the checkpoint's)."""
+    from .checkpoint import checkpoint_file
     from .io import energy_balance, plot_energy
     from .report import json_ready, write_json
 
@@ -901,7 +893,7 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
     numbers.update(reproduction_record(example, args, setup.config, sim))
     # which run this is, and the runs it continues: the frames of the series carry the same ids
     numbers["run"] = {"id": lineage[-1][0], "first_step": lineage[-1][1], "lineage": lineage,
-                      "resumed_from": _checkpoint_read(args.resume) if args.resume else None}
+                      "resumed_from": os.path.abspath(checkpoint_file(args.resume)) if args.resume else None}
     numbers = json_ready(numbers)
     if pieces is not None:
         files.append(os.path.join(directory, example.name + ".pvd"))
