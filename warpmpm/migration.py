@@ -286,8 +286,10 @@ class ParticleExchange:
         """``state.particles.internal[b]``: the rows of body b's range in its slot-indexed array
         (what its kernels index from the range's start)."""
         st = self.state.particles
-        # (Warp refuses an empty slice: a body with no particles here gets an empty array)
+        # (Warp refuses an empty slice: a body with no particles here gets an empty array, kept
+        # from one layout to the next so that migration allocates none in the step loop)
         st.internal = [q if full is None else full[start:start + count] if count else
+                       q if q.shape == (0, full.shape[1]) else
                        wp.zeros((0, full.shape[1]), dtype=full.dtype, device=full.device)
                        for q, full, (start, count) in zip(st.internal, self._qfull, st.ranges)]
 
