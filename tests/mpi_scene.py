@@ -458,6 +458,41 @@ def main(argv):
         rows = comm.gather(messages, root=0)
         if comm.rank == 0:
             print(json.dumps({"messages": rows}), flush=True)
+    elif mode == "alone":  # set-up work that one rank alone fails stops every rank with its error
+        import warpmpm.simulation as simulation
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        last = comm.size - 1
+        phases = {  # what fails, on which rank: a GPU out of memory stands behind the first two
+            "state": (simulation, "State", last, MemoryError("out of memory allocating 1.2 GiB on cuda:1")),
+            "plan": (simulation, "Plan", 0, RuntimeError("kernel compilation failed: no space left on device")),
+            "own": (mpm.Model, "take_own", last, ValueError("a body's field function failed on these points")),
+        }
+        rows = []
+        for phase, (owner, name, rank, error) in phases.items():
+            real = getattr(owner, name)
+
+            def failing(*a, _real=real, _rank=rank, _error=error, **k):
+                if comm.rank == _rank:
+                    raise _error
+                return _real(*a, **k)
+
+            setattr(owner, name, failing)
+            try:
+                mpm.Simulation(grid, bodies, cfg, comm=comm)
+                rows.append({"phase": phase, "error": "none"})
+            except Exception as e:
+                rows.append({"phase": phase, "type": type(e).__name__, "error": str(e),
+                             "chained": e.__cause__ is error})
+            finally:
+                setattr(owner, name, real)
+        # the ranks' collectives still pair: a run built after the failures steps on every rank
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(3)
+        p = sim.particles()  # a collective too
+        out = comm.gather({"rank": comm.rank, "phases": rows, "steps": sim.steps,
+                           "gathered": None if p is None else len(p["x"]), "n": sim.n_particles}, root=0)
+        for row in out or ():
+            print(json.dumps(row), flush=True)
     elif mode == "follower":  # a follower load reaching past the ghost layers stops every rank
         grid, bodies, cfg = build("follower_stretched", "MUSL", "linear", check_interval=1)
         sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm)

@@ -410,6 +410,27 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
 
 
 @needs_mpi
+@pytest.mark.parametrize("n", [2, 3])
+def test_set_up_work_that_one_rank_fails_is_raised_on_every_rank(n):
+    # a rank out of memory while allocating its state, failing to build the plan or to sample its
+    # own particles must not leave the others waiting at the next collective (they used to hang)
+    rows = run_mpi(n, "alone", timeout=120)
+    assert sorted(r["rank"] for r in rows) == list(range(n))
+    want = {"state": ("MemoryError", "allocating the rank's state", n - 1, "out of memory"),
+            "plan": ("RuntimeError", "building the plan", 0, "no space left"),
+            "own": ("ValueError", "sampling the rank's own particles", n - 1, "field function failed")}
+    for r in rows:
+        assert [p["phase"] for p in r["phases"]] == list(want), r
+        for p in r["phases"]:
+            kind, what, rank, words = want[p["phase"]]
+            assert p["type"] == kind and what in p["error"] and words in p["error"], p
+            assert f"rank {rank} of {n}: " in p["error"], p
+            assert p["chained"] == (r["rank"] == rank), p  # the failing rank keeps its own error as the cause
+        # the collectives still pair afterwards: a run built next steps and gathers on every rank
+        assert r["steps"] == 3 and r["gathered"] == (r["n"] if r["rank"] == 0 else None), r
+
+
+@needs_mpi
 def test_a_checkpoint_of_a_failed_state_is_refused_on_every_rank(tmp_path):
     path = str(tmp_path / "failed.npz")
     rows = run_mpi(2, "fail", "nan", path, timeout=120)

@@ -66,7 +66,6 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
     path = os.fspath(path)
     if not path.endswith(".npz"):
         path += ".npz"
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     state = sim.state_dict(root=0)  # a decomposed run: gathered on rank 0 only, which writes it
     # a state no restore would accept (a failed step's NaN) is refused before anything is
     # written, on every rank of a decomposed run alike, so none goes on alone
@@ -84,7 +83,8 @@ def save_checkpoint(sim, path, options: dict | None = None) -> str:
         raise ValueError(f"save_checkpoint: nothing written to {path!r}, the state cannot be restored: {problem}")
     failed = None
     if state is not None:
-        try:
+        try:  # the folder too is made by the rank that writes: another rank's failing would leave rank 0 waiting
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             _write(path, state, len(sim.bodies), options)
         except Exception as e:
             failed = e

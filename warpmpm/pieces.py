@@ -19,7 +19,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .sampling import _together
+from .collective import gathered
 
 __all__ = ["PieceWriter"]
 
@@ -88,7 +88,7 @@ class PieceWriter:
 
         if sim.comm is None:
             return read()
-        return _together(sim.comm, read)[0]
+        return gathered(sim.comm, read)[0]
 
     def _local(self) -> dict[str, np.ndarray]:
         sim = self.sim
@@ -220,7 +220,7 @@ class PieceWriter:
         if self.sim.comm is None:
             work()
         else:
-            _together(self.sim.comm, work)
+            gathered(self.sim.comm, work)
 
     def _write_pvd(self, paths):
         lines = ['<?xml version="1.0"?>',

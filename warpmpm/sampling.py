@@ -17,13 +17,12 @@ along axis 0 only, and every field is an elementwise function of a particle's po
 
 from __future__ import annotations
 
-import builtins
 import hashlib
-import pickle
 
 import numpy as np
 
 from . import geometry
+from .collective import gathered
 
 __all__ = ["SceneScan", "SlabPlan", "scan", "split_scan", "body_digest", "own_samples", "own_lattice", "lattice_span",
            "z_before", "empty_sample", "slabs", "whole"]
@@ -288,42 +287,6 @@ class SlabPlan:
         return int(sum(per_slab))
 
 
-def _together(comm, work):
-    """Every rank's ``work()`` result, gathered in rank order; an error on any rank is raised
-    on every rank (the lowest failing rank's: the first in the slabs' order), so that no rank
-    waits for a collective the others never reach."""
-    try:
-        out, err = work(), None
-    except Exception as e:  # re-raised below, on every rank
-        out, err = None, e
-    sent = None
-    if err is not None:
-        # the exception itself where it pickles, so that every rank raises the same type (code
-        # catching it takes the same branch everywhere); else its type's name and message
-        try:
-            sent = ("object", pickle.dumps(err), type(err).__name__, str(err))
-        except Exception:
-            sent = ("text", None, type(err).__name__, str(err))
-    told = comm.allgather((out, sent))
-    failed = [t[1] for t in told if t[1] is not None]
-    if failed:
-        how, data, name, message = failed[0]
-        if err is not None and (type(err).__name__, str(err)) == (name, message):
-            raise err
-        if how == "object":
-            try:
-                other = pickle.loads(data)
-            except Exception:
-                other = None
-            if isinstance(other, BaseException):
-                raise other
-        kind = getattr(builtins, name, None)
-        if isinstance(kind, type) and issubclass(kind, Exception):
-            raise kind(message)
-        raise RuntimeError(f"{name}: {message}")
-    return [t[0] for t in told]
-
-
 class _Occupied:
     """The occupied cells of the axis-0 cell planes one rank's slabs touch, [lo, lo + len),
     bool (planes, cells_y, cells_z), grown as chunks come."""
@@ -412,7 +375,7 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
     size, rank = comm.Get_size(), comm.Get_rank()
     jobs = [(b, j) for b, p in enumerate(plans) for j in range(p.n_slabs)]
     mine = jobs[rank * len(jobs) // size:(rank + 1) * len(jobs) // size]
-    every = [c for part in _together(comm, lambda: [plans[b].count(j) for b, j in mine]) for c in part]
+    every = [c for part in gathered(comm, lambda: [plans[b].count(j) for b, j in mine]) for c in part]
     counts, at = [], 0
     for p in plans:
         counts.append(p._place(every[at:at + p.n_slabs]))
@@ -436,7 +399,7 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
         return dict(v_max=tot.v_max, vol_lo=tot.vol_lo, vol_hi=tot.vol_hi, x_lo=tot.x_lo, x_hi=tot.x_hi,
                     mass_sum=tot.mass_sum, kinetic=tot.kinetic, outside=outside)
 
-    parts = _together(comm, local)
+    parts = gathered(comm, local)
     outside = []
     for b in range(len(plans)):
         hits = [p["outside"][b] for p in parts if b in p["outside"]]
@@ -529,7 +492,7 @@ def z_before(plans, spans, domain, comm) -> list:
         mine[:] = count()
         return domain.coords, [None if m is None else m[0] for m in mine]
 
-    told = _together(comm, counted)
+    told = gathered(comm, counted)
     out = []
     for b, s in enumerate(spans):
         if mine[b] is None:

@@ -173,13 +173,21 @@ class Simulation:
             for message in self.model.stability_risks():
                 warnings.warn(message, StabilityWarning, stacklevel=2)
         if self.domain is not None:  # a rank allocates its box of the grid and its own particles only
-            self.model.take_own(self.domain, self.comm)
-            self.state = State(self.model, box=self.domain.my_box)
+            # what one rank alone can fail (its particles' fields, its allocations: a GPU out of
+            # memory) is raised on every rank before the next collective, instead of leaving the
+            # others waiting there
+            from .collective import on_every_rank
+
+            on_every_rank(self.comm, lambda: self.model.take_own(self.domain, self.comm),
+                          "Simulation: sampling the rank's own particles")
+            self.state = on_every_rank(self.comm, lambda: State(self.model, box=self.domain.my_box),
+                                       "Simulation: allocating the rank's state")
+            on_every_rank(self.comm, self._attach_ranks, "Simulation: setting up the exchanges between ranks")
+            self.plan = on_every_rank(self.comm, lambda: Plan(self.model, self.state),
+                                      "Simulation: building the plan of a step")
         else:
             self.state = State(self.model)
-        if self.domain is not None:
-            self._attach_ranks()
-        self.plan = Plan(self.model, self.state)
+            self.plan = Plan(self.model, self.state)
         self._graph = None
         self._use_graph = self.model.config.cuda_graph and self.model.device.is_cuda and self.domain is None
         self._last_good_path, self._last_good_step = None, None
