@@ -58,7 +58,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
     from helpers import solver_config
     from materials import Hypoelastic
 
-    cfg = dict(precision=precision, device=DEVICE, energy=True, scheme=scheme, shape_function=shape, cfl=0.4)
+    cfg = dict(precision=precision, device=DEVICE, energy=True, scheme=scheme, shape_function=shape, cfl=extra.pop("cfl", 0.4))
     if transfer != "FLIP":
         cfg["transfer"] = transfer
     if scene == "shear":  # a block sheared across the cut: particles cross both ways in one step
@@ -493,6 +493,46 @@ def main(argv):
                            "gathered": None if p is None else len(p["x"]), "n": sim.n_particles}, root=0)
         for row in out or ():
             print(json.dumps(row), flush=True)
+    elif mode == "restores":  # restores refused or failing on one rank change nothing and stop every rank alike
+        folder = args[0]
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        other = build("translate", "MUSL", "linear", cfl=0.3)[2]  # another scene: another Δt
+        path = save_checkpoint(mpm.Simulation(grid, bodies, other, comm=comm).run(4), os.path.join(folder, "other"))
+        mine = save_checkpoint(mpm.Simulation(grid, bodies, cfg, comm=comm).run(4), os.path.join(folder, "mine"))
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm).run(2)
+        before = sim.state.particles.n
+        row = {"rank": comm.rank}
+
+        def attempt(name, call):
+            try:
+                call()
+                row[name] = "accepted"
+            except Exception as e:
+                row[name] = f"{type(e).__name__}: {e}"
+
+        attempt("other_scene", lambda: load_checkpoint(sim, path))
+        row["kept"] = sim.state.particles.n == before
+        attempt("missing_on_last", lambda: load_checkpoint(sim, mine if comm.rank < comm.size - 1
+                                                           else os.path.join(folder, "elsewhere", "mine")))
+        attempt("root_state", lambda: sim.load_state_dict(sim.state_dict(root=0)))
+        attempt("counts", lambda: sim.run(3 if comm.rank else 2))
+        attempt("negative_on_0", lambda: sim.run(-1 if comm.rank == 0 else 2))
+        sim.run(4)  # what was refused changed nothing: the run goes on as if never asked
+        ref = mpm.Simulation(grid, bodies, cfg, comm=comm).run(6)
+        a, b = sim.particles(), ref.particles()
+        row["steps"] = sim.steps
+        row["x_diff"] = None if a is None else float(np.max(np.abs(a["x"] - b["x"])))
+        # a state written with sorting on, in one process, keeps every particle's identity on the ranks
+        sorted_cfg = build("translate", "MUSL", "linear", sort_interval=3)[2]
+        if comm.rank == 0:
+            save_checkpoint(mpm.Simulation(grid, bodies, sorted_cfg).run(7), os.path.join(folder, "sorted"))
+        comm.Barrier()
+        got = load_checkpoint(mpm.Simulation(grid, bodies, cfg, comm=comm), os.path.join(folder, "sorted")).run(3)
+        want = mpm.Simulation(grid, bodies, cfg, comm=comm).run(10)
+        a, b = got.particles(), want.particles()
+        row["sorted_x_diff"] = None if a is None else float(np.max(np.abs(a["x"] - b["x"])))
+        for r in comm.gather(row, root=0) or ():
+            print(json.dumps(r), flush=True)
     elif mode == "follower":  # a follower load reaching past the ghost layers stops every rank
         grid, bodies, cfg = build("follower_stretched", "MUSL", "linear", check_interval=1)
         sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm)

@@ -162,3 +162,50 @@ def test_restart_is_bit_for_bit_with_run_control(tmp_path, options):
         assert whole.removed > 0 and whole.removed == second.removed
         ta, tb = whole.ledger.terms(), second.ledger.terms()
         assert np.array_equal(ta["total"], tb["total"]) and np.array_equal(ta["removed"], tb["removed"])
+
+
+def test_a_checkpoint_keeps_each_particles_identity_between_sorted_and_unsorted_runs(tmp_path):
+    # sorting (PerfConfig.sort_interval, on by default on CUDA) permutes the particles; a sorted
+    # run's state restored where nothing sorts used to be taken in the sorted order, and an
+    # unsorted run's state was refused where sorting is on
+    sc = _scene("cpu", "MUSL", "float64", StrainTracking(E=1e6, nu=0.3))
+    kw = dict(precision="float64", device="cpu", scheme="MUSL", energy=True, particle_error=True)
+    plain, sorting = solver_config(**kw), solver_config(**kw, sort_interval=3)
+    whole = mpm.Simulation(sc.grid, sc.bodies, plain).run(20)
+    want = whole.particles()
+    for first, then in ((sorting, plain), (plain, sorting)):
+        saved = mpm.Simulation(sc.grid, sc.bodies, first).run(10)
+        if saved.state.sorter is not None:  # the saved particles are in another order than the scene's
+            ids = saved.state.particles.ids.numpy()
+            assert not np.array_equal(ids, np.arange(len(ids)))
+        path = save_checkpoint(saved, tmp_path / "half")
+        second = load_checkpoint(mpm.Simulation(sc.grid, sc.bodies, then), path).run(10)
+        got = second.particles()
+        for k in ("x", "v", "stress"):
+            np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-12 * max(1.0, float(np.max(np.abs(want[k])))))
+        np.testing.assert_allclose(second.internal(0), whole.internal(0), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(second.particle_energy_error(), whole.particle_energy_error(), rtol=0,
+                                   atol=1e-12 * abs(float(whole.ledger.terms()["cum_error"][-1])) + 1e-300)
+
+
+def test_a_checkpoint_name_finds_its_file_beside_a_folder_of_that_name(tmp_path):
+    sc = _scene("cpu", "MUSL", "float64")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(2)
+    (tmp_path / "run").mkdir()  # the command line's output folder has the scene's name too
+    path = save_checkpoint(sim, tmp_path / "run")
+    assert path.endswith("run.npz")
+    assert load_checkpoint(mpm.Simulation(sc.grid, sc.bodies, sc.config), tmp_path / "run").steps == 2
+
+
+@pytest.mark.parametrize("key, value, words", [("parity", 5, "0 or 1"), ("steps", -7, ">= 0"),
+                                               ("since_sort", -1, ">= 0")])
+def test_load_state_dict_refuses_a_clock_no_run_has_and_a_state_that_is_no_dict(key, value, words):
+    sc = _scene("cpu", "MUSL", "float64")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config).run(2)
+    state = sim.state_dict()
+    state[key] = np.int64(value)
+    with pytest.raises(ValueError, match=f"'{key}' is .*{words}"):
+        sim.load_state_dict(state)
+    with pytest.raises(TypeError, match="takes the dict of Simulation.state_dict"):
+        sim.load_state_dict(None)
+    assert sim.run(1).steps == 3  # nothing was changed

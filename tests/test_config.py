@@ -317,3 +317,31 @@ def test_pickle_and_copy():
     cfg = SolverConfig(physics=PhysicsConfig(scheme="MUSL"), run=RunConfig(last_good="a.npz"), device="cpu")
     assert pickle.loads(pickle.dumps(cfg)) == cfg
     assert copy.deepcopy(cfg) == cfg and copy.copy(cfg) == cfg
+
+
+def test_numbers_of_any_real_type_are_stored_as_pythons_own_and_a_checkpoint_takes_them(tmp_path):
+    # numpy scalars and fractions are accepted where a number is asked for; stored as they came,
+    # they made every checkpoint and summary fail in json.dumps (float32 is not JSON)
+    import fractions
+    import json
+
+    import warpmpm as mpm
+    from materials import Hypoelastic
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+    from warpmpm.precision import get_precision
+
+    physics = PhysicsConfig(cfl=np.float32(0.25), dt=None, flip_fraction=fractions.Fraction(1, 2),
+                            mass_tolerance=np.float64(1e-9), update_volume=np.True_,
+                            precision=get_precision("float64"))
+    run = RunConfig(energy=np.True_, check_interval=np.int64(7), strain_increment_limit=np.float32(0.5))
+    for cfg in (physics, run):
+        for f in dataclasses.fields(cfg):
+            value = getattr(cfg, f.name)
+            assert type(value) in (bool, int, float, str, tuple, type(None)), (f.name, type(value))
+    assert physics.precision == "float64" and physics.cfl == float(np.float32(0.25)) and run.check_interval == 7
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)), Hypoelastic(E=10.0, nu=0.3), density=1.0)
+    config = SolverConfig(physics=physics, run=dataclasses.replace(run, last_good=str(tmp_path / "good")), device="cpu")
+    sim = mpm.Simulation(grid, [body], config).run(3)
+    json.dumps(sim.model.describe())
+    assert load_checkpoint(mpm.Simulation(grid, [body], config), save_checkpoint(sim, tmp_path / "a")).steps == 3

@@ -431,6 +431,29 @@ def test_set_up_work_that_one_rank_fails_is_raised_on_every_rank(n):
 
 
 @needs_mpi
+def test_restores_and_runs_refused_on_one_rank_or_all_change_nothing_and_stop_every_rank(tmp_path):
+    rows = run_mpi(2, "restores", str(tmp_path), timeout=180)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    for r in rows:
+        # another scene's checkpoint: refused on every rank before a rank rearranged its particles
+        assert r["other_scene"].startswith("ValueError: Simulation.load_state_dict: checkpoint does not fit"), r
+        assert r["kept"], r
+        # the file missing where the last rank looks: every rank raises that rank's error
+        assert r["missing_on_last"].startswith("FileNotFoundError: load_checkpoint(") and "rank 1 of 2: no checkpoint" \
+            in r["missing_on_last"], r
+        assert r["root_state"].startswith("TypeError") and "rank 1 of 2" in r["root_state"] and "root=None" \
+            in r["root_state"], r
+        assert "different step counts (rank 0: 2, rank 1: 3)" in r["counts"], r
+        assert r["negative_on_0"] == "ValueError: steps must be an integer >= 0, got -1", r
+        assert r["steps"] == 6, r  # the refused calls stepped no rank
+    (root,) = [r for r in rows if r["rank"] == 0]
+    assert root["x_diff"] == 0.0, root  # and the run goes on bit for bit as one never asked
+    # a one-process checkpoint written with sorting on: each particle keeps its identity on the ranks
+    # (it used to be restored in the sorted order, moving particles by about the block's size)
+    assert root["sorted_x_diff"] <= 1e-12, root
+
+
+@needs_mpi
 def test_a_checkpoint_of_a_failed_state_is_refused_on_every_rank(tmp_path):
     path = str(tmp_path / "failed.npz")
     rows = run_mpi(2, "fail", "nan", path, timeout=120)

@@ -118,10 +118,10 @@ def _bad(path: str, what: str) -> ValueError:
 
 
 def checkpoint_file(path) -> str:
-    """The file a checkpoint ``path`` names: ``path`` itself, or ``path.npz`` where only that
-    exists (:func:`save_checkpoint` adds the suffix, so the name it was given finds the file)."""
+    """The file a checkpoint ``path`` names: ``path`` itself, or ``path.npz`` where that is a
+    file and ``path`` is none (a folder of that name, the command line's output folder, aside) (:func:`save_checkpoint` adds the suffix, so the name it was given finds the file)."""
     path = os.fspath(path)
-    if not os.path.exists(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+    if not os.path.isfile(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
         path += ".npz"
     return path
 
@@ -137,6 +137,12 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
     (a ``.npy`` array, a pickle, text), another format version, missing entries, object
     arrays, or values no run can have (a negative step count, a parity other than 0 or 1,
     non-finite positions or contact forces, negative masses or volumes)."""
+    state, options, _ = _read_checkpoint(path)
+    return state, options
+
+
+def _read_checkpoint(path) -> tuple[dict, dict | None, str]:
+    """:func:`read_checkpoint`, and the file's checksum."""
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"checkpoint path must be a file path, got {path!r} ({type(path).__name__})")
     path = checkpoint_file(path)
@@ -204,8 +210,7 @@ def read_checkpoint(path) -> tuple[dict, dict | None]:
         raise _bad(path, f"it has no {_CHECKSUM_KEY} entry (it was not written by save_checkpoint)")
     if str(saved[_CHECKSUM_KEY]) != _checksum(saved):
         raise _bad(path, "its contents do not match their checksum (the file is damaged or was altered)")
-    state.pop(_CHECKSUM_KEY)
-    return state, options
+    return state, options, str(state.pop(_CHECKSUM_KEY))
 
 
 def _check_values(path: str, state: dict) -> None:
@@ -253,7 +258,24 @@ def load_checkpoint(sim, path):
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` when the file is not a
     readable warpmpm checkpoint (see :func:`read_checkpoint`) or does not fit the scene of
     ``sim``."""
-    state, _ = read_checkpoint(path)
+    comm = getattr(sim, "comm", None)
+    if comm is None:
+        state, _ = read_checkpoint(path)
+        return load_state(sim, state, os.fspath(path))
+    from .collective import on_every_rank
+
+    # every rank reads the file (one rank failing to stops them all alike), and they must have
+    # read the same file: a node-local copy of another run's is refused before anything changes
+    def read():
+        state, _, checksum = _read_checkpoint(path)
+        return state, (int(state["steps"]), checksum)
+
+    state, mine = on_every_rank(comm, read, f"load_checkpoint({os.fspath(path)!r})")
+    every = comm.allgather(mine)
+    if any(e != every[0] for e in every):
+        steps = ", ".join(f"rank {r}: step {e[0]}" for r, e in enumerate(every))
+        raise ValueError(f"load_checkpoint({os.fspath(path)!r}): the ranks read different files ({steps}): give every "
+                         f"rank the same file (a shared file system, or a copy of the file on each node)")
     return load_state(sim, state, os.fspath(path))
 
 

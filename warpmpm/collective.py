@@ -78,8 +78,9 @@ def gathered(comm, work):
 def on_every_rank(comm, work, what: str):
     """``work()``'s result on this rank, once every rank of ``comm`` has done its part (one
     ``allgather`` of a flag or an error). When any rank failed, every rank raises the lowest
-    failing rank's error, of its type, as ``"<what>: rank r of n: <its message>"``, so that
-    the ranks stop alike and say where it went wrong (the failing rank chains its original
+    failing rank's error, of its type, as ``"<what>: rank r of n: <its message>"`` (``"<what>:
+    <its message>"`` where every rank failed alike), so that the ranks stop alike and say where
+    it went wrong (the failing rank chains its original
     exception). ``what`` names the work, e.g. ``"Simulation: allocating the rank's state"``."""
     try:
         out, err = work(), None
@@ -88,9 +89,10 @@ def on_every_rank(comm, work, what: str):
     told = comm.allgather(_told(err))
     if err is not None and getattr(err, "_raised_on_every_rank", False) and None not in told:
         raise err  # every rank raised it already, naming where it went wrong
+    alike = None not in told and len({(t[2], t[3]) for t in told}) == 1  # (then no rank is singled out)
     for rank, t in enumerate(told):
         if t is not None:
-            message = f"{what}: rank {rank} of {len(told)}: {t[3]}"
+            message = f"{what}: {t[3]}" if alike else f"{what}: rank {rank} of {len(told)}: {t[3]}"
             raised = _rebuilt(t, message)
             if err is not None and rank == comm.Get_rank():
                 raise raised from err

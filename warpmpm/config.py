@@ -32,6 +32,7 @@ import dataclasses
 import difflib
 import functools
 import math
+import numbers
 import os
 import sys
 import warnings
@@ -48,6 +49,22 @@ from .shape import SHAPE_FUNCTIONS
 __all__ = ["PhysicsConfig", "RunConfig", "PerfConfig", "SolverConfig"]
 
 _BOOLS = (bool, np.bool_)
+
+
+def _plain_numbers(owner) -> None:
+    """Store the numbers of ``owner``'s fields as Python's own (numpy scalars, fractions and
+    the like are accepted where a number is asked for): the configuration is written to JSON
+    in every checkpoint and summary, and must read the same whatever type gave a value."""
+    for f in dataclasses.fields(owner):
+        value = getattr(owner, f.name)
+        if isinstance(value, np.bool_):
+            object.__setattr__(owner, f.name, bool(value))
+        elif isinstance(value, bool) or type(value) in (int, float):
+            continue
+        elif isinstance(value, numbers.Integral):
+            object.__setattr__(owner, f.name, int(value))
+        elif isinstance(value, numbers.Real):
+            object.__setattr__(owner, f.name, float(value))
 
 
 def _flag(owner, name: str) -> None:
@@ -130,8 +147,9 @@ class PhysicsConfig:
         return "flip" if a == 1.0 else "pic" if a == 0.0 else "blend"
 
     def __post_init__(self):
+        _plain_numbers(self)
         object.__setattr__(self, "scheme", get_scheme(self.scheme).name)
-        get_precision(self.precision)
+        object.__setattr__(self, "precision", get_precision(self.precision).name)
         for flag in ("adaptive_dt", "update_volume"):
             _flag(self, flag)
         if self.dt is not None:
@@ -218,6 +236,7 @@ class RunConfig:
     last_good: str | None = None
 
     def __post_init__(self):
+        _plain_numbers(self)
         for flag in ("energy", "particle_error"):
             _flag(self, flag)
         checks.integer(self.ledger_chunk, "RunConfig.ledger_chunk", 1)
@@ -305,6 +324,7 @@ class PerfConfig:
     deterministic: bool = False
 
     def __post_init__(self):
+        _plain_numbers(self)
         if self.sort_interval is not None:
             checks.integer(self.sort_interval, "PerfConfig.sort_interval (or None)", 0)
         for flag in ("cuda_graph", "fuse", "fuse_steps", "deterministic"):

@@ -647,12 +647,20 @@ class ParticleExchange:
             out["ledger_totals"] = totals
         return out
 
+    def check(self, state: dict) -> None:
+        """Raise ``ValueError`` where a whole-run ``state`` does not fit the scene, checked
+        against the whole scene's layout before anything on this rank is rearranged."""
+        st = self.state.particles
+        rows = [count if _has_internal(q) else q.shape[0] for q, (_, count) in zip(st.internal, self.global_ranges)]
+        self.state.check_state_dict(state, layout=(self.n_global, rows))
+
     def load(self, load_state_dict, state: dict) -> None:
         """Restore a whole-run ``state`` (a single-process state dict, from any number of
         ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
         import warp as wp
 
         st = self.state.particles
+        self.check(state)  # (again: a refused state must leave this rank's particles as they were)
         self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
         st.n, st.ranges = self.n_global, list(self.global_ranges)
         # the state dict's internal variables are the single-process layout's, indexed from

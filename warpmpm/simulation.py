@@ -8,6 +8,8 @@ step loop (on CUDA, pairs of steps replay as one CUDA graph).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import signal
 import warnings
 import threading
@@ -404,10 +406,23 @@ class Simulation:
         :meth:`settle`) refuse at once with :class:`SimulationError` until a good state is
         restored (:meth:`load_state_dict`, :func:`warpmpm.checkpoint.load_checkpoint`, the
         ``RunConfig.last_good`` file among others)."""
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-            raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+        def checked():
+            if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+                raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+            return int(steps)
+
+        if self.comm is None:
+            steps = checked()
+        else:  # every rank must step as often: a count refused or different on one rank stops them all
+            from .collective import gathered
+
+            every = gathered(self.comm, checked)
+            if len(set(every)) > 1:
+                raise ValueError(f"Simulation.run: the ranks were asked for different step counts "
+                                 f"({', '.join(f'rank {r}: {k}' for r, k in enumerate(every))}): a decomposed run's "
+                                 f"run() is a collective, called with the same count on every rank")
+            steps = every[0]
         self._refuse_failed_state()
-        steps = int(steps)
         state, cfg = self.state, self.model.config
         chunk, interval = int(cfg.ledger_chunk), int(cfg.check_interval)
         with _InterruptAtStepBoundary(self.comm) as stop:
@@ -424,8 +439,8 @@ class Simulation:
                     self._failed = (self.steps, str(exc))
                     raise
                 self._save_last_good()
+            state.flush_ledger()  # (a collective: an interrupt while a rank waits in it is agreed on below)
             stop.agree()  # an interrupt in the last step: every rank raises it, or none
-            state.flush_ledger()
         if stop.requested:
             raise KeyboardInterrupt(f"Simulation.run interrupted at step {self.steps}, a step boundary: the state, "
                                     f"the ledger and the status checks are up to date there; run() again to go on")
@@ -810,7 +825,9 @@ class Simulation:
         """Restore a :meth:`state_dict` into this Simulation, built from the same scene.
 
         Continuing then gives bit-for-bit the results of the run that was saved, on the same
-        device (where the kernels' atomic sums are deterministic: always on the CPU).
+        device (where the kernels' atomic sums are deterministic: always on the CPU); in a
+        decomposed run the particles do, and the ledger's running totals agree to round-off
+        (the restored totals are held by rank 0, so the sum over the ranks is added in another order).
         Raises ``ValueError`` when the state does not fit this scene. A decomposed run takes a
         whole run's state (written by any number of ranks) and keeps each rank's particles.
         A Simulation whose run failed its checks runs again after it; a state holding NaN or
@@ -818,16 +835,31 @@ class Simulation:
         to write one."""
         from .checkpoint import _FINITE_KEYS
 
-        if isinstance(state, dict):
+        px = self._particles_x
+
+        def checked():  # nothing is changed until every rank has found the state fit
+            if not isinstance(state, Mapping):
+                raise TypeError(f"load_state_dict takes the dict of Simulation.state_dict() or of "
+                                f"warpmpm.checkpoint.read_checkpoint, got {type(state).__name__}"
+                                + (" (in a decomposed run, state_dict(root=r) gives None on the ranks other than r: "
+                                   "pass state_dict() with root=None, which every rank gets)" if px is not None else ""))
             for key in _FINITE_KEYS:
                 if key in state and not np.all(np.isfinite(np.asarray(state[key], dtype=np.float64))):
                     raise ValueError(f"load_state_dict: the state's {key!r} holds NaN or Inf values (a failed "
                                      f"step's): nothing was restored; restore the last good state "
                                      f"(RunConfig.last_good) or an earlier state_dict or checkpoint")
-        if self._particles_x is not None:
-            self._particles_x.load(self.state.load_state_dict, state)
+            ordered = self.state.in_particle_order(state)
+            if px is not None:
+                px.check(ordered)
+            return ordered
+
+        if px is not None:
+            from .collective import on_every_rank
+
+            state = on_every_rank(self.comm, checked, "Simulation.load_state_dict")
+            px.load(self.state.load_state_dict, state)
             self.plan = Plan(self.model, self.state)
         else:
-            self.state.load_state_dict(state)
+            self.state.load_state_dict(checked())
         self._failed = None  # the restored state is run again, and the run's checks judge it afresh
         return self

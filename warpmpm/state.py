@@ -10,6 +10,8 @@ stay valid for the whole run.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import hashlib
 import json
 
@@ -543,18 +545,72 @@ class State:
                              f"there, the scene gives it mass {mass_initial[i]!r} and a volume > 0 "
                              f"({int(wrong.sum())} such particles): the file was altered or comes from another scene")
 
-    def load_state_dict(self, state) -> None:
-        """Restore a :meth:`state_dict` into this state, of a model built from the same scene.
+    def in_particle_order(self, state):
+        """``state`` with its particles in the order this state keeps them: a state written
+        with sorting on (its ``ids``: each slot's original index) loaded where nothing sorts
+        (the CPU's default, a decomposed run) is put back in the original order, and a state
+        written unsorted loaded where sorting is on gets ``ids`` of that order, so that every
+        particle keeps its identity either way. Other states are returned as they are."""
+        sorts = self.sorter is not None
+        if not isinstance(state, Mapping) or "v" not in state or ("ids" in state) == sorts:
+            return state
+        n = len(state["v"])
+        if sorts:
+            return dict(state, ids=np.arange(n, dtype=_host_layout(self.particles.ids)[1]))
+        ids = np.asarray(state["ids"])
+        order = np.argsort(ids, kind="stable")
+        if ids.shape != (n,) or not np.array_equal(ids[order], np.arange(n)):
+            raise ValueError(f"checkpoint array 'ids' must hold each particle's index once ({n} particles): the file "
+                             f"was damaged or altered")
+        out = {k: v for k, v in state.items() if k != "ids"}
+        for key, value in state.items():
+            if key in _PARTICLE_KEYS and key != "ids" or key.startswith(("load_force_", "load_offset_")):
+                out[key] = np.asarray(value)[order]
+        if "energy_p" in state:
+            e = np.asarray(state["energy_p"])
+            out["energy_p"] = e.reshape(-1, n)[:, order].reshape(-1)
+        starts = np.cumsum([0] + list(self.model.counts))
+        for b, (start, stop) in enumerate(zip(starts[:-1], starts[1:])):
+            q = state.get(f"internal_{b}")
+            if q is not None and len(q) == stop - start and stop > start:  # sorting keeps each body's range
+                out[f"internal_{b}"] = np.asarray(q)[order[start:stop] - start]
+        if "status" in state:  # the first failing particles, by slot: by original index now
+            status = np.array(state["status"])
+            for slot in (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_FIRST_RUNAWAY):
+                if 0 <= status[slot] < n:
+                    status[slot] = ids[status[slot]]
+            out["status"] = status
+        return out
 
-        Raises ``ValueError`` when the state does not fit this scene (particle count, time
-        step, scheme, precision, masses, internal variables, ledger on or off)."""
+    def check_state_dict(self, state, layout=None):
+        """Raise ``ValueError`` when ``state`` (a :meth:`state_dict`) does not fit this scene
+        (particle count, time step, scheme, precision, masses, array shapes, internal
+        variables, ledger on or off); nothing is changed. ``layout``: (particles, rows of each
+        body's internal variables) of the arrays it is to be loaded into, where that is not
+        this state's own (a rank of a decomposed run checks a whole run's state before it
+        rearranges anything). Returns the checked contact flags and contact forces (None
+        where the scene keeps none)."""
         model = self.model
-        self.prescattered = False  # the fused step scatters the restored particles afresh
 
         def need(key):
             if key not in state:
                 raise ValueError(f"checkpoint state lacks {key!r}: it was not written by Simulation.state_dict")
             return np.asarray(state[key])
+
+        n = self.particles.n if layout is None else int(layout[0])
+        rows = None if layout is None else [int(r) for r in layout[1]]
+
+        def wanted(key, arr):  # (shape, dtype) the state's array must have
+            shape, dtype = _host_layout(arr)
+            if layout is None:
+                return shape, dtype
+            if key in _PARTICLE_KEYS or key.startswith(("load_force_", "load_offset_")):
+                return (n,) + shape[1:], dtype
+            if key == "energy_p":
+                return (model.energy_halves * n,), dtype
+            if key.startswith("internal_"):
+                return (rows[int(key[len("internal_"):])],) + shape[1:], dtype
+            return shape, dtype
 
         if str(need("scene_digest")) != model.digest():
             raise ValueError("checkpoint does not fit this scene: " + _scene_difference(str(need("scene")), model.describe())
@@ -562,7 +618,7 @@ class State:
         fits = [("scheme", str(need("scheme")), model.scheme.name),
                 ("precision", str(need("precision")), model.precision.name),
                 ("dt", float(need("dt")), model.dt0),
-                ("particle count", len(need("v")), self.particles.n)]
+                ("particle count", len(need("v")), n)]
         for what, got, want in fits:
             if got != want:
                 raise ValueError(f"checkpoint does not fit this scene: {what} is {got!r} there, {want!r} here; "
@@ -576,18 +632,42 @@ class State:
         if has_ledger != (self.ledger is not None):
             raise ValueError(f"checkpoint was written with energy={has_ledger}, this Simulation has "
                              f"energy={self.ledger is not None}: build it with the same RunConfig.energy")
-        arrays = self._arrays()
-        for key, arr in arrays:
+        for key, arr in self._arrays():
             value = need(key)
-            if value.shape != arr.numpy().shape or value.dtype != arr.numpy().dtype:
+            shape, dtype = wanted(key, arr)
+            if value.shape != shape or value.dtype != dtype:
                 raise ValueError(f"checkpoint array {key!r} has shape {value.shape} and dtype {value.dtype}, this scene "
-                                 f"needs {arr.numpy().shape} and {arr.numpy().dtype}")
+                                 f"needs {shape} and {dtype}")
+        for key in ("parity", "steps", "since_sort") + (("ledger_energy_initial", "ledger_rows") if has_ledger else ()):
+            need(key)
+        for key, ok, what in (("parity", lambda k: k in (0, 1), "0 or 1 (the current position buffer)"),
+                              ("steps", lambda k: k >= 0, "an integer >= 0"),
+                              ("since_sort", lambda k: k >= 0, "an integer >= 0")):
+            value = need(key)
+            if value.shape != () or value.dtype.kind not in "iu" or not ok(int(value)):
+                raise ValueError(f"checkpoint entry {key!r} is {value!r}, it must be {what}: the state was altered "
+                                 f"or not written by Simulation.state_dict")
         self._check_masses(need("mass"), need("volume"), state.get("ids"), mass_initial)
         flag = self._restored_contact_flag(state)
         forces = None
         if has_ledger and self.contact_rows is not None:
             forces = self._restored_contact_forces(state, len(need("ledger_rows")))
-        for key, arr in arrays:
+        return flag, forces
+
+    def load_state_dict(self, state) -> None:
+        """Restore a :meth:`state_dict` into this state, of a model built from the same scene.
+
+        Raises ``ValueError`` when the state does not fit this scene (:meth:`check_state_dict`),
+        before anything is changed."""
+        model = self.model
+        flag, forces = self.check_state_dict(state)
+        self.prescattered = False  # the fused step scatters the restored particles afresh
+
+        def need(key):
+            return np.asarray(state[key])
+
+        has_ledger = "ledger_rows" in state
+        for key, arr in self._arrays():
             arr.assign(need(key))
         if self.contact_flag is not None:
             self.contact_flag.assign(flag)
@@ -635,6 +715,17 @@ class State:
             raise ValueError(f"checkpoint array 'contact_forces' has shape {forces.shape} and dtype {forces.dtype}, "
                              f"this scene needs {want} and float64 (one row of fields × 3 forces a ledger step)")
         return forces.copy()
+
+
+# the state dict's arrays of one row a particle (the loads' forces and offsets too, by prefix)
+_PARTICLE_KEYS = ("x0", "x1", "v", "mass", "volume", "stress", "ids", "affine")
+
+
+def _host_layout(arr) -> tuple[tuple, np.dtype]:
+    """(shape, dtype) of ``arr.numpy()``, without copying it to the host."""
+    dt = arr.dtype
+    return (tuple(arr.shape) + tuple(getattr(dt, "_shape_", ())),
+            np.dtype(wp.dtype_to_numpy(getattr(dt, "_wp_scalar_type_", dt))))
 
 
 def _scene_difference(saved: str, here: dict) -> str:
