@@ -160,6 +160,16 @@ CASES = [
      r"'x-' and 'x\+'", r"set both .* to 'periodic'"),
     ("roller with a vector velocity", lambda: mpm.BoundaryCondition("roller", (1.0, 0.0, 0.0)), ValueError,
      r"roller", r"normal velocity: give a scalar"),
+    # -- loads and bodies --------------------------------------------------------------------
+    # (its third field is the traction it inherits: a positional pressure landed there, ignored)
+    ("pressure by position", lambda: mpm.Pressure("body", "x+", (0.0, 0.0, -2.0)), TypeError,
+     r"Pressure takes its pressure by keyword", r"Pressure\(body, face, pressure=p\)"),
+    ("load on a name two bodies share", lambda: mpm.Simulation(
+        grid(cells=(8, 4, 4)), [body(), body(shape=mpm.Box((5, 1, 1), (7, 3, 3)))], solver_config(device="cpu"),
+        loads=[mpm.BodyForce("body", (0.0, 0.0, -1.0))]), ValueError, r"2 bodies are named 'body'",
+     r"distinct Body\(name=\.\.\.\)"),
+    ("one body listed twice", lambda: (lambda b: simulation([b, b]))(body()), ValueError, r"bodies\[1\] is bodies\[0\]",
+     r"list each body once"),
 ]
 
 
@@ -290,3 +300,40 @@ def test_check_interval_fractional():
 def test_energy_flag_as_a_string():
     with pytest.raises(TypeError, match=r"RunConfig\.energy.*True or False"):
         mpm.SolverConfig(run=mpm.RunConfig(energy="no"))
+
+
+def test_float32_far_from_the_origin_warns_and_a_point_rounding_onto_a_face_is_refused():
+    def scene(origin, precision):
+        g = grid(cell_size=0.1, cells=(8, 8, 8), origin=(origin,) * 3)
+        b = body(shape=mpm.Box((origin + 0.2,) * 3, (origin + 0.6,) * 3))
+        with __import__("warnings").catch_warnings(record=True) as seen:
+            __import__("warnings").simplefilter("always")
+            mpm.Simulation(g, [b], solver_config(device="cpu", precision=precision))
+        return [str(w.message) for w in seen if issubclass(w.category, mpm.StabilityWarning)]
+
+    # float32's spacing at 1e5 is 0.0078, 8 % of the cell: a falling body there never moved
+    (message,) = [m for m in scene(1e5, "float32") if "float32 positions" in m]
+    assert "precision='float64'" in message and "Grid.origin" in message
+    assert not [m for m in scene(0.0, "float32") + scene(1e5, "float64") if "float32 positions" in m]
+    # just inside the x+ face in float64, on it in float32: refused when built, not later as "left the grid"
+    inside = [[3.9999999, 1.0, 1.0], [1.0, 1.0, 1.0]]
+    with pytest.raises(ValueError, match=r"1 of 2 particles lie outside the grid"):
+        simulation([body(shape=points(inside))], precision="float32")
+    assert simulation([body(shape=points(inside))], precision="float64").run(1).steps == 1
+
+
+def test_what_a_scene_gives_twice_or_wraps_otherwise_is_named():
+    floor = [body(shape=mpm.Box((1, 1, 0), (3, 3, 2)))]
+    with pytest.raises(ValueError, match=r"FrictionWall\(face z-, mu=0\) and FrictionWall\(face z-, mu=1\) stand on the "
+                                         r"same plane: give one FrictionWall per plane"):
+        mpm.Simulation(grid(), floor, solver_config(device="cpu"), boundaries=[mpm.FrictionWall(face="z-", mu=0.0), mpm.FrictionWall(face="z-", mu=1.0)])
+    # one wall alone is taken as a load alone is; a bad entry is named by its index in the list given
+    sim = mpm.Simulation(grid(), floor, solver_config(device="cpu"), boundaries=mpm.FrictionWall(face="z-", mu=0.5))
+    assert len(sim.model.walls) == 1
+    with pytest.raises(TypeError, match=r"boundaries\[1\] must be a warpmpm GridBoundary"):
+        mpm.Simulation(grid(), floor, solver_config(device="cpu"), boundaries=[mpm.FrictionWall(face="z-"), "roller"])
+    with pytest.raises(ValueError, match=r"LocalDamping\(alpha=0\) damps nothing, so nothing would settle"):
+        mpm.Simulation(grid(), floor, solver_config(device="cpu"), damping=mpm.LocalDamping(alpha=0.0)).settle()
+    assert mpm.Contact("Coulomb", mu=0.3).law == mpm.ContactLaw("coulomb", 0.3)
+    with pytest.raises(ValueError, match=r"RunConfig.last_good .* is a folder: give a file path"):
+        mpm.RunConfig(last_good=os.getcwd())

@@ -249,6 +249,9 @@ class RunConfig:
             if not isinstance(self.last_good, (str, os.PathLike)):
                 raise TypeError(f"RunConfig.last_good must be a file path or None, got {self.last_good!r}")
             object.__setattr__(self, "last_good", os.fspath(self.last_good))
+            if os.path.isdir(self.last_good):
+                raise ValueError(f"RunConfig.last_good {self.last_good!r} is a folder: give a file path, e.g. "
+                                 f"{os.path.join(self.last_good, 'last_good.npz')!r}")
 
 
 _BLOCK_REMOVED = ("the block scatter was removed (its thread blocks summed a box of nodes in shared memory); "

@@ -173,6 +173,8 @@ class ContactLaw:
     mu: float = 0.0
 
     def __post_init__(self):
+        if isinstance(self.kind, str):  # case-insensitive, as the scheme and transfer names
+            object.__setattr__(self, "kind", self.kind.lower())
         if self.kind not in LAWS:
             raise ValueError(f"ContactLaw.kind {self.kind!r} is unknown: choose one of {', '.join(LAWS)}")
         mu = _mu(self.mu, "ContactLaw.mu")
@@ -190,6 +192,7 @@ def _law(value, name: str) -> ContactLaw:
     if isinstance(value, ContactLaw):
         return value
     if isinstance(value, str):
+        value = value.lower()
         if value not in LAWS:
             raise ValueError(f"{name} {value!r} is unknown: choose one of {', '.join(LAWS)} "
                              f"(or a ContactLaw('coulomb', mu=...))")
@@ -220,6 +223,8 @@ class Contact:
 
     def __post_init__(self):
         mu = _mu(self.mu, "Contact.mu")
+        if isinstance(self.law, str):  # case-insensitive, as the scheme and transfer names
+            object.__setattr__(self, "law", self.law.lower())
         if isinstance(self.law, str) and self.law == "coulomb":
             law = ContactLaw("coulomb", mu)
         else:

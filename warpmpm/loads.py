@@ -128,6 +128,9 @@ class Load:
             names = [b.name for b in bodies]
             if self.body not in names:
                 raise ValueError(f"{type(self).__name__}: no body named {self.body!r}; the bodies are {names}")
+            if names.count(self.body) > 1:
+                raise ValueError(f"{type(self).__name__}: {names.count(self.body)} bodies are named {self.body!r}: give "
+                                 f"them distinct Body(name=...), or name the body by its index")
             return names.index(self.body)
         if isinstance(self.body, bool) or not isinstance(self.body, (int, np.integer)) or not 0 <= self.body < len(bodies):
             raise ValueError(f"{type(self).__name__}.body must be a body's index 0..{len(bodies) - 1} or its name, "
@@ -382,6 +385,10 @@ class Pressure(Traction):
     areas: object = None
 
     def __post_init__(self):
+        if not (isinstance(self.traction, tuple) and self.traction == (0.0, 0.0, 0.0)):
+            # the field it inherits comes third: Pressure(body, face, p) would set it, not the pressure
+            raise TypeError(f"Pressure takes its pressure by keyword, and no traction (got traction={self.traction!r}): "
+                            f"write Pressure(body, face, pressure=p), or Traction(body, face, (tx, ty, tz))")
         if not isinstance(self.follower, (bool, np.bool_)):
             raise TypeError(f"Pressure.follower must be True or False, got {self.follower!r}")
         p = real_array(self.pressure, "Pressure.pressure")

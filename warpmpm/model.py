@@ -120,6 +120,10 @@ class Model:
             if not isinstance(b, Body):
                 raise TypeError(f"Simulation: bodies[{i}] must be a warpmpm.Body, got {type(b).__name__} ({b!r:.60})")
             check_parameters(b.material, b.name)  # before sampling and the wave speeds read them
+            first = next(j for j, other in enumerate(bodies) if other is b)
+            if first < i:
+                raise ValueError(f"Simulation: bodies[{i}] is bodies[{first}], the same Body listed twice (its particles "
+                                 f"would be made twice, one on top of the other): list each body once")
         self.grid, self.bodies, self.config = grid, bodies, config
         self.scheme = get_scheme(config.scheme)
         self.device = resolve_device(config.device)
@@ -160,12 +164,26 @@ class Model:
         if any(grid.periodic) and self.pad:
             raise ValueError(f"periodic faces work with shape_function='linear' for now (the "
                              f"{config.shape_function!r} stencil reaches beyond the faces): use shape_function='linear'")
-        self.boundaries = boundaries_of(grid, self.pad, config.shape_function) + list(boundaries)
-        for i, bc in enumerate(self.boundaries):
+        if isinstance(boundaries, GridBoundary):  # one, as a single load is taken
+            boundaries = [boundaries]
+        try:
+            boundaries = list(boundaries)
+        except TypeError:
+            raise TypeError(f"Simulation: boundaries must be a list of warpmpm GridBoundary objects (FrictionWall, ...), "
+                            f"got {type(boundaries).__name__}") from None
+        for i, bc in enumerate(boundaries):
             if not isinstance(bc, GridBoundary):
                 raise TypeError(f"Simulation: boundaries[{i}] must be a warpmpm GridBoundary (FrictionWall, ...), "
                                 f"got {type(bc).__name__}")
+        self.boundaries = boundaries_of(grid, self.pad, config.shape_function) + boundaries
         self.walls = [bc for bc in self.boundaries if isinstance(bc, FrictionWall)]
+        seen = {}
+        for wall in self.walls:  # the first would act alone: its μ, whatever the others say
+            key = (wall.axis, wall.side, wall.face if wall.face is not None else wall.at)
+            if key in seen:
+                raise ValueError(f"Simulation: {seen[key].describe()} and {wall.describe()} stand on the same plane: give one "
+                                 f"FrictionWall per plane and side")
+            seen[key] = wall
         if contact is not None and not isinstance(contact, Contact):
             raise TypeError(f"Simulation: contact must be a warpmpm.Contact or None, got {type(contact).__name__}")
         self.contact_config = contact
@@ -336,6 +354,16 @@ class Model:
                 "APIC with the linear hat: D_p = f(1 − f)Δx² vanishes as a particle reaches a node plane, so "
                 "D_p⁻¹ amplifies round-off in the affine matrices and a free block in rigid translation runs away "
                 "within ~100 steps, whatever the scheme. Use shape_function 'quadratic' or 'ugimp' with APIC")
+        if self.precision.name == "float32":
+            # the device holds absolute positions: far from the origin, float32's spacing there
+            # swallows the small displacements of a step (a body at 1e5 with Δx = 0.1 never moves)
+            far = float(np.max(np.abs(np.concatenate([self.grid.lower, self.grid.upper]))))
+            spacing = float(np.spacing(np.float32(far)))
+            if spacing > 1e-3 * self.grid.cell_size:
+                risks.append(
+                    f"float32 positions at |x| up to {far:.6g}, where float32 resolves {spacing:.3g} ({spacing / self.grid.cell_size:.2g} "
+                    f"of the cell size): a step's displacement below that is lost, and particles near a face round "
+                    f"onto it. Use precision='float64', or put Grid.origin near the bodies (coordinates relative to it)")
         return risks
 
     def describe(self) -> dict:

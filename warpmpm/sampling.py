@@ -112,7 +112,9 @@ class _Totals:
         self.v_max = max(self.v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
         self.vol_lo, self.vol_hi = min(self.vol_lo, float(np.min(s["volume"]))), max(self.vol_hi,
                                                                                   float(np.max(s["volume"])))
-        out = np.any((x < grid.lower) | (x >= grid.upper), axis=1)
+        # as the device holds them: in float32 a point just inside a face may round onto it
+        xr = x if self.dtype == np.float64 else np.asarray(x).astype(self.dtype).astype(np.float64)
+        out = np.any((xr < grid.lower) | (xr >= grid.upper), axis=1)
         n_out = int(out.sum())
         first_out = x[int(np.argmax(out))].copy() if n_out else None
         if self.full:

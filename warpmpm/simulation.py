@@ -510,6 +510,9 @@ class Simulation:
         if self.model.damping is None:
             raise ValueError("Simulation.settle needs damping: build the Simulation with "
                              "damping=warpmpm.LocalDamping(alpha=0.8) or warpmpm.KineticDamping()")
+        if getattr(self.model.damping, "alpha", None) == 0.0:
+            raise ValueError("Simulation.settle: LocalDamping(alpha=0) damps nothing, so nothing would settle: give "
+                             "alpha in (0, 1), 0.7-0.8 for most scenes")
         if not self.damping_active:
             raise ValueError("Simulation.settle: the damping is off already (settle or damping_off ran): the scene "
                              "is in its dynamic phase")
@@ -572,7 +575,7 @@ class Simulation:
         s = state.status.numpy()
         if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID]:
             state.flush_ledger()  # keep the ledger rows up to the stop: they show what went wrong
-        unstable = "the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
+        unstable = "the run went unstable — " + self._unstable_advice()
         if s[S.STATUS_NONFINITE] > 0:
             i = state.original_index(int(s[S.STATUS_FIRST_NONFINITE]))
             raise SimulationError(
@@ -586,9 +589,8 @@ class Simulation:
             raise SimulationError(
                 f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} took a "
                 f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
-                f"({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, or try scheme "
-                f"'MUSL' (USL is unstable where nodes of tiny mass appear); "
-                f"RunConfig.strain_increment_limit sets the guard" + self._last_good_hint()
+                f"({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: " + self._unstable_advice()
+                + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint()
             )
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i = int(s[S.STATUS_FIRST_OUT])
@@ -604,11 +606,19 @@ class Simulation:
                 f"the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}" + self._last_good_hint()
             )
 
+    def _unstable_advice(self) -> str:
+        """What to try when a run went unstable: a smaller step, and MUSL where this scheme is
+        one that nodes of tiny mass destabilise (paper, after Eq. 14)."""
+        scheme = self.model.scheme
+        if scheme.small_mass_stable:
+            return "lower dt (or PhysicsConfig.cfl)"
+        return f"lower dt, or try scheme 'MUSL' ({scheme.name} is unstable where nodes of tiny mass appear)"
+
     def _out_of_grid_hint(self, speed: float) -> str:
         """What to do about a particle that left the grid at ``speed`` (length/time)."""
         if speed > self.wave_speed:
             return (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
-                    f"likely gone unstable: lower dt, or try scheme 'MUSL'")
+                    f"likely gone unstable: " + self._unstable_advice())
         return "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
 
     def _check_status_ranks(self):
@@ -620,7 +630,7 @@ class Simulation:
         s, first = summary["slots"], summary["first"]
         if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID] or summary["strays"]:
             state.flush_ledger()
-        unstable = "the run went unstable — lower dt, or try scheme 'MUSL' (USL is unstable where nodes of tiny mass appear)"
+        unstable = "the run went unstable — " + self._unstable_advice()
         if s[S.STATUS_NONFINITE] > 0:
             i, r, _, _ = first["nonfinite"]
             raise SimulationError(
@@ -633,8 +643,8 @@ class Simulation:
             raise SimulationError(
                 f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} "
                 f"(on rank {r} of {self.size}) took a strain increment above {limit:g} in one step, or its volume "
-                f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: lower dt, "
-                f"or try scheme 'MUSL'; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint())
+                f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: "
+                + self._unstable_advice() + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint())
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i, r, x, speed = first["out"]
             grid = self.model.grid
