@@ -209,3 +209,31 @@ def test_load_state_dict_refuses_a_clock_no_run_has_and_a_state_that_is_no_dict(
     with pytest.raises(TypeError, match="takes the dict of Simulation.state_dict"):
         sim.load_state_dict(None)
     assert sim.run(1).steps == 3  # nothing was changed
+
+
+class _PlainElastic(mpm.Material):
+    """A material of a plain class (no dataclass, no repr of its own): Hypoelastic's kernel."""
+
+    def __init__(self, E):
+        self.E = E
+
+    def kernel(self, precision):
+        return Hypoelastic(self.E, 0.3).kernel(precision)
+
+    def wave_speed(self, density):
+        return Hypoelastic(self.E, 0.3).wave_speed(density)
+
+
+def test_a_checkpoint_of_a_plain_class_material_is_refused_where_its_parameters_differ(tmp_path):
+    # such a material used to be described by its class name alone: a state of E = 60 restored
+    # into E = 600 unnoticed
+    grid = mpm.Grid(cell_size=1.0, cells=(4, 4, 4))
+    config = solver_config(device="cpu", precision="float64", dt=0.005)  # the same Δt for both
+
+    def sim(E):
+        return mpm.Simulation(grid, [mpm.Body(mpm.Box((1, 1, 1), (3, 3, 3)), _PlainElastic(E), density=1.0)], config)
+
+    path = save_checkpoint(sim(60.0).run(2), tmp_path / "a")
+    assert load_checkpoint(sim(60.0), path).steps == 2
+    with pytest.raises(ValueError, match=r"material is '_PlainElastic\(E=60.0\).*' there, '_PlainElastic\(E=600.0\)"):
+        load_checkpoint(sim(600.0), path)

@@ -175,6 +175,7 @@ class Model:
             if not isinstance(bc, GridBoundary):
                 raise TypeError(f"Simulation: boundaries[{i}] must be a warpmpm GridBoundary (FrictionWall, ...), "
                                 f"got {type(bc).__name__}")
+        self.user_boundaries = boundaries
         self.boundaries = boundaries_of(grid, self.pad, config.shape_function) + boundaries
         self.walls = [bc for bc in self.boundaries if isinstance(bc, FrictionWall)]
         seen = {}
@@ -379,7 +380,7 @@ class Model:
             out[f"grid.face {face}"] = f"{bc.kind} {np.asarray(bc.velocity, float).tolist()}"
         for i, body in enumerate(self.bodies):
             key = f"body {i} ({body.name})"
-            out[f"{key}.material"] = _material_text(body.material)
+            out[f"{key}.material"] = _material_text(body.material, self.precision)
             out[f"{key}.density"] = float(body.density)
             out[f"{key}.particle count"] = self.counts[i]
             if i not in self._digests:  # a streamed body takes a pass a field: once
@@ -395,6 +396,9 @@ class Model:
             out["contact"] = self.contact_config.describe()
         for i, wall in enumerate(self.walls):
             out[f"wall {i}"] = wall.describe()
+        others = [bc for bc in self.user_boundaries if not isinstance(bc, FrictionWall)]
+        for i, bc in enumerate(others):  # a user's own boundary objects: what they say of themselves
+            out[f"boundary {i}"] = bc.describe() if callable(getattr(bc, "describe", None)) else _object_text(bc)
         for i, (load, f) in enumerate(zip(self.loads, self.body_load_forces)):
             out[f"load {i}"] = f"{type(load).__name__} on body {load.body!r}, {load.time}"
             out[f"load {i}.forces (sha256)"] = self._scene_hash(self.load_bodies[i], f)
@@ -544,11 +548,37 @@ class Model:
         return np.all((xg >= 0) & (xg < np.asarray(self.grid.cells)), axis=1)
 
 
-def _material_text(material) -> str:
-    """A material's type and parameters, the same text in every process (no object ids)."""
+def _material_text(material, precision=None) -> str:
+    """A material's type and parameters, the same text in every process (no object ids). A
+    material of a plain class (not a dataclass, no repr of its own) is described by its public
+    attributes and the fields of the parameters struct its kernel takes (``precision``), so that
+    a checkpoint of other parameters is refused."""
     name = type(material).__name__
     if dataclasses.is_dataclass(material):
         fields = {f.name: getattr(material, f.name) for f in dataclasses.fields(material)}
         return name + "(" + ", ".join(f"{k}={v!r}" for k, v in fields.items()) + ")"
-    text = repr(material)
-    return name if " at 0x" in text else text
+    text = _object_text(material)
+    if precision is not None:
+        try:
+            params = material.kernel(precision).params
+            struct = {k: v for k, v in vars(params).items() if not k.startswith("_")}
+        except Exception:  # (its own kernel errors are raised where the kernels are built)
+            struct = {}
+        if struct:
+            text += " kernel(" + ", ".join(f"{k}={_value_text(v)}" for k, v in sorted(struct.items())) + ")"
+    return text
+
+
+def _value_text(value) -> str:
+    text = repr(value)
+    return type(value).__name__ if " at 0x" in text else text
+
+
+def _object_text(obj) -> str:
+    """``repr(obj)`` where it names no object id, else its type and public attributes."""
+    text = repr(obj)
+    if " at 0x" not in text:
+        return text
+    public = {k: v for k, v in sorted(vars(obj).items()) if not k.startswith("_") and not callable(v)} \
+        if hasattr(obj, "__dict__") else {}
+    return type(obj).__name__ + "(" + ", ".join(f"{k}={_value_text(v)}" for k, v in public.items()) + ")"
