@@ -747,3 +747,38 @@ def test_a_decomposed_run_resumed_into_its_folder_continues_the_pieces_series(tm
         "bar/bar_0000000.pvtp", "bar/bar_0000050.pvtp", "bar/bar_0000.vtp", "bar/bar_0001.vtp"]
     assert sorted(p.name for p in (tmp_path / "bar" / "bar").iterdir()) == sorted(
         files([0, 50]) + ["bar_0000.vtp", "bar_0001.vtp"])
+
+
+@needs_mpi
+def test_ctrl_c_of_the_command_line_under_mpiexec_saves_the_checkpoint_and_it_resumes(tmp_path):
+    # mpiexec forwards SIGINT to every rank; they stop at one step boundary they agree on, save
+    # the checkpoint together and exit 130 (they used to abort with nothing saved)
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    ck = tmp_path / "ck"
+    log = open(tmp_path / "log.txt", "w+")
+    args = ["-m", "warpmpm", "run", "bar", "--tiny", "--steps", "10000000", "--frames", "3", "--no-pictures",
+            "--no-vtk", "--no-progress"]
+    proc = subprocess.Popen([MPIEXEC, "-n", "2", sys.executable, *args, "--checkpoint", str(ck), "--out",
+                             str(tmp_path / "out")], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while "steps of dt" not in (tmp_path / "log.txt").read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, (tmp_path / "log.txt").read_text()[-3000:]
+            time.sleep(0.2)
+        time.sleep(2.0)  # stepping by now
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = (tmp_path / "log.txt").read_text()
+    assert rc == 130, text[-3000:]
+    assert "the state is saved in" in text and "continue with --resume" in text and "MPI_Abort" not in text, text
+    saved = int(text.split("interrupted at step ")[1].split(";")[0])
+    from warpmpm.checkpoint import read_checkpoint
+
+    state, options = read_checkpoint(ck)
+    assert int(state["steps"]) == saved > 0 and options is not None

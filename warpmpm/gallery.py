@@ -728,14 +728,32 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
         with tempfile.TemporaryDirectory(prefix="warpmpm-rank-") as scratch:
             quiet = argparse.Namespace(**{**vars(args), "out": scratch, "show": False, "progress": False})
             return _run_example(example, quiet, lambda *a, **k: None, comm)
+    except KeyboardInterrupt as exc:
+        if not getattr(exc, "every_rank", False):
+            _abort(comm, exc)
+        # every rank stopped at the same step: rank 0 says where (the command line prints it)
+        if comm.Get_rank() == 0:
+            raise
+        raise SystemExit(130) from None
     except BaseException as exc:
-        # a rank that stops while the others go on would leave them waiting in an exchange:
-        # say why, then end every rank
-        import sys
-
-        print(f"warpmpm: error on rank {comm.Get_rank()} of {comm.Get_size()}: {exc}", file=sys.stderr, flush=True)
-        comm.Abort(1)
+        _abort(comm, exc)
         raise
+
+
+def _abort(comm, exc):
+    """A rank that stops while the others go on would leave them waiting in an exchange: say
+    why, then end every rank."""
+    import sys
+
+    print(f"warpmpm: error on rank {comm.Get_rank()} of {comm.Get_size()}: {type(exc).__name__}: {exc}",
+          file=sys.stderr, flush=True)
+    comm.Abort(1)
+
+
+def _every_rank(exc):
+    """``exc`` marked as raised on every rank of a decomposed run at the same step."""
+    exc.every_rank = True
+    return exc
 
 
 def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
@@ -823,11 +841,29 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     progress.last = sim.steps
     t0 = time.perf_counter()
     try:
-        rec.run(steps, progress)
+        if comm is None:
+            rec.run(steps, progress)
+        else:
+            # an interrupt reaching a rank between two of the recorder's runs (writing a frame)
+            # takes effect at the next step boundary the ranks agree on, as one inside a run
+            from .simulation import _InterruptAtStepBoundary
+
+            with _InterruptAtStepBoundary(comm) as stop:
+                rec.run(steps, progress)
+                if stop.agree():
+                    raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}"))
     except KeyboardInterrupt as exc:
         # Ctrl-C stops at a step boundary (Simulation.run) or between two runs of the recorder:
         # either way the state is whole, so the checkpoint asked for keeps the run so far. A
-        # decomposed run's ranks are not interrupted together, and its save is collective
+        # decomposed run's ranks stop at the same step (they agree on it), and its save is collective
+        if checkpoint and comm is not None and getattr(exc, "every_rank", False):
+            path = save_checkpoint(sim, checkpoint, options=run_options)
+            raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: "
+                                                f"continue with --resume {path} (the pieces of the frames so far "
+                                                f"are in {directory})")) from exc
+        if comm is not None and getattr(exc, "every_rank", False):
+            raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is not saved (--checkpoint "
+                                                f"PATH keeps the state where Ctrl-C stops a run)")) from exc
         if checkpoint and comm is None:
             # the state first: a second Ctrl-C or a frame that cannot be written loses no more than the frames
             path = save_checkpoint(sim, checkpoint, options=run_options)

@@ -66,29 +66,46 @@ class _InterruptAtStepBoundary:
     step before the others would leave them waiting in that step's exchanges."""
 
     def __init__(self, comm=None):
-        self.requested = False
+        self._requested = False
         self._signalled = False
         self._comm = comm
         self._previous = None
+        self._outer = None  # the instance whose handler is installed, where this one runs inside it
+
+    @property
+    def requested(self) -> bool:
+        return self._requested or (self._outer is not None and self._comm is None and self._outer.requested)
+
+    @property
+    def signalled(self) -> bool:
+        """Whether an interrupt reached this rank while this (or the one it runs inside) was active."""
+        return self._signalled or (self._outer is not None and self._outer.signalled)
 
     def _handler(self, signum, frame):
         self._signalled = True
         if self._comm is None:
-            self.requested = True
+            self._requested = True
 
     def agree(self) -> bool:
         """Whether to stop here: in a decomposed run, whether any rank was interrupted (a
         collective)."""
-        if self._comm is not None and not self.requested:
+        if self._comm is not None and not self._requested:
             from mpi4py import MPI
 
-            self.requested = bool(self._comm.allreduce(self._signalled, op=MPI.LOR))
+            self._requested = bool(self._comm.allreduce(self.signalled, op=MPI.LOR))
+            if self._requested and self._outer is not None:
+                self._outer._requested = True  # agreed on by every rank: the outer loop stops too
         return self.requested
 
     def __enter__(self):
-        if (threading.current_thread() is threading.main_thread()
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+        if threading.current_thread() is threading.main_thread():
+            handler = signal.getsignal(signal.SIGINT)
+            if handler is signal.default_int_handler:
+                self._previous = signal.signal(signal.SIGINT, self._handler)
+            elif isinstance(getattr(handler, "__self__", None), _InterruptAtStepBoundary):
+                # inside one held around several runs (the command line's recorder): its
+                # interrupts stop these steps at their next boundary
+                self._outer = handler.__self__
         return self
 
     def __exit__(self, *exc):
@@ -442,8 +459,10 @@ class Simulation:
             state.flush_ledger()  # (a collective: an interrupt while a rank waits in it is agreed on below)
             stop.agree()  # an interrupt in the last step: every rank raises it, or none
         if stop.requested:
-            raise KeyboardInterrupt(f"Simulation.run interrupted at step {self.steps}, a step boundary: the state, "
+            exc = KeyboardInterrupt(f"Simulation.run interrupted at step {self.steps}, a step boundary: the state, "
                                     f"the ledger and the status checks are up to date there; run() again to go on")
+            exc.every_rank = self.comm is not None  # (a decomposed run's ranks stop at this step together)
+            raise exc
         return self
 
     # -- quasi-static start -------------------------------------------------------------------
