@@ -284,3 +284,31 @@ def test_last_good_path_must_be_writable(tmp_path):
     blocker.write_text("not a folder")
     with pytest.raises(ValueError, match=r"RunConfig.last_good .* cannot be written"):
         falling_block("cpu", last_good=str(blocker / "state.npz"))
+
+
+@pytest.mark.parametrize("scheme, shape, contact", [("USF", "linear", False), ("USL", "quadratic", False),
+                                                    ("MUSL", "linear", False), ("MUSL", "ugimp", True),
+                                                    ("MUSL", "quadratic", False)])
+def test_removing_particles_leaves_a_body_in_rigid_translation_unstrained(scheme, shape, contact):
+    # MUSL's re-map divides by the node masses of the step's first scatter: a particle removed in
+    # the gather must still bring its momentum to the re-map, or the nodes it shared slow down and
+    # strain the particles left (|σ| reached 3 % of E, |v − v₀| 7 % of the speed)
+    grid = mpm.Grid(0.25, (10, 6, 6))
+    v0 = np.array([2.0, 0.3, 0.0])
+    halves = [((1.25, 0.5, 0.5), (1.625, 1.0, 1.0)), ((1.625, 0.5, 0.5), (2.0, 1.0, 1.0))]  # (one field each with contact)
+    bodies = [mpm.Body(mpm.Box(lo, hi), Hypoelastic(E=100.0, nu=0.3), density=1.0, velocity=tuple(v0), name=name)
+              for (lo, hi), name in zip(halves, "ab")]
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, precision="float64", cfl=0.3, shape_function=shape),
+                           run=mpm.RunConfig(energy=True, out_of_grid="remove", check_interval=1), device="cpu")
+    sim = mpm.Simulation(grid, bodies, cfg, contact=mpm.Contact() if contact else None).run(60)
+    p, t = sim.particles(), sim.ledger.terms()
+    alive = p["mass"] > 0
+    assert 0 < sim.removed == np.count_nonzero(~alive) < len(alive)
+    assert np.all(p["v"][~alive] == 0) and np.all(p["stress"][~alive] == 0)
+    assert np.max(np.abs(p["stress"][alive])) <= 1e-10 * 100.0
+    assert np.max(np.abs(p["v"][alive] - v0)) <= 1e-12
+    e0 = sim.ledger.energy_initial
+    assert abs(t["strain"][-1]) <= 1e-12 * e0
+    balance = t["total"] + t["removed"] - e0 - np.cumsum(t["work"]) - t["cum_error"]
+    assert np.max(np.abs(balance)) <= 1e-12 * e0
+    assert np.sum(p["mass"]) + np.sum(t["removed_mass"]) == pytest.approx(np.sum(sim.state.mass_initial), rel=1e-13)

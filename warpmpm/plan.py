@@ -407,7 +407,8 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), step.model.bodies):
         fld = step.fields[f]
         fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
-        kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk))
+        kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk),
+                                      **_finish_removal(step, ps))
         with _material_code(body, mk):
             step.launch(kernel, count,
                         [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
@@ -443,9 +444,23 @@ def _gather_options(step: StepBuilder):
                 transfer=cfg.transfer_kind, track_error=cfg.particle_error, periodic=tuple(model.grid.periodic))
 
 
+def _removal_deferred(model) -> bool:
+    """Whether the gather leaves a removed particle's mass and momentum for MUSL's re-map (the
+    re-map's ṽ = p̃/m divides by the node masses of the step's first scatter, which hold it)."""
+    return model.removing and any(st.kind == "remap" for st in model.scheme.stages)
+
+
+def _finish_removal(step: StepBuilder, ps: PlannedStage) -> dict:
+    """With particle removal, a stress update leaves removed particles alone (MUSL's, from the
+    re-mapped velocities, finishes the removals its gather deferred)."""
+    if not step.model.removing:
+        return {}
+    return dict(removing=True, affine=step.state.affine is not None)
+
+
 def build_g2p(step: StepBuilder, ps: PlannedStage):
     P = step.P
-    kernel = S.make_g2p(P, step.model.shape, **_gather_options(step))
+    kernel = S.make_g2p(P, step.model.shape, **_gather_options(step), defer_removal=_removal_deferred(step.model))
     for particles, f, n in step.groups():
         step.launch(kernel, n, [particles, step.fields[f]["grid"], step.ctx, P.scalar(step.model.config.alpha)],
                     "x¹, v¹_p (Eqs. 12-13)")

@@ -101,7 +101,8 @@ def _residual_func(prec: Precision, shape: ShapeFunction):
 
 
 def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_ledger: bool, want_grad1: bool,
-                    track_vmax: bool, remove_out: bool, track_error: bool, periodic: tuple, plain_atomics: bool = False):
+                    track_vmax: bool, remove_out: bool, track_error: bool, periodic: tuple, plain_atomics: bool = False,
+                    defer_removal: bool = False):
     """``wp.func`` ``g2p_point(p, xp, xg, b, dt, alpha, P, G, ctx)`` doing the gather at one
     particle: the transfer's new velocity, x¹, the ledger's point terms and the removal of a
     particle leaving the grid. Returns (removed, ∇v¹).
@@ -117,7 +118,12 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     momentum, and for PIC/blend/APIC the terms of :func:`warpmpm.energy.interpolation_node_form`.
     ``remove_out``: a particle whose new position leaves the grid is removed (mass, volume,
     velocity, stress and affine matrix zeroed, position frozen at x⁰), its mass, momentum,
-    kinetic and strain energy booked in the ledger's ``removed_*`` columns.
+    kinetic and strain energy booked in the ledger's ``removed_*`` columns. ``defer_removal``
+    (MUSL): the particle keeps its mass, v¹ and affine matrix, its volume zeroed, until the stress
+    update from the re-mapped velocities finishes its removal (``finish_removal`` of
+    :func:`~warpmpm.stages.stress.make_stress_update`): the re-map divides by node masses that
+    still hold it, so its momentum must be re-mapped too, or the nodes it shared slow down and
+    strain their other particles.
 
     ``track_error`` (FLIP, with the ledger): each particle's share of the total error (Eq. 17)
     accumulates in ``P.energy_p[n + p]`` (``energy_p`` then holds 2n values, n the state's
@@ -184,12 +190,15 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             removed = not stencil_inside(xg1, nodes)
         if removed:
             P.x_new[p] = xp
-            P.v[p] = vec3()
+            if wp.static(defer_removal):
+                P.v[p] = vp1
+            else:
+                P.v[p] = vec3()
         else:
             P.x_new[p] = xp1
             P.v[p] = vp1
         if wp.static(apic):
-            if removed:
+            if removed and not wp.static(defer_removal):
                 P.aff[p] = mat33()
             else:
                 P.aff[p] = B1
@@ -259,7 +268,8 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
                 ledger_add(ledger, r, E.MOMENTUM_Z, mp * f64(vp1[2]))
         if removed:
             wp.atomic_add(ctx.status, STATUS_REMOVED, 1)
-            P.m[p] = scalar(0.0)
+            if not wp.static(defer_removal):
+                P.m[p] = scalar(0.0)
             P.vol[p] = scalar(0.0)
             P.sigma[p] = mat33()
         return removed, grad1
@@ -270,7 +280,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
 @functools.cache
 def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_vmax: bool = False,
              remove_out: bool = False, transfer: str = "flip", track_error: bool = False,
-             periodic: tuple = (False, False, False), plain_atomics: bool = False):
+             periodic: tuple = (False, False, False), plain_atomics: bool = False, defer_removal: bool = False):
     """Gather: x¹ = x⁰ + Σ S v¹ Δt (Eq. 12) and the particle velocity by the ``transfer``
     (FLIP increments of Eq. 13 by default; see ``_g2p_point_func``). With ``with_ledger``:
     point kinetic energies (Eq. 21), ½Σ m_p|Δv_p|² (= ½Σ m_vv'Δv_v·Δv_v', Eq. 24 second sum),
@@ -280,7 +290,7 @@ def make_g2p(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, track_
     scalar = prec.scalar
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     g2p_point = _g2p_point_func(prec, shape, transfer, with_ledger, False, track_vmax, remove_out, track_error, periodic,
-                                plain_atomics=plain_atomics)
+                                plain_atomics=plain_atomics, defer_removal=defer_removal and remove_out)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

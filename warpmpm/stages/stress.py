@@ -132,9 +132,13 @@ def velocity_gradient_func(prec: Precision, shape: ShapeFunction):
 @functools.cache
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                        with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
-                       stored_energy=None, wave_modulus=None, plain_atomics: bool = False):
+                       stored_energy=None, wave_modulus=None, plain_atomics: bool = False,
+                       removing: bool = False, affine: bool = False):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see :func:`apply_stress_func`).
+    ``removing`` (particle removal on): a removed particle (mass zero) is not updated, its stress
+    stays zero; one the gather removed in this step while MUSL's re-map still needed its mass
+    (volume zero, mass kept) gets mass, velocity (and affine matrix, ``affine``) zero.
 
     Kernel ``stress_update(offset, P, G, field, ctx, fraction, q, params, lform_col, inv_density)``, launched
     per body over its particle range ``[offset, offset + n)``: ``field`` the flat node
@@ -157,6 +161,15 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
         t = wp.tid()
         dt = ctx.dt[0]
         p = offset + t
+        if wp.static(removing):
+            if P.m[p] <= scalar(0.0):  # removed earlier
+                return
+            if P.vol[p] == scalar(0.0):  # removed by this step's gather, its momentum re-mapped (MUSL)
+                P.m[p] = scalar(0.0)
+                P.v[p] = vec3()
+                if wp.static(affine):
+                    P.aff[p] = prec.mat33()
+                return
         xg, b = stencil_base(P.x[p], G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
             return
