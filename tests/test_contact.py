@@ -389,3 +389,25 @@ def test_the_contact_exchange_leaves_no_velocity_into_a_friction_wall(law):
     assert worst == 0.0
     t = sim.ledger.terms()
     assert np.max(np.abs(t["balance"])) < 1e-10 * sim.ledger.energy_initial
+
+
+def test_a_bar_resting_on_a_friction_wall_under_musl_stays_down():
+    # MUSL's stress update reads the re-mapped ṽ, which the wall must correct too: uncorrected,
+    # its into-wall components at the wall's nodes compressed the bottom cell and the bar rose a
+    # quarter cell (its lowest particles from y = 0.025 to 0.0505), the wall then holding it there
+    bcs = {"x-": "roller", "x+": "roller", "z-": "roller", "z+": "roller"}
+    grid = mpm.Grid(0.1, (2, 12, 2), boundaries=bcs)
+    bar = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (0.2, 0.8, 0.2)), Hypoelastic(E=2e3, nu=0.0), density=1.0)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", cfl=0.3,
+                                                     gravity=(0.0, -10.0, 0.0)),
+                           run=mpm.RunConfig(energy=True), device="cpu")
+    sim = mpm.Simulation(grid, [bar], cfg, boundaries=[mpm.FrictionWall("y-", mu=0.5)])
+    y0 = sim.particles()["x"][:, 1]
+    sim.run(2000)
+    y = sim.particles()["x"][:, 1]
+    assert y.min() - y0.min() <= 0.02 * grid.cell_size
+    assert np.mean(y - y0) <= 0.005 * grid.cell_size
+    t = sim.ledger.terms()  # and the ledger closes, against gravity's work (the bar starts at rest)
+    work = np.cumsum(t["work"])
+    balance = t["total"] - sim.ledger.energy_initial - work - t["cum_error"]
+    assert np.max(np.abs(balance)) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))

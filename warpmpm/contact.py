@@ -420,9 +420,9 @@ class FrictionWall(GridBoundary):
                                  f"{self.side} side, or set side={'-' if self.side == '+' else '+'!r} if it belongs there")
 
     def after_velocity(self, plan, grid_v):
-        level = {"grid_velocity": 0, "grid_update": 1}.get(plan.current.split("(")[0])
+        level = {"grid_velocity": 0, "grid_update": 1, "remap": 2}.get(plan.current.split("(")[0])
         if level is None:
-            return  # MUSL's re-mapped ṽ comes from particle velocities that already felt the wall
+            return
         self.correct(plan, level)
 
     def correct(self, plan, level: int) -> None:

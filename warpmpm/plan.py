@@ -524,8 +524,10 @@ def _clear_remap(step: StepBuilder):
 
 
 def _remap_nodes(step: StepBuilder):
-    """After the re-map scatter: its folds, ṽ = p̃/m and its boundary conditions, and MUSL's
-    ledger term."""
+    """After the re-map scatter: its folds, ṽ = p̃/m and its boundary conditions (the friction
+    walls' too: the particles' re-mapped velocities still move into a wall where their FLIP
+    increments left them, and a strain increment from them would compress the body against it),
+    and MUSL's ledger term."""
     model, state, P = step.model, step.state, step.P
     for f, fld in enumerate(step.fields):
         step.after_scatter(None, fld["vt"], field=f)
@@ -538,6 +540,8 @@ def _remap_nodes(step: StepBuilder):
                                                   plain_atomics=model.deterministic),
                               [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
                               "MUSL's ledger term D")
+    if model.walls:  # the walls corrected ṽ on the owners (the halo sums left the ghosts no mass)
+        _corrected_to_ghosts(step, ("vt",))
 
 
 def build_remap(step: StepBuilder, ps: PlannedStage):

@@ -304,7 +304,9 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool):
     moving into the wall (v·n > 0, ``normal`` n from the bodies into the wall), the Coulomb
     correction against v_cm = 0 with friction coefficient ``mu``. ``level`` 0 corrects v⁰ (and
     adds the correction to ``dv0``), 1 corrects v¹; both add it to ``dvw`` and its tangential
-    part to ``dvwt``, whose work and friction :func:`make_restore_v0` books. Kernel ``wall(N,
+    part to ``dvwt``, whose work and friction :func:`make_restore_v0` books; 2 corrects MUSL's
+    re-mapped ṽ, which only the stress update reads (no work: the particles' velocities and
+    positions come from v¹). Kernel ``wall(N,
     dv0, dvw, dvwt, flag, axis, start, normal, mu, m_tiny)`` over the slab (the padded grid's node counts with ``axis`` cut to the
     slab's layers, the first at ``start``)."""
     scalar, vec3 = prec.scalar, prec.vec3
@@ -327,6 +329,8 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool):
         v = N.v0[i, j, k]
         if wp.static(level == 1):
             v = N.v1[i, j, k]
+        if wp.static(level == 2):
+            v = N.vt[i, j, k]
         d, dtan = law(v, normal, COULOMB, mu)
         if wp.static(has_bc):
             mask = N.bc_mask[i, j, k]
@@ -335,6 +339,9 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool):
                     d[c] = scalar(0.0)
                     dtan[c] = scalar(0.0)
         if wp.length_sq(d) == scalar(0.0):
+            return
+        if wp.static(level == 2):
+            N.vt[i, j, k] = v + d
             return
         flag[i, j, k] = 1
         if wp.static(level == 0):
