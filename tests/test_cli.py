@@ -196,6 +196,13 @@ def test_cuda_device_without_a_gpu_says_none_is_present(capsys):
     assert "no CUDA device is present" in err and "cpu" in err and "unknown device" not in err
 
 
+def test_a_time_step_that_would_take_forever_is_refused_before_the_run(tmp_path, capsys):
+    # cfl=1e-300 made the cube's half period 7.7e300 steps: a run that never ends
+    assert main(["run", "cube", "--tiny", "--set", "cfl=1e-300", "--no-pictures", "--out", str(tmp_path)]) != 0
+    err = capsys.readouterr().err
+    assert "would take 7.71e+300 steps" in err and "give --steps" in err
+
+
 _QUIET_SCRIPT = """
 import sys
 from warpmpm.warp_setup import quiet_warp

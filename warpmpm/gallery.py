@@ -750,6 +750,9 @@ def _abort(comm, exc):
     comm.Abort(1)
 
 
+_MOST_STEPS = 1e10  # more steps than any run of an example asks for by its periods
+
+
 def _every_rank(exc):
     """``exc`` marked as raised on every rank of a decomposed run at the same step."""
     exc.every_rank = True
@@ -803,7 +806,12 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         steps = int(args.steps)
     else:
         periods = setup.periods if args.periods is None else float(args.periods)
-        steps = max(1, int(round(periods * setup.period / sim.dt)))
+        wanted = periods * setup.period / sim.dt
+        if not math.isfinite(wanted) or wanted > _MOST_STEPS:
+            # a time step far below the scene's (a mistyped --set dt= or cfl=) would start a run that never ends
+            raise ValueError(f"{periods:g} period(s) of {setup.period:.4g} at dt = {sim.dt:.4g} would take {wanted:.3g} "
+                             f"steps (more than {_MOST_STEPS:.0e}): check --set dt=/cfl=, or give --steps")
+        steps = max(1, int(round(wanted)))
     every = max(1, math.ceil(steps / max(1, int(args.frames))))
     rec = Recorder(sim, every=every, units=setup.units)
     view = _view(setup, args)
