@@ -411,3 +411,19 @@ def test_a_bar_resting_on_a_friction_wall_under_musl_stays_down():
     work = np.cumsum(t["work"])
     balance = t["total"] - sim.ledger.energy_initial - work - t["cum_error"]
     assert np.max(np.abs(balance)) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))
+
+
+def test_a_periodic_slab_on_a_friction_wall_under_musl_moves_alike_in_every_column():
+    # the walls' correction of ṽ acts on the owner nodes; the periodic images must be refreshed
+    # from them, or the particles next to the seam read ṽ moving into the wall
+    bcs = {"z-": "roller", "z+": "roller", "x-": "periodic", "x+": "periodic"}
+    grid = mpm.Grid(0.1, (4, 12, 2), boundaries=bcs)
+    slab = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (0.4, 0.8, 0.2)), Hypoelastic(E=2e3, nu=0.3), density=1.0)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", cfl=0.3,
+                                                     gravity=(0.0, -10.0, 0.0)), device="cpu")
+    sim = mpm.Simulation(grid, [slab], cfg, boundaries=[mpm.FrictionWall("y-", mu=0.5)])
+    x0 = sim.particles()["x"]
+    sim.run(1000)
+    dy = sim.particles()["x"][:, 1] - x0[:, 1]
+    columns = [np.mean(dy[np.isclose(x0[:, 0], x)]) for x in np.unique(np.round(x0[:, 0], 6))]
+    assert len(columns) == 8 and max(columns) - min(columns) <= 1e-12 * grid.cell_size, columns

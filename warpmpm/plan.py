@@ -447,7 +447,9 @@ def _gather_options(step: StepBuilder):
 def _removal_deferred(model) -> bool:
     """Whether the gather leaves a removed particle's mass and momentum for MUSL's re-map (the
     re-map's ṽ = p̃/m divides by the node masses of the step's first scatter, which hold it)."""
-    return model.removing and any(st.kind == "remap" for st in model.scheme.stages)
+    kinds = [st.kind for st in model.scheme.stages]
+    return (model.removing and "remap" in kinds
+            and "stress" in kinds[kinds.index("remap") + 1:])  # the update that finishes the removal
 
 
 def _finish_removal(step: StepBuilder, ps: PlannedStage) -> dict:
@@ -524,10 +526,12 @@ def _clear_remap(step: StepBuilder):
 
 
 def _remap_nodes(step: StepBuilder):
-    """After the re-map scatter: its folds, ṽ = p̃/m and its boundary conditions (the friction
-    walls' too: the particles' re-mapped velocities still move into a wall where their FLIP
-    increments left them, and a strain increment from them would compress the body against it),
-    and MUSL's ledger term."""
+    """After the re-map scatter: its folds, ṽ = p̃/m and its boundary conditions, the friction
+    walls on it too (the particles' re-mapped velocities still move into a wall where their FLIP
+    increments left them, and a strain increment from them would compress the body against it,
+    lifting it), and MUSL's ledger term. The exchange between bodies is not run on ṽ: a body's
+    contact stress builds from the approach it keeps there (with it, bodies meeting head-on
+    passed through each other)."""
     model, state, P = step.model, step.state, step.P
     for f, fld in enumerate(step.fields):
         step.after_scatter(None, fld["vt"], field=f)
@@ -535,13 +539,18 @@ def _remap_nodes(step: StepBuilder):
         step.launch_nodes(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True),
                           [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
         step.after_velocity(fld["vt"], field=f)
-        if step.ledger_on:
+    if step.contact is not None:  # the walls once more after the exchange, as on v¹
+        _walls_after_contact(step, level=2)
+    if model.corrects:
+        _corrected_to_ghosts(step, ("vt",))  # (corrected on the owners: the halo sums left the ghosts no mass)
+        for f, fld in enumerate(step.fields):  # and the periodic images of the corrected ṽ
+            step.refresh_velocity(fld["vt"], field=f)
+    if step.ledger_on:  # with the ṽ the stress update reads
+        for f, fld in enumerate(step.fields):
             step.launch_nodes(S.make_ledger_remap(P, with_loads=state.grid_fext is not None,
                                                   plain_atomics=model.deterministic),
                               [fld["nodes"], state.dt, P.vec3(*model.config.gravity), state.ledger_buckets],
                               "MUSL's ledger term D")
-    if model.walls:  # the walls corrected ṽ on the owners (the halo sums left the ghosts no mass)
-        _corrected_to_ghosts(step, ("vt",))
 
 
 def build_remap(step: StepBuilder, ps: PlannedStage):
