@@ -522,6 +522,51 @@ def main(argv):
         a, b = sim.particles(), ref.particles()
         row["steps"] = sim.steps
         row["x_diff"] = None if a is None else float(np.max(np.abs(a["x"] - b["x"])))
+        # a ledger entry no run writes: refused before a rank rearranged anything
+        bad = sim.state_dict()
+        bad["ledger_energy_initial"] = np.zeros(2)
+        attempt("bad_ledger", lambda: sim.load_state_dict(bad))
+        row["kept_after_bad_ledger"] = sim.state.particles.n == before or comm.size == 1
+        # a rank failing past the checks (out of memory for the whole scene's arrays): no rank
+        # steps from the states left apart until a restore succeeds
+        import warpmpm.migration as migration
+
+        good, real = sim.state_dict(), migration.ParticleExchange._reallocate
+
+        def reallocate(px, capacity):
+            if comm.rank == comm.size - 1 and capacity == px.n_global:
+                raise MemoryError("out of memory allocating the whole scene's particles")
+            return real(px, capacity)
+
+        migration.ParticleExchange._reallocate = reallocate
+        attempt("load_fails_on_last", lambda: sim.load_state_dict(good))
+        migration.ParticleExchange._reallocate = real
+        attempt("run_after_failed_load", lambda: sim.run(1))
+        sim.load_state_dict(good)
+        row["steps_after_good_load"] = sim.run(1).steps
+        # an interrupt reaching the last rank while a recorder takes a frame: every rank stops at
+        # the same step boundary
+        import signal
+
+        from warpmpm.io import Recorder
+
+        rec = Recorder(sim, every=2)
+        record, taken = rec.record, []
+
+        def record_then_signal():
+            frame = record()
+            taken.append(sim.steps)
+            if comm.rank == comm.size - 1 and len(taken) == 2:
+                signal.raise_signal(signal.SIGINT)
+            return frame
+
+        rec.record = record_then_signal
+        try:
+            rec.run(10)
+            row["recorder_interrupt"] = "not interrupted"
+        except KeyboardInterrupt as e:
+            row["recorder_interrupt"] = f"KeyboardInterrupt: {e}"
+        row["recorder_steps"] = sim.steps
         # a state written with sorting on, in one process, keeps every particle's identity on the ranks
         sorted_cfg = build("translate", "MUSL", "linear", sort_interval=3)[2]
         if comm.rank == 0:

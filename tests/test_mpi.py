@@ -446,6 +446,14 @@ def test_restores_and_runs_refused_on_one_rank_or_all_change_nothing_and_stop_ev
         assert "different step counts (rank 0: 2, rank 1: 3)" in r["counts"], r
         assert r["negative_on_0"] == "ValueError: steps must be an integer >= 0, got -1", r
         assert r["steps"] == 6, r  # the refused calls stepped no rank
+        assert r["bad_ledger"].startswith("ValueError") and "'ledger_energy_initial' must be one finite" \
+            in r["bad_ledger"] and r["kept_after_bad_ledger"], r
+        # a rank failing past the checks: every rank raises, and none steps until a restore succeeds
+        assert r["load_fails_on_last"].startswith("MemoryError") and "rank 1 of 2" in r["load_fails_on_last"], r
+        assert r["run_after_failed_load"].startswith("SimulationError: Simulation.run refused"), r
+        assert r["steps_after_good_load"] == 7, r
+        assert r["recorder_interrupt"].startswith("KeyboardInterrupt"), r
+    assert len({r["recorder_steps"] for r in rows}) == 1, rows  # the ranks stopped at one step
     (root,) = [r for r in rows if r["rank"] == 0]
     assert root["x_diff"] == 0.0, root  # and the run goes on bit for bit as one never asked
     # a one-process checkpoint written with sorting on: each particle keeps its identity on the ranks

@@ -32,7 +32,8 @@ import zlib
 
 import numpy as np
 
-__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "checkpoint_file", "load_state", "FORMAT_VERSION"]
+__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "read_checkpoint_on", "checkpoint_file", "load_state",
+           "FORMAT_VERSION"]
 
 #: version of the checkpoint layout, stored in every file
 FORMAT_VERSION = 1
@@ -258,25 +259,29 @@ def load_checkpoint(sim, path):
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` when the file is not a
     readable warpmpm checkpoint (see :func:`read_checkpoint`) or does not fit the scene of
     ``sim``."""
-    comm = getattr(sim, "comm", None)
+    state, _ = read_checkpoint_on(getattr(sim, "comm", None), path, "load_checkpoint")
+    return load_state(sim, state, os.fspath(path))
+
+
+def read_checkpoint_on(comm, path, what: str = "read_checkpoint") -> tuple[dict, dict | None]:
+    """:func:`read_checkpoint` on every rank of ``comm`` (None: one process): one rank failing
+    to read stops them all alike, and the ranks must have read the same file (a node-local copy
+    of another run's is refused, naming each rank's step) before anything is restored."""
     if comm is None:
-        state, _ = read_checkpoint(path)
-        return load_state(sim, state, os.fspath(path))
+        return read_checkpoint(path)
     from .collective import on_every_rank
 
-    # every rank reads the file (one rank failing to stops them all alike), and they must have
-    # read the same file: a node-local copy of another run's is refused before anything changes
     def read():
-        state, _, checksum = _read_checkpoint(path)
-        return state, (int(state["steps"]), checksum)
+        state, options, checksum = _read_checkpoint(path)
+        return state, options, (int(state["steps"]), checksum)
 
-    state, mine = on_every_rank(comm, read, f"load_checkpoint({os.fspath(path)!r})")
+    state, options, mine = on_every_rank(comm, read, f"{what}({os.fspath(path)!r})")
     every = comm.allgather(mine)
     if any(e != every[0] for e in every):
         steps = ", ".join(f"rank {r}: step {e[0]}" for r, e in enumerate(every))
-        raise ValueError(f"load_checkpoint({os.fspath(path)!r}): the ranks read different files ({steps}): give every "
+        raise ValueError(f"{what}({os.fspath(path)!r}): the ranks read different files ({steps}): give every "
                          f"rank the same file (a shared file system, or a copy of the file on each node)")
-    return load_state(sim, state, os.fspath(path))
+    return state, options
 
 
 def load_state(sim, state: dict, path: str = "the checkpoint"):

@@ -742,9 +742,13 @@ def run_example(example: Example, args: argparse.Namespace, log=print) -> RunRes
 
 def _abort(comm, exc):
     """A rank that stops while the others go on would leave them waiting in an exchange: say
-    why, then end every rank."""
+    why, then end every rank (with the shell's status for an interrupt, 130, after Ctrl-C)."""
     import sys
 
+    if isinstance(exc, KeyboardInterrupt):
+        print(f"warpmpm: {exc.args[0] if exc.args else 'interrupted'} (rank {comm.Get_rank()} of {comm.Get_size()})",
+              file=sys.stderr, flush=True)
+        comm.Abort(130)
     print(f"warpmpm: error on rank {comm.Get_rank()} of {comm.Get_size()}: {type(exc).__name__}: {exc}",
           file=sys.stderr, flush=True)
     comm.Abort(1)
@@ -760,7 +764,7 @@ def _every_rank(exc):
 
 
 def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunResult:
-    from .checkpoint import load_state, read_checkpoint, save_checkpoint
+    from .checkpoint import load_state, read_checkpoint_on, save_checkpoint
     from .io import Recorder, _pvd_entries, energy_balance
     from .report import prepare_output_folder
     from .simulation import Simulation
@@ -769,7 +773,7 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     checkpoint = _checkpoint_path(args.checkpoint) if args.checkpoint else None
     note = ""
     if args.resume:
-        state, options = read_checkpoint(args.resume)
+        state, options = read_checkpoint_on(comm, args.resume, "--resume")
         note = _check_resume(example, args, options)
         if not args.no_vtk:  # the series this run continues: refused now if it cannot be read, not after the run
             _pvd_entries(os.path.join(directory, example.name + ".pvd"))
@@ -849,26 +853,16 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     progress.last = sim.steps
     t0 = time.perf_counter()
     try:
-        if comm is None:
-            rec.run(steps, progress)
-        else:
-            # an interrupt reaching a rank between two of the recorder's runs (writing a frame)
-            # takes effect at the next step boundary the ranks agree on, as one inside a run
-            from .simulation import _InterruptAtStepBoundary
-
-            with _InterruptAtStepBoundary(comm) as stop:
-                rec.run(steps, progress)
-                if stop.agree():
-                    raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}"))
+        rec.run(steps, progress)  # (in a decomposed run every rank stops at the same step boundary)
     except KeyboardInterrupt as exc:
         # Ctrl-C stops at a step boundary (Simulation.run) or between two runs of the recorder:
         # either way the state is whole, so the checkpoint asked for keeps the run so far. A
         # decomposed run's ranks stop at the same step (they agree on it), and its save is collective
         if checkpoint and comm is not None and getattr(exc, "every_rank", False):
             path = save_checkpoint(sim, checkpoint, options=run_options)
+            kept = f" (the pieces of the frames so far are in {directory})" if pieces is not None else ""
             raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is saved in {path}: "
-                                                f"continue with --resume {path} (the pieces of the frames so far "
-                                                f"are in {directory})")) from exc
+                                                f"continue with --resume {path}{kept}")) from exc
         if comm is not None and getattr(exc, "every_rank", False):
             raise _every_rank(KeyboardInterrupt(f"interrupted at step {sim.steps}; the state is not saved (--checkpoint "
                                                 f"PATH keeps the state where Ctrl-C stops a run)")) from exc

@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -254,13 +256,27 @@ class Recorder:
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
-        while steps > 0:
-            k = min(self.every, steps)
-            self.sim.run(k)
-            steps -= k
-            frame = self.record()
-            if progress is not None:
-                progress(self.sim, frame)
+        comm = getattr(self.sim, "comm", None)
+        if comm is None:
+            guard = contextlib.nullcontext()
+        else:
+            from .simulation import _InterruptAtStepBoundary
+
+            # a decomposed run: an interrupt reaching a rank while it records a frame (its
+            # gathers) takes effect at the next step boundary the ranks agree on, as one inside a run
+            guard = _InterruptAtStepBoundary(comm)
+        with guard as stop:
+            while steps > 0:
+                k = min(self.every, steps)
+                self.sim.run(k)
+                steps -= k
+                frame = self.record()
+                if progress is not None:
+                    progress(self.sim, frame)
+            if stop is not None and stop.agree():
+                exc = KeyboardInterrupt(f"Recorder.run interrupted at step {self.sim.steps}, a step boundary")
+                exc.every_rank = True
+                raise exc
         return self
 
     def field_range(self, name: str, component=None, frames: Sequence[Frame] | None = None) -> tuple[float, float]:

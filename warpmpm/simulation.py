@@ -886,8 +886,19 @@ class Simulation:
             from .collective import on_every_rank
 
             state = on_every_rank(self.comm, checked, "Simulation.load_state_dict")
-            px.load(self.state.load_state_dict, state)
-            self.plan = Plan(self.model, self.state)
+
+            def load():
+                px.load(self.state.load_state_dict, state)
+                self.plan = Plan(self.model, self.state)
+
+            try:
+                on_every_rank(self.comm, load, "Simulation.load_state_dict")
+            except Exception as exc:
+                # past the checks a rank can still fail (out of memory for the whole scene's arrays):
+                # the ranks' states no longer match, so none may step until a restore succeeds
+                self._failed = (self.steps, f"a restore failed on a rank after the state was checked, leaving the "
+                                            f"ranks' states apart ({exc})")
+                raise
         else:
             self.state.load_state_dict(checked())
         self._failed = None  # the restored state is run again, and the run's checks judge it afresh

@@ -640,6 +640,16 @@ class State:
                                  f"needs {shape} and {dtype}")
         for key in ("parity", "steps", "since_sort") + (("ledger_energy_initial", "ledger_rows") if has_ledger else ()):
             need(key)
+        if has_ledger:  # read after the particles are assigned: checked here, before
+            e0, rows = need("ledger_energy_initial"), need("ledger_rows")
+            if e0.shape != () or e0.dtype.kind != "f" or not np.isfinite(e0):
+                raise ValueError(f"checkpoint entry 'ledger_energy_initial' must be one finite number, got shape "
+                                 f"{e0.shape} and dtype {e0.dtype}: the state was altered or not written by "
+                                 f"Simulation.state_dict")
+            if rows.ndim != 2 or rows.shape[1] != N_COLUMNS or rows.dtype.kind != "f":
+                raise ValueError(f"checkpoint entry 'ledger_rows' must be floats of shape (steps, {N_COLUMNS}), got "
+                                 f"shape {rows.shape} and dtype {rows.dtype}: the state was altered or not written "
+                                 f"by Simulation.state_dict of this warpmpm")
         for key, ok, what in (("parity", lambda k: k in (0, 1), "0 or 1 (the current position buffer)"),
                               ("steps", lambda k: k >= 0, "an integer >= 0"),
                               ("since_sort", lambda k: k >= 0, "an integer >= 0")):
