@@ -327,6 +327,9 @@ def test_what_a_scene_gives_twice_or_wraps_otherwise_is_named():
     with pytest.raises(ValueError, match=r"FrictionWall\(face z-, mu=0\) and FrictionWall\(face z-, mu=1\) stand on the "
                                          r"same plane: give one FrictionWall per plane"):
         mpm.Simulation(grid(), floor, solver_config(device="cpu"), boundaries=[mpm.FrictionWall(face="z-", mu=0.0), mpm.FrictionWall(face="z-", mu=1.0)])
+    with pytest.raises(ValueError, match=r"stand on the same plane"):  # a face and its plane named apart
+        mpm.Simulation(grid(), floor, solver_config(device="cpu"),
+                       boundaries=[mpm.FrictionWall(face="z-"), mpm.FrictionWall(axis="z", at=0.0, side="+")])
     # one wall alone is taken as a load alone is; a bad entry is named by its index in the list given
     sim = mpm.Simulation(grid(), floor, solver_config(device="cpu"), boundaries=mpm.FrictionWall(face="z-", mu=0.5))
     assert len(sim.model.walls) == 1

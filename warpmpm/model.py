@@ -180,7 +180,8 @@ class Model:
         self.walls = [bc for bc in self.boundaries if isinstance(bc, FrictionWall)]
         seen = {}
         for wall in self.walls:  # the first would act alone: its μ, whatever the others say
-            key = (wall.axis, wall.side, wall.face if wall.face is not None else wall.at)
+            at = wall.at if wall.face is None else (grid.lower if wall.face[1] == "-" else grid.upper)[wall.axis]
+            key = (wall.axis, wall.side, round((at - grid.origin[wall.axis]) / grid.cell_size))  # (a face or its plane)
             if key in seen:
                 raise ValueError(f"Simulation: {seen[key].describe()} and {wall.describe()} stand on the same plane: give one "
                                  f"FrictionWall per plane and side")
