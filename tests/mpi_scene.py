@@ -542,6 +542,7 @@ def main(argv):
         attempt("load_fails_on_last", lambda: sim.load_state_dict(good))
         migration.ParticleExchange._reallocate = real
         attempt("run_after_failed_load", lambda: sim.run(1))
+        attempt("save_after_failed_load", lambda: save_checkpoint(sim, os.path.join(folder, "apart")))
         sim.load_state_dict(good)
         row["steps_after_good_load"] = sim.run(1).steps
         # an interrupt reaching the last rank while a recorder takes a frame: every rank stops at

@@ -450,7 +450,8 @@ def test_restores_and_runs_refused_on_one_rank_or_all_change_nothing_and_stop_ev
             in r["bad_ledger"] and r["kept_after_bad_ledger"], r
         # a rank failing past the checks: every rank raises, and none steps until a restore succeeds
         assert r["load_fails_on_last"].startswith("MemoryError") and "rank 1 of 2" in r["load_fails_on_last"], r
-        assert r["run_after_failed_load"].startswith("SimulationError: Simulation.run refused"), r
+        assert r["run_after_failed_load"].startswith("SimulationError: Simulation.run refused: a restore failed"), r
+        assert r["save_after_failed_load"].startswith("ValueError: Simulation.state_dict refused"), r  # no mixed file
         assert r["steps_after_good_load"] == 7, r
         assert r["recorder_interrupt"].startswith("KeyboardInterrupt"), r
     assert len({r["recorder_steps"] for r in rows}) == 1, rows  # the ranks stopped at one step

@@ -745,13 +745,14 @@ def _abort(comm, exc):
     why, then end every rank (with the shell's status for an interrupt, 130, after Ctrl-C)."""
     import sys
 
+    where = f"rank {comm.Get_rank()} of {comm.Get_size()}"
     if isinstance(exc, KeyboardInterrupt):
-        print(f"warpmpm: {exc.args[0] if exc.args else 'interrupted'} (rank {comm.Get_rank()} of {comm.Get_size()})",
-              file=sys.stderr, flush=True)
-        comm.Abort(130)
-    print(f"warpmpm: error on rank {comm.Get_rank()} of {comm.Get_size()}: {type(exc).__name__}: {exc}",
-          file=sys.stderr, flush=True)
-    comm.Abort(1)
+        code, message = 130, f"warpmpm: {exc.args[0] if exc.args else 'interrupted'} ({where})"
+    else:
+        code, message = 1, f"warpmpm: error on {where}: {type(exc).__name__}: {exc}"
+    print(message, file=sys.stderr, flush=True)
+    comm.Abort(code)
+    os._exit(code)  # (an MPI_Abort may return before the launcher ends this process)
 
 
 _MOST_STEPS = 1e10  # more steps than any run of an example asks for by its periods

@@ -181,7 +181,9 @@ class Model:
         seen = {}
         for wall in self.walls:  # the first would act alone: its μ, whatever the others say
             at = wall.at if wall.face is None else (grid.lower if wall.face[1] == "-" else grid.upper)[wall.axis]
-            key = (wall.axis, wall.side, round((at - grid.origin[wall.axis]) / grid.cell_size))  # (a face or its plane)
+            u = (at - grid.origin[wall.axis]) / grid.cell_size
+            # (a face or its plane alike; a plane off the nodes is left for the wall's own check to name)
+            key = (wall.axis, wall.side, round(u) if abs(u - round(u)) <= 1e-9 * max(1.0, abs(u)) else at)
             if key in seen:
                 raise ValueError(f"Simulation: {seen[key].describe()} and {wall.describe()} stand on the same plane: give one "
                                  f"FrictionWall per plane and side")

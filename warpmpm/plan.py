@@ -539,8 +539,6 @@ def _remap_nodes(step: StepBuilder):
         step.launch_nodes(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True),
                           [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
         step.after_velocity(fld["vt"], field=f)
-    if step.contact is not None:  # the walls once more after the exchange, as on v¹
-        _walls_after_contact(step, level=2)
     if model.corrects:
         _corrected_to_ghosts(step, ("vt",))  # (corrected on the owners: the halo sums left the ghosts no mass)
         for f, fld in enumerate(step.fields):  # and the periodic images of the corrected ṽ

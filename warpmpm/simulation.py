@@ -213,6 +213,7 @@ class Simulation:
         # (step, message) of the run check that stopped the run: its state holds what the check
         # found (NaN, a runaway, particles off the grid), and steps from it would only fail again
         self._failed: tuple[int, str] | None = None
+        self._apart: str | None = None  # why the ranks' states disagree (a restore failed on one), or None
         try:
             self._save_last_good()  # also proves the path writable before any step runs
         except OSError as e:
@@ -561,6 +562,8 @@ class Simulation:
     # -- status checks ------------------------------------------------------------------------
 
     def _refuse_failed_state(self):
+        if self._apart is not None:
+            raise SimulationError(f"Simulation.run refused: {self._apart}")
         if self._failed is None:
             return
         step, message = self._failed
@@ -843,6 +846,8 @@ class Simulation:
         """The full mutable state as numpy copies (:meth:`warpmpm.state.State.state_dict`). In a
         decomposed run, the whole run's in the layout of one process (it restores on any number
         of ranks), on rank ``root`` (None: on every rank; the others get None); a collective."""
+        if self._apart is not None:  # (set on every rank alike: refused before any gather)
+            raise ValueError(f"Simulation.state_dict refused: {self._apart}")
         if self._particles_x is not None:
             local = self.state.state_dict()
             if "contact_flag" in local:  # the whole grid's, as one process keeps them
@@ -896,10 +901,12 @@ class Simulation:
             except Exception as exc:
                 # past the checks a rank can still fail (out of memory for the whole scene's arrays):
                 # the ranks' states no longer match, so none may step until a restore succeeds
-                self._failed = (self.steps, f"a restore failed on a rank after the state was checked, leaving the "
-                                            f"ranks' states apart ({exc})")
+                self._apart = (f"a restore failed on a rank after the state was checked, which left the ranks' "
+                               f"states apart ({exc}); restore a state (load_state_dict or load_checkpoint) and it "
+                               f"runs again")
                 raise
         else:
             self.state.load_state_dict(checked())
         self._failed = None  # the restored state is run again, and the run's checks judge it afresh
+        self._apart = None
         return self
