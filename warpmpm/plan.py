@@ -408,7 +408,7 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
         fld = step.fields[f]
         fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
         kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk),
-                                      **_finish_removal(step, ps))
+                                      **_removal_options(step))
         with _material_code(body, mk):
             step.launch(kernel, count,
                         [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
@@ -452,7 +452,7 @@ def _removal_deferred(model) -> bool:
             and "stress" in kinds[kinds.index("remap") + 1:])  # the update that finishes the removal
 
 
-def _finish_removal(step: StepBuilder, ps: PlannedStage) -> dict:
+def _removal_options(step: StepBuilder) -> dict:
     """With particle removal, a stress update leaves removed particles alone (MUSL's, from the
     re-mapped velocities, finishes the removals its gather deferred)."""
     if not step.model.removing:

@@ -120,7 +120,7 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
     velocity, stress and affine matrix zeroed, position frozen at x⁰), its mass, momentum,
     kinetic and strain energy booked in the ledger's ``removed_*`` columns. ``defer_removal``
     (MUSL): the particle keeps its mass, v¹ and affine matrix, its volume zeroed, until the stress
-    update from the re-mapped velocities finishes its removal (``finish_removal`` of
+    update from the re-mapped velocities finishes its removal (``removing`` of
     :func:`~warpmpm.stages.stress.make_stress_update`): the re-map divides by node masses that
     still hold it, so its momentum must be re-mapped too, or the nodes it shared slow down and
     strain their other particles.
