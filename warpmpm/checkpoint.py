@@ -120,7 +120,8 @@ def _bad(path: str, what: str) -> ValueError:
 
 def checkpoint_file(path) -> str:
     """The file a checkpoint ``path`` names: ``path`` itself, or ``path.npz`` where that is a
-    file and ``path`` is none (a folder of that name, the command line's output folder, aside) (:func:`save_checkpoint` adds the suffix, so the name it was given finds the file)."""
+    file and ``path`` is none (a folder of that name, such as the command line's output folder,
+    aside): :func:`save_checkpoint` adds the suffix, so the name it was given finds the file."""
     path = os.fspath(path)
     if not os.path.isfile(path) and not path.endswith(".npz") and os.path.isfile(path + ".npz"):
         path += ".npz"

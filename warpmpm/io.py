@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import contextlib
-
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field

@@ -656,11 +656,11 @@ class ParticleExchange:
 
     def load(self, load_state_dict, state: dict) -> None:
         """Restore a whole-run ``state`` (a single-process state dict, from any number of
-        ranks) with ``load_state_dict`` (the state's own), then keep this rank's particles."""
+        ranks, that :meth:`check` found fit on every rank) with ``load_state_dict`` (the
+        state's own), then keep this rank's particles."""
         import warp as wp
 
         st = self.state.particles
-        self.check(state)  # (again: a refused state must leave this rank's particles as they were)
         self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
         st.n, st.ranges = self.n_global, list(self.global_ranges)
         # the state dict's internal variables are the single-process layout's, indexed from

@@ -539,7 +539,7 @@ def _remap_nodes(step: StepBuilder):
         step.launch_nodes(S.make_grid_velocity(P, has_bc=state.bc_mask is not None, into_vt=True),
                           [fld["nodes"], step.m_tiny, None], "ṽ = p̃/m")
         step.after_velocity(fld["vt"], field=f)
-    if model.corrects:
+    if model.walls:
         _corrected_to_ghosts(step, ("vt",))  # (corrected on the owners: the halo sums left the ghosts no mass)
         for f, fld in enumerate(step.fields):  # and the periodic images of the corrected ṽ
             step.refresh_velocity(fld["vt"], field=f)

@@ -8,11 +8,10 @@ step loop (on CUDA, pairs of steps replay as one CUDA graph).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import signal
-import warnings
 import threading
+import warnings
+from collections.abc import Mapping
 from typing import Sequence
 
 import numpy as np
