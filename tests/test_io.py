@@ -250,6 +250,94 @@ def test_piece_writer_resumed_continues_the_series_before_the_checkpoint(tmp_pat
     assert [t for t, _ in read_pvd(tmp_path / "bar.pvd")] == [again.time]
 
 
+def _listed_by_the_pvd_and_index(directory, name):
+    """The (time, file) entries of ``name.pvd``, read as ParaView reads it (XML), after checking
+    that ``name.series.json`` records the same files."""
+    import json
+
+    root = ET.parse(os.path.join(directory, f"{name}.pvd")).getroot()
+    listed = [(float(d.get("timestep")), d.get("file")) for d in root.iter("DataSet")]
+    with open(os.path.join(directory, f"{name}.series.json")) as fh:
+        assert list(json.load(fh)["frames"]) == [rel for _, rel in listed]
+    return listed
+
+
+def test_a_piece_writer_frame_does_not_rewrite_the_earlier_entries(tmp_path, monkeypatch):
+    """The bytes written to the .pvd and the series index for a frame stay the same however many
+    frames came before."""
+    import builtins
+
+    from warpmpm.pieces import PieceWriter
+
+    sc = bar_scene(mode=1, scheme="USF", cells=4, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    writer = PieceWriter(sim, tmp_path, "bar")
+    written, real_open = [0], builtins.open
+
+    class Counting:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, text):
+            written[0] += len(text)
+            return self.fh.write(text)
+
+        def __getattr__(self, key):
+            return getattr(self.fh, key)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return self.fh.__exit__(*exc)
+
+    def counting_open(path, mode="r", *args, **kwargs):
+        fh = real_open(path, mode, *args, **kwargs)
+        index = os.path.basename(os.fspath(path)).startswith(("bar.pvd", "bar.series.json"))
+        return Counting(fh) if index and mode != "r" else fh
+
+    monkeypatch.setattr(builtins, "open", counting_open)
+    per_frame = []
+    for _ in range(30):
+        written[0] = 0
+        writer.write()
+        per_frame.append(written[0])
+        sim.run(1)
+    monkeypatch.setattr(builtins, "open", real_open)
+    assert max(per_frame[2:]) <= per_frame[1] + 20, per_frame  # (a time may take a few more digits)
+    assert len(_listed_by_the_pvd_and_index(tmp_path, "bar")) == 30
+
+
+def test_the_pvd_lists_the_frames_so_far_after_each_frame_and_a_resume(tmp_path):
+    from warpmpm.checkpoint import load_checkpoint, save_checkpoint
+    from warpmpm.pieces import PieceWriter
+
+    sc = bar_scene(mode=1, scheme="USF", cells=4, device="cpu")
+    sim = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    writer = PieceWriter(sim, tmp_path, "bar", lineage=[("a", 0)])
+    for step in range(4):
+        if step == 2:
+            ck = save_checkpoint(sim, tmp_path / "ck.npz")
+        writer.write()
+        assert _listed_by_the_pvd_and_index(tmp_path, "bar") == [(t, os.path.relpath(p, tmp_path))
+                                                                 for t, p in writer.paths]
+        assert [t for t, _ in read_pvd(tmp_path / "bar.pvd")] == [t for t, _ in writer.paths]
+        sim.run(1)
+    again = mpm.Simulation(sc.grid, sc.bodies, sc.config)
+    load_checkpoint(again, ck)
+    resumed = PieceWriter(again, tmp_path, "bar", resume=True, lineage=[("a", 0), ("b", 2)])
+    for step in range(2, 5):  # steps 0 and 1 stay; the resumed run's own replace steps 2 and 3
+        resumed.write()
+        listed = _listed_by_the_pvd_and_index(tmp_path, "bar")
+        assert [int(rel[-12:-5]) for _, rel in listed] == list(range(step + 1))
+        assert listed == [(t, os.path.relpath(p, tmp_path)) for t, p in resumed.paths]
+        again.run(1)
+    # a .pvd another writer changed in between is written whole again from this writer's entries
+    (tmp_path / "bar.pvd").write_text((tmp_path / "bar.pvd").read_text().replace("  </Collection>", ""))
+    resumed.write()
+    assert len(_listed_by_the_pvd_and_index(tmp_path, "bar")) == 6
+
+
 # -- continuing a series ----------------------------------------------------------------------------
 
 

@@ -362,13 +362,8 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
     directory = os.fspath(directory)
     lineage = _lineage(lineage)
     run = lineage[-1][0]
-    pvd = os.path.join(directory, f"{name}.pvd")
     kept, dropped = _continue_series(directory, name, resume, frames[0].step, frames[0].time, lineage)
     os.makedirs(os.path.join(directory, name), exist_ok=True)
-    root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
-    coll = ET.SubElement(root, "Collection")
-    for entry in kept:
-        ET.SubElement(coll, "DataSet", timestep=repr(float(entry.time)), group="", part="0", file=entry.rel)
     # after the numbers in use, and on a resume also after unlisted frames on disk (a series
     # whose .pvd was lost keeps its files: a new frame never writes over one)
     first = _next_number(kept, name, directory if resume else None, listed=set(dropped))
@@ -378,14 +373,10 @@ def write_pvd(frames: Sequence[Frame], directory, name: str = "frames", fields: 
         rel = f"{name}/{name}_{i:0{width}d}.vtp"
         path = write_vtp(fr, os.path.join(directory, rel), fields, run=run)
         entries.append(_Entry(float(fr.time), rel, int(fr.step), run, _stat(path)))
-        ET.SubElement(coll, "DataSet", timestep=repr(float(fr.time)), group="", part="0", file=rel)
-    ET.indent(root)
-    tmp = f"{pvd}.{os.getpid()}.tmp"  # written whole, then renamed: an interrupted write leaves the old one
-    ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
-    os.replace(tmp, pvd)
-    _write_series_index(directory, name, entries)
+    _pvd_file(directory, name).rewrite([_pvd_line(e) for e in entries])
+    _series_index_file(directory, name).rewrite([_series_index_item(e) for e in entries])
     _remove_entries(directory, name, dropped, keep={e.rel for e in entries})
-    return pvd
+    return os.path.join(directory, f"{name}.pvd")
 
 
 def _pvd_entries(path) -> list[tuple[float, str]]:
@@ -460,15 +451,73 @@ def _read_series_index(directory: str, name: str) -> dict:
         return {}
 
 
-def _write_series_index(directory: str, name: str, entries: Sequence[_Entry]) -> None:
+def _series_index_file(directory: str, name: str) -> "_ClosedList":
+    """``name.series.json``: ``{"format": 1, "frames": {rel: {"step", "run", "stat"}, ...}}``."""
+    return _ClosedList(_series_index_path(directory, name), '{"format":1,"frames":{', "}}\n", sep=",")
+
+
+def _series_index_item(entry: _Entry) -> str:
     import json
 
-    frames = {e.rel: {"step": e.step, "run": e.run, "stat": list(e.stat)} for e in entries}
-    path = _series_index_path(directory, name)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as fh:
-        json.dump({"format": 1, "frames": frames}, fh, separators=(",", ":"))
-    os.replace(tmp, path)
+    record = {"step": entry.step, "run": entry.run, "stat": list(entry.stat)}
+    return json.dumps(entry.rel) + ":" + json.dumps(record, separators=(",", ":"))
+
+
+def _pvd_file(directory: str, name: str) -> "_ClosedList":
+    """``name.pvd``, the ``.vtp``/``.pvtp`` files of a series in time (ParaView's collection)."""
+    head = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+            "  <Collection>\n")
+    return _ClosedList(os.path.join(directory, f"{name}.pvd"), head, "  </Collection>\n</VTKFile>\n")
+
+
+def _pvd_line(entry: _Entry) -> str:
+    from xml.sax.saxutils import quoteattr
+
+    return (f'    <DataSet timestep={quoteattr(repr(float(entry.time)))} group="" part="0" '
+            f"file={quoteattr(entry.rel)}/>\n")
+
+
+class _ClosedList:
+    """A text file that is a head, items and a tail (a ``.pvd``'s closing tags, a JSON object's
+    closing braces), whole after every write. :meth:`add` writes the new item and the tail again
+    at the tail's offset, in one write, so that adding an item costs the same however many the
+    file holds and a run stopped between two adds leaves a readable file. :meth:`rewrite` writes
+    it whole to a temporary file renamed over it (a write stopped half-way leaves the old one).
+    An add to a file that is not as this object left it (never written by it, or written or
+    removed by another since) writes it whole instead, from all the items."""
+
+    def __init__(self, path: str, head: str, tail: str, sep: str = ""):
+        self.path, self.head, self.sep = path, head, sep
+        self.tail = tail.encode()
+        self._left = None  # (inode, size, mtime_ns) of the file as this object last wrote it
+        self._count = 0
+
+    def rewrite(self, items: Sequence[str]) -> None:
+        tmp = f"{self.path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as fh:
+            fh.write(self.head.encode() + self.sep.join(items).encode() + self.tail)
+        os.replace(tmp, self.path)
+        self._count = len(items)
+        self._left = self._now()
+
+    def add(self, item: str, every_item: Callable[[], Sequence[str]]) -> None:
+        """Add ``item``; ``every_item()``: all the items, this one last, for a whole write."""
+        if self._left is None or self._now() != self._left:
+            self.rewrite(every_item())
+            return
+        text = (self.sep if self._count else "").encode() + item.encode() + self.tail
+        with open(self.path, "r+b") as fh:
+            fh.seek(self._left[1] - len(self.tail))
+            fh.write(text)
+        self._count += 1
+        self._left = self._now()
+
+    def _now(self):
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return None
+        return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def _entry_facts(directory: str, rel: str, index: dict) -> tuple[int, str | None, tuple] | None:

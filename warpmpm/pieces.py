@@ -46,12 +46,15 @@ class PieceWriter:
     step, from a run that went further before it was resumed, or of another run) are dropped from
     it and their files removed; the new steps' files take their place. Without it the series
     starts anew: the files of the entries an existing ``name.pvd`` lists are removed. Either way
-    ``name.series.json`` beside the ``.pvd`` records each entry's step and run.
+    ``name.series.json`` beside the ``.pvd`` records each entry's step and run. Both are written
+    whole at the first ``write()`` and then grow by one entry a step (its cost does not grow with
+    the series), each a valid file after every step: a run stopped between two steps leaves a
+    ``.pvd`` that lists every step written so far.
     """
 
     def __init__(self, sim, directory, name: str = "particles", fields=None, units=None, resume: bool = False,
                  lineage=None):
-        from .io import _lineage
+        from .io import _lineage, _pvd_file, _series_index_file
 
         self.sim, self.name = sim, name
         self.directory = os.fspath(directory)
@@ -68,6 +71,7 @@ class PieceWriter:
         # stops every rank with its error (none waits in a collective the others never reach)
         self._on_every_rank(make_folder)
         self._entries = self._earlier_steps(resume)  # (rank 0) what the series index records
+        self._pvd, self._index = _pvd_file(self.directory, name), _series_index_file(self.directory, name)
         self.paths: list[tuple[float, str]] = [(e.time, os.path.join(self.directory, e.rel)) for e in self._entries]
 
     def _earlier_steps(self, resume: bool) -> list:
@@ -203,36 +207,31 @@ class PieceWriter:
 
         def write_index():
             if sim.rank == 0:
-                from .io import _Entry, _stat, _write_series_index
+                from .io import _Entry, _stat
 
                 _write_pvtp(path, data, [f"{stem}_{r}.vtp" for r in range(sim.size)])
-                self._write_pvd(self.paths + [(time, path)])
-                entry = _Entry(float(time), os.path.relpath(path, self.directory), int(sim.steps), self.lineage[-1][0],
-                               _stat(path))
-                self._entries.append(entry)
-                _write_series_index(self.directory, self.name, self._entries)
+                self._add_entry(_Entry(float(time), os.path.relpath(path, self.directory), int(sim.steps),
+                                       self.lineage[-1][0], _stat(path)))
 
         self._on_every_rank(write_index)
         self.paths.append((time, path))
         return path
+
+    def _add_entry(self, entry) -> None:
+        """List ``entry`` in the ``.pvd`` and the series index (rank 0). Each file is written whole
+        at the first entry (it drops those of the series not kept) and then grows by one entry a
+        step, whatever the number before."""
+        from .io import _pvd_line, _series_index_item
+
+        self._entries.append(entry)
+        self._pvd.add(_pvd_line(entry), lambda: [_pvd_line(e) for e in self._entries])
+        self._index.add(_series_index_item(entry), lambda: [_series_index_item(e) for e in self._entries])
 
     def _on_every_rank(self, work) -> None:
         if self.sim.comm is None:
             work()
         else:
             gathered(self.sim.comm, work)
-
-    def _write_pvd(self, paths):
-        lines = ['<?xml version="1.0"?>',
-                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-        for t, p in paths:
-            rel = os.path.relpath(p, self.directory)
-            lines.append(f'    <DataSet timestep={quoteattr(repr(float(t)))} group="" part="0" file={quoteattr(rel)}/>')
-        lines += ["  </Collection>", "</VTKFile>", ""]
-        tmp = os.path.join(self.directory, f"{self.name}.pvd.{os.getpid()}.tmp")
-        with open(tmp, "w") as fh:
-            fh.write("\n".join(lines))
-        os.replace(tmp, os.path.join(self.directory, self.name + ".pvd"))
 
 
 def _write_vtp(path: str, data: dict) -> None:
