@@ -381,12 +381,15 @@ def test_the_contact_exchange_leaves_no_velocity_into_a_friction_wall(law):
     sim = mpm.Simulation(grid, [a, b], _config("cpu", gravity=(0.0, -G, 0.0)), contact=contact,
                          boundaries=[mpm.FrictionWall("y-", mu=0.0)])
     heavy = 0.05 * sim.state.mass_mean
-    worst = 0.0
+    worst, checked = 0.0, 0
     for _ in range(150):
         sim.run(1)
         m, v1 = sim.state.contact_m.numpy()[:, :, 0, :], sim.state.contact_v1.numpy()[:, :, 0, :, 1]
-        worst = min(worst, float(v1[m > heavy].min()))
-    assert worst == 0.0
+        # where the bodies reach the floor (elsewhere they fall freely onto it)
+        on_floor = (m > heavy) & (sim.state.wall_reach[0].numpy()[:, :, 0, :] > 0)
+        checked += int(np.any(on_floor))
+        worst = min(worst, float(v1[on_floor].min(initial=0.0)))
+    assert checked >= 100 and worst == 0.0
     t = sim.ledger.terms()
     assert np.max(np.abs(t["balance"])) < 1e-10 * sim.ledger.energy_initial
 
@@ -411,6 +414,34 @@ def test_a_bar_resting_on_a_friction_wall_under_musl_stays_down():
     work = np.cumsum(t["work"])
     balance = t["total"] - sim.ledger.energy_initial - work - t["cum_error"]
     assert np.max(np.abs(balance)) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))
+
+
+def _cube_on_wall(scheme, steps):
+    grid = mpm.Grid(0.1, (8, 8, 8))
+    cube = mpm.Body(mpm.Box((0.2, 0.2, 0.0), (0.6, 0.6, 0.4)), Hypoelastic(E=2e3, nu=0.3), density=1.0)
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, precision="float64", cfl=0.3,
+                                                     gravity=(0.0, 0.0, -10.0)),
+                           run=mpm.RunConfig(energy=True), device="cpu")
+    sim = mpm.Simulation(grid, [cube], cfg, boundaries=[mpm.FrictionWall("z-", mu=0.5)])
+    z0 = sim.particles()["x"][:, 2]
+    rise = []
+    for _ in range(2):
+        sim.run(steps)
+        rise.append(float(np.mean(sim.particles()["x"][:, 2] - z0)) / grid.cell_size)
+    return rise, sim.ledger.terms()
+
+
+def test_a_cube_resting_on_a_friction_wall_settles_and_the_wall_does_no_work():
+    # the wall acts only where the particles' domains reach its plane: acting on every node of
+    # the plane that a body's stencils reach, it held the cube up to a cell off the floor and
+    # kept its upward swings, so the cube crept up at a steady rate (+0.027 of a cell by step
+    # 3000, +0.067 by 6000) and the wall did positive work on it (+1.8e-3, E₀ = 0)
+    rise, t = _cube_on_wall("MUSL", 3000)
+    assert abs(rise[1] - rise[0]) <= 0.005, rise  # settled: no steady creep
+    assert rise[1] <= 0.02, rise
+    assert np.sum(t["wall_work"]) <= 0.0  # a wall at rest takes energy out, or none
+    assert np.min(np.cumsum(t["wall_friction"])) >= 0.0  # (a step's share, J_t·v̄, is not of one sign)
+    assert np.max(np.abs(t["balance"])) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))
 
 
 def test_a_periodic_slab_on_a_friction_wall_under_musl_moves_alike_in_every_column():

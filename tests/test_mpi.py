@@ -183,7 +183,9 @@ def test_decomposed_float32_contact_and_walls_are_as_accurate_as_one_process():
             got, ref = r["f32_error"][k], r["f32_error_ref"][k]
             assert got <= 2.0 * ref, f"{what}: {k} is {got:.3g} from float64, one process {ref:.3g}"
             assert r[k] <= TOL_F32 * 10, f"{what}: {k} differs from one process by {r[k]:.3g} (relative)"
-        assert r["ledger_totals"] <= TOL_F32, what
+        # (a friction wall acts where particles reach its plane, a threshold on their positions:
+        # a particle at it decides otherwise under another order of the float32 sums)
+        assert r["ledger_totals"] <= TOL_F32 * 10, what
         friction, friction_ref = r["friction"]
         assert abs(friction - friction_ref) <= TOL_F32 * 10 * friction_ref, what
 

@@ -136,6 +136,7 @@ this, and its results are those of the single field bit for bit.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal, Mapping, Sequence
@@ -321,6 +322,11 @@ class ContactSetup:
         return len(self.fields)
 
 
+# how near the plane (in cells) a particle's domain counts as reaching it: the round-off of
+# positions sampled on the plane, not a distance the wall acts across
+REACH_TOLERANCE = 1e-3
+
+
 class FrictionWall(GridBoundary):
     """A rigid wall at rest with Coulomb friction: a grid face, or an axis-aligned plane of
     nodes inside the domain with the bodies on one side of it.
@@ -332,10 +338,15 @@ class FrictionWall(GridBoundary):
         axis, at, side: instead of ``face``, the plane x_axis = ``at`` (length; on a node plane
             of the grid) with the bodies on its ``side`` (``"+"``: at larger coordinates).
 
-    At every node on the plane and beyond it (the wall's side, ghost layers included) the
-    wall removes the node velocity's component into the wall and, by the Coulomb law, up to
-    μ times that from the tangential velocity (:mod:`warpmpm.contact`); a node moving away is
-    left alone. Its work goes to the ledger's ``wall_work``, the frictional part to
+    The wall acts where a body has reached it: at the plane's nodes under the stencil of a
+    particle whose domain (the cube of its undeformed volume m_p / ρ) touches or crosses the
+    plane (to a thousandth of a cell), and at the
+    nodes beyond those (the wall's side, ghost layers included). There it removes the node
+    velocity's component into the wall and, by the Coulomb law, up to μ times that from the
+    tangential velocity (:mod:`warpmpm.contact`); a node moving away is left alone. A body
+    within a cell of the plane that has not reached it is left free: acting on every node
+    a body's stencils reach would hold it up to a cell off the wall and keep its upward swings,
+    a creep up off the wall. Its work goes to the ledger's ``wall_work``, the frictional part to
     ``wall_friction``.
     """
 
@@ -419,6 +430,32 @@ class FrictionWall(GridBoundary):
                                  f"{self.at:g}), the first at {'xyz'[a]} = {x[beyond[0]]:g}: move the body to the "
                                  f"{self.side} side, or set side={'-' if self.side == '+' else '+'!r} if it belongs there")
 
+    def after_scatter(self, plan, grid_m, grid_a, grid_b=None):
+        """After the mass scatter: where field ``plan.field``'s particles reach the plane, at the
+        positions the step's velocities come from (summed over the ranks: a particle on one
+        rank reaches the nodes its neighbour owns)."""
+        if grid_m is None:
+            return  # a scatter of momentum or force alone (MUSL's re-map, the loads): the same positions
+        state, model, P = plan.state, plan.model, plan.P
+        reach = state.wall_reach_fields[model.walls.index(self)][plan.field]
+        plan.memset(reach, "clear where the bodies reach the wall")
+        kernel = S.make_wall_reach(P, model.shape, periodic=tuple(model.grid.periodic))
+        tolerance = P.scalar(REACH_TOLERANCE * model.grid.cell_size)
+        for (_, _, start, count, particles, f), body in zip(plan.for_each_body(), model.bodies):
+            if f == plan.field:
+                plan.launch(kernel, count, [start, particles, plan.fields[f]["grid"], reach.flatten(), self.axis,
+                                            P.scalar(1.0 if self.side == "+" else -1.0),
+                                            P.scalar(self.plane_at(model)), P.scalar(1.0 / body.density), tolerance,
+                                            self.layer], f"where body {body.name!r} reaches {self.describe()}")
+        if plan.exchange is not None:
+            plan.host(functools.partial(plan.exchange.sum_to_owners, [reach]), "halo_sum",
+                      "ghost nodes' wall reach to their owners (MPI)")
+
+    def plane_at(self, model) -> float:
+        """The plane's coordinate along :attr:`axis` (length)."""
+        grid = model.grid
+        return float(grid.origin[self.axis] + (self.layer - model.pad) * grid.cell_size)
+
     def after_velocity(self, plan, grid_v):
         level = {"grid_velocity": 0, "grid_update": 1, "remap": 2}.get(plan.current.split("(")[0])
         if level is None:
@@ -441,7 +478,9 @@ class FrictionWall(GridBoundary):
         dims = list(state.dims)
         dims[self.axis] = last - first
         kernel = S.make_wall(P, level=level, has_bc=state.bc_mask is not None)
+        reach = state.wall_reach_fields[plan.model.walls.index(self)][plan.field]
+        layer = self.layer - lo if lo <= self.layer < hi else -1
         plan.launch(kernel, tuple(dims),
-                    [fld["nodes"], fld["dv0"], fld["dvw"], fld["dvwt"], state.contact_flag, self.axis, first - lo,
-                     P.vec3(*self.normal), P.scalar(self.mu), plan.m_tiny],
+                    [fld["nodes"], fld["dv0"], fld["dvw"], fld["dvwt"], state.contact_flag, reach, self.axis,
+                     first - lo, layer, P.vec3(*self.normal), P.scalar(self.mu), plan.m_tiny],
                     f"friction wall: Coulomb μ={self.mu:g} on {'v⁰' if level == 0 else 'v¹'}")

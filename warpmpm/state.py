@@ -84,6 +84,7 @@ class State:
         self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
         self.contact_dv0 = self.contact_flag = self.contact_impulse = self.contact_rows = None
         self.contact_dvc = self.contact_dvw = self.contact_dvct = self.contact_dvwt = None
+        self.wall_reach, self.wall_reach_fields = [], []
         self.contact_forces_host: list = []
         self._field_views = None  # (m, v0, v1, grad, vt, fext) a field with contact: see _field_bundles
         setup = model.contact
@@ -119,6 +120,10 @@ class State:
                 F = setup.n_fields if setup is not None else 1
                 self.contact_dvw = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
                 self.contact_dvwt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev)
+                # per wall, where each field's particles reach its plane (recounted every step);
+                # one view a field, kept: the halo exchange keeps its buffers by array
+                self.wall_reach = [wp.zeros((F, *nodes), dtype=wp.int32, device=dev) for _ in model.walls]
+                self.wall_reach_fields = [[a[f] for f in range(F)] for a in self.wall_reach]
         # the loads' node forces, and per load its base particle forces and time table
         local = isinstance(model.damping, LocalDamping)
         # (local damping writes its node force there too, for MUSL's ledger term). With contact
@@ -428,7 +433,7 @@ class State:
         if self.contact_m is not None:
             grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
-                         self.contact_flag, self.contact_impulse, self.contact_rows,
+                         self.contact_flag, self.contact_impulse, self.contact_rows, *self.wall_reach,
                          self.contact_fext if self.contact_fext is not None else self.grid_fext,
                          *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t), self.load_beyond,
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,

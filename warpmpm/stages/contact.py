@@ -21,6 +21,7 @@ from .ledger import ledger_add_func, node_bucket
 from .p2g import gradient_scatter_func
 
 __all__ = ["contact_fields_struct", "contact_fields", "make_mass_gradient", "make_contact", "make_restore_v0", "make_wall",
+           "make_wall_reach",
            "make_contact_record", "make_contact_particles", "law_func"]
 
 NO_SLIP, FRICTIONLESS, COULOMB = 0, 1, 2
@@ -298,16 +299,72 @@ def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, w
 
 
 @functools.cache
+def make_wall_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple = (False, False, False)):
+    """Where the particles' domains reach a friction wall's plane: each particle of the field
+    whose domain (the cube of its undeformed volume m_p / ρ, half-width r_p) reaches the plane,
+    s (x_a − at) − r_p ≤ ``tolerance`` (length; ``side`` s = +1 with the bodies at larger x_a,
+    −1 else), adds 1 at
+    the plane's nodes under its stencil (its tangential stencil nodes on the plane's layer
+    ``layer``, a padded-grid index). The wall then acts only at nodes so marked: a node on the
+    plane within a cell of a body that has not reached it yet is left alone, which otherwise holds
+    the body up off the wall and keeps its upward swings (a creep up off it). A node on the
+    upper face of a ``periodic`` tangential axis is the image of the lower face's, which it marks
+    instead. The undeformed volume, not the current one: a body squeezed along the plane keeps
+    its extent across it. Integer counts: their sums over the ranks are exact in any order.
+    Kernel ``wall_reach(start, P, G, reach, axis, side, at, inv_density, tolerance, layer)`` over
+    one body's particles from ``start``, ``reach`` the flat int32 node array of the grid view's
+    box."""
+    scalar = prec.scalar
+    S = shape.stencil
+    stencil_base, stencil_inside = stencil_helpers(prec, shape)
+    Particles, GridView = particles_struct(prec), grid_view_struct(prec)
+    wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def wall_reach(start: int, P: Particles, G: GridView, reach: wp.array(dtype=wp.int32), axis: int, side: scalar,
+                   at: scalar, inv_density: scalar, tolerance: scalar, layer: int):
+        p = start + wp.tid()
+        m = P.m[p]
+        if m <= scalar(0.0):
+            return  # removed
+        x = P.x[p]
+        if side * (x[axis] - at) - scalar(0.5) * wp.cbrt(m * inv_density) > tolerance:
+            return
+        xg, b = stencil_base(x, G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            return
+        rel = b - G.lo
+        rel[axis] = layer - G.lo[axis]
+        if rel[axis] < 0 or rel[axis] >= G.dims[axis]:
+            return  # the plane lies outside this rank's box
+        t1 = (axis + 1) % 3
+        t2 = (axis + 2) % 3
+        for a in range(S):
+            for c in range(S):
+                n = rel
+                n[t1] = n[t1] + a
+                n[t2] = n[t2] + c
+                for t in range(3):
+                    if wrap[t] == 1 and n[t] == G.dims[t] - 1:
+                        n[t] = 0  # a periodic axis is never split over ranks: its box is the whole axis
+                if n[t1] >= 0 and n[t2] >= 0 and n[t1] < G.dims[t1] and n[t2] < G.dims[t2]:
+                    wp.atomic_add(reach, node_index(n, G.dims), 1)
+
+    return wall_reach
+
+
+@functools.cache
 def make_wall(prec: Precision, *, level: int, has_bc: bool):
     """A friction wall at rest on one field's nodes (:class:`warpmpm.contact.FrictionWall`):
-    at each node of the slab (the wall's node plane and beyond it) with mass above ``m_tiny``
-    moving into the wall (v·n > 0, ``normal`` n from the bodies into the wall), the Coulomb
+    at each node of the slab (the wall's node plane and beyond it) that the field's particles
+    reach (``reach`` at its node on the plane, box index ``layer``, from :func:`make_wall_reach`;
+    a rank whose box misses the plane tests nothing) with mass above ``m_tiny`` moving into the wall (v·n > 0, ``normal`` n from the bodies into the wall), the Coulomb
     correction against v_cm = 0 with friction coefficient ``mu``. ``level`` 0 corrects v⁰ (and
     adds the correction to ``dv0``), 1 corrects v¹; both add it to ``dvw`` and its tangential
     part to ``dvwt``, whose work and friction :func:`make_restore_v0` books; 2 corrects MUSL's
     re-mapped ṽ, which only the stress update reads (no work: the particles' velocities and
     positions come from v¹). Kernel ``wall(N,
-    dv0, dvw, dvwt, flag, axis, start, normal, mu, m_tiny)`` over the slab (the padded grid's node counts with ``axis`` cut to the
+    dv0, dvw, dvwt, flag, reach, axis, start, layer, normal, mu, m_tiny)`` over the slab (the padded grid's node counts with ``axis`` cut to the
     slab's layers, the first at ``start``)."""
     scalar, vec3 = prec.scalar, prec.vec3
     law = law_func(prec)
@@ -315,8 +372,8 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool):
 
     @wp.kernel(**KERNEL_OPTIONS)
     def wall(N: Nodes, dv0: wp.array3d(dtype=vec3), dvw: wp.array3d(dtype=vec3), dvwt: wp.array3d(dtype=vec3),
-             flag: wp.array3d(dtype=wp.int32),
-             axis: int, start: int, normal: vec3, mu: scalar, m_tiny: scalar):
+             flag: wp.array3d(dtype=wp.int32), reach: wp.array3d(dtype=wp.int32),
+             axis: int, start: int, layer: int, normal: vec3, mu: scalar, m_tiny: scalar):
         i0, j0, k0 = wp.tid()
         t = wp.vec3i(i0, j0, k0)
         t[axis] = t[axis] + start
@@ -326,6 +383,11 @@ def make_wall(prec: Precision, *, level: int, has_bc: bool):
         m = N.m[i, j, k]
         if m <= m_tiny:
             return
+        if layer >= 0:
+            on_plane = t
+            on_plane[axis] = layer
+            if reach[on_plane[0], on_plane[1], on_plane[2]] == 0:
+                return
         v = N.v0[i, j, k]
         if wp.static(level == 1):
             v = N.v1[i, j, k]
