@@ -23,11 +23,14 @@ JSON line per case with the largest differences. Modes:
 * ``save_load DIR``: a checkpoint saved (rank 0's file system slow) and loaded at once on
   every rank, then one that rank 0 cannot write; every rank prints what it got;
 * ``pieces_fail DIR``: a PieceWriter whose output folder rank 0 cannot make, then one whose
-  piece the last rank cannot write; every rank prints what it got.
+  piece the last rank cannot write; every rank prints what it got;
+* ``restore_memory DIR STEPS``: a checkpoint written after STEPS steps and restored; rank 0
+  prints each rank's particles, capacity and the device bytes the restore allocated.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -527,15 +530,15 @@ def main(argv):
         bad["ledger_energy_initial"] = np.zeros(2)
         attempt("bad_ledger", lambda: sim.load_state_dict(bad))
         row["kept_after_bad_ledger"] = sim.state.particles.n == before or comm.size == 1
-        # a rank failing past the checks (out of memory for the whole scene's arrays): no rank
+        # a rank failing past the checks (out of memory for its particles' arrays): no rank
         # steps from the states left apart until a restore succeeds
         import warpmpm.migration as migration
 
         good, real = sim.state_dict(), migration.ParticleExchange._reallocate
 
         def reallocate(px, capacity):
-            if comm.rank == comm.size - 1 and capacity == px.n_global:
-                raise MemoryError("out of memory allocating the whole scene's particles")
+            if comm.rank == comm.size - 1:
+                raise MemoryError("out of memory allocating the rank's particles")
             return real(px, capacity)
 
         migration.ParticleExchange._reallocate = reallocate
@@ -579,6 +582,19 @@ def main(argv):
         row["sorted_x_diff"] = None if a is None else float(np.max(np.abs(a["x"] - b["x"])))
         for r in comm.gather(row, root=0) or ():
             print(json.dumps(r), flush=True)
+    elif mode == "restore_memory":  # the device memory a restore allocates, each rank's, against its share
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        path = save_checkpoint(mpm.Simulation(grid, bodies, cfg, comm=comm).run(int(args[1])),
+                               os.path.join(args[0], "run"))
+        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        with _counted_allocations(sim.device) as counted:
+            load_checkpoint(sim, path)
+        px, st = sim._particles_x, sim.state.particles
+        rows = comm.gather({"rank": comm.rank, "n": st.n, "n_global": px.n_global, "capacity": px.capacity,
+                            "slot_bytes": st.bytes() // px.capacity, "largest": counted.largest,
+                            "peak": counted.peak}, root=0)
+        for row in rows or ():
+            print(json.dumps(row), flush=True)
     elif mode == "follower":  # a follower load reaching past the ghost layers stops every rank
         grid, bodies, cfg = build("follower_stretched", "MUSL", "linear", check_interval=1)
         sim = mpm.Simulation(grid, bodies, cfg, loads=LOADS, comm=comm)
@@ -789,6 +805,44 @@ def main(argv):
     else:
         raise SystemExit(f"unknown mode {mode!r}")
     return 0
+
+
+class _CountingAllocator:
+    """A device's allocator, counting the largest allocation and the most bytes held at once
+    by the allocations made through it."""
+
+    def __init__(self, inner):
+        self.inner, self.live, self.held, self.largest, self.peak = inner, {}, 0, 0, 0
+        self.memory_kind = getattr(inner, "memory_kind", None)
+        self.deallocate_requires_context_guard = getattr(inner, "deallocate_requires_context_guard", True)
+
+    def allocate(self, size: int) -> int:
+        ptr = self.inner.allocate(size)
+        self.live[ptr] = size
+        self.held += size
+        self.largest, self.peak = max(self.largest, size), max(self.peak, self.held)
+        return ptr
+
+    def deallocate(self, ptr: int, size: int) -> None:
+        self.held -= self.live.pop(ptr, 0)
+        self.inner.deallocate(ptr, size)
+
+
+@contextlib.contextmanager
+def _counted_allocations(device):
+    """The allocations made on ``device`` (a Warp device) inside the block, counted."""
+    import warp as wp
+
+    counter = _CountingAllocator(device.get_allocator())
+    if device.is_cuda:
+        with wp.ScopedAllocator(device, counter):
+            yield counter
+        return
+    device.default_allocator = counter
+    try:
+        yield counter
+    finally:
+        device.default_allocator = counter.inner
 
 
 def _scan_values(sc) -> dict:

@@ -463,6 +463,20 @@ def test_restores_and_runs_refused_on_one_rank_or_all_change_nothing_and_stop_ev
 
 
 @needs_mpi
+def test_a_restore_allocates_on_each_rank_its_own_particles_arrays_only(tmp_path):
+    # after 30 steps the block has begun to cross: the last rank holds an eighth of it
+    rows = run_mpi(2, "restore_memory", str(tmp_path), "30", timeout=120)
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    small = [r for r in rows if 0 < r["n"] and r["capacity"] < r["n_global"]]
+    assert small, rows  # a rank whose share is well under the whole scene: what the test can tell apart
+    for r in rows:
+        # the largest array is a particle array of the rank's capacity (a stress row: 9 float64),
+        # and all it allocates at once no more than its particle arrays (some slack for a device's scratch)
+        assert r["largest"] <= r["capacity"] * 72 < r["n_global"] * 72 or r["capacity"] == r["n_global"], r
+        assert r["peak"] <= 1.5 * r["capacity"] * r["slot_bytes"], r
+
+
+@needs_mpi
 def test_a_checkpoint_of_a_failed_state_is_refused_on_every_rank(tmp_path):
     path = str(tmp_path / "failed.npz")
     rows = run_mpi(2, "fail", "nan", path, timeout=120)

@@ -165,7 +165,8 @@ class ParticleExchange:
             slot lists, the leavers' count). On the CPU the "copies" are between arrays in
             the same memory, counted alike. ``moved_rows``: particles' rows moved from one
             slot to another on the device (the particle arrays', each row once; the set-up's
-            and a checkpoint load's layout included); ``moved_internal_rows`` internal
+            layout included: a checkpoint load writes this rank's rows from the host, moving
+            none); ``moved_internal_rows`` internal
             variables' rows so moved (kept by slot, as the particle arrays: no more than
             their particles' rows).
     """
@@ -647,30 +648,24 @@ class ParticleExchange:
             out["ledger_totals"] = totals
         return out
 
-    def check(self, state: dict) -> None:
+    def check(self, state: dict) -> tuple:
         """Raise ``ValueError`` where a whole-run ``state`` does not fit the scene, checked
-        against the whole scene's layout before anything on this rank is rearranged."""
+        against the whole scene's layout before anything on this rank is rearranged. Returns
+        the checked contact flags and forces (:meth:`~warpmpm.state.State.check_state_dict`)."""
         st = self.state.particles
         rows = [count if _has_internal(q) else q.shape[0] for q, (_, count) in zip(st.internal, self.global_ranges)]
-        self.state.check_state_dict(state, layout=(self.n_global, rows))
+        return self.state.check_state_dict(state, layout=(self.n_global, rows))
 
-    def load(self, load_state_dict, state: dict) -> None:
+    def load(self, state: dict, by_ids: bool, checked: tuple) -> None:
         """Restore a whole-run ``state`` (a single-process state dict, from any number of
-        ranks, that :meth:`check` found fit on every rank) with ``load_state_dict`` (the
-        state's own), then keep this rank's particles."""
-        import warp as wp
-
-        st = self.state.particles
-        self._reallocate(self.n_global)  # the checkpoint's layout: the whole scene
-        st.n, st.ranges = self.n_global, list(self.global_ranges)
-        # the state dict's internal variables are the single-process layout's, indexed from
-        # each body's start: loaded so, then kept by slot
-        st.internal = [wp.zeros((count, q.shape[1]), dtype=q.dtype, device=q.device) if _has_internal(q) else q
-                       for q, (_, count) in zip(st.internal, self.global_ranges)]
-        self.state.bundles = self.state._bundles()
-        self.gid = np.arange(self.n_global, dtype=np.int64)
-        load_state_dict(state)
-        self._slot_internals(self.capacity)
+        ranks, that :meth:`check` found fit on every rank, giving ``checked``; ``by_ids``: it
+        was written sorted, its ``ids`` checked to name each particle once). This rank's rows
+        are picked on the host, so that the device holds this rank's particles only."""
+        slots, gids = self._own_slots(state, by_ids)
+        n = sum(len(g) for g in gids)
+        self._lay_out([len(g) for g in gids], self._capacity_for(n))
+        self.state.load_checked(self._own_state(state, slots, by_ids), *checked)
+        self.gid = np.concatenate(gids)
         self.strays = 0  # counted since the restored state, as the status slots are
         if self.domain.rank != 0:  # the run's sums so far live on rank 0; the others add from zero
             status = self.state.status.numpy()
@@ -679,8 +674,56 @@ class ParticleExchange:
             self.state.status.assign(status)
             if self.state.ledger_totals is not None:
                 self.state.ledger_totals.zero_()
-        self._keep_own()
-        self._reallocate(self._capacity_for(st.n))
+
+    def _own_slots(self, state: dict, by_ids: bool) -> tuple[list, list]:
+        """Per body, the slots in ``state``'s arrays of this rank's particles (those whose
+        current position lies in its block) and their global indices, ascending by index."""
+        x = np.asarray(state["x1" if int(state["parity"]) else "x0"])
+        slots = [idx + s for idx, (s, _) in zip(select_own(self.domain, x, self.global_ranges), self.global_ranges)]
+        if not by_ids:
+            return slots, slots
+        ids = np.asarray(state["ids"])  # sorting keeps each body's range: its slots hold its particles
+        by_index = [s[np.argsort(ids[s], kind="stable")] for s in slots]
+        return by_index, [ids[s].astype(np.int64) for s in by_index]
+
+    def _lay_out(self, counts: list, capacity: int) -> None:
+        """Empty particle arrays of ``capacity`` slots, with the ranges of ``counts`` particles
+        per body (what a restore then writes)."""
+        st = self.state.particles
+        st.n, st.ranges = 0, [(0, 0)] * len(counts)
+        self._reallocate(capacity)
+        starts = np.cumsum([0] + list(counts))
+        st.n, st.ranges = int(starts[-1]), [(int(a), int(c)) for a, c in zip(starts[:-1], counts)]
+        self._internal_views()
+        self.state.bundles = self.state._bundles()
+
+    def _own_state(self, state: dict, slots: list, by_ids: bool) -> dict:
+        """``state`` with this rank's rows only (``slots``, per body), each particle array of
+        this rank's capacity (zero past its particles) and each body's internal variables of
+        its count; the whole-run entries (ledger, clock, masses, grid flags) as they are."""
+        from .state import is_particle_key, status_by_index
+
+        rows, cap = np.concatenate(slots), self.capacity
+        out = {k: v for k, v in state.items() if k != "ids"}
+        for key, value in state.items():
+            if is_particle_key(key) and key != "ids":
+                out[key] = _padded(np.asarray(value)[rows], cap)
+        if "energy_p" in state:
+            halves = np.asarray(state["energy_p"]).reshape(-1, self.n_global)[:, rows]
+            out["energy_p"] = np.concatenate([_padded(h, cap) for h in halves])
+        for b, (s, (start, _)) in enumerate(zip(slots, self.global_ranges)):
+            if _has_internal(self.state.particles.internal[b]):
+                out[f"internal_{b}"] = np.asarray(state[f"internal_{b}"])[s - start]
+        if by_ids and "status" in state:
+            out["status"] = status_by_index(state)
+        return out
+
+
+def _padded(rows: np.ndarray, capacity: int) -> np.ndarray:
+    """``rows`` followed by zero rows up to ``capacity``."""
+    out = np.zeros((capacity,) + rows.shape[1:], dtype=rows.dtype)
+    out[:len(rows)] = rows
+    return out
 
 
 _MIN_SLOTS = (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_NONFINITE_STEP, S.STATUS_FIRST_RUNAWAY,

@@ -841,6 +841,25 @@ class Simulation:
 
     # -- checkpoints ------------------------------------------------------------------------
 
+    def _check_restorable(self, state) -> None:
+        """Raise unless ``state`` is a state dict whose particles a finished step could leave."""
+        from .checkpoint import _FINITE_KEYS
+
+        if not isinstance(state, Mapping):
+            raise TypeError(f"load_state_dict takes the dict of Simulation.state_dict() or of "
+                            f"warpmpm.checkpoint.read_checkpoint, got {type(state).__name__}"
+                            + (" (in a decomposed run, state_dict(root=r) gives None on the ranks other than r: "
+                               "pass state_dict() with root=None, which every rank gets)"
+                               if self._particles_x is not None else ""))
+        for key in _FINITE_KEYS:
+            value = np.asarray(state[key]) if key in state else None
+            if value is not None and value.dtype.kind != "f":  # (floats as they are: no copy of the whole run)
+                value = value.astype(np.float64)
+            if value is not None and not np.all(np.isfinite(value)):
+                raise ValueError(f"load_state_dict: the state's {key!r} holds NaN or Inf values (a failed "
+                                 f"step's): nothing was restored; restore the last good state "
+                                 f"(RunConfig.last_good) or an earlier state_dict or checkpoint")
+
     def state_dict(self, root: int | None = None) -> dict[str, np.ndarray] | None:
         """The full mutable state as numpy copies (:meth:`warpmpm.state.State.state_dict`). In a
         decomposed run, the whole run's in the layout of one process (it restores on any number
@@ -862,43 +881,34 @@ class Simulation:
         decomposed run the particles do, and the ledger's running totals agree to round-off
         (the restored totals are held by rank 0, so the sum over the ranks is added in another order).
         Raises ``ValueError`` when the state does not fit this scene. A decomposed run takes a
-        whole run's state (written by any number of ranks) and keeps each rank's particles.
+        whole run's state (written by any number of ranks): each rank picks its own particles'
+        rows on the host, so that its device holds no more than its own particles' arrays.
         A Simulation whose run failed its checks runs again after it; a state holding NaN or
         Inf (a failed step's) is refused, as :func:`~warpmpm.checkpoint.save_checkpoint` refuses
         to write one."""
-        from .checkpoint import _FINITE_KEYS
-
         px = self._particles_x
 
         def checked():  # nothing is changed until every rank has found the state fit
-            if not isinstance(state, Mapping):
-                raise TypeError(f"load_state_dict takes the dict of Simulation.state_dict() or of "
-                                f"warpmpm.checkpoint.read_checkpoint, got {type(state).__name__}"
-                                + (" (in a decomposed run, state_dict(root=r) gives None on the ranks other than r: "
-                                   "pass state_dict() with root=None, which every rank gets)" if px is not None else ""))
-            for key in _FINITE_KEYS:
-                if key in state and not np.all(np.isfinite(np.asarray(state[key], dtype=np.float64))):
-                    raise ValueError(f"load_state_dict: the state's {key!r} holds NaN or Inf values (a failed "
-                                     f"step's): nothing was restored; restore the last good state "
-                                     f"(RunConfig.last_good) or an earlier state_dict or checkpoint")
-            ordered = self.state.in_particle_order(state)
-            if px is not None:
-                px.check(ordered)
-            return ordered
+            self._check_restorable(state)
+            if px is None:
+                return self.state.in_particle_order(state)
+            # a rank picks its own rows from the state as it is: no reordered copy of the whole run
+            by_ids = self.state.sorted_slots(state) is not None
+            return by_ids, px.check(state)
 
         if px is not None:
             from .collective import on_every_rank
 
-            state = on_every_rank(self.comm, checked, "Simulation.load_state_dict")
+            by_ids, fit = on_every_rank(self.comm, checked, "Simulation.load_state_dict")
 
             def load():
-                px.load(self.state.load_state_dict, state)
+                px.load(state, by_ids, fit)
                 self.plan = Plan(self.model, self.state)
 
             try:
                 on_every_rank(self.comm, load, "Simulation.load_state_dict")
             except Exception as exc:
-                # past the checks a rank can still fail (out of memory for the whole scene's arrays):
+                # past the checks a rank can still fail (out of memory for its particles' arrays):
                 # the ranks' states no longer match, so none may step until a restore succeeds
                 self._apart = (f"a restore failed on a rank after the state was checked, which left the ranks' "
                                f"states apart ({exc}); restore a state (load_state_dict or load_checkpoint) and it "

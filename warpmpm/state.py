@@ -557,14 +557,10 @@ class State:
         n = len(state["v"])
         if sorts:
             return dict(state, ids=np.arange(n, dtype=_host_layout(self.particles.ids)[1]))
-        ids = np.asarray(state["ids"])
-        order = np.argsort(ids, kind="stable")
-        if ids.shape != (n,) or not np.array_equal(ids[order], np.arange(n)):
-            raise ValueError(f"checkpoint array 'ids' must hold each particle's index once ({n} particles): the file "
-                             f"was damaged or altered")
+        order = self.sorted_slots(state)
         out = {k: v for k, v in state.items() if k != "ids"}
         for key, value in state.items():
-            if key in _PARTICLE_KEYS and key != "ids" or key.startswith(("load_force_", "load_offset_")):
+            if is_particle_key(key) and key != "ids":
                 out[key] = np.asarray(value)[order]
         if "energy_p" in state:
             e = np.asarray(state["energy_p"])
@@ -574,13 +570,23 @@ class State:
             q = state.get(f"internal_{b}")
             if q is not None and len(q) == stop - start and stop > start:  # sorting keeps each body's range
                 out[f"internal_{b}"] = np.asarray(q)[order[start:stop] - start]
-        if "status" in state:  # the first failing particles, by slot: by original index now
-            status = np.array(state["status"])
-            for slot in (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_FIRST_RUNAWAY):
-                if 0 <= status[slot] < n:
-                    status[slot] = ids[status[slot]]
-            out["status"] = status
+        if "status" in state:
+            out["status"] = status_by_index(state)
         return out
+
+    def sorted_slots(self, state):
+        """The slot of each particle (by original index) in ``state``, where it was written with
+        sorting on (its ``ids``) and this state sorts nothing; None for any other state. Raises
+        ``ValueError`` unless the ``ids`` name each particle once."""
+        if self.sorter is not None or not isinstance(state, Mapping) or "v" not in state or "ids" not in state:
+            return None
+        n = len(state["v"])
+        ids = np.asarray(state["ids"])
+        order = np.argsort(ids, kind="stable")
+        if ids.shape != (n,) or not np.array_equal(ids[order], np.arange(n)):
+            raise ValueError(f"checkpoint array 'ids' must hold each particle's index once ({n} particles): the file "
+                             f"was damaged or altered")
+        return order
 
     def check_state_dict(self, state, layout=None):
         """Raise ``ValueError`` when ``state`` (a :meth:`state_dict`) does not fit this scene
@@ -604,7 +610,7 @@ class State:
             shape, dtype = _host_layout(arr)
             if layout is None:
                 return shape, dtype
-            if key in _PARTICLE_KEYS or key.startswith(("load_force_", "load_offset_")):
+            if is_particle_key(key):
                 return (n,) + shape[1:], dtype
             if key == "energy_p":
                 return (model.energy_halves * n,), dtype
@@ -669,8 +675,12 @@ class State:
 
         Raises ``ValueError`` when the state does not fit this scene (:meth:`check_state_dict`),
         before anything is changed."""
+        self.load_checked(state, *self.check_state_dict(state))
+
+    def load_checked(self, state, flag, forces) -> None:
+        """Restore ``state``, which :meth:`check_state_dict` found fit and whose arrays have this
+        state's shapes, with the contact flags and forces that check returned."""
         model = self.model
-        flag, forces = self.check_state_dict(state)
         self.prescattered = False  # the fused step scatters the restored particles afresh
 
         def need(key):
@@ -729,6 +739,21 @@ class State:
 
 # the state dict's arrays of one row a particle (the loads' forces and offsets too, by prefix)
 _PARTICLE_KEYS = ("x0", "x1", "v", "mass", "volume", "stress", "ids", "affine")
+
+
+def is_particle_key(key: str) -> bool:
+    """Whether a state dict's array ``key`` holds one row a particle, in the particles' slots."""
+    return key in _PARTICLE_KEYS or key.startswith(("load_force_", "load_offset_"))
+
+
+def status_by_index(state) -> np.ndarray:
+    """The status slots of a state written with sorting on (its ``ids``), with the first
+    failing particles named by original index instead of by slot."""
+    status, ids = np.array(state["status"]), np.asarray(state["ids"])
+    for slot in (S.STATUS_FIRST_OUT, S.STATUS_FIRST_NONFINITE, S.STATUS_FIRST_RUNAWAY):
+        if 0 <= status[slot] < len(ids):
+            status[slot] = ids[status[slot]]
+    return status
 
 
 def _host_layout(arr) -> tuple[tuple, np.dtype]:
