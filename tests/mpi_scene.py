@@ -172,6 +172,13 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         CONTACT.append(contact)
         cfg.setdefault("gravity", (0.0, 0.0, 0.0))
         return grid, bodies, solver_config(**cfg, **extra)
+    if scene == "wall_at_cut":  # falling onto a wall inside the grid on the plane where 2 ranks meet
+        SPLIT.append(1)
+        grid = mpm.Grid(cell_size=1.0, cells=(6, 16, 6))
+        WALLS.append(mpm.FrictionWall(axis="y", at=8.0, side="+", mu=0.3))
+        body = mpm.Body(mpm.Box((1.0, 8.0, 1.0), (5.0, 11.0, 5.0)), Hypoelastic(E=60.0, nu=0.3), density=1.0,
+                        ppc=2, velocity=(0.1, -3.0, 0.0))
+        return grid, [body], solver_config(**cfg, gravity=(0.0, -2.0, 0.0), **extra)
     if scene == "sliding":  # a block sliding along x across the ranks on an inclined friction floor
         SPLIT.append(0)
         grid = mpm.Grid(cell_size=0.25, cells=(20, 4, 4))

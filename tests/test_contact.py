@@ -214,6 +214,7 @@ def test_a_friction_wall_inside_the_domain_on_a_node_plane(device):
     (lambda: mpm.FrictionWall(axis="y", at=float("nan"), side="+"), "FrictionWall.at must be a finite number"),
     (lambda: mpm.Contact(pairs={("a", "b"): "no_slip", ("b", "a"): "frictionless"}), "different laws"),
     (lambda: mpm.FrictionWall(axis="y", at=float("inf"), side="+"), "FrictionWall.at must be a finite number"),
+    (lambda: mpm.Contact("frictionless", touch="yes"), "Contact.touch must be True or False"),
 ])
 def test_bad_contact_input_is_refused_naming_the_parameter(make, match):
     with pytest.raises((ValueError, TypeError), match=match):
@@ -325,7 +326,7 @@ def test_bodies_meeting_across_a_periodic_seam_collide_as_inside_the_box(dense):
     # too, whichever body is the heavier there
     (va, vb), gap = _seam_collision(True, 0.0, dense)
     (ra, rb), ref_gap = _seam_collision(False, 0.6, dense)
-    assert gap > 0.2 and gap == pytest.approx(ref_gap, abs=1e-9)
+    assert gap > 0.05 and gap == pytest.approx(ref_gap, abs=1e-9)  # apart again (they touched)
     assert va == pytest.approx(ra, abs=1e-9) and vb == pytest.approx(rb, abs=1e-9)
 
 
@@ -442,6 +443,67 @@ def test_a_cube_resting_on_a_friction_wall_settles_and_the_wall_does_no_work():
     assert np.sum(t["wall_work"]) <= 0.0  # a wall at rest takes energy out, or none
     assert np.min(np.cumsum(t["wall_friction"])) >= 0.0  # (a step's share, J_t·v̄, is not of one sign)
     assert np.max(np.abs(t["balance"])) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))
+
+
+def _bar_on_base(touch, steps=8000):
+    """Mean rise (cells) of a bar 8 cells tall (E = 2000) standing under gravity on a stiff base
+    (E = 2e5) on the grid's fixed floor, Coulomb contact μ = 0.5, MUSL: every 100 steps, and the
+    ledger's terms."""
+    bcs = {"x-": "roller", "x+": "roller", "z-": "roller", "z+": "roller", "y-": "fixed"}
+    grid = mpm.Grid(0.1, (2, 14, 2), boundaries=bcs)
+    base = mpm.Body(mpm.Box((0.0, 0.0, 0.0), (0.2, 0.2, 0.2)), Hypoelastic(E=2e5, nu=0.0), density=1.0, name="base")
+    bar = mpm.Body(mpm.Box((0.0, 0.2, 0.0), (0.2, 1.0, 0.2)), Hypoelastic(E=2e3, nu=0.0), density=1.0, name="bar")
+    sim = mpm.Simulation(grid, [base, bar], _config("cpu", gravity=(0.0, -10.0, 0.0)),
+                         contact=mpm.Contact("coulomb", mu=0.5, touch=touch))
+    y0 = sim.particles()["x"][:, 1]
+    on_bar = sim.particles()["body"] == 1
+    rise = []
+    for _ in range(steps // 100):
+        sim.run(100)
+        rise.append(float(np.mean(sim.particles()["x"][on_bar, 1] - y0[on_bar])) / grid.cell_size)
+    return np.array(rise), sim.ledger.terms()
+
+
+def test_a_bar_resting_on_another_body_under_musl_stays_down_where_the_bodies_touch():
+    # acting at every node both fields reach, the exchange holds the bar up to a cell off the
+    # base, and MUSL's stress update (from the re-mapped ṽ, which still moves into the base
+    # there) lifts it: it crept off the base, +0.038 of a cell by step 8000. Where the bodies
+    # touch it stays below its start, vibrating about its settled place as the two in one field
+    # do (−0.021)
+    rise, t = _bar_on_base(touch=True)
+    windows = rise.reshape(4, -1).mean(axis=1)  # over 2000 steps each, some 3 periods of the bar
+    assert np.ptp(windows[1:]) <= 0.003 and np.all(windows < 0.0) and np.max(rise) <= 0.002, windows
+    assert np.max(np.abs(t["balance"])) <= 1e-10 * np.max(np.abs(np.cumsum(t["w_ext"])))
+    rise, _ = _bar_on_base(touch=False)  # Bardenhagen's original detection: the creep
+    windows = rise.reshape(4, -1).mean(axis=1)
+    assert windows[-1] - windows[1] >= 0.02, windows
+
+
+def _falling_cube(ppc=2, speed=0.0, gap=0.0, E=2e3, shape="linear"):
+    grid = mpm.Grid(0.1, (8, 8, 12))
+    body = mpm.Body(mpm.Box((0.2, 0.2, gap), (0.6, 0.6, gap + 0.4)), Hypoelastic(E=E, nu=0.3), density=1.0, ppc=ppc,
+                    velocity=(0.0, 0.0, -speed))
+    cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme="MUSL", precision="float64", cfl=0.3, shape_function=shape,
+                                                     gravity=(0.0, 0.0, -10.0)), run=mpm.RunConfig(energy=True), device="cpu")
+    return mpm.Simulation(grid, [body], cfg, boundaries=[mpm.FrictionWall("z-", mu=0.5)])
+
+
+def test_a_body_with_fewer_particles_across_a_wall_than_along_it_rests_on_it():
+    # its particles span half a cell across the wall, a quarter along it: the cube of their
+    # volume (0.31 cells) would put their domains short of the plane, and the cube sank 0.078 of
+    # a cell into the wall in 300 steps
+    sim = _falling_cube(ppc=(4, 4, 2))
+    z0 = sim.particles()["x"][:, 2]
+    sim.run(300)
+    assert np.mean(z0 - sim.particles()["x"][:, 2]) <= 0.01 * 0.1
+
+
+def test_a_fast_body_is_held_by_a_friction_wall_from_the_step_it_reaches_it():
+    # at 100 (c = 141; a step's travel 0.11 of a cell) the wall acts from the step in which the
+    # domains reach its plane: acting a step later, 64 particles went through it
+    sim = _falling_cube(speed=100.0, gap=0.0533, E=2e4, shape="quadratic")
+    sim.run(40)
+    assert sim.particles()["x"][:, 2].min() > 0.0
 
 
 def test_a_periodic_slab_on_a_friction_wall_under_musl_moves_alike_in_every_column():

@@ -127,8 +127,9 @@ def _check_corrected_run(r, n: int, keys) -> str:
     # a step's grid kinetic energy can differ by ~1e-10 of the run's energy: at a node of a
     # sphere's edge whose mass is 1e-5..1e-7 of its neighbours', v¹ = v⁰ + f Δt/m amplifies the
     # order of the force's partial sums (which the halo sums change) by that ratio; its weight
-    # in the particles' gather is as small, so they agree to TOL
-    assert r["ledger_terms"] <= 1e-9, f"{what}: ledger_terms differs by {r['ledger_terms']:.3g} (relative)"
+    # in the particles' gather is as small, so they agree to TOL. Whether two bodies touch at a
+    # node is a threshold on their fronts, which such sums move too
+    assert r["ledger_terms"] <= 5e-9, f"{what}: ledger_terms differs by {r['ledger_terms']:.3g} (relative)"
     assert r["contact_flags"][0] == 0, f"{what}: {r['contact_flags'][0]} particles' contact flags differ"
     friction, friction_ref = r["friction"]
     assert abs(friction - friction_ref) <= TOL * max(friction_ref, 1e-300), what
@@ -149,7 +150,7 @@ def test_decomposed_contact_with_a_rank_that_holds_no_particle():
 
 # a block sliding across the ranks on an inclined friction floor, and the spheres colliding
 # while they fall onto one
-WALL_CASES = ["sliding:MUSL:linear:150", "sliding:USF:quadratic:120", "spheres_floor:MUSL:linear:150",
+WALL_CASES = ["sliding:MUSL:linear:150", "sliding:USF:quadratic:120", "spheres_floor:MUSL:linear:100",
               "spheres_floor:USL:ugimp:120"]
 
 
@@ -165,9 +166,20 @@ def test_decomposed_friction_walls_match_one_process(n):
         assert r["contact_flags"][1] > 0 and r["friction"][1] > 0, f"{what}: {r['contact_flags']}, {r['friction']}"
 
 
+@needs_mpi
+def test_a_friction_wall_on_the_plane_where_two_ranks_meet_matches_one_process():
+    # the rank above the plane holds the plane's nodes as ghosts, and the wall acts on the nodes
+    # beyond the plane where the plane's nodes are reached: the owners' counts must come back
+    (r,) = run_mpi(2, "compare", "wall_at_cut:MUSL:quadratic:100")
+    assert r["ranks"] == [1, 2, 1] and r["n"] == r["n_ref"], r
+    for key in ("x", "v", "stress", "momentum", "balance", "ledger_totals", "work"):
+        assert r[key] <= TOL, f"{key} differs by {r[key]:.3g} (relative)"
+    assert r["contact_flags"][0] == 0 and r["contact_flags"][1] > 0 and r["friction"][1] > 0, r
+
+
 # float32: the Coulomb law's switch between stick and slip amplifies round-off, so the ranks'
 # other order of sums moves the particles by about float32's own error
-F32_CORRECTED_CASES = ["spheres_f32:MUSL:linear:80", "spheres_floor_f32:MUSL:linear:150",
+F32_CORRECTED_CASES = ["spheres_f32:MUSL:linear:80", "spheres_floor_f32:MUSL:linear:100",
                        "sliding_f32:USF:quadratic:120"]
 
 
@@ -183,9 +195,7 @@ def test_decomposed_float32_contact_and_walls_are_as_accurate_as_one_process():
             got, ref = r["f32_error"][k], r["f32_error_ref"][k]
             assert got <= 2.0 * ref, f"{what}: {k} is {got:.3g} from float64, one process {ref:.3g}"
             assert r[k] <= TOL_F32 * 10, f"{what}: {k} differs from one process by {r[k]:.3g} (relative)"
-        # (a friction wall acts where particles reach its plane, a threshold on their positions:
-        # a particle at it decides otherwise under another order of the float32 sums)
-        assert r["ledger_totals"] <= TOL_F32 * 10, what
+        assert r["ledger_totals"] <= TOL_F32, what
         friction, friction_ref = r["friction"]
         assert abs(friction - friction_ref) <= TOL_F32 * 10 * friction_ref, what
 

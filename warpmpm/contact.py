@@ -146,6 +146,7 @@ import numpy as np
 from . import stages as S
 from .boundaries import GridBoundary
 from .checks import finite, real
+from .geometry import Points, particles_per_cell
 
 __all__ = ["Contact", "ContactLaw", "FrictionWall", "LAWS", "ContactSetup"]
 
@@ -213,6 +214,12 @@ class Contact:
         groups: bodies that share one field and so stick together as today,
             ``{"group name": ["body", ...]}``; a body in no group has a field of its own.
             There must be at least two fields.
+        touch: whether the exchange acts only where two bodies touch: at the nodes where their
+            particles' domains (the cubes of their undeformed volumes) overlap along the node's
+            normal (True, the default). False acts at every node both fields reach, as
+            Bardenhagen's algorithm does: bodies then meet up to a cell apart, which softens
+            impacts at coarse resolution, and a body resting on another under MUSL creeps up
+            off it.
 
     Pass it as ``Simulation(..., contact=Contact(...))``.
     """
@@ -221,8 +228,12 @@ class Contact:
     mu: float = 0.0
     pairs: Mapping = field(default_factory=dict)
     groups: Mapping | None = None
+    touch: bool = True
 
     def __post_init__(self):
+        if not isinstance(self.touch, (bool, np.bool_)):
+            raise TypeError(f"Contact.touch must be True or False, got {self.touch!r}")
+        object.__setattr__(self, "touch", bool(self.touch))
         mu = _mu(self.mu, "Contact.mu")
         if isinstance(self.law, str):  # case-insensitive, as the scheme and transfer names
             object.__setattr__(self, "law", self.law.lower())
@@ -298,24 +309,26 @@ class Contact:
             i, j = field_names.index(a), field_names.index(b)
             kind[i, j] = kind[j, i] = law.code
             mu[i, j] = mu[j, i] = law.mu
-        return ContactSetup(tuple(field_names), tuple(field_of), kind, mu)
+        return ContactSetup(tuple(field_names), tuple(field_of), kind, mu, self.touch)
 
     def describe(self) -> str:
         groups = "" if not self.groups else f", groups={ {k: list(v) for k, v in self.groups.items()} }"
         pairs = "".join(f", {a}-{b}: {law.kind} {law.mu:g}" for (a, b), law in sorted(self.pairs.items()))
-        return f"{self.law.kind} mu={self.law.mu:g}{pairs}{groups}"
+        touch = "" if self.touch else ", touch=False"
+        return f"{self.law.kind} mu={self.law.mu:g}{pairs}{groups}{touch}"
 
 
 @dataclass(frozen=True)
 class ContactSetup:
     """A scene's resolved contact: ``fields`` the field names, ``field_of`` each body's field,
     ``kind`` and ``mu`` (fields × fields) the law codes (index in :data:`LAWS`) and friction
-    coefficients."""
+    coefficients, ``touch`` whether the exchange acts only where bodies touch."""
 
     fields: tuple
     field_of: tuple
     kind: np.ndarray
     mu: np.ndarray
+    touch: bool = True
 
     @property
     def n_fields(self) -> int:
@@ -325,6 +338,15 @@ class ContactSetup:
 # how near the plane (in cells) a particle's domain counts as reaching it: the round-off of
 # positions sampled on the plane, not a distance the wall acts across
 REACH_TOLERANCE = 1e-3
+
+
+def particle_half_widths(body, cell_size: float) -> tuple:
+    """Half the extent of ``body``'s particles' undeformed domains along x, y, z (length): a
+    lattice body's spacing over two (its ``ppc`` may differ by axis); (−1, −1, −1) for
+    :class:`~warpmpm.geometry.Points`, whose kernels take the cube of each particle's volume."""
+    if isinstance(body.shape, Points):
+        return (-1.0, -1.0, -1.0)
+    return tuple(0.5 * cell_size / float(k) for k in particles_per_cell(body.ppc))
 
 
 class FrictionWall(GridBoundary):
@@ -338,9 +360,10 @@ class FrictionWall(GridBoundary):
         axis, at, side: instead of ``face``, the plane x_axis = ``at`` (length; on a node plane
             of the grid) with the bodies on its ``side`` (``"+"``: at larger coordinates).
 
-    The wall acts where a body has reached it: at the plane's nodes under the stencil of a
-    particle whose domain (the cube of its undeformed volume m_p / ρ) touches or crosses the
-    plane (to a thousandth of a cell), and at the
+    The wall acts where a body reaches it: at the plane's nodes under the stencil of a particle
+    whose undeformed domain (its lattice spacing; the cube of its volume m_p / ρ for
+    :class:`~warpmpm.geometry.Points`) touches or crosses the plane by the end of the step at its
+    velocity (to a thousandth of a cell), and at the
     nodes beyond those (the wall's side, ghost layers included). There it removes the node
     velocity's component into the wall and, by the Coulomb law, up to μ times that from the
     tangential velocity (:mod:`warpmpm.contact`); a node moving away is left alone. A body
@@ -445,11 +468,16 @@ class FrictionWall(GridBoundary):
             if f == plan.field:
                 plan.launch(kernel, count, [start, particles, plan.fields[f]["grid"], reach.flatten(), self.axis,
                                             P.scalar(1.0 if self.side == "+" else -1.0),
-                                            P.scalar(self.plane_at(model)), P.scalar(1.0 / body.density), tolerance,
-                                            self.layer], f"where body {body.name!r} reaches {self.describe()}")
+                                            P.scalar(self.plane_at(model)),
+                                            P.vec3(*particle_half_widths(body, model.grid.cell_size)),
+                                            P.scalar(1.0 / body.density), tolerance, state.dt, self.layer],
+                            f"where body {body.name!r} reaches {self.describe()}")
         if plan.exchange is not None:
             plan.host(functools.partial(plan.exchange.sum_to_owners, [reach]), "halo_sum",
                       "ghost nodes' wall reach to their owners (MPI)")
+            # and back: a rank that owns nodes beyond the plane may hold the plane's as ghosts
+            plan.host(functools.partial(plan.exchange.copy_to_ghosts, [reach]), "halo_copy",
+                      "owners' wall reach to their ghosts (MPI)")
 
     def plane_at(self, model) -> float:
         """The plane's coordinate along :attr:`axis` (length)."""

@@ -118,6 +118,13 @@ def _add_slab(dst: wp.array3d(dtype=Any), src: wp.array3d(dtype=Any)):
     dst[i, j, k] = dst[i, j, k] + src[i, j, k]
 
 
+@wp.kernel(enable_backward=False, module="unique")
+def _max_slab(dst: wp.array3d(dtype=Any), src: wp.array3d(dtype=Any)):
+    """The larger of a contiguous received slab ``src`` and the strided view ``dst``, into ``dst``."""
+    i, j, k = wp.tid()
+    dst[i, j, k] = wp.max(dst[i, j, k], src[i, j, k])
+
+
 class _HostArray:
     """A device array as numpy: a view on the CPU (no copy), a staged copy (written back by
     :meth:`put`) on CUDA."""
@@ -154,12 +161,13 @@ class _Slab:
 class _InFlight:
     """An exchange whose messages are posted: its arrays (and their numpy views with the
     ``views`` transport), the MPI requests, the receive buffers by rank and the packed sends
-    kept alive until they complete; ``sum`` for a halo sum, else a copy."""
+    kept alive until they complete; ``sum`` for a halo sum (``largest``: of maxima), else a copy."""
 
     def __init__(self, arrays, data=None):
         self.arrays, self.data = arrays, data
         self.requests, self.received, self.outgoing = [], {}, []
         self.sum = False
+        self.largest = False
 
 
 class HaloExchange:
@@ -237,6 +245,8 @@ class HaloExchange:
         arrays may change while the messages travel)."""
         data = [self._host(a).get() for a in arrays]
         dtype = data[0].dtype
+        if any(d.dtype != dtype for d in data):  # one packed buffer a neighbour: one dtype
+            raise TypeError(f"a halo exchange's arrays must share one dtype, got {sorted({str(d.dtype) for d in data})}")
         out = _InFlight(arrays, data)
         for s in self.domain.neighbours:
             box = recv_boxes[s]
@@ -313,6 +323,13 @@ class HaloExchange:
         self.seconds += time.perf_counter() - t0
         return flight
 
+    def start_max(self, arrays) -> _InFlight:
+        """As :meth:`start_sum`, for node arrays of partial maxima: :meth:`finish` keeps the
+        largest of each owner's and the received values."""
+        flight = self.start_sum(arrays)
+        flight.largest = True
+        return flight
+
     def start_copy(self, arrays) -> _InFlight:
         """Post the owners' values of ``arrays`` to the ranks that hold them as ghosts and the
         receives of this rank's ghosts; :meth:`finish` writes them."""
@@ -356,14 +373,17 @@ class HaloExchange:
         if self.transport == "views":
             sl = self._slices(box)
             for d, part in zip(flight.data, self._unpack(flight.received[s], flight.data, sl)):
-                if flight.sum:
+                if flight.largest:
+                    np.maximum(d[sl], part, out=d[sl])
+                elif flight.sum:
                     d[sl] += part
                 else:
                     d[sl] = part
         else:
             for sl in flight.received[s]:
                 if flight.sum:
-                    wp.launch(_add_slab, sl.dev.shape, [sl.view, sl.dev], device=self.device)
+                    wp.launch(_max_slab if flight.largest else _add_slab, sl.dev.shape, [sl.view, sl.dev],
+                              device=self.device)
                 else:
                     wp.copy(sl.view, sl.dev)
 
@@ -371,6 +391,11 @@ class HaloExchange:
         """Ghost partial sums of ``arrays`` (this rank's 3D node arrays) added into their owners'
         nodes; the ghosts zeroed."""
         self.finish(self.start_sum(arrays))
+
+    def max_to_owners(self, arrays) -> None:
+        """Ghost partial maxima of ``arrays`` (this rank's 3D node arrays) taken into their
+        owners' nodes (the largest of all); the ghosts zeroed."""
+        self.finish(self.start_max(arrays))
 
     def copy_to_ghosts(self, arrays) -> None:
         """The owners' values of ``arrays`` written into the ghost nodes that hold them."""

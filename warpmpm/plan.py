@@ -26,6 +26,7 @@ import warp as wp
 from . import energy as E
 from . import stages as S
 from .boundaries import PeriodicFaces
+from .contact import particle_half_widths
 from .damping import KineticDamping
 from .energy import N_COLUMNS
 from .scheduler import Scheme, Stage
@@ -671,13 +672,39 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
         if step.exchange is not None:  # the ghosts' partial gradients to their owners, as the masses'
             step.host(functools.partial(step.exchange.sum_to_owners, [fld["grad"] for fld in step.fields]),
                       "halo_sum", "ghost nodes' mass gradients to their owners (MPI)")
-        step.launch(S.make_contact(P, step.contact.n_fields, level=0, has_bc=state.bc_mask is not None), step.nodes,
+        n_fields, touch = step.contact.n_fields, step.contact.touch
+        if touch:
+            _contact_fronts(step)
+        step.launch(S.make_contact(P, n_fields, level=0, has_bc=state.bc_mask is not None, touch=touch), step.nodes,
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
         _walls_after_contact(step, level=0)
     _corrected_to_ghosts(step, ("v0",))  # (the walls corrected v⁰ in the velocity solve's hooks)
     for f, fld in enumerate(step.fields):
         step.refresh_velocity(fld["v0"], field=f)
+
+
+def _contact_fronts(step: StepBuilder):
+    """Where the bodies touch: the nodes' normals, and each body's front along them."""
+    model, state, P = step.model, step.state, step.P
+    step.launch(S.make_contact_normals(P, step.contact.n_fields), step.nodes, [step.bundles["contact"], step.m_tiny],
+                "the heaviest field's normal where fields meet")
+    if step.exchange is not None:  # the particles' stencils reach the ghosts, owned next door
+        for a in (state.contact_normal, state.contact_heaviest):  # (one dtype an exchange)
+            step.host(functools.partial(step.exchange.copy_to_ghosts, [a]), "halo_copy",
+                      "owners' contact normals to their ghosts (MPI)")
+    step.memset(state.contact_reach, "clear the fields' fronts")
+    kernel = S.make_contact_reach(P, model.shape, periodic=tuple(model.grid.periodic))
+    normals, heaviest = state.contact_normal.flatten(), state.contact_heaviest.flatten()
+    for (_, _, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
+        step.launch(kernel, count, [start, particles, step.fields[f]["grid"], normals, heaviest,
+                                    state.contact_reach[f].flatten(), f,
+                                    P.vec3(*particle_half_widths(body, model.grid.cell_size)),
+                                    P.scalar(1.0 / body.density)],
+                    f"body {body.name!r}'s front along the normals (where bodies touch)")
+    if step.exchange is not None:  # a body's front at a node: the largest over the ranks' particles
+        step.host(functools.partial(step.exchange.max_to_owners, state.contact_reach_fields), "halo_max",
+                  "ghost nodes' fronts to their owners (MPI)")
 
 
 def _corrected_to_ghosts(step: StepBuilder, names):
@@ -696,7 +723,8 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
     record of the step's contact forces."""
     model, state, P = step.model, step.state, step.P
     if step.contact is not None:
-        step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None), step.nodes,
+        step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None,
+                                   touch=step.contact.touch), step.nodes,
                     [step.bundles["contact"], step.m_tiny], "contact on v¹")
         _walls_after_contact(step, level=1)
     kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,

@@ -83,6 +83,8 @@ class State:
         self.grid_packed = wp.zeros((*nodes, 2), dtype=wp.vec4, device=dev) if model.packed else None
         self.contact_m = self.contact_v0 = self.contact_v1 = self.contact_vt = self.contact_grad = None
         self.contact_dv0 = self.contact_flag = self.contact_impulse = self.contact_rows = None
+        self.contact_reach = self.contact_normal = self.contact_heaviest = None
+        self.contact_reach_fields: list = []
         self.contact_dvc = self.contact_dvw = self.contact_dvct = self.contact_dvwt = None
         self.wall_reach, self.wall_reach_fields = [], []
         self.contact_forces_host: list = []
@@ -96,6 +98,12 @@ class State:
                 wp.zeros((F, *nodes), dtype=P.vec3, device=dev) for _ in range(6))
             self.contact_vt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
             self.contact_impulse = wp.zeros((F, 3), dtype=wp.float64, device=dev)
+            if setup.touch:  # where the bodies touch: the fields' fronts along the nodes' normals
+                self.contact_reach = wp.zeros((F, *nodes), dtype=wp.int32, device=dev)
+                self.contact_normal = wp.zeros(nodes, dtype=P.vec3, device=dev)
+                self.contact_heaviest = wp.zeros(nodes, dtype=wp.int32, device=dev)
+                # one view a field, kept: the halo exchange keeps its buffers by array
+                self.contact_reach_fields = [self.contact_reach[b] for b in range(F)]
             self.grid_m, self.grid_v0, self.grid_v1 = self.contact_m[0], self.contact_v0[0], self.contact_v1[0]
             self.grid_vt = self.contact_vt[0] if self.contact_vt is not None else None
         elif self.grid_packed is None:
@@ -369,7 +377,8 @@ class State:
             out["bodies"] = [[body_particles(parity, *r) for r in st.ranges] for parity in (0, 1)]
             out["contact"] = S.contact_fields(P, self.contact_m, self.contact_v0, self.contact_v1, self.contact_grad,
                                               self.contact_dv0, self.contact_dvc, self.contact_dvct, model.contact.kind, model.contact.mu,
-                                              self.contact_impulse, self.contact_flag, self.bc_mask)
+                                              self.contact_impulse, self.contact_flag, self.contact_reach,
+                                              self.contact_normal, self.contact_heaviest, self.bc_mask)
         return out
 
     def _field_bundles(self, out, view) -> list[dict]:
@@ -433,7 +442,8 @@ class State:
         if self.contact_m is not None:
             grid = [self.contact_m, self.contact_v0, self.contact_v1, self.contact_vt, self.contact_grad]
         arrays = grid + [self.contact_dv0, self.contact_dvc, self.contact_dvct, self.contact_dvw, self.contact_dvwt,
-                         self.contact_flag, self.contact_impulse, self.contact_rows, *self.wall_reach,
+                         self.contact_flag, self.contact_impulse, self.contact_rows, self.contact_reach,
+                         self.contact_normal, self.contact_heaviest, *self.wall_reach,
                          self.contact_fext if self.contact_fext is not None else self.grid_fext,
                          *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t), self.load_beyond,
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,

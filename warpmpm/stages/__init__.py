@@ -31,7 +31,7 @@ from .common import (deterministic_kernel, STATUS_FIRST_NONFINITE, STATUS_FIRST_
 from .damping import ENABLED, KE_LAST, RESET, make_kinetic_peak, make_kinetic_reset
 from .contact import (contact_fields, contact_fields_struct, make_contact, make_contact_particles,
                       make_contact_record, make_mass_gradient, make_restore_v0, make_wall,
-                      make_wall_reach)
+                      make_wall_reach, make_contact_reach, make_contact_normals)
 from .fused import make_g2p2g, make_g2p_remap, make_stress_p2g
 from .g2p import make_g2p, make_g2p_stress
 from .grid import make_grid_update, make_grid_velocity
@@ -48,5 +48,5 @@ __all__ = [
     "make_grid_velocity", "make_kinetic_peak", "make_kinetic_reset", "make_ledger_reduce", "make_load_scatter", "make_ledger_remap", "make_p2g", "make_p2g_force",
     "make_periodic_fold", "make_periodic_unfold", "make_stress_update", "make_unfold", "make_wrap_positions",
     "packed_views", "contact_fields", "contact_fields_struct", "make_contact", "make_contact_particles",
-    "make_contact_record", "make_mass_gradient", "make_restore_v0", "make_wall", "make_wall_reach",
+    "make_contact_record", "make_mass_gradient", "make_restore_v0", "make_wall", "make_wall_reach", "make_contact_reach", "make_contact_normals",
 ]

@@ -21,7 +21,7 @@ from .ledger import ledger_add_func, node_bucket
 from .p2g import gradient_scatter_func
 
 __all__ = ["contact_fields_struct", "contact_fields", "make_mass_gradient", "make_contact", "make_restore_v0", "make_wall",
-           "make_wall_reach",
+           "make_wall_reach", "make_contact_reach", "make_contact_normals",
            "make_contact_record", "make_contact_particles", "law_func"]
 
 NO_SLIP, FRICTIONLESS, COULOMB = 0, 1, 2
@@ -34,22 +34,31 @@ def contact_fields_struct(prec: Precision):
     corrections of v⁰ so far this step, ``dvc`` the contact's corrections of v⁰ and v¹ and ``dvct`` their slip parts; ``kind`` and ``mu`` (fields, fields) the pair laws
     (codes of :data:`warpmpm.contact.LAWS`) and friction coefficients; ``impulse`` (fields, 3)
     float64 the step's contact impulse on each field (force × time); ``flag`` (*nodes) int32, 1
-    where a correction acted this step; ``bc_mask`` the prescribed components (empty without)."""
+    where a correction acted this step; ``reach`` (fields, *nodes) int32 each field's front along
+    the node's normal (:func:`make_contact_reach`), ``normal`` (*nodes) that normal and
+    ``heaviest`` (*nodes) int32 the field it is the outward normal of (−1 where fewer than two
+    fields meet; :func:`make_contact_normals`); ``bc_mask`` the prescribed components (empty
+    without)."""
     s, v = prec.scalar, prec.vec3
     cls = type(f"ContactFields_{prec.name}", (), {"__annotations__": {
         "m": wp.array4d(dtype=s), "v0": wp.array4d(dtype=v), "v1": wp.array4d(dtype=v),
         "grad": wp.array4d(dtype=v), "dv0": wp.array4d(dtype=v), "dvc": wp.array4d(dtype=v), "dvct": wp.array4d(dtype=v), "kind": wp.array2d(dtype=wp.int32),
         "mu": wp.array2d(dtype=s), "impulse": wp.array2d(dtype=wp.float64), "flag": wp.array3d(dtype=wp.int32),
-        "bc_mask": wp.array3d(dtype=wp.int32)}, "__module__": __name__, "__doc__": contact_fields_struct.__doc__})
+        "reach": wp.array4d(dtype=wp.int32), "normal": wp.array3d(dtype=v), "heaviest": wp.array3d(dtype=wp.int32),
+        "bc_mask": wp.array3d(dtype=wp.int32)},
+        "__module__": __name__, "__doc__": contact_fields_struct.__doc__})
     return wp.struct(cls)
 
 
-def contact_fields(prec: Precision, m, v0, v1, grad, dv0, dvc, dvct, kind, mu, impulse, flag, bc_mask=None):
+def contact_fields(prec: Precision, m, v0, v1, grad, dv0, dvc, dvct, kind, mu, impulse, flag, reach, normal,
+                   heaviest, bc_mask=None):
     """A :func:`contact_fields_struct` of these arrays (``kind``, ``mu``: numpy (fields,
     fields) tables, copied to the device of ``m``)."""
     c = contact_fields_struct(prec)()
     c.m, c.v0, c.v1, c.grad, c.dv0, c.dvc, c.dvct = m, v0, v1, grad, dv0, dvc, dvct
     c.impulse, c.flag = impulse, flag
+    if reach is not None:  # (without the touch test: none)
+        c.reach, c.normal, c.heaviest = reach, normal, heaviest
     c.kind = wp.array(kind, dtype=wp.int32, device=m.device)
     c.mu = wp.array(mu, dtype=prec.scalar, device=m.device)
     if bc_mask is not None:
@@ -104,11 +113,155 @@ def make_mass_gradient(prec: Precision, shape: ShapeFunction, *, plain_atomics: 
     return mass_gradient
 
 
+# a field's front at a node (cells, within ±FRONT_LIMIT) as an int32: (front + FRONT_OFFSET) ×
+# FRONT_SCALE, 0 where none of its particles reaches the node. Integers, so that the largest is
+# found by atomics whose result does not depend on their order (Warp's deterministic mode
+# included) and that zeroing clears; 2⁻²⁶ of a cell is far below the tolerance
+FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
+# how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
+# bodies sampled face to face, not a distance contact acts across
+TOUCH_TOLERANCE = 1e-3
+
+
 @functools.cache
-def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
+def heaviest_func(prec: Precision, n_fields: int):
+    """``wp.func`` (C, i, j, k, m_tiny) -> (count, h1, h2): how many fields have mass above
+    ``m_tiny`` at the node, the heaviest of them and the second (−1 for none)."""
+    scalar = prec.scalar
+    F = int(n_fields)
+    Fields = contact_fields_struct(prec)
+
+    @wp.func
+    def heaviest(C: Fields, i: int, j: int, k: int, m_tiny: scalar):
+        count = int(0)
+        h1 = int(-1)
+        h2 = int(-1)
+        m1 = scalar(0.0)
+        m2 = scalar(0.0)
+        for b in range(F):
+            m = C.m[b, i, j, k]
+            if m > m_tiny:
+                count += 1
+                if m > m1:
+                    h2 = h1
+                    m2 = m1
+                    h1 = b
+                    m1 = m
+                elif m > m2:
+                    h2 = b
+                    m2 = m
+        return count, h1, h2
+
+    return heaviest
+
+
+@functools.cache
+def make_contact_normals(prec: Precision, n_fields: int):
+    """At every node where two or more fields have mass above ``m_tiny``: the heaviest field's
+    outward normal (its mass gradient, normalised: the best resolved at the node) into
+    ``C.normal`` and that field into ``C.heaviest``; −1 there elsewhere (and where its gradient
+    vanishes). The exchange uses this normal, and the fronts are measured along it. Kernel
+    ``contact_normals(C, m_tiny)`` over the padded grid's nodes."""
+    scalar = prec.scalar
+    heaviest = heaviest_func(prec, n_fields)
+    Fields = contact_fields_struct(prec)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def contact_normals(C: Fields, m_tiny: scalar):
+        i, j, k = wp.tid()
+        count, h1, h2 = heaviest(C, i, j, k, m_tiny)
+        C.heaviest[i, j, k] = -1
+        if count >= 2:
+            gh = C.grad[h1, i, j, k]
+            lh = wp.length(gh)
+            if lh > scalar(0.0):
+                C.normal[i, j, k] = gh / lh
+                C.heaviest[i, j, k] = h1
+
+    return contact_normals
+
+
+# a field's front at a node (cells, within ±FRONT_LIMIT) as an int32: (front + FRONT_OFFSET) ×
+# FRONT_SCALE, 0 where none of its particles reaches the node. Integers, so that the largest is
+# found by atomics whose result does not depend on their order (Warp's deterministic mode
+# included) and that zeroing clears; 2⁻²⁶ of a cell is far below the tolerance
+FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
+# how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
+# bodies sampled face to face, not a distance contact acts across
+TOUCH_TOLERANCE = 1e-3
+
+
+@functools.cache
+def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple = (False, False, False)):
+    """Each field's front at the nodes where fields meet: at every stencil node i of a particle
+    with a normal n (:func:`make_contact_normals`, the outward normal of the heaviest field
+    there), the largest (x_p − x_i)·n_b + r_p over the field's particles (cells; n_b = n for the
+    heaviest field, −n for the others; r_p = |h ∘ n| the extent along n of an ellipsoid of
+    semi-axes h = ``half``: length, a lattice body's spacing over two per axis, or, negative, the
+    cube of each particle's volume m_p / ρ, the same along every axis), encoded by
+    ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
+    step's travel: meeting a step early, spheres colliding head-on lost more energy and
+    restitution.) Two bodies touch at a node when their fronts overlap along n: the sum of
+    the two is at least −``TOUCH_TOLERANCE``. The exchange acts only there
+    (:func:`make_contact`): a body within a cell of another that has not reached it moves
+    freely, where the shared nodes alone would join them up to a cell apart. One normal for
+    both: each body's own normal tilts at its edges and corners, where fronts measured along
+    the two would part bodies that touch. A stencil node on the upper face of a ``periodic``
+    axis is the image of the lower face's, whose normal it reads and whose front it sets.
+    Kernel ``contact_reach(start, P, G, N, H, reach, field, half, inv_density)`` over one body's
+    particles from ``start``: ``G`` a grid view (its box), ``N`` and ``H`` the nodes' normals
+    and heaviest fields (flat), ``reach`` the body's field's flat int32 nodes."""
+    scalar, vec3 = prec.scalar, prec.vec3
+    S = shape.stencil
+    stencil_base, stencil_inside = stencil_helpers(prec, shape)
+    Particles, GridView = particles_struct(prec), grid_view_struct(prec)
+    wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
+    scale, offset, limit = scalar(FRONT_SCALE), scalar(FRONT_OFFSET), scalar(FRONT_LIMIT)
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def contact_reach(start: int, P: Particles, G: GridView, N: wp.array(dtype=vec3), H: wp.array(dtype=wp.int32),
+                      reach: wp.array(dtype=wp.int32), field: int, half: vec3, inv_density: scalar):
+        p = start + wp.tid()
+        m = P.m[p]
+        if m <= scalar(0.0):
+            return  # removed
+        xg, b = stencil_base(P.x[p], G.origin, G.inv_dx)
+        if not stencil_inside(xg, G.nodes):
+            return
+        hw = half * G.inv_dx  # cells
+        if half[0] < scalar(0.0):
+            c = scalar(0.5) * wp.cbrt(m * inv_density) * G.inv_dx
+            hw = vec3(c, c, c)
+        for a in range(S):
+            for c in range(S):
+                for d in range(S):
+                    node = b + wp.vec3i(a, c, d)
+                    at = vec3(scalar(node[0]), scalar(node[1]), scalar(node[2]))  # the node as the particle sees it
+                    for t in range(3):
+                        if wrap[t] == 1 and node[t] == G.nodes[t] - 1:
+                            node[t] = 0
+                    idx = node_index(node - G.lo, G.dims)
+                    heavy = H[idx]
+                    if heavy >= 0:
+                        n = N[idx]
+                        if heavy != field:
+                            n = -n
+                        # the domain's extent along n, as an ellipsoid's of semi-axes hw: a box's
+                        # corners (its support) made two spheres colliding head-on meet early and
+                        # rebound less
+                        r = wp.length(wp.cw_mul(n, hw))
+                        front = wp.clamp(wp.dot(xg - at, n) + r, -limit, limit)
+                        wp.atomic_max(reach, idx, int((front + offset) * scale))
+
+    return contact_reach
+
+
+@functools.cache
+def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, touch: bool = True):
     """The exchange between fields at every node where two or more have mass above ``m_tiny``
     (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient, approach w_b·n_b > 0 with
-    w_b = v_b − v_cm, the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
+    w_b = v_b − v_cm, with ``touch`` only between bodies that touch there (their fronts overlap,
+    :func:`make_contact_reach`), the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
     accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
     tangential parts to ``dvct``), from which :func:`make_restore_v0` books the contact work and
     friction. Kernel ``contact(C, m_tiny)``
@@ -118,6 +271,15 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
     law = law_func(prec)
     f64 = wp.float64
     Fields = contact_fields_struct(prec)
+    heaviest = heaviest_func(prec, F)
+    # fronts' codes summing to at least this overlap (the two offsets less the tolerance)
+    least = int((2.0 * FRONT_OFFSET - TOUCH_TOLERANCE) * FRONT_SCALE)
+
+    @wp.func
+    def touching(C: Fields, b: int, other: int, i: int, j: int, k: int) -> bool:
+        qb = C.reach[b, i, j, k]
+        qo = C.reach[other, i, j, k]
+        return qb > 0 and qo > 0 and qb + qo >= least
 
     @wp.func
     def field_velocity(C: Fields, b: int, i: int, j: int, k: int):
@@ -136,6 +298,9 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
         if b == h1:
             other = h2
             nb = nh
+        if wp.static(touch):
+            if not touching(C, b, other, i, j, k):
+                return vec3(), vec3()
         d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
         for c in range(3):
             if (mask >> c) & 1:
@@ -146,32 +311,19 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool):
     @wp.kernel(**KERNEL_OPTIONS)
     def contact(C: Fields, m_tiny: scalar):
         i, j, k = wp.tid()
+        count, h1, h2 = heaviest(C, i, j, k, m_tiny)  # the heaviest field at the node, then the second
+        if count < 2:
+            return
         mass = scalar(0.0)
         mom = vec3()
-        count = int(0)
-        h1 = int(-1)  # heaviest field at the node, then the second
-        h2 = int(-1)
-        m1 = scalar(0.0)
-        m2 = scalar(0.0)
         for b in range(F):
             m = C.m[b, i, j, k]
             if m > m_tiny:
-                count += 1
                 mass += m
                 if wp.static(level == 0):
                     mom += m * C.v0[b, i, j, k]
                 else:
                     mom += m * C.v1[b, i, j, k]
-                if m > m1:
-                    h2 = h1
-                    m2 = m1
-                    h1 = b
-                    m1 = m
-                elif m > m2:
-                    h2 = b
-                    m2 = m
-        if count < 2:
-            return
         vcm = mom / mass
         # the heaviest field's outward normal (its mass gradient is the best resolved at the
         # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
@@ -301,20 +453,22 @@ def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, w
 @functools.cache
 def make_wall_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple = (False, False, False)):
     """Where the particles' domains reach a friction wall's plane: each particle of the field
-    whose domain (the cube of its undeformed volume m_p / ρ, half-width r_p) reaches the plane,
-    s (x_a − at) − r_p ≤ ``tolerance`` (length; ``side`` s = +1 with the bodies at larger x_a,
-    −1 else), adds 1 at
+    whose domain (half-widths ``half``, length: a lattice body's spacing over two per axis; a
+    negative one for the cube of each particle's undeformed volume m_p / ρ) reaches the plane in
+    this step, s (x_a − at) − r_p − max(−s v_a, 0) Δt ≤ ``tolerance`` (length; ``side`` s = +1 with
+    the bodies at larger x_a, −1 else), adds 1 at
     the plane's nodes under its stencil (its tangential stencil nodes on the plane's layer
     ``layer``, a padded-grid index). The wall then acts only at nodes so marked: a node on the
     plane within a cell of a body that has not reached it yet is left alone, which otherwise holds
     the body up off the wall and keeps its upward swings (a creep up off it). A node on the
     upper face of a ``periodic`` tangential axis is the image of the lower face's, which it marks
-    instead. The undeformed volume, not the current one: a body squeezed along the plane keeps
-    its extent across it. Integer counts: their sums over the ranks are exact in any order.
-    Kernel ``wall_reach(start, P, G, reach, axis, side, at, inv_density, tolerance, layer)`` over
-    one body's particles from ``start``, ``reach`` the flat int32 node array of the grid view's
-    box."""
-    scalar = prec.scalar
+    instead. The undeformed extent, not the current one: a body squeezed along the plane keeps
+    its extent across it. This step's travel: a fast body is held from the step in which it
+    reaches the plane, not one later, when it is already inside. Integer counts: their sums
+    over the ranks are exact in any order. Kernel ``wall_reach(start, P, G, reach, axis, side,
+    at, half, inv_density, tolerance, dt, layer)`` over one body's particles from ``start``,
+    ``reach`` the flat int32 node array of the grid view's box."""
+    scalar, vec3 = prec.scalar, prec.vec3
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
@@ -322,13 +476,18 @@ def make_wall_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple = 
 
     @wp.kernel(**KERNEL_OPTIONS)
     def wall_reach(start: int, P: Particles, G: GridView, reach: wp.array(dtype=wp.int32), axis: int, side: scalar,
-                   at: scalar, inv_density: scalar, tolerance: scalar, layer: int):
+                   at: scalar, half: vec3, inv_density: scalar, tolerance: scalar, dt: wp.array(dtype=scalar),
+                   layer: int):
         p = start + wp.tid()
         m = P.m[p]
         if m <= scalar(0.0):
             return  # removed
         x = P.x[p]
-        if side * (x[axis] - at) - scalar(0.5) * wp.cbrt(m * inv_density) > tolerance:
+        r = half[axis]
+        if r < scalar(0.0):
+            r = scalar(0.5) * wp.cbrt(m * inv_density)
+        travel = wp.max(-side * P.v[p][axis], scalar(0.0)) * dt[0]  # toward the plane in this step
+        if side * (x[axis] - at) - r - travel > tolerance:
             return
         xg, b = stencil_base(x, G.origin, G.inv_dx)
         if not stencil_inside(xg, G.nodes):
