@@ -26,6 +26,10 @@ JSON line per case with the largest differences. Modes:
   piece the last rank cannot write; every rank prints what it got;
 * ``restore_memory DIR STEPS``: a checkpoint written after STEPS steps and restored; rank 0
   prints each rank's particles, capacity and the device bytes the restore allocated.
+* ``evaluations [RX RY RZ]``: a body whose velocity, stress and internal functions count the
+  rows they are called on; rank 0 prints every rank's counts;
+* ``bad_stress``: a stress not symmetric at the body's last particle, blocks along z; every
+  rank prints the error it stopped with and the one a single process stops with.
 """
 
 from __future__ import annotations
@@ -461,6 +465,49 @@ def main(argv):
         rows = comm.gather(messages, root=0)
         if comm.rank == 0:
             print(json.dumps({"messages": rows}), flush=True)
+    elif mode == "evaluations":  # the rows each rank evaluates the bodies' functions on while it sets up
+        from materials import J2Plasticity
+
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        rows = {"velocity": 0, "stress": 0, "internal": 0}
+        plastic = J2Plasticity(E=60.0, nu=0.3, yield_stress=0.5)
+
+        def counted(name, field):
+            def f(x):
+                rows[name] += len(x)
+                return field(x)
+            return f
+
+        body = mpm.Body(bodies[0].shape, plastic, density=1.0, ppc=2,
+                        velocity=counted("velocity", bodies[0].velocity),
+                        stress=counted("stress", lambda x: np.zeros((len(x), 3, 3))),
+                        internal=counted("internal", lambda x: plastic.initial_internal(len(x))))
+        sim = mpm.Simulation(grid, [body], cfg, comm=comm, ranks=tuple(int(a) for a in args) or None)
+        told = comm.gather({"rank": comm.rank, "rows": dict(rows), "own": sim.state.particles.n}, root=0)
+        if comm.rank == 0:
+            print(json.dumps({"ranks": told, "n": sim.n_particles}), flush=True)
+    elif mode == "bad_stress":  # a stress not symmetric at one particle, the last of the body (on the top z-block)
+        grid, bodies, cfg = build("translate", "MUSL", "linear")
+        x_all = bodies[0].sample(grid.cell_size, grid.origin)["x"]
+        target = x_all[-1]
+
+        def stress(x):
+            s = np.zeros((len(x), 3, 3))
+            s[np.all(np.abs(x - target) < 1e-9, axis=1)] = np.triu(np.ones((3, 3)))
+            return s
+
+        bad = [mpm.Body(bodies[0].shape, bodies[0].material, density=1.0, velocity=bodies[0].velocity, ppc=2,
+                        stress=stress, name="bad")]
+        messages = {}
+        for key, kwargs in (("one", {}), ("ranks", dict(comm=comm, ranks=(1, 1, comm.size)))):
+            try:
+                mpm.Simulation(grid, bad, cfg, **kwargs)
+                messages[key] = ("none", "accepted")
+            except Exception as e:
+                messages[key] = (type(e).__name__, str(e))
+        told = comm.gather({"rank": comm.rank, "n": len(x_all), **messages}, root=0)
+        for row in told or ():
+            print(json.dumps(row), flush=True)
     elif mode == "alone":  # set-up work that one rank alone fails stops every rank with its error
         import warpmpm.simulation as simulation
 

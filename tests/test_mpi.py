@@ -9,6 +9,7 @@ import importlib.util
 import json
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -409,6 +410,35 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
     for r in rows:  # run() again refuses the failed state on every rank, and a restored state runs
         assert r["again"].startswith("Simulation.run refused: the state failed the run checks") and words in r["again"], r
         assert r["steps_again"] == r["steps"] and r["steps_restored"] == 5, r
+
+
+@needs_mpi
+def test_a_rank_evaluates_the_stress_and_internal_functions_on_its_own_particles_only():
+    # the scan reads positions, masses, volumes and speeds: velocity is evaluated there and on
+    # the rank's own particles, the stress and internal variables once a particle, by its owner
+    (row,) = run_mpi(2, "evaluations", "1", "1", "2")
+    n, told = row["n"], row["ranks"]
+    assert all(r["own"] > 0 for r in told), told  # every rank owns some: no empty sample is made
+    total = {f: sum(r["rows"][f] for r in told) for f in ("velocity", "stress", "internal")}
+    assert total == {"velocity": 2 * n, "stress": n, "internal": n}, (total, n)
+    for r in told:
+        assert r["rows"]["stress"] == r["rows"]["internal"] == r["own"], r
+
+
+@needs_mpi
+def test_a_stress_not_symmetric_at_one_particle_stops_every_rank_naming_it_as_one_process_does():
+    # the particle is the body's last, on the top z-block: its rank finds it among particles that
+    # are not consecutive in the body (the rows' columns of its block), every rank raises it
+    rows = run_mpi(2, "bad_stress")
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    one = rows[0]["one"]
+    assert one[0] == "ValueError" and "must be symmetric" in one[1], one
+    named = re.search(r"particle \d+ at \[[^]]*\]", one[1]).group(0)
+    assert named.startswith(f"particle {rows[0]['n'] - 1} at "), one
+    assert rows[0]["ranks"] == rows[1]["ranks"], rows  # the same error on every rank
+    kind, message = rows[0]["ranks"]
+    assert kind == "ValueError" and "sampling the rank's own particles: rank 1 of 2: " in message, message
+    assert named in message, (named, message)
 
 
 @needs_mpi

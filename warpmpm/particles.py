@@ -100,61 +100,99 @@ class Body:
         :meth:`sample_at` gives their fields."""
         return fill_slabs(self.shape, cell_size, self.ppc, origin, planes)
 
-    def sample_at(self, x: np.ndarray, vol: np.ndarray, first: int = 0) -> dict[str, np.ndarray]:
+    def sample_at(self, x: np.ndarray, vol: np.ndarray, first: int = 0, index=None) -> dict[str, np.ndarray]:
         """The fields of :meth:`sample` for some of the body's particles: positions ``x`` (k, 3)
         (length) with their base volumes ``vol`` (k,) (length³), the body's particles
-        ``first`` .. ``first + k - 1`` when given in order (message indices count from there).
+        ``first`` .. ``first + k - 1`` when given in order, else ``index`` (k,), their indices
+        in the body (message indices name them so).
 
         The velocity, stress and internal functions of a body must be elementwise functions of
         the positions (a particle's value depends on its own position only): a decomposed run
         evaluates them on each rank's particles, slab by slab, and relies on getting the values
         of one call over the whole body."""
-        n = len(x)
-        who = f"Body {self.name!r}"
+        name = _namer(first, index)
+        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": self._velocity_at(x),
+               "stress": self._stress_at(x, name)}
+        if self.internal is not None:
+            out["internal"] = self._internal_at(x)
+            out["volume"] = self._volume_at(vol, out["internal"], x, name)
+            stress_of = getattr(self.material, "stress_of_internal", None)
+            if self.stress is None and callable(stress_of):
+                out["stress"] = real_array(stress_of(out["internal"]), f"Body {self.name!r}: "
+                                           f"{type(self.material).__name__}.stress_of_internal", (len(x), 3, 3))
+        return out
+
+    def scanned_at(self, x: np.ndarray, vol: np.ndarray, first: int = 0) -> dict[str, np.ndarray]:
+        """What a scan of the scene reads of :meth:`sample_at`'s fields: ``x``, ``volume``,
+        ``mass`` and ``v``, the same values, without evaluating the stress. The internal
+        variables are evaluated only where the volume follows from them (a material carrying F
+        given ``internal``)."""
+        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": self._velocity_at(x)}
+        if self.internal is not None and getattr(self.material, "deformation_gradient", None) is not None:
+            out["volume"] = self._volume_at(vol, self._internal_at(x), x, _namer(first, None))
+        return out
+
+    def _velocity_at(self, x: np.ndarray) -> np.ndarray:
+        """The initial velocities at ``x`` (k, 3), an array of this call's own."""
+        n, who = len(x), f"Body {self.name!r}"
         if callable(self.velocity):
             v = real_array(self.velocity(x.copy()), f"{who}: velocity(x) for the {n} particle positions x (n, 3)", (n, 3))
         else:
             v = np.broadcast_to(real_array(self.velocity, f"{who}: velocity", (3,)), (n, 3))
+        return np.array(v)
+
+    def _stress_at(self, x: np.ndarray, name) -> np.ndarray:
+        """The initial stresses at ``x`` (k, 3, 3), checked symmetric; ``name(i)`` is row i's
+        particle index in the body."""
+        n, who = len(x), f"Body {self.name!r}"
         if self.stress is None:
-            s = np.zeros((n, 3, 3))
-        elif callable(self.stress):
-            s = real_array(self.stress(x.copy()), f"{who}: stress(x) for the {n} particle positions x (n, 3)", (n, 3, 3))
-        else:
-            s = np.broadcast_to(real_array(self.stress, f"{who}: stress", (3, 3)), (n, 3, 3))
-        # zeros, or a constant checked in __post_init__, need no test (its temporaries are three
-        # times the stresses' size, which a scene of 1e8 particles cannot spare)
-        if callable(self.stress) and not np.allclose(s, np.swapaxes(s, 1, 2)):
+            return np.zeros((n, 3, 3))  # this call's own
+        if not callable(self.stress):  # a constant checked in __post_init__
+            return np.array(np.broadcast_to(real_array(self.stress, f"{who}: stress", (3, 3)), (n, 3, 3)))
+        s = real_array(self.stress(x.copy()), f"{who}: stress(x) for the {n} particle positions x (n, 3)", (n, 3, 3))
+        # the isclose test's temporaries are three times the stresses' size: only where allclose fails
+        if not np.allclose(s, np.swapaxes(s, 1, 2)):
             i = int(np.argmax(np.any(~np.isclose(s, np.swapaxes(s, 1, 2)), axis=(1, 2))))
-            raise ValueError(f"{who}: the initial stress must be symmetric, particle {first + i} at {x[i].tolist()} has {s[i].tolist()}")
-        out = {"x": x, "volume": vol, "mass": self.density * vol, "v": np.array(v),
-               "stress": s if self.stress is None else np.array(s)}  # the zeros are this call's own
-        if self.internal is not None:
-            nq = checked_n_internal(self.material, self.name)
-            if nq == 0:
-                raise ValueError(f"{who}: internal variables given, but {type(self.material).__name__} has none "
-                                 f"(n_internal = 0): leave Body.internal None")
-            if callable(self.internal):
-                q = real_array(self.internal(x.copy()), f"{who}: internal(x) for the {n} particle positions x (n, 3)",
-                               (n, nq))
-            else:
-                q = np.broadcast_to(real_array(self.internal, f"{who}: internal ({nq} numbers, the material's "
-                                                              f"internal variables)", (nq,)), (n, nq))
-            out["internal"] = np.array(q)
-            slot = getattr(self.material, "deformation_gradient", None)
-            if slot is not None:
-                # shape and density describe the reference configuration (m_p = ρ₀ V⁰_p); the
-                # particle's volume starts deformed, V_p = det F₀ V⁰_p
-                J0 = np.linalg.det(out["internal"][:, slot:slot + 9].reshape(-1, 3, 3))
-                if not np.all(J0 > 0):
-                    k = int(np.argmin(J0))
-                    raise ValueError(f"{who}: the deformation gradient given in internal has det F = {J0[k]!r} at particle "
-                                     f"{first + k} ({x[k].tolist()}): it must be > 0")
-                out["volume"] = vol * J0
-            stress_of = getattr(self.material, "stress_of_internal", None)
-            if self.stress is None and callable(stress_of):
-                out["stress"] = real_array(stress_of(out["internal"]), f"{who}: "
-                                           f"{type(self.material).__name__}.stress_of_internal", (n, 3, 3))
-        return out
+            raise ValueError(f"{who}: the initial stress must be symmetric, particle {name(i)} at {x[i].tolist()} "
+                             f"has {s[i].tolist()}")
+        return np.array(s)
+
+    def _internal_at(self, x: np.ndarray) -> np.ndarray:
+        """The initial internal variables at ``x`` (k, n_internal) (``internal`` given)."""
+        n, who = len(x), f"Body {self.name!r}"
+        nq = checked_n_internal(self.material, self.name)
+        if nq == 0:
+            raise ValueError(f"{who}: internal variables given, but {type(self.material).__name__} has none "
+                             f"(n_internal = 0): leave Body.internal None")
+        if callable(self.internal):
+            q = real_array(self.internal(x.copy()), f"{who}: internal(x) for the {n} particle positions x (n, 3)",
+                           (n, nq))
+        else:
+            q = np.broadcast_to(real_array(self.internal, f"{who}: internal ({nq} numbers, the material's "
+                                                          f"internal variables)", (nq,)), (n, nq))
+        return np.array(q)
+
+    def _volume_at(self, vol: np.ndarray, q: np.ndarray, x: np.ndarray, name) -> np.ndarray:
+        """The initial volumes of particles of base volumes ``vol`` and internal variables ``q``.
+
+        ``shape`` and ``density`` describe the reference configuration of a material carrying F
+        (m_p = ρ₀ V⁰_p): its particle's volume starts deformed, V_p = det F₀ V⁰_p."""
+        slot = getattr(self.material, "deformation_gradient", None)
+        if slot is None:
+            return vol
+        J0 = np.linalg.det(q[:, slot:slot + 9].reshape(-1, 3, 3))
+        if not np.all(J0 > 0):
+            k = int(np.argmin(J0))
+            raise ValueError(f"Body {self.name!r}: the deformation gradient given in internal has det F = {J0[k]!r} "
+                             f"at particle {name(k)} ({x[k].tolist()}): it must be > 0")
+        return vol * J0
+
+
+def _namer(first: int, index):
+    """Row i's particle index in its body: ``index[i]`` where given, else ``first + i``."""
+    if index is None:
+        return lambda i: first + i
+    return lambda i: int(index[i])
 
 
 class ParticleState:

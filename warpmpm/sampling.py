@@ -44,11 +44,39 @@ def slabs(body, cell_size: float, origin, planes: int | None = None):
 
 def _evaluated(body, x, vol, first: int) -> dict:
     """``body.sample_at`` on a slab, its errors naming the slab's particles."""
+    return _naming(body, _slab(x, first), lambda: body.sample_at(x, vol, first))
+
+
+def _scanned(body, x, vol, first: int) -> dict:
+    """``body.scanned_at`` on a slab (what a scan reads: the stress is left to the particles'
+    owners), its errors naming the slab's particles."""
+    return _naming(body, _slab(x, first), lambda: body.scanned_at(x, vol, first))
+
+
+def _evaluated_own(body, x, vol, index: np.ndarray) -> dict:
+    """``body.sample_at`` on a rank's own particles of a slab, ``index`` (k,) ascending their
+    indices in the body (not consecutive where the rank's block cuts the slab's rows), its
+    errors naming them as one process would."""
+    where = (f"this rank's {len(x)} particles among particles {int(index[0])} to {int(index[-1])}",
+             "on each rank's own particles")
+    return _naming(body, where, lambda: body.sample_at(x, vol, int(index[0]), index=index))
+
+
+def _slab(x, first: int):
+    """:func:`_naming`'s ``where`` for the slab of particles ``first`` onwards at ``x``."""
+    return f"the slab of particles {first} to {first + len(x) - 1}", "slab by slab"
+
+
+def _naming(body, where, evaluate) -> dict:
+    """``evaluate()``, its errors saying which of ``body``'s particles it was evaluated on
+    (``where``: those particles, and how a decomposed run visits them): their counts and
+    shapes are those of a part of the body."""
     try:
-        return body.sample_at(x, vol, first)
-    except (TypeError, ValueError) as e:  # its counts and shapes are the slab's: say which
-        raise type(e)(f"{e} (evaluated on the slab of particles {first} to {first + len(x) - 1} of body "
-                      f"{body.name!r}: a decomposed run evaluates a body's functions slab by slab)") from None
+        return evaluate()
+    except (TypeError, ValueError) as e:
+        which, how = where
+        raise type(e)(f"{e} (evaluated on {which} of body {body.name!r}: a decomposed run evaluates a body's "
+                      f"functions {how})") from None
 
 
 class SceneScan:
@@ -191,7 +219,7 @@ def own_samples(body, cell_size: float, origin, owner, planes: int | None = None
         idx = np.asarray(owner(first, x), dtype=np.int64)
         if len(idx):
             keep.append(idx + first)
-            parts.append(body.sample_at(x[idx], vol[idx], first))
+            parts.append(_evaluated_own(body, x[idx], vol[idx], keep[-1]))
     if not parts:
         return empty_sample(body, cell_size, origin, planes)
     return np.concatenate(keep), {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -262,7 +290,8 @@ class SlabPlan:
         return inside.reshape(i1 - i0, len(lat.axes[1]), len(lat.axes[2])).sum(axis=2, dtype=np.int64)
 
     def chunk(self, j: int) -> dict | None:
-        """Slab ``j``'s sample (:meth:`~warpmpm.particles.Body.sample_at`), None when empty."""
+        """What the scan reads of slab ``j``'s particles (:meth:`~warpmpm.particles.Body.scanned_at`;
+        the whole sample of a body sampled whole), None when empty."""
         if self.sample is not None:
             return self.sample
         if self.lattice is None:
@@ -272,7 +301,7 @@ class SlabPlan:
             grid, inside = self.lattice.mask(*self.lattice.planes_of(j))
             x = grid[inside]
             vol = np.full(len(x), self.lattice.volume)
-        return _evaluated(self.body, x, vol, int(self.firsts[j])) if len(x) else None
+        return _scanned(self.body, x, vol, int(self.firsts[j])) if len(x) else None
 
     def _place(self, counts: list) -> int:
         """Set :attr:`firsts` (and :attr:`row_starts`) from every slab's :meth:`count`; the
@@ -367,7 +396,9 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
     the slabs of ``plans`` (per body, its :class:`SlabPlan`), in body and slab order, are cut
     into one contiguous range a rank. Each rank counts its slabs' particles per lattice row
     (every rank then knows every slab's first particle: :attr:`SlabPlan.firsts`), evaluates
-    its slabs' fields and reduces them, and the ranks combine their partial results: maxima,
+    what the scan reads of its slabs (positions, masses, volumes, velocities:
+    :meth:`SlabPlan.chunk`; the stress and internal variables are left to the particles'
+    owners, :func:`own_lattice`) and reduces them, and the ranks combine their partial results: maxima,
     minima, the first particle outside the grid in the scene's order, sums in rank order, the
     free surface from each rank's occupied cell planes. A rank's time and memory go with its
     slabs, not with the scene. ``mass_sha256`` (the masses' digest, sequential by definition)
@@ -540,7 +571,7 @@ def own_lattice(plan: SlabPlan, domain, owner, span=None, before=None):
         sel = np.asarray(owner(0, x), dtype=np.int64)
         if len(sel):
             keep.append(index[sel])
-            parts.append(_evaluated(plan.body, x[sel], np.full(len(sel), lat.volume), int(index[sel[0]])))
+            parts.append(_evaluated_own(plan.body, x[sel], np.full(len(sel), lat.volume), keep[-1]))
     if not parts:
         return None
     return np.concatenate(keep), {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
