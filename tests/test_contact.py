@@ -479,6 +479,24 @@ def test_a_bar_resting_on_another_body_under_musl_stays_down_where_the_bodies_to
     assert windows[-1] - windows[1] >= 0.02, windows
 
 
+def test_a_body_that_touches_nothing_takes_no_impulse_where_three_fields_meet():
+    # body y presses on a heavy base; x rests half a cell from both. At the nodes all three
+    # reach, the exchange between y and the base must leave x out of the centre-of-mass velocity
+    # and of the momentum fix, or x is kicked without being touched
+    grid = mpm.Grid(0.1, (8, 8, 2), boundaries={"z-": "periodic", "z+": "periodic"})
+    mat = Hypoelastic(E=2e3, nu=0.0)
+    base = mpm.Body(mpm.Box((0.1, 0.1, 0.0), (0.7, 0.3, 0.2)), mat, density=5.0, name="base")
+    y = mpm.Body(mpm.Box((0.1, 0.3, 0.0), (0.4, 0.5, 0.2)), mat, density=1.0, name="y", velocity=(0.0, -0.3, 0.0))
+    x = mpm.Body(mpm.Box((0.45, 0.35, 0.0), (0.7, 0.6, 0.2)), mat, density=3.0, name="x")
+    sim = mpm.Simulation(grid, [base, y, x], _config("cpu"), contact=mpm.Contact("frictionless"))
+    on_x = sim.particles()["body"] == 2
+    for _ in range(3):
+        sim.run(3)
+        p = sim.particles()
+        assert np.all(p["v"][on_x] == 0.0)
+    assert sim.contact_flags().max() == 1  # (y and the base did meet)
+
+
 def _falling_cube(ppc=2, speed=0.0, gap=0.0, E=2e3, shape="linear"):
     grid = mpm.Grid(0.1, (8, 8, 12))
     body = mpm.Body(mpm.Box((0.2, 0.2, gap), (0.6, 0.6, gap + 0.4)), Hypoelastic(E=E, nu=0.3), density=1.0, ppc=ppc,

@@ -314,8 +314,8 @@ class Contact:
     def describe(self) -> str:
         groups = "" if not self.groups else f", groups={ {k: list(v) for k, v in self.groups.items()} }"
         pairs = "".join(f", {a}-{b}: {law.kind} {law.mu:g}" for (a, b), law in sorted(self.pairs.items()))
-        touch = "" if self.touch else ", touch=False"
-        return f"{self.law.kind} mu={self.law.mu:g}{pairs}{groups}{touch}"
+        # named either way: a checkpoint of the one detection is refused by a scene of the other
+        return f"{self.law.kind} mu={self.law.mu:g}{pairs}{groups}, touch={self.touch}"
 
 
 @dataclass(frozen=True)

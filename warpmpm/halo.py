@@ -245,8 +245,6 @@ class HaloExchange:
         arrays may change while the messages travel)."""
         data = [self._host(a).get() for a in arrays]
         dtype = data[0].dtype
-        if any(d.dtype != dtype for d in data):  # one packed buffer a neighbour: one dtype
-            raise TypeError(f"a halo exchange's arrays must share one dtype, got {sorted({str(d.dtype) for d in data})}")
         out = _InFlight(arrays, data)
         for s in self.domain.neighbours:
             box = recv_boxes[s]
@@ -302,6 +300,12 @@ class HaloExchange:
         return out
 
     def _post(self, arrays, send_boxes, recv_boxes, tag) -> _InFlight:
+        # the views transport packs an exchange's arrays into one buffer a neighbour: one dtype
+        # (refused on every transport alike, so that a run fails the same on the CPU and on CUDA)
+        scalars = {wp.dtype_to_numpy(getattr(a.dtype, "_wp_scalar_type_", a.dtype)) for a in arrays}
+        if len(scalars) > 1:
+            raise TypeError(f"a halo exchange's arrays must share one scalar type, got "
+                            f"{sorted(np.dtype(t).name for t in scalars)}: exchange them one type at a time")
         post = self._post_views if self.transport == "views" else self._post_slabs
         return post(arrays, send_boxes, recv_boxes, tag)
 

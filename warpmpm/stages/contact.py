@@ -282,6 +282,22 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return qb > 0 and qo > 0 and qb + qo >= least
 
     @wp.func
+    def takes_part(C: Fields, b: int, h1: int, i: int, j: int, k: int, m_tiny: scalar) -> bool:
+        # (touch) a field in the node's exchange: one touching the heaviest, or the heaviest
+        # when one touches it; the others are left alone (their mass neither in v_cm nor in the
+        # residual's spread)
+        if not wp.static(touch):
+            return True
+        if b != h1:
+            return touching(C, b, h1, i, j, k)
+        part = False
+        for c in range(F):
+            if c != h1 and C.m[c, i, j, k] > m_tiny:
+                if touching(C, c, h1, i, j, k):
+                    part = True
+        return part
+
+    @wp.func
     def field_velocity(C: Fields, b: int, i: int, j: int, k: int):
         # the velocity this level corrects: v⁰ or v¹
         v = C.v0[b, i, j, k]
@@ -318,12 +334,14 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         mom = vec3()
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny:
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
                 mass += m
                 if wp.static(level == 0):
                     mom += m * C.v0[b, i, j, k]
                 else:
                     mom += m * C.v1[b, i, j, k]
+        if mass == scalar(0.0):
+            return
         vcm = mom / mass
         # the heaviest field's outward normal (its mass gradient is the best resolved at the
         # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
@@ -340,7 +358,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         acted = int(0)
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny:
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
                 d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 if wp.length_sq(d) > scalar(0.0):
                     acted = 1
@@ -351,7 +369,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         fix = resid / mass
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny:
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
                 v = field_velocity(C, b, i, j, k)
                 d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 d = d - fix
