@@ -351,7 +351,7 @@ def test_the_contact_flags_of_bodies_meeting_across_a_periodic_seam_are_those_in
         mat = Hypoelastic(E=100.0, nu=0.3)
         boxes = [mpm.Box(((lo + shift) % L, 0.1, 0.1), ((lo + shift) % L + 0.3, 0.3, 0.3)) for lo in (-0.35, 0.05)]
         bodies = [mpm.Body(box, mat, density=1.0, velocity=(v, 0, 0), name=n) for box, v, n in zip(boxes, (0.5, -0.5), "AB")]
-        sim = mpm.Simulation(grid, bodies, _config("cpu"), contact=mpm.Contact("frictionless")).run(10)
+        sim = mpm.Simulation(grid, bodies, _config("cpu"), contact=mpm.Contact("frictionless")).run(45)  # (past the step they touch)
         flags, body = sim.contact_flags(), sim.particles()["body"]
         return [int(flags[body == b].sum()) for b in (0, 1)]
 

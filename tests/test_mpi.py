@@ -152,7 +152,7 @@ def test_decomposed_contact_with_a_rank_that_holds_no_particle():
 # a block sliding across the ranks on an inclined friction floor, and the spheres colliding
 # while they fall onto one
 WALL_CASES = ["sliding:MUSL:linear:150", "sliding:USF:quadratic:120", "spheres_floor:MUSL:linear:100",
-              "spheres_floor:USL:ugimp:120"]
+              "spheres_floor:USL:ugimp:100"]
 
 
 @needs_mpi

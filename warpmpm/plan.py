@@ -698,7 +698,7 @@ def _contact_fronts(step: StepBuilder):
     normals, heaviest = state.contact_normal.flatten(), state.contact_heaviest.flatten()
     for (_, _, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
         step.launch(kernel, count, [start, particles, step.fields[f]["grid"], normals, heaviest,
-                                    state.contact_reach[f].flatten(), f,
+                                    state.contact_reach[S.contact.FRONTS * f:S.contact.FRONTS * (f + 1)].flatten(), f,
                                     P.vec3(*particle_half_widths(body, model.grid.cell_size)),
                                     P.scalar(1.0 / body.density)],
                     f"body {body.name!r}'s front along the normals (where bodies touch)")

@@ -99,11 +99,11 @@ class State:
             self.contact_vt = wp.zeros((F, *nodes), dtype=P.vec3, device=dev) if model.scheme.needs_remap else None
             self.contact_impulse = wp.zeros((F, 3), dtype=wp.float64, device=dev)
             if setup.touch:  # where the bodies touch: the fields' fronts along the nodes' normals
-                self.contact_reach = wp.zeros((F, *nodes), dtype=wp.int32, device=dev)
+                self.contact_reach = wp.zeros((F * S.contact.FRONTS, *nodes), dtype=wp.int32, device=dev)
                 self.contact_normal = wp.zeros(nodes, dtype=P.vec3, device=dev)
                 self.contact_heaviest = wp.zeros(nodes, dtype=wp.int32, device=dev)
                 # one view a field, kept: the halo exchange keeps its buffers by array
-                self.contact_reach_fields = [self.contact_reach[b] for b in range(F)]
+                self.contact_reach_fields = [self.contact_reach[r] for r in range(F * S.contact.FRONTS)]
             self.grid_m, self.grid_v0, self.grid_v1 = self.contact_m[0], self.contact_v0[0], self.contact_v1[0]
             self.grid_vt = self.contact_vt[0] if self.contact_vt is not None else None
         elif self.grid_packed is None:

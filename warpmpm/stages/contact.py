@@ -34,8 +34,8 @@ def contact_fields_struct(prec: Precision):
     corrections of v⁰ so far this step, ``dvc`` the contact's corrections of v⁰ and v¹ and ``dvct`` their slip parts; ``kind`` and ``mu`` (fields, fields) the pair laws
     (codes of :data:`warpmpm.contact.LAWS`) and friction coefficients; ``impulse`` (fields, 3)
     float64 the step's contact impulse on each field (force × time); ``flag`` (*nodes) int32, 1
-    where a correction acted this step; ``reach`` (fields, *nodes) int32 each field's front along
-    the node's normal (:func:`make_contact_reach`), ``normal`` (*nodes) that normal and
+    where a correction acted this step; ``reach`` (fields × ``FRONTS``, *nodes) int32 each field's
+    fronts along the node's normal and the axes (:func:`make_contact_reach`), ``normal`` (*nodes) that normal and
     ``heaviest`` (*nodes) int32 the field it is the outward normal of (−1 where fewer than two
     fields meet; :func:`make_contact_normals`); ``bc_mask`` the prescribed components (empty
     without)."""
@@ -121,6 +121,10 @@ FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
 # how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
 # bodies sampled face to face, not a distance contact acts across
 TOUCH_TOLERANCE = 1e-3
+# a field's fronts a node: along the normal, then along x, y and z where the normal leans that
+# way by at least AXIS_TEST (bodies apart along an axis are apart, whatever the normal says:
+# at a flush edge the normal tilts, and along it bodies a cell apart overlap)
+FRONTS, AXIS_TEST = 4, 0.3
 
 
 @functools.cache
@@ -189,6 +193,10 @@ FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
 # how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
 # bodies sampled face to face, not a distance contact acts across
 TOUCH_TOLERANCE = 1e-3
+# a field's fronts a node: along the normal, then along x, y and z where the normal leans that
+# way by at least AXIS_TEST (bodies apart along an axis are apart, whatever the normal says:
+# at a flush edge the normal tilts, and along it bodies a cell apart overlap)
+FRONTS, AXIS_TEST = 4, 0.3
 
 
 @functools.cache
@@ -201,8 +209,10 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     cube of each particle's volume m_p / ρ, the same along every axis), encoded by
     ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
-    restitution.) Two bodies touch at a node when their fronts overlap along n: the sum of
-    the two is at least −``TOUCH_TOLERANCE``. The exchange acts only there
+    restitution.) Also the fronts along each coordinate axis a on which n leans by at least
+    ``AXIS_TEST`` (toward sign(n_b,a): s (x_p − x_i)_a + h_a), rows 1-3 of the field's
+    ``FRONTS`` rows. Two bodies touch at a node when their fronts overlap along n and along
+    those axes: each sum at least −``TOUCH_TOLERANCE``. The exchange acts only there
     (:func:`make_contact`): a body within a cell of another that has not reached it moves
     freely, where the shared nodes alone would join them up to a cell apart. One normal for
     both: each body's own normal tilts at its edges and corners, where fronts measured along
@@ -210,13 +220,18 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     axis is the image of the lower face's, whose normal it reads and whose front it sets.
     Kernel ``contact_reach(start, P, G, N, H, reach, field, half, inv_density)`` over one body's
     particles from ``start``: ``G`` a grid view (its box), ``N`` and ``H`` the nodes' normals
-    and heaviest fields (flat), ``reach`` the body's field's flat int32 nodes."""
+    and heaviest fields (flat), ``reach`` the body's field's ``FRONTS`` rows of int32 nodes, flat."""
     scalar, vec3 = prec.scalar, prec.vec3
     S = shape.stencil
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
     wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
     scale, offset, limit = scalar(FRONT_SCALE), scalar(FRONT_OFFSET), scalar(FRONT_LIMIT)
+    lean = scalar(AXIS_TEST)
+
+    @wp.func
+    def code(front: scalar) -> int:
+        return int((wp.clamp(front, -limit, limit) + offset) * scale)
 
     @wp.kernel(**KERNEL_OPTIONS)
     def contact_reach(start: int, P: Particles, G: GridView, N: wp.array(dtype=vec3), H: wp.array(dtype=wp.int32),
@@ -232,6 +247,7 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
         if half[0] < scalar(0.0):
             c = scalar(0.5) * wp.cbrt(m * inv_density) * G.inv_dx
             hw = vec3(c, c, c)
+        rows = G.dims[0] * G.dims[1] * G.dims[2]
         for a in range(S):
             for c in range(S):
                 for d in range(S):
@@ -250,8 +266,11 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
                         # corners (its support) made two spheres colliding head-on meet early and
                         # rebound less
                         r = wp.length(wp.cw_mul(n, hw))
-                        front = wp.clamp(wp.dot(xg - at, n) + r, -limit, limit)
-                        wp.atomic_max(reach, idx, int((front + offset) * scale))
+                        wp.atomic_max(reach, idx, code(wp.dot(xg - at, n) + r))
+                        for t in range(3):
+                            if wp.abs(n[t]) >= lean:
+                                s = wp.sign(n[t])
+                                wp.atomic_max(reach, (t + 1) * rows + idx, code(s * (xg[t] - at[t]) + hw[t]))
 
     return contact_reach
 
@@ -275,25 +294,35 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     # fronts' codes summing to at least this overlap (the two offsets less the tolerance)
     least = int((2.0 * FRONT_OFFSET - TOUCH_TOLERANCE) * FRONT_SCALE)
 
+    lean = scalar(AXIS_TEST)
+
     @wp.func
-    def touching(C: Fields, b: int, other: int, i: int, j: int, k: int) -> bool:
-        qb = C.reach[b, i, j, k]
-        qo = C.reach[other, i, j, k]
+    def overlap(C: Fields, rb: int, ro: int, i: int, j: int, k: int) -> bool:
+        qb = C.reach[rb, i, j, k]
+        qo = C.reach[ro, i, j, k]
         return qb > 0 and qo > 0 and qb + qo >= least
 
     @wp.func
-    def takes_part(C: Fields, b: int, h1: int, i: int, j: int, k: int, m_tiny: scalar) -> bool:
+    def touching(C: Fields, b: int, other: int, i: int, j: int, k: int, nh: vec3) -> bool:
+        ok = overlap(C, FRONTS * b, FRONTS * other, i, j, k)
+        for t in range(3):
+            if wp.abs(nh[t]) >= lean:
+                ok = ok and overlap(C, FRONTS * b + 1 + t, FRONTS * other + 1 + t, i, j, k)
+        return ok
+
+    @wp.func
+    def takes_part(C: Fields, b: int, h1: int, i: int, j: int, k: int, m_tiny: scalar, nh: vec3) -> bool:
         # (touch) a field in the node's exchange: one touching the heaviest, or the heaviest
         # when one touches it; the others are left alone (their mass neither in v_cm nor in the
         # residual's spread)
         if not wp.static(touch):
             return True
         if b != h1:
-            return touching(C, b, h1, i, j, k)
+            return touching(C, b, h1, i, j, k, nh)
         part = False
         for c in range(F):
             if c != h1 and C.m[c, i, j, k] > m_tiny:
-                if touching(C, c, h1, i, j, k):
+                if touching(C, c, h1, i, j, k, nh):
                     part = True
         return part
 
@@ -315,7 +344,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
             other = h2
             nb = nh
         if wp.static(touch):
-            if not touching(C, b, other, i, j, k):
+            if not touching(C, b, other, i, j, k, nh):
                 return vec3(), vec3()
         d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
         for c in range(3):
@@ -330,11 +359,18 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         count, h1, h2 = heaviest(C, i, j, k, m_tiny)  # the heaviest field at the node, then the second
         if count < 2:
             return
+        # the heaviest field's outward normal (its mass gradient is the best resolved at the
+        # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
+        gh = C.grad[h1, i, j, k]
+        lh = wp.length(gh)
+        if lh == scalar(0.0):
+            return
+        nh = gh / lh
         mass = scalar(0.0)
         mom = vec3()
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
                 mass += m
                 if wp.static(level == 0):
                     mom += m * C.v0[b, i, j, k]
@@ -343,13 +379,6 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         if mass == scalar(0.0):
             return
         vcm = mom / mass
-        # the heaviest field's outward normal (its mass gradient is the best resolved at the
-        # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
-        gh = C.grad[h1, i, j, k]
-        lh = wp.length(gh)
-        if lh == scalar(0.0):
-            return
-        nh = gh / lh
         mask = int(0)
         if wp.static(has_bc):
             mask = C.bc_mask[i, j, k]
@@ -358,7 +387,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         acted = int(0)
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
                 d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 if wp.length_sq(d) > scalar(0.0):
                     acted = 1
@@ -369,7 +398,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         fix = resid / mass
         for b in range(F):
             m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny):
+            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
                 v = field_velocity(C, b, i, j, k)
                 d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
                 d = d - fix
