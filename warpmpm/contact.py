@@ -215,11 +215,11 @@ class Contact:
             ``{"group name": ["body", ...]}``; a body in no group has a field of its own.
             There must be at least two fields.
         touch: whether the exchange acts only where two bodies touch: at the nodes where their
-            particles' undeformed domains overlap along the node's normal (True, the default;
-            :func:`warpmpm.stages.contact.make_contact_reach`). False acts at every node both fields reach, as
-            Bardenhagen's algorithm does: bodies then meet up to a cell apart, which softens
-            impacts at coarse resolution, and a body resting on another under MUSL creeps up
-            off it.
+            particles' undeformed domains overlap along the node's normal and the axes it leans
+            on (True, the default; :func:`warpmpm.stages.contact.make_contact_reach`). False
+            acts at every node both fields reach, as Bardenhagen's algorithm does: bodies then
+            meet up to a cell apart (a cushion of a cell in an impact), and a body resting on
+            another under MUSL creeps up off it.
 
     Pass it as ``Simulation(..., contact=Contact(...))``.
     """
