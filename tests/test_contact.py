@@ -479,22 +479,29 @@ def test_a_bar_resting_on_another_body_under_musl_stays_down_where_the_bodies_to
     assert windows[-1] - windows[1] >= 0.02, windows
 
 
-def test_a_body_that_touches_nothing_takes_no_impulse_where_three_fields_meet():
+@pytest.mark.parametrize("density", [3.0, 20.0])
+def test_a_body_that_touches_nothing_leaves_the_contact_of_two_others_alone(density):
     # body y presses on a heavy base; x rests half a cell from both. At the nodes all three
-    # reach, the exchange between y and the base must leave x out of the centre-of-mass velocity
-    # and of the momentum fix, or x is kicked without being touched
-    grid = mpm.Grid(0.1, (8, 8, 2), boundaries={"z-": "periodic", "z+": "periodic"})
-    mat = Hypoelastic(E=2e3, nu=0.0)
-    base = mpm.Body(mpm.Box((0.1, 0.1, 0.0), (0.7, 0.3, 0.2)), mat, density=5.0, name="base")
-    y = mpm.Body(mpm.Box((0.1, 0.3, 0.0), (0.4, 0.5, 0.2)), mat, density=1.0, name="y", velocity=(0.0, -0.3, 0.0))
-    x = mpm.Body(mpm.Box((0.45, 0.35, 0.0), (0.7, 0.6, 0.2)), mat, density=3.0, name="x")
-    sim = mpm.Simulation(grid, [base, y, x], _config("cpu"), contact=mpm.Contact("frictionless"))
-    on_x = sim.particles()["body"] == 2
-    for _ in range(3):
-        sim.run(3)
-        p = sim.particles()
-        assert np.all(p["v"][on_x] == 0.0)
-    assert sim.contact_flags().max() == 1  # (y and the base did meet)
+    # reach, x must take no impulse (it was kicked through the centre-of-mass velocity and the
+    # momentum fix) and, heavier than y there (density 20), must not stand in for y as the
+    # base's partner (y then kept approaching the base)
+    def run(with_x):
+        grid = mpm.Grid(0.1, (8, 8, 2), boundaries={"z-": "periodic", "z+": "periodic"})
+        mat = Hypoelastic(E=2e3, nu=0.0)
+        bodies = [mpm.Body(mpm.Box((0.1, 0.1, 0.0), (0.7, 0.3, 0.2)), mat, density=5.0, name="base"),
+                  mpm.Body(mpm.Box((0.1, 0.3, 0.0), (0.4, 0.5, 0.2)), mat, density=1.0, name="y",
+                           velocity=(0.0, -0.3, 0.0))]
+        if with_x:
+            bodies.append(mpm.Body(mpm.Box((0.45, 0.35, 0.0), (0.7, 0.6, 0.2)), mat, density=density, name="x"))
+        sim = mpm.Simulation(grid, bodies, _config("cpu"), contact=mpm.Contact("frictionless"))
+        sim.run(12)
+        return sim.particles(), sim.contact_flags()
+
+    (p, flags), (p_ref, _) = run(True), run(False)
+    assert np.all(p["v"][p["body"] == 2] == 0.0)
+    on_y = p["body"] == 1
+    np.testing.assert_array_equal(p["v"][on_y], p_ref["v"][p_ref["body"] == 1])
+    assert flags.max() == 1  # (y and the base did meet)
 
 
 def _falling_cube(ppc=2, speed=0.0, gap=0.0, E=2e3, shape="linear"):

@@ -185,18 +185,6 @@ def make_contact_normals(prec: Precision, n_fields: int):
     return contact_normals
 
 
-# a field's front at a node (cells, within ±FRONT_LIMIT) as an int32: (front + FRONT_OFFSET) ×
-# FRONT_SCALE, 0 where none of its particles reaches the node. Integers, so that the largest is
-# found by atomics whose result does not depend on their order (Warp's deterministic mode
-# included) and that zeroing clears; 2⁻²⁶ of a cell is far below the tolerance
-FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
-# how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
-# bodies sampled face to face, not a distance contact acts across
-TOUCH_TOLERANCE = 1e-3
-# a field's fronts a node: along the normal, then along x, y and z where the normal leans that
-# way by at least AXIS_TEST (bodies apart along an axis are apart, whatever the normal says:
-# at a flush edge the normal tilts, and along it bodies a cell apart overlap)
-FRONTS, AXIS_TEST = 4, 0.3
 
 
 @functools.cache
@@ -366,6 +354,15 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         if lh == scalar(0.0):
             return
         nh = gh / lh
+        if wp.static(touch):  # the heaviest's partner: the heaviest of the fields that touch it
+            h2 = int(-1)
+            m2 = scalar(0.0)
+            for c in range(F):
+                mc = C.m[c, i, j, k]
+                if c != h1 and mc > m_tiny and mc > m2:
+                    if touching(C, c, h1, i, j, k, nh):
+                        h2 = c
+                        m2 = mc
         mass = scalar(0.0)
         mom = vec3()
         for b in range(F):
