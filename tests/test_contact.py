@@ -35,7 +35,7 @@ def _slab_stress(top, mu):
     return stress
 
 
-def _incline(device, mu, body_body, duration=0.3):
+def _incline(device, mu, body_body, duration=0.3, shape="linear"):
     """Mean x displacement of the block after ``duration`` under tilted gravity, and ½ g
     (sinθ − μ cosθ) t² at the simulated time (0 when it sticks)."""
     mat = Hypoelastic(E=2e4, nu=0.3)
@@ -56,7 +56,7 @@ def _incline(device, mu, body_body, duration=0.3):
         block = mpm.Body(mpm.Box((0.2, 0.0, 0.1), (0.6, 0.2, 0.3)), mat, density=1.0, name="block",
                          stress=_slab_stress(0.2, mu))
         bodies, walls, contact = [block], [mpm.FrictionWall("y-", mu=mu)], None
-    sim = mpm.Simulation(grid, bodies, _config(device, gravity=gravity), boundaries=walls, contact=contact)
+    sim = mpm.Simulation(grid, bodies, _config(device, gravity=gravity, shape=shape), boundaries=walls, contact=contact)
     p0 = sim.particles()
     sel = p0["body"] == len(bodies) - 1
     sim.run(int(round(duration / sim.dt)))
@@ -86,9 +86,12 @@ def test_a_block_sticks_on_a_friction_wall_when_mu_exceeds_tan_theta(device):
     assert abs(stuck) < 0.01 * sliding
 
 
-@pytest.mark.parametrize("mu", [0.0, 0.2, 0.4, 0.7])
-def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu):
-    got, exact, sim = _incline(device, mu, body_body=True)
+@pytest.mark.parametrize("mu,shape", [(0.0, "linear"), (0.2, "linear"), (0.4, "linear"), (0.7, "linear"),
+                                      (0.0, "quadratic"), (0.4, "quadratic"), (0.0, "ugimp"), (0.4, "ugimp")])
+def test_a_block_slides_down_a_second_body_by_the_coulomb_law(device, mu, shape):
+    # the wide stencils reach nodes a cell inside the block, where its mass gradient is that of
+    # its front face: taken as the normal, it held the block (quadratic, 0.7 % of the slide)
+    got, exact, sim = _incline(device, mu, body_body=True, shape=shape)
     if exact > 0:
         assert got == pytest.approx(exact, rel=0.02)
     else:  # μ > tanθ: it sticks (the μ = 0 slide goes ½ g sinθ t²)

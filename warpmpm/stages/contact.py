@@ -121,10 +121,31 @@ FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
 # how far apart (cells) two bodies' fronts may be and still count as touching: the round-off of
 # bodies sampled face to face, not a distance contact acts across
 TOUCH_TOLERANCE = 1e-3
-# a field's fronts a node: along the normal, then along x, y and z where the normal leans that
-# way by at least AXIS_TEST (bodies apart along an axis are apart, whatever the normal says:
-# at a flush edge the normal tilts, and along it bodies a cell apart overlap)
-FRONTS, AXIS_TEST = 4, 0.3
+# a field's fronts a node: along the normal, then toward +x, −x, +y, −y, +z and −z. Bodies
+# apart along an axis are apart, whatever the normal says (at a flush edge the normal tilts,
+# and along it bodies a cell apart overlap; a wide stencil's gradient a cell inside a body is
+# that of another face), and an axis can be the better normal (:func:`make_contact`)
+FRONTS = 7
+# how much more two touching bodies' fronts may overlap along the mass-gradient normal than
+# along an axis (cells) before the axis is taken as the normal of their contact instead. A
+# wide stencil (quadratic, uGIMP) reaches nodes a cell inside the heaviest body, where its
+# gradient is that of its nearest free face or of round-off, not of the face by which it
+# touches the other: a block on a base was held by its own front face. The margin keeps the
+# gradient on curved bodies, whose fronts along it overlap more than a lattice's along an axis
+# (spheres gained energy in their exchange below 0.3 of a cell); it is smaller where the
+# lighter field is only the skirt of a stencil reaching across the face (under SKIRT of the
+# heavier's mass), where the tilt of the gradient braked a sliding block by 3 %
+AXIS_NORMAL_MARGIN = 0.5
+SKIRT, SKIRT_MARGIN = 0.1, 0.1
+
+
+@wp.func
+def axis_row(t: int, positive: bool) -> int:
+    """The row of a field's ``FRONTS`` that holds its front toward +axis ``t`` (or −)."""
+    r = 1 + 2 * t
+    if not positive:
+        r += 1
+    return r
 
 
 @functools.cache
@@ -197,10 +218,11 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     cube of each particle's volume m_p / ρ, the same along every axis), encoded by
     ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
-    restitution.) Also the fronts along each coordinate axis a on which n leans by at least
-    ``AXIS_TEST`` (toward sign(n_b,a): s (x_p − x_i)_a + h_a), rows 1-3 of the field's
-    ``FRONTS`` rows. Two bodies touch at a node when their fronts overlap along n and along
-    those axes: each sum at least −``TOUCH_TOLERANCE``. The exchange acts only there
+    restitution.) Also the fronts toward +x, −x, +y, −y, +z and −z, ±(x_p − x_i)_a + h_a, rows
+    1-6 of the field's ``FRONTS`` rows (:func:`axis_row`). Two bodies touch at a node when their
+    fronts overlap along n and along every axis, both ways (the body's front toward +a with the
+    other's toward −a, and toward −a with +a): each sum at least −``TOUCH_TOLERANCE``, as the
+    projections of domains that meet all overlap. The exchange acts only there
     (:func:`make_contact`): a body within a cell of another that has not reached it moves
     freely, where the shared nodes alone would join them up to a cell apart. One normal for
     both: each body's own normal tilts at its edges and corners, where fronts measured along
@@ -215,7 +237,6 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
     wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
     scale, offset, limit = scalar(FRONT_SCALE), scalar(FRONT_OFFSET), scalar(FRONT_LIMIT)
-    lean = scalar(AXIS_TEST)
 
     @wp.func
     def code(front: scalar) -> int:
@@ -256,9 +277,9 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
                         r = wp.length(wp.cw_mul(n, hw))
                         wp.atomic_max(reach, idx, code(wp.dot(xg - at, n) + r))
                         for t in range(3):
-                            if wp.abs(n[t]) >= lean:
-                                s = wp.sign(n[t])
-                                wp.atomic_max(reach, (t + 1) * rows + idx, code(s * (xg[t] - at[t]) + hw[t]))
+                            off = xg[t] - at[t]
+                            wp.atomic_max(reach, (1 + 2 * t) * rows + idx, code(off + hw[t]))
+                            wp.atomic_max(reach, (2 + 2 * t) * rows + idx, code(-off + hw[t]))
 
     return contact_reach
 
@@ -266,7 +287,10 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
 @functools.cache
 def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, touch: bool = True):
     """The exchange between fields at every node where two or more have mass above ``m_tiny``
-    (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient, approach w_b·n_b > 0 with
+    (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient (with ``touch``, an
+    axis instead where the pair's fronts overlap less along it than along that normal by
+    ``AXIS_NORMAL_MARGIN``, or ``SKIRT_MARGIN`` where the lighter field has under ``SKIRT`` of
+    the heavier's mass), approach w_b·n_b > 0 with
     w_b = v_b − v_cm, with ``touch`` only between bodies that touch there (their fronts overlap,
     :func:`make_contact_reach`), the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
     accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
@@ -281,8 +305,9 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     heaviest = heaviest_func(prec, F)
     # fronts' codes summing to at least this overlap (the two offsets less the tolerance)
     least = int((2.0 * FRONT_OFFSET - TOUCH_TOLERANCE) * FRONT_SCALE)
-
-    lean = scalar(AXIS_TEST)
+    margin = int(AXIS_NORMAL_MARGIN * FRONT_SCALE)
+    margin_skirt = int(SKIRT_MARGIN * FRONT_SCALE)
+    skirt = scalar(SKIRT)
 
     @wp.func
     def overlap(C: Fields, rb: int, ro: int, i: int, j: int, k: int) -> bool:
@@ -291,12 +316,38 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return qb > 0 and qo > 0 and qb + qo >= least
 
     @wp.func
-    def touching(C: Fields, b: int, other: int, i: int, j: int, k: int, nh: vec3) -> bool:
-        ok = overlap(C, FRONTS * b, FRONTS * other, i, j, k)
+    def touching(C: Fields, o: int, h: int, i: int, j: int, k: int, nh: vec3) -> bool:
+        # field o and the heaviest field h (outward normal nh) overlap along nh and along every
+        # axis, both ways: domains that meet overlap in every projection
+        ok = overlap(C, FRONTS * o, FRONTS * h, i, j, k)
         for t in range(3):
-            if wp.abs(nh[t]) >= lean:
-                ok = ok and overlap(C, FRONTS * b + 1 + t, FRONTS * other + 1 + t, i, j, k)
+            for w in range(2):
+                up = w == 0
+                ok = ok and overlap(C, FRONTS * o + axis_row(t, not up), FRONTS * h + axis_row(t, up), i, j, k)
         return ok
+
+    @wp.func
+    def pair_normal(C: Fields, h: int, o: int, i: int, j: int, k: int, nh: vec3) -> vec3:
+        # the outward normal of h's contact with o: nh, unless along an axis (either way) their
+        # fronts overlap less than along nh by the margin, the axis then (its way from h to o)
+        if not wp.static(touch):
+            return nh
+        n = nh
+        along = C.reach[FRONTS * h, i, j, k] + C.reach[FRONTS * o, i, j, k]
+        best = along - margin
+        if C.m[o, i, j, k] < skirt * C.m[h, i, j, k]:
+            best = along - margin_skirt
+        for t in range(3):
+            for w in range(2):
+                up = w == 0
+                q = C.reach[FRONTS * h + axis_row(t, up), i, j, k] + C.reach[FRONTS * o + axis_row(t, not up), i, j, k]
+                if q < best:
+                    best = q
+                    n = vec3()
+                    n[t] = scalar(1.0)
+                    if not up:
+                        n[t] = scalar(-1.0)
+        return n
 
     @wp.func
     def takes_part(C: Fields, b: int, h1: int, i: int, j: int, k: int, m_tiny: scalar, nh: vec3) -> bool:
@@ -327,13 +378,18 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         # field b's correction δ_b (and its tangential part) by the law of its pair with the
         # other of the two heaviest fields, along its outward normal; constrained components none
         other = h1
-        nb = -nh
         if b == h1:
             other = h2
-            nb = nh
         if wp.static(touch):
-            if not touching(C, b, other, i, j, k, nh):
+            if not touching(C, b + other - h1, h1, i, j, k, nh):
                 return vec3(), vec3()
+        nb = -nh
+        if b == h1:
+            nb = nh
+        if mask == 0:  # (on a roller or fixed face's nodes the axis made a resting bar's bounce grow)
+            nb = -pair_normal(C, h1, b, i, j, k, nh)
+            if b == h1:
+                nb = pair_normal(C, h1, h2, i, j, k, nh)
         d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
         for c in range(3):
             if (mask >> c) & 1:
