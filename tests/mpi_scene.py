@@ -73,6 +73,13 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box((7.0, 1.5, 1.5), (11.0, 5.5, 5.5)), Hypoelastic(E=60.0, nu=0.3), density=1.0, ppc=2,
                         velocity=lambda x: np.stack([1.5 * (x[:, 1] - 3.5), 0.0 * x[:, 0], 0.0 * x[:, 0]], axis=1))
         return grid, [body], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
+    if scene == "exit_cut":  # a block across the cut leaving through z+: both ranks remove, at the cut too
+        SPLIT.append(0)
+        cfg["out_of_grid"] = "remove"
+        grid = mpm.Grid(cell_size=1.0, cells=(8, 6, 6), boundaries={"y-": "roller"})
+        body = mpm.Body(mpm.Box((2.0, 0.0, 1.5), (6.0, 3.0, 4.5)), Hypoelastic(E=60.0, nu=0.3), density=1.0, ppc=2,
+                        velocity=lambda x: np.stack([0.05 * np.sin(x[:, 1]), 0.02 * x[:, 0], 3.0 + 0.1 * x[:, 0]], axis=1))
+        return grid, [body], solver_config(**cfg, gravity=(0.0, -0.5, 0.0), **extra)
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
         cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
             else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)

@@ -51,17 +51,19 @@ def run_mpi(n: int, *args: str, timeout: float = 240) -> list[dict]:
 # load on particles that cross, with per-particle errors; float32 with the packed grid; fixed and
 # roller faces across the split axis (3-node stencils fold their ghost layers on the end ranks); a
 # traction on a face crossing the ranks (acting at the particles' faces); adaptive Δt from a
-# hyperelastic material's current wave speed; the gallery's cantilever, cut across and along it; the cube cut along z
+# hyperelastic material's current wave speed; the gallery's cantilever, cut across and along it; the cube cut along z;
+# a block across the cut leaving through a face along it (removed on every rank, at the cut too)
 CASES = {
     2: ["translate:MUSL:linear:60", "translate:USL:quadratic:40", "bar:USL:linear:200", "bar:MUSL:linear:200",
         "cantilever:USL:linear:200", "cantilever_y:MUSL:linear:200", "cube:MUSL:linear:60",
         "exit_remove:MUSL:linear:15", "periodic:USF:linear:60", "translate_loaded:MUSL:linear:60",
         "translate_f32:USL:quadratic:60", "walls:MUSL:quadratic:60", "translate_traction:USL:linear:60",
-        "cube_z:MUSL:linear:30"],
+        "cube_z:MUSL:linear:30", "exit_cut:MUSL:linear:25"],
     3: ["translate:USF:ugimp:APIC:40", "translate:MUSL:quadratic:60", "bar_big:MUSL:linear:300",
         "cantilever:MUSL:quadratic:200", "cantilever_y:USF:ugimp:200", "cube:USF:linear:60",
         "pair:MUSL:linear:60", "translate_adaptive:MUSL:linear:60", "walls:USL:ugimp:40",
-        "translate_traction:MUSL:ugimp:40", "translate_neo:MUSL:linear:40", "cube_z:USF:linear:30"],
+        "translate_traction:MUSL:ugimp:40", "translate_neo:MUSL:linear:40", "cube_z:USF:linear:30",
+        "exit_cut:USF:quadratic:25"],
     # blocks along two axes (chosen automatically: 2×2×1): edge and corner nodes shared by four ranks
     4: ["cube:MUSL:linear:60", "cube:USF:quadratic:40"],
 }
@@ -82,6 +84,8 @@ def test_decomposed_run_matches_one_process(n):
         assert r["balance"] <= tol, f"{what}: the ledger summed over ranks does not close ({r['balance']:.3g})"
         assert r["mass"] == 0.0, what
         assert r["removed"][0] == r["removed"][1], what
+        if r["case"].startswith("exit"):
+            assert r["removed"][1] > 0, f"{what}: no particle left the grid"
         if n == 4:
             assert sorted(r["ranks"]) == [1, 2, 2], what
             assert max(r["capacity"]) < r["n_ref"], f"{what}: a rank holds arrays for the whole scene"
