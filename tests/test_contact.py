@@ -548,3 +548,29 @@ def test_a_periodic_slab_on_a_friction_wall_under_musl_moves_alike_in_every_colu
     dy = sim.particles()["x"][:, 1] - x0[:, 1]
     columns = [np.mean(dy[np.isclose(x0[:, 0], x)]) for x in np.unique(np.round(x0[:, 0], 6))]
     assert len(columns) == 8 and max(columns) - min(columns) <= 1e-12 * grid.cell_size, columns
+
+
+def _boxes_head_on(device, shape, mirrored):
+    """Mean velocities (2, 3) of a dense box (ρ = 10) and a light one (ρ = 1) meeting head-on
+    along x at ±0.5, frictionless, after 0.6 s; ``mirrored``: the scene reflected in x = 0.6."""
+    grid = mpm.Grid(0.1, (12, 4, 4))
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    lo = (0.15, 0.75) if not mirrored else (0.75, 0.15)  # the dense box's x-, then the light one's
+    dense = mpm.Body(mpm.Box((lo[0], 0.1, 0.1), (lo[0] + 0.3, 0.3, 0.3)), mat, density=10.0, name="dense",
+                     velocity=(-0.5 if mirrored else 0.5, 0.0, 0.0))
+    light = mpm.Body(mpm.Box((lo[1], 0.1, 0.1), (lo[1] + 0.3, 0.3, 0.3)), mat, density=1.0, name="light",
+                     velocity=(0.5 if mirrored else -0.5, 0.0, 0.0))
+    sim = mpm.Simulation(grid, [dense, light], _config(device, shape=shape), contact=mpm.Contact("frictionless"))
+    sim.run(int(round(0.6 / sim.dt)))
+    p = sim.particles()
+    return np.array([p["v"][p["body"] == b].mean(axis=0) for b in (0, 1)])
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic", "ugimp"])
+def test_a_mirrored_collision_is_the_mirror_image(device, shape):
+    # the choice of a contact normal must not depend on round-off: a threshold on the lattice's
+    # own spacing of fronts (half a cell at 2 particles a cell) left it to round-off, and the
+    # mirror-image scene rebounded differently
+    v, w = _boxes_head_on(device, shape, False), _boxes_head_on(device, shape, True)
+    assert v[0, 0] > 0.0 and v[1, 0] > v[0, 0]  # the light box thrown back, faster than the dense one
+    np.testing.assert_allclose(w * np.array([-1.0, 1.0, 1.0]), v, rtol=0, atol=1e-9 * np.max(np.abs(v)))

@@ -34,14 +34,16 @@ Normals
     leading edge's tilted normal at every step and be braked as if by a lip (the choice NairnMPM
     calls "max volume" for the same reason, against the 2001 paper's average of the two
     gradients). With two fields the two normals are exactly opposite, which is what makes the
-    exchange conserve momentum to round-off. With the touch test, the pair's fronts
-    (:func:`warpmpm.stages.contact.make_contact_reach`) also choose the normal where the
-    gradient is not that of the face they touch by: where they overlap along a coordinate axis
-    by half a cell less than along n (a tenth where the lighter field has under a tenth of the
-    heavier's mass), the axis is the normal, except on the nodes of a roller or fixed face. A
-    wide stencil (quadratic, uGIMP) reaches nodes a cell inside the heaviest body, where its
-    gradient is that of its nearest free face: without this, a block on a base was held by its
-    own front face and did not slide. Both normals are still exactly opposite.
+    exchange conserve momentum to round-off. With the quadratic B-spline and uGIMP and the
+    touch test, the pair's fronts (:func:`warpmpm.stages.contact.make_contact_reach`) also
+    choose the normal where the gradient is not that of the face they touch by: where they
+    overlap along a coordinate axis by 0.45 of a cell less than along n (0.09 where the lighter
+    field has under a tenth of the heavier's mass), the axis is the normal, except on the nodes
+    of a roller or fixed face. These stencils reach nodes a cell inside the heaviest body, where
+    its gradient is that of its nearest free face: without this, a block on a base was held by
+    its own front face and did not slide. Both normals are still exactly opposite. (The linear
+    hat's stencil reaches only the cells around a node: a body is there only from the cells
+    next to it.)
 
 Detection and laws
     Body b approaches the others at the node when w_b·n_b > 0, w_b = v_b − v_cm. Then, with
@@ -222,8 +224,9 @@ class Contact:
             ``{"group name": ["body", ...]}``; a body in no group has a field of its own.
             There must be at least two fields.
         touch: whether the exchange acts only where two bodies touch: at the nodes where their
-            particles' undeformed domains overlap along the node's normal and every coordinate
-            axis (True, the default; :func:`warpmpm.stages.contact.make_contact_reach`). False
+            particles' undeformed domains overlap along the node's normal and the axes it leans
+            on (every axis with the quadratic B-spline and uGIMP) (True, the default;
+            :func:`warpmpm.stages.contact.make_contact_reach`). False
             acts at every node both fields reach, as Bardenhagen's algorithm does: bodies then
             meet up to a cell apart (a cushion of a cell in an impact), and a body resting on
             another under MUSL creeps up off it.

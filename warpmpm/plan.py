@@ -675,7 +675,8 @@ def build_contact_v0(step: StepBuilder, ps: PlannedStage):
         n_fields, touch = step.contact.n_fields, step.contact.touch
         if touch:
             _contact_fronts(step)
-        step.launch(S.make_contact(P, n_fields, level=0, has_bc=state.bc_mask is not None, touch=touch), step.nodes,
+        step.launch(S.make_contact(P, n_fields, level=0, has_bc=state.bc_mask is not None, touch=touch,
+                                   axis_normals=model.shape.stencil > 2), step.nodes,
                     [step.bundles["contact"], step.m_tiny],
                     "contact on v⁰: normals, approach, law (Bardenhagen 2000, 2001)")
         _walls_after_contact(step, level=0)
@@ -724,7 +725,7 @@ def build_contact_v1(step: StepBuilder, ps: PlannedStage):
     model, state, P = step.model, step.state, step.P
     if step.contact is not None:
         step.launch(S.make_contact(P, step.contact.n_fields, level=1, has_bc=state.bc_mask is not None,
-                                   touch=step.contact.touch), step.nodes,
+                                   touch=step.contact.touch, axis_normals=model.shape.stencil > 2), step.nodes,
                     [step.bundles["contact"], step.m_tiny], "contact on v¹")
         _walls_after_contact(step, level=1)
     kernel = S.make_restore_v0(P, with_ledger=step.ledger_on, with_contact=step.contact is not None,

@@ -123,20 +123,24 @@ FRONT_SCALE, FRONT_OFFSET, FRONT_LIMIT = float(2 ** 26), 8.0, 7.9
 TOUCH_TOLERANCE = 1e-3
 # a field's fronts a node: along the normal, then toward +x, −x, +y, −y, +z and −z. Bodies
 # apart along an axis are apart, whatever the normal says (at a flush edge the normal tilts,
-# and along it bodies a cell apart overlap; a wide stencil's gradient a cell inside a body is
-# that of another face), and an axis can be the better normal (:func:`make_contact`)
-FRONTS = 7
-# how much more two touching bodies' fronts may overlap along the mass-gradient normal than
-# along an axis (cells) before the axis is taken as the normal of their contact instead. A
-# wide stencil (quadratic, uGIMP) reaches nodes a cell inside the heaviest body, where its
-# gradient is that of its nearest free face or of round-off, not of the face by which it
-# touches the other: a block on a base was held by its own front face. The margin keeps the
-# gradient on curved bodies, whose fronts along it overlap more than a lattice's along an axis
-# (spheres gained energy in their exchange below 0.3 of a cell); it is smaller where the
-# lighter field is only the skirt of a stencil reaching across the face (under SKIRT of the
-# heavier's mass), where the tilt of the gradient braked a sliding block by 3 %
-AXIS_NORMAL_MARGIN = 0.5
-SKIRT, SKIRT_MARGIN = 0.1, 0.1
+# and along it bodies a cell apart overlap): the touch test reads the axes the normal leans on
+# by at least AXIS_TEST, and with the wide stencils' axis normals every axis both ways
+# (:func:`make_contact`)
+FRONTS, AXIS_TEST = 7, 0.3
+# (wide stencils) how much more two touching bodies' fronts may overlap along the mass-gradient
+# normal than along an axis (cells) before the axis is taken as the normal of their contact
+# instead. The quadratic and uGIMP stencils reach nodes a cell inside the heaviest body, where
+# its gradient is that of its nearest free face or of round-off, not of the face by which it
+# touches the other: a block on a base was held by its own front face. (The linear hat's
+# reaches only the cells around a node, so a body is there only from the cells next to it.)
+# The margin keeps the gradient on curved bodies, whose fronts along it overlap more than a
+# lattice's along an axis (spheres gained energy in their exchange below 0.3 of a cell); it is
+# smaller where the lighter field is only the skirt of a stencil reaching across the face
+# (under SKIRT of the heavier's mass), where the tilt of the gradient braked a sliding block by
+# 3 %. Neither is a multiple of 1/ppc: a lattice body's fronts are, and a margin equal to their
+# difference would leave the choice to round-off (mirror-image scenes differed)
+AXIS_NORMAL_MARGIN = 0.45
+SKIRT, SKIRT_MARGIN = 0.1, 0.09
 
 
 @wp.func
@@ -220,9 +224,10 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
     restitution.) Also the fronts toward +x, −x, +y, −y, +z and −z, ±(x_p − x_i)_a + h_a, rows
     1-6 of the field's ``FRONTS`` rows (:func:`axis_row`). Two bodies touch at a node when their
-    fronts overlap along n and along every axis, both ways (the body's front toward +a with the
-    other's toward −a, and toward −a with +a): each sum at least −``TOUCH_TOLERANCE``, as the
-    projections of domains that meet all overlap. The exchange acts only there
+    fronts overlap along n and along each axis a on which n leans by at least ``AXIS_TEST``
+    (toward sign(n_b,a)), or, with the wide stencils' axis normals, along every axis both ways
+    (the body's front toward +a with the other's toward −a, and toward −a with +a): each sum at
+    least −``TOUCH_TOLERANCE``. The exchange acts only there
     (:func:`make_contact`): a body within a cell of another that has not reached it moves
     freely, where the shared nodes alone would join them up to a cell apart. One normal for
     both: each body's own normal tilts at its edges and corners, where fronts measured along
@@ -285,12 +290,13 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
 
 
 @functools.cache
-def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, touch: bool = True):
+def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, touch: bool = True,
+                 axis_normals: bool = False):
     """The exchange between fields at every node where two or more have mass above ``m_tiny``
-    (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient (with ``touch``, an
-    axis instead where the pair's fronts overlap less along it than along that normal by
-    ``AXIS_NORMAL_MARGIN``, or ``SKIRT_MARGIN`` where the lighter field has under ``SKIRT`` of
-    the heavier's mass), approach w_b·n_b > 0 with
+    (:mod:`warpmpm.contact`): normals from the heaviest field's mass gradient (with ``touch`` and
+    ``axis_normals``, the wide stencils', an axis instead where the pair's fronts overlap less
+    along it than along that normal by ``AXIS_NORMAL_MARGIN``, or ``SKIRT_MARGIN`` where the
+    lighter field has under ``SKIRT`` of the heavier's mass), approach w_b·n_b > 0 with
     w_b = v_b − v_cm, with ``touch`` only between bodies that touch there (their fronts overlap,
     :func:`make_contact_reach`), the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
     accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
@@ -305,6 +311,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     heaviest = heaviest_func(prec, F)
     # fronts' codes summing to at least this overlap (the two offsets less the tolerance)
     least = int((2.0 * FRONT_OFFSET - TOUCH_TOLERANCE) * FRONT_SCALE)
+    lean = scalar(AXIS_TEST)
     margin = int(AXIS_NORMAL_MARGIN * FRONT_SCALE)
     margin_skirt = int(SKIRT_MARGIN * FRONT_SCALE)
     skirt = scalar(SKIRT)
@@ -317,12 +324,17 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
 
     @wp.func
     def touching(C: Fields, o: int, h: int, i: int, j: int, k: int, nh: vec3) -> bool:
-        # field o and the heaviest field h (outward normal nh) overlap along nh and along every
-        # axis, both ways: domains that meet overlap in every projection
+        # field o and the heaviest field h (outward normal nh) overlap along nh and along the
+        # axes nh leans on, toward each other; with axis normals along every axis, both ways
+        # (domains that meet overlap in every projection), so that no axis along which they
+        # are apart becomes their normal
         ok = overlap(C, FRONTS * o, FRONTS * h, i, j, k)
         for t in range(3):
-            for w in range(2):
-                up = w == 0
+            up = nh[t] > scalar(0.0)
+            if wp.static(axis_normals):
+                ok = ok and overlap(C, FRONTS * o + axis_row(t, up), FRONTS * h + axis_row(t, not up), i, j, k)
+                ok = ok and overlap(C, FRONTS * o + axis_row(t, not up), FRONTS * h + axis_row(t, up), i, j, k)
+            elif wp.abs(nh[t]) >= lean:
                 ok = ok and overlap(C, FRONTS * o + axis_row(t, not up), FRONTS * h + axis_row(t, up), i, j, k)
         return ok
 
@@ -330,7 +342,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     def pair_normal(C: Fields, h: int, o: int, i: int, j: int, k: int, nh: vec3) -> vec3:
         # the outward normal of h's contact with o: nh, unless along an axis (either way) their
         # fronts overlap less than along nh by the margin, the axis then (its way from h to o)
-        if not wp.static(touch):
+        if not wp.static(touch and axis_normals):
             return nh
         n = nh
         along = C.reach[FRONTS * h, i, j, k] + C.reach[FRONTS * o, i, j, k]
@@ -374,22 +386,20 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return v
 
     @wp.func
-    def correction(C: Fields, b: int, i: int, j: int, k: int, h1: int, h2: int, nh: vec3, vcm: vec3, mask: int):
+    def correction(C: Fields, b: int, i: int, j: int, k: int, h1: int, h2: int, nh: vec3, nl: vec3, vcm: vec3,
+                   mask: int):
         # field b's correction δ_b (and its tangential part) by the law of its pair with the
-        # other of the two heaviest fields, along its outward normal; constrained components none
+        # other of the two heaviest fields, along its outward normal (nl the heaviest's, nh its
+        # gradient's, which the touch test reads); constrained components none
         other = h1
         if b == h1:
             other = h2
         if wp.static(touch):
             if not touching(C, b + other - h1, h1, i, j, k, nh):
                 return vec3(), vec3()
-        nb = -nh
+        nb = -nl
         if b == h1:
-            nb = nh
-        if mask == 0:  # (on a roller or fixed face's nodes the axis made a resting bar's bounce grow)
-            nb = -pair_normal(C, h1, b, i, j, k, nh)
-            if b == h1:
-                nb = pair_normal(C, h1, h2, i, j, k, nh)
+            nb = nl
         d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
         for c in range(3):
             if (mask >> c) & 1:
@@ -435,13 +445,18 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         mask = int(0)
         if wp.static(has_bc):
             mask = C.bc_mask[i, j, k]
+        # one normal for every field at the node: that of the heaviest's contact with its partner
+        # (on a roller or fixed face's nodes the gradient's: the axis made a resting bar's bounce grow)
+        nl = nh
+        if mask == 0 and h2 >= 0:
+            nl = pair_normal(C, h1, h2, i, j, k, nh)
         # first pass: the node's residual impulse Σ m_b δ_b (zero to round-off for two fields)
         resid = vec3()
         acted = int(0)
         for b in range(F):
             m = C.m[b, i, j, k]
             if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
-                d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
+                d, dtan = correction(C, b, i, j, k, h1, h2, nh, nl, vcm, mask)
                 if wp.length_sq(d) > scalar(0.0):
                     acted = 1
                 resid += m * d
@@ -453,7 +468,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
             m = C.m[b, i, j, k]
             if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
                 v = field_velocity(C, b, i, j, k)
-                d, dtan = correction(C, b, i, j, k, h1, h2, nh, vcm, mask)
+                d, dtan = correction(C, b, i, j, k, h1, h2, nh, nl, vcm, mask)
                 d = d - fix
                 if wp.static(level == 0):
                     C.v0[b, i, j, k] = v + d
