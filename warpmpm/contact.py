@@ -353,7 +353,7 @@ REACH_TOLERANCE = 1e-3
 def particle_half_widths(body, cell_size: float) -> tuple:
     """Half the extent of ``body``'s particles' undeformed domains along x, y, z (length): a
     lattice body's spacing over two (its ``ppc`` may differ by axis); (−1, −1, −1) for
-    :class:`~warpmpm.geometry.Points`, whose kernels take the cube of each particle's volume."""
+    :class:`~warpmpm.geometry.Points`, whose kernels take the cube root of each particle's volume."""
     if isinstance(body.shape, Points):
         return (-1.0, -1.0, -1.0)
     return tuple(0.5 * cell_size / float(k) for k in particles_per_cell(body.ppc))
@@ -371,7 +371,7 @@ class FrictionWall(GridBoundary):
             of the grid) with the bodies on its ``side`` (``"+"``: at larger coordinates).
 
     The wall acts where a body reaches it: at the plane's nodes under the stencil of a particle
-    whose undeformed domain (its lattice spacing; the cube of its volume m_p / ρ for
+    whose undeformed domain (its lattice spacing; the cube root of its volume m_p / ρ for
     :class:`~warpmpm.geometry.Points`) touches or crosses the plane by the end of the step at its
     velocity (to a thousandth of a cell), and at the
     nodes beyond those (the wall's side, ghost layers included). There it removes the node

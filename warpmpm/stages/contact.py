@@ -219,7 +219,7 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     there), the largest (x_p − x_i)·n_b + r_p over the field's particles (cells; n_b = n for the
     heaviest field, −n for the others; r_p = |h ∘ n| the extent along n of an ellipsoid of
     semi-axes h = ``half``: length, a lattice body's spacing over two per axis, or, negative, the
-    cube of each particle's volume m_p / ρ, the same along every axis), encoded by
+    cube root of each particle's volume m_p / ρ, the same along every axis), encoded by
     ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
     restitution.) Also the fronts toward +x, −x, +y, −y, +z and −z, ±(x_p − x_i)_a + h_a, rows
@@ -569,7 +569,7 @@ def make_restore_v0(prec: Precision, *, with_ledger: bool, with_contact: bool, w
 def make_wall_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple = (False, False, False)):
     """Where the particles' domains reach a friction wall's plane: each particle of the field
     whose domain (half-widths ``half``, length: a lattice body's spacing over two per axis; a
-    negative one for the cube of each particle's undeformed volume m_p / ρ) reaches the plane in
+    negative one for the cube root of each particle's undeformed volume m_p / ρ) reaches the plane in
     this step, s (x_a − at) − r_p − max(−s v_a, 0) Δt ≤ ``tolerance`` (length; ``side`` s = +1 with
     the bodies at larger x_a, −1 else), adds 1 at
     the plane's nodes under its stencil (its tangential stencil nodes on the plane's layer
