@@ -52,13 +52,14 @@ integrates the stress power with the trapezoid rule and so differs from it by O(
 
 import functools
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 import warp as wp
 
-from warpmpm import Material, MaterialKernel, Precision
+from warpmpm import AccuracyWarning, Material, MaterialKernel, Precision
 from warpmpm.checks import real
 
 from ._common import check_elastic, lame
@@ -162,10 +163,14 @@ def _build(precision: Precision, midpoint: bool):
 
     @wp.func
     def nh_modulus(p: NeoHookeanParams, sigma: mat33, q: wp.array2d(dtype=scalar), row: int) -> scalar:
-        # P-wave modulus per reference density at the current J (see NeoHookean.wave_speed),
-        # never below the shear modulus (the shear wave's)
+        # ρ₀c² of the fastest wave at the particle's F, the largest eigenvalue of the acoustic
+        # tensor μ (n·b·n) I + (λ + μ − λ ln J) n⊗n over the directions n: λ + 2μ − λ ln J +
+        # μ (b_max − 1), b_max the largest eigenvalue of b (see NeoHookean.wave_speed)
         F = mat33(q[row, 0], q[row, 1], q[row, 2], q[row, 3], q[row, 4], q[row, 5], q[row, 6], q[row, 7], q[row, 8])
-        return wp.max(p.lam + scalar(2.0) * p.mu - scalar(2.0) * p.lam * wp.log(wp.determinant(F)), p.mu)
+        Q, d = wp.eig3(F * wp.transpose(F))
+        b_max = wp.max(d[0], wp.max(d[1], d[2]))
+        m = p.lam + scalar(2.0) * p.mu - p.lam * wp.log(wp.determinant(F)) + p.mu * (b_max - scalar(1.0))
+        return wp.max(m, p.mu * b_max)
 
     return NeoHookeanParams, nh_update, nh_energy, nh_modulus
 
@@ -189,9 +194,10 @@ class NeoHookean(Material):
         nu: Poisson's ratio at small strain; in (-1, 0.5).
         f_update: ``"midpoint"`` (default; objective and second order) or ``"explicit"``
             (F¹ = (I + ∇vΔt) F⁰); see the module docstring.
-        stable_down_to: the smallest volume ratio J for which :meth:`wave_speed` is an upper
-            bound (in (0, 1]; default 0.5). Compression stiffens the solid (see
-            :meth:`wave_speed`), and the solver sets its stable time step from the speed at
+        stable_down_to: the smallest volume ratio J of uniform compression for which
+            :meth:`wave_speed` is an upper bound (in (0, 1]; default 0.5). Compression stiffens
+            the solid (see :meth:`wave_speed`; so do large shear and stretch, which
+            ``adaptive_dt`` follows), and the solver sets its stable time step from the speed at
             set-up, so the speed is that of a body compressed to this J. 1 gives the small-
             strain speed (the time step of a :class:`~materials.Hypoelastic` body).
 
@@ -225,6 +231,14 @@ class NeoHookean(Material):
         return lame(self.E, self.nu)
 
     def kernel(self, precision: Precision) -> MaterialKernel:
+        if precision.name == "float32":
+            # F lies near I, where float32 resolves 6e-8: a step's increment below it is lost and
+            # one of 1e-6 loses 5 %; the stress then comes from b − I, which cancels the rest
+            warnings.warn(AccuracyWarning(
+                "NeoHookean in float32: the deformation gradient F is stored in float32, so strain increments "
+                "below ~1e-6 a step lose a few per cent (below 6e-8 nothing is kept; a bar vibrating at 1e-4 "
+                "strain had 40 % velocity errors after 700 steps): use PhysicsConfig(precision='float64')"),
+                stacklevel=2)
         params_type, update, energy, modulus = _build(precision, self.f_update == "midpoint")
         p = params_type()
         lam, mu = self.lame
@@ -238,13 +252,14 @@ class NeoHookean(Material):
     def wave_speed(self, density: float) -> float:
         """P-wave speed sqrt((λ + 2μ − 2λ ln J_s)/ρ₀) (length/time), J_s = ``stable_down_to``.
 
-        Per unit reference mass density ρ₀ the acoustic modulus of a longitudinal wave is that
-        of the Kirchhoff stress, λ + 2(μ − λ ln J) at a state of volume ratio J (plus stress
-        terms of the order of the stress, small against the moduli where the stress is):
-        uniform compression (J < 1) stiffens the solid, tension softens it. With J_s = 0.5
-        and ν = 0.3 the speed is 1.26 times the small-strain one; the solver's CFL fraction
-        covers the rest. With ``adaptive_dt`` the kernel's ``wave_modulus`` gives the speed at
-        each particle's own J every step instead, so Δt follows the stiffening wherever it goes."""
+        At a deformation F the fastest wave has ρ₀c² = λ + 2μ − λ ln J + μ (b_max − 1), the
+        largest eigenvalue of the acoustic tensor μ (n·b·n) I + (λ + μ − λ ln J) n⊗n, b = F Fᵀ
+        and b_max its largest eigenvalue. Uniform compression (J < 1) stiffens the solid, and
+        λ + 2μ − 2λ ln J_s bounds it for compression down to J_s (with J_s = 0.5 and ν = 0.3 the
+        speed is 1.26 times the small-strain one). Shear and stretch stiffen it too, without
+        bound: simple shear γ = 2 raises ρ₀c² by μ (b_max − 1) = 4.8 μ, past this bound. For
+        large shear or stretch use ``adaptive_dt``: the kernel's ``wave_modulus`` gives the speed
+        at each particle's own F every step, so Δt follows the stiffening wherever it goes."""
         lam, mu = self.lame
         return math.sqrt((lam + 2 * mu - 2 * lam * math.log(self.stable_down_to)) / density)
 

@@ -553,9 +553,79 @@ def test_the_ledger_books_the_exact_neo_hookean_stored_energy():
     assert gaps[0] < 0.05 and gaps[1] < 0.75 * gaps[0], gaps
 
 
+def _nh_wave_modulus(F, lam, mu):
+    """ρ₀c² of the fastest wave at deformation gradients F (n, 3, 3): the largest eigenvalue of
+    the acoustic tensor μ (n·b·n) I + (λ + μ − λ ln J) n⊗n over the directions n."""
+    b_max = np.linalg.eigvalsh(F @ np.swapaxes(F, 1, 2))[:, -1]
+    return np.maximum(lam + 2 * mu - lam * np.log(np.linalg.det(F)) + mu * (b_max - 1), mu * b_max)
+
+
+def _acoustic_modulus(F, lam, mu, h=1e-6):
+    """The same by central differences of P = ∂W/∂F: the largest eigenvalue of
+    Q_ik = F_jA F_lB ∂P_iA/∂F_kB n_j n_l over the directions n (searched at random)."""
+    def P(F):
+        Fi = np.linalg.inv(F)
+        return mu * F - mu * Fi.T + lam * np.log(np.linalg.det(F)) * Fi.T
+    A = np.zeros((3, 3, 3, 3))
+    for k in range(3):
+        for B in range(3):
+            dF = np.zeros((3, 3))
+            dF[k, B] = h
+            A[:, :, k, B] = (P(F + dF) - P(F - dF)) / (2 * h)
+    a = np.einsum("jA,lB,iAkB->ijkl", F, F, A)
+    rng = np.random.default_rng(1)
+
+    def largest(dirs):
+        dirs = dirs / np.linalg.norm(dirs, axis=1)[:, None]
+        Q = np.einsum("ijkl,nj,nl->nik", a, dirs, dirs)
+        top = np.linalg.eigvalsh(0.5 * (Q + np.swapaxes(Q, 1, 2)))[:, -1]
+        return dirs[np.argmax(top)], float(np.max(top))
+
+    n, best = largest(np.vstack([np.eye(3), rng.standard_normal((2000, 3))]))
+    for step in np.geomspace(0.1, 1e-6, 60):  # refined about the best direction found
+        n, best = largest(np.vstack([n, n + step * rng.standard_normal((50, 3))]))
+    return best
+
+
+STATES = {"rest": np.eye(3), "shear 1": np.array([[1.0, 1.0, 0], [0, 1, 0], [0, 0, 1]]),
+          "shear 2": np.array([[1.0, 2.0, 0], [0, 1, 0], [0, 0, 1]]), "stretch 2": np.diag([2.0, 1.0, 1.0]),
+          "compressed": np.eye(3) * 0.5 ** (1 / 3), "isochoric": np.diag([2.0, 2 ** -0.5, 2 ** -0.5])}
+
+
+def test_the_neo_hookean_wave_modulus_is_the_fastest_wave(device):
+    # the adaptive Δt reads it: it must not fall below the acoustic tensor's largest
+    # eigenvalue under shear or stretch (it was λ + 2μ − 2λ ln J: 1.5 times too slow a wave in
+    # simple shear γ = 2, 2 times in a uniaxial stretch to 2)
+    import warp as wp
+
+    from warpmpm.precision import get_precision
+
+    mk = NeoHookean(E=E, nu=NU).kernel(get_precision("float64"))
+    F = np.stack(list(STATES.values()))
+    q = wp.array(F.reshape(-1, 9), dtype=wp.float64, device=device)
+    out = wp.zeros(len(F), dtype=wp.float64, device=device)
+    wp.launch(_modulus_kernel(mk.wave_modulus, mk.params._cls), len(F), [mk.params, q, out], device=device)
+    got = out.numpy()
+    for (name, f), m in zip(STATES.items(), got):
+        assert m == pytest.approx(_acoustic_modulus(f, LAM, MU), rel=1e-6), name
+    np.testing.assert_allclose(got, _nh_wave_modulus(F, LAM, MU), rtol=1e-12)
+
+
+def _modulus_kernel(modulus, params_type):
+    import warp as wp
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def k(p: params_type, q: wp.array2d(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+        i = wp.tid()
+        out[i] = modulus(p, wp.mat33d(), q, i)
+
+    return k
+
+
 def test_the_adaptive_time_step_follows_the_neo_hookean_stiffening():
-    """With adaptive Δt the next step's Δt = cfl Δx / (max_p c_p + max_p |v_p|), c_p the P-wave
-    speed at each particle's own J (sqrt((λ + 2μ − 2λ ln J)/ρ₀)), not the set-up bound."""
+    """With adaptive Δt the next step's Δt = cfl Δx / (max_p c_p + max_p |v_p|), c_p the fastest
+    wave's speed at each particle's own F (sqrt((λ + 2μ − λ ln J + μ (b_max − 1))/ρ₀)), not the
+    set-up bound."""
     import warpmpm as mpm
 
     grid = mpm.Grid(cell_size=0.25, cells=(10, 10, 10))
@@ -568,10 +638,36 @@ def test_the_adaptive_time_step_follows_the_neo_hookean_stiffening():
     sim = mpm.Simulation(grid, [body], config)
     sim.run(40)
     q, p = sim.internal(0), sim.particles()
-    J = np.linalg.det(q.reshape(-1, 3, 3))
+    F = q.reshape(-1, 3, 3)
+    J = np.linalg.det(F)
     lam, mu = mat.lame
-    c = np.sqrt(np.maximum(lam + 2 * mu - 2 * lam * np.log(J), mu) / 2.0)
+    c = np.sqrt(_nh_wave_modulus(F, lam, mu) / 2.0)
     vmax = np.max(np.linalg.norm(p["v"], axis=1))
     assert J.min() < 0.95  # compressed: stiffer than at rest
     assert sim.dt == pytest.approx(0.4 * 0.25 / (c.max() + vmax), rel=1e-12)
     assert sim.dt < 0.4 * 0.25 / (np.sqrt((lam + 2 * mu) / 2.0) + vmax)
+
+
+def test_a_float32_neo_hookean_warns_and_loses_small_strain_increments():
+    # F near I in float32: 2000 increments of 5e-8 leave F = I; the warning says to use float64
+    import warnings
+
+    from warpmpm import AccuracyWarning
+    from warpmpm.precision import get_precision
+
+    mat = NeoHookean(E=E, nu=NU)
+    with pytest.warns(AccuracyWarning, match="float64"):
+        mat.kernel(get_precision("float32"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", AccuracyWarning)
+        mat.kernel(get_precision("float64"))  # no warning
+    sig = {}
+    for prec in ("float32", "float64"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AccuracyWarning)
+            d = PointDriver(mat, precision=prec)
+        deps = np.zeros((2000, 3, 3))
+        deps[:, 0, 0] = 5e-8
+        sig[prec] = float(d.run(deps).sigma[-1, 0, 0])
+    assert sig["float64"] == pytest.approx((LAM + 2 * MU) * 1e-4, rel=1e-3)
+    assert abs(sig["float32"]) < 0.01 * sig["float64"]

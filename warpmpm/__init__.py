@@ -21,7 +21,7 @@ from .contact import Contact, ContactLaw, FrictionWall
 from .config import PerfConfig, PhysicsConfig, RunConfig, SolverConfig
 from .decomposition import Decomposition
 from .model import Model, default_device
-from .simulation import PerformanceWarning, Simulation, SimulationError, StabilityWarning
+from .simulation import AccuracyWarning, PerformanceWarning, Simulation, SimulationError, StabilityWarning
 from .state import State
 
 __version__ = "0.1.0"
@@ -59,6 +59,7 @@ __all__ = [
     "SolverConfig",
     "Sphere",
     "StabilityWarning",
+    "AccuracyWarning",
     "Stage",
     "default_device",
     "get_precision",

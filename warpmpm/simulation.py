@@ -27,7 +27,13 @@ from .particles import Body
 from .plan import Plan
 from .state import State
 
-__all__ = ["PerformanceWarning", "Simulation", "SimulationError", "StabilityWarning"]
+__all__ = ["AccuracyWarning", "PerformanceWarning", "Simulation", "SimulationError", "StabilityWarning"]
+
+
+class AccuracyWarning(UserWarning):
+    """A setting known to give results markedly less accurate than another would (the message
+    says how much, and what to use instead). Silence it with
+    ``warnings.simplefilter("ignore", AccuracyWarning)``."""
 
 
 class PerformanceWarning(UserWarning):
