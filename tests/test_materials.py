@@ -489,3 +489,14 @@ def test_stress_voigt_order():
     s = np.arange(9.0).reshape(3, 3)
     s = s + s.T
     assert np.array_equal(stress_voigt(s), [s[0, 0], s[1, 1], s[2, 2], s[1, 2], s[0, 2], s[0, 1]])
+
+
+def test_a_parameter_beyond_float32s_range_is_refused_at_set_up():
+    # finite in float64, E = 1e39 is inf in float32: every stress would be NaN from the first step
+    import warpmpm as mpm
+
+    grid = mpm.Grid(1.0, (4, 4, 4))
+    body = mpm.Body(mpm.Box((1, 1, 1), (2, 2, 2)), Hypoelastic(E=1e39, nu=0.3), density=1e30, name="stiff")
+    with pytest.raises(ValueError, match=r"Hypoelastic of body 'stiff': parameter 'lam' .* inf in float32.*float64"):
+        mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float32"), device="cpu"))
+    mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu"))

@@ -288,4 +288,18 @@ def checked_kernel(material: Material, precision: Precision, body_name: str = "b
         raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} returned update "
                         f"{_returned(mk.update)} ({type(mk.update).__name__}): it must be a wp.func of the signature "
                         f"described in warpmpm.material")
+    for field in getattr(mk.params._cls, "vars", {}):
+        # a parameter finite in float64 may not be in float32 (E = 1e39 becomes inf, τ = 1e-50
+        # zero, and every stress NaN): found here, not as NaNs in the first step
+        try:
+            value = np.asarray(getattr(mk.params, field), dtype=np.float64)
+        except (TypeError, ValueError):
+            continue  # (an array or struct field: the material's own to check)
+        with np.errstate(over="ignore", under="ignore"):
+            held = value.astype(precision.numpy)
+        lost = ~np.isfinite(held) | ((held == 0) & (value != 0))
+        if np.any(lost & np.isfinite(value)):
+            raise ValueError(f"{name} of body {body_name!r}: parameter {field!r} = {value.tolist()!r} becomes "
+                             f"{held.astype(np.float64).tolist()!r} in {precision.name} (beyond its range): use "
+                             f"PhysicsConfig(precision='float64'), or units in which the parameters lie nearer 1")
     return mk
