@@ -247,3 +247,64 @@ def test_the_checkpoint_is_saved_before_the_frames_that_may_fail(tmp_path, scene
     assert capsys.readouterr().err == (f"warpmpm: error: No space left on device (the run's outputs are incomplete; "
                                        f"its state is saved in {ck}: continue with --resume {ck})\n")
     assert int(read_checkpoint(ck)[0]["steps"]) == 7
+
+
+def test_sigterm_stops_a_run_as_ctrl_c_does(tmp_path, scene, capsys, monkeypatch):
+    # a batch system's time limit and `kill` send SIGTERM: it used to end the process with
+    # nothing written (no checkpoint, no frames)
+    import os
+    import signal
+
+    from warpmpm.checkpoint import read_checkpoint
+    from warpmpm.simulation import Simulation
+
+    step = Simulation._step_eager
+
+    def terminated_step(sim):
+        step(sim)
+        if sim.steps == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(Simulation, "_step_eager", terminated_step)
+    ck = tmp_path / "run.npz"
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress",
+                 "--no-pictures", "--checkpoint", str(ck), "--steps", "50"]) == 130
+    assert capsys.readouterr().err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
+    state, _ = read_checkpoint(ck)
+    assert int(state["steps"]) == 3 and (tmp_path / "out" / "drift" / "drift.pvd").exists()
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is the command's only
+
+
+def test_a_run_that_fails_keeps_its_frames_and_says_how_to_set_the_policy(tmp_path, scene, capsys, monkeypatch):
+    from warpmpm.simulation import Simulation, SimulationError
+
+    step = Simulation._step_eager
+
+    def failing_step(sim):
+        step(sim)
+        if sim.steps == 3:
+            raise SimulationError("particles left the grid: use SolverConfig(run=RunConfig(out_of_grid='remove'))")
+
+    monkeypatch.setattr(Simulation, "_step_eager", failing_step)
+    assert main(["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress",
+                 "--no-pictures", "--steps", "50", "--frames", "25"]) == 2
+    err = capsys.readouterr().err
+    pvd = tmp_path / "out" / "drift" / "drift.pvd"
+    assert f"the frames up to step 2 are in {pvd}" in err and "--set out_of_grid=remove" in err
+    assert pvd.exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--field", "energy_error"], "does not record 'energy_error': give --set particle_error=true"),
+    (["--field", "contact"], "does not record 'contact'"),
+    (["--deform-scale", "0"], "--deform-scale must be a finite number > 0"),
+])
+def test_options_that_would_show_nothing_are_refused(tmp_path, scene, capsys, extra, message):
+    assert _run(tmp_path, scene, "--no-pictures", *extra) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_list_and_fields_take_no_arguments(capsys):
+    assert main(["list", "extra"]) == 2
+    assert "'list' takes no arguments, got 'extra'" in capsys.readouterr().err

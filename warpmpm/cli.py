@@ -30,7 +30,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import threading
 
 __all__ = ["main", "build_parser", "parse_run", "apply_settings", "is_scene_file", "valid_devices"]
 
@@ -70,7 +72,9 @@ def _common(ap: argparse.ArgumentParser):
     n.add_argument("--steps", type=int, default=None, help="time steps to run")
     n.add_argument("--periods", type=float, default=None, help="characteristic periods to run (default: the example's)")
     g.add_argument("--out", default="warpmpm-out", help="output folder; results go to OUT/EXAMPLE/ (default warpmpm-out)")
-    g.add_argument("--frames", type=int, default=40, help="frames recorded over the run (default 40)")
+    g.add_argument("--frames", type=int, default=40,
+                   help="frames recorded over the run: one every ceil(steps/N) steps after the first, so at most N, "
+                        "and the last step's (default 40)")
     g.add_argument("--field", default=None, help="field shown in the pictures (default: the example's); "
                                                  "see `warpmpm fields`")
     g.add_argument("--component", default=None, choices=["x", "y", "z"], help="component of a vector field")
@@ -276,8 +280,8 @@ def parse_run(argv):
         raise ValueError(f"--periods must be a finite number > 0, got {args.periods}")
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ValueError(f"--fps must be a finite number > 0 (animation frames per second), got {args.fps}")
-    if args.deform_scale is not None and not (math.isfinite(args.deform_scale) and args.deform_scale >= 0):
-        raise ValueError(f"--deform-scale must be a finite number >= 0, got {args.deform_scale}")
+    if args.deform_scale is not None and not (math.isfinite(args.deform_scale) and args.deform_scale > 0):
+        raise ValueError(f"--deform-scale must be a finite number > 0, got {args.deform_scale}")
     for option in ("out", "checkpoint", "resume"):
         value = getattr(args, option)
         if value is not None and not value.strip():
@@ -306,7 +310,9 @@ def main(argv=None) -> int:
         return 0
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["run", DEFAULT_EXAMPLE, *argv]  # options alone apply to the default example
-    if argv[0] in ("list", "fields") and len(argv) == 1:
+    if argv[0] in ("list", "fields") and len(argv) > 1 and argv[1] not in ("-h", "--help"):
+        return _fail(f"'{argv[0]}' takes no arguments, got {' '.join(argv[1:])!r}")
+    if argv[0] in ("list", "fields"):
         if argv[0] == "list":
             width = max(map(len, EXAMPLES))
             for name, ex in EXAMPLES.items():
@@ -338,6 +344,11 @@ def main(argv=None) -> int:
     from .gallery import run_example
     from .simulation import SimulationError
 
+    # a batch system's time limit, `kill` and `timeout` send SIGTERM: it stops the run as Ctrl-C
+    # does (at a step boundary, the checkpoint asked for and the frames so far written)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     try:
         run_example(example, args)
     except KeyboardInterrupt as exc:
@@ -347,6 +358,16 @@ def main(argv=None) -> int:
         return 130
     except (ValueError, OSError, SimulationError) as exc:
         # OSError covers a missing --resume file and a disk that fills up or turns read-only
-        return _fail(str(exc) if not isinstance(exc, OSError) or not exc.strerror
-                     else f"{exc.strerror}: {exc.filename!r}" if exc.filename else exc.strerror)
+        text = (str(exc) if not isinstance(exc, OSError) or not exc.strerror
+                else f"{exc.strerror}: {exc.filename!r}" if exc.filename else exc.strerror)
+        if "RunConfig(" in text:  # the API's advice, in the command line's terms
+            text += " (on the command line RunConfig's fields are --set NAME=VALUE, e.g. --set out_of_grid=remove)"
+        return _fail(text)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+def _terminate_as_interrupt(signum, frame):
+    signal.raise_signal(signal.SIGINT)

@@ -37,6 +37,7 @@ from typing import Callable
 import numpy as np
 
 from .analysis import mean_period
+from .simulation import SimulationError
 from .fields import SCENE_UNITS, SI, Units
 from .viz import View
 
@@ -620,16 +621,24 @@ def _view(setup: Setup, args: argparse.Namespace) -> View:
     return replace(view, **changes) if changes else view
 
 
+# what a field that a run may not record needs
+_RECORDED_WITH = {"energy_error": "give --set particle_error=true (with the ledger on)",
+                  "contact": "the scene has neither contact between bodies nor friction walls"}
+
+
 def _check_view(view: View, frame) -> None:
-    """The shown field and component exist for this scene (checked on the first frame)."""
+    """The shown field and component exist for this scene, and it records them (checked on
+    the first frame)."""
+    opts = f"--field {view.field}" + (f" --component {view.component}" if view.component is not None else "")
     try:
-        frame.scalar(view.field, view.component)
+        values = frame.scalar(view.field, view.component)
     except (KeyError, ValueError) as exc:
         text = exc.args[0] if exc.args else str(exc)
-        opts = f"--field {view.field}" + (f" --component {view.component}" if view.component is not None else "")
         hint = ("vector fields such as velocity and displacement have components" if "component" in text
                 else "the fields are listed by 'warpmpm fields'")
         raise ValueError(f"{opts}: {text} ({hint})") from None
+    if view.field in _RECORDED_WITH and len(values) and np.all(np.isnan(values)):
+        raise ValueError(f"{opts}: this run does not record {view.field!r}: {_RECORDED_WITH[view.field]}")
 
 
 def _fmt(value, spec: str) -> str:
@@ -891,6 +900,16 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
                         f"the state is not saved")
             raise KeyboardInterrupt(f"interrupted at step {sim.steps}; {kept} (--checkpoint PATH keeps "
                                     f"the state where Ctrl-C stops a run)") from exc
+        raise
+    except SimulationError as exc:
+        # what ran up to the failure shows how it came about: the frames so far (a decomposed
+        # run's pieces are written frame by frame already)
+        if comm is None and not args.no_vtk and rec.frames:
+            try:
+                where = rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage)
+            except Exception:  # (the run's own error is the one to report)
+                raise exc from None
+            raise SimulationError(f"{exc}; the frames up to step {rec.frames[-1].step} are in {where}") from exc
         raise
     finally:
         if bar is not None:
