@@ -223,3 +223,13 @@ def test_quiet_warp_hides_the_banner_and_the_driver_warning_and_verbose_shows_th
     loud = subprocess.run([sys.executable, "-c", _QUIET_SCRIPT, "verbose"], capture_output=True, text=True,
                           env=env, timeout=120)
     assert loud.returncode == 0 and "Warp" in loud.stdout and "initialized" in loud.stdout
+
+
+def test_the_energy_error_of_a_run_from_rest_is_given_in_energy_units():
+    # a body released from rest has no initial energy: per cent of it was "+nan%"
+    from warpmpm.gallery import _energy_error_text
+
+    books = dict(kinetic=2.0, strain=1.0, removed=0.0, damped=0.0, work=3.5)
+    assert _energy_error_text({**books, "initial": 0.0, "relative_error": float("nan")}) == \
+        "-0.5 (energy units; the initial energy is zero)"
+    assert _energy_error_text({**books, "initial": 1.0, "relative_error": -0.5}, short=True) == "-50.000%"

@@ -648,6 +648,16 @@ def _fmt(value, spec: str) -> str:
     return format(value, spec)
 
 
+def _energy_error_text(balance: dict, short: bool = False) -> str:
+    """The cumulative energy error of :func:`~warpmpm.io.energy_balance`'s ``balance``: per cent
+    of the initial energy, or where that is zero (a body released from rest) in energy units."""
+    if balance["initial"] > 0:
+        return _pct(balance["relative_error"], "+.3f") + ("" if short else " of the initial energy")
+    error = (balance["kinetic"] + balance["strain"] + balance["removed"] + balance["damped"] - balance["work"]
+             - balance["initial"])
+    return _fmt(error, "+.3g") + ("" if short else " (energy units; the initial energy is zero)")
+
+
 def _pct(fraction, spec: str) -> str:
     """A fraction as per cent ("12.5%"), or "not measured"."""
     if fraction is None or not math.isfinite(fraction):
@@ -854,9 +864,9 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
         if pieces is not None:  # the frame the Recorder has just taken, in pieces
             pieces.write()
         # the energy balance reads the ledger over all ranks: every rank reads it when one shows it
-        error = energy_balance(s, frame)["relative_error"] if bar is not None or comm is not None else None
+        balance = energy_balance(s, frame) if bar is not None or comm is not None else None
         if bar is not None:
-            bar.set_postfix_str(f"energy error {100 * error:+.3f}%", refresh=False)
+            bar.set_postfix_str(f"energy error {_energy_error_text(balance, short=True)}", refresh=False)
             bar.update(s.steps - progress.last)
             progress.last = s.steps
 
@@ -945,7 +955,7 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
     numbers = {"example": example.name, "scheme": sim.scheme.name, "precision": sim.precision.name,
                "device": str(sim.device), "particles": sim.n_particles, "steps": steps, "dt": sim.dt,
                "time": sim.time, "wall_seconds": wall, "steps_per_second": steps / wall if wall > 0 else float("nan"),
-               "energy_relative_error": energy_balance(sim)["relative_error"]}
+               "energy_relative_error": (balance := energy_balance(sim))["relative_error"]}
     if setup.analyse is not None:
         numbers.update(setup.analyse(sim, rec))
     numbers.update(reproduction_record(example, args, setup.config, sim))
@@ -976,7 +986,7 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
     for reason, keys in unmeasured.items():
         log(f"  {', '.join(keys)} not measured: {reason}")
     log(f"  {steps} steps in {wall:.2f} s ({_fmt(numbers['steps_per_second'], '.0f')} steps/s); energy error "
-        f"{_pct(numbers['energy_relative_error'], '+.3f')} of the initial energy")
+        f"{_energy_error_text(balance)}")
     log(f"  wrote {directory}/: " + ", ".join(sorted(os.path.relpath(p, directory) for p in files)))
     return RunResult(numbers, directory, files, sim, rec)
 

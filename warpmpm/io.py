@@ -702,6 +702,7 @@ def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
     if len(t["time"]) == 0:
         raise ValueError("the ledger holds no step yet: run the simulation first")
     e0 = ledger.energy_initial if ledger.energy_initial > 0 else max(float(np.max(np.abs(t["total"]))), 1e-300)
+    per = "cumulative / initial" if ledger.energy_initial > 0 else "cumulative / max |total|"  # (zero at the start)
     scale, time_label = time_axis(units, float(t["time"][-1]))
     time = t["time"] * scale
     fig, (a, b, c) = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True, constrained_layout=True)
@@ -713,12 +714,12 @@ def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
     b.plot(time, t["cum_error"] / e0, label="total error (Eq. 17)", lw=1.2, color="C3")
     if np.any(t["cum_dissipation"] != 0):
         b.plot(time, t["cum_dissipation"] / e0, label="dissipated", lw=1.2, color="C4")
-    b.set_ylabel("cumulative / initial")
+    b.set_ylabel(per)
     interpolation, algorithm = t["cum_interpolation"] / e0, t["cum_algorithm"] / e0
     c.plot(time, interpolation, label="interpolation error (Eq. 18)", lw=1.2)
     c.plot(time, algorithm, label="algorithm error (Eq. 19)", lw=1.2)
     c.plot(time, interpolation + algorithm, label="their sum (= −total error, Eq. 17)", lw=1.4, color="black")
-    c.set_ylabel("cumulative / initial")
+    c.set_ylabel(per)
     c.set_xlabel(time_label)
     big = max(float(np.max(np.abs(interpolation))), float(np.max(np.abs(algorithm))))
     if big > 0 and float(np.max(np.abs(interpolation + algorithm))) < 0.25 * big:
