@@ -308,3 +308,14 @@ def test_options_that_would_show_nothing_are_refused(tmp_path, scene, capsys, ex
 def test_list_and_fields_take_no_arguments(capsys):
     assert main(["list", "extra"]) == 2
     assert "'list' takes no arguments, got 'extra'" in capsys.readouterr().err
+
+
+def test_a_resume_with_another_set_value_says_which_to_give(tmp_path, scene, capsys):
+    ck = tmp_path / "run.npz"
+    assert _run(tmp_path, scene, "--no-pictures", "--checkpoint", str(ck)) == 0
+    capsys.readouterr()
+    assert _run(tmp_path, scene, "--no-pictures", "--resume", str(ck), "--set", "cfl=0.3") == 2
+    err = capsys.readouterr().err
+    assert "cfl is" in err and "resume with --set cfl=" in err
+    value = err.split("resume with --set cfl=")[1].split(",")[0]
+    assert _run(tmp_path, scene, "--no-pictures", "--resume", str(ck), "--set", f"cfl={value}") == 0

@@ -25,10 +25,12 @@ Examples (``warpmpm list``):
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import inspect
 import math
 import os
+import re
 import secrets
 import time
 from dataclasses import dataclass, field
@@ -818,7 +820,22 @@ def _run_example(example: Example, args: argparse.Namespace, log, comm) -> RunRe
     sim = Simulation(setup.grid, setup.bodies, setup.config, comm=comm)
     sim.gather_root = None  # frames, analyses and pictures read the whole run on every rank
     if args.resume:
-        load_state(sim, state, args.resume)
+        try:
+            load_state(sim, state, args.resume)
+        except ValueError as exc:
+            # a configuration field that differs was set by --set (or is the scene's own): say so
+            # in the command line's terms
+            found = re.search(r"(?:physics|run|perf)\.(\w+) is (.+?) there, .+? here", str(exc))
+            if found is None:
+                raise
+            value = found.group(2)
+            try:  # as --set takes it: numbers and names as they are, tuples joined by '/'
+                parsed = ast.literal_eval(value)
+                value = "/".join(map(str, parsed)) if isinstance(parsed, (tuple, list)) else str(parsed)
+            except (ValueError, SyntaxError):
+                pass
+            raise ValueError(f"{exc} (on the command line: resume with --set {found.group(1)}={value}, the value "
+                             f"the checkpoint was written with)") from None
     # the runs this one continues, and its own id: the ParaView series keeps the frames of these
     # runs only, and the checkpoint carries the list on to the run that resumes from it
     run_id = secrets.token_hex(8)
