@@ -233,3 +233,11 @@ def test_the_energy_error_of_a_run_from_rest_is_given_in_energy_units():
     assert _energy_error_text({**books, "initial": 0.0, "relative_error": float("nan")}) == \
         "-0.5 (energy units; the initial energy is zero)"
     assert _energy_error_text({**books, "initial": 1.0, "relative_error": -0.5}, short=True) == "-50.000%"
+
+
+def test_tiny_reads_the_users_abbreviated_options_as_argparse_does(tmp_path):
+    # --step (for --steps) replaced the tiny preset's --periods only when typed in full
+    out = str(tmp_path / "out")
+    assert main(["run", "cube", "--tiny", "--step", "2", "--out", out, "--no-pictures", "--no-progress",
+                 "--device", "cpu"]) == 0
+    assert json.loads((tmp_path / "out" / "cube" / "summary.json").read_text())["steps"] == 2

@@ -212,9 +212,14 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def _tiny_options(tiny, given):
-    """The example's tiny options less those the user gives (``--steps`` replaces ``--periods``)."""
-    drop = {a.split("=", 1)[0] for a in given if a.startswith("--")}
+def _tiny_options(tiny, given, known=()):
+    """The example's tiny options less those the user gives (``--steps`` replaces ``--periods``),
+    the user's abbreviations of ``known`` option names read as argparse reads them."""
+    def full(opt):
+        hits = [k for k in known if k.startswith(opt)]
+        return opt if opt in known or len(hits) != 1 else hits[0]
+
+    drop = {full(a.split("=", 1)[0]) for a in given if a.startswith("--")}
     if "--steps" in drop or "--periods" in drop:  # one of the two replaces the other
         drop |= {"--steps", "--periods"}
     out, i = [], 0
@@ -225,6 +230,14 @@ def _tiny_options(tiny, given):
             out += tiny[i:i + 1 + takes_value]
         i += 1 + takes_value
     return out
+
+
+def _run_option_strings(parser) -> list[str]:
+    """The long option names of ``parser``'s ``run`` command."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and "run" in action.choices:
+            return [o for a in action.choices["run"]._actions for o in a.option_strings if o.startswith("--")]
+    return []
 
 
 def parse_run(argv):
@@ -242,9 +255,10 @@ def parse_run(argv):
     else:
         example = EXAMPLES[name]
     rest = argv[1:]
+    parser = build_parser(example)
     if "--tiny" in rest:
-        rest = [*_tiny_options(example.tiny, rest), *rest]
-    args = build_parser(example).parse_args(["run", name, *rest])
+        rest = [*_tiny_options(example.tiny, rest, _run_option_strings(parser)), *rest]
+    args = parser.parse_args(["run", name, *rest])
     args.config_settings = apply_settings(example, args)
 
     _quiet_warp(args.verbose)
