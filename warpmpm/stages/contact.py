@@ -223,7 +223,8 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
     restitution.) Also the fronts toward +x, −x, +y, −y, +z and −z, ±(x_p − x_i)_a + h_a, rows
-    1-6 of the field's ``FRONTS`` rows (:func:`axis_row`). Two bodies touch at a node when their
+    1-6 of the field's ``FRONTS`` rows (:func:`axis_row`; with the linear hat only those toward
+    sign(n_b,a) along the axes n leans on, all its touch test reads). Two bodies touch at a node when their
     fronts overlap along n and along each axis a on which n leans by at least ``AXIS_TEST``
     (toward sign(n_b,a)), or, with the wide stencils' axis normals, along every axis both ways
     (the body's front toward +a with the other's toward −a, and toward −a with +a): each sum at
@@ -242,6 +243,7 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
     wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
     scale, offset, limit = scalar(FRONT_SCALE), scalar(FRONT_OFFSET), scalar(FRONT_LIMIT)
+    wide, lean = shape.stencil > 2, scalar(AXIS_TEST)  # (the axis normals' stencils: make_contact)
 
     @wp.func
     def code(front: scalar) -> int:
@@ -283,8 +285,14 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
                         wp.atomic_max(reach, idx, code(wp.dot(xg - at, n) + r))
                         for t in range(3):
                             off = xg[t] - at[t]
-                            wp.atomic_max(reach, (1 + 2 * t) * rows + idx, code(off + hw[t]))
-                            wp.atomic_max(reach, (2 + 2 * t) * rows + idx, code(-off + hw[t]))
+                            if wp.static(wide):
+                                wp.atomic_max(reach, (1 + 2 * t) * rows + idx, code(off + hw[t]))
+                                wp.atomic_max(reach, (2 + 2 * t) * rows + idx, code(-off + hw[t]))
+                            elif wp.abs(n[t]) >= lean:  # (the linear hat's touch test reads these only)
+                                up = n[t] > scalar(0.0)
+                                if not up:
+                                    off = -off
+                                wp.atomic_max(reach, axis_row(t, up) * rows + idx, code(off + hw[t]))
 
     return contact_reach
 
