@@ -22,9 +22,10 @@ spin increment when ``rate="jaumann"``, as in :mod:`materials.hypoelastic`):
    L = κ 1⊗1 + 2μθ (I − ⅓ 1⊗1) − 2μθ̄ n⊗n, θ = 1 − 2μΔγ/‖ξᵗʳ‖,
    θ̄ = 1/(1 + (H_iso + H_kin)/(3μ)) − (1 − θ), κ the bulk modulus.
 
-Dissipation: the plastic work σ:Δεᵖ minus what the hardening stores, ψ_h = ½ H_iso ᾱ² +
-(3 / (4 H_kin)) β:β, which is exactly σ_y Δᾱ (≥ 0 always). For perfect plasticity it *is*
-the plastic work. (With kinematic hardening the plastic work itself turns negative in reverse
+Dissipation: the plastic work σ̄:Δεᵖ minus what the hardening stores, ψ_h = ½ H_iso ᾱ² +
+(3 / (4 H_kin)) β:β, which is exactly σ_y Δᾱ (≥ 0 always) with σ̄ = ½(σ⁰ + σ¹) over the step,
+the trapezoid stress the ledger integrates the stress power with (with σ¹ alone it differs by
+½ H_iso Δᾱ² + ⅓ H_kin Δγ²). For perfect plasticity it *is* the plastic work. (With kinematic hardening the plastic work itself turns negative in reverse
 yielding — the Bauschinger effect gives stored energy back — so it cannot be reported as a
 dissipation ≥ 0.) The ledger's ``stored`` energy (strain − dissipated) is then the free
 energy ½σ:C⁻¹:σ + ψ_h. The accumulated plastic work Σ σ¹:Δεᵖ is kept as an internal variable.
