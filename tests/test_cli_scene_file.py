@@ -319,3 +319,10 @@ def test_a_resume_with_another_set_value_says_which_to_give(tmp_path, scene, cap
     assert "cfl is" in err and "resume with --set cfl=" in err
     value = err.split("resume with --set cfl=")[1].split(",")[0]
     assert _run(tmp_path, scene, "--no-pictures", "--resume", str(ck), "--set", f"cfl={value}") == 0
+
+
+def test_a_no_vtk_run_says_that_the_folders_series_is_an_earlier_runs(tmp_path, scene, capsys):
+    assert _run(tmp_path, scene, "--no-pictures") == 0
+    capsys.readouterr()
+    assert _run(tmp_path, scene, "--no-pictures", "--no-vtk") == 0
+    assert "drift.pvd and its frames are an earlier run's" in capsys.readouterr().out

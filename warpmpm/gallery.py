@@ -984,6 +984,10 @@ def _outputs(example, args, setup, sim, rec, pieces, directory, files, steps, wa
         files.append(os.path.join(directory, example.name + ".pvd"))
     elif not args.no_vtk:
         files.append(rec.write_pvd(directory, example.name, resume=bool(args.resume), lineage=lineage))
+    elif os.path.exists(os.path.join(directory, example.name + ".pvd")):
+        # (left alone: it is another run's, which ledger.csv and summary.json no longer describe)
+        log(f"  note: {directory}/{example.name}.pvd and its frames are an earlier run's: this one wrote no frames "
+            f"(--no-vtk)")
     csv = os.path.join(directory, "ledger.csv")
     sim.ledger.to_csv(csv)
     files.append(csv)
