@@ -360,3 +360,44 @@ def test_a_turned_follower_pressure_keeps_its_force_and_lever_arm(shape, theta):
     np.testing.assert_allclose(fe.reshape(-1, 3).sum(axis=0), f.sum(axis=0), rtol=0, atol=1e-12)
     moments = np.einsum("vi,vj->ij", fe.reshape(-1, 3), X.reshape(-1, 3).astype(float))
     np.testing.assert_allclose(moments, np.einsum("pi,pj->ij", f, at), rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("shape", [mpm.Sphere((1.53, 1.41, 1.57), 1.0),
+                                   mpm.Cylinder((1.53, 1.41, 0.5), (0.0, 0.0, 1.0), 1.0, 2.0),
+                                   mpm.Cylinder((0.55, 1.47, 1.43), (1.0, 0.0, 0.0), 0.9, 2.0)])
+def test_a_uniform_pressure_on_a_curved_surface_off_the_lattice_has_no_net_force(shape):
+    # a closed surface's (a cylinder side's) area vectors sum to zero; equal shares of a shell
+    # of particles not centred on their lattice pushed the body by 1-6 % of p × area
+    grid = mpm.Grid(cell_size=0.25, cells=(12, 12, 12))
+    body = mpm.Body(shape, Hypoelastic(E=1e3, nu=0.25), density=1.0, ppc=2, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, loads=[mpm.Pressure("b", "surface", pressure=2.0)])
+    f = sim.model.load_forces[0]
+    area = 4 * np.pi * 1.0 if isinstance(shape, mpm.Sphere) else 2 * np.pi * shape.radius * shape.length
+    assert np.sum(np.linalg.norm(f, axis=1)) == pytest.approx(2.0 * area, rel=1e-12)
+    assert np.linalg.norm(f.sum(axis=0)) < 1e-12 * 2.0 * area
+    x = sim.model.samples[0]["x"]
+    loaded = np.any(f != 0, axis=1)
+    if isinstance(shape, mpm.Sphere):
+        radial = x[loaded] - np.asarray(shape.center)
+    else:
+        rel = x[loaded] - np.asarray(shape.base)
+        a = np.asarray(shape.axis) / np.linalg.norm(shape.axis)
+        radial = rel - np.outer(rel @ a, a)
+    radial /= np.linalg.norm(radial, axis=1)[:, None]
+    # each force along its particle's inward normal
+    np.testing.assert_allclose(f[loaded] / np.linalg.norm(f[loaded], axis=1)[:, None], -radial, atol=1e-12)
+
+
+@pytest.mark.parametrize("load, match", [
+    (lambda: mpm.PointLoad("b", (1.0, 0.0, 0.0), at=(100.0, 100.0, 100.0)), r"PointLoad.at .* more than its spacing"),
+    (lambda: mpm.PointLoad("b", (1.0, 0.0, 0.0), particles=[0, 0, 1]), r"lists a particle more than once"),
+    (lambda: mpm.Traction("b", traction=(1.0, 0, 0), points=np.zeros((0, 3)), areas=np.zeros((0, 3))), r"load nothing"),
+    (lambda: mpm.Traction("b", traction=(1.0, 0, 0), points=[[1.0, 1.0, 1.0]], areas=[[0.0, 0.0, 0.0]]), r"load nothing"),
+])
+def test_loads_that_would_load_nothing_or_the_wrong_particles_are_refused(load, match):
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    body = mpm.Body(mpm.Box((0.5, 0.5, 0.5), (1.5, 1.5, 1.5)), Hypoelastic(E=1e3, nu=0.25), density=1.0, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu")
+    with pytest.raises(ValueError, match=match):
+        mpm.Simulation(grid, [body], config, loads=[load()])

@@ -182,7 +182,14 @@ class PointLoad(Load):
         n = len(x)
         if self.at is not None:
             chosen = np.zeros(n, dtype=bool)
-            chosen[int(np.argmin(np.linalg.norm(x - np.asarray(self.at), axis=1)))] = True
+            dist = np.linalg.norm(x - np.asarray(self.at), axis=1)
+            k = int(np.argmin(dist))
+            spacing = float(np.cbrt(sample["volume"][k]))
+            if dist[k] > spacing:  # (as Traction's points: a point off the body is a mistake, not its nearest particle)
+                raise ValueError(f"PointLoad.at {list(self.at)} is {dist[k]:.3g} from the nearest particle of body "
+                                 f"{body.name!r} (at {x[k].tolist()}), more than its spacing {spacing:.3g}: give a "
+                                 f"point on the body")
+            chosen[k] = True
         elif callable(self.particles):
             chosen = np.asarray(self.particles(x.copy()))
             if chosen.shape != (n,) or chosen.dtype != bool:
@@ -193,6 +200,9 @@ class PointLoad(Load):
             if idx.ndim != 1 or idx.dtype.kind not in "iu" or idx.size == 0 or np.any((idx < 0) | (idx >= n)):
                 raise ValueError(f"PointLoad.particles must be indices 0..{n - 1} of body {body.name!r}'s "
                                  f"particles, got {self.particles!r}")
+            if len(np.unique(idx)) < len(idx):  # the force is shared by the particles, not by the list's entries
+                raise ValueError(f"PointLoad.particles lists a particle more than once ({self.particles!r}): give "
+                                 f"each once")
             chosen = np.zeros(n, dtype=bool)
             chosen[idx] = True
         count = int(chosen.sum())
@@ -290,12 +300,19 @@ def _surface(body, sample, face, points, areas, who: str):
         raise ValueError(f"{who}: face 'surface' needs a body shaped as a Sphere or Cylinder, body {body.name!r} is a "
                          f"{type(shape).__name__}: use a face of its bounding box ({', '.join(FACES)}) or points and "
                          f"areas")
-    # the outermost shell of particles, one spacing deep, shares the surface's area equally
+    # the outermost shell of particles, one spacing deep, shares the surface's area: equally, but
+    # for the least change w_p = w (1 + n_p·λ) that makes the area vectors sum to zero, as a
+    # closed surface's (a cylinder's side's) do. A lattice's shell is not symmetric about a centre
+    # off the lattice: equal shares pushed a sphere under uniform pressure by 1-2 % of p × area,
+    # and a cylinder by 6 %
     chosen = dist > shape.radius - h
     if not np.any(chosen):
         raise ValueError(f"{who}: no particle of body {body.name!r} lies within a particle spacing of its surface")
     normal = r[chosen] / dist[chosen, None]
-    A[chosen] = (area / int(chosen.sum())) * normal
+    share = 1.0 + normal @ (-np.linalg.pinv(normal.T @ normal) @ normal.sum(axis=0))
+    if not np.all(share > 0):  # (a shell too coarse or lopsided to balance: equal shares)
+        share = np.ones(len(normal))
+    A[chosen] = (area * share / share.sum())[:, None] * normal
     d[chosen] = (shape.radius - dist[chosen, None]) * normal
     return chosen, A, d
 
@@ -339,7 +356,10 @@ class Traction(Load):
             if self.face is not None:
                 raise ValueError(f"{who}: give a face or points and areas, not both")
             pts = real_array(self.points, f"{who}.points", (None, 3))
-            real_array(self.areas, f"{who}.areas (area vectors, one a point)", (len(pts), 3))
+            av = real_array(self.areas, f"{who}.areas (area vectors, one a point)", (len(pts), 3))
+            if len(pts) == 0 or not np.any(av):
+                raise ValueError(f"{who}: the points and areas load nothing ({len(pts)} points, area vectors all "
+                                 f"zero or none): give at least one point with a non-zero area vector")
         elif self.face not in FACES + ("surface",):
             raise ValueError(f"{who}.face must be one of {', '.join(FACES)} or 'surface', or give points and areas; "
                              f"got face={self.face!r}")
