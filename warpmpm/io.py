@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -732,6 +733,8 @@ def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
         a.set_title(title)
     path = os.fspath(path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=100)
+    with warnings.catch_warnings():  # (matplotlib's note that placing the legend takes a while)
+        warnings.filterwarnings("ignore", message="Creating legend with loc")
+        fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
