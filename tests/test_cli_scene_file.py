@@ -326,3 +326,26 @@ def test_a_no_vtk_run_says_that_the_folders_series_is_an_earlier_runs(tmp_path, 
     capsys.readouterr()
     assert _run(tmp_path, scene, "--no-pictures", "--no-vtk") == 0
     assert "drift.pvd and its frames are an earlier run's" in capsys.readouterr().out
+
+
+def test_sigterm_keeps_its_default_where_sigint_is_ignored(tmp_path, scene, monkeypatch):
+    # a script's background job starts with SIGINT ignored: SIGTERM turned into SIGINT would
+    # then do nothing, and the run could not be stopped by it
+    import signal
+
+    from warpmpm.simulation import Simulation
+
+    seen = []
+    step = Simulation._step_eager
+
+    def watched_step(sim):
+        seen.append(signal.getsignal(signal.SIGTERM))
+        step(sim)
+
+    monkeypatch.setattr(Simulation, "_step_eager", watched_step)
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert _run(tmp_path, scene, "--no-pictures") == 0
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert seen and all(h == signal.SIG_DFL for h in seen)

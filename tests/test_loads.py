@@ -390,7 +390,7 @@ def test_a_uniform_pressure_on_a_curved_surface_off_the_lattice_has_no_net_force
 
 
 @pytest.mark.parametrize("load, match", [
-    (lambda: mpm.PointLoad("b", (1.0, 0.0, 0.0), at=(100.0, 100.0, 100.0)), r"PointLoad.at .* more than its spacing"),
+    (lambda: mpm.PointLoad("b", (1.0, 0.0, 0.0), at=(100.0, 100.0, 100.0)), r"PointLoad.at .* more than √3 times its domain"),
     (lambda: mpm.PointLoad("b", (1.0, 0.0, 0.0), particles=[0, 0, 1]), r"lists a particle more than once"),
     (lambda: mpm.Traction("b", traction=(1.0, 0, 0), points=np.zeros((0, 3)), areas=np.zeros((0, 3))), r"load nothing"),
     (lambda: mpm.Traction("b", traction=(1.0, 0, 0), points=[[1.0, 1.0, 1.0]], areas=[[0.0, 0.0, 0.0]]), r"load nothing"),
@@ -401,3 +401,16 @@ def test_loads_that_would_load_nothing_or_the_wrong_particles_are_refused(load, 
     config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu")
     with pytest.raises(ValueError, match=match):
         mpm.Simulation(grid, [body], config, loads=[load()])
+
+
+@pytest.mark.parametrize("ppc, at", [(1, (1.5, 1.5, 1.5)), ((1, 1, 3), (1.5, 1.5, 1.5)), ((1, 1, 4), (1.5, 1.0, 1.0)),
+                                     ((4, 1, 1), (1.0, 1.0, 1.5))])
+def test_a_point_load_at_the_bodys_surface_is_taken(ppc, at):
+    # corners and faces of a body of anisotropic particle domains lie farther than V^(1/3) from
+    # their nearest particle: only a point off the body is refused
+    grid = mpm.Grid(cell_size=0.25, cells=(8, 8, 8))
+    body = mpm.Body(mpm.Box((0.5, 0.5, 0.5), (1.5, 1.5, 1.5)), Hypoelastic(E=1e3, nu=0.25), density=1.0, ppc=ppc,
+                    name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu")
+    sim = mpm.Simulation(grid, [body], config, loads=[mpm.PointLoad("b", (1.0, 0.0, 0.0), at=at)])
+    assert np.count_nonzero(np.any(sim.model.load_forces[0] != 0, axis=1)) == 1

@@ -500,3 +500,26 @@ def test_a_parameter_beyond_float32s_range_is_refused_at_set_up():
     with pytest.raises(ValueError, match=r"Hypoelastic of body 'stiff': parameter 'lam' .* inf in float32.*float64"):
         mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float32"), device="cpu"))
     mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64"), device="cpu"))
+
+
+def test_a_float64_field_of_a_float32_runs_parameters_keeps_its_range():
+    # only the fields of the run's scalar type are held in it: a wp.float64 field is not refused
+    import warp as wp
+
+    import warpmpm as mpm
+    from warpmpm.material import checked_kernel
+
+    @wp.struct
+    class WideParams:
+        lam: wp.float32
+        mu: wp.float32
+        big: wp.float64
+
+    class Wide(Hypoelastic):
+        def kernel(self, precision):
+            mk = super().kernel(precision)
+            p = WideParams()
+            p.lam, p.mu, p.big = mk.params.lam, mk.params.mu, 1e50
+            return mpm.MaterialKernel(params=p, update=mk.update)
+
+    assert checked_kernel(Wide(E=1.0, nu=0.3), mpm.get_precision("float32")).params.big == 1e50

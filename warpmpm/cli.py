@@ -360,8 +360,11 @@ def main(argv=None) -> int:
 
     # a batch system's time limit, `kill` and `timeout` send SIGTERM: it stops the run as Ctrl-C
     # does (at a step boundary, the checkpoint asked for and the frames so far written)
+    # (only where Ctrl-C's own handler is there to take it: a script's background job ignores
+    # SIGINT, and SIGTERM must then keep its default, which ends the process)
     previous = None
-    if threading.current_thread() is threading.main_thread():
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
         previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     try:
         run_example(example, args)

@@ -184,11 +184,14 @@ class PointLoad(Load):
             chosen = np.zeros(n, dtype=bool)
             dist = np.linalg.norm(x - np.asarray(self.at), axis=1)
             k = int(np.argmin(dist))
-            spacing = float(np.cbrt(sample["volume"][k]))
-            if dist[k] > spacing:  # (as Traction's points: a point off the body is a mistake, not its nearest particle)
+            # a point on the body lies within its nearest particle's domain, or between domains at a
+            # curved surface: within √3 of the domain's longest edge (Δx / min k_a for kx × ky × kz
+            # particles a cell); farther off is a mistake, not a load on the nearest particle
+            reach = math.sqrt(3.0) * _longest_edge(body, float(sample["volume"][k]))
+            if dist[k] > reach:
                 raise ValueError(f"PointLoad.at {list(self.at)} is {dist[k]:.3g} from the nearest particle of body "
-                                 f"{body.name!r} (at {x[k].tolist()}), more than its spacing {spacing:.3g}: give a "
-                                 f"point on the body")
+                                 f"{body.name!r} (at {x[k].tolist()}), more than √3 times its domain's longest edge "
+                                 f"({reach:.3g}): give a point on the body")
             chosen[k] = True
         elif callable(self.particles):
             chosen = np.asarray(self.particles(x.copy()))
@@ -236,6 +239,17 @@ class BodyForce(Load):
 
     def forces(self, body, sample):
         return sample["mass"][:, None] * np.asarray(self.acceleration)[None, :]
+
+
+def _longest_edge(body, volume: float) -> float:
+    """The longest edge of a particle's domain of ``volume``: Δx / min k_a for a lattice body of
+    kx × ky × kz particles a cell (Δx = (V kx ky kz)^(1/3)), V^(1/3) for Points."""
+    from .geometry import Points, particles_per_cell
+
+    if isinstance(body.shape, Points):
+        return float(np.cbrt(volume))
+    k = particles_per_cell(body.ppc)
+    return float(np.cbrt(volume * float(np.prod(k))) / float(np.min(k)))
 
 
 def _surface(body, sample, face, points, areas, who: str):

@@ -288,9 +288,13 @@ def checked_kernel(material: Material, precision: Precision, body_name: str = "b
         raise TypeError(f"{name}.kernel({precision.name}) of body {body_name!r} returned update "
                         f"{_returned(mk.update)} ({type(mk.update).__name__}): it must be a wp.func of the signature "
                         f"described in warpmpm.material")
-    for field in getattr(mk.params._cls, "vars", {}):
+    for field, var in getattr(mk.params._cls, "vars", {}).items():
         # a parameter finite in float64 may not be in float32 (E = 1e39 becomes inf, τ = 1e-50
-        # zero, and every stress NaN): found here, not as NaNs in the first step
+        # zero, and every stress NaN): found here, not as NaNs in the first step. Only fields of
+        # the run's scalar type (and its vectors and matrices): a wp.float64 field keeps float64
+        kind = getattr(var, "type", None)
+        if getattr(kind, "_wp_scalar_type_", kind) is not precision.scalar:
+            continue
         try:
             value = np.asarray(getattr(mk.params, field), dtype=np.float64)
         except (TypeError, ValueError):
