@@ -33,7 +33,6 @@ import os
 import re
 import secrets
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -163,9 +162,9 @@ def _plt():
 def _save_signal(fig, directory: str) -> list[str]:
     """Write a scene's signal figure as ``signal.png`` in ``directory`` and close it."""
     path = os.path.join(directory, "signal.png")
-    with warnings.catch_warnings():  # (matplotlib's note that placing the legend takes a while)
-        warnings.filterwarnings("ignore", message="Creating legend with loc")
-        fig.savefig(path, dpi=110)
+    from .io import save_figure
+
+    save_figure(fig, path, dpi=110)
     _plt().close(fig)
     return [path]
 

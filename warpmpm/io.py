@@ -687,6 +687,14 @@ def _unit_label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit and unit != "-" else name
 
 
+def save_figure(fig, path: str, dpi: int) -> None:
+    """``fig.savefig(path, dpi=dpi)`` without matplotlib's note that placing a legend on a long
+    run's curves takes a while."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Creating legend with loc")
+        fig.savefig(path, dpi=dpi)
+
+
 def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
     """PNG of the energy ledger against time: (top) kinetic, strain and total energy;
     (middle) the cumulative total error (Eq. 17) and dissipated energy; (bottom) the
@@ -733,8 +741,6 @@ def plot_energy(ledger, path, title: str = "", units: Units = SI) -> str:
         a.set_title(title)
     path = os.fspath(path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with warnings.catch_warnings():  # (matplotlib's note that placing the legend takes a while)
-        warnings.filterwarnings("ignore", message="Creating legend with loc")
-        fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
