@@ -72,6 +72,28 @@ def test_time_functions():
         mpm.TimeFunction("table", times=(0.0, 0.0), values=(1.0, 2.0))
 
 
+@pytest.mark.parametrize("time, impulse", [
+    (mpm.TimeFunction("ramp", 0.1), 0.05 + 0.05),  # ∫₀^0.15 min(t/0.1, 1) dt, the ramp a whole number of steps
+    (mpm.TimeFunction("table", times=(0.0, 0.04, 0.1), values=(0.0, 2.0, 0.5)), 0.04 + 0.075 + 0.025),
+    (None, 0.15),
+])
+def test_a_load_gives_the_impulse_of_its_time_function(device, time, impulse):
+    """A free block (no gravity, no boundaries) under a point load F g(t): its momentum after
+    15 steps of Δt = 0.01 is F ∫ g dt exactly when g is linear over each step (the midpoint
+    rule: the internal forces sum to zero and the transfer back conserves momentum); g at the
+    step's start would give a ramp's impulse half a step's worth (½ F Δt per step of the ramp) low."""
+    grid = mpm.Grid(cell_size=1.0, cells=(6, 6, 6))
+    body = mpm.Body(mpm.Box((2, 2, 2), (4, 4, 4)), Hypoelastic(E=1.0, nu=0.2), density=1.0, ppc=2, name="b")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=0.01, gravity=(0.0, 0.0, 0.0)),
+                              device=device)
+    F = np.array([0.3, -0.2, 0.5])
+    sim = mpm.Simulation(grid, [body], config, loads=[mpm.PointLoad("b", tuple(F), at=(3.9, 3.1, 3.5), time=time)])
+    sim.run(15)
+    p = sim.particles()
+    momentum = (p["mass"][:, None] * p["v"]).sum(axis=0)
+    np.testing.assert_allclose(momentum, F * impulse, rtol=1e-12, atol=1e-15)
+
+
 @pytest.mark.parametrize("bad,match", [
     (lambda: mpm.Traction("bar", "w+", (1.0, 0.0, 0.0)), "face"),
     (lambda: mpm.Traction("bar", "x+", (1.0, np.nan, 0.0)), "finite"),

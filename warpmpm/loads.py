@@ -1,8 +1,9 @@
 """Loads on particles: point loads, surface tractions and pressures, each with a time function.
 
-A load gives each particle of a body a base force F_p (force units, shape (n, 3)); at the
-start of every step its time function g(t) scales it, and the step scatters the sum of
-g(t) F_p to the nodes as external force, f_ext,v = Σ_p S_vp g(t) F_p, beside the body force
+A load gives each particle of a body a base force F_p (force units, shape (n, 3)); in every
+step its time function g(t), taken at the step's midpoint t + ½Δt (the midpoint rule for the
+step's impulse ∫ g dt: exact for a ramp, second order for any smooth g), scales it, and the
+step scatters the sum of g F_p to the nodes as external force, f_ext,v = Σ_p S_vp g F_p, beside the body force
 m_v g. The energy ledger books it as external work with the body force (``w_ext``,
 Σ_v f_ext·½(v⁰ + v¹)Δt, and ``g_ext``), so the balance of kinetic + strain energy against
 work and the paper's error terms still closes (:mod:`warpmpm.energy`). A scene without loads

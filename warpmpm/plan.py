@@ -619,7 +619,7 @@ def build_loads(step: StepBuilder, ps: PlannedStage):
                                      guard=state.load_beyond is not None)
         beyond = state.load_beyond if state.load_beyond is not None else state.status  # (unused without the guard)
         step.launch(kernel, count, [start, step.particles, step.fields[f]["loads"], force, offset, st.internal[b],
-                                    masses[f], step.m_tiny, state.time, float(tf.duration), times, values, beyond],
+                                    masses[f], step.m_tiny, state.time, state.dt, float(tf.duration), times, values, beyond],
                     f"f_ext += Σ S g(t) F_p: {type(load).__name__} on body {load.body!r} ({tf.kind}"
                     + (", follower" if load.follower else "") + ")")
     if step.deferred_fold is not None:  # (summed over the ranks already)

@@ -334,8 +334,9 @@ def make_p2g_force(prec: Precision, shape: ShapeFunction, *, plain_atomics: bool
 def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, with_offset: bool = False,
                       follower_slot: int | None = None, plain_atomics: bool = False, guard: bool = False):
     """Scatter of one load's particle forces g(t) F_p to the nodes, f_ext,v += Σ_p S_vp(x_p + d_p) g(t) F_p
-    (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g(t) at the step's start
-    time ``time[0]``: ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
+    (:mod:`warpmpm.loads`), into ``G.v1`` (the loads' node force array). g at the step's midpoint
+    t + ½Δt (``time[0]`` the step's start, ``dt[0]`` its Δt), the midpoint rule for the impulse
+    ∫ g dt over the step (exact for a ramp): ``time_kind`` ``"constant"`` (1), ``"ramp"`` (min(t/duration, 1)),
     ``"smooth"`` (s²(3 − 2s), s = min(t/duration, 1)) or ``"table"`` (linear in ``times``,
     ``values``, held outside them). ``with_offset``: the force acts at x_p + d_p (a surface
     load's particle face), else at x_p. ``follower_slot``: the force turns and stretches with
@@ -345,7 +346,7 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     reaches nodes that move. Removed particles (mass 0) carry no load. ``guard`` (a decomposed
     run): ``beyond[0]`` counts the particles whose point of action has a node of nonzero weight
     outside the rank's box, whose share would be lost (the run stops on it). Kernel
-    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, duration, times, values, beyond)``
+    ``load_scatter(start, P, G, force, offset, q, mass, m_tiny, time, dt, duration, times, values, beyond)``
     over the particles of the load's body, ``start`` its first. With uGIMP and an offset, the
     weights along the axes of d_p are the hat's at the point of action (a face, not a particle
     domain: GIMP's ∮ t N_v dS), those along the other axes uGIMP's. With the quadratic B-spline
@@ -429,8 +430,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     @wp.kernel(**KERNEL_OPTIONS)
     def load_scatter(start: int, P: Particles, G: GridView, force: wp.array(dtype=vec3), offset: wp.array(dtype=vec3),
                      q: wp.array2d(dtype=scalar), mass: wp.array(dtype=scalar), m_tiny: scalar,
-                     time: wp.array(dtype=f64), duration: f64, times: wp.array(dtype=f64), values: wp.array(dtype=f64),
-                     beyond: wp.array(dtype=wp.int32)):
+                     time: wp.array(dtype=f64), dt: wp.array(dtype=scalar), duration: f64, times: wp.array(dtype=f64),
+                     values: wp.array(dtype=f64), beyond: wp.array(dtype=wp.int32)):
         t = wp.tid()
         p = start + t
         fp = force[p]
@@ -515,7 +516,10 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
                 wp.atomic_add(beyond, 0, 1)
         if wsum <= scalar(0.0):
             return
-        f = (scalar(factor(time[0], duration, times, values)) / wsum) * fp
+        # at the step's midpoint: the node forces act over the whole step (f_ext Δt in the
+        # momentum update, Eq. 11), so g(t + ½Δt) Δt is the impulse ∫ g dt to second order
+        g = factor(time[0] + f64(0.5) * f64(dt[0]), duration, times, values)
+        f = (scalar(g) / wsum) * fp
         for a in range(S):
             for c in range(S):
                 for d in range(S):
