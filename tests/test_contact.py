@@ -574,3 +574,40 @@ def test_a_mirrored_collision_is_the_mirror_image(device, shape):
     v, w = _boxes_head_on(device, shape, False), _boxes_head_on(device, shape, True)
     assert v[0, 0] > 0.0 and v[1, 0] > v[0, 0]  # the light box thrown back, faster than the dense one
     np.testing.assert_allclose(w * np.array([-1.0, 1.0, 1.0]), v, rtol=0, atol=1e-9 * np.max(np.abs(v)))
+
+
+def _boxes_over_a_slab(device, shape, with_slab):
+    """Two boxes meeting head-on along x half a cell above a slab that neither touches; the
+    boxes' particles after 0.25 s (Δt fixed, so that the slab's wave speed does not set it)."""
+    grid = mpm.Grid(0.1, (12, 5, 7))
+    mat = Hypoelastic(E=100.0, nu=0.3)
+    z0 = 0.25  # half a cell above the slab's top at 0.2
+    b = mpm.Body(mpm.Box((0.2, 0.15, z0), (0.5, 0.35, z0 + 0.2)), mat, density=1.0, velocity=(0.5, 0, 0), name="b")
+    c = mpm.Body(mpm.Box((0.6, 0.15, z0), (0.9, 0.35, z0 + 0.2)), mat, density=1.0, velocity=(-0.5, 0, 0), name="c")
+    slab = mpm.Body(mpm.Box((0.1, 0.1, 0.0), (1.0, 0.4, 0.2)), mat, density=1.0, name="slab")
+    # (deterministic: on CUDA too the boxes' fields add their particles in one order with the
+    # slab's particles present or not)
+    config = mpm.SolverConfig(physics=PhysicsConfig(scheme="MUSL", precision="float64", dt=1e-3, shape_function=shape),
+                              run=RunConfig(energy=True), perf=mpm.PerfConfig(deterministic=True), device=device)
+    sim = mpm.Simulation(grid, [b, c, slab] if with_slab else [b, c], config, contact=mpm.Contact("frictionless"))
+    sim.run(250)
+    p = sim.particles()
+    boxes = p["body"] < 2
+    return {k: p[k][boxes] for k in ("x", "v", "stress")}, sim
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic", "ugimp"])
+def test_a_body_that_touches_neither_of_two_colliding_bodies_leaves_their_contact_alone(device, shape):
+    # at the nodes between the slab's top and the boxes' bottom the slab is the heaviest body;
+    # paired only with it, the boxes did not meet there: their rebound changed by up to 5 % and
+    # they traded vertical momentum. In groups (the heaviest with the bodies touching it, then
+    # the heaviest of the rest with those touching it) they meet as without the slab
+    alone, _ = _boxes_over_a_slab(device, shape, False)
+    beside, sim = _boxes_over_a_slab(device, shape, True)
+    b = alone["v"][: len(alone["v"]) // 2, 0].mean()
+    assert b < -0.1  # the boxes met and rebounded
+    for key in ("x", "v", "stress"):
+        np.testing.assert_array_equal(beside[key], alone[key])
+    t = sim.ledger.terms()
+    balance = t["kinetic"] + t["strain"] - (sim.ledger.energy_initial + t["cum_work"] + t["cum_error"])
+    assert np.max(np.abs(balance)) < 1e-10 * sim.ledger.energy_initial

@@ -223,12 +223,12 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     ``FRONT_SCALE`` into the field's ``reach``. (Unlike the walls' test, no look-ahead by the
     step's travel: meeting a step early, spheres colliding head-on lost more energy and
     restitution.) Also the fronts toward +x, −x, +y, −y, +z and −z, ±(x_p − x_i)_a + h_a, rows
-    1-6 of the field's ``FRONTS`` rows (:func:`axis_row`; with the linear hat only those toward
-    sign(n_b,a) along the axes n leans on, all its touch test reads). Two bodies touch at a node when their
+    1-6 of the field's ``FRONTS`` rows (:func:`axis_row`). Two bodies touch at a node when their
     fronts overlap along n and along each axis a on which n leans by at least ``AXIS_TEST``
     (toward sign(n_b,a)), or, with the wide stencils' axis normals, along every axis both ways
     (the body's front toward +a with the other's toward −a, and toward −a with +a): each sum at
-    least −``TOUCH_TOLERANCE``. The exchange acts only there
+    least −``TOUCH_TOLERANCE`` (between the fields of a group after the first, whose leader is
+    not the node's heaviest, along every axis both ways only). The exchange acts only there
     (:func:`make_contact`): a body within a cell of another that has not reached it moves
     freely, where the shared nodes alone would join them up to a cell apart. One normal for
     both: each body's own normal tilts at its edges and corners, where fronts measured along
@@ -243,7 +243,6 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     Particles, GridView = particles_struct(prec), grid_view_struct(prec)
     wrap = wp.vec3i(*(1 if p else 0 for p in periodic))
     scale, offset, limit = scalar(FRONT_SCALE), scalar(FRONT_OFFSET), scalar(FRONT_LIMIT)
-    wide, lean = shape.stencil > 2, scalar(AXIS_TEST)  # (the axis normals' stencils: make_contact)
 
     @wp.func
     def code(front: scalar) -> int:
@@ -285,14 +284,8 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
                         wp.atomic_max(reach, idx, code(wp.dot(xg - at, n) + r))
                         for t in range(3):
                             off = xg[t] - at[t]
-                            if wp.static(wide):
-                                wp.atomic_max(reach, (1 + 2 * t) * rows + idx, code(off + hw[t]))
-                                wp.atomic_max(reach, (2 + 2 * t) * rows + idx, code(-off + hw[t]))
-                            elif wp.abs(n[t]) >= lean:  # (the linear hat's touch test reads these only)
-                                up = n[t] > scalar(0.0)
-                                if not up:
-                                    off = -off
-                                wp.atomic_max(reach, axis_row(t, up) * rows + idx, code(off + hw[t]))
+                            wp.atomic_max(reach, (1 + 2 * t) * rows + idx, code(off + hw[t]))
+                            wp.atomic_max(reach, (2 + 2 * t) * rows + idx, code(-off + hw[t]))
 
     return contact_reach
 
@@ -306,7 +299,10 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     along it than along that normal by ``AXIS_NORMAL_MARGIN``, or ``SKIRT_MARGIN`` where the
     lighter field has under ``SKIRT`` of the heavier's mass), approach w_b·n_b > 0 with
     w_b = v_b − v_cm, with ``touch`` only between bodies that touch there (their fronts overlap,
-    :func:`make_contact_reach`), the pair's law, the node's momentum kept. ``level`` 0 corrects v⁰ (and
+    :func:`make_contact_reach`), the pair's law, the node's momentum kept. With ``touch`` the
+    fields meet in groups: the heaviest with those touching it, then the heaviest of the rest
+    with those of the rest touching it, and so on, each group with its own centre of mass,
+    normal and momentum. ``level`` 0 corrects v⁰ (and
     accumulates the corrections in ``dv0``), 1 corrects v¹; both add them to ``dvc`` (and their
     tangential parts to ``dvct``), from which :func:`make_restore_v0` books the contact work and
     friction. Kernel ``contact(C, m_tiny)``
@@ -323,6 +319,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     margin = int(AXIS_NORMAL_MARGIN * FRONT_SCALE)
     margin_skirt = int(SKIRT_MARGIN * FRONT_SCALE)
     skirt = scalar(SKIRT)
+    Flags = wp.types.vector(length=F, dtype=wp.int32)  # a flag a field
 
     @wp.func
     def overlap(C: Fields, rb: int, ro: int, i: int, j: int, k: int) -> bool:
@@ -331,12 +328,16 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return qb > 0 and qo > 0 and qb + qo >= least
 
     @wp.func
-    def touching(C: Fields, o: int, h: int, i: int, j: int, k: int, nh: vec3) -> bool:
+    def touching(C: Fields, o: int, h: int, i: int, j: int, k: int, nh: vec3, along: bool) -> bool:
         # field o and the heaviest field h (outward normal nh) overlap along nh and along the
         # axes nh leans on, toward each other; with axis normals along every axis, both ways
         # (domains that meet overlap in every projection), so that no axis along which they
-        # are apart becomes their normal
-        ok = overlap(C, FRONTS * o, FRONTS * h, i, j, k)
+        # are apart becomes their normal. Not ``along`` (a group after the first, whose leader h
+        # is not the node's heaviest): the axes alone, the fronts along the node's normal being
+        # the heaviest field's
+        ok = True
+        if along:
+            ok = overlap(C, FRONTS * o, FRONTS * h, i, j, k)
         for t in range(3):
             up = nh[t] > scalar(0.0)
             if wp.static(axis_normals):
@@ -347,9 +348,11 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return ok
 
     @wp.func
-    def pair_normal(C: Fields, h: int, o: int, i: int, j: int, k: int, nh: vec3) -> vec3:
+    def pair_normal(C: Fields, h: int, o: int, i: int, j: int, k: int, nh: vec3, first: bool) -> vec3:
         # the outward normal of h's contact with o: nh, unless along an axis (either way) their
-        # fronts overlap less than along nh by the margin, the axis then (its way from h to o)
+        # fronts overlap less than along nh by the margin, the axis then (its way from h to o).
+        # After the first group the fronts along nh are not measured (they are along the
+        # heaviest field's normal): the axis of least overlap
         if not wp.static(touch and axis_normals):
             return nh
         n = nh
@@ -357,6 +360,8 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         best = along - margin
         if C.m[o, i, j, k] < skirt * C.m[h, i, j, k]:
             best = along - margin_skirt
+        if not first:
+            best = int(2147483647)
         for t in range(3):
             for w in range(2):
                 up = w == 0
@@ -370,22 +375,6 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return n
 
     @wp.func
-    def takes_part(C: Fields, b: int, h1: int, i: int, j: int, k: int, m_tiny: scalar, nh: vec3) -> bool:
-        # (touch) a field in the node's exchange: one touching the heaviest, or the heaviest
-        # when one touches it; the others are left alone (their mass neither in v_cm nor in the
-        # residual's spread)
-        if not wp.static(touch):
-            return True
-        if b != h1:
-            return touching(C, b, h1, i, j, k, nh)
-        part = False
-        for c in range(F):
-            if c != h1 and C.m[c, i, j, k] > m_tiny:
-                if touching(C, c, h1, i, j, k, nh):
-                    part = True
-        return part
-
-    @wp.func
     def field_velocity(C: Fields, b: int, i: int, j: int, k: int):
         # the velocity this level corrects: v⁰ or v¹
         v = C.v0[b, i, j, k]
@@ -394,19 +383,14 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
         return v
 
     @wp.func
-    def correction(C: Fields, b: int, i: int, j: int, k: int, h1: int, h2: int, nh: vec3, nl: vec3, vcm: vec3,
-                   mask: int):
+    def correction(C: Fields, b: int, i: int, j: int, k: int, g: int, g2: int, nl: vec3, vcm: vec3, mask: int):
         # field b's correction δ_b (and its tangential part) by the law of its pair with the
-        # other of the two heaviest fields, along its outward normal (nl the heaviest's, nh its
-        # gradient's, which the touch test reads); constrained components none
-        other = h1
-        if b == h1:
-            other = h2
-        if wp.static(touch):
-            if not touching(C, b + other - h1, h1, i, j, k, nh):
-                return vec3(), vec3()
+        # group's leader g (the leader's with its partner g2), along its outward normal (nl the
+        # leader's); constrained components none
+        other = g
         nb = -nl
-        if b == h1:
+        if b == g:
+            other = g2
             nb = nl
         d, dtan = law(field_velocity(C, b, i, j, k) - vcm, nb, C.kind[b, other], C.mu[b, other])
         for c in range(3):
@@ -423,71 +407,100 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
             return
         # the heaviest field's outward normal (its mass gradient is the best resolved at the
         # node): Σ m_p ∇S_vp, the gradients taken at the particles, points out of the body
-        gh = C.grad[h1, i, j, k]
-        lh = wp.length(gh)
-        if lh == scalar(0.0):
+        if wp.length(C.grad[h1, i, j, k]) == scalar(0.0):
             return
-        nh = gh / lh
-        if wp.static(touch):  # the heaviest's partner: the heaviest of the fields that touch it
-            h2 = int(-1)
-            m2 = scalar(0.0)
-            for c in range(F):
-                mc = C.m[c, i, j, k]
-                if c != h1 and mc > m_tiny and mc > m2:
-                    if touching(C, c, h1, i, j, k, nh):
-                        h2 = c
-                        m2 = mc
-        mass = scalar(0.0)
-        mom = vec3()
-        for b in range(F):
-            m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
-                mass += m
-                if wp.static(level == 0):
-                    mom += m * C.v0[b, i, j, k]
-                else:
-                    mom += m * C.v1[b, i, j, k]
-        if mass == scalar(0.0):
-            return
-        vcm = mom / mass
         mask = int(0)
         if wp.static(has_bc):
             mask = C.bc_mask[i, j, k]
-        # one normal for every field at the node: that of the heaviest's contact with its partner
-        # (on a roller or fixed face's nodes the gradient's: the axis made a resting bar's bounce grow)
-        nl = nh
-        if mask == 0 and h2 >= 0:
-            nl = pair_normal(C, h1, h2, i, j, k, nh)
-        # first pass: the node's residual impulse Σ m_b δ_b (zero to round-off for two fields)
-        resid = vec3()
-        acted = int(0)
-        for b in range(F):
-            m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
-                d, dtan = correction(C, b, i, j, k, h1, h2, nh, nl, vcm, mask)
-                if wp.length_sq(d) > scalar(0.0):
-                    acted = 1
-                resid += m * d
-        if acted == 0:
-            return
-        C.flag[i, j, k] = 1
-        fix = resid / mass
-        for b in range(F):
-            m = C.m[b, i, j, k]
-            if m > m_tiny and takes_part(C, b, h1, i, j, k, m_tiny, nh):
-                v = field_velocity(C, b, i, j, k)
-                d, dtan = correction(C, b, i, j, k, h1, h2, nh, nl, vcm, mask)
-                d = d - fix
-                if wp.static(level == 0):
-                    C.v0[b, i, j, k] = v + d
-                    C.dv0[b, i, j, k] = C.dv0[b, i, j, k] + d
-                else:
-                    C.v1[b, i, j, k] = v + d
-                C.dvc[b, i, j, k] = C.dvc[b, i, j, k] + d
-                C.dvct[b, i, j, k] = C.dvct[b, i, j, k] + dtan
-                J = m * d
-                for c in range(3):
-                    wp.atomic_add(C.impulse, b, c, f64(J[c]))
+        # The exchange acts in groups: the heaviest field with the fields that touch it, then,
+        # among the fields left, the heaviest with those that touch it, and so on, so that two
+        # bodies that touch each other beside a heavier third that touches neither still meet
+        # (with one group, a body half a cell away changed their rebound). A field is in one
+        # group at most; each group keeps its own momentum.
+        done = Flags()
+        # (a run-time bound, which Warp does not unroll: each group takes at least one field)
+        for group in range(count):
+            g = int(-1)  # the group's leader: the heaviest field left
+            mg = scalar(0.0)
+            for c in range(F):
+                mc = C.m[c, i, j, k]
+                if done[c] == 0 and mc > m_tiny and mc > mg:
+                    g = c
+                    mg = mc
+            if g < 0:
+                return
+            done[g] = 1
+            first = group == 0
+            gh = C.grad[g, i, j, k]
+            lg = wp.length(gh)
+            if lg > scalar(0.0):
+                ng = gh / lg
+                # its members: the fields left that touch the leader (with touch), else all
+                members = Flags()
+                g2 = int(-1)  # the leader's partner: the heaviest of them
+                m2 = scalar(0.0)
+                for c in range(F):
+                    mc = C.m[c, i, j, k]
+                    if done[c] == 0 and mc > m_tiny:
+                        part = True
+                        if wp.static(touch):
+                            part = touching(C, c, g, i, j, k, ng, first)
+                        if part:
+                            members[c] = 1
+                            if mc > m2:
+                                g2 = c
+                                m2 = mc
+                if g2 >= 0:
+                    members[g] = 1
+                    mass = scalar(0.0)
+                    mom = vec3()
+                    for b in range(F):
+                        if members[b] == 1:
+                            m = C.m[b, i, j, k]
+                            done[b] = 1
+                            mass += m
+                            if wp.static(level == 0):
+                                mom += m * C.v0[b, i, j, k]
+                            else:
+                                mom += m * C.v1[b, i, j, k]
+                    vcm = mom / mass
+                    # one normal for every field of the group: that of the leader's contact with
+                    # its partner (on a roller or fixed face's nodes the gradient's: the axis made
+                    # a resting bar's bounce grow); after the first group the gradient's, the
+                    # fronts along the normal being the heaviest field's
+                    nl = ng
+                    if mask == 0:
+                        nl = pair_normal(C, g, g2, i, j, k, ng, first)
+                    # first pass: the group's residual impulse Σ m_b δ_b (zero to round-off for two fields)
+                    resid = vec3()
+                    acted = int(0)
+                    for b in range(F):
+                        if members[b] == 1:
+                            d, dtan = correction(C, b, i, j, k, g, g2, nl, vcm, mask)
+                            if wp.length_sq(d) > scalar(0.0):
+                                acted = 1
+                            resid += C.m[b, i, j, k] * d
+                    if acted == 1:
+                        C.flag[i, j, k] = 1
+                        fix = resid / mass
+                        for b in range(F):
+                            if members[b] == 1:
+                                m = C.m[b, i, j, k]
+                                v = field_velocity(C, b, i, j, k)
+                                d, dtan = correction(C, b, i, j, k, g, g2, nl, vcm, mask)
+                                d = d - fix
+                                if wp.static(level == 0):
+                                    C.v0[b, i, j, k] = v + d
+                                    C.dv0[b, i, j, k] = C.dv0[b, i, j, k] + d
+                                else:
+                                    C.v1[b, i, j, k] = v + d
+                                C.dvc[b, i, j, k] = C.dvc[b, i, j, k] + d
+                                C.dvct[b, i, j, k] = C.dvct[b, i, j, k] + dtan
+                                J = m * d
+                                for c in range(3):
+                                    wp.atomic_add(C.impulse, b, c, f64(J[c]))
+            if not wp.static(touch):
+                return  # every field was in the first group
 
     return contact
 
