@@ -12,8 +12,8 @@ is taken as the static deflection.
 
 The load is given as the dimensionless k = P L² / (E I), I = h⁴/12. The small-deflection
 Euler-Bernoulli value is δ_lin = P L³ / (3 E I) = k L / 3. The material is compressible
-Neo-Hookean (:class:`materials.NeoHookean`: finite strain, the deformation gradient carried per
-particle), so the beam may deflect far and rotate without spurious stress. For a small load
+Neo-Hookean (:class:`materials.NeoHookean`: finite strain, the deformation gradient F carried per
+particle, as its displacement gradient H = F − I), so the beam may deflect far and rotate without spurious stress. For a small load
 δ → δ_lin, but under a large one the Neo-Hookean beam departs from the linear value, stiffer
 than it: geometric stiffening. As the beam bends, its free end swings back towards the clamp,
 so the lever arm of the load, and with it the bending moment, shrinks, and the tilted end

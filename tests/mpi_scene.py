@@ -126,7 +126,7 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
 
         SPLIT.append(0)
         grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
-        stretch = np.diag([4.0, 1.0, 1.0]).ravel()
+        stretch = NeoHookean.internal_of(np.diag([4.0, 1.0, 1.0]))
         body = mpm.Body(mpm.Box((2.0, 1.0, 1.0), (6.0, 4.0, 4.0)), NeoHookean(E=60.0, nu=0.3), density=1.0, ppc=1,
                         internal=lambda x: np.tile(stretch, (len(x), 1)))
         LOADS.append(mpm.Pressure(body=0, face="x+", pressure=0.5, follower=True))

@@ -45,7 +45,7 @@ def increment_for_ratio(r, f_update):
 @pytest.mark.parametrize("f_update", ["midpoint", "explicit"])
 def test_neo_hookean_uniaxial_stretch_to_two_matches_closed_form(f_update):
     """F = diag(λ, 1, 1) up to λ = 2 in uneven steps: σ11 = μ(λ² − 1)/λ + λ_L ln λ / λ,
-    σ22 = σ33 = λ_L ln λ / λ, no shear, F carried exactly."""
+    σ22 = σ33 = λ_L ln λ / λ, no shear, F carried exactly (as H = F − I)."""
     mat = NeoHookean(E=E, nu=NU, f_update=f_update)
     stretch = 1 + np.sort(np.concatenate([[0.0, 1.0], np.random.default_rng(2).uniform(0, 1, 38)]))
     g = increment_for_ratio(stretch[1:] / stretch[:-1], f_update)
@@ -59,7 +59,7 @@ def test_neo_hookean_uniaxial_stretch_to_two_matches_closed_form(f_update):
     print(f"Neo-Hookean uniaxial stretch to 2 ({f_update}): max relative stress error {err:.1e}")
     assert err < 1e-10
     assert np.max(np.abs(out.sigma[:, [0, 0, 1], [1, 2, 2]])) < 1e-12 * MU
-    assert out.q[-1] == pytest.approx([2, 0, 0, 0, 1, 0, 0, 0, 1], abs=1e-14)
+    assert out.q[-1] == pytest.approx([1, 0, 0, 0, 0, 0, 0, 0, 0], abs=1e-14)
     assert np.all(out.dissipation == 0)
     # small strain: the Lamé moduli of the hypoelastic model
     assert out.L[0, 0, 0] == pytest.approx(LAM + 2 * MU, rel=0.1)
@@ -69,7 +69,7 @@ def test_neo_hookean_uniaxial_stretch_to_two_matches_closed_form(f_update):
 def prestretched():
     """A deformation gradient with stretch, shear and a 20 % volume change."""
     F = np.array([[1.5, 0.3, 0.1], [0.05, 0.8, -0.2], [0.0, 0.1, 1.0]])
-    return F, NeoHookean(E=E, nu=NU).stress(F.reshape(1, 9))[0]
+    return F, NeoHookean(E=E, nu=NU).stress(NeoHookean.internal_of(F).reshape(1, 9))[0]
 
 
 def test_neo_hookean_rigid_rotation_keeps_invariants():
@@ -85,7 +85,7 @@ def test_neo_hookean_rigid_rotation_keeps_invariants():
     drift = {}
     for f_update in ("midpoint", "explicit"):
         out = PointDriver(NeoHookean(E=E, nu=NU, f_update=f_update)).run(np.zeros((steps, 3, 3)), dspin=dspin,
-                                                                          q0=F0.reshape(9))
+                                                                          q0=NeoHookean.internal_of(F0))
         eig0 = np.linalg.eigvalsh(s0)
         drift[f_update] = np.max(np.abs(np.linalg.eigvalsh(out.sigma) - eig0)) / np.max(np.abs(eig0))
         if f_update == "midpoint":
@@ -117,7 +117,7 @@ def test_neo_hookean_tangent_matches_central_differences(state, f_update):
     rng = np.random.default_rng(5)
     drv = PointDriver(NeoHookean(E=E, nu=NU, f_update=f_update))
     deps, dspin = random_sym(rng, scale), random_skew(rng, spin)
-    L, L_fd = drv.tangent_fd(np.zeros((3, 3)), deps, dspin=dspin, q0=F0.reshape(9), h=1e-6)
+    L, L_fd = drv.tangent_fd(np.zeros((3, 3)), deps, dspin=dspin, q0=NeoHookean.internal_of(F0), h=1e-6)
     err = np.max(np.abs(L - L_fd)) / np.max(np.abs(L))
     print(f"Neo-Hookean {state} ({f_update}): max|L - L_fd| / max|L| = {err:.1e}")
     assert err < 1e-7, err
@@ -143,7 +143,7 @@ def test_neo_hookean_stored_energy_is_the_stress_work():
         G = ell / m
         deps = np.broadcast_to(0.5 * (G + G.T), (m, 3, 3))
         out = PointDriver(mat).run(deps, dspin=np.broadcast_to(0.5 * (G - G.T), (m, 3, 3)))
-        J = np.linalg.det(out.q.reshape(m, 3, 3))
+        J = np.linalg.det(np.eye(3) + out.q.reshape(m, 3, 3))
         tau = np.concatenate([np.zeros((1, 3, 3)), J[:, None, None] * out.sigma])
         work = np.sum(0.5 * (tau[:-1] + tau[1:]) * deps)
         dW = mat.stored_energy(out.q[-1:])[0]
@@ -207,7 +207,7 @@ def test_spinning_neo_hookean_cube_keeps_its_stress_invariants():
     ref, *_ = _spinning_cube(Hypoelastic(E=1e4, nu=0.3, rate="jaumann"))
     s = p["stress"]
     print(f"spinning cube: peak von Mises / (ρω²R²/2) per turn Neo-Hookean {np.round(peaks, 2)}, hypoelastic "
-          f"{np.round(ref, 2)}; max|J − 1| = {np.max(np.abs(np.linalg.det(q.reshape(-1, 3, 3)) - 1)):.1e}; "
+          f"{np.round(ref, 2)}; max|J − 1| = {np.max(np.abs(np.linalg.det(np.eye(3) + q.reshape(-1, 3, 3)) - 1)):.1e}; "
           f"energy error {np.max(np.abs(energy - 1)):.1e}")
     assert np.all(np.isfinite(s))
     assert np.max(np.abs(mat.stress(q) - s)) < 1e-9 * np.max(np.abs(s))
@@ -218,8 +218,11 @@ def test_spinning_neo_hookean_cube_keeps_its_stress_invariants():
 
 def test_neo_hookean_interface_and_bad_parameters():
     mat = NeoHookean(E=np.float32(2.0), nu=np.float64(0.25))
-    assert mat.n_internal == 9 and len(mat.internal_names) == 9 and mat.internal_names[1] == "F_xy"
-    assert np.array_equal(mat.initial_internal(3), np.tile(np.eye(3).ravel(), (3, 1)))
+    assert mat.n_internal == 9 and len(mat.internal_names) == 9 and mat.internal_names[1] == "H_xy"
+    assert np.array_equal(mat.initial_internal(3), np.zeros((3, 9)))  # H = F − I = 0
+    F = np.arange(18.0).reshape(2, 3, 3)
+    assert np.array_equal(NeoHookean.internal_of(F), (F - np.eye(3)).reshape(2, 9))
+    assert NeoHookean.internal_of(np.eye(3)).shape == (9,)
     lam, mu = mat.lame
     assert mat.wave_speed(1.0) > math.sqrt(lam + 2 * mu)  # stiffer in compression: the bound covers J = 0.5
     assert NeoHookean(E=2.0, nu=0.25, stable_down_to=1.0).wave_speed(4.0) == pytest.approx(math.sqrt((lam + 2 * mu) / 4))
@@ -546,7 +549,7 @@ def test_the_ledger_books_the_exact_neo_hookean_stored_energy():
         q, p = sim.internal(0), sim.particles()
         exact = float(np.sum(mat.stored_energy(q) * p["mass"] / sim.bodies[0].density))
         t = sim.ledger.terms()
-        assert np.max(np.abs(np.linalg.det(q.reshape(-1, 3, 3)) - 1)) > 0.05  # finite strain reached
+        assert np.max(np.abs(np.linalg.det(np.eye(3) + q.reshape(-1, 3, 3)) - 1)) > 0.05  # finite strain reached
         assert t["strain_exact"][-1] == pytest.approx(exact, rel=1e-12)
         gaps.append(float(np.max(np.abs(t["strain"] - t["strain_exact"])) / np.max(t["strain_exact"])))
     print(f"max |ΣΔSE − Σ V⁰ ΔW| / max Σ V⁰ W: {gaps[0]:.2e} (cfl 0.4), {gaps[1]:.2e} (cfl 0.2)")
@@ -602,7 +605,7 @@ def test_the_neo_hookean_wave_modulus_is_the_fastest_wave(device):
 
     mk = NeoHookean(E=E, nu=NU).kernel(get_precision("float64"))
     F = np.stack(list(STATES.values()))
-    q = wp.array(F.reshape(-1, 9), dtype=wp.float64, device=device)
+    q = wp.array(NeoHookean.internal_of(F), dtype=wp.float64, device=device)
     out = wp.zeros(len(F), dtype=wp.float64, device=device)
     wp.launch(_modulus_kernel(mk.wave_modulus, mk.params._cls), len(F), [mk.params, q, out], device=device)
     got = out.numpy()
@@ -638,7 +641,7 @@ def test_the_adaptive_time_step_follows_the_neo_hookean_stiffening():
     sim = mpm.Simulation(grid, [body], config)
     sim.run(40)
     q, p = sim.internal(0), sim.particles()
-    F = q.reshape(-1, 3, 3)
+    F = np.eye(3) + q.reshape(-1, 3, 3)
     J = np.linalg.det(F)
     lam, mu = mat.lame
     c = np.sqrt(_nh_wave_modulus(F, lam, mu) / 2.0)
@@ -648,26 +651,112 @@ def test_the_adaptive_time_step_follows_the_neo_hookean_stiffening():
     assert sim.dt < 0.4 * 0.25 / (np.sqrt((lam + 2 * mu) / 2.0) + vmax)
 
 
-def test_a_float32_neo_hookean_warns_and_loses_small_strain_increments():
-    # F near I in float32: 2000 increments of 5e-8 leave F = I; the warning says to use float64
+def test_a_float32_neo_hookean_keeps_small_strain_increments():
+    """2000 increments of 5e-8 (below float32's 6e-8 resolution of F near I, which kept none of
+    them when F itself was stored): the stored H = F − I keeps them, and the float32 stress
+    agrees with the float64 one to 1e-4 relative; no AccuracyWarning."""
     import warnings
 
     from warpmpm import AccuracyWarning
-    from warpmpm.precision import get_precision
 
     mat = NeoHookean(E=E, nu=NU)
-    with pytest.warns(AccuracyWarning, match="float64"):
-        mat.kernel(get_precision("float32"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", AccuracyWarning)
-        mat.kernel(get_precision("float64"))  # no warning
     sig = {}
     for prec in ("float32", "float64"):
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", AccuracyWarning)
+            warnings.simplefilter("error", AccuracyWarning)
             d = PointDriver(mat, precision=prec)
         deps = np.zeros((2000, 3, 3))
         deps[:, 0, 0] = 5e-8
         sig[prec] = float(d.run(deps).sigma[-1, 0, 0])
+    print(f"σ11 after 2000 increments of 5e-8: float32 {sig['float32']:.7e}, float64 {sig['float64']:.7e}")
     assert sig["float64"] == pytest.approx((LAM + 2 * MU) * 1e-4, rel=1e-3)
-    assert abs(sig["float32"]) < 0.01 * sig["float64"]
+    assert sig["float32"] == pytest.approx(sig["float64"], rel=1e-4)
+
+
+def _energy_kernel(energy, params_type, scalar):
+    import warp as wp
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def k(p: params_type, q: wp.array2d(dtype=scalar), out: wp.array(dtype=scalar)):
+        i = wp.tid()
+        out[i] = energy(p, q, i)
+
+    return k
+
+
+def test_the_float32_neo_hookean_kernel_keeps_small_strain_energy_stress_and_modulus(device):
+    # W(F) is of second order in the strain while its terms μ/2 (I₁ − 3) and μ ln J are of
+    # first order: from F in float32 at strains ~1e-4 it was all round-off. From H, the kernel's
+    # W, σ and wave modulus in float32 agree with float64 closed forms to float32 round-off
+    # relative to their own size (a few 1e-7), at small strain and at finite strain alike
+    import warp as wp
+
+    from warpmpm.precision import get_precision
+
+    rng = np.random.default_rng(3)
+    H = np.concatenate([1e-4 * rng.standard_normal((20, 3, 3)), 1e-6 * rng.standard_normal((20, 3, 3)),
+                        0.3 * rng.standard_normal((5, 3, 3))])
+    H[0] = 1e-4 * np.eye(3)  # pure dilation: the volumetric terms alone
+    q = NeoHookean.internal_of(np.eye(3) + H).astype(np.float32)
+    mat = NeoHookean(E=E, nu=NU)
+    mk = mat.kernel(get_precision("float32"))
+    qa = wp.array(q, dtype=wp.float32, device=device)
+    out = wp.zeros(len(q), dtype=wp.float32, device=device)
+    wp.launch(_energy_kernel(mk.stored_energy, mk.params._cls, wp.float32), len(q), [mk.params, qa, out], device=device)
+    want = mat.stored_energy(q.astype(np.float64))
+    err_w = float(np.max(np.abs(out.numpy() - want) / want))
+    mod = wp.zeros(len(q), dtype=wp.float32, device=device)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def modulus(p: mk.params._cls, q: wp.array2d(dtype=wp.float32), out: wp.array(dtype=wp.float32)):
+        i = wp.tid()
+        out[i] = mk.wave_modulus(p, wp.mat33f(), q, i)
+
+    wp.launch(modulus, len(q), [mk.params, qa, mod], device=device)
+    Fq = np.eye(3) + q.astype(np.float64).reshape(-1, 3, 3)
+    err_m = float(np.max(np.abs(mod.numpy() - _nh_wave_modulus(Fq, LAM, MU)) / _nh_wave_modulus(Fq, LAM, MU)))
+    # the stress: one increment of Δε = 0 from each state (the update rewrites H unchanged)
+    out32 = PointDriver(mat, precision="float32").run(np.zeros((len(q), 1, 3, 3)), q0=q)
+    s_want = mat.stress(q.astype(np.float64))
+    scale = np.max(np.abs(s_want), axis=(1, 2))
+    err_s = float(np.max(np.max(np.abs(out32.sigma[:, 0] - s_want), axis=(1, 2)) / scale))
+    print(f"float32 kernel vs float64: W {err_w:.1e}, wave modulus {err_m:.1e}, σ {err_s:.1e} (relative)")
+    assert np.all(want > 0)
+    assert err_w < 2e-5 and err_m < 1e-6 and err_s < 2e-6, (err_w, err_m, err_s)
+
+
+def _vibrating_bar(precision, device, steps=700, strain=1e-4):
+    """A free Neo-Hookean bar (E = 10⁴, ν = 0.3, ρ = 1; 4 × 0.25 × 0.25, Δx = 0.125, 2³
+    particles a cell, uGIMP, cfl 0.4) set vibrating in its first axial mode,
+    v = v₀ cos(π x/L) e_x with v₀ = strain · sqrt(E/ρ) (strain amplitude ~ ``strain``).
+    Returns the particles' velocities (n, 3) after ``steps`` steps and v₀."""
+    import warpmpm as mpm
+
+    dx, cells, E_bar = 0.125, 32, 1e4
+    length, v0 = cells * dx, strain * math.sqrt(E_bar)
+    lo = np.full(3, 2 * dx)
+    grid = mpm.Grid(cell_size=dx, cells=(cells + 4, 6, 6))
+
+    def velocity(x):
+        return np.c_[v0 * np.cos(math.pi * (x[:, 0] - lo[0]) / length), np.zeros((len(x), 2))]
+
+    body = mpm.Body(mpm.Box(tuple(lo), tuple(lo + [length, 2 * dx, 2 * dx])), NeoHookean(E=E_bar, nu=0.3),
+                    density=1.0, ppc=2, velocity=velocity, name="bar")
+    config = mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.4, precision=precision, shape_function="ugimp"),
+                              device=device)
+    sim = mpm.Simulation(grid, [body], config)
+    sim.run(steps)
+    return sim.particles()["v"], v0
+
+
+def test_a_float32_neo_hookean_bar_vibrating_at_small_strain_follows_float64(device):
+    """The bar vibrating at 1e-4 strain (increments ~4e-6 a step): after 700 steps (about 9
+    periods) the float32 run's velocities agree with the float64 run's to 1 % of the amplitude
+    (storing F itself, float32 lost a few per cent of each increment: 6 % errors here, 70 % at
+    1e-5 strain)."""
+    v64, v0 = _vibrating_bar("float64", device)
+    v32, _ = _vibrating_bar("float32", device)
+    err = float(np.max(np.abs(v32 - v64))) / v0
+    print(f"vibrating bar at 1e-4 strain, 700 steps: max|v32 − v64| / v0 = {err:.2e}")
+    assert np.max(np.abs(v64[:, 0])) > 0.5 * v0  # still vibrating
+    assert err < 0.01, err

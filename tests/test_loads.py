@@ -368,7 +368,7 @@ def test_a_turned_follower_pressure_keeps_its_force_and_lever_arm(shape, theta):
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     grid = mpm.Grid(cell_size=1.0, cells=(10, 10, 6))
     body = mpm.Body(mpm.Box((3, 3, 1), (7, 7, 4)), NeoHookean(E=100.0, nu=0.3), density=1.0, ppc=2, name="b",
-                    internal=lambda x: np.tile(R.ravel(), (len(x), 1)))
+                    internal=lambda x: np.tile(NeoHookean.internal_of(R), (len(x), 1)))
     config = mpm.SolverConfig(physics=mpm.PhysicsConfig(precision="float64", dt=1e-9, shape_function=shape,
                                                         gravity=(0.0, 0.0, 0.0)), device="cpu")
     sim = mpm.Simulation(grid, [body], config, loads=[mpm.Pressure("b", "x+", pressure=1.0, follower=True)])

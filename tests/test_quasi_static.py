@@ -119,7 +119,7 @@ def test_follower_pressure_turns_and_stretches_with_the_surface():
         sim = mpm.Simulation(grid, [block], _config(energy=False, gravity=(0.0, 0.0, 0.0)),
                              loads=[mpm.Pressure("block", "x+", pressure=p, follower=True)])
         q = sim.state.internal[0]
-        q.assign(np.tile(F.reshape(1, 9), (q.shape[0], 1)))
+        q.assign(np.tile(NeoHookean.internal_of(F), (q.shape[0], 1)))
         sim.run(1)
         total = sim.state.grid_fext.numpy().reshape(-1, 3).sum(axis=0)
         want = -p * area * np.linalg.det(F) * np.linalg.inv(F).T @ np.array([1.0, 0.0, 0.0])
@@ -227,18 +227,18 @@ def test_kinetic_damping_does_not_book_a_removed_particles_energy_again():
 
 
 def test_a_prestretched_neo_hookean_body_starts_deformed_from_its_reference_volume():
-    """Body(internal=F₀): mass ρ₀ V⁰, volume det F₀ V⁰, stress σ(F₀); the exact stored-energy
+    """Body(internal=H₀ = F₀ − I): mass ρ₀ V⁰, volume det F₀ V⁰, stress σ(F₀); the exact stored-energy
     column then follows the paper's increment (to a few per cent through this violent release;
     with the reference volume taken for the current one they would differ by det F₀ = 1.2)."""
     F0 = np.diag([1.2, 1.0, 1.0])
     grid = mpm.Grid(cell_size=0.5, cells=(8, 8, 8))
     mat = NeoHookean(E=100.0, nu=0.3)
     body = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)), mat, density=2.0, ppc=2, name="block",
-                    internal=F0.reshape(9))
+                    internal=NeoHookean.internal_of(F0))
     sim = mpm.Simulation(grid, [body], _config(gravity=(0.0, 0.0, 0.0), shape_function="ugimp"))
     p = sim.particles()
     np.testing.assert_allclose(p["volume"], 1.2 * p["mass"] / 2.0, rtol=1e-14)
-    np.testing.assert_allclose(p["stress"], np.broadcast_to(mat.stress(F0.reshape(1, 9)), p["stress"].shape), rtol=1e-14)
+    np.testing.assert_allclose(p["stress"], np.broadcast_to(mat.stress(NeoHookean.internal_of(F0).reshape(1, 9)), p["stress"].shape), rtol=1e-14)
     sim.run(40)
     t = sim.ledger.terms()
     assert abs(t["strain_exact"][-1] / t["strain"][-1] - 1) < 0.05

@@ -77,10 +77,10 @@ def _scenes():
         s[:, 0, 1] = s[:, 1, 0] = 0.1 * x[:, 2]
         return s
 
-    def stretched(x):
-        f = np.tile(np.eye(3).ravel(), (len(x), 1))
-        f[:, 0] = 1.0 + 0.1 * x[:, 1]
-        return f
+    def stretched(x):  # H = F − I of F = I + 0.1 y e_x⊗e_x
+        h = np.zeros((len(x), 9))
+        h[:, 0] = 0.1 * x[:, 1]
+        return h
 
     a = [mpm.Body(Box((0.3, 0.3, 0.3), (2.2, 1.3, 1.1)), Hypoelastic(E=50.0, nu=0.3), density=2.0, ppc=2,
                   velocity=swirl, stress=stress, name="box"),

@@ -31,7 +31,8 @@ mass vanishes: a force over nothing, booked as work). A traction's direction is 
 :class:`Pressure` with ``follower=True`` turns and stretches with the surface instead: its
 force is Nanson's −p J F⁻ᵀ N A₀ and its point of action x_p + F d₀, with F the particle's
 deformation gradient, so it needs a material that carries F
-(``Material.deformation_gradient``, e.g. :class:`~materials.NeoHookean`).
+(``Material.deformation_gradient``, the slot of its displacement gradient H = F − I, read as
+F = I + H; e.g. :class:`~materials.NeoHookean`).
 """
 
 from __future__ import annotations

@@ -80,8 +80,10 @@ class Material(abc.ABC):
     #: number of scalar internal variables carried by each particle of this material
     n_internal: int = 0
 
-    #: the first of nine internal variables that hold the deformation gradient F (row-major),
-    #: for materials that carry it (follower loads read it); None: F is not carried
+    #: the first of nine internal variables that hold the displacement gradient H = F − I
+    #: (row-major, dimensionless), for materials that carry the deformation gradient F (follower
+    #: loads and initial volumes read it as F = I + H); H, not F, is stored so that small strains
+    #: keep their digits in float32 (F near I resolves only 6e-8 there). None: F is not carried
     deformation_gradient: int | None = None
 
     @abc.abstractmethod

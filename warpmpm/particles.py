@@ -41,11 +41,13 @@ class Body:
         internal: initial internal variables of the material, in place of
             ``material.initial_internal``: None, ``n_internal`` numbers for every particle, or a
             function mapping positions (n, 3) to an array (n, n_internal) (e.g. a pre-stretched
-            deformation gradient of a :class:`~materials.NeoHookean` body). A material whose
+            deformation gradient of a :class:`~materials.NeoHookean` body, given as its displacement
+            gradient H = F − I: ``NeoHookean.internal_of(F)``). A material whose
             stress is a function of its internal variables (``material.stress_of_internal``)
             starts from that stress unless ``stress`` is given. For a material that carries F
-            (``material.deformation_gradient``), ``shape`` and ``density`` describe the reference
-            configuration: a particle's mass is ρ₀ V⁰ and its volume starts at det F₀ V⁰.
+            (``material.deformation_gradient``, the slot of H = F − I), ``shape`` and ``density``
+            describe the reference configuration: a particle's mass is ρ₀ V⁰ and its volume
+            starts at det F₀ V⁰ = det(I + H₀) V⁰.
     """
 
     shape: object
@@ -176,15 +178,16 @@ class Body:
         """The initial volumes of particles of base volumes ``vol`` and internal variables ``q``.
 
         ``shape`` and ``density`` describe the reference configuration of a material carrying F
-        (m_p = ρ₀ V⁰_p): its particle's volume starts deformed, V_p = det F₀ V⁰_p."""
+        (m_p = ρ₀ V⁰_p): its particle's volume starts deformed, V_p = det F₀ V⁰_p, F₀ = I + H₀ of
+        the displacement gradient H₀ in ``q``."""
         slot = getattr(self.material, "deformation_gradient", None)
         if slot is None:
             return vol
-        J0 = np.linalg.det(q[:, slot:slot + 9].reshape(-1, 3, 3))
+        J0 = np.linalg.det(np.eye(3) + q[:, slot:slot + 9].reshape(-1, 3, 3))
         if not np.all(J0 > 0):
             k = int(np.argmin(J0))
-            raise ValueError(f"Body {self.name!r}: the deformation gradient given in internal has det F = {J0[k]!r} "
-                             f"at particle {name(k)} ({x[k].tolist()}): it must be > 0")
+            raise ValueError(f"Body {self.name!r}: the displacement gradient H = F − I given in internal has "
+                             f"det F = det(I + H) = {J0[k]!r} at particle {name(k)} ({x[k].tolist()}): it must be > 0")
         return vol * J0
 
 

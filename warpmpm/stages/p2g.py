@@ -340,8 +340,8 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
     ``"smooth"`` (s²(3 − 2s), s = min(t/duration, 1)) or ``"table"`` (linear in ``times``,
     ``values``, held outside them). ``with_offset``: the force acts at x_p + d_p (a surface
     load's particle face), else at x_p. ``follower_slot``: the force turns and stretches with
-    the particle's deformation gradient F (internal variables ``q[t, slot:slot + 9]``, row-major):
-    J F⁻ᵀ F_p at x_p + F d_p (Nanson's formula). The weights are those of the nodes with mass
+    the particle's deformation gradient F = I + H (internal variables ``q[t, slot:slot + 9]``
+    hold the displacement gradient H, row-major; ``Material.deformation_gradient``): J F⁻ᵀ F_p at x_p + F d_p (Nanson's formula). The weights are those of the nodes with mass
     (``mass`` > ``m_tiny``, the flat node masses) scaled to sum to one, so that the whole load
     reaches nodes that move. Removed particles (mass 0) carry no load. ``guard`` (a decomposed
     run): ``beyond[0]`` counts the particles whose point of action has a node of nonzero weight
@@ -444,8 +444,10 @@ def make_load_scatter(prec: Precision, shape: ShapeFunction, *, time_kind: str, 
         if wp.static(with_offset):
             d0 = offset[p]
         if wp.static(follower):
-            F = mat33(q[t, fs + 0], q[t, fs + 1], q[t, fs + 2], q[t, fs + 3], q[t, fs + 4], q[t, fs + 5],
-                      q[t, fs + 6], q[t, fs + 7], q[t, fs + 8])
+            # F = I + H: the load needs F to relative accuracy only
+            F = wp.identity(n=3, dtype=scalar) + mat33(q[t, fs + 0], q[t, fs + 1], q[t, fs + 2], q[t, fs + 3],
+                                                       q[t, fs + 4], q[t, fs + 5], q[t, fs + 6], q[t, fs + 7],
+                                                       q[t, fs + 8])
             fp = wp.determinant(F) * (wp.transpose(wp.inverse(F)) * fp)
             if wp.static(with_offset):
                 xp = xp + F * d0
