@@ -73,3 +73,26 @@ def test_removed_particles_load_where_removal_is_on(tmp_path):
     state["mass"][4] = 0.0
     state["volume"][4] = 0.0
     _sim(remove=True).load_state_dict(state)
+
+
+def test_a_neo_hookean_checkpoint_whose_internal_variables_hold_f_is_refused():
+    # NeoHookean's internal variables are H = F − I; a checkpoint written when they held F
+    # (its scene description has no "deformation gradient" entry) would read F = I as H = I,
+    # a body stretched to twice its size: refused, naming the entry
+    import hashlib
+
+    from materials import NeoHookean
+
+    sim = _sim(NeoHookean(E=50.0, nu=0.3))
+    state = sim.state_dict()
+    scene = json.loads(str(state["scene"]))
+    key = "body 0 (body).deformation gradient"
+    assert scene[key] == "H = F - I in internal variables 0..8"
+    _sim(NeoHookean(E=50.0, nu=0.3)).load_state_dict(dict(state))  # the same scene loads
+    del scene[key]
+    old = json.dumps(scene, sort_keys=True)
+    state["scene"], state["scene_digest"] = np.str_(old), np.str_(hashlib.sha256(old.encode()).hexdigest())
+    state["internal_0"] = state["internal_0"] + np.eye(3).ravel()  # F, as it was stored
+    with pytest.raises(ValueError, match="does not fit this scene") as err:
+        _sim(NeoHookean(E=50.0, nu=0.3)).load_state_dict(state)
+    assert "deformation gradient" in str(err.value), str(err.value)

@@ -389,6 +389,11 @@ class Model:
             if i not in self._digests:  # a streamed body takes a pass a field: once
                 self._digests[i] = sampling.body_digest(self.body_source(i))
             out[f"{key}.initial particles (sha256)"] = self._digests[i][:16]
+            slot = getattr(body.material, "deformation_gradient", None)
+            if slot is not None:
+                # how the state holds F: a checkpoint whose internal variables hold F itself (as
+                # NeoHookean's did) is refused, not read as H = F − I (F = 2I at rest)
+                out[f"{key}.deformation gradient"] = f"H = F - I in internal variables {slot}..{slot + 8}"
         for name, value in dataclasses.asdict(cfg.physics).items():
             out[f"physics.{name}"] = list(value) if isinstance(value, tuple) else value
         for name in ("energy", "particle_error", "out_of_grid"):
