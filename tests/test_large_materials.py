@@ -720,9 +720,21 @@ def test_the_float32_neo_hookean_kernel_keeps_small_strain_energy_stress_and_mod
     s_want = mat.stress(q.astype(np.float64))
     scale = np.max(np.abs(s_want), axis=(1, 2))
     err_s = float(np.max(np.max(np.abs(out32.sigma[:, 0] - s_want), axis=(1, 2)) / scale))
-    print(f"float32 kernel vs float64: W {err_w:.1e}, wave modulus {err_m:.1e}, σ {err_s:.1e} (relative)")
-    assert np.all(want > 0)
+    # the float64 kernel's W is the host's; both are the textbook formula where it does not
+    # cancel (finite strain)
+    mk64 = mat.kernel(get_precision("float64"))
+    out64 = wp.zeros(len(q), dtype=wp.float64, device=device)
+    wp.launch(_energy_kernel(mk64.stored_energy, mk64.params._cls, wp.float64), len(q),
+              [mk64.params, wp.array(q.astype(np.float64), dtype=wp.float64, device=device), out64], device=device)
+    err_w64 = float(np.max(np.abs(out64.numpy() - want) / want))
+    J = np.linalg.det(Fq[-5:])
+    textbook = 0.5 * MU * (np.sum(Fq[-5:] ** 2, axis=(1, 2)) - 3) - MU * np.log(J) + 0.5 * LAM * np.log(J) ** 2
+    print(f"float32 kernel vs float64: W {err_w:.1e}, wave modulus {err_m:.1e}, σ {err_s:.1e} (relative); "
+          f"float64 kernel W {err_w64:.1e}")
+    assert np.all(want > 0) and np.all(J > 0)
     assert err_w < 2e-5 and err_m < 1e-6 and err_s < 2e-6, (err_w, err_m, err_s)
+    assert err_w64 < 1e-14
+    np.testing.assert_allclose(want[-5:], textbook, rtol=1e-13)
 
 
 def _vibrating_bar(precision, device, steps=700, strain=1e-4):
