@@ -328,24 +328,57 @@ def test_a_no_vtk_run_says_that_the_folders_series_is_an_earlier_runs(tmp_path, 
     assert "drift.pvd and its frames are an earlier run's" in capsys.readouterr().out
 
 
-def test_sigterm_keeps_its_default_where_sigint_is_ignored(tmp_path, scene, monkeypatch):
-    # a script's background job starts with SIGINT ignored: SIGTERM turned into SIGINT would
-    # then do nothing, and the run could not be stopped by it
+def test_sigterm_stops_a_background_job_at_a_step_boundary_too(tmp_path, scene, capsys, monkeypatch):
+    # a script's background job starts with SIGINT ignored: SIGTERM routed through SIGINT did
+    # nothing there, and left at its default it ended the process with no checkpoint
+    import os
+    import signal
+
+    from warpmpm.checkpoint import read_checkpoint
+    from warpmpm.simulation import Simulation
+
+    step = Simulation._step_eager
+    seen = []
+
+    def terminated_step(sim):
+        step(sim)
+        seen.append(signal.getsignal(signal.SIGINT))
+        if sim.steps == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(Simulation, "_step_eager", terminated_step)
+    ck = tmp_path / "run.npz"
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert main(["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress",
+                     "--no-pictures", "--checkpoint", str(ck), "--steps", "50"]) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # Ctrl-C stays the job's to ignore
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert capsys.readouterr().err == f"warpmpm: interrupted at step 3; the state is saved in {ck}: continue with --resume {ck}\n"
+    assert int(read_checkpoint(ck)[0]["steps"]) == 3
+    assert seen and all(h is signal.SIG_IGN for h in seen)
+
+
+def test_sigterm_outside_the_steps_stops_the_command(tmp_path, scene, capsys, monkeypatch):
+    # while the scene is set up (no step loop to stop at a boundary) SIGTERM ends the command
+    # as Ctrl-C would, also with SIGINT ignored
+    import os
     import signal
 
     from warpmpm.simulation import Simulation
 
-    seen = []
-    step = Simulation._step_eager
+    init = Simulation.__init__
 
-    def watched_step(sim):
-        seen.append(signal.getsignal(signal.SIGTERM))
-        step(sim)
+    def terminated_init(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)
 
-    monkeypatch.setattr(Simulation, "_step_eager", watched_step)
+    monkeypatch.setattr(Simulation, "__init__", terminated_init)
     before = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        assert _run(tmp_path, scene, "--no-pictures") == 0
+        assert main(["run", str(scene), "--out", str(tmp_path / "out"), "--device", "cpu", "--no-progress",
+                     "--no-pictures", "--steps", "50"]) == 130
     finally:
         signal.signal(signal.SIGINT, before)
-    assert seen and all(h == signal.SIG_DFL for h in seen)
+    assert capsys.readouterr().err.startswith("warpmpm: ")

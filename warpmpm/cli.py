@@ -356,16 +356,14 @@ def main(argv=None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
 
     from .gallery import run_example
-    from .simulation import SimulationError
+    from .simulation import SimulationError, terminate_at_step_boundary
 
     # a batch system's time limit, `kill` and `timeout` send SIGTERM: it stops the run as Ctrl-C
-    # does (at a step boundary, the checkpoint asked for and the frames so far written)
-    # (only where Ctrl-C's own handler is there to take it: a script's background job ignores
-    # SIGINT, and SIGTERM must then keep its default, which ends the process)
+    # does (at a step boundary, the checkpoint asked for and the frames so far written), also in
+    # a script's background job, where SIGINT is ignored
     previous = None
-    if (threading.current_thread() is threading.main_thread()
-            and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-        previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, terminate_at_step_boundary)
     try:
         run_example(example, args)
     except KeyboardInterrupt as exc:
@@ -385,6 +383,3 @@ def main(argv=None) -> int:
             signal.signal(signal.SIGTERM, previous)
     return 0
 
-
-def _terminate_as_interrupt(signum, frame):
-    signal.raise_signal(signal.SIGINT)

@@ -60,10 +60,25 @@ def _time_function_end(tf) -> float:
     return 0.0
 
 
+def terminate_at_step_boundary(signum, frame):
+    """A SIGTERM handler (the command line's): inside a run's steps :class:`_InterruptAtStepBoundary`
+    takes SIGTERM as it takes Ctrl-C, and the run stops at a step boundary; outside them (set-up,
+    writing the outputs) it raises ``KeyboardInterrupt`` as Ctrl-C does, also where SIGINT is
+    ignored (a script's background job), so that SIGTERM always stops the run."""
+    handler = signal.getsignal(signal.SIGINT)
+    if callable(handler) and handler is not signal.default_int_handler:
+        signal.raise_signal(signal.SIGINT)  # a handler of the user's (or a step loop's) takes it
+        return
+    raise KeyboardInterrupt
+
+
 class _InterruptAtStepBoundary:
     """While active (in the main thread, with Python's own Ctrl-C handler installed), an
     interrupt only sets ``requested``; the step loops look at it between steps. Elsewhere, or
-    with a handler of the user's, nothing changes (``requested`` stays False).
+    with a handler of the user's, nothing changes (``requested`` stays False). SIGTERM is
+    taken the same way where its handler is :func:`terminate_at_step_boundary` (the command
+    line installs it), whatever SIGINT's: a background job ignores SIGINT, and a batch system's
+    time limit must still stop it at a step boundary.
 
     With ``comm`` (a decomposed run) an interrupt only marks this rank; ``requested`` changes
     in :meth:`agree` alone, which every rank calls at the same step boundaries: the ranks get
@@ -75,6 +90,7 @@ class _InterruptAtStepBoundary:
         self._signalled = False
         self._comm = comm
         self._previous = None
+        self._previous_term = None
         self._outer = None  # the instance whose handler is installed, where this one runs inside it
 
     @property
@@ -104,18 +120,26 @@ class _InterruptAtStepBoundary:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            handler = signal.getsignal(signal.SIGINT)
-            if handler is signal.default_int_handler:
-                self._previous = signal.signal(signal.SIGINT, self._handler)
-            elif isinstance(getattr(handler, "__self__", None), _InterruptAtStepBoundary):
-                # inside one held around several runs (the command line's recorder): its
-                # interrupts stop these steps at their next boundary
-                self._outer = handler.__self__
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handler = signal.getsignal(sig)
+                ours = terminate_at_step_boundary if sig == signal.SIGTERM else signal.default_int_handler
+                if handler is ours:
+                    previous = signal.signal(sig, self._handler)
+                    if sig == signal.SIGINT:
+                        self._previous = previous
+                    else:
+                        self._previous_term = previous
+                elif isinstance(getattr(handler, "__self__", None), _InterruptAtStepBoundary):
+                    # inside one held around several runs (the command line's recorder): its
+                    # interrupts stop these steps at their next boundary
+                    self._outer = handler.__self__
         return self
 
     def __exit__(self, *exc):
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
+        if self._previous_term is not None:
+            signal.signal(signal.SIGTERM, self._previous_term)
         return False
 
 
