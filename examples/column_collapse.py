@@ -174,13 +174,17 @@ def main(argv=None) -> int:
     ap.add_argument("--frame-interval", type=float, default=0.1,
                     help="with --animate: simulated time between frames, in √(H/g) (default 0.1)")
     ap.add_argument("--fps", type=float, default=12.0, help="with --animate: frames per second (default 12)")
+    ap.add_argument("--rest", type=float, default=1e-3,
+                    help="stop when the kinetic energy falls below this fraction of its peak (default 1e-3)")
     args = ap.parse_args(argv)
     if not (args.frame_interval > 0 and args.fps > 0):
         ap.error("--frame-interval and --fps must be > 0")
+    if not 0.0 < args.rest < 1.0:
+        ap.error("--rest must lie in (0, 1)")
     rows = []
     for a in args.aspect:
         r = collapse(a, cells=args.cells, ppc=args.ppc, friction_angle=args.friction_angle, precision=args.precision,
-                     device=args.device, frame_interval=args.frame_interval if args.animate else None)
+                     device=args.device, rest=args.rest, frame_interval=args.frame_interval if args.animate else None)
         if args.animate:
             files = render_collapse(r, args.animate, fps=args.fps)
             print(f"  {len(r.pop('frames'))} frames: {', '.join(files)}", flush=True)

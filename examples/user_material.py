@@ -191,7 +191,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eta", type=float, default=6.0, help="shear viscosity η (stress × time)")
     ap.add_argument("--periods", type=float, default=3.0, help="periods of mode 1 to run")
-    ap.add_argument("--scheme", default="USL", help="USF, USL or MUSL")
+    ap.add_argument("--scheme", default="USL", help="USF, USL, MUSL or USAVG")
     ap.add_argument("--device", default=None, help="Warp device (cpu, cuda:0); default: cuda:0 if present")
     args = ap.parse_args(argv)
     from warpmpm.warp_setup import quiet_warp

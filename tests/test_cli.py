@@ -241,3 +241,22 @@ def test_tiny_reads_the_users_abbreviated_options_as_argparse_does(tmp_path):
     assert main(["run", "cube", "--tiny", "--step", "2", "--out", out, "--no-pictures", "--no-progress",
                  "--device", "cpu"]) == 0
     assert json.loads((tmp_path / "out" / "cube" / "summary.json").read_text())["steps"] == 2
+
+
+@pytest.mark.filterwarnings("default::warpmpm.StabilityWarning")
+def test_the_solvers_warnings_are_one_line_of_the_command(tmp_path, capsys):
+    # the paper's bar runs USL with the linear hat and a free end: the StabilityWarning came
+    # with the gallery's source file and line, which say nothing to a command-line user
+    assert main(["run", "bar", "--steps", "2", "--no-progress", "--no-pictures", "--no-vtk", "--device", "cpu",
+                 "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "warpmpm: warning (StabilityWarning): scheme 'USL' with the linear hat" in err
+    assert "gallery.py" not in err
+
+
+def test_an_examples_option_errors_point_to_that_examples_help(capsys):
+    # 'warpmpm run --help' does not list an example's own options (--material here)
+    assert main(["run", "cantilever-damped"]) == 2
+    assert "--material (see 'warpmpm run cantilever-damped --help')" in capsys.readouterr().err
+    assert main(["run", "cube", "--bogus"]) == 2
+    assert "unrecognized arguments: --bogus (see 'warpmpm run cube --help')" in capsys.readouterr().err

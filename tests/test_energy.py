@@ -8,7 +8,7 @@ from helpers import solver_config
 from materials import Hypoelastic
 from warpmpm.scenes import bar_scene, single_point_scene
 
-SCHEMES = ["USF", "USL", "MUSL", "USAVG"]
+SCHEMES = list(mpm.SCHEMES)  # every registered scheme, a new one included
 SHAPES = ["linear", "ugimp", "quadratic"]
 # the transfers: the paper's FLIP (Eq. 13), a PIC/FLIP blend, PIC, APIC
 TRANSFERS = {"FLIP": {}, "blend": {"transfer": "FLIP", "flip_fraction": 0.95}, "PIC": {"transfer": "PIC"},

@@ -33,6 +33,7 @@ import math
 import signal
 import sys
 import threading
+import warnings
 
 __all__ = ["main", "build_parser", "parse_run", "apply_settings", "is_scene_file", "valid_devices"]
 
@@ -52,9 +53,12 @@ class _Parser(argparse.ArgumentParser):
     """argparse's parser, its errors one ``warpmpm: error: ...`` line (exit status 2) like
     every other error of the command line, instead of a usage block."""
 
+    #: the help to point to (``run`` of a named example: that example's, which lists its options)
+    help_command: str | None = None
+
     def error(self, message):
         sub = self.prog.split(" ", 1)[1] + ": " if " " in self.prog else ""
-        self.exit(2, f"warpmpm: error: {sub}{message} (see '{self.prog} --help')\n")
+        self.exit(2, f"warpmpm: error: {sub}{message} (see '{self.help_command or self.prog + ' --help'}')\n")
 
 
 def _quiet_warp(verbose: bool = False):
@@ -67,7 +71,7 @@ def _common(ap: argparse.ArgumentParser):
     g = ap.add_argument_group("run options")
     g.add_argument("--device", default=None, help="Warp device (default: cuda:0 when present, else cpu)")
     g.add_argument("--precision", default="float64", help="float32 or float64 (default float64)")
-    g.add_argument("--scheme", default=None, help="USF, USL, MUSL or any registered scheme (default: the example's)")
+    g.add_argument("--scheme", default=None, help="USF, USL, MUSL, USAVG or any registered scheme (default: the example's)")
     n = g.add_mutually_exclusive_group()
     n.add_argument("--steps", type=int, default=None, help="time steps to run")
     n.add_argument("--periods", type=float, default=None, help="characteristic periods to run (default: the example's)")
@@ -96,8 +100,9 @@ def _common(ap: argparse.ArgumentParser):
                         "true/false, none, numbers separated by '/' (gravity=0/0/-9.81) or text; repeatable")
 
 
-def build_parser(example=None) -> argparse.ArgumentParser:
-    """The top-level parser; with an :class:`~warpmpm.gallery.Example`, ``run`` knows its options."""
+def build_parser(example=None, name: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser; with an :class:`~warpmpm.gallery.Example`, ``run`` knows its options
+    (``name``: the example as typed, for the help its errors point to)."""
     from .gallery import DEFAULT_EXAMPLE, EXAMPLES
 
     ap = _Parser(prog="warpmpm", description="Explicit 3D MPM on NVIDIA Warp: run the examples.",
@@ -110,6 +115,8 @@ def build_parser(example=None) -> argparse.ArgumentParser:
                          description=example.summary if example else _SCENE_FILE_HELP)
     run.add_argument("example", help="example name (" + ", ".join(EXAMPLES) + ") or a scene file path/to/scene.py")
     _common(run)
+    if name is not None:  # (the top level reports unknown options of the run)
+        run.help_command = ap.help_command = f"warpmpm run {name} --help"
     if example is not None and example.arguments is not None:
         example.arguments(run.add_argument_group(f"{example.name} options"))
     return ap
@@ -255,7 +262,7 @@ def parse_run(argv):
     else:
         example = EXAMPLES[name]
     rest = argv[1:]
-    parser = build_parser(example)
+    parser = build_parser(example, name)
     if "--tiny" in rest:
         rest = [*_tiny_options(example.tiny, rest, _run_option_strings(parser)), *rest]
     args = parser.parse_args(["run", name, *rest])
@@ -365,7 +372,9 @@ def main(argv=None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, terminate_at_step_boundary)
     try:
-        run_example(example, args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            run_example(example, args)
     except KeyboardInterrupt as exc:
         # Ctrl-C: one line saying where the run stopped (and where its checkpoint is), the
         # shell's status for an interrupt
@@ -383,3 +392,14 @@ def main(argv=None) -> int:
             signal.signal(signal.SIGTERM, previous)
     return 0
 
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """The solver's own warnings as one line of the command's (the source line that raised one
+    says nothing to a command-line user); others as Python shows them."""
+    from .simulation import AccuracyWarning, PerformanceWarning, StabilityWarning
+
+    if issubclass(category, (AccuracyWarning, PerformanceWarning, StabilityWarning)):
+        print(f"warpmpm: warning ({category.__name__}): {message}", file=sys.stderr if file is None else file)
+        return
+    print(warnings.formatwarning(message, category, filename, lineno, line), end="",
+          file=sys.stderr if file is None else file)
