@@ -26,6 +26,15 @@ def test_api_reference_names_only_exported_objects():
         assert "." not in attr and attr in module.__all__, name
 
 
+def test_api_reference_documents_every_exported_object():
+    text = (DOCS / "api.md").read_text()
+    # an autodoc entry, or a name the page describes in its text (`warpmpm.SCHEMES`)
+    documented = set(re.findall(r"\.\. auto\w+:: ([\w.]+)", text)) | set(re.findall(r"`((?:warpmpm|materials)\.\w+)`", text))
+    for package, module in (("warpmpm", warpmpm), ("materials", materials)):
+        missing = [n for n in module.__all__ if f"{package}.{n}" not in documented]
+        assert not missing, f"docs/api.md does not document {package}: {missing}"
+
+
 def test_every_page_and_figure_the_docs_name_exists():
     for page in [*DOCS.glob("*.md"), ROOT / "README.md"]:
         text = page.read_text()

@@ -1,9 +1,7 @@
 """The granular example's pile (examples/contact_granular.py: spheres dropped into a box with
-friction walls, Coulomb μ = 0.3 between grains), smaller and shorter: how many steps the
-grains' exchange did positive work, and the ledger's figures. Run with PYTHONPATH at a checkout."""
+friction walls, Coulomb μ = 0.3 between grains), smaller and shorter: the exchange's
+work and friction and the ledger's balance. Run from the checkout's root with PYTHONPATH at it."""
 import sys
-
-import numpy as np
 
 sys.path.insert(0, "examples")
 import contact_granular  # noqa: E402
