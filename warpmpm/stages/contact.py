@@ -228,7 +228,8 @@ def make_contact_reach(prec: Precision, shape: ShapeFunction, *, periodic: tuple
     (toward sign(n_b,a)), or, with the wide stencils' axis normals, along every axis both ways
     (the body's front toward +a with the other's toward −a, and toward −a with +a): each sum at
     least −``TOUCH_TOLERANCE`` (between the fields of a group after the first, whose leader is
-    not the node's heaviest, along every axis both ways only). The exchange acts only there
+    not the node's heaviest, along the axes only: the fronts along n are the heaviest's). The
+    exchange acts only there
     (:func:`make_contact`): a body within a cell of another that has not reached it moves
     freely, where the shared nodes alone would join them up to a cell apart. One normal for
     both: each body's own normal tilts at its edges and corners, where fronts measured along
