@@ -31,7 +31,9 @@
 #     multilargest: the largest free cube the host's GPUs hold together, one rank a GPU (benchmarks/largest_scene.py
 #                   under mpiexec; at most 2.1e9 particles, one period: ~10 min on 8 GPUs)
 #     mpi:          decomposed runs on CUDA (2 ranks sharing the GPU, mpi4py and mpich from .whlmpi/; contact and walls too):
-#                   agreement with one process, the halo transport chosen, staged against device (~3 min)
+#                   agreement with one process, the halo transport chosen, staged against device (~3 min).
+#                   .whlmpi (~14 MiB) does not fit a call's 64 MiB beside .wp2: carry it in a later call of its own
+#                   (the warm machine keeps /tmp/site), as with multi and multilargest
 set -u -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -119,7 +121,9 @@ extra() {  # the contact and material rows, printed by throughput.py's own table
       timeout 570 python3 benchmarks/largest_scene.py --device cuda:0 --max-particles 4.2e8 --json "$OUT/largest.json" 2>&1 \
         | tail -3 || echo "!! the largest scene failed or timed out (exit $?)" ;;
     mpi) echo "== decomposed runs on CUDA"
-      python3 -c 'import mpi4py' 2>/dev/null || python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl
+      python3 -c 'import mpi4py' 2>/dev/null || { ls .whlmpi/*.whl >/dev/null 2>&1 \
+        || echo "!! no mpi4py here and no wheels in .whlmpi/: carry .whlmpi in this call"; \
+        python3 -m pip install -q --no-index --no-deps --target /tmp/site .whlmpi/*.whl; }
       export PATH=/tmp/site/bin:$PATH
       python3 -c 'from warpmpm.halo import cuda_aware_mpi; print("CUDA-aware MPI:", cuda_aware_mpi())'
       cases="bar:USL:linear:200 bar:MUSL:linear:200 cube:MUSL:linear:60 translate:MUSL:quadratic:60 translate_f32:USL:quadratic:60 translate_traction:MUSL:ugimp:40 spheres:MUSL:linear:60 spheres_groups:MUSL:linear:150 sliding:MUSL:linear:150"
