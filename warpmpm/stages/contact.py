@@ -467,8 +467,9 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
                     vcm = mom / mass
                     # one normal for every field of the group: that of the leader's contact with
                     # its partner (on a roller or fixed face's nodes the gradient's: the axis made
-                    # a resting bar's bounce grow); after the first group the gradient's, the
-                    # fronts along the normal being the heaviest field's
+                    # a resting bar's bounce grow); after the first group, with the wide
+                    # stencils, the axis of least overlap (the fronts along the normal are the
+                    # heaviest field's, not the leader's)
                     nl = ng
                     if mask == 0:
                         nl = pair_normal(C, g, g2, i, j, k, ng, first)
