@@ -154,8 +154,8 @@ def axis_row(t: int, positive: bool) -> int:
 
 @functools.cache
 def heaviest_func(prec: Precision, n_fields: int):
-    """``wp.func`` (C, i, j, k, m_tiny) -> (count, h1, h2): how many fields have mass above
-    ``m_tiny`` at the node, the heaviest of them and the second (−1 for none)."""
+    """``wp.func`` (C, i, j, k, m_tiny) -> (count, h1): how many fields have mass above
+    ``m_tiny`` at the node and the heaviest of them (−1 for none; the first of equal ones)."""
     scalar = prec.scalar
     F = int(n_fields)
     Fields = contact_fields_struct(prec)
@@ -164,22 +164,15 @@ def heaviest_func(prec: Precision, n_fields: int):
     def heaviest(C: Fields, i: int, j: int, k: int, m_tiny: scalar):
         count = int(0)
         h1 = int(-1)
-        h2 = int(-1)
         m1 = scalar(0.0)
-        m2 = scalar(0.0)
         for b in range(F):
             m = C.m[b, i, j, k]
             if m > m_tiny:
                 count += 1
                 if m > m1:
-                    h2 = h1
-                    m2 = m1
                     h1 = b
                     m1 = m
-                elif m > m2:
-                    h2 = b
-                    m2 = m
-        return count, h1, h2
+        return count, h1
 
     return heaviest
 
@@ -198,7 +191,7 @@ def make_contact_normals(prec: Precision, n_fields: int):
     @wp.kernel(**KERNEL_OPTIONS)
     def contact_normals(C: Fields, m_tiny: scalar):
         i, j, k = wp.tid()
-        count, h1, h2 = heaviest(C, i, j, k, m_tiny)
+        count, h1 = heaviest(C, i, j, k, m_tiny)
         C.heaviest[i, j, k] = -1
         if count >= 2:
             gh = C.grad[h1, i, j, k]
@@ -403,7 +396,7 @@ def make_contact(prec: Precision, n_fields: int, *, level: int, has_bc: bool, to
     @wp.kernel(**KERNEL_OPTIONS)
     def contact(C: Fields, m_tiny: scalar):
         i, j, k = wp.tid()
-        count, h1, h2 = heaviest(C, i, j, k, m_tiny)  # the heaviest field at the node, then the second
+        count, h1 = heaviest(C, i, j, k, m_tiny)  # the heaviest field at the node
         if count < 2:
             return
         # the heaviest field's outward normal (its mass gradient is the best resolved at the
