@@ -398,8 +398,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     says nothing to a command-line user); others as Python shows them."""
     from .simulation import AccuracyWarning, PerformanceWarning, StabilityWarning
 
+    out = sys.stderr if file is None else file
     if issubclass(category, (AccuracyWarning, PerformanceWarning, StabilityWarning)):
-        print(f"warpmpm: warning ({category.__name__}): {message}", file=sys.stderr if file is None else file)
-        return
-    print(warnings.formatwarning(message, category, filename, lineno, line), end="",
-          file=sys.stderr if file is None else file)
+        print(f"warpmpm: warning ({category.__name__}): {message}", file=out)
+    else:
+        print(warnings.formatwarning(message, category, filename, lineno, line), end="", file=out)

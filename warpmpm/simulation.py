@@ -89,8 +89,7 @@ class _InterruptAtStepBoundary:
         self._requested = False
         self._signalled = False
         self._comm = comm
-        self._previous = None
-        self._previous_term = None
+        self._previous = {}  # signal -> the handler this one replaced
         self._outer = None  # the instance whose handler is installed, where this one runs inside it
 
     @property
@@ -120,15 +119,10 @@ class _InterruptAtStepBoundary:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig, ours in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, terminate_at_step_boundary)):
                 handler = signal.getsignal(sig)
-                ours = terminate_at_step_boundary if sig == signal.SIGTERM else signal.default_int_handler
                 if handler is ours:
-                    previous = signal.signal(sig, self._handler)
-                    if sig == signal.SIGINT:
-                        self._previous = previous
-                    else:
-                        self._previous_term = previous
+                    self._previous[sig] = signal.signal(sig, self._handler)
                 elif isinstance(getattr(handler, "__self__", None), _InterruptAtStepBoundary):
                     # inside one held around several runs (the command line's recorder): its
                     # interrupts stop these steps at their next boundary
@@ -136,10 +130,8 @@ class _InterruptAtStepBoundary:
         return self
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-        if self._previous_term is not None:
-            signal.signal(signal.SIGTERM, self._previous_term)
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
         return False
 
 
