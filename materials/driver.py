@@ -27,6 +27,7 @@ import numpy as np
 import warp as wp
 
 from warpmpm import Material, Precision, get_precision
+from warpmpm.stages.common import KERNEL_OPTIONS
 
 __all__ = ["DriveResult", "PointDriver", "stress_voigt", "VOIGT_PAIRS"]
 
@@ -44,7 +45,7 @@ def stress_voigt(sigma: np.ndarray) -> np.ndarray:
 def _drive_kernel(precision: Precision, update, params_type):
     scalar, mat33, mat66 = precision.scalar, precision.mat33, precision.mat66
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(**KERNEL_OPTIONS)
     def drive(
         params: params_type,
         sigma0: wp.array(dtype=mat33),

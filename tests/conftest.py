@@ -2,11 +2,9 @@
 
 import warp as wp
 
-from helpers import ieee_cpu_kernels
 from warpmpm.warp_setup import quiet_warp
 
 quiet_warp()
-ieee_cpu_kernels()
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
 

@@ -22,7 +22,7 @@ import pathlib
 import numpy as np
 
 import warpmpm as mpm
-from helpers import ieee_cpu_kernels, solver_config
+from helpers import solver_config
 from materials import Hypoelastic, J2Plasticity, Viscoelastic
 
 GOLDEN_DIR = pathlib.Path(__file__).with_name("golden")
@@ -213,7 +213,6 @@ def main():
                     help="write only if the change adds outputs and alters none of the stored ones")
     ap.add_argument("scenes", nargs="*", help="scene names (default: all)")
     args = ap.parse_args()
-    ieee_cpu_kernels()  # as the tests compile them
     GOLDEN_DIR.mkdir(exist_ok=True)
     for name in args.scenes or SCENES:
         data = run_scene(name)

@@ -3,26 +3,12 @@
 import dataclasses
 
 import numpy as np
-import warp as wp
 
 import warpmpm as mpm
 from warpmpm.analysis import mean_period
 
 _PART_OF = {f.name: part for part, cls in (("physics", mpm.PhysicsConfig), ("run", mpm.RunConfig),
                                            ("perf", mpm.PerfConfig)) for f in dataclasses.fields(cls)}
-
-
-def ieee_cpu_kernels():
-    """Compile the CPU kernels without fused multiply-adds, so that their results follow from
-    IEEE arithmetic alone. Warp's CPU compiler targets the host (``-march=native``) and fuses
-    a multiply and an add where the host has FMA, and which it fused differed between two x86
-    hosts: the golden scenes (stored bit for bit, ``golden_scenes.py``) ran an ulp apart on one
-    of them. Call before the first kernel compiles (``conftest.py``; ``golden_scenes.py --write``)."""
-    flags = wp.config.cpu_compiler_flags
-    if flags is None:
-        flags = "-march=native"
-    if "-ffp-contract=off" not in flags:
-        wp.config.cpu_compiler_flags = flags + " -ffp-contract=off"
 
 
 def solver_config(base=None, **fields):

@@ -7,7 +7,10 @@ why in its commit."""
 import numpy as np
 import pytest
 
+import warpmpm as mpm
 from golden_scenes import GOLDEN_DIR, SCENES, run_scene
+from helpers import solver_config
+from materials import Hypoelastic
 
 
 @pytest.mark.parametrize("name", list(SCENES))
@@ -32,3 +35,23 @@ def test_golden_comparison_can_fail():
     s = stored["particles_stress"].copy()
     s.flat[5] = np.nextafter(s.flat[5], np.inf)
     assert not np.array_equal(s, stored["particles_stress"])
+
+
+@pytest.mark.parametrize("options", [dict(), dict(deterministic=True), dict(sort_interval=5),
+                                     dict(scheme="USAVG", shape_function="ugimp", energy=True),
+                                     dict(contact=True)])
+def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(options):
+    """Warp's CPU compiler, targeting the host, fuses a multiply and an add into one rounding
+    where it sees fit, and not in the same places on every host (the uGIMP golden scenes ran an
+    ulp apart on one): so every kernel of the solver compiles with ``-ffp-contract=off``
+    (``KERNEL_OPTIONS``), and its CPU results are the same bits on every host."""
+    contact = options.pop("contact", False)
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    bodies = [mpm.Body(mpm.Box((0.5 + 2.0 * k, 0.5, 0.5), (1.5 + 2.0 * k, 1.5, 1.5)), Hypoelastic(E=10.0),
+                       density=1.0, ppc=2, name=f"block{k}") for k in range(2 if contact else 1)]
+    sim = mpm.Simulation(grid, bodies, solver_config(device="cpu", **options),
+                         contact=mpm.Contact() if contact else None)
+    assert sim.kernels
+    for kernel in sim.kernels + [launch.kernel for launch in sim.plan.prologues[0] if launch.kernel is not None]:
+        flags = kernel.module.options["cpu_compiler_flags"]
+        assert flags is not None and "-ffp-contract=off" in flags.split(), (kernel.key, flags)

@@ -13,17 +13,15 @@ import numpy as np
 import warp as wp
 
 from .precision import Precision
+from .stages.common import KERNEL_OPTIONS
 
 __all__ = ["ParticleSorter"]
-
-_KERNEL = dict(enable_backward=False, module="unique")
-
 
 @functools.cache
 def _make_keys(prec: Precision):
     vec3, scalar = prec.vec3, prec.scalar
 
-    @wp.kernel(**_KERNEL)
+    @wp.kernel(**KERNEL_OPTIONS)
     def cell_keys(
         x: wp.array(dtype=vec3),
         body_of: wp.array(dtype=wp.int32),
@@ -46,7 +44,7 @@ def _make_keys(prec: Precision):
 
 @functools.cache
 def _make_gather(dtype):
-    @wp.kernel(**_KERNEL)
+    @wp.kernel(**KERNEL_OPTIONS)
     def gather(src: wp.array(dtype=dtype), perm: wp.array(dtype=wp.int32), dst: wp.array(dtype=dtype)):
         i = wp.tid()
         dst[i] = src[perm[i]]
@@ -56,7 +54,7 @@ def _make_gather(dtype):
 
 @functools.cache
 def _make_gather2d(dtype):
-    @wp.kernel(**_KERNEL)
+    @wp.kernel(**KERNEL_OPTIONS)
     def gather2d(src: wp.array2d(dtype=dtype), perm: wp.array(dtype=wp.int32), offset: int,
                  dst: wp.array2d(dtype=dtype)):
         i, j = wp.tid()
@@ -65,7 +63,7 @@ def _make_gather2d(dtype):
     return gather2d
 
 
-@wp.kernel(**_KERNEL)
+@wp.kernel(**KERNEL_OPTIONS)
 def _remap_slots(perm: wp.array(dtype=wp.int32), before: wp.array(dtype=wp.int32), slots: wp.array(dtype=wp.int32),
                  status: wp.array(dtype=wp.int32)):
     i = wp.tid()
