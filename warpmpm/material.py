@@ -55,8 +55,8 @@ class MaterialKernel:
             ``q[row]``; with it the ledger books the exact stored-energy change Σ_p V⁰_p ΔW
             (``dse_exact``) beside the paper's increment ΔSE (Eqs. 30-31). None: not known.
         wave_modulus: optional ``wp.func`` ``(params, sigma, q, row) -> scalar``, the P-wave
-            modulus M of the particle's current state per unit *reference* density (stress
-            units; the wave speed is sqrt(M / ρ₀)), for materials that stiffen as they deform.
+            modulus M of the particle's current state (stress units; the wave speed is
+            sqrt(M / ρ₀), ρ₀ the reference density), for materials that stiffen as they deform.
             With ``adaptive_dt`` the solver then sets each Δt from the largest current speed
             instead of :meth:`Material.wave_speed` at set-up. None: the set-up speed holds.
     The same ``update`` (and ``stored_energy``, ``wave_modulus``) object must be returned for the
@@ -136,11 +136,21 @@ def checked_wave_speed(material: Material, density: float, body_name: str = "bod
 
 def checked_n_internal(material: Material, body_name: str = "body") -> int:
     """``material.n_internal`` as an int >= 0 (a float, string or bool would silently
-    allocate the wrong number of internal variables); ``ValueError`` naming the body."""
+    allocate the wrong number of internal variables); ``ValueError`` naming the body. The
+    material's ``internal_names``, where it has them, must be that many strings (one name a
+    variable: frames and ``--field internal:NAME`` read a variable by its name)."""
+    name = type(material).__name__
     n = getattr(material, "n_internal", 0)
     if isinstance(n, (bool, np.bool_)) or not isinstance(n, numbers.Integral) or n < 0:
-        raise ValueError(f"{type(material).__name__}.n_internal of body {body_name!r} must be an integer >= 0 "
+        raise ValueError(f"{name}.n_internal of body {body_name!r} must be an integer >= 0 "
                          f"(internal variables per particle), got {_returned(n)} ({type(n).__name__})")
+    names = getattr(material, "internal_names", None)
+    if names is not None and not isinstance(names, str):
+        names = tuple(names)
+    if names:
+        if isinstance(names, str) or not all(isinstance(x, str) for x in names) or len(names) != n:
+            raise ValueError(f"{name}.internal_names of body {body_name!r} must be {int(n)} strings, one for each of its "
+                             f"n_internal = {int(n)} internal variables, got {_returned(names)}")
     return int(n)
 
 

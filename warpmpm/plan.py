@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import os
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +27,7 @@ from .boundaries import PeriodicFaces
 from .contact import particle_half_widths
 from .damping import KineticDamping
 from .energy import N_COLUMNS
+from .material_probe import material_fault, signature
 from .scheduler import Scheme, Stage
 
 __all__ = ["PlannedStage", "Launch", "StepBuilder", "Plan", "BUILDERS", "fuse_stages", "fuse_across_steps", "with_loads",
@@ -367,35 +366,28 @@ def _stress_options(step: StepBuilder, mk):
                 stored_energy=mk.stored_energy, wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
 
 
-_CORE = os.path.dirname(os.path.abspath(__file__))
-
-
 @contextlib.contextmanager
-def _material_code(body, mk):
+def _material_code(step, body, mk):
     """Around the launch of a kernel that calls ``body``'s material functions (``mk``: its
-    MaterialKernel): where Warp's code generation fails in a function outside warpmpm (the
-    material's ``update`` or one of its hooks) or finds no signature of the update that takes
-    warpmpm's arguments, say which material and body it is and what the function must look
-    like; Warp's message (kept) names the function, its file and line."""
+    MaterialKernel): where the kernel fails to build, each of the material's functions is
+    compiled alone with warpmpm's argument types (:func:`~warpmpm.material_probe.material_fault`);
+    if one fails there, say which material, body and function it is, what is wrong and the
+    signature it must have, with Warp's message (which names the function's file and line).
+    Otherwise the failure is warpmpm's own, and goes on as it came."""
     try:
         yield
     except Exception as exc:
-        if not type(exc).__name__.startswith("WarpCodegen"):
+        model = step.model
+        fault = material_fault(mk, step.P, model.device, wave_modulus=model.config.adaptive_dt)
+        if fault is None:
             raise
-        places = re.findall(r'Error while parsing function "([^"]+)" at (.+?):(\d+)', str(exc))
-        reason = str(exc).rsplit(";", 1)[-1].strip()
-        key = getattr(mk.update, "key", None)
-        if places and not os.path.abspath(places[-1][1]).startswith(_CORE + os.sep):
-            func, path, line = places[-1]
-            where = f"its function {func!r} ({path}, line {line}) does not compile"
-        elif key and f"'{key}'" in reason:  # warpmpm's call of the update matches no signature of it
-            where = "its update function does not take warpmpm's arguments"
-        else:
-            raise  # warpmpm's own kernels: not the material's doing
-        name = type(body.material).__name__
-        raise TypeError(f"{name} of body {body.name!r}: {where} in warpmpm's kernels: {reason}. A material's update must be "
-                        f"update(params, sigma, d_eps, d_spin, dt, q, row) -> (sigma_new, L, dissipation) over its "
-                        f"wp.struct's fields (docs/materials.md, 'Writing your own'); Warp's message:\n{exc}") from exc
+        function, what, message = fault
+        reason = f" ({message.rsplit(';', 1)[-1].strip()})" if message else ""
+        role = function.split(" ", 1)[0]
+        raise TypeError(f"{type(body.material).__name__} of body {body.name!r}: its {function} does not compile in "
+                        f"warpmpm's kernels: {what}{reason}. warpmpm calls {signature(role, step.P)} over the material's "
+                        f"wp.struct (docs/materials.md, 'Writing your own')"
+                        + (f"; Warp's message:\n{message}" if message else "")) from exc
 
 
 _FIELD_EQ = {"v0": "Δε⁰ from v⁰ (Eq. 7), σ update (Eq. 8)", "v1": "Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)",
@@ -410,7 +402,7 @@ def build_stress(step: StepBuilder, ps: PlannedStage):
         fields = {"v0": fld["grid"].v0, "v1": fld["flat_v1"], "vt": fld["remap"].v0 if fld["remap"] is not None else None}
         kernel = S.make_stress_update(P, step.model.shape, mk.update, mk.params._cls, **_stress_options(step, mk),
                                       **_removal_options(step))
-        with _material_code(body, mk):
+        with _material_code(step, body, mk):
             step.launch(kernel, count,
                         [start, particles, fld["grid"], fields[ps.stage.field], step.ctx, P.scalar(ps.stage.fraction),
                          q, mk.params, lform, P.scalar(1.0 / body.density)], _FIELD_EQ[ps.stage.field])
@@ -478,7 +470,7 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                    strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
                                    wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, **_gather_options(step))
-        with _material_code(body, mk):
+        with _material_code(step, body, mk):
             step.launch(kernel, count,
                         [start, particles, step.fields[f]["grid"], step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
                          mk.params, lform, P.scalar(1.0 / body.density)], "x¹, v¹_p (Eqs. 12-13); Δε¹ from v¹ (Eq. 14), σ update (Eq. 15)")
@@ -506,7 +498,7 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
                               track_vmax=cfg.adaptive_dt, transfer=cfg.transfer_kind, track_error=cfg.particle_error,
                               affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed,
                               plain_atomics=model.deterministic)
-        with _material_code(body, mk):
+        with _material_code(step, body, mk):
             step.launch(kernel, count,
                         [start, particles, step.fields[f]["grid"], grid_next, step.ctx, P.scalar(cfg.alpha),
                          P.scalar(ps.stage.fraction), q, mk.params, lform, P.scalar(1.0 / body.density)],
@@ -586,7 +578,7 @@ def build_stress_p2g(step: StepBuilder, ps: PlannedStage):
         fld = step.fields[f]
         kernel = S.make_stress_p2g(P, model.shape, mk.update, mk.params._cls, affine=state.affine is not None,
                                    warp_sum=model.scatter == "warp", packed=model.packed, **_stress_options(step, mk))
-        with _material_code(body, mk):
+        with _material_code(step, body, mk):
             step.launch(kernel, count,
                         [start, particles, fld["grid"], fld["remap"].v0, step.ctx, P.scalar(ps.stage.fraction), q,
                          mk.params, lform, P.scalar(1.0 / body.density)],
