@@ -1,6 +1,8 @@
 """Multi-body contact and friction walls (warpmpm.contact): closed-form sliding, momentum,
 separation, the energy ledger with contact on, and refused input."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -611,3 +613,65 @@ def test_a_body_that_touches_neither_of_two_colliding_bodies_leaves_their_contac
     t = sim.ledger.terms()
     balance = t["kinetic"] + t["strain"] - (sim.ledger.energy_initial + t["cum_work"] + t["cum_error"])
     assert np.max(np.abs(balance)) < 1e-10 * sim.ledger.energy_initial
+
+
+def _resting_and_moving(device, velocity, check_interval=50, sort_interval=0):
+    """Body 'a' at rest and body 'b', after it in the particle order, moving at ``velocity``, each
+    with a field of its own: the particles a failure names lie in b."""
+    grid = mpm.Grid(cell_size=0.1, cells=(12, 6, 6))
+    mat = Hypoelastic(E=1e4, nu=0.3)
+    a = mpm.Body(mpm.Box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), mat, density=1.0, ppc=2, name="a")
+    b = mpm.Body(mpm.Box((0.7, 0.2, 0.2), (0.9, 0.4, 0.4)), mat, density=1.0, ppc=2, velocity=velocity, name="b")
+    config = mpm.SolverConfig(physics=PhysicsConfig(scheme="MUSL", precision="float64", cfl=0.3),
+                              run=RunConfig(check_interval=check_interval),
+                              perf=mpm.PerfConfig(sort_interval=sort_interval), device=device)
+    return mpm.Simulation(grid, [a, b], config, contact=mpm.Contact("frictionless"))
+
+
+def _named(err, words) -> int:
+    """The particle index the error names after ``words``."""
+    match = re.search(words + r" (\d+)", str(err.value))
+    assert match, str(err.value)
+    return int(match.group(1))
+
+
+@pytest.mark.parametrize("sort_interval", [0, 1])
+def test_a_body_leaving_the_grid_is_named_by_its_own_particle_and_speed(device, sort_interval):
+    # each body's kernels see its particles alone, from 0: the check must not read that index
+    # as one of all the particles (a particle of the body at rest, inside the grid, whose speed
+    # it would judge against the wave speed); with sorts, the index follows the particle
+    sim = _resting_and_moving(device, (0.0, 200.0, 0.0), sort_interval=sort_interval)
+    grid = sim.model.grid
+    with pytest.raises(mpm.SimulationError, match="left the grid") as err:
+        sim.run(100)
+    i = _named(err, "first particle")
+    p = sim.particles()
+    assert p["body"][i] == 1 and not np.all((p["x"][i] >= grid.lower) & (p["x"][i] < grid.upper)), (i, p["x"][i])
+    assert f"at {p['x'][i].tolist()}" in str(err.value)
+    assert "exceeds the wave speed" in str(err.value)  # b's speed, 200, above it (a's, 0, below)
+
+
+def test_a_non_finite_body_is_named_by_its_own_particle(device):
+    sim = _resting_and_moving(device, (0.0, 0.0, 0.0), check_interval=1)
+    x, stress = sim.state.particles.positions.numpy(), sim.state.particles.stress.numpy().copy()
+    stress[x[:, 0] > 0.5] = np.nan  # body b's particles
+    sim.state.particles.stress.assign(stress)
+    with pytest.raises(mpm.SimulationError, match="non-finite") as err:
+        sim.run(5)
+    i = _named(err, "first particle")
+    p = sim.particles()
+    assert p["body"][i] == 1 and not np.all(np.isfinite(p["stress"][i])), i
+
+
+def test_a_runaway_body_is_named_by_its_own_particle(device):
+    # USL with a single fast particle beside a block: its strain increment runs away
+    grid = mpm.Grid(cell_size=0.1, cells=(12, 6, 6))
+    mat = Hypoelastic(E=1e4, nu=0.3)
+    a = mpm.Body(mpm.Box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), mat, density=1.0, ppc=2, name="a")
+    b = mpm.Body(mpm.Points(np.array([[0.75, 0.3, 0.3]]), 1e-3), mat, density=1.0, velocity=(0.0, 1.0, 0.0), name="b")
+    config = mpm.SolverConfig(physics=PhysicsConfig(scheme="USL", precision="float64"),
+                              run=RunConfig(check_interval=100), device=device)
+    sim = mpm.Simulation(grid, [a, b], config, contact=mpm.Contact("frictionless"))
+    with pytest.raises(mpm.SimulationError, match="runaway") as err:
+        sim.run(100)
+    assert _named(err, "particle") == sim.n_particles - 1  # b's one particle, the last

@@ -372,7 +372,7 @@ class State:
                 e = self.energy_p[start:half + start + count] if self.energy_p is not None else None
                 aff = self.affine[sl] if self.affine is not None else None
                 return S.particles_bundle(P, st.x[parity][sl], st.v[sl], st.mass[sl], st.volume[sl], st.stress[sl],
-                                          aff, e, x_new=st.x[1 - parity][sl])
+                                          aff, e, x_new=st.x[1 - parity][sl], first=start)
 
             out["bodies"] = [[body_particles(parity, *r) for r in st.ranges] for parity in (0, 1)]
             out["contact"] = S.contact_fields(P, self.contact_m, self.contact_v0, self.contact_v1, self.contact_grad,

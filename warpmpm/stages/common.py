@@ -128,11 +128,15 @@ def particles_struct(prec: Precision):
     """The particle arrays, (n,) each, for one position parity: ``x`` positions at the start of
     the step (length), ``x_new`` where the gather writes x¹, ``v`` velocities, ``m`` masses,
     ``vol`` volumes, ``sigma`` Cauchy stresses, ``aff`` APIC's affine matrices (empty unless
-    APIC), ``energy_p`` per-particle energies (float64; empty unless kept)."""
+    APIC), ``energy_p`` per-particle energies (float64; empty unless kept), and ``first`` the
+    index of the arrays' particle 0 in the whole particle arrays: a body's start where the
+    bundle holds one body's particles alone (contact), else 0. The status slots name a particle
+    by its index in the whole arrays (``first`` + p), the index the checks map to the user's."""
     return _struct(f"Particles_{prec.name}", {
         "x": wp.array(dtype=prec.vec3), "x_new": wp.array(dtype=prec.vec3), "v": wp.array(dtype=prec.vec3),
         "m": wp.array(dtype=prec.scalar), "vol": wp.array(dtype=prec.scalar), "sigma": wp.array(dtype=prec.mat33),
-        "aff": wp.array(dtype=prec.mat33), "energy_p": wp.array(dtype=wp.float64)}, particles_struct.__doc__)
+        "aff": wp.array(dtype=prec.mat33), "energy_p": wp.array(dtype=wp.float64), "first": wp.int32},
+        particles_struct.__doc__)
 
 
 @functools.cache
@@ -365,10 +369,14 @@ def axis_bits(axes) -> int:
     return sum(1 << a for a in range(3) if axes[a])
 
 
-def particles_bundle(prec: Precision, x, v=None, m=None, vol=None, sigma=None, aff=None, energy_p=None, x_new=None):
-    """A :func:`particles_struct` of these arrays (None: left empty)."""
-    return _fill(particles_struct(prec)(), x=x, x_new=x_new, v=v, m=m, vol=vol, sigma=sigma, aff=aff,
-                 energy_p=energy_p)
+def particles_bundle(prec: Precision, x, v=None, m=None, vol=None, sigma=None, aff=None, energy_p=None, x_new=None,
+                     first: int = 0):
+    """A :func:`particles_struct` of these arrays (None: left empty), whose particle 0 is particle
+    ``first`` of the whole arrays."""
+    bundle = _fill(particles_struct(prec)(), x=x, x_new=x_new, v=v, m=m, vol=vol, sigma=sigma, aff=aff,
+                   energy_p=energy_p)
+    bundle.first = int(first)
+    return bundle
 
 
 def grid_view(prec: Precision, m, v0, v1, origin, inv_dx: float, nodes, lo=(0, 0, 0), dims=None):

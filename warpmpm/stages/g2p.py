@@ -203,7 +203,8 @@ def _g2p_point_func(prec: Precision, shape: ShapeFunction, transfer: str, with_l
             else:
                 P.aff[p] = B1
         if not is_finite(wp.dot(xp1, xp1) + wp.dot(vp1, vp1)):  # any NaN/Inf component, one test
-            flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP, p, ctx.step[0])
+            flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP,
+                        P.first + p, ctx.step[0])
         if wp.static(track_vmax):
             wp.atomic_max(ctx.vmax, 0, wp.length(vp1))
         if wp.static(with_ledger):

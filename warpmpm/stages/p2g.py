@@ -203,7 +203,7 @@ def p2g_point_func(prec: Precision, shape: ShapeFunction, *, with_mass: bool, wi
         xg, b = stencil_base(xp, G.origin, inv_dx)
         if not stencil_inside(xg, nodes):
             wp.atomic_add(ctx.status, STATUS_OUT_OF_GRID, 1)
-            wp.atomic_min(ctx.status, STATUS_FIRST_OUT, p)
+            wp.atomic_min(ctx.status, STATUS_FIRST_OUT, P.first + p)
             active = False
             # a warp-summed scatter's inactive lanes still run the stencil loop: keep its indices in range
             xg = vec3()

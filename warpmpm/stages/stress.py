@@ -73,13 +73,15 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
             wp.atomic_max(ctx.vmax, 1, wp.sqrt(wp.max(wave_modulus(params, s1, q, t), scalar(0.0)) * inv_density))
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
         if not is_finite(wp.ddot(s1, s1)):
-            flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP, p, ctx.step[0])
+            flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP,
+                        P.first + p, ctx.step[0])
         jac = scalar(1.0)
         if wp.static(update_volume or strain_limit is not None):
             jac = wp.determinant(wp.identity(n=3, dtype=scalar) + grad * h)
         if wp.static(strain_limit is not None):
             if wp.ddot(deps, deps) > scalar(wp.static((strain_limit or 0.0) ** 2)) or jac <= scalar(0.0):
-                flag_status(ctx.status, STATUS_RUNAWAY, STATUS_FIRST_RUNAWAY, STATUS_RUNAWAY_STEP, p, ctx.step[0])
+                flag_status(ctx.status, STATUS_RUNAWAY, STATUS_FIRST_RUNAWAY, STATUS_RUNAWAY_STEP,
+                            P.first + p, ctx.step[0])
         v0 = P.vol[p]
         v1 = v0
         if wp.static(update_volume):
