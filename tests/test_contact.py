@@ -649,6 +649,7 @@ def test_a_body_leaving_the_grid_is_named_by_its_own_particle_and_speed(device, 
     assert p["body"][i] == 1 and not np.all((p["x"][i] >= grid.lower) & (p["x"][i] < grid.upper)), (i, p["x"][i])
     assert f"at {p['x'][i].tolist()}" in str(err.value)
     assert "exceeds the wave speed" in str(err.value)  # b's speed, 200, above it (a's, 0, below)
+    assert f"first particle {i} (body 'b', Hypoelastic) at" in str(err.value)
 
 
 def test_a_non_finite_body_is_named_by_its_own_particle(device):
@@ -661,6 +662,7 @@ def test_a_non_finite_body_is_named_by_its_own_particle(device):
     i = _named(err, "first particle")
     p = sim.particles()
     assert p["body"][i] == 1 and not np.all(np.isfinite(p["stress"][i])), i
+    assert f"first particle {i} (body 'b', Hypoelastic):" in str(err.value)
 
 
 def test_a_runaway_body_is_named_by_its_own_particle(device):
@@ -675,3 +677,4 @@ def test_a_runaway_body_is_named_by_its_own_particle(device):
     with pytest.raises(mpm.SimulationError, match="runaway") as err:
         sim.run(100)
     assert _named(err, "particle") == sim.n_particles - 1  # b's one particle, the last
+    assert f"particle {sim.n_particles - 1} (body 'b', Hypoelastic) took" in str(err.value)

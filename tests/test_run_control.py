@@ -74,7 +74,8 @@ def test_default_policy_stops_with_the_particle_named(device):
     sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.4),
                                                         run=mpm.RunConfig(check_interval=10),
                                                         device=device))
-    with pytest.raises(mpm.SimulationError, match=r"particle\(s\) left the grid by step \d+: first particle \d+ at"):
+    with pytest.raises(mpm.SimulationError, match=r"particle\(s\) left the grid by step \d+: first particle \d+ "
+                                                     r"\(body 'body', Hypoelastic\) at"):
         sim.run(1000)
     assert sim.steps < 1000  # stopped within check_interval steps of the event
 
@@ -191,7 +192,8 @@ def test_the_particle_named_is_where_the_nan_appeared(device, check_interval, so
     sim = mpm.Simulation(grid, [body], cfg)
     with pytest.raises(mpm.SimulationError,
                        match=rf"non-finite position, velocity or stress at step 10 \(checked by step {max(10, check_interval)}; "
-                             rf"(\d+) particle-updates\), first particle {marked}:") as err:
+                             rf"(\d+) particle-updates\), first particle {marked} "
+                             r"\(body 'body', NaNAtMarked\):") as err:
         sim.run(200)
     if check_interval > 1:
         assert int(err.value.args[0].split("; ")[1].split()[0]) > 100  # it had spread

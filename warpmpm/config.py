@@ -211,7 +211,7 @@ class RunConfig:
             ≥ 1; default 1000).
         out_of_grid: what happens when a particle's stencil leaves the grid: ``"error"`` (the
             default) stops the run with ``SimulationError`` naming the count, the first particle
-            and its position; ``"remove"`` removes the particle (mass, volume, velocity and
+            (with its body's name and material) and its position; ``"remove"`` removes the particle (mass, volume, velocity and
             stress set to zero, position frozen) and books its mass, momentum and energy in the
             ledger's ``removed_*`` columns.
         strain_increment_limit: runaway guard: a particle whose strain increment in one stress

@@ -623,14 +623,16 @@ class Simulation:
             i = state.original_index(int(s[S.STATUS_FIRST_NONFINITE]))
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
-                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), first particle {i}: "
+                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), first particle "
+                f"{i}{self._whose(i)}: "
                 + unstable + self._last_good_hint()
             )
         if s[S.STATUS_RUNAWAY] > 0:
             i = state.original_index(int(s[S.STATUS_FIRST_RUNAWAY]))
             limit = self.model.config.strain_increment_limit
             raise SimulationError(
-                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} took a "
+                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i}"
+                f"{self._whose(i)} took a "
                 f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
                 f"({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: " + self._unstable_advice()
                 + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint()
@@ -645,9 +647,18 @@ class Simulation:
             grid = self.model.grid
             hint = self._out_of_grid_hint(speed)
             raise SimulationError(
-                f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i} at {x.tolist()}; "
+                f"{n_out} particle(s) left the grid by step {self.steps}: first particle {i}{self._whose(i)} at "
+                f"{x.tolist()}; "
                 f"the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}" + self._last_good_hint()
             )
+
+    def _whose(self, i: int, rank: int | None = None) -> str:
+        """`` (body 'NAME', MaterialClass)`` of the particle of index ``i`` in the scene's order
+        (that of :meth:`particles`), with ``rank`` the rank that holds it: a message names the
+        body and material a failure started in."""
+        body = self.model.bodies[int(np.searchsorted(np.cumsum(self.model.counts), i, side="right"))]
+        where = f", on rank {rank} of {self.size}" if rank is not None else ""
+        return f" (body {body.name!r}, {type(body.material).__name__}{where})"
 
     def _unstable_advice(self) -> str:
         """What to try when a run went unstable: a smaller step, and MUSL where this scheme is
@@ -679,13 +690,13 @@ class Simulation:
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
                 f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), among them particle "
-                f"{i} (on rank {r} of {self.size}): " + unstable + self._last_good_hint())
+                f"{i}{self._whose(i, r)}: " + unstable + self._last_good_hint())
         if s[S.STATUS_RUNAWAY] > 0:
             i, r, _, _ = first["runaway"]
             limit = self.model.config.strain_increment_limit
             raise SimulationError(
-                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i} "
-                f"(on rank {r} of {self.size}) took a strain increment above {limit:g} in one step, or its volume "
+                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i}"
+                f"{self._whose(i, r)} took a strain increment above {limit:g} in one step, or its volume "
                 f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: "
                 + self._unstable_advice() + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint())
         if s[S.STATUS_OUT_OF_GRID] > 0:
@@ -693,8 +704,8 @@ class Simulation:
             grid = self.model.grid
             hint = self._out_of_grid_hint(speed)
             raise SimulationError(
-                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them particle {i} (on "
-                f"rank {r} of {self.size}) at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
+                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them particle {i}"
+                f"{self._whose(i, r)} at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
                 + self._last_good_hint())
         if summary["strays"]:
             raise SimulationError(
