@@ -37,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import sys
 import warnings
 
@@ -80,6 +81,17 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box((2.0, 0.0, 1.5), (6.0, 3.0, 4.5)), Hypoelastic(E=60.0, nu=0.3), density=1.0, ppc=2,
                         velocity=lambda x: np.stack([0.05 * np.sin(x[:, 1]), 0.02 * x[:, 0], 3.0 + 0.1 * x[:, 0]], axis=1))
         return grid, [body], solver_config(**cfg, gravity=(0.0, -0.5, 0.0), **extra)
+    if scene == "exit_contact":  # a body leaving through y+ beside one at rest, each with its own field
+        # split along z, each rank holds particles of both: the leaving body's start on the rank
+        # is past the other's particles there
+        SPLIT.append(2)
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        material = Hypoelastic(E=60.0, nu=0.3)
+        a = mpm.Body(mpm.Box((1.0, 1.0, 1.0), (4.0, 4.0, 5.0)), material, density=1.0, ppc=2, name="a")
+        b = mpm.Body(mpm.Box((7.0, 1.0, 1.0), (10.0, 3.0, 5.0)), material, density=1.0, ppc=2, name="b",
+                     velocity=(0.0, 3.0, 0.0))
+        CONTACT.append(mpm.Contact("frictionless"))
+        return grid, [a, b], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
         cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
             else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
@@ -830,8 +842,10 @@ def main(argv):
         for row in rows or ():
             print(json.dumps(row), flush=True)
     elif mode == "fail":
-        grid, bodies, cfg = build("exit" if args[0] == "out" else "translate", "MUSL", "linear", check_interval=10)
-        sim = mpm.Simulation(grid, bodies, cfg, comm=comm)
+        scene = {"out": "exit", "out_contact": "exit_contact"}.get(args[0], "translate")
+        grid, bodies, cfg = build(scene, "MUSL", "linear", check_interval=10)
+        ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
+        sim = mpm.Simulation(grid, bodies, cfg, contact=CONTACT[0] if CONTACT else None, comm=comm, ranks=ranks)
         start = sim.state_dict()
         try:
             if args[0] == "nan":
@@ -844,6 +858,12 @@ def main(argv):
         except mpm.SimulationError as e:
             message = str(e)
         row = {"rank": comm.rank, "error": message, "steps": sim.steps}
+        named = re.search(r"among them particle (\d+)", message)
+        p = sim.particles()  # a collective: gathered on rank 0
+        if named and p is not None:  # where the particle named is, in the whole run's order
+            i = int(named.group(1))
+            row["named_body"] = int(p["body"][i])
+            row["named_inside"] = bool(np.all((p["x"][i] >= grid.lower) & (p["x"][i] < grid.upper)))
         try:  # the failed state: refused at once on every rank, without a step or a collective
             sim.run(5)
             row["again"] = "ran"

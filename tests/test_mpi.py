@@ -427,6 +427,17 @@ def test_failure_on_one_rank_stops_every_rank(n, failure, words):
 
 
 @needs_mpi
+def test_a_body_leaving_the_grid_under_contact_is_named_by_its_own_particle():
+    # each body's kernels see the rank's particles of that body alone, from 0: the index they
+    # record must be the rank's slot, which the ranks map to the whole run's index
+    rows = run_mpi(2, "fail", "out_contact", timeout=120)
+    assert len({r["error"] for r in rows}) == 1
+    root = next(r for r in rows if r["rank"] == 0)
+    assert "left the grid" in root["error"] and "(body 'b', Hypoelastic, on rank " in root["error"], root["error"]
+    assert root["named_body"] == 1 and not root["named_inside"], root
+
+
+@needs_mpi
 def test_a_rank_evaluates_the_stress_and_internal_functions_on_its_own_particles_only():
     # the scan reads positions, masses, volumes and speeds: velocity is evaluated there and on
     # the rank's own particles, the stress and internal variables once a particle, by its owner
