@@ -648,7 +648,7 @@ def test_a_body_leaving_the_grid_is_named_by_its_own_particle_and_speed(device, 
     p = sim.particles()
     assert p["body"][i] == 1 and not np.all((p["x"][i] >= grid.lower) & (p["x"][i] < grid.upper)), (i, p["x"][i])
     assert f"at {p['x'][i].tolist()}" in str(err.value)
-    assert "exceeds the wave speed" in str(err.value)  # b's speed, 200, above it (a's, 0, below)
+    assert "enlarge Grid.cells" in str(err.value)  # b leaves at about its set-up speed: no instability
     assert f"first particle {i} (body 'b', Hypoelastic) at" in str(err.value)
 
 

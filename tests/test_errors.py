@@ -58,6 +58,26 @@ def test_particles_leaving_grid_stop_the_run():
         sim.run(100)
 
 
+def test_a_body_launched_faster_than_its_waves_that_leaves_the_grid_is_told_to_enlarge_it():
+    """A body thrown at twice its wave speed leaves the grid at about that speed: the advice is
+    a larger grid, not a smaller step; only a particle faster than the waves and than half
+    again the set-up speeds reads as thrown out by an instability."""
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    material = Hypoelastic(E=1.0)
+    c = material.wave_speed(1.0)
+    body = mpm.Body(mpm.Box((2.5, 0.5, 0.5), (3.5, 1.5, 1.5)), material, density=1.0, velocity=(2.0 * c, 0, 0))
+    sim = mpm.Simulation(grid, [body], mpm.SolverConfig(physics=mpm.PhysicsConfig(cfl=0.5), device="cpu"))
+    with pytest.raises(mpm.SimulationError, match="left the grid") as err:
+        sim.run(200)
+    assert "enlarge Grid.cells" in str(err.value) and "unstable" not in str(err.value)
+    assert "gone unstable" in sim._out_of_grid_hint(3.1 * c)  # faster than 1.5 × 2c and than c
+    assert "enlarge Grid.cells" in sim._out_of_grid_hint(2.9 * c)
+    at_rest = mpm.Simulation(grid, [mpm.Body(mpm.Box((2.5, 0.5, 0.5), (3.5, 1.5, 1.5)), material, density=1.0)],
+                             mpm.SolverConfig(device="cpu"))
+    assert "gone unstable" in at_rest._out_of_grid_hint(1.1 * c)
+    assert "enlarge Grid.cells" in at_rest._out_of_grid_hint(0.9 * c)
+
+
 def test_ledger_off_allocates_and_launches_nothing_for_it():
     sc = bar_scene(mode=1, device="cpu", energy=False)
     off = mpm.Simulation(sc.grid, sc.bodies, sc.config)

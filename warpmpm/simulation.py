@@ -669,10 +669,14 @@ class Simulation:
         return f"lower dt, or try scheme 'MUSL' ({scheme.name} is unstable where nodes of tiny mass appear)"
 
     def _out_of_grid_hint(self, speed: float) -> str:
-        """What to do about a particle that left the grid at ``speed`` (length/time)."""
-        if speed > self.wave_speed:
-            return (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g}, so the run has most "
-                    f"likely gone unstable: " + self._unstable_advice())
+        """What to do about a particle that left the grid at ``speed`` (length/time). Faster
+        than the wave speed and than the bodies' set-up speeds by half again, it was most likely
+        thrown out by an instability; a body launched faster than its waves leaves the grid at
+        about its own speed, and wants a larger grid."""
+        launched = self.model.scan.v_max
+        if speed > self.wave_speed and speed > 1.5 * launched:
+            return (f"its speed {speed:.3g} exceeds the wave speed {self.wave_speed:.3g} (and the fastest set-up "
+                    f"speed {launched:.3g}), so the run has most likely gone unstable: " + self._unstable_advice())
         return "enlarge Grid.cells, or use SolverConfig(run=RunConfig(out_of_grid='remove')) to remove such particles"
 
     def _check_status_ranks(self):
