@@ -27,7 +27,7 @@ import numpy as np
 import warp as wp
 
 from warpmpm import Material, Precision, get_precision
-from warpmpm.stages.common import KERNEL_OPTIONS
+from warpmpm.stages.common import KERNEL_OPTIONS, for_device
 
 __all__ = ["DriveResult", "PointDriver", "stress_voigt", "VOIGT_PAIRS"]
 
@@ -150,7 +150,7 @@ class PointDriver:
         diss_out = wp.zeros((n, m), dtype=P.scalar, device=dev)
         q_out = wp.zeros((n, m, nq), dtype=P.scalar, device=dev)
         wp.launch(
-            self._kernel,
+            for_device(self._kernel, dev),  # the solver's CPU kernels' arithmetic (no fused multiply-adds)
             dim=n,
             inputs=[self._mk.params, arr(s0, P.mat33), arr(deps, P.mat33), arr(dspin, P.mat33), arr(dts, P.scalar),
                     arr(q, P.scalar), sigma_out, tangent_out, diss_out, q_out],

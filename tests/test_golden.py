@@ -42,9 +42,11 @@ def test_golden_comparison_can_fail():
                                      dict(contact=True)])
 def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(options):
     """Warp's CPU compiler, targeting the host, fuses a multiply and an add into one rounding
-    where it sees fit, and not in the same places on every host (the uGIMP golden scenes ran an
-    ulp apart on one): so every kernel of the solver compiles with ``-ffp-contract=off``
-    (``KERNEL_OPTIONS``), and its CPU results are the same bits on every host."""
+    where it sees fit, and not in the same places on every host nor for every shape of the code
+    around them (one more field in a struct the kernel takes can move them; the uGIMP golden
+    scenes then run an ulp apart): so on the CPU every kernel of the solver launches as its
+    twin compiled without fusion (``fuse_fp=False``), and its results are the same bits on
+    every host."""
     contact = options.pop("contact", False)
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     bodies = [mpm.Body(mpm.Box((0.5 + 2.0 * k, 0.5, 0.5), (1.5 + 2.0 * k, 1.5, 1.5)), Hypoelastic(E=10.0),
@@ -53,5 +55,4 @@ def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(optio
                          contact=mpm.Contact() if contact else None)
     assert sim.kernels
     for kernel in sim.kernels + [launch.kernel for launch in sim.plan.prologues[0] if launch.kernel is not None]:
-        flags = kernel.module.options["cpu_compiler_flags"]
-        assert flags is not None and "-ffp-contract=off" in flags.split(), (kernel.key, flags)
+        assert kernel.module.options["fuse_fp"] is False, kernel.key

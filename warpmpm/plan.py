@@ -194,6 +194,7 @@ class StepBuilder:
     def _record(self, kernel, dim, inputs, equations: str):
         if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
             kernel = S.deterministic_kernel(kernel)
+        kernel = S.for_device(kernel, self.model.device)
         cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
         # no command for an empty launch (a rank holding none of a body's particles)
         call = cmd.launch if cmd is not None else _nothing

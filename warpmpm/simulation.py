@@ -817,7 +817,7 @@ class Simulation:
                     lo[a], hi[a] = 0, flag.shape[a] - 1
                     flag[tuple(hi)] = np.maximum(flag[tuple(hi)], flag[tuple(lo)])
             node_flags = wp.array(flag, dtype=wp.int32, device=model.device)
-        wp.launch(S.make_contact_particles(P, model.shape), st.n,
+        wp.launch(S.for_device(S.make_contact_particles(P, model.shape), model.device), st.n,
                   [st.positions, node_flags.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
                    wp.vec3i(*model.nodes), out], device=model.device)
         return out.numpy()

@@ -23,7 +23,7 @@ through the grid view bundle.
 
 from .boundaries import (make_fold, make_periodic_fold, make_periodic_unfold, make_unfold,
                          make_wrap_positions)
-from .common import (deterministic_kernel, STATUS_FIRST_NONFINITE, STATUS_FIRST_OUT, STATUS_FIRST_RUNAWAY, STATUS_NONFINITE,
+from .common import (deterministic_kernel, for_device, ieee_cpu_kernel, STATUS_FIRST_NONFINITE, STATUS_FIRST_OUT, STATUS_FIRST_RUNAWAY, STATUS_NONFINITE,
                      STATUS_NONFINITE_STEP, STATUS_OUT_OF_GRID, STATUS_REMOVED, STATUS_RUNAWAY, STATUS_RUNAWAY_STEP,
                      STATUS_SIZE, TRANSFERS, fold_fields, fold_fields_struct, grid_nodes, grid_nodes_in, grid_nodes_struct, grid_view,
                      grid_view_struct, particles_bundle, particles_struct,
@@ -40,7 +40,7 @@ from .p2g import make_affine_from_gradient, make_load_scatter, make_p2g, make_p2
 from .stress import make_stress_update
 
 __all__ = [
-    "deterministic_kernel",
+    "deterministic_kernel", "for_device", "ieee_cpu_kernel",
     "STATUS_FIRST_NONFINITE", "STATUS_FIRST_OUT", "STATUS_FIRST_RUNAWAY", "STATUS_NONFINITE", "STATUS_NONFINITE_STEP",
     "ENABLED", "KE_LAST", "RESET", "STATUS_OUT_OF_GRID", "STATUS_REMOVED", "STATUS_RUNAWAY", "STATUS_RUNAWAY_STEP", "STATUS_SIZE", "TRANSFERS",
     "fold_fields", "fold_fields_struct", "grid_nodes", "grid_nodes_in", "grid_nodes_struct", "grid_view", "grid_view_struct", "particles_bundle", "particles_struct", "step_context", "step_struct",

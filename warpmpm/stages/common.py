@@ -9,7 +9,6 @@ handful of named bundles instead of long rows of positional arrays. Bundles are 
 scene (:mod:`warpmpm.state`); their arrays never change, so a recorded launch stays valid.
 """
 
-import collections.abc
 import functools
 
 import warp as wp
@@ -23,7 +22,7 @@ __all__ = [
     "STATUS_SIZE", "TRANSFERS", "grid_view_struct", "particles_struct", "step_struct", "stencil_helpers",
     "finite_func", "axis_weights_func", "weight_gradient_func", "node_index", "stencil_node", "in_box", "moment_func", "affine_funcs", "axis_bits",
     "flag_status", "particles_bundle", "grid_view", "step_context", "grid_nodes_struct", "grid_nodes",
-    "fold_fields_struct", "fold_fields", "deterministic_kernel", "ieee_cpu_flags",
+    "fold_fields_struct", "fold_fields", "deterministic_kernel", "ieee_cpu_kernel", "for_device",
 ]
 
 # slots of the int32 status array shared by the kernels
@@ -39,48 +38,9 @@ STATUS_RUNAWAY_STEP = 8  # earliest step (0-based) with one
 STATUS_SIZE = 9
 
 
-def ieee_cpu_flags() -> str:
-    """Warp's CPU compiler flags (``wp.config.cpu_compiler_flags``; None: ``-march=native``)
-    with ``-ffp-contract=off``. Warp compiles CPU kernels for the host, and on a host with FMA
-    its compiler fuses a multiply and an add where it sees fit, rounding once instead of twice;
-    which pairs it fused differed between two x86 hosts, so the same scene ran an ulp apart.
-    Without contraction a CPU result follows from IEEE arithmetic alone: the same bits on every
-    host (what that costs: ``docs/performance.md``)."""
-    flags = wp.config.cpu_compiler_flags
-    if flags is None:
-        flags = "-march=native"
-    if "-ffp-contract=" not in flags:  # a user's own choice of contraction stands
-        flags += " -ffp-contract=off"
-    return flags
-
-
-class _KernelOptions(collections.abc.Mapping):
-    """``wp.kernel`` keywords of every warpmpm kernel: each in a module of its own (a scene's
-    set of kernels varies, and adding a kernel to a loaded module would recompile the whole
-    module), no adjoint, and CPU code without fused multiply-adds (:func:`ieee_cpu_flags`, read
-    when a kernel is made, so that a ``wp.config.cpu_compiler_flags`` set before the scene is
-    built is kept). A module option, so CUDA code keeps its FMAs and the user's own kernels
-    their flags."""
-
-    _KEYS = ("enable_backward", "module", "module_options")
-
-    def __getitem__(self, key):
-        if key == "enable_backward":
-            return False
-        if key == "module":
-            return "unique"
-        if key == "module_options":
-            return {"cpu_compiler_flags": ieee_cpu_flags()}
-        raise KeyError(key)
-
-    def __iter__(self):
-        return iter(self._KEYS)
-
-    def __len__(self):
-        return len(self._KEYS)
-
-
-KERNEL_OPTIONS = _KernelOptions()
+# every kernel in a module of its own: a scene's set of kernels varies, and adding a kernel to a
+# loaded module would recompile the whole module
+KERNEL_OPTIONS = dict(enable_backward=False, module="unique")
 
 # transfer kinds (a specialisation key of the gather): FLIP increments (Eqs. 12-13), PIC,
 # a PIC/FLIP blend with run-time FLIP fraction, APIC (affine particle-in-cell)
@@ -97,8 +57,27 @@ def deterministic_kernel(kernel):
     atomics are recorded and reduced in a fixed order, so a launch gives the same bits every
     time on one GPU model (``PerfConfig.deterministic``). One twin a kernel, built on first use."""
     return wp.kernel(kernel.func, enable_backward=False, module="unique",
-                     module_options={"deterministic": wp.DeterministicMode.RUN_TO_RUN,
-                                     "cpu_compiler_flags": ieee_cpu_flags()})
+                     module_options={"deterministic": wp.DeterministicMode.RUN_TO_RUN})
+
+
+@functools.cache
+def ieee_cpu_kernel(kernel):
+    """``kernel`` compiled again without fused multiply-adds (``fuse_fp=False``), for the CPU.
+    Warp's CPU compiler targets the host, and where the host has FMA it fuses a multiply and an
+    add into one rounding where it sees fit; where it did differed between two x86 hosts, and
+    with the code around it, so the same scene ran an ulp apart. Without fusion a CPU result
+    follows from IEEE arithmetic alone: the same bits on every host (what that costs:
+    ``docs/performance.md``). A twin, because the option is a module's, for every device:
+    CUDA code keeps its FMAs. Built on first use, keeping the kernel's deterministic mode."""
+    options = {"fuse_fp": False}
+    if kernel.module.options.get("deterministic"):
+        options["deterministic"] = kernel.module.options["deterministic"]
+    return wp.kernel(kernel.func, enable_backward=False, module="unique", module_options=options)
+
+
+def for_device(kernel, device):
+    """``kernel`` as it launches on ``device``: its :func:`ieee_cpu_kernel` twin on the CPU."""
+    return ieee_cpu_kernel(kernel) if wp.get_device(device).is_cpu else kernel
 
 
 def _struct(name: str, fields: dict, doc: str):
