@@ -8,7 +8,8 @@ JSON line per case with the largest differences. Modes:
   TOTAL steps (SCENE: ``translate`` unless given);
 * ``pieces DIR`` / ``fields DIR [SCENE]``: each rank writes its ParaView piece (with the output
   fields; SCENE ``pair`` unless given);
-* ``fail out|nan``: a particle leaves the grid / a velocity turns NaN on the last rank; every
+* ``fail out|nan|crush``: a particle leaves the grid / a velocity turns NaN on the last rank / a
+  block is crushed against a fixed face (the collapse guard); every
   rank prints the error it stopped with;
 * ``follower STEPS``: a follower pressure on a pre-stretched face acts beyond the ghost layers;
   every rank prints the error it stopped with;
@@ -92,6 +93,12 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
                      velocity=(0.0, 3.0, 0.0))
         CONTACT.append(mpm.Contact("frictionless"))
         return grid, [a, b], solver_config(**cfg, gravity=(0.0, 0.0, 0.0), **extra)
+    if scene == "crush":  # a block driven into a fixed face at twice its wave speed, crushed across the ranks
+        material = Hypoelastic(E=1e4, nu=0.3)
+        grid = mpm.Grid(cell_size=0.1, cells=(14, 4, 4), boundaries={"x-": "fixed"})
+        body = mpm.Body(mpm.Box((0.2, 0.1, 0.1), (0.6, 0.3, 0.3)), material, density=1.0,
+                        velocity=(-2.0 * material.wave_speed(1.0), 0.0, 0.0))
+        return grid, [body], solver_config(**dict(cfg, cfl=0.5), **extra)
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
         cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
             else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
@@ -842,7 +849,7 @@ def main(argv):
         for row in rows or ():
             print(json.dumps(row), flush=True)
     elif mode == "fail":
-        scene = {"out": "exit", "out_contact": "exit_contact"}.get(args[0], "translate")
+        scene = {"out": "exit", "out_contact": "exit_contact", "crush": "crush"}.get(args[0], "translate")
         grid, bodies, cfg = build(scene, "MUSL", "linear", check_interval=10)
         ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
         sim = mpm.Simulation(grid, bodies, cfg, contact=CONTACT[0] if CONTACT else None, comm=comm, ranks=ranks)

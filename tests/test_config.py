@@ -47,7 +47,8 @@ COMPANION = {"particle_error": {"energy": True}}
 
 
 # Fields added since the split, which never had a flat keyword of their own.
-NEW_FIELDS = {"fuse_steps": ("perf", PerfConfig), "deterministic": ("perf", PerfConfig)}
+NEW_FIELDS = {"fuse_steps": ("perf", PerfConfig), "deterministic": ("perf", PerfConfig),
+              "min_volume_ratio": ("run", RunConfig)}
 
 
 def test_parts_cover_the_old_fields():
@@ -255,6 +256,12 @@ def test_block_scatter_removed():
     (RunConfig, {"strain_increment_limit": 0.0}, ValueError,
      r"RunConfig\.strain_increment_limit \(or None\) must be a finite number > 0"),
     (RunConfig, {"strain_increment_limit": "big"}, TypeError, r"RunConfig\.strain_increment_limit"),
+    (RunConfig, {"min_volume_ratio": 1.0}, ValueError,
+     r"RunConfig\.min_volume_ratio .*None or 0 turns the guard off\) must lie in the open interval \(0, 1\), got 1\.0"),
+    (RunConfig, {"min_volume_ratio": -1e-3}, ValueError, r"RunConfig\.min_volume_ratio .*open interval \(0, 1\)"),
+    (RunConfig, {"min_volume_ratio": float("nan")}, ValueError, r"RunConfig\.min_volume_ratio .*open interval \(0, 1\)"),
+    (RunConfig, {"min_volume_ratio": "small"}, TypeError, r"RunConfig\.min_volume_ratio .* must be a real number"),
+    (RunConfig, {"min_volume_ratio": True}, TypeError, r"RunConfig\.min_volume_ratio .* must be a real number"),
     (RunConfig, {"last_good": 3}, TypeError, r"RunConfig\.last_good must be a file path or None, got 3"),
     (PerfConfig, {"sort_interval": -1}, ValueError, r"PerfConfig\.sort_interval \(or None\) must be an integer >= 0"),
     (PerfConfig, {"sort_interval": 2.5}, TypeError, r"PerfConfig\.sort_interval \(or None\) must be an integer"),

@@ -53,6 +53,8 @@ def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(optio
                        density=1.0, ppc=2, name=f"block{k}") for k in range(2 if contact else 1)]
     sim = mpm.Simulation(grid, bodies, solver_config(device="cpu", **options),
                          contact=mpm.Contact() if contact else None)
-    assert sim.kernels
-    for kernel in sim.kernels + [launch.kernel for launch in sim.plan.prologues[0] if launch.kernel is not None]:
-        assert kernel.module.options["fuse_fp"] is False, kernel.key
+    launches = [la for la in sim.plan.steps[0] + sim.plan.prologues[0] if la.kernel is not None]
+    assert launches
+    for launch in launches:
+        assert launch.launched.module.options["fuse_fp"] is False, launch.name
+        assert launch.kernel.module.options["fuse_fp"] is True, launch.name  # the builder's, for CUDA

@@ -438,6 +438,18 @@ def test_a_body_leaving_the_grid_under_contact_is_named_by_its_own_particle():
 
 
 @needs_mpi
+def test_a_collapse_on_one_rank_stops_every_rank_naming_the_particle_and_its_volume_ratio():
+    rows = run_mpi(2, "fail", "crush", timeout=120)
+    messages = {r["error"] for r in rows}
+    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
+    message = messages.pop()
+    assert re.search(r"collapse at step \d+ .*: the volume of particle \d+ \(body '\w+', Hypoelastic, on rank \d "
+                     r"of 2\) fell to J = [0-9.e-]+ of its initial volume, below RunConfig\.min_volume_ratio = 0\.001", message), message
+    for r in rows:
+        assert r["again"].startswith("Simulation.run refused") and r["steps_restored"] == 5, r
+
+
+@needs_mpi
 def test_a_rank_evaluates_the_stress_and_internal_functions_on_its_own_particles_only():
     # the scan reads positions, masses, volumes and speeds: velocity is evaluated there and on
     # the rank's own particles, the stress and internal variables once a particle, by its owner

@@ -8,7 +8,7 @@ import warp as wp
 
 import warpmpm as mpm
 from helpers import solver_config
-from materials import Hypoelastic
+from materials import DruckerPrager, Hypoelastic, J2Plasticity, NeoHookean
 
 
 def falling_block(device, **cfg):
@@ -210,6 +210,62 @@ def test_a_stopped_run_keeps_its_ledger_up_to_the_stop(device):
     t = sim.ledger.terms()
     assert len(t["step"]) == sim.steps
     assert np.max(t["total"]) > 2 * sim.ledger.energy_initial  # the spike is on record
+
+
+def crushed_block(device, material, scheme="MUSL", shape="linear", **fields):
+    """A block driven into a fixed face at twice its wave speed: it is crushed into a sliver at
+    the face over some twenty steps, no one step's strain increment above the runaway limit."""
+    grid = mpm.Grid(cell_size=0.1, cells=(14, 4, 4), boundaries={"x-": "fixed"})
+    c = material.wave_speed(1.0)
+    body = mpm.Body(mpm.Box((0.2, 0.1, 0.1), (0.6, 0.3, 0.3)), material, density=1.0, velocity=(-2 * c, 0, 0))
+    physics = mpm.PhysicsConfig(precision="float64", scheme=scheme, shape_function=shape)
+    return mpm.Simulation(grid, [body], solver_config(mpm.SolverConfig(physics=physics, device=device),
+                                                      check_interval=10, **fields))
+
+
+_CRUSHED = r"collapse at step \d+ \(checked by step \d+\): the volume of particle \d+ \(body .*\) fell to J = [0-9.e-]+ of its " \
+           r"initial volume, below RunConfig\.min_volume_ratio = 0\.001 .*lower dt .*NeoHookean.*min_volume_ratio"
+
+
+@pytest.mark.parametrize("material", [Hypoelastic(E=1e4, nu=0.3), J2Plasticity(E=1e4, nu=0.3, yield_stress=50.0),
+                                      DruckerPrager(E=1e4, nu=0.3, friction_angle=30.0, cohesion=5.0)],
+                         ids=["hypoelastic", "j2", "drucker-prager"])
+def test_a_block_crushed_against_a_face_is_stopped(device, material):
+    """Unguarded, the block ends within 3e-12 of the face at J ~ 1e-15 with its particles'
+    velocities still those of the impact, and the ledger looks healthy: the collapse guard
+    stops it when J falls below 1e-3 and names the particle and its J."""
+    sim = crushed_block(device, material)
+    with pytest.raises(mpm.SimulationError, match=_CRUSHED):
+        sim.run(150)
+    assert sim.steps <= 40
+
+
+@pytest.mark.parametrize("scheme, shape, fuse_steps", [("USL", "linear", True), ("MUSL", "linear", True),
+                                                       ("USF", "quadratic", False), ("USAVG", "ugimp", False)])
+def test_the_collapse_guard_holds_in_every_scheme_shape_and_the_fused_step(device, scheme, shape, fuse_steps):
+    sim = crushed_block(device, Hypoelastic(E=1e4, nu=0.3), scheme, shape, fuse_steps=fuse_steps)
+    with pytest.raises(mpm.SimulationError, match=_CRUSHED):
+        sim.run(150)
+
+
+@pytest.mark.parametrize("off", [None, 0])
+def test_the_collapse_guard_can_be_turned_off(device, off):
+    sim = crushed_block(device, Hypoelastic(E=1e4, nu=0.3), min_volume_ratio=off)
+    v0 = sim.particles()["volume"]
+    sim.run(40)
+    assert np.min(sim.particles()["volume"] / v0) < 1e-4
+
+
+def test_a_lower_collapse_floor_lets_a_compression_further(device):
+    """NeoHookean resists compression: driven in at the same speed it stays far above the
+    floor (it leaves the grid on the rebound instead); a lower floor moves the stop later."""
+    sim = crushed_block(device, NeoHookean(E=1e4, nu=0.3))
+    with pytest.raises(mpm.SimulationError, match="left the grid"):
+        sim.run(150)
+    sim = crushed_block(device, Hypoelastic(E=1e4, nu=0.3), min_volume_ratio=1e-6)
+    with pytest.raises(mpm.SimulationError, match=r"fell to J = .* below RunConfig\.min_volume_ratio = 1e-06"):
+        sim.run(150)
+    assert sim.steps > 30
 
 
 def test_last_good_state_is_kept_on_disk(tmp_path):

@@ -219,6 +219,16 @@ class RunConfig:
             volume ratio det(I + ∇vΔt) is ≤ 0, stops the run with ``SimulationError`` at the next
             status check — an explicit step this large means the run has gone unstable. None
             turns it off.
+        min_volume_ratio: collapse guard: a particle whose volume ratio J = V/V₀ (its volume over
+            its reference volume m/ρ₀, dimensionless) falls below this floor in a stress update
+            stops the run with ``SimulationError`` at the next status check, naming the particle
+            and its J. A compression spread over many steps (a block driven into a fixed face
+            faster than about twice its wave speed) takes J to round-off with no single step
+            large enough for ``strain_increment_limit``, and the crushed particles then sit in
+            a sliver at the face while their velocities say they still move. A floor in the
+            open interval (0, 1); default 1e-3 (materials that resist compression, such as
+            :class:`~materials.NeoHookean`, stay far above it). None or 0 turns it off; with
+            ``PhysicsConfig(update_volume=False)`` volumes never change and it checks nothing.
         last_good: path of a checkpoint file (``.npz``) rewritten with the full state after
             every status check that finds nothing wrong (every ``check_interval`` steps, and at
             the start): when a run stops with ``SimulationError``, its last good state (at most
@@ -233,6 +243,7 @@ class RunConfig:
     check_interval: int = 1000
     out_of_grid: Literal["error", "remove"] = "error"
     strain_increment_limit: float | None = 0.5
+    min_volume_ratio: float | None = 1e-3
     last_good: str | None = None
 
     def __post_init__(self):
@@ -245,6 +256,10 @@ class RunConfig:
             raise ValueError(f"RunConfig.out_of_grid must be 'error' or 'remove', got {self.out_of_grid!r}")
         if self.strain_increment_limit is not None:
             checks.positive(self.strain_increment_limit, "RunConfig.strain_increment_limit (or None)")
+        if self.min_volume_ratio is not None and not (
+                type(self.min_volume_ratio) in (int, float) and self.min_volume_ratio == 0):
+            checks.in_open_interval(self.min_volume_ratio, "RunConfig.min_volume_ratio (a volume ratio J = V/V₀; "
+                                    "None or 0 turns the guard off)", 0.0, 1.0)
         if self.last_good is not None:
             if not isinstance(self.last_good, (str, os.PathLike)):
                 raise TypeError(f"RunConfig.last_good must be a file path or None, got {self.last_good!r}")

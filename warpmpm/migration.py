@@ -574,7 +574,8 @@ class ParticleExchange:
 
     def status(self) -> dict:
         """The status slots over all ranks (counts summed, earliest steps the minimum) and,
-        for each kind of failure, the first particle: (global index, rank, position, speed)."""
+        for each kind of failure, the first particle: (global index, rank, position, speed,
+        volume ratio J = V ρ₀ / m)."""
         st = self.state.particles
         s = self.state.status.numpy().copy()
         x = self._host(st.positions).get()
@@ -585,8 +586,12 @@ class ParticleExchange:
                                    ("out", S.STATUS_OUT_OF_GRID, S.STATUS_FIRST_OUT)):
             if s[count] > 0:
                 i = int(s[first])
-                firsts[kind] = (int(self.gid[i]), self.domain.rank, x[i].tolist(),
-                                float(np.linalg.norm(v[i].astype(np.float64))))
+                g = int(self.gid[i])
+                body = next(b for b, (start, n) in enumerate(self.global_ranges) if start <= g < start + n)
+                m, vol = float(st.mass.numpy()[i]), float(st.volume.numpy()[i])
+                ratio = vol * self.state.model.bodies[body].density / m if m > 0 else float("nan")
+                firsts[kind] = (g, self.domain.rank, x[i].tolist(), float(np.linalg.norm(v[i].astype(np.float64))),
+                                ratio)
         n_out = 0
         if s[S.STATUS_OUT_OF_GRID] > 0:
             lo, hi = self.state.model.grid.lower, self.state.model.grid.upper

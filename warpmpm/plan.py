@@ -150,13 +150,15 @@ def with_contact(stages: list[PlannedStage]) -> list[PlannedStage]:
 class Launch:
     """One call of a step: ``stage`` the planned stage it serves, ``name`` the kernel (or
     ``memset``), ``equations`` what it computes (the paper's equations), ``call`` the recorded
-    launch (no arguments)."""
+    launch (no arguments), ``kernel`` the kernel the stage's builder made and ``launched`` the
+    one that runs (its deterministic or CPU twin, :func:`~warpmpm.stages.for_device`)."""
 
     stage: str
     name: str
     equations: str
     call: object = field(repr=False)
     kernel: object = field(default=None, repr=False)
+    launched: object = field(default=None, repr=False)
 
 
 class StepBuilder:
@@ -192,13 +194,14 @@ class StepBuilder:
         self._record(kernel, dim, inputs, equations)
 
     def _record(self, kernel, dim, inputs, equations: str):
+        launched = kernel
         if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
-            kernel = S.deterministic_kernel(kernel)
-        kernel = S.for_device(kernel, self.model.device)
-        cmd = wp.launch(kernel, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
+            launched = S.deterministic_kernel(launched)
+        launched = S.for_device(launched, self.model.device)
+        cmd = wp.launch(launched, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
         # no command for an empty launch (a rank holding none of a body's particles)
         call = cmd.launch if cmd is not None else _nothing
-        self.launches.append(Launch(self.current, kernel.key, equations, call, kernel))
+        self.launches.append(Launch(self.current, kernel.key, equations, call, kernel, launched))
 
     def launch_nodes(self, kernel, inputs, equations: str):
         """Record a grid kernel over the node arrays (``inputs[0]`` its
@@ -364,7 +367,8 @@ def _stress_options(step: StepBuilder, mk):
     cfg = step.model.config
     return dict(update_volume=cfg.update_volume, plain_atomics=step.model.deterministic, with_ledger=step.ledger_on,
                 track_energy=step.state.energy_p is not None, strain_limit=cfg.strain_increment_limit,
-                stored_energy=mk.stored_energy, wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None)
+                stored_energy=mk.stored_energy, wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None,
+                volume_floor=cfg.min_volume_ratio or None)
 
 
 @contextlib.contextmanager
@@ -470,7 +474,8 @@ def build_g2p_stress(step: StepBuilder, ps: PlannedStage):
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
         kernel = S.make_g2p_stress(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                                    strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
-                                   wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, **_gather_options(step))
+                                   wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None,
+                                   volume_floor=cfg.min_volume_ratio or None, **_gather_options(step))
         with _material_code(step, body, mk):
             step.launch(kernel, count,
                         [start, particles, step.fields[f]["grid"], step.ctx, P.scalar(cfg.alpha), P.scalar(ps.stage.fraction), q,
@@ -495,7 +500,8 @@ def build_g2p2g(step: StepBuilder, ps: PlannedStage):
     for (mk, q, start, count, particles, f), body in zip(step.for_each_body(), model.bodies):
         kernel = S.make_g2p2g(P, model.shape, mk.update, mk.params._cls, update_volume=cfg.update_volume,
                               strain_limit=cfg.strain_increment_limit, stored_energy=mk.stored_energy,
-                              wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None, with_ledger=step.ledger_on,
+                              wave_modulus=mk.wave_modulus if cfg.adaptive_dt else None,
+                              volume_floor=cfg.min_volume_ratio or None, with_ledger=step.ledger_on,
                               track_vmax=cfg.adaptive_dt, transfer=cfg.transfer_kind, track_error=cfg.particle_error,
                               affine=state.affine is not None, warp_sum=model.scatter == "warp", packed=model.packed,
                               plain_atomics=model.deterministic)

@@ -628,15 +628,9 @@ class Simulation:
                 + unstable + self._last_good_hint()
             )
         if s[S.STATUS_RUNAWAY] > 0:
-            i = state.original_index(int(s[S.STATUS_FIRST_RUNAWAY]))
-            limit = self.model.config.strain_increment_limit
-            raise SimulationError(
-                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i}"
-                f"{self._whose(i)} took a "
-                f"strain increment above {limit:g} in one step, or its volume ratio fell to ≤ 0 "
-                f"({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: " + self._unstable_advice()
-                + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint()
-            )
+            slot = int(s[S.STATUS_FIRST_RUNAWAY])
+            i = state.original_index(slot)
+            raise SimulationError(self._runaway_message(s, f"particle {i}{self._whose(i)}", self._volume_ratio(slot)))
         if s[S.STATUS_OUT_OF_GRID] > 0:
             i = int(s[S.STATUS_FIRST_OUT])
             positions = state.particles.positions.numpy()
@@ -659,6 +653,40 @@ class Simulation:
         body = self.model.bodies[int(np.searchsorted(np.cumsum(self.model.counts), i, side="right"))]
         where = f", on rank {rank} of {self.size}" if rank is not None else ""
         return f" (body {body.name!r}, {type(body.material).__name__}{where})"
+
+    def _volume_ratio(self, slot: int) -> float:
+        """The volume ratio J = V ρ₀ / m of the particle in ``slot`` now (NaN for a removed one);
+        sorting keeps each body's particles in its own range of slots."""
+        particles = self.state.particles
+        m, vol = float(particles.mass.numpy()[slot]), float(particles.volume.numpy()[slot])
+        body = int(np.searchsorted(np.cumsum(self.model.counts), slot, side="right"))
+        return vol * self.model.bodies[body].density / m if m > 0 else float("nan")
+
+    def _runaway_message(self, s, who: str, ratio: float) -> str:
+        """The error of a runaway flagged in the status slots ``s`` by ``who`` (the first
+        particle, as the message names it), whose volume ratio is now ``ratio``: a collapse
+        below ``RunConfig.min_volume_ratio`` where its volume says so, else a step too large."""
+        cfg = self.model.config
+        at = f"at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps})"
+        count = int(s[S.STATUS_RUNAWAY])
+        floor = cfg.min_volume_ratio if cfg.update_volume else None
+        if floor and ratio < floor:
+            return (f"collapse {at}: the volume of {who} fell to J = {ratio:.3g} of its initial volume, below "
+                    f"RunConfig.min_volume_ratio = {floor:g} ({count} stress updates flagged) — the body is being "
+                    f"crushed (driven into a face or another body faster than its material can push back, e.g. "
+                    f"at twice its wave speed): lower dt (or PhysicsConfig.cfl), use a material that resists "
+                    f"compression (NeoHookean), or lower RunConfig.min_volume_ratio (None turns the guard off)"
+                    + self._last_good_hint())
+        causes = []
+        if cfg.strain_increment_limit is not None:
+            causes += [f"took a strain increment above {cfg.strain_increment_limit:g} in one step",
+                       "its volume ratio det(I + ∇vΔt) of one step fell to ≤ 0"]
+        if floor:  # a particle that collapsed and since grew back above the floor
+            causes.append(f"its volume fell below RunConfig.min_volume_ratio = {floor:g} of its initial volume "
+                          f"(J = {ratio:.3g} now)")
+        return (f"runaway {at}: {who} {', or '.join(causes)} ({count} such updates) — the run has gone unstable: "
+                + self._unstable_advice() + "; RunConfig.strain_increment_limit and min_volume_ratio set the guards"
+                + self._last_good_hint())
 
     def _unstable_advice(self) -> str:
         """What to try when a run went unstable: a smaller step, and MUSL where this scheme is
@@ -690,21 +718,16 @@ class Simulation:
             state.flush_ledger()
         unstable = "the run went unstable — " + self._unstable_advice()
         if s[S.STATUS_NONFINITE] > 0:
-            i, r, _, _ = first["nonfinite"]
+            i, r, _, _, _ = first["nonfinite"]
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
                 f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), among them particle "
                 f"{i}{self._whose(i, r)}: " + unstable + self._last_good_hint())
         if s[S.STATUS_RUNAWAY] > 0:
-            i, r, _, _ = first["runaway"]
-            limit = self.model.config.strain_increment_limit
-            raise SimulationError(
-                f"runaway at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps}): particle {i}"
-                f"{self._whose(i, r)} took a strain increment above {limit:g} in one step, or its volume "
-                f"ratio fell to ≤ 0 ({int(s[S.STATUS_RUNAWAY])} such updates) — the run has gone unstable: "
-                + self._unstable_advice() + "; RunConfig.strain_increment_limit sets the guard" + self._last_good_hint())
+            i, r, _, _, ratio = first["runaway"]
+            raise SimulationError(self._runaway_message(s, f"particle {i}{self._whose(i, r)}", ratio))
         if s[S.STATUS_OUT_OF_GRID] > 0:
-            i, r, x, speed = first["out"]
+            i, r, x, speed, _ = first["out"]
             grid = self.model.grid
             hint = self._out_of_grid_hint(speed)
             raise SimulationError(

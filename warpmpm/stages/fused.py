@@ -37,7 +37,8 @@ __all__ = ["make_g2p2g", "make_g2p_remap", "make_stress_p2g"]
 def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                with_ledger: bool, track_vmax: bool = False, transfer: str = "flip", strain_limit: float | None = None,
                track_error: bool = False, stored_energy=None, wave_modulus=None, affine: bool = False,
-               warp_sum: bool = False, packed: bool = False, plain_atomics: bool = False):
+               warp_sum: bool = False, packed: bool = False, plain_atomics: bool = False,
+               volume_floor: float | None = None):
     """Kernel ``g2p2g(offset, P, G, G_next, ctx, alpha, fraction, q, params, lform_col, inv_density)``
     over one body's particles: :func:`~warpmpm.stages.g2p.make_g2p_stress` from the grid view
     ``G``, then the scatter (mass, momentum, force; ``affine``, ``warp_sum``, ``packed`` as in
@@ -52,7 +53,7 @@ def make_g2p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, up
                                           with_ledger=with_ledger, track_vmax=track_vmax, transfer=transfer,
                                           strain_limit=strain_limit, track_error=track_error,
                                           stored_energy=stored_energy, wave_modulus=wave_modulus,
-                                          plain_atomics=plain_atomics)
+                                          plain_atomics=plain_atomics, volume_floor=volume_floor)
     scatter_point = p2g_point_func(prec, shape, with_mass=True, with_force=True, affine=affine, warp_sum=warp_sum,
                                    packed=packed, plain_atomics=plain_atomics)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
@@ -104,7 +105,7 @@ def make_g2p_remap(prec: Precision, shape: ShapeFunction, *, with_ledger: bool, 
 def make_stress_p2g(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
                     stored_energy=None, wave_modulus=None, affine: bool = False, warp_sum: bool = False,
-                    packed: bool = False, plain_atomics: bool = False):
+                    packed: bool = False, plain_atomics: bool = False, volume_floor: float | None = None):
     """Kernel ``stress_p2g(offset, P, G, field, ctx, fraction, q, params, lform_col, inv_density)``
     over one body's particles: :func:`~warpmpm.stages.stress.make_stress_update` from the flat
     node velocities ``field`` (MUSL's ṽ) at x⁰, then the scatter of mass, momentum and force
@@ -115,7 +116,8 @@ def make_stress_p2g(prec: Precision, shape: ShapeFunction, update, params_type, 
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     velocity_gradient = velocity_gradient_func(prec, shape)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
-                                     stored_energy, wave_modulus, plain_atomics=plain_atomics)
+                                     stored_energy, wave_modulus, plain_atomics=plain_atomics,
+                                     volume_floor=volume_floor)
     scatter_point = p2g_point_func(prec, shape, with_mass=True, with_force=True, affine=affine, warp_sum=warp_sum,
                                    packed=packed, plain_atomics=plain_atomics)
     scalar, vec3 = prec.scalar, prec.vec3

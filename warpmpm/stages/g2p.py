@@ -317,7 +317,7 @@ def g2p_stress_point_func(prec: Precision, shape: ShapeFunction, update, params_
                           with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                           strain_limit: float | None = None, track_error: bool = False,
                           periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None,
-                          plain_atomics: bool = False):
+                          plain_atomics: bool = False, volume_floor: float | None = None):
     """``wp.func`` (offset, t, P, G, ctx, alpha, fraction, q, params, lform_col, inv_density) -> p:
     :func:`make_g2p_stress`'s work on the body's particle ``t`` (``p = offset + t``, returned), the
     gather and the stress update, shared with the fused step's G2P2G pass, which scatters the
@@ -328,7 +328,7 @@ def g2p_stress_point_func(prec: Precision, shape: ShapeFunction, update, params_
                                 plain_atomics=plain_atomics)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger,
                                      (remove_out or track_error) and with_ledger, strain_limit, stored_energy,
-                                     wave_modulus, plain_atomics=plain_atomics)
+                                     wave_modulus, plain_atomics=plain_atomics, volume_floor=volume_floor)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.func
@@ -358,7 +358,8 @@ def g2p_stress_point_func(prec: Precision, shape: ShapeFunction, update, params_
 def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                     with_ledger: bool, track_vmax: bool = False, remove_out: bool = False, transfer: str = "flip",
                     strain_limit: float | None = None, track_error: bool = False,
-                    periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None, plain_atomics: bool = False):
+                    periodic: tuple = (False, False, False), stored_energy=None, wave_modulus=None, plain_atomics: bool = False,
+                    volume_floor: float | None = None):
     """The gather (:func:`make_g2p`) fused with a following stress update from v¹ (Eqs. 14-15,
     USL; the second half of USAVG): one pass over a body's particles evaluates the stencil
     once for x¹, v¹_p and ∇v¹ at x⁰. Same results as the two stages in sequence, to round-off.
@@ -368,7 +369,8 @@ def make_g2p_stress(prec: Precision, shape: ShapeFunction, update, params_type, 
     point = g2p_stress_point_func(prec, shape, update, params_type, update_volume=update_volume, with_ledger=with_ledger,
                                   track_vmax=track_vmax, remove_out=remove_out, transfer=transfer,
                                   strain_limit=strain_limit, track_error=track_error, periodic=periodic,
-                                  stored_energy=stored_energy, wave_modulus=wave_modulus, plain_atomics=plain_atomics)
+                                  stored_energy=stored_energy, wave_modulus=wave_modulus, plain_atomics=plain_atomics,
+                                  volume_floor=volume_floor)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)

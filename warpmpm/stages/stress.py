@@ -32,7 +32,7 @@ def _voigt(prec: Precision):
 
 def apply_stress_func(prec: Precision, update, params_type, update_volume: bool, with_ledger: bool,
                       track_energy: bool = False, strain_limit: float | None = None, stored_energy=None,
-                      wave_modulus=None, plain_atomics: bool = False):
+                      wave_modulus=None, plain_atomics: bool = False, volume_floor: float | None = None):
     """``wp.func`` ``apply_stress(p, t, grad, h, P, q, params, ctx, lform_col, inv_density)`` applying one
     material update at particle p from its velocity gradient: Δε = sym(∇v)h, ΔW = skew(∇v)h
     (h = Δt × fraction), σ¹ = update(σ⁰, Δε, ΔW, ...) (Eqs. 8/15), V¹ = V⁰ det(I + ∇v h)
@@ -44,7 +44,9 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
     ``track_energy``: also accumulate each particle's strain-energy increments in ``P.energy_p``
     (needed to book the energy of particles removed from the grid). A non-finite new stress
     is flagged in ``ctx.status``; with ``strain_limit``, so is a strain increment with Frobenius
-    norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard).
+    norm above it or a volume ratio det(I + ∇v h) ≤ 0 (the runaway guard); with ``volume_floor``
+    (and volumes updated), so is a particle whose accumulated volume ratio J = V¹ ρ₀ / m_p falls
+    below it (the collapse guard, ``RunConfig.min_volume_ratio``), through the same slots.
     ``stored_energy``: the material's W per unit reference volume (``wp.func`` ``(params, q, row)``,
     :class:`~warpmpm.material.MaterialKernel`); with the ledger, V⁰_p (W¹ − W⁰) goes into
     ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀).
@@ -87,6 +89,11 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
         if wp.static(update_volume):
             v1 = v0 * jac
             P.vol[p] = v1
+            if wp.static(volume_floor is not None):
+                # J = V¹ / V_ref < floor as V¹ < floor × m/ρ₀ (the reference volume), without a
+                # division; a removed particle (m = 0) never trips it
+                if v1 < scalar(wp.static(volume_floor or 0.0)) * P.m[p] * inv_density:
+                    flag_status(ctx.status, STATUS_RUNAWAY, STATUS_FIRST_RUNAWAY, STATUS_RUNAWAY_STEP, p, ctx.step[0])
         if wp.static(with_ledger):
             ledger = ctx.ledger
             r = p % ledger.shape[0]  # bucket
@@ -135,7 +142,7 @@ def velocity_gradient_func(prec: Precision, shape: ShapeFunction):
 def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_type, *, update_volume: bool,
                        with_ledger: bool, track_energy: bool = False, strain_limit: float | None = None,
                        stored_energy=None, wave_modulus=None, plain_atomics: bool = False,
-                       removing: bool = False, affine: bool = False):
+                       removing: bool = False, affine: bool = False, volume_floor: float | None = None):
     """Strain increment from a node velocity field at x⁰ (Eq. 7 with v⁰, Eq. 14 with v¹, or
     MUSL's re-mapped velocities) and the material update (see :func:`apply_stress_func`).
     ``removing`` (particle removal on): a removed particle (mass zero) is not updated, its stress
@@ -153,7 +160,8 @@ def make_stress_update(prec: Precision, shape: ShapeFunction, update, params_typ
     stencil_base, stencil_inside = stencil_helpers(prec, shape)
     velocity_gradient = velocity_gradient_func(prec, shape)
     apply_stress = apply_stress_func(prec, update, params_type, update_volume, with_ledger, track_energy, strain_limit,
-                                     stored_energy, wave_modulus, plain_atomics=plain_atomics)
+                                     stored_energy, wave_modulus, plain_atomics=plain_atomics,
+                                     volume_floor=volume_floor)
     Particles, GridView, Step = particles_struct(prec), grid_view_struct(prec), step_struct(prec)
 
     @wp.kernel(**KERNEL_OPTIONS)
