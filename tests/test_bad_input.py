@@ -340,3 +340,36 @@ def test_what_a_scene_gives_twice_or_wraps_otherwise_is_named():
     assert mpm.Contact("Coulomb", mu=0.3).law == mpm.ContactLaw("coulomb", 0.3)
     with pytest.raises(ValueError, match=r"RunConfig.last_good .* is a folder: give a file path"):
         mpm.RunConfig(last_good=os.getcwd())
+
+
+def _tiny_block(dx, **kw):
+    """A block of 2 × 2 × 2 cells in a grid of cell size ``dx`` (length), moving at unit speed."""
+    args = dict(shape=mpm.Box((dx,) * 3, (3 * dx,) * 3), material=Hypoelastic(E=1e4, nu=0.3), density=1.0, ppc=2,
+                velocity=(1.0, 0.0, 0.0))
+    args.update(kw)
+    return mpm.Grid(dx, (8, 4, 4)), mpm.Body(**args)
+
+
+@pytest.mark.parametrize("dx, density, dt, what, unit, how", [
+    (1e-20, 1.0, None, "particle mass", "mass", "zero"),  # m = V = 1.25e-61: nothing would move
+    (1e-14, 1.0, None, "particle mass", "mass", "subnormal"),  # 1.25e-43: a few bits left
+    (1e-14, 1e40, None, "particle volume", "length³", "subnormal"),
+    (1.0, 1.0, 1e-40, "time step Δt", "time", "subnormal"),
+])
+def test_quantities_that_underflow_float32_are_refused_naming_them(device, dx, density, dt, what, unit, how):
+    g, b = _tiny_block(dx, density=density)
+    with pytest.raises(ValueError, match=rf"the (smallest )?{what} is [0-9.e+-]+ \({unit}\), which float32 holds as "
+                                         rf"{how}.*Choose units nearer 1 \(mm, g, ms.*or precision='float64'"):
+        mpm.Simulation(g, [b], solver_config(device=device, precision="float32", dt=dt))
+
+
+def test_float64_carries_a_block_in_tiny_length_units(device):
+    """What float32 refuses float64 holds: a rigid translation at Δx = 1e-20 moves every
+    particle by vΔt a step."""
+    g, b = _tiny_block(1e-20)
+    sim = mpm.Simulation(g, [b], solver_config(device=device, precision="float64"))
+    x0 = sim.particles()["x"]
+    sim.run(20)
+    p = sim.particles()
+    np.testing.assert_allclose((p["x"] - x0)[:, 0], 20 * sim.dt, rtol=1e-9)
+    np.testing.assert_allclose(p["v"][:, 0], 1.0, rtol=1e-9)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from typing import Sequence
 
 import numpy as np
@@ -207,6 +208,10 @@ class Model:
                     f"lower dt, or set dt=None to use cfl × the limit (adaptive_dt=True to adapt it every step)"
                 )
             self.dt0 = float(config.dt)
+        _refuse_underflow(P, (("the smallest particle mass", self.scan.mass_min, "mass"),
+                              ("the smallest particle volume", self.scan.volume_range[0], "length³"),
+                              ("the cell size Δx", grid.cell_size, "length"),
+                              ("the time step Δt", self.dt0, "time")))
         self.materials = [checked_kernel(b.material, P, b.name) for b in bodies]
         # the adaptive Δt's fixed part: the set-up speeds of materials that give no current one
         self.wave_speed_fixed = max([checked_wave_speed(b.material, b.density, b.name)
@@ -554,6 +559,28 @@ class Model:
         stencil exists, ghost layers included), shape (n,). The kernels' test, on the host."""
         xg = (x - self.grid.lower) / self.grid.cell_size
         return np.all((xg >= 0) & (xg < np.asarray(self.grid.cells)), axis=1)
+
+
+def _refuse_underflow(precision, quantities) -> None:
+    """Raise ``ValueError`` for a quantity (what, value, unit) finite and non-zero as given but
+    zero or subnormal in the run's precision: in tiny length units float32 holds a particle's
+    mass and volume as 0 (Δx = 1e-20: nothing moves and no error) or with a few bits left
+    (Δx = 1e-14: a rigid translation goes wrong), and every later product of them is worse."""
+    tiny = float(np.finfo(precision.numpy).tiny)
+    for what, value, unit in quantities:
+        value = float(value)
+        if not (math.isfinite(value) and value != 0.0):
+            continue
+        with np.errstate(under="ignore"):
+            held = float(np.asarray(value, dtype=np.float64).astype(precision.numpy))
+        if abs(held) >= tiny:
+            continue
+        how = "zero" if held == 0.0 else f"subnormal ({held!r}, a few bits of precision)"
+        other = " or precision='float64'" if precision.name != "float64" else ""
+        raise ValueError(f"{what} is {value:g} ({unit}), which {precision.name} holds as {how}: its smallest normal "
+                         f"number is {tiny:g}, and the run would compute with nothing where the scene has "
+                         f"something. Choose units nearer 1 (mm, g, ms instead of m, kg, s for a small scene, so "
+                         f"that lengths, masses and times are numbers of order 1){other}")
 
 
 def _material_text(material, precision=None) -> str:

@@ -18,6 +18,7 @@ along axis 0 only, and every field is an elementwise function of a particle's po
 from __future__ import annotations
 
 import hashlib
+import math
 
 import numpy as np
 
@@ -86,6 +87,7 @@ class SceneScan:
         counts: particles per body.
         v_max: the largest initial speed |v_p| (length/time).
         volume_range: (smallest, largest) initial volume V_p (length³).
+        mass_min: the smallest initial mass m_p (mass), float64 as the bodies give it.
         outside: per body, (count, first position (3,)) of its particles outside the grid's
             [lower, upper), or None where all lie inside.
         x_lo, x_hi: the particles' smallest and largest coordinates per axis (length), (3,).
@@ -97,7 +99,7 @@ class SceneScan:
             scene's particle order (the bytes of their concatenation).
         kinetic: Σ m_p |v_p|² (float64, m and v in the run's precision), summed chunk by chunk.
 
-    The first four every model needs at once; the others only a rank (and a few checks) does,
+    The first five every model needs at once; the others only a rank (and a few checks) does,
     so a scan that leaves them out (``scan(..., full=False)``: one process, whose particles
     are at hand) computes them in a second pass when one is first read. A scan shared over
     several ranks (:func:`split_scan`) computes ``mass_sha256`` alone, in a full pass of its
@@ -106,8 +108,10 @@ class SceneScan:
 
     _LATER = ("x_lo", "x_hi", "free_surface", "mass_sum", "mass_sha256", "kinetic")
 
-    def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None, lazy=None):
+    def __init__(self, counts, v_max, volume_range, outside, later: dict | None = None, rescan=None, lazy=None,
+                 mass_min: float = math.inf):
         self.counts, self.v_max, self.volume_range, self.outside = counts, v_max, volume_range, outside
+        self.mass_min = mass_min
         self._later, self._rescan, self._lazy = later, rescan, lazy or {}
 
     def __getattr__(self, name):
@@ -129,7 +133,7 @@ class _Totals:
     def __init__(self, grid, dtype, full: bool, occupy=None, digest=None):
         self.grid, self.dtype, self.full, self.occupy, self.digest = grid, dtype, full, occupy, digest
         self.cells = np.asarray(grid.cells)
-        self.v_max, self.vol_lo, self.vol_hi = 0.0, np.inf, -np.inf
+        self.v_max, self.vol_lo, self.vol_hi, self.mass_lo = 0.0, np.inf, -np.inf, np.inf
         self.x_lo, self.x_hi = np.full(3, np.inf), np.full(3, -np.inf)
         self.mass_sum = self.kinetic = 0.0
 
@@ -140,6 +144,7 @@ class _Totals:
         self.v_max = max(self.v_max, float(np.max(np.linalg.norm(s["v"], axis=1))))
         self.vol_lo, self.vol_hi = min(self.vol_lo, float(np.min(s["volume"]))), max(self.vol_hi,
                                                                                   float(np.max(s["volume"])))
+        self.mass_lo = min(self.mass_lo, float(np.min(s["mass"])))
         # as the device holds them: in float32 a point just inside a face may round onto it
         xr = x if self.dtype == np.float64 else np.asarray(x).astype(self.dtype).astype(np.float64)
         out = np.any((xr < grid.lower) | (xr >= grid.upper), axis=1)
@@ -186,7 +191,7 @@ def scan(sources, grid, dtype, full: bool = True) -> SceneScan:
         later = dict(x_lo=tot.x_lo, x_hi=tot.x_hi, mass_sum=tot.mass_sum, kinetic=tot.kinetic,
                      mass_sha256=tot.digest.hexdigest(), free_surface=_borders_empty(occupied, grid.periodic))
     return SceneScan(counts, tot.v_max, (tot.vol_lo, tot.vol_hi), outside, later,
-                     rescan=lambda: scan(sources, grid, dtype)._later)
+                     rescan=lambda: scan(sources, grid, dtype)._later, mass_min=tot.mass_lo)
 
 
 def _borders_empty(full: np.ndarray, periodic) -> bool:
@@ -429,8 +434,8 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
             if k:
                 n_out, first_out = outside.get(b, (0, first))
                 outside[b] = (n_out + k, first_out)
-        return dict(v_max=tot.v_max, vol_lo=tot.vol_lo, vol_hi=tot.vol_hi, x_lo=tot.x_lo, x_hi=tot.x_hi,
-                    mass_sum=tot.mass_sum, kinetic=tot.kinetic, outside=outside)
+        return dict(v_max=tot.v_max, vol_lo=tot.vol_lo, vol_hi=tot.vol_hi, mass_lo=tot.mass_lo, x_lo=tot.x_lo,
+                    x_hi=tot.x_hi, mass_sum=tot.mass_sum, kinetic=tot.kinetic, outside=outside)
 
     parts = gathered(comm, local)
     outside = []
@@ -449,7 +454,8 @@ def split_scan(plans, grid, dtype, comm=None) -> SceneScan:
         bodies = [(p.body, p.cell_size, p.origin) for p in plans]  # not the plans: their tables and samples go
         lazy["mass_sha256"] = lambda: _mass_digest(bodies, dtype)
     return SceneScan(counts, max(p["v_max"] for p in parts),
-                     (min(p["vol_lo"] for p in parts), max(p["vol_hi"] for p in parts)), outside, later, lazy=lazy)
+                     (min(p["vol_lo"] for p in parts), max(p["vol_hi"] for p in parts)), outside, later, lazy=lazy,
+                     mass_min=min(p["mass_lo"] for p in parts))
 
 
 def _mass_digest(bodies, dtype) -> str:
