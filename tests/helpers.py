@@ -1,10 +1,13 @@
 """Small helpers shared by the tests."""
 
 import dataclasses
+import functools
 
 import numpy as np
+import warp as wp
 
 import warpmpm as mpm
+from materials import NeoHookean
 from warpmpm.analysis import mean_period
 
 _PART_OF = {f.name: part for part, cls in (("physics", mpm.PhysicsConfig), ("run", mpm.RunConfig),
@@ -39,3 +42,26 @@ def com_velocity(sim) -> tuple[np.ndarray, np.ndarray]:
 
 def com_period(sim) -> float:
     return mean_period(*com_velocity(sim))
+
+
+@functools.cache
+def _fixed_modulus(precision, params_type, value: float):
+    """A ``wave_modulus`` hook that gives ``value`` (stress) whatever the state."""
+    scalar = precision.scalar
+
+    @wp.func
+    def modulus(params: params_type, sigma: precision.mat33, q: wp.array2d(dtype=scalar), row: int):
+        return scalar(value)
+
+    return modulus
+
+
+@dataclasses.dataclass(frozen=True)
+class BadModulus(NeoHookean):
+    """NeoHookean whose kernel's wave_modulus returns ``modulus`` instead of its own."""
+
+    modulus: float = -1.0
+
+    def kernel(self, precision):
+        mk = super().kernel(precision)
+        return dataclasses.replace(mk, wave_modulus=_fixed_modulus(precision, mk.params._cls, self.modulus))

@@ -8,8 +8,9 @@ JSON line per case with the largest differences. Modes:
   TOTAL steps (SCENE: ``translate`` unless given);
 * ``pieces DIR`` / ``fields DIR [SCENE]``: each rank writes its ParaView piece (with the output
   fields; SCENE ``pair`` unless given);
-* ``fail out|nan|crush``: a particle leaves the grid / a velocity turns NaN on the last rank / a
-  block is crushed against a fixed face (the collapse guard); every
+* ``fail out|nan|crush|modulus``: a particle leaves the grid / a velocity turns NaN on the last
+  rank / a block is crushed against a fixed face (the collapse guard) / a material's
+  wave_modulus gives the adaptive Δt M < 0; every
   rank prints the error it stopped with;
 * ``follower STEPS``: a follower pressure on a pre-stretched face acts beyond the ghost layers;
   every rank prints the error it stopped with;
@@ -99,6 +100,13 @@ def build(scene: str, scheme: str, shape: str, transfer: str = "FLIP", **extra):
         body = mpm.Body(mpm.Box((0.2, 0.1, 0.1), (0.6, 0.3, 0.3)), material, density=1.0,
                         velocity=(-2.0 * material.wave_speed(1.0), 0.0, 0.0))
         return grid, [body], solver_config(**dict(cfg, cfl=0.5), **extra)
+    if scene == "bad_modulus":  # adaptive Δt from a material whose wave_modulus gives M < 0
+        from helpers import BadModulus
+
+        grid = mpm.Grid(cell_size=1.0, cells=(12, 6, 6))
+        body = mpm.Body(mpm.Box((3.0, 0.0, 1.0), (9.0, 3.0, 4.0)), BadModulus(E=60.0, nu=0.3), density=1.0, ppc=2,
+                        velocity=(1.2, 0.0, 0.0), name="block")
+        return grid, [body], solver_config(**dict(cfg, adaptive_dt=True), **extra)
     if scene.startswith(("translate", "exit")):  # a block moving along x through the ranks, under gravity
         cells, lo, hi, speed = ((12, 6, 6), (1.0, 0.0, 1.0), (5.0, 3.0, 4.0), 1.2) if scene.startswith("translate") \
             else ((8, 6, 6), (4.0, 0.0, 1.0), (7.0, 3.0, 4.0), 3.0)
@@ -849,7 +857,7 @@ def main(argv):
         for row in rows or ():
             print(json.dumps(row), flush=True)
     elif mode == "fail":
-        scene = {"out": "exit", "out_contact": "exit_contact", "crush": "crush"}.get(args[0], "translate")
+        scene = {"out": "exit", "out_contact": "exit_contact", "crush": "crush", "modulus": "bad_modulus"}.get(args[0], "translate")
         grid, bodies, cfg = build(scene, "MUSL", "linear", check_interval=10)
         ranks = tuple(comm.size if a in SPLIT else 1 for a in range(3)) if SPLIT else None
         sim = mpm.Simulation(grid, bodies, cfg, contact=CONTACT[0] if CONTACT else None, comm=comm, ranks=ranks)
@@ -884,9 +892,10 @@ def main(argv):
             except ValueError as e:
                 row["save"] = str(e)
             row["written"] = os.path.exists(args[1])
-        sim.load_state_dict(start)  # a good state restored: the run goes on
-        sim.run(5)
-        row["steps_restored"] = sim.steps
+        if args[0] != "modulus":  # (that material's modulus fails in every state)
+            sim.load_state_dict(start)  # a good state restored: the run goes on
+            sim.run(5)
+            row["steps_restored"] = sim.steps
         rows = comm.gather(row, root=0)
         for row in rows or ():  # one writer: the ranks' lines would interleave
             print(json.dumps(row), flush=True)

@@ -450,6 +450,18 @@ def test_a_collapse_on_one_rank_stops_every_rank_naming_the_particle_and_its_vol
 
 
 @needs_mpi
+def test_an_unusable_wave_modulus_on_one_rank_stops_every_rank_naming_the_body():
+    rows = run_mpi(2, "fail", "modulus", timeout=120)
+    messages = {r["error"] for r in rows}
+    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
+    message = messages.pop()
+    assert message.startswith("the wave modulus of body 'block' (BadModulus: its MaterialKernel's wave_modulus"), message
+    assert "was NaN, infinite or ≤ 0 at step 1 " in message, message
+    for r in rows:
+        assert r["again"].startswith("Simulation.run refused") and "wave modulus" in r["again"], r
+
+
+@needs_mpi
 def test_a_rank_evaluates_the_stress_and_internal_functions_on_its_own_particles_only():
     # the scan reads positions, masses, volumes and speeds: velocity is evaluated there and on
     # the rank's own particles, the stress and internal variables once a particle, by its owner

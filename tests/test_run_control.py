@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 import warpmpm as mpm
-from helpers import solver_config
+from helpers import BadModulus, solver_config
 from materials import DruckerPrager, Hypoelastic, J2Plasticity, NeoHookean
 
 
@@ -30,6 +30,34 @@ def test_adaptive_dt_follows_the_velocity(device):
     assert sim.dt < dt_start  # it fell faster, so the step shrank
     assert sim.time == pytest.approx(np.sum(t["dt"]), rel=1e-12)
     assert t["time"][-1] == pytest.approx(sim.time, rel=1e-12)
+
+
+@pytest.mark.parametrize("modulus", [-1.0, 0.0, math.nan, math.inf])
+@pytest.mark.parametrize("check_interval", [1, 1000])
+def test_an_unusable_wave_modulus_stops_an_adaptive_run_naming_it(device, modulus, check_interval):
+    """Where a material's wave_modulus gives NaN, ±Inf or M ≤ 0 the adaptive Δt took no speed
+    from it (Δt = cfl Δx/|v|, 80 times the stable one here) and the run stopped a step later as
+    a runaway ('lower dt'): it stops naming the body, the material and its wave_modulus."""
+    grid = mpm.Grid(cell_size=0.1, cells=(10, 4, 4))
+    body = mpm.Body(mpm.Box((0.3, 0.1, 0.1), (0.5, 0.3, 0.3)), BadModulus(E=1e4, nu=0.3, modulus=modulus),
+                    density=1.0, velocity=(1.0, 0.0, 0.0), name="block")
+    sim = mpm.Simulation(grid, [body], solver_config(mpm.SolverConfig(physics=mpm.PhysicsConfig(
+        precision="float64", adaptive_dt=True), device=device), check_interval=check_interval))
+    with pytest.raises(mpm.SimulationError, match=r"the wave modulus of body 'block' \(BadModulus: its MaterialKernel's "
+                                                  r"wave_modulus, .*\) was NaN, infinite or ≤ 0 at step 1 .*a finite "
+                                                  r"number > 0.*fully damaged.*never 0"):
+        sim.run(20)
+    with pytest.raises(mpm.SimulationError, match="refused"):  # the state failed: not stepped on
+        sim.run(1)
+
+
+def test_a_wave_modulus_is_checked_only_where_it_sets_the_time_step(device):
+    """Without adaptive Δt a material's wave_modulus is never called: a fixed Δt runs on."""
+    grid = mpm.Grid(cell_size=0.1, cells=(10, 4, 4))
+    body = mpm.Body(mpm.Box((0.3, 0.1, 0.1), (0.5, 0.3, 0.3)), BadModulus(E=1e4, nu=0.3), density=1.0,
+                    velocity=(1.0, 0.0, 0.0))
+    sim = mpm.Simulation(grid, [body], solver_config(device=device, precision="float64", check_interval=1))
+    assert sim.run(5).steps == 5
 
 
 def test_fixed_dt_time_and_ledger_dt(device):

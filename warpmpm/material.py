@@ -59,6 +59,11 @@ class MaterialKernel:
             sqrt(M / ρ₀), ρ₀ the reference density), for materials that stiffen as they deform.
             With ``adaptive_dt`` the solver then sets each Δt from the largest current speed
             instead of :meth:`Material.wave_speed` at set-up. None: the set-up speed holds.
+            M must be a finite number > 0 at every particle: a NaN, ±Inf or M ≤ 0 stops the
+            run with ``SimulationError`` naming the body and this function (without it the Δt
+            would follow the particle speeds alone). A material that loses its stiffness (a
+            fully damaged one, whose M would be 0) returns the stiffness it keeps, or its
+            undamaged modulus: a safe bound, costing only a smaller Δt.
     The same ``update`` (and ``stored_energy``, ``wave_modulus``) object must be returned for the
     same precision (cache the factory), so that kernels specialised to it are built once.
     """

@@ -612,6 +612,7 @@ class Simulation:
         return f"; the last good state, at step {self._last_good_step}, is in {self._last_good_path}"
 
     def _check_status(self):
+        self._check_wave_modulus()
         if self._particles_x is not None:
             return self._check_status_ranks()
         state = self.state
@@ -653,6 +654,52 @@ class Simulation:
         body = self.model.bodies[int(np.searchsorted(np.cumsum(self.model.counts), i, side="right"))]
         where = f", on rank {rank} of {self.size}" if rank is not None else ""
         return f" (body {body.name!r}, {type(body.material).__name__}{where})"
+
+    def _check_wave_modulus(self):
+        """Stop a run whose adaptive Δt got an unusable wave modulus (NaN, ±Inf or ≤ 0) from a
+        material's ``wave_modulus``, naming the body and the material (a collective in a
+        decomposed run: every rank raises alike)."""
+        flags = self.state.modulus_status
+        if flags is None:
+            return
+        m = flags.numpy()
+        ends = np.cumsum(self.model.counts)
+        body = -1
+        if m[S.MODULUS_BAD] > 0:
+            slot = int(m[S.MODULUS_FIRST])
+            if self._particles_x is None:
+                body = int(np.searchsorted(ends, slot, side="right"))  # sorting keeps each body's range of slots
+            elif slot < len(self._particles_x.gid):  # (the particle may have moved to another rank since)
+                body = int(np.searchsorted(ends, int(self._particles_x.gid[slot]), side="right"))
+        count, step = int(m[S.MODULUS_BAD]), int(m[S.MODULUS_STEP])
+        if self._particles_x is not None:
+            parts = self.comm.allgather((count, step, body))
+            count = sum(p[0] for p in parts)
+            step = min([p[1] for p in parts if p[0] > 0] or [step])
+            named = [(p[1], p[2]) for p in parts if p[0] > 0 and p[2] >= 0]
+            body = min(named)[1] if named else -1
+        if count == 0:
+            return
+        self.state.flush_ledger()
+        hooks = [b for b, mk in enumerate(self.model.materials) if getattr(mk, "wave_modulus", None) is not None]
+        if body < 0 and len(hooks) == 1:
+            body = hooks[0]
+        if body >= 0:
+            b = self.model.bodies[body]
+            func = getattr(self.model.materials[body].wave_modulus, "key", "wave_modulus")
+            who = (f"body {b.name!r} ({type(b.material).__name__}: its MaterialKernel's wave_modulus, "
+                   f"{func!r})")
+        else:
+            who = "one of the bodies " + ", ".join(f"{self.model.bodies[k].name!r} "
+                                                    f"({type(self.model.bodies[k].material).__name__})" for k in hooks)
+            who += " (their MaterialKernels' wave_modulus)"
+        raise SimulationError(
+            f"the wave modulus of {who} was NaN, infinite or ≤ 0 at step {step + 1} (checked by step {self.steps}; {count} stress "
+            f"updates): the adaptive Δt takes each particle's wave speed sqrt(M/ρ₀) from it, and without one the "
+            f"step grows as large as the particles are slow. wave_modulus(params, sigma, q, row) must return the "
+            f"current P-wave modulus M (stress), a finite number > 0; a material that has lost its stiffness (fully "
+            f"damaged) should return what stiffness it keeps or its undamaged modulus, never 0"
+            + self._last_good_hint())
 
     def _volume_ratio(self, slot: int) -> float:
         """The volume ratio J = V ρ₀ / m of the particle in ``slot`` now (NaN for a removed one);

@@ -174,6 +174,9 @@ class State:
         self.dt = wp.array([model.dt0], dtype=P.scalar, device=dev)
         # the step's largest particle speed, and largest current wave speed (materials with one)
         self.vmax = wp.zeros(2, dtype=P.scalar, device=dev) if cfg.adaptive_dt else None
+        # the wave moduli the materials' wave_modulus give that Δt, checked on the device
+        self.modulus_status = (wp.array(_modulus_status0(), dtype=wp.int32, device=dev) if cfg.adaptive_dt and any(
+            getattr(mk, "wave_modulus", None) is not None for mk in model.materials) else None)
         self.step = wp.zeros(1, dtype=wp.int32, device=dev)
         self.time = wp.zeros(1, dtype=wp.float64, device=dev)
         self.energy_p = (wp.zeros(st.n * model.energy_halves, dtype=wp.float64, device=dev)
@@ -349,7 +352,7 @@ class State:
         def view(m, v0, v1):
             return S.grid_view(P, m, v0, v1, model.origin, model.inv_dx, model.nodes, self.box_lo, self.dims)
 
-        ctx = S.step_context(P, self.status, self.dt, self.step, self.ledger_buckets, self.vmax)
+        ctx = S.step_context(P, self.status, self.dt, self.step, self.ledger_buckets, self.vmax, self.modulus_status)
         nodes = S.grid_nodes(P, self.grid_m, self.grid_v0, self.grid_v1, self.grid_vt, self.bc_mask, self.bc_vel,
                              self.grid_fext)
         out = {"particles": [particles(0), particles(1)], "grid": view(*flat), "step": ctx, "flat_v1": flat[2],
@@ -447,8 +450,8 @@ class State:
                          self.contact_fext if self.contact_fext is not None else self.grid_fext,
                          *self.load_forces, *self.load_offsets, *(a for t in self.load_tables for a in t), self.load_beyond,
                          self.bc_mask, self.bc_vel, self.damping_alpha, self.kinetic, self.ledger_rows, self.ledger_buckets,
-                         self.ledger_row, self.ledger_totals, self.status, self.dt, self.vmax, self.step, self.time,
-                         self.energy_p, self.affine]
+                         self.ledger_row, self.ledger_totals, self.status, self.modulus_status, self.dt, self.vmax,
+                         self.step, self.time, self.energy_p, self.affine]
         extra = self.sorter.bytes() if self.sorter is not None else 0
         return self.particles.bytes() + extra + sum(a.capacity for a in arrays if a is not None)
 
@@ -708,6 +711,8 @@ class State:
             self.contact_flag.assign(flag)
         if self.load_beyond is not None:  # the restored state's own: no shares lost yet
             self.load_beyond.zero_()
+        if self.modulus_status is not None:  # the restored state is judged afresh
+            self.modulus_status.assign(_modulus_status0())
         self.particles.parity = int(need("parity"))
         self.steps = int(need("steps"))
         self.since_sort = int(need("since_sort"))
@@ -759,6 +764,14 @@ _PARTICLE_KEYS = ("x0", "x1", "v", "mass", "volume", "stress", "ids", "affine")
 def is_particle_key(key: str) -> bool:
     """Whether a state dict's array ``key`` holds one row a particle, in the particles' slots."""
     return key in _PARTICLE_KEYS or key.startswith(("load_force_", "load_offset_"))
+
+
+def _modulus_status0() -> list:
+    """The wave-modulus slots before anything is flagged (the first-particle and step slots
+    keep minima)."""
+    out = [0] * S.MODULUS_SIZE
+    out[S.MODULUS_FIRST] = out[S.MODULUS_STEP] = 2**31 - 1
+    return out
 
 
 def status_by_index(state) -> np.ndarray:

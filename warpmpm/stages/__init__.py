@@ -25,7 +25,7 @@ from .boundaries import (make_fold, make_periodic_fold, make_periodic_unfold, ma
                          make_wrap_positions)
 from .common import (deterministic_kernel, for_device, ieee_cpu_kernel, STATUS_FIRST_NONFINITE, STATUS_FIRST_OUT, STATUS_FIRST_RUNAWAY, STATUS_NONFINITE,
                      STATUS_NONFINITE_STEP, STATUS_OUT_OF_GRID, STATUS_REMOVED, STATUS_RUNAWAY, STATUS_RUNAWAY_STEP,
-                     STATUS_SIZE, TRANSFERS, fold_fields, fold_fields_struct, grid_nodes, grid_nodes_in, grid_nodes_struct, grid_view,
+                     STATUS_SIZE, MODULUS_BAD, MODULUS_FIRST, MODULUS_SIZE, MODULUS_STEP, TRANSFERS, fold_fields, fold_fields_struct, grid_nodes, grid_nodes_in, grid_nodes_struct, grid_view,
                      grid_view_struct, particles_bundle, particles_struct,
                      step_context, step_struct)
 from .damping import ENABLED, KE_LAST, RESET, make_kinetic_peak, make_kinetic_reset
@@ -42,7 +42,8 @@ from .stress import make_stress_update
 __all__ = [
     "deterministic_kernel", "for_device", "ieee_cpu_kernel",
     "STATUS_FIRST_NONFINITE", "STATUS_FIRST_OUT", "STATUS_FIRST_RUNAWAY", "STATUS_NONFINITE", "STATUS_NONFINITE_STEP",
-    "ENABLED", "KE_LAST", "RESET", "STATUS_OUT_OF_GRID", "STATUS_REMOVED", "STATUS_RUNAWAY", "STATUS_RUNAWAY_STEP", "STATUS_SIZE", "TRANSFERS",
+    "ENABLED", "KE_LAST", "RESET", "STATUS_OUT_OF_GRID", "STATUS_REMOVED", "STATUS_RUNAWAY", "STATUS_RUNAWAY_STEP", "STATUS_SIZE",
+    "MODULUS_BAD", "MODULUS_FIRST", "MODULUS_SIZE", "MODULUS_STEP", "TRANSFERS",
     "fold_fields", "fold_fields_struct", "grid_nodes", "grid_nodes_in", "grid_nodes_struct", "grid_view", "grid_view_struct", "particles_bundle", "particles_struct", "step_context", "step_struct",
     "make_affine_from_gradient", "make_clock", "make_fold", "make_g2p", "make_g2p2g", "make_g2p_remap", "make_g2p_stress", "make_stress_p2g", "make_grid_update",
     "make_grid_velocity", "make_kinetic_peak", "make_kinetic_reset", "make_ledger_reduce", "make_load_scatter", "make_ledger_remap", "make_p2g", "make_p2g_force",

@@ -19,7 +19,7 @@ from ..shape import ShapeFunction
 __all__ = [
     "KERNEL_OPTIONS", "STATUS_OUT_OF_GRID", "STATUS_FIRST_OUT", "STATUS_NONFINITE", "STATUS_FIRST_NONFINITE",
     "STATUS_NONFINITE_STEP", "STATUS_REMOVED", "STATUS_RUNAWAY", "STATUS_FIRST_RUNAWAY", "STATUS_RUNAWAY_STEP",
-    "STATUS_SIZE", "TRANSFERS", "grid_view_struct", "particles_struct", "step_struct", "stencil_helpers",
+    "STATUS_SIZE", "MODULUS_BAD", "MODULUS_FIRST", "MODULUS_STEP", "MODULUS_SIZE", "TRANSFERS", "grid_view_struct", "particles_struct", "step_struct", "stencil_helpers",
     "finite_func", "axis_weights_func", "weight_gradient_func", "node_index", "stencil_node", "in_box", "moment_func", "affine_funcs", "axis_bits",
     "flag_status", "particles_bundle", "grid_view", "step_context", "grid_nodes_struct", "grid_nodes",
     "fold_fields_struct", "fold_fields", "deterministic_kernel", "ieee_cpu_kernel", "for_device",
@@ -36,6 +36,14 @@ STATUS_RUNAWAY = 6  # stress updates with |Δε| above the limit or det(I + ∇v
 STATUS_FIRST_RUNAWAY = 7  # smallest index of such a particle
 STATUS_RUNAWAY_STEP = 8  # earliest step (0-based) with one
 STATUS_SIZE = 9
+
+# slots of the int32 array of the wave moduli a material's ``wave_modulus`` gave the adaptive Δt
+# (allocated only for such runs, so the status slots and the checkpoints that hold them keep
+# their layout)
+MODULUS_BAD = 0  # stress updates whose wave modulus M was NaN, ±Inf or ≤ 0
+MODULUS_FIRST = 1  # smallest index of such a particle
+MODULUS_STEP = 2  # earliest step (0-based) with one
+MODULUS_SIZE = 3
 
 
 # every kernel in a module of its own: a scene's set of kernels varies, and adding a kernel to a
@@ -123,10 +131,13 @@ def step_struct(prec: Precision):
     """Per-step device context: ``dt`` the current Δt (1,), ``step`` the device step counter
     (1,), ``status`` the status slots (STATUS_SIZE,), ``ledger`` the ledger buckets (buckets,
     columns) float64 (empty with the ledger off), ``vmax`` the step's largest particle speed and
-    largest current wave speed (2,) (empty unless Δt adapts)."""
+    largest current wave speed (2,) (empty unless Δt adapts), ``modulus`` the slots of the wave
+    moduli found unusable (MODULUS_SIZE,) (empty unless Δt adapts to a material's
+    ``wave_modulus``)."""
     return _struct(f"StepContext_{prec.name}", {
         "dt": wp.array(dtype=prec.scalar), "step": wp.array(dtype=wp.int32), "status": wp.array(dtype=wp.int32),
-        "ledger": wp.array2d(dtype=wp.float64), "vmax": wp.array(dtype=prec.scalar)}, step_struct.__doc__)
+        "ledger": wp.array2d(dtype=wp.float64), "vmax": wp.array(dtype=prec.scalar),
+        "modulus": wp.array(dtype=wp.int32)}, step_struct.__doc__)
 
 
 @functools.cache
@@ -394,6 +405,6 @@ def _fill(bundle, **arrays):
     return bundle
 
 
-def step_context(prec: Precision, status, dt=None, step=None, ledger=None, vmax=None):
+def step_context(prec: Precision, status, dt=None, step=None, ledger=None, vmax=None, modulus=None):
     """A :func:`step_struct` of these arrays (None: left empty)."""
-    return _fill(step_struct(prec)(), status=status, dt=dt, step=step, ledger=ledger, vmax=vmax)
+    return _fill(step_struct(prec)(), status=status, dt=dt, step=step, ledger=ledger, vmax=vmax, modulus=modulus)

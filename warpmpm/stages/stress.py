@@ -9,10 +9,10 @@ import warp as wp
 from .. import energy as E
 from ..precision import Precision
 from ..shape import ShapeFunction
-from .common import (KERNEL_OPTIONS, STATUS_FIRST_NONFINITE, STATUS_FIRST_RUNAWAY, STATUS_NONFINITE,
-                     STATUS_NONFINITE_STEP, STATUS_RUNAWAY, STATUS_RUNAWAY_STEP, axis_weights_func, finite_func,
-                     flag_status, grid_view_struct, node_index, particles_struct, stencil_helpers, stencil_node,
-                     step_struct, weight_gradient_func)
+from .common import (KERNEL_OPTIONS, MODULUS_BAD, MODULUS_FIRST, MODULUS_STEP, STATUS_FIRST_NONFINITE,
+                     STATUS_FIRST_RUNAWAY, STATUS_NONFINITE, STATUS_NONFINITE_STEP, STATUS_RUNAWAY,
+                     STATUS_RUNAWAY_STEP, axis_weights_func, finite_func, flag_status, grid_view_struct, node_index,
+                     particles_struct, stencil_helpers, stencil_node, step_struct, weight_gradient_func)
 from .ledger import ledger_add_func
 
 __all__ = ["apply_stress_func", "velocity_gradient_func", "make_stress_update"]
@@ -51,7 +51,8 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
     :class:`~warpmpm.material.MaterialKernel`); with the ledger, V⁰_p (W¹ − W⁰) goes into
     ``dse_exact``, V⁰_p = m_p / ρ₀ the particle's reference volume (``inv_density`` = 1/ρ₀).
     ``wave_modulus``: the material's current P-wave modulus M per reference density; the
-    particle's speed sqrt(M / ρ₀) goes into ``ctx.vmax[1]`` (a maximum) for the adaptive Δt."""
+    particle's speed sqrt(M / ρ₀) goes into ``ctx.vmax[1]`` (a maximum) for the adaptive Δt, and
+    an M that is not a finite number > 0 is flagged in ``ctx.modulus``."""
     ledger_add = ledger_add_func(plain_atomics)  # Warp's own atomic add in deterministic mode
     scalar, mat33 = prec.scalar, prec.mat33
     voigt_strain = _voigt(prec)
@@ -72,7 +73,13 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
         s1, L, diss = update(params, s0, deps, dspin, h, q, t)
         P.sigma[p] = s1
         if wp.static(wave_modulus is not None):
-            wp.atomic_max(ctx.vmax, 1, wp.sqrt(wp.max(wave_modulus(params, s1, q, t), scalar(0.0)) * inv_density))
+            modulus = wave_modulus(params, s1, q, t)
+            # a NaN, infinite or non-positive M would give no speed here and a Δt from |v| alone
+            # (as large as the particles are slow): flagged, so that the run stops naming it. Only
+            # particles with mass: a decomposed run's spare slots hold no material state
+            if not (modulus > scalar(0.0) and is_finite(modulus)) and P.m[p] > scalar(0.0):
+                flag_status(ctx.modulus, MODULUS_BAD, MODULUS_FIRST, MODULUS_STEP, p, ctx.step[0])
+            wp.atomic_max(ctx.vmax, 1, wp.sqrt(wp.max(modulus, scalar(0.0)) * inv_density))
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
         if not is_finite(wp.ddot(s1, s1)):
             flag_status(ctx.status, STATUS_NONFINITE, STATUS_FIRST_NONFINITE, STATUS_NONFINITE_STEP,
