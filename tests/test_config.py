@@ -47,7 +47,7 @@ COMPANION = {"particle_error": {"energy": True}}
 
 
 # Fields added since the split, which never had a flat keyword of their own.
-NEW_FIELDS = {"fuse_steps": ("perf", PerfConfig), "deterministic": ("perf", PerfConfig),
+NEW_FIELDS = {"fuse_steps": ("perf", PerfConfig), "deterministic": ("perf", PerfConfig), "cpu_fma": ("perf", PerfConfig),
               "min_volume_ratio": ("run", RunConfig)}
 
 

@@ -45,8 +45,8 @@ def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(optio
     where it sees fit, and not in the same places on every host nor for every shape of the code
     around them (one more field in a struct the kernel takes can move them; the uGIMP golden
     scenes then run an ulp apart): so on the CPU every kernel of the solver launches as its
-    twin compiled without fusion (``fuse_fp=False``), and its results are the same bits on
-    every host."""
+    twin compiled without fusion (``fuse_fp=False`` and ``-ffp-contract=off``), and its results
+    are the same bits on every host."""
     contact = options.pop("contact", False)
     grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
     bodies = [mpm.Body(mpm.Box((0.5 + 2.0 * k, 0.5, 0.5), (1.5 + 2.0 * k, 1.5, 1.5)), Hypoelastic(E=10.0),
@@ -56,5 +56,16 @@ def test_every_kernel_a_step_launches_compiles_without_fused_multiply_adds(optio
     launches = [la for la in sim.plan.steps[0] + sim.plan.prologues[0] if la.kernel is not None]
     assert launches
     for launch in launches:
-        assert launch.launched.module.options["fuse_fp"] is False, launch.name
+        options = launch.launched.module.options
+        assert options["fuse_fp"] is False and "-ffp-contract=off" in options["cpu_compiler_flags"].split(), launch.name
         assert launch.kernel.module.options["fuse_fp"] is True, launch.name  # the builder's, for CUDA
+
+
+def test_cpu_fma_launches_the_kernels_as_built_letting_the_compiler_fuse():
+    """``PerfConfig(cpu_fma=True)``: no IEEE twins, the compiler's own fusion (faster in
+    float64, results host-dependent in their last bits)."""
+    grid = mpm.Grid(cell_size=0.5, cells=(8, 4, 4))
+    body = mpm.Body(mpm.Box((0.5, 0.5, 0.5), (1.5, 1.5, 1.5)), Hypoelastic(E=10.0), density=1.0, ppc=2)
+    sim = mpm.Simulation(grid, [body], solver_config(device="cpu", cpu_fma=True))
+    launches = [la for la in sim.plan.steps[0] if la.kernel is not None]
+    assert launches and all(la.launched is la.kernel and la.kernel.module.options["fuse_fp"] for la in launches)

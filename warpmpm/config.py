@@ -330,6 +330,13 @@ class PerfConfig:
             code that the mode cannot reorder); asking for the first two with it is refused. On
             the CPU, whose launches add in order anyway, the same lowering runs and everything
             is the default run's bits. Default False.
+        cpu_fma: on the CPU, let Warp's compiler fuse multiplies and adds into fused
+            multiply-adds (one rounding instead of two) where it sees fit. Warp compiles CPU code
+            for the host, and where it fuses differs between hosts and with the shape of the code
+            around, so results then differ in their last bits from host to host. Default False:
+            CPU results follow from IEEE arithmetic alone, the same bits on every host (float64
+            steps take longer for it; ``docs/performance.md``). Ignored on CUDA, whose code
+            keeps its FMAs.
     """
 
     sort_interval: int | None = None
@@ -340,12 +347,13 @@ class PerfConfig:
     ledger_buckets: int | None = None
     fuse_steps: bool = False
     deterministic: bool = False
+    cpu_fma: bool = False
 
     def __post_init__(self):
         _plain_numbers(self)
         if self.sort_interval is not None:
             checks.integer(self.sort_interval, "PerfConfig.sort_interval (or None)", 0)
-        for flag in ("cuda_graph", "fuse", "fuse_steps", "deterministic"):
+        for flag in ("cuda_graph", "fuse", "fuse_steps", "deterministic", "cpu_fma"):
             _flag(self, flag)
         if self.scatter == "block":
             raise ValueError(f"PerfConfig.scatter='block': {_BLOCK_REMOVED}")

@@ -586,6 +586,8 @@ class ParticleExchange:
                                    ("out", S.STATUS_OUT_OF_GRID, S.STATUS_FIRST_OUT)):
             if s[count] > 0:
                 i = int(s[first])
+                if not 0 <= i < st.n:  # the slot of a particle that has since moved to another rank
+                    continue
                 g = int(self.gid[i])
                 body = next(b for b, (start, n) in enumerate(self.global_ranges) if start <= g < start + n)
                 m, vol = float(st.mass.numpy()[i]), float(st.volume.numpy()[i])

@@ -237,6 +237,7 @@ class Model:
         self.sort_interval = int(20 if interval is None and self.device.is_cuda else interval or 0)
         # the warp-summed scatter pays where a warp's lanes share nodes: CUDA, particles sorted
         self.deterministic = bool(config.deterministic)
+        self.cpu_fma = bool(config.cpu_fma)
         self.scatter = config.scatter or ("warp" if self.device.is_cuda and self.sort_interval > 0
                                           and not self.deterministic else "atomic")
         packed_fits = plane * 32 < 2**31  # Warp's 32-bit strides, as above, at 32 B a node

@@ -197,7 +197,7 @@ class StepBuilder:
         launched = kernel
         if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
             launched = S.deterministic_kernel(launched)
-        launched = S.for_device(launched, self.model.device)
+        launched = S.for_device(launched, self.model.device, fma=self.model.cpu_fma)
         cmd = wp.launch(launched, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)
         # no command for an empty launch (a rank holding none of a body's particles)
         call = cmd.launch if cmd is not None else _nothing

@@ -764,23 +764,32 @@ class Simulation:
         if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID] or summary["strays"]:
             state.flush_ledger()
         unstable = "the run went unstable — " + self._unstable_advice()
+
+        def named(kind):
+            """(how the message names the first flagged particle, its position, speed and volume
+            ratio); a particle flagged on a rank and since moved to another is not known by name."""
+            if kind not in first:
+                return "a particle that has since moved to another rank", None, 0.0, float("nan")
+            i, r, x, speed, ratio = first[kind]
+            return f"particle {i}{self._whose(i, r)}", x, speed, ratio
+
         if s[S.STATUS_NONFINITE] > 0:
-            i, r, _, _, _ = first["nonfinite"]
+            who, _, _, _ = named("nonfinite")
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
-                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), among them particle "
-                f"{i}{self._whose(i, r)}: " + unstable + self._last_good_hint())
+                f"(checked by step {self.steps}; {int(s[S.STATUS_NONFINITE])} particle-updates), among them {who}: "
+                + unstable + self._last_good_hint())
         if s[S.STATUS_RUNAWAY] > 0:
-            i, r, _, _, ratio = first["runaway"]
-            raise SimulationError(self._runaway_message(s, f"particle {i}{self._whose(i, r)}", ratio))
+            who, _, _, ratio = named("runaway")
+            raise SimulationError(self._runaway_message(s, who, ratio))
         if s[S.STATUS_OUT_OF_GRID] > 0:
-            i, r, x, speed, _ = first["out"]
+            who, x, speed, _ = named("out")
             grid = self.model.grid
             hint = self._out_of_grid_hint(speed)
             raise SimulationError(
-                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them particle {i}"
-                f"{self._whose(i, r)} at {x}; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}"
-                + self._last_good_hint())
+                f"{summary['n_out']} particle(s) left the grid by step {self.steps}: among them {who}"
+                + (f" at {x}" if x is not None else "")
+                + f"; the grid spans [{grid.lower.tolist()}, {grid.upper.tolist()}) — {hint}" + self._last_good_hint())
         if summary["strays"]:
             raise SimulationError(
                 f"{summary['strays']} particle(s) moved past a neighbouring rank's block in one step by step "
@@ -887,7 +896,7 @@ class Simulation:
                     lo[a], hi[a] = 0, flag.shape[a] - 1
                     flag[tuple(hi)] = np.maximum(flag[tuple(hi)], flag[tuple(lo)])
             node_flags = wp.array(flag, dtype=wp.int32, device=model.device)
-        wp.launch(S.for_device(S.make_contact_particles(P, model.shape), model.device), st.n,
+        wp.launch(S.for_device(S.make_contact_particles(P, model.shape), model.device, fma=model.cpu_fma), st.n,
                   [st.positions, node_flags.flatten(), P.vec3(*model.origin), P.scalar(model.inv_dx),
                    wp.vec3i(*model.nodes), out], device=model.device)
         return out.numpy()

@@ -279,7 +279,7 @@ class State:
         if not isinstance(x, wp.array):
             x = wp.array(np.asarray(x), dtype=P.vec3, device=device)
         aff = wp.array(grad, dtype=P.mat33, device=device)
-        wp.launch(S.for_device(S.make_affine_from_gradient(P, model.shape), device), len(grad),
+        wp.launch(S.for_device(S.make_affine_from_gradient(P, model.shape), device, fma=model.cpu_fma), len(grad),
                   [x, P.vec3(*model.origin), P.scalar(model.inv_dx), aff], device=device)
         return aff
 

@@ -75,17 +75,22 @@ def ieee_cpu_kernel(kernel):
     add into one rounding where it sees fit; where it did differed between two x86 hosts, and
     with the code around it, so the same scene ran an ulp apart. Without fusion a CPU result
     follows from IEEE arithmetic alone: the same bits on every host (what that costs:
-    ``docs/performance.md``). A twin, because the option is a module's, for every device:
+    ``docs/performance.md``; ``PerfConfig.cpu_fma`` opts out). A twin, because the option is a module's, for every device:
     CUDA code keeps its FMAs. Built on first use, keeping the kernel's deterministic mode."""
-    options = {"fuse_fp": False}
+    # both: -ffp-contract=off keeps the front end from writing an expression a·b + c as a
+    # may-fuse multiply-add, and fuse_fp=False keeps the back end from fusing a multiply and an
+    # add of its own accord (either alone left fusions that moved with the code around them)
+    flags = wp.config.cpu_compiler_flags if wp.config.cpu_compiler_flags is not None else "-march=native"
+    options = {"fuse_fp": False, "cpu_compiler_flags": flags + " -ffp-contract=off"}
     if kernel.module.options.get("deterministic"):
         options["deterministic"] = kernel.module.options["deterministic"]
     return wp.kernel(kernel.func, enable_backward=False, module="unique", module_options=options)
 
 
-def for_device(kernel, device):
-    """``kernel`` as it launches on ``device``: its :func:`ieee_cpu_kernel` twin on the CPU."""
-    return ieee_cpu_kernel(kernel) if wp.get_device(device).is_cpu else kernel
+def for_device(kernel, device, fma: bool = False):
+    """``kernel`` as it launches on ``device``: its :func:`ieee_cpu_kernel` twin on the CPU,
+    unless ``fma`` (``PerfConfig.cpu_fma``) lets the compiler fuse there."""
+    return ieee_cpu_kernel(kernel) if wp.get_device(device).is_cpu and not fma else kernel
 
 
 def _struct(name: str, fields: dict, doc: str):
