@@ -328,8 +328,8 @@ class PerfConfig:
             arrays and Warp's own atomic adds for the float64 scatters and the ledger (the
             warp-summed scatter, the packed grid and those adds otherwise go through native CUDA
             code that the mode cannot reorder); asking for the first two with it is refused. On
-            the CPU, whose launches add in order anyway, the same lowering runs and everything
-            is the default run's bits. Default False.
+            the CPU, whose launches add in order anyway, the same lowering runs without Warp's
+            mode and everything is the default run's bits. Default False.
         cpu_fma: on the CPU, let Warp's compiler fuse multiplies and adds into fused
             multiply-adds (one rounding instead of two) where it sees fit. Warp compiles CPU code
             for the host, and where it fuses differs between hosts and with the shape of the code

@@ -195,7 +195,9 @@ class StepBuilder:
 
     def _record(self, kernel, dim, inputs, equations: str):
         launched = kernel
-        if self.model.deterministic:  # float atomics reduced in a fixed order (PerfConfig.deterministic)
+        # float atomics reduced in a fixed order (PerfConfig.deterministic); the CPU's launches add
+        # in order already
+        if self.model.deterministic and self.model.device.is_cuda:
             launched = S.deterministic_kernel(launched)
         launched = S.for_device(launched, self.model.device, fma=self.model.cpu_fma)
         cmd = wp.launch(launched, dim=dim, inputs=inputs, device=self.model.device, record_cmd=True)

@@ -717,7 +717,7 @@ class Simulation:
         at = f"at step {int(s[S.STATUS_RUNAWAY_STEP]) + 1} (checked by step {self.steps})"
         count = int(s[S.STATUS_RUNAWAY])
         floor = cfg.min_volume_ratio if cfg.update_volume else None
-        if floor and ratio < floor:
+        if floor and 0.0 < ratio < floor:  # (J ≤ 0: the body turned inside out, a runaway, not a crush)
             return (f"collapse {at}: the volume of {who} fell to J = {ratio:.3g} of its initial volume, below "
                     f"RunConfig.min_volume_ratio = {floor:g} ({count} stress updates flagged) — the body is being "
                     f"crushed (driven into a face or another body faster than its material can push back, e.g. "
