@@ -54,3 +54,16 @@ def markdown(head: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def energy_every(sim, steps: int, every: int) -> tuple[list[float], str, int]:
+    """Run ``sim`` (ledger on) ``steps`` steps, in chunks of ``every``: (E/E₀ after each chunk,
+    the outcome of :func:`run_chunked`, the steps run)."""
+    energies = []
+
+    def record(sim):
+        if sim.steps % every == 0:
+            energies.append(sim.ledger.terms()["total"][-1] / sim.ledger.energy_initial)
+
+    outcome, _ = run_chunked(sim, steps, chunk=every, each=record)
+    return energies, outcome, sim.steps

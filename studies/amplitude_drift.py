@@ -16,7 +16,7 @@ import argparse
 import sys
 
 import numpy as np
-from _common import markdown, run_chunked
+from _common import energy_every, markdown
 
 import warpmpm as mpm
 from materials import Hypoelastic
@@ -33,14 +33,7 @@ def drift(scheme, cfl, steps, device=None):
     cfg = mpm.SolverConfig(physics=mpm.PhysicsConfig(scheme=scheme, precision="float64", cfl=cfl),
                            run=mpm.RunConfig(energy=True, check_interval=500), device=device)
     sim = mpm.Simulation(grid, [body], cfg)
-    energies = []
-
-    def record(sim):
-        if sim.steps % 3000 == 0:
-            energies.append(sim.ledger.terms()["total"][-1] / sim.ledger.energy_initial)
-
-    outcome, _ = run_chunked(sim, steps, chunk=500, each=record)
-    return energies, outcome, sim.steps
+    return energy_every(sim, steps, 3000)
 
 
 def main(argv=None):

@@ -19,7 +19,7 @@ import sys
 import warnings
 
 import numpy as np
-from _common import markdown, run_chunked
+from _common import energy_every, markdown
 
 import warpmpm as mpm
 from materials import Hypoelastic
@@ -41,14 +41,7 @@ def streaming(scheme, transfer, fraction, mach, steps, device=None, precision="f
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # USL's free-surface warning: here there is no free surface
         sim = mpm.Simulation(grid, [body], cfg)
-    energies = []
-
-    def record(sim):
-        if sim.steps % 500 == 0:
-            energies.append(sim.ledger.terms()["total"][-1] / sim.ledger.energy_initial)
-
-    outcome, _ = run_chunked(sim, steps, chunk=500, each=record)
-    return energies, outcome, sim.steps
+    return energy_every(sim, steps, 500)
 
 
 def main(argv=None):

@@ -437,12 +437,17 @@ def test_a_body_leaving_the_grid_under_contact_is_named_by_its_own_particle():
     assert root["named_body"] == 1 and not root["named_inside"], root
 
 
+def _the_one_error(rows) -> str:
+    """The error every rank stopped with (they must agree)."""
+    messages = {r["error"] for r in rows}
+    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
+    return messages.pop()
+
+
 @needs_mpi
 def test_a_collapse_on_one_rank_stops_every_rank_naming_the_particle_and_its_volume_ratio():
     rows = run_mpi(2, "fail", "crush", timeout=120)
-    messages = {r["error"] for r in rows}
-    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
-    message = messages.pop()
+    message = _the_one_error(rows)
     assert re.search(r"collapse at step \d+ .*: the volume of particle \d+ \(body '\w+', Hypoelastic, on rank \d "
                      r"of 2\) fell to J = [0-9.e-]+ of its initial volume, below RunConfig\.min_volume_ratio = 0\.001", message), message
     for r in rows:
@@ -452,9 +457,7 @@ def test_a_collapse_on_one_rank_stops_every_rank_naming_the_particle_and_its_vol
 @needs_mpi
 def test_an_unusable_wave_modulus_on_one_rank_stops_every_rank_naming_the_body():
     rows = run_mpi(2, "fail", "modulus", timeout=120)
-    messages = {r["error"] for r in rows}
-    assert len(messages) == 1, f"the ranks stopped with different errors: {messages}"
-    message = messages.pop()
+    message = _the_one_error(rows)
     assert message.startswith("the wave modulus of body 'block' (BadModulus: its MaterialKernel's wave_modulus"), message
     assert "was NaN, infinite or ≤ 0 at step 1 " in message, message
     for r in rows:
