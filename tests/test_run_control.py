@@ -51,6 +51,21 @@ def test_an_unusable_wave_modulus_stops_an_adaptive_run_naming_it(device, modulu
         sim.run(1)
 
 
+def test_an_unusable_wave_modulus_under_contact_names_the_body_it_came_from(device):
+    """Under contact a body's kernels see its particles from 0: the flag records the index
+    among all particles, so the body named is the one whose wave_modulus failed."""
+    from materials import Hypoelastic
+
+    grid = mpm.Grid(cell_size=0.1, cells=(12, 4, 4))
+    a = mpm.Body(mpm.Box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), Hypoelastic(E=1e4, nu=0.3), density=1.0, name="a")
+    b = mpm.Body(mpm.Box((0.7, 0.1, 0.1), (0.9, 0.3, 0.3)), BadModulus(E=1e4, nu=0.3, modulus=-1.0), density=1.0,
+                 velocity=(1.0, 0.0, 0.0), name="b")
+    sim = mpm.Simulation(grid, [a, b], solver_config(mpm.SolverConfig(physics=mpm.PhysicsConfig(
+        precision="float64", adaptive_dt=True), device=device), check_interval=1), contact=mpm.Contact("frictionless"))
+    with pytest.raises(mpm.SimulationError, match=r"the wave modulus of body 'b' \(BadModulus"):
+        sim.run(5)
+
+
 def test_a_wave_modulus_is_checked_only_where_it_sets_the_time_step(device):
     """Without adaptive Δt a material's wave_modulus is never called: a fixed Δt runs on."""
     grid = mpm.Grid(cell_size=0.1, cells=(10, 4, 4))

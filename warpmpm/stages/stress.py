@@ -78,7 +78,7 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
             # (as large as the particles are slow): flagged, so that the run stops naming it. Only
             # particles with mass: a decomposed run's spare slots hold no material state
             if not (modulus > scalar(0.0) and is_finite(modulus)) and P.m[p] > scalar(0.0):
-                flag_status(ctx.modulus, MODULUS_BAD, MODULUS_FIRST, MODULUS_STEP, p, ctx.step[0])
+                flag_status(ctx.modulus, MODULUS_BAD, MODULUS_FIRST, MODULUS_STEP, P.first + p, ctx.step[0])
             wp.atomic_max(ctx.vmax, 1, wp.sqrt(wp.max(modulus, scalar(0.0)) * inv_density))
         # one scalar test: a NaN or Inf in any component makes σ:σ non-finite
         if not is_finite(wp.ddot(s1, s1)):
