@@ -413,3 +413,20 @@ def test_removing_particles_leaves_a_body_in_rigid_translation_unstrained(scheme
     balance = t["total"] + t["removed"] - e0 - np.cumsum(t["work"]) - t["cum_error"]
     assert np.max(np.abs(balance)) <= 1e-12 * e0
     assert np.sum(p["mass"]) + np.sum(t["removed_mass"]) == pytest.approx(np.sum(sim.state.mass_initial), rel=1e-13)
+
+
+def test_a_runaway_before_the_first_non_finite_value_is_the_error_reported(device):
+    """The stress update flags a runaway (a huge strain increment) steps before the values it
+    leads to overflow: when both are flagged by a check, the earlier one is the cause named."""
+    from warpmpm import stages as S
+
+    grid = mpm.Grid(cell_size=0.1, cells=(10, 4, 4))
+    body = mpm.Body(mpm.Box((0.3, 0.1, 0.1), (0.5, 0.3, 0.3)), BadModulus(E=1e4, nu=0.3), density=1.0)
+    sim = mpm.Simulation(grid, [body], solver_config(device=device, precision="float64"))
+    for runaway_step, nonfinite_step, says in ((3, 7, "runaway at step 4"), (7, 3, "non-finite .* at step 4")):
+        s = sim.state.status.numpy()
+        s[S.STATUS_RUNAWAY], s[S.STATUS_FIRST_RUNAWAY], s[S.STATUS_RUNAWAY_STEP] = 1, 0, runaway_step
+        s[S.STATUS_NONFINITE], s[S.STATUS_FIRST_NONFINITE], s[S.STATUS_NONFINITE_STEP] = 1, 0, nonfinite_step
+        sim.state.status.assign(s)
+        with pytest.raises(mpm.SimulationError, match=says):
+            sim._check_status()

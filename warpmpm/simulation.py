@@ -47,6 +47,12 @@ class StabilityWarning(UserWarning):
     with ``warnings.simplefilter("ignore", StabilityWarning)``."""
 
 
+def _runaway_first(s) -> bool:
+    """Whether the status slots ``s`` hold a runaway flagged at an earlier step than their first
+    non-finite value: the runaway is then the cause to report (the non-finite values followed)."""
+    return bool(s[S.STATUS_RUNAWAY] > 0 and s[S.STATUS_RUNAWAY_STEP] < s[S.STATUS_NONFINITE_STEP])
+
+
 class SimulationError(RuntimeError):
     """A run could not go on (particles left the grid, non-finite values...)."""
 
@@ -620,7 +626,7 @@ class Simulation:
         if s[S.STATUS_NONFINITE] or s[S.STATUS_RUNAWAY] or s[S.STATUS_OUT_OF_GRID]:
             state.flush_ledger()  # keep the ledger rows up to the stop: they show what went wrong
         unstable = "the run went unstable — " + self._unstable_advice()
-        if s[S.STATUS_NONFINITE] > 0:
+        if s[S.STATUS_NONFINITE] > 0 and not _runaway_first(s):
             i = state.original_index(int(s[S.STATUS_FIRST_NONFINITE]))
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
@@ -773,7 +779,7 @@ class Simulation:
             i, r, x, speed, ratio = first[kind]
             return f"particle {i}{self._whose(i, r)}", x, speed, ratio
 
-        if s[S.STATUS_NONFINITE] > 0:
+        if s[S.STATUS_NONFINITE] > 0 and not _runaway_first(s):
             who, _, _, _ = named("nonfinite")
             raise SimulationError(
                 f"non-finite position, velocity or stress at step {int(s[S.STATUS_NONFINITE_STEP]) + 1} "
