@@ -70,21 +70,19 @@ def deterministic_kernel(kernel):
 
 @functools.cache
 def ieee_cpu_kernel(kernel):
-    """``kernel`` compiled again without fused multiply-adds (``fuse_fp=False``), for the CPU.
-    Warp's CPU compiler targets the host, and where the host has FMA it fuses a multiply and an
-    add into one rounding where it sees fit; where it did differed between two x86 hosts, and
-    with the code around it, so the same scene ran an ulp apart. Without fusion a CPU result
-    follows from IEEE arithmetic alone: the same bits on every host (what that costs:
-    ``docs/performance.md``; ``PerfConfig.cpu_fma`` opts out). A twin, because the option is a module's, for every device:
-    CUDA code keeps its FMAs. Built on first use, keeping the kernel's deterministic mode."""
+    """``kernel`` compiled again without fused multiply-adds, for the CPU. Warp's CPU compiler
+    targets the host, and where the host has FMA it fuses a multiply and an add into one
+    rounding where it sees fit; where it did differed between two x86 hosts, and with the code
+    around it, so the same scene ran an ulp apart. Without fusion a CPU result follows from IEEE
+    arithmetic alone: the same bits on every host (what that costs: ``docs/performance.md``;
+    ``PerfConfig.cpu_fma`` opts out). A twin, because the options are a module's, for every
+    device: CUDA code keeps its FMAs. Built on first use."""
     # both: -ffp-contract=off keeps the front end from writing an expression a·b + c as a
     # may-fuse multiply-add, and fuse_fp=False keeps the back end from fusing a multiply and an
     # add of its own accord (either alone left fusions that moved with the code around them)
     flags = wp.config.cpu_compiler_flags if wp.config.cpu_compiler_flags is not None else "-march=native"
-    options = {"fuse_fp": False, "cpu_compiler_flags": flags + " -ffp-contract=off"}
-    if kernel.module.options.get("deterministic"):
-        options["deterministic"] = kernel.module.options["deterministic"]
-    return wp.kernel(kernel.func, enable_backward=False, module="unique", module_options=options)
+    return wp.kernel(kernel.func, enable_backward=False, module="unique",
+                     module_options={"fuse_fp": False, "cpu_compiler_flags": flags + " -ffp-contract=off"})
 
 
 def for_device(kernel, device, fma: bool = False):
