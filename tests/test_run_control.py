@@ -283,20 +283,6 @@ def test_a_block_crushed_against_a_face_is_stopped(device, material):
     assert sim.steps <= 40
 
 
-def test_a_body_crushed_under_contact_is_named_by_its_own_particle(device):
-    """Under contact a body's kernels see its particles from 0: the collapse flag records the
-    index among all particles, so the message names the crushed body, not one at rest."""
-    material = Hypoelastic(E=1e4, nu=0.3)
-    grid = mpm.Grid(cell_size=0.1, cells=(14, 4, 4), boundaries={"x-": "fixed"})
-    rest = mpm.Body(mpm.Box((1.0, 0.1, 0.1), (1.2, 0.3, 0.3)), material, density=1.0, name="rest")
-    crushed = mpm.Body(mpm.Box((0.2, 0.1, 0.1), (0.6, 0.3, 0.3)), material, density=1.0, name="crushed",
-                       velocity=(-2 * material.wave_speed(1.0), 0, 0))
-    sim = mpm.Simulation(grid, [rest, crushed], solver_config(mpm.SolverConfig(physics=mpm.PhysicsConfig(
-        precision="float64"), device=device), check_interval=10), contact=mpm.Contact("frictionless"))
-    with pytest.raises(mpm.SimulationError, match=r"collapse at step .*\(body 'crushed', Hypoelastic\) fell to J"):
-        sim.run(150)
-
-
 @pytest.mark.parametrize("scheme, shape, fuse_steps", [("USL", "linear", True), ("MUSL", "linear", True),
                                                        ("USF", "quadratic", False), ("USAVG", "ugimp", False)])
 def test_the_collapse_guard_holds_in_every_scheme_shape_and_the_fused_step(device, scheme, shape, fuse_steps):

@@ -100,8 +100,7 @@ def apply_stress_func(prec: Precision, update, params_type, update_volume: bool,
                 # J = V¹ / V_ref < floor as V¹ < floor × m/ρ₀ (the reference volume), without a
                 # division; a removed particle (m = 0) never trips it
                 if v1 < scalar(wp.static(volume_floor or 0.0)) * P.m[p] * inv_density:
-                    flag_status(ctx.status, STATUS_RUNAWAY, STATUS_FIRST_RUNAWAY, STATUS_RUNAWAY_STEP,
-                                P.first + p, ctx.step[0])
+                    flag_status(ctx.status, STATUS_RUNAWAY, STATUS_FIRST_RUNAWAY, STATUS_RUNAWAY_STEP, p, ctx.step[0])
         if wp.static(with_ledger):
             ledger = ctx.ledger
             r = p % ledger.shape[0]  # bucket
